@@ -1,0 +1,1 @@
+"""The ``piflog`` command: thin wrappers over :mod:`piflog`, one module per subcommand."""

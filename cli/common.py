@@ -1,0 +1,55 @@
+"""What every subcommand shares: consoles, warnings, progress bars, parameter parsing."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from piflog.errors import InputError
+from piflog.model import ActionParams
+
+console = Console(highlight=False)
+err_console = Console(stderr=True, highlight=False)
+
+
+def warn(messages: Iterable[str]) -> None:
+    """Print library warnings on stderr, one line each."""
+    for message in messages:
+        err_console.print(f"piflog: warning: {message}", markup=False, soft_wrap=True)
+
+
+def progress(transient: bool = False) -> Progress:
+    """A progress bar with count, rate-derived ETA and elapsed time (on stderr)."""
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TaskProgressColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=transient,
+    )
+
+
+def parse_params(value: str | None) -> ActionParams | None:
+    """Typer callback for a parameter set option (``x=3.5,phi=5``)."""
+    if value is None:
+        return None
+    try:
+        return ActionParams.parse(value)
+    except InputError as exc:
+        raise typer.BadParameter(str(exc)) from None

@@ -1,0 +1,18 @@
+"""piflog's MCAP recording format: writing (:class:`Recorder`), reading (:func:`open_dataset`),
+labels in a sidecar, and the channel table (:mod:`piflog.recording.channels`)."""
+
+from piflog.recording.labels import Label, add_labels, sidecar_path
+from piflog.recording.reader import Dataset, DecodedMessage, open_dataset
+from piflog.recording.writer import Recorder, SessionInfo, TrialLog
+
+__all__ = [
+    "Dataset",
+    "DecodedMessage",
+    "Label",
+    "Recorder",
+    "SessionInfo",
+    "TrialLog",
+    "add_labels",
+    "open_dataset",
+    "sidecar_path",
+]

@@ -1,0 +1,629 @@
+"""Writing a recording: one :class:`Recorder` per MCAP file, one :class:`TrialLog` per trial.
+
+::
+
+    with Recorder("recordings/s1.mcap", SessionInfo(source="real")) as rec:
+        rec.log_calibration(intrinsics)
+        with rec.trial(ActionParams(3.5, 5.0), rep=1) as trial:
+            trial.log_image(jpeg_bytes)
+            trial.set_outcome(TrialOutcome(success=True, d=OutcomeLabel.SUCCESS_NO_FORCE))
+
+One writer thread owns the file; every ``log_*`` call only encodes and enqueues, so a camera
+thread and the main thread can log into the same trial at once.
+
+Crash safety: a trial's table and bulk messages are held until it ends and then written in
+chunks of their own, each ended with ``flush()``, so a process killed with SIGKILL keeps every
+trial that had ended. ``fsync`` runs at most once per ``fsync_interval_s`` (and at close), which
+survives a power cut without paying one fsync per trial.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import threading
+import time
+import uuid
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from google.protobuf.message import Message as ProtobufMessage
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+import piflog
+from piflog.errors import InputError, RecordingError, RecordingExistsError
+from piflog.model import (
+    ActionParams,
+    CameraIntrinsics,
+    Grid,
+    NoiseModel,
+    Perturbation,
+    Pose,
+    TrialOutcome,
+)
+from piflog.recording import channels as ch
+from piflog.recording.channels import Channel, ChunkClass
+
+_PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
+    "foxglove.CameraCalibration": CameraCalibration,
+    "foxglove.CompressedImage": CompressedImage,
+    "foxglove.FrameTransforms": FrameTransforms,
+}
+
+#: Compression per chunk class. JSON shrinks ~7x with zstd; JPEG frames do not shrink and zstd
+#: on them costs ~2.5x the write time (measured in tests/bench/bench_recording.py).
+CHUNK_COMPRESSION: dict[ChunkClass, CompressionType] = {
+    "table": CompressionType.ZSTD,
+    "bulk": CompressionType.ZSTD,
+    "image": CompressionType.NONE,
+}
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """What the session record carries: all that analysis and replay need besides the trials."""
+
+    source: str  # "sim" or "real"
+    session_id: str = field(default_factory=lambda: uuid.uuid4().hex)
+    seed: int | None = None
+    grid: Grid | None = None
+    reps: int | None = None
+    noise: NoiseModel | None = None
+    scene: Mapping[str, Any] | None = None
+    markers: Mapping[str, Any] | None = None
+    camera: CameraIntrinsics | None = None
+    blind: bool = False
+    notes: str = ""
+    shard: int | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+    created_ns: int = field(default_factory=time.time_ns)
+
+    def __post_init__(self) -> None:
+        if self.source not in ("sim", "real"):
+            raise InputError(f"session source {self.source!r}: expected 'sim' or 'real'")
+
+    def to_message(self) -> dict[str, Any]:
+        return {
+            "session_id": self.session_id,
+            "piflog_version": piflog.__version__,
+            "source": self.source,
+            "created_ns": self.created_ns,
+            "seed": self.seed,
+            "grid": None if self.grid is None else self.grid.to_dict(),
+            "reps": self.reps,
+            "noise": None if self.noise is None else self.noise.to_dict(),
+            "scene": None if self.scene is None else _jsonable(dict(self.scene)),
+            "markers": None if self.markers is None else _jsonable(dict(self.markers)),
+            "camera": None if self.camera is None else self.camera.to_dict(),
+            "blind": self.blind,
+            "notes": self.notes,
+            "shard": self.shard,
+            "extra": _jsonable(dict(self.extra)),
+        }
+
+
+def _jsonable(value: Any) -> Any:
+    """Plain JSON types from numpy values, tuples and dataclasses."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if hasattr(value, "__dataclass_fields__"):
+        return _jsonable(asdict(value))
+    return value
+
+
+def encode_json(payload: Mapping[str, Any]) -> bytes:
+    return json.dumps(_jsonable(dict(payload)), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _timestamp(msg_field: Any, time_ns: int) -> None:
+    msg_field.seconds, msg_field.nanos = divmod(int(time_ns), 1_000_000_000)
+
+
+def frame_transforms(parent: str, poses: Mapping[str, Pose], time_ns: int) -> FrameTransforms:
+    """A ``foxglove.FrameTransforms`` with one transform ``parent -> child`` per pose."""
+    # field by field: ~3x faster than building sub-messages with keyword arguments
+    msg = FrameTransforms()
+    seconds, nanos = divmod(int(time_ns), 1_000_000_000)
+    for child, pose in poses.items():
+        tf = msg.transforms.add()
+        tf.timestamp.seconds = seconds
+        tf.timestamp.nanos = nanos
+        tf.parent_frame_id = parent
+        tf.child_frame_id = child
+        p, q = pose.position_m, pose.quaternion_xyzw
+        t, r = tf.translation, tf.rotation
+        t.x = p[0]
+        t.y = p[1]
+        t.z = p[2]
+        r.x = q[0]
+        r.y = q[1]
+        r.z = q[2]
+        r.w = q[3]
+    return msg
+
+
+def camera_calibration(intrinsics: CameraIntrinsics, time_ns: int) -> CameraCalibration:
+    msg = CameraCalibration()
+    _timestamp(msg.timestamp, time_ns)
+    msg.frame_id = intrinsics.frame_id
+    msg.width, msg.height = intrinsics.width, intrinsics.height
+    msg.distortion_model = intrinsics.distortion_model
+    msg.D.extend(intrinsics.d)
+    msg.K.extend(intrinsics.k)
+    msg.R.extend((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
+    k = intrinsics.k
+    msg.P.extend((k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0))
+    return msg
+
+
+# --------------------------------------------------------------------------- the writer thread
+
+# Queue items: (channel, log_time_ns, payload, sequence) for a message, a list of them for a
+# trial's held messages (one queue operation per trial, not per message), a _Marker for control.
+_Item = tuple[Channel, int, bytes, int]
+
+
+@dataclass(frozen=True)
+class _Marker:
+    kind: str  # "trial_end" | "close" | "sync"
+    done: threading.Event | None = None
+
+
+class _FileWriter:
+    """Owns the MCAP ``Writer``; runs only on the writer thread."""
+
+    def __init__(self, stream: IO[bytes], chunk_size: int, fsync_interval_s: float) -> None:
+        self._stream = stream
+        self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.NONE)
+        # The mcap writer compresses with one setting for the whole file; piflog picks one per
+        # chunk class, so it sets the writer's (name-mangled) attribute between chunks.
+        if not hasattr(self._writer, "_Writer__compression"):
+            raise RecordingError("unsupported mcap version: cannot set chunk compression")
+        self._writer.start(profile="", library=f"piflog {piflog.__version__}")
+        self._schema_ids: dict[str, int] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._held: dict[ChunkClass, list[tuple[Channel, int, bytes, int]]] = {
+            "table": [],
+            "bulk": [],
+        }
+        self._held_bytes = 0
+        self._held_limit = chunk_size
+        self._fsync_interval_s = fsync_interval_s
+        self._last_fsync = time.monotonic()
+
+    def _channel_id(self, channel: Channel) -> int:
+        cid = self._channel_ids.get(channel.topic)
+        if cid is not None:
+            return cid
+        sid = self._schema_ids.get(channel.schema)
+        if sid is None:
+            if channel.is_json:
+                sid = self._writer.register_schema(
+                    channel.schema, "jsonschema", ch.json_schema_bytes(channel.schema)
+                )
+            else:
+                sid = register_schema(self._writer, _PROTOBUF_TYPES[channel.schema])
+            self._schema_ids[channel.schema] = sid
+        encoding = "json" if channel.is_json else "protobuf"
+        cid = self._writer.register_channel(channel.topic, encoding, sid)
+        self._channel_ids[channel.topic] = cid
+        return cid
+
+    def _add(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
+        self._writer.add_message(
+            self._channel_id(channel), log_time, payload, publish_time=log_time, sequence=sequence
+        )
+
+    def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
+        if channel.chunk == "image":
+            self._add(channel, log_time, payload, sequence)
+            return
+        self._held[channel.chunk].append((channel, log_time, payload, sequence))
+        self._held_bytes += len(payload)
+        if self._held_bytes > self._held_limit:  # a long trial: bound the memory it holds
+            self._write_held("bulk")
+
+    def _write_held(self, chunk: ChunkClass) -> None:
+        held = self._held[chunk]
+        if not held:
+            return
+        self._writer.flush()  # end the image chunk in progress
+        self._writer._Writer__compression = CHUNK_COMPRESSION[chunk]  # type: ignore[attr-defined]
+        for item in held:
+            self._add(*item)
+        self._writer.flush()
+        self._writer._Writer__compression = CHUNK_COMPRESSION["image"]  # type: ignore[attr-defined]
+        self._held_bytes -= sum(len(item[2]) for item in held)
+        held.clear()
+
+    def end_trial(self, *, force_sync: bool = False) -> None:
+        # bulk before table: the outcome (in the table chunk) is what marks a trial complete
+        self._write_held("bulk")
+        self._write_held("table")
+        now = time.monotonic()
+        if force_sync or now - self._last_fsync >= self._fsync_interval_s:
+            self._writer.flush()
+            os.fsync(self._stream.fileno())
+            self._last_fsync = now
+
+    def finish(self) -> None:
+        self.end_trial()
+        self._writer.finish()
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
+
+
+class Recorder:
+    """Writes one MCAP recording. Refuses to overwrite: the file must not exist.
+
+    Use as a context manager; closing writes the summary and indexes. ``chunk_size`` bounds the
+    image chunks and the bulk data held for a long trial.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        session: SessionInfo,
+        *,
+        chunk_size: int = 4 * 1024 * 1024,
+        fsync_interval_s: float = 1.0,
+        queue_size: int = 4096,
+    ) -> None:
+        self.path = Path(path)
+        self.session = session
+        self._chunk_size = chunk_size
+        self._fsync_interval_s = fsync_interval_s
+        self._queue: queue.Queue[_Item | list[_Item] | _Marker] = queue.Queue(maxsize=queue_size)
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._trial_count = 0
+        self._open_trial: TrialLog | None = None
+        self._lock = threading.Lock()
+        self._closed = False
+
+    # -- life cycle
+
+    def __enter__(self) -> Recorder:
+        self.open()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def open(self) -> None:
+        if not self.path.parent.is_dir():
+            raise InputError(f"{self.path}: folder {self.path.parent} does not exist")
+        try:
+            stream = open(self.path, "xb")  # noqa: SIM115 (the writer thread closes it); "x": never overwrite
+        except FileExistsError:
+            raise RecordingExistsError(
+                f"{self.path}: already exists; piflog never overwrites a recording"
+            ) from None
+        file_writer = _FileWriter(stream, self._chunk_size, self._fsync_interval_s)
+        self._thread = threading.Thread(
+            target=self._run, args=(file_writer, stream), name=f"piflog-writer:{self.path.name}"
+        )
+        self._thread.daemon = True
+        self._thread.start()
+        now = self.session.created_ns
+        self._put((ch.SESSION, now, encode_json(self.session.to_message()), 0))
+        if self.session.camera is not None:
+            self.log_calibration(self.session.camera, time_ns=now)
+        self._put(_Marker("trial_end"))  # the session record reaches the disk at once
+
+    def _run(self, file_writer: _FileWriter, stream: IO[bytes]) -> None:
+        try:
+            while True:
+                item = self._queue.get()
+                if isinstance(item, _Marker):
+                    if item.kind == "close":
+                        file_writer.finish()
+                        return
+                    file_writer.end_trial(force_sync=item.kind == "sync")
+                    if item.done is not None:
+                        item.done.set()
+                elif isinstance(item, list):
+                    for message in item:
+                        file_writer.message(*message)
+                else:
+                    file_writer.message(*item)
+        except BaseException as exc:  # kept and raised on the caller's thread
+            self._error = exc
+            while True:  # unblock producers and any waiter
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if isinstance(item, _Marker) and item.done is not None:
+                    item.done.set()
+        finally:
+            stream.close()
+
+    def _check(self) -> None:
+        if self._error is not None:
+            raise RecordingError(f"{self.path}: writing failed: {self._error}") from self._error
+        if self._thread is None or self._closed:
+            raise RecordingError(f"{self.path}: recorder is not open")
+
+    def _put(self, item: _Item | list[_Item] | _Marker) -> None:
+        self._check()
+        while True:
+            try:
+                self._queue.put(item, timeout=0.5)
+                return
+            except queue.Full:
+                self._check()
+
+    def sync(self) -> None:
+        """Write everything logged so far and fsync it; returns once it is on disk."""
+        done = threading.Event()
+        self._put(_Marker("sync", done))
+        while not done.wait(0.5):
+            self._check()
+        self._check()
+
+    def close(self) -> None:
+        """Write the summary and close the file. Safe to call twice."""
+        if self._closed or self._thread is None:
+            return
+        if self._open_trial is not None:
+            self._open_trial.close()
+        if self._error is None:
+            self._queue.put(_Marker("close"))
+        self._thread.join()
+        self._closed = True
+        if self._error is not None:
+            raise RecordingError(f"{self.path}: writing failed: {self._error}") from self._error
+
+    # -- logging
+
+    @property
+    def trial_count(self) -> int:
+        """Trials begun in this file so far."""
+        return self._trial_count
+
+    def log(self, channel: Channel, payload: bytes, *, time_ns: int, trial: int = 0) -> None:
+        """Low-level: enqueue one encoded message (``trial`` 0 = outside any trial)."""
+        self._put((channel, int(time_ns), payload, trial))
+
+    def log_calibration(self, intrinsics: CameraIntrinsics, *, time_ns: int | None = None) -> None:
+        t = time.time_ns() if time_ns is None else time_ns
+        msg = camera_calibration(intrinsics, t)
+        self.log(ch.CAMERA_CALIBRATION, msg.SerializeToString(), time_ns=t)
+
+    def trial(
+        self,
+        params: ActionParams,
+        *,
+        rep: int = 1,
+        seed: int | None = None,
+        key: str | None = None,
+        blind: bool | None = None,
+        perturbation: Perturbation | None = None,
+        path: Sequence[Mapping[str, Any]] | None = None,
+        time_ns: int | None = None,
+    ) -> TrialLog:
+        """Begin the next trial. ``key`` identifies it within the session (default
+        ``x=..,phi=..,rep=..``); a resumed sweep writes the same key again in a new file."""
+        self._check()
+        with self._lock:
+            if self._open_trial is not None:
+                raise RecordingError(f"{self.path}: trial {self._open_trial.number} is still open")
+            if rep < 1:
+                raise InputError(f"rep {rep}: expected an integer >= 1")
+            self._trial_count += 1
+            start = time.time_ns() if time_ns is None else int(time_ns)
+            log = TrialLog(
+                self,
+                number=self._trial_count,
+                params=params,
+                rep=rep,
+                start_ns=start,
+            )
+            self._open_trial = log
+        start_msg = {
+            "trial": log.number,
+            "key": key or f"{params},rep={rep}",
+            "x_mm": float(params.x_mm),
+            "phi_deg": float(params.phi_deg),
+            "rep": int(rep),
+            "seed": seed,
+            "blind": self.session.blind if blind is None else bool(blind),
+            "perturbation": None if perturbation is None else perturbation.to_dict(),
+            "path": None if path is None else list(path),
+            "start_ns": start,
+        }
+        log._log(ch.TRIAL_START, encode_json(start_msg), start)
+        return log
+
+    def _trial_closed(self, log: TrialLog, held: list[_Item]) -> None:
+        with self._lock:
+            if self._open_trial is log:
+                self._open_trial = None
+        self._put(held)
+        self._put(_Marker("trial_end"))
+
+
+class TrialLog:
+    """Logs one trial. Made by :meth:`Recorder.trial`; a context manager.
+
+    Times are MCAP log times in ns; each ``time_ns`` defaults to now. A simulator passes its own
+    clock. The trial is complete once :meth:`set_outcome` has been called.
+    """
+
+    def __init__(
+        self, recorder: Recorder, *, number: int, params: ActionParams, rep: int, start_ns: int
+    ) -> None:
+        self._rec = recorder
+        self.number = number
+        self.params = params
+        self.rep = rep
+        self.start_ns = start_ns
+        self.frames = 0
+        self._outcome_written = False
+        self._closed = False
+        # Table and bulk messages wait here until the trial ends (list.append is atomic, so a
+        # camera thread may log at the same time); images go to the writer at once.
+        self._held: list[_Item] = []
+
+    def __enter__(self) -> TrialLog:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    @property
+    def complete(self) -> bool:
+        return self._outcome_written
+
+    def close(self) -> None:
+        """End the trial: its messages are written and flushed. Without an outcome the trial
+        stays incomplete (the reader leaves it out unless asked)."""
+        if self._closed:
+            return
+        self._closed = True
+        held, self._held = self._held, []
+        self._rec._trial_closed(self, held)
+
+    def _log(self, channel: Channel, payload: bytes, time_ns: int | None) -> int:
+        if self._closed:
+            raise RecordingError(f"trial {self.number} is closed")
+        t = time.time_ns() if time_ns is None else int(time_ns)
+        if channel.chunk == "image":
+            self._rec.log(channel, payload, time_ns=t, trial=self.number)
+        else:
+            self._held.append((channel, t, payload, self.number))
+        return t
+
+    def _json(self, channel: Channel, payload: Mapping[str, Any], time_ns: int | None) -> int:
+        return self._log(channel, encode_json({"trial": self.number, **payload}), time_ns)
+
+    def log_image(
+        self,
+        image: bytes | np.ndarray,
+        *,
+        format: str = "jpeg",
+        time_ns: int | None = None,
+        frame_id: str = "camera",
+        jpeg_quality: int = 90,
+    ) -> int:
+        """Log a camera frame: encoded bytes (``format`` names them) or a BGR/gray array, which
+        is JPEG-encoded here. Returns the frame's log time."""
+        if isinstance(image, np.ndarray):
+            import cv2
+
+            ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+            if not ok:
+                raise RecordingError("JPEG encoding of a frame failed")
+            data, format = buf.tobytes(), "jpeg"
+        else:
+            data = bytes(image)
+        t = time.time_ns() if time_ns is None else int(time_ns)
+        msg = CompressedImage(frame_id=frame_id, data=data, format=format)
+        _timestamp(msg.timestamp, t)
+        self.frames += 1
+        return self._log(ch.CAMERA_IMAGE, msg.SerializeToString(), t)
+
+    def log_transforms(
+        self,
+        poses: Mapping[str, Pose],
+        *,
+        parent: str = "world",
+        channel: Channel = ch.WORLD_TF,
+        time_ns: int | None = None,
+    ) -> int:
+        """Log ``parent -> child`` transforms: ground truth on ``/world/tf`` (parent ``world``),
+        marker detections on ``/markers/poses`` (parent ``camera``)."""
+        t = time.time_ns() if time_ns is None else int(time_ns)
+        return self._log(channel, frame_transforms(parent, poses, t).SerializeToString(), t)
+
+    def log_contact_forces(
+        self,
+        t_ns: Sequence[int] | np.ndarray,
+        *,
+        hole_n: Sequence[float] | np.ndarray,
+        crate_n: Sequence[float] | np.ndarray,
+        hole_filtered_n: Sequence[float] | np.ndarray,
+        crate_filtered_n: Sequence[float] | np.ndarray,
+        filter: str,
+    ) -> int:
+        """Log a batch of force samples (newtons): many physics steps in one message. Values
+        are kept to 0.1 mN, which halves the encoding time."""
+        times = np.asarray(t_ns, dtype=np.int64)
+        series = [
+            np.round(np.asarray(s, dtype=float), 4)
+            for s in (hole_n, crate_n, hole_filtered_n, crate_filtered_n)
+        ]
+        if times.ndim != 1 or any(s.shape != times.shape for s in series):
+            raise InputError("contact forces: every series must be 1-D and as long as t_ns")
+        if not all(np.isfinite(s).all() for s in series):
+            raise InputError("contact forces: values must be finite")
+        payload = {
+            "t_ns": times,
+            "hole_n": series[0],
+            "crate_n": series[1],
+            "hole_filtered_n": series[2],
+            "crate_filtered_n": series[3],
+            "filter": filter,
+        }
+        return self._json(ch.CONTACT_FORCE, payload, int(times[0]) if len(times) else None)
+
+    def log_phase(self, phase: str, *, index: int, start_ns: int, end_ns: int) -> int:
+        payload = {"phase": phase, "index": index, "start_ns": start_ns, "end_ns": end_ns}
+        return self._json(ch.PHASE, payload, start_ns)
+
+    def log_detections(
+        self,
+        *,
+        frame: int,
+        image_ns: int,
+        detections: Iterable[Mapping[str, Any]],
+        clahe: bool = True,
+    ) -> int:
+        """Log one frame's ArUco detections (JSON; log their poses with :meth:`log_transforms`
+        on ``/markers/poses`` as well). A frame with no detection is logged too."""
+        payload = {
+            "frame": frame,
+            "image_ns": image_ns,
+            "clahe": clahe,
+            "detections": [dict(d) for d in detections],
+        }
+        return self._json(ch.MARKER_DETECTIONS, payload, image_ns)
+
+    def log_servo_step(self, step: Mapping[str, Any], *, time_ns: int | None = None) -> int:
+        return self._json(ch.SERVO, step, time_ns)
+
+    def set_outcome(self, outcome: TrialOutcome, *, end_ns: int | None = None) -> int:
+        """Write the outcome: the trial is complete. Call it once, last."""
+        if self._outcome_written:
+            raise RecordingError(f"trial {self.number}: outcome already written")
+        end = time.time_ns() if end_ns is None else int(end_ns)
+        payload = {**outcome.to_dict(), "start_ns": self.start_ns, "end_ns": end}
+        t = self._json(ch.OUTCOME, payload, end)
+        self._outcome_written = True
+        return t
