@@ -7,6 +7,7 @@ torn tail is reported, not raised.
 
 from __future__ import annotations
 
+import heapq
 import os
 import struct
 from collections.abc import Iterable, Iterator
@@ -14,13 +15,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Footer, Message, Schema
+from mcap.records import Channel, Chunk, ChunkIndex, Footer, McapRecord, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
+from mcap.writer import CompressionType, Writer
 
-from piflog.errors import NotARecordingError
+from piflog.errors import NotARecordingError, RecordingError
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -86,6 +89,36 @@ def read_summary(path: Path, stream: IO[bytes]) -> Summary | None:
         return None
 
 
+@dataclass
+class ReadStats:
+    """What an indexed read fetched from the file: the proof that a read skipped chunks."""
+
+    chunks: int = 0
+    bytes: int = 0  # chunk records read, as stored (compressed)
+
+
+def read_chunk(
+    stream: IO[bytes], chunk_index: ChunkIndex, *, validate_crc: bool = False
+) -> list[McapRecord]:
+    """The records of the chunk that ``chunk_index`` points at (raises on a damaged chunk)."""
+    stream.seek(chunk_index.chunk_start_offset + 1 + 8)  # skip opcode and record length
+    chunk = Chunk.read(ReadDataStream(stream))
+    return breakup_chunk(chunk, validate_crc=validate_crc)
+
+
+def chunk_topics(summary: Summary, chunk_index: ChunkIndex) -> set[str]:
+    """The topics a chunk holds, from its message index offsets."""
+    return {
+        summary.channels[cid].topic
+        for cid in chunk_index.message_index_offsets
+        if cid in summary.channels
+    }
+
+
+# Ties in log time: a trial's start comes before anything else logged at the same instant.
+_FIRST_AT_TIE = frozenset({"/piflog/session", "/piflog/trial/start"})
+
+
 def iter_indexed(
     stream: IO[bytes],
     summary: Summary,
@@ -94,18 +127,57 @@ def iter_indexed(
     start_ns: int | None = None,
     end_ns: int | None = None,
     log_time_order: bool = False,
+    stats: ReadStats | None = None,
 ) -> Iterator[RawMessage]:
     """Messages of a finished file through its chunk indexes: chunks that hold none of
-    ``topics`` (or lie outside the time window) are never read."""
-    reader = SeekingReader(stream)
-    reader._summary = summary  # already read once; do not read it again
-    for schema, channel, message in reader.iter_messages(
-        topics=None if topics is None else list(topics),
-        start_time=start_ns,
-        end_time=end_ns,
-        log_time_order=log_time_order,
-    ):
-        yield _raw(schema, channel, message)
+    ``topics`` (or lie outside the time window ``[start_ns, end_ns)``) are never read.
+
+    In log time order, chunks are read lazily: a chunk is read only once no message still
+    to be yielded can come after one of its messages.
+    """
+    wanted = None if topics is None else set(topics)
+    ids = {cid for cid, c in summary.channels.items() if wanted is None or c.topic in wanted}
+    selected = [
+        ci
+        for ci in summary.chunk_indexes
+        if (start_ns is None or ci.message_end_time >= start_ns)
+        and (end_ns is None or ci.message_start_time < end_ns)
+        and (wanted is None or not ids.isdisjoint(ci.message_index_offsets))
+    ]
+
+    def messages(ci: ChunkIndex) -> list[RawMessage]:
+        if stats is not None:
+            stats.chunks += 1
+            stats.bytes += ci.chunk_length
+        out = []
+        for record in read_chunk(stream, ci):
+            if not isinstance(record, Message) or record.channel_id not in ids:
+                continue
+            if start_ns is not None and record.log_time < start_ns:
+                continue
+            if end_ns is not None and record.log_time >= end_ns:
+                continue
+            channel = summary.channels[record.channel_id]
+            out.append(_raw(summary.schemas.get(channel.schema_id), channel, record))
+        return out
+
+    if not log_time_order:
+        for ci in sorted(selected, key=lambda ci: ci.chunk_start_offset):
+            yield from messages(ci)
+        return
+    selected.sort(key=lambda ci: (ci.message_start_time, ci.chunk_start_offset))
+    heap: list[tuple[int, int, int, int, RawMessage]] = []
+    next_chunk = 0
+    while next_chunk < len(selected) or heap:
+        while next_chunk < len(selected) and (
+            not heap or selected[next_chunk].message_start_time <= heap[0][0]
+        ):
+            for j, raw in enumerate(messages(selected[next_chunk])):
+                rank = 0 if raw.topic in _FIRST_AT_TIE else 1
+                heapq.heappush(heap, (raw.log_time, rank, next_chunk, j, raw))
+            next_chunk += 1
+        if heap:
+            yield heapq.heappop(heap)[-1]
 
 
 def _raw(schema: Schema | None, channel: Channel, message: Message) -> RawMessage:
@@ -134,18 +206,12 @@ class _Tell:
         return data
 
 
-def iter_linear(
-    stream: IO[bytes],
-    report: ScanReport,
-    topics: Iterable[str] | None = None,
-    *,
-    validate_crcs: bool = False,
-) -> Iterator[RawMessage]:
-    """Every message of every complete chunk, in file order, by a linear scan; stops quietly at
-    a torn tail and records in ``report`` where the complete part ended and why it stopped."""
-    wanted = None if topics is None else set(topics)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
+def iter_linear_records(
+    stream: IO[bytes], report: ScanReport, *, validate_crcs: bool = False
+) -> Iterator[list[McapRecord]]:
+    """The complete records of a file in file order, by a linear scan: a chunk comes as the
+    list of the records it holds, any other record as a list of one. Stops quietly at a torn
+    or damaged record and says in ``report`` where the complete part ended and why."""
     stream.seek(0, os.SEEK_END)
     report.size = stream.tell()
     stream.seek(0)
@@ -155,8 +221,8 @@ def iter_linear(
     while True:
         try:
             record = next(records)
-            inner: list[object] = (
-                list(breakup_chunk(record, validate_crc=validate_crcs))
+            group: list[McapRecord] = (
+                breakup_chunk(record, validate_crc=validate_crcs)
                 if isinstance(record, Chunk)
                 else [record]
             )
@@ -166,7 +232,25 @@ def iter_linear(
             report.error = f"{type(exc).__name__}: {exc}".rstrip(": ")
             break
         report.end_of_complete = tell.pos
-        for item in inner:
+        if isinstance(record, Footer):
+            report.footer = True
+        yield group
+
+
+def iter_linear(
+    stream: IO[bytes],
+    report: ScanReport,
+    topics: Iterable[str] | None = None,
+    *,
+    validate_crcs: bool = False,
+) -> Iterator[RawMessage]:
+    """Every message of every complete chunk, in file order, by a linear scan (see
+    :func:`iter_linear_records`)."""
+    wanted = None if topics is None else set(topics)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    for group in iter_linear_records(stream, report, validate_crcs=validate_crcs):
+        for item in group:
             if isinstance(item, Schema):
                 schemas[item.id] = item
             elif isinstance(item, Channel):
@@ -176,5 +260,14 @@ def iter_linear(
                 if channel is None or (wanted is not None and channel.topic not in wanted):
                     continue
                 yield _raw(schemas.get(channel.schema_id), channel, item)
-            elif isinstance(item, Footer):
-                report.footer = True
+
+
+def set_compression(writer: Writer, compression: CompressionType) -> None:
+    """Set the compression of the writer's next chunks.
+
+    The mcap writer compresses with one setting for the whole file; piflog picks one per chunk
+    class, so it sets the writer's (name-mangled) attribute between chunks.
+    """
+    if not hasattr(writer, "_Writer__compression"):
+        raise RecordingError("unsupported mcap version: cannot set chunk compression")
+    setattr(writer, "_Writer__compression", compression)  # noqa: B010 (name-mangled)

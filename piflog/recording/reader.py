@@ -27,9 +27,10 @@ from google.protobuf.message import Message as ProtobufMessage
 from piflog.errors import InputError, NotARecordingError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
-from piflog.recording.labels import read_labels, sidecar_path
+from piflog.recording.labels import SIDECAR_SUFFIX, read_labels, sidecar_path
 from piflog.recording.mcapio import (
     RawMessage,
+    ReadStats,
     ScanReport,
     check_magic,
     iter_indexed,
@@ -162,14 +163,15 @@ def iter_file(
             yield raw
 
 
-def read_index(path: Path) -> RecordingIndex:
-    """Read a file's table channels (session, trial starts, outcomes)."""
+def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
+    """Read a file's table channels (session, trial starts, outcomes); ``stats`` counts the
+    chunks an indexed read fetched."""
     check_magic(path)
     with open(path, "rb") as stream:
         summary = read_summary(path, stream)
         index = RecordingIndex(path=path, indexed=summary is not None)
         if summary is not None and summary.chunk_indexes:
-            raws: Iterable[RawMessage] = iter_indexed(stream, summary, ch.TABLE_TOPICS)
+            raws: Iterable[RawMessage] = iter_indexed(stream, summary, ch.TABLE_TOPICS, stats=stats)
         elif summary is not None:
             raws = ()
         else:
@@ -197,9 +199,14 @@ def torn_warning(index: RecordingIndex) -> str | None:
     lost = (
         f"{scan.torn_bytes} bytes at the torn tail dropped" if scan.torn_bytes else "no tail lost"
     )
+    incomplete = index.incomplete_trials
+    unfinished = f", {incomplete} unfinished trial{'s' * (incomplete != 1)} left out" * bool(
+        incomplete
+    )
     return (
         f"{index.path}: recording was not closed (no summary; writer killed?): read by linear "
-        f"scan, {index.complete_trials} complete trials kept, {lost}"
+        f"scan, {index.complete_trials} complete trials kept{unfinished}, {lost}"
+        f" (piflog doctor --recover repairs it)"
     )
 
 
@@ -209,12 +216,14 @@ def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
     for item in paths:
         text = str(item)
         matches = sorted(glob.glob(text, recursive=True)) if glob.has_magic(text) else [text]
+        if glob.has_magic(text):  # a glob like *.mcap also matches the label sidecars
+            matches = [m for m in matches if not m.endswith(SIDECAR_SUFFIX)]
         if not matches:
             raise InputError(f"{text}: no file matches (expected .mcap recordings or a folder)")
         for match in matches:
             p = Path(match)
             if p.is_dir():
-                found = sorted(f for f in p.rglob("*.mcap") if not f.name.endswith(".labels.mcap"))
+                found = sorted(f for f in p.rglob("*.mcap") if not f.name.endswith(SIDECAR_SUFFIX))
                 if not found:
                     raise InputError(f"{p}: folder holds no .mcap recording")
                 out.extend(found)
@@ -234,12 +243,15 @@ class Dataset:
     def __init__(self, files: list[Path]) -> None:
         self.files = tuple(files)
         self.warnings: list[str] = []
+        #: chunks and bytes the indexed reads of the trial table fetched (images: none)
+        self.read_stats = ReadStats()
         self._indexes: dict[Path, RecordingIndex] = {}
 
     def index(self, file: str | Path) -> RecordingIndex:
+        """What the table channels of ``file`` (one of :attr:`files`) say; read once."""
         path = Path(file).resolve()
         if path not in self._indexes:
-            idx = read_index(path)
+            idx = read_index(path, self.read_stats)
             warning = torn_warning(idx)
             if warning:
                 self.warnings.append(warning)

@@ -52,6 +52,7 @@ from piflog.model import (
 )
 from piflog.recording import channels as ch
 from piflog.recording.channels import Channel, ChunkClass
+from piflog.recording.mcapio import set_compression
 
 _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.CameraCalibration": CameraCalibration,
@@ -190,10 +191,7 @@ class _FileWriter:
     def __init__(self, stream: IO[bytes], chunk_size: int, fsync_interval_s: float) -> None:
         self._stream = stream
         self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.NONE)
-        # The mcap writer compresses with one setting for the whole file; piflog picks one per
-        # chunk class, so it sets the writer's (name-mangled) attribute between chunks.
-        if not hasattr(self._writer, "_Writer__compression"):
-            raise RecordingError("unsupported mcap version: cannot set chunk compression")
+        set_compression(self._writer, CHUNK_COMPRESSION["image"])
         self._writer.start(profile="", library=f"piflog {piflog.__version__}")
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
@@ -243,11 +241,11 @@ class _FileWriter:
         if not held:
             return
         self._writer.flush()  # end the image chunk in progress
-        self._writer._Writer__compression = CHUNK_COMPRESSION[chunk]  # type: ignore[attr-defined]
+        set_compression(self._writer, CHUNK_COMPRESSION[chunk])
         for item in held:
             self._add(*item)
         self._writer.flush()
-        self._writer._Writer__compression = CHUNK_COMPRESSION["image"]  # type: ignore[attr-defined]
+        set_compression(self._writer, CHUNK_COMPRESSION["image"])
         self._held_bytes -= sum(len(item[2]) for item in held)
         held.clear()
 
