@@ -1,10 +1,68 @@
-"""`piflog label` (being built: see the open issues)."""
+"""`piflog label`: give trials an outcome label d after the fact (kept in a sidecar file)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
+from cli.common import console
+from piflog.errors import InputError
+from piflog.model import OutcomeLabel
+from piflog.recording import Label, label_trials, read_labels_csv
+from piflog.recording.labels import read_labels
 
-def command() -> None:
-    """Not built yet."""
-    raise typer.Exit(3)
+
+def command(
+    recording: Annotated[
+        Path,
+        typer.Argument(help="The recording (.mcap) whose trials to label.", show_default=False),
+    ],
+    trial: Annotated[
+        int | None,
+        typer.Option(help="The trial to label: its 1-based position in the recording."),
+    ] = None,
+    d: Annotated[
+        str | None,
+        typer.Option(
+            "--d",
+            help="The label d, 0..5: 0 fell, 1 failure, 2..5 success with big, medium, "
+            "small, no contact force.",
+        ),
+    ] = None,
+    note: Annotated[str, typer.Option(help="A free-form note kept with the label.")] = "",
+    from_csv: Annotated[
+        Path | None,
+        typer.Option(
+            "--from",
+            help="Label many trials from a CSV file with the header trial,d[,note].",
+            show_default=False,
+        ),
+    ] = None,
+) -> None:
+    """Label trials of a recording with the outcome d (0..5, the paper's meaning).
+
+    One trial: piflog label REC --trial N --d D [--note TEXT]
+    Many trials: piflog label REC --from labels.csv  (header trial,d[,note])
+
+    Labels go to a sidecar file NAME.labels.mcap beside the recording, which is never rewritten.
+    Labelling a trial again adds a label: the latest wins in the trial table, the history stays.
+    Every label is checked before anything is written.
+    """
+    if from_csv is not None:
+        if trial is not None or d is not None or note:
+            raise InputError("--from: give either --from CSV or --trial/--d/--note, not both")
+        labels = read_labels_csv(from_csv)
+    else:
+        if trial is None or d is None:
+            raise InputError("label: expected --trial N --d D (or --from labels.csv)")
+        labels = [Label(trial, OutcomeLabel.parse(d, what="--d"), note)]
+    sidecar = label_trials(recording, labels)
+    history = len(read_labels(sidecar))
+    for label in labels:
+        console.print(
+            f"{recording}: trial {label.trial} labelled d={int(label.d)} ({label.d.meaning})",
+            markup=False,
+        )
+    console.print(f"labels kept in {sidecar} ({history} in its history)", markup=False)

@@ -1,7 +1,13 @@
 """piflog's MCAP recording format: writing (:class:`Recorder`), reading (:func:`open_dataset`),
 labels in a sidecar, and the channel table (:mod:`piflog.recording.channels`)."""
 
-from piflog.recording.labels import Label, add_labels, sidecar_path
+from piflog.recording.labels import (
+    Label,
+    add_labels,
+    label_trials,
+    read_labels_csv,
+    sidecar_path,
+)
 from piflog.recording.reader import Dataset, DecodedMessage, open_dataset
 from piflog.recording.writer import Recorder, SessionInfo, TrialLog
 
@@ -13,6 +19,8 @@ __all__ = [
     "SessionInfo",
     "TrialLog",
     "add_labels",
+    "label_trials",
     "open_dataset",
+    "read_labels_csv",
     "sidecar_path",
 ]

@@ -7,16 +7,18 @@ is kept and a crash mid-way leaves the previous sidecar intact. The latest label
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from piflog.errors import InputError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import ScanReport, check_magic, iter_linear
@@ -51,7 +53,7 @@ def read_labels(sidecar: Path) -> list[dict[str, Any]]:
 def add_labels(recording: str | os.PathLike[str], labels: Iterable[Label]) -> Path:
     """Append ``labels`` to the recording's sidecar; returns the sidecar's path.
 
-    The caller checks that the trials exist (see :func:`piflog.recording.label_trials`).
+    The caller checks that the trials exist (:func:`label_trials` does).
     """
     recording = Path(recording)
     sidecar = sidecar_path(recording)
@@ -86,3 +88,49 @@ def add_labels(recording: str | os.PathLike[str], labels: Iterable[Label]) -> Pa
         os.fsync(stream.fileno())
     os.replace(tmp, sidecar)
     return sidecar
+
+
+def read_labels_csv(path: str | os.PathLike[str]) -> list[Label]:
+    """Labels from a CSV file with the header ``trial,d[,note]`` (trial: 1-based position in
+    the recording, d: 0..5). Every row is checked before any is returned."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file (expected a CSV with header trial,d[,note])")
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.reader(f))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"{path}: cannot read as CSV ({exc})") from None
+    header = [h.strip().lower() for h in rows[0]] if rows else []
+    if header not in (["trial", "d"], ["trial", "d", "note"]):
+        raise InputError(f"{path}: header {','.join(header)!r}: expected trial,d or trial,d,note")
+    labels: list[Label] = []
+    for line, row in enumerate(rows[1:], start=2):
+        if not any(cell.strip() for cell in row):
+            continue  # blank line
+        if len(row) != len(header):
+            raise InputError(f"{path}:{line}: {len(row)} fields, expected {len(header)}")
+        trial = row[0].strip()
+        if not trial.isdigit() or int(trial) < 1:
+            raise InputError(f"{path}:{line}: trial {trial!r}: expected an integer >= 1")
+        d = OutcomeLabel.parse(row[1], what=f"{path}:{line}: d")
+        labels.append(Label(int(trial), d, row[2].strip() if len(row) > 2 else ""))
+    if not labels:
+        raise InputError(f"{path}: no label rows below the header trial,d[,note]")
+    return labels
+
+
+def label_trials(recording: str | os.PathLike[str], labels: Sequence[Label]) -> Path:
+    """Check that ``recording`` is a piflog recording holding every labelled trial, then append
+    the labels to its sidecar; returns the sidecar's path. Nothing is written if one is wrong."""
+    from piflog.recording.reader import read_index  # the reader imports this module
+
+    recording = Path(recording)
+    known = set(read_index(recording).starts)
+    for label in labels:
+        if label.trial not in known:
+            span = f"1..{max(known)}" if known else "none"
+            raise InputError(
+                f"{recording}: no trial {label.trial} (the recording has trials {span})"
+            )
+    return add_labels(recording, labels)

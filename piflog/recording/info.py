@@ -1,0 +1,180 @@
+"""What recordings hold, at a glance: the data behind ``piflog info``.
+
+A closed file is summed up from its summary (channel counts, time span, chunks) and its table
+chunks (session, trials); no other chunk is read. A file whose writer was killed has no
+summary: its messages are counted by a linear scan, and the reader's warning says what was lost.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from piflog.recording.mcapio import ScanReport, iter_linear, read_summary
+from piflog.recording.reader import Dataset, open_dataset, torn_warning
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    topic: str
+    schema: str
+    schema_encoding: str
+    message_encoding: str
+    messages: int
+
+
+@dataclass(frozen=True)
+class FileInfo:
+    path: str
+    bytes: int
+    indexed: bool  # has a summary and indexes (its writer closed it)
+    session: str
+    source: str
+    trials_complete: int
+    trials_incomplete: int
+    channels: tuple[ChannelInfo, ...]
+    start_ns: int | None
+    end_ns: int | None
+    chunks: int
+    warning: str | None = None
+
+    @property
+    def messages(self) -> int:
+        return sum(c.messages for c in self.channels)
+
+    @property
+    def duration_s(self) -> float | None:
+        if self.start_ns is None or self.end_ns is None:
+            return None
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+@dataclass(frozen=True)
+class Info:
+    files: tuple[FileInfo, ...]
+    sessions: tuple[str, ...]
+    #: rows of the trial table: complete trials, a resumed trial counted once
+    trials_in_table: int
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def bytes(self) -> int:
+        return sum(f.bytes for f in self.files)
+
+    @property
+    def trials_complete(self) -> int:
+        return sum(f.trials_complete for f in self.files)
+
+    @property
+    def trials_incomplete(self) -> int:
+        return sum(f.trials_incomplete for f in self.files)
+
+    @property
+    def start_ns(self) -> int | None:
+        starts = [f.start_ns for f in self.files if f.start_ns is not None]
+        return min(starts) if starts else None
+
+    @property
+    def end_ns(self) -> int | None:
+        ends = [f.end_ns for f in self.files if f.end_ns is not None]
+        return max(ends) if ends else None
+
+    def channels(self) -> list[ChannelInfo]:
+        """Every channel over all files, message counts summed."""
+        merged: dict[tuple[str, str, str, str], int] = {}
+        for f in self.files:
+            for c in f.channels:
+                k = (c.topic, c.schema, c.schema_encoding, c.message_encoding)
+                merged[k] = merged.get(k, 0) + c.messages
+        return [ChannelInfo(*k, messages=n) for k, n in sorted(merged.items())]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types, for ``piflog info --json``."""
+
+        def file_dict(f: FileInfo) -> dict[str, Any]:
+            d = asdict(f)
+            d["messages"] = f.messages
+            d["duration_s"] = f.duration_s
+            return d
+
+        return {
+            "files": [file_dict(f) for f in self.files],
+            "total": {
+                "files": len(self.files),
+                "bytes": self.bytes,
+                "sessions": list(self.sessions),
+                "trials_complete": self.trials_complete,
+                "trials_incomplete": self.trials_incomplete,
+                "trials_in_table": self.trials_in_table,
+                "messages": sum(f.messages for f in self.files),
+                "start_ns": self.start_ns,
+                "end_ns": self.end_ns,
+                "channels": [asdict(c) for c in self.channels()],
+            },
+            "warnings": list(self.warnings),
+        }
+
+
+def file_info(dataset: Dataset, path: Path) -> FileInfo:
+    """The summary of one file of ``dataset``."""
+    index = dataset.index(path)
+    session = index.session or {}
+    channels: list[ChannelInfo] = []
+    start: int | None = None
+    end: int | None = None
+    chunks = 0
+    with open(index.path, "rb") as stream:
+        summary = read_summary(index.path, stream)
+        if summary is not None:
+            stats = summary.statistics
+            counts = stats.channel_message_counts if stats else {}
+            for cid, channel in sorted(summary.channels.items()):
+                schema = summary.schemas.get(channel.schema_id)
+                channels.append(
+                    ChannelInfo(
+                        channel.topic,
+                        schema.name if schema else "",
+                        schema.encoding if schema else "",
+                        channel.message_encoding,
+                        int(counts.get(cid, 0)),
+                    )
+                )
+            if stats is not None and stats.message_count:
+                start, end = stats.message_start_time, stats.message_end_time
+            chunks = len(summary.chunk_indexes)
+        else:
+            found: dict[tuple[str, str, str, str], int] = {}
+            for raw in iter_linear(stream, ScanReport()):
+                k = (raw.topic, raw.schema_name, raw.schema_encoding, raw.message_encoding)
+                found[k] = found.get(k, 0) + 1
+                start = raw.log_time if start is None else min(start, raw.log_time)
+                end = raw.log_time if end is None else max(end, raw.log_time)
+            channels = [ChannelInfo(*k, messages=n) for k, n in found.items()]
+    return FileInfo(
+        path=str(path),
+        bytes=index.path.stat().st_size,
+        indexed=index.indexed,
+        session=str(session.get("session_id", "")),
+        source=str(session.get("source", "")),
+        trials_complete=index.complete_trials,
+        trials_incomplete=index.incomplete_trials,
+        channels=tuple(channels),
+        start_ns=start,
+        end_ns=end,
+        chunks=chunks,
+        warning=torn_warning(index),
+    )
+
+
+def recording_info(paths: Iterable[str | Path] | str | Path) -> Info:
+    """Sum up recordings given as files, folders or globs (see :func:`open_dataset`)."""
+    dataset = open_dataset(paths)
+    files = tuple(file_info(dataset, f) for f in dataset.files)
+    return Info(
+        files=files,
+        sessions=tuple(s["session_id"] for s in dataset.sessions()),
+        trials_in_table=dataset.trials().height,
+        warnings=tuple(dataset.warnings),
+    )
