@@ -1,0 +1,1 @@
+"""Analysis of piflog recordings: diffusion KDE, maps, peaks, agreement, crate displacement."""
