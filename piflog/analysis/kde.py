@@ -328,10 +328,11 @@ def kde2d(
     with np.errstate(all="ignore"):
         h = functional.fixed_point(SCAN_TIMES)
         t_star, roots = _largest_root(h, functional.scalar)
-        found = None
+        found: tuple[float, ...] | None = None
         if t_star is not None:
             p = functional.psis(np.array([t_star]))
             p02, p20, p11 = (float(p[k][0]) for k in ((0, 2), (2, 0), (1, 1)))
+            p02, p20 = (v if v > 0 else float("nan") for v in (p02, p20))  # no complex powers
             denom = 4 * np.pi * n_eff * (p11 + np.sqrt(p02 * p20))
             tx1 = (p02**0.75 / (denom * p20**0.75)) ** (1 / 3)
             tx2 = (p20**0.75 / (denom * p02**0.75)) ** (1 / 3)
