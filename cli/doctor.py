@@ -1,10 +1,78 @@
-"""`piflog doctor` (being built: see the open issues)."""
+"""`piflog doctor`: check a recording for damage and, on request, write a repaired copy."""
 
 from __future__ import annotations
 
+import contextlib
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
+from cli.common import console, err_console, progress
+from piflog.errors import RecordingExistsError
+from piflog.recording.doctor import DoctorReport, check_recording, recover_recording
+from piflog.recording.mcapio import check_magic
 
-def command() -> None:
-    """Not built yet."""
-    raise typer.Exit(3)
+
+def command(
+    path: Annotated[
+        Path, typer.Argument(help="The recording (.mcap) to check.", show_default=False)
+    ],
+    recover: Annotated[
+        Path | None,
+        typer.Option(
+            "--recover",
+            metavar="OUT",
+            help="Also write everything intact to OUT, a new fully indexed .mcap "
+            "(OUT must not exist; the input is never modified).",
+            show_default=False,
+        ),
+    ] = None,
+) -> None:
+    """Check a recording: magic, summary and indexes, chunk CRCs, and every JSON message
+    against the JSON Schema of its channel (protobuf messages must parse).
+
+    Exit code 0: clean. 1: damage found (each finding is listed). 2: bad input (missing file,
+    not an MCAP file, OUT exists).
+    A recording whose writer was killed has no summary: that is damage, and --recover OUT
+    repairs it into a new file holding every complete trial.
+    """
+    check_magic(path)  # bad input fails before anything is shown or written
+    if recover is not None and recover.exists():
+        raise RecordingExistsError(f"{recover}: already exists; piflog never overwrites a file")
+    bar = progress(transient=True) if err_console.is_terminal else None
+    with bar or contextlib.nullcontext():
+        task = bar.add_task("checking", total=path.stat().st_size, rate="") if bar else None
+
+        def advance(done: int) -> None:
+            if bar is not None and task is not None:
+                bar.update(task, completed=done)
+
+        if recover is None:
+            report = check_recording(path, advance)
+            recovery = None
+        else:
+            report, recovery = recover_recording(path, recover, advance)
+    _print_report(report)
+    if recovery is not None:
+        console.print(
+            f"recovered: {recovery.out} ({recovery.messages} messages in {recovery.chunks} "
+            "chunks, indexed)",
+            markup=False,
+            soft_wrap=True,
+        )
+    if report.damaged:
+        raise typer.Exit(1)
+
+
+def _print_report(report: DoctorReport) -> None:
+    kind = "indexed" if report.indexed else "no summary, scanned linearly"
+    line = f"{report.path}: {report.size} bytes, {kind}; {report.chunks_checked} chunks and "
+    line += f"{report.messages_checked} messages checked"
+    console.print(line, markup=False, soft_wrap=True)
+    for note in report.notes:
+        console.print(f"  note: {note}", markup=False, soft_wrap=True)
+    for finding in report.findings:
+        console.print(f"  DAMAGE {finding}", markup=False, soft_wrap=True)
+    verdict = f"{len(report.findings)} problem(s) found" if report.damaged else "clean"
+    console.print(f"{report.path}: {verdict}", markup=False, soft_wrap=True)

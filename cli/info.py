@@ -7,7 +7,6 @@ from datetime import UTC, datetime
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
 from cli.common import console, warn
 from piflog.recording.info import ChannelInfo, recording_info
@@ -62,25 +61,17 @@ def _line(text: str) -> None:
 
 
 def _print_channels(channels: list[ChannelInfo] | tuple[ChannelInfo, ...]) -> None:
-    table = Table(box=None, pad_edge=True, padding=(0, 1))
-    for name, justify in (("topic", "left"), ("schema", "left"), ("encoding", "left")):
-        table.add_column(name, justify=justify)  # type: ignore[arg-type]
-    table.add_column("messages", justify="right")
-    for c in channels:
-        table.add_row(
-            c.topic, c.schema, f"{c.message_encoding} / {c.schema_encoding}", str(c.messages)
+    """A plain aligned table: never cuts a topic short, whatever the terminal's width."""
+    rows = [("topic", "schema", "encoding", "messages")] + [
+        (c.topic, c.schema, f"{c.message_encoding} / {c.schema_encoding}", str(c.messages))
+        for c in channels
+    ]
+    widths = [max(len(row[i]) for row in rows) for i in range(4)]
+    for row in rows:
+        _line(
+            f"  {row[0]:<{widths[0]}}  {row[1]:<{widths[1]}}  {row[2]:<{widths[2]}}"
+            f"  {row[3]:>{widths[3]}}"
         )
-    # never cut a topic short: a script reading the text (or a narrow pipe) gets it whole
-    needed = 16 + sum(
-        max([len(name), *(len(row) for row in column)])
-        for name, column in (
-            ("topic", [c.topic for c in channels]),
-            ("schema", [c.schema for c in channels]),
-            ("encoding", [f"{c.message_encoding} / {c.schema_encoding}" for c in channels]),
-            ("messages", [str(c.messages) for c in channels]),
-        )
-    )
-    console.print(table, width=max(console.width, needed))
 
 
 def _size(n: int) -> str:

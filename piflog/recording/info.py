@@ -146,12 +146,14 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
             chunks = len(summary.chunk_indexes)
         else:
             found: dict[tuple[str, str, str, str], int] = {}
-            for raw in iter_linear(stream, ScanReport()):
+            scan = ScanReport()
+            for raw in iter_linear(stream, scan):
                 k = (raw.topic, raw.schema_name, raw.schema_encoding, raw.message_encoding)
                 found[k] = found.get(k, 0) + 1
                 start = raw.log_time if start is None else min(start, raw.log_time)
                 end = raw.log_time if end is None else max(end, raw.log_time)
             channels = [ChannelInfo(*k, messages=n) for k, n in found.items()]
+            chunks = scan.chunks
     return FileInfo(
         path=str(path),
         bytes=index.path.stat().st_size,

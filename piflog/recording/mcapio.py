@@ -47,6 +47,7 @@ class ScanReport:
     end_of_complete: int = 0
     footer: bool = False
     error: str | None = None
+    chunks: int = 0  # complete chunks read
 
     @property
     def torn_bytes(self) -> int:
@@ -232,6 +233,7 @@ def iter_linear_records(
             report.error = f"{type(exc).__name__}: {exc}".rstrip(": ")
             break
         report.end_of_complete = tell.pos
+        report.chunks += isinstance(record, Chunk)
         if isinstance(record, Footer):
             report.footer = True
         yield group
