@@ -126,7 +126,7 @@ def test_outcome_label_meanings_and_parsing():
     assert all(OutcomeLabel(d).is_success for d in (2, 3, 4, 5))
     assert OutcomeLabel.parse("4") is OutcomeLabel.SUCCESS_SMALL_FORCE
     for bad in ("6", "-1", "2.5", "x", ""):
-        with pytest.raises(InputError, match="0..5"):
+        with pytest.raises(InputError, match=r"0\.\.5"):
             OutcomeLabel.parse(bad)
 
 

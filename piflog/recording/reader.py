@@ -328,10 +328,14 @@ class Dataset:
         self, file: str | Path, trial: int, topics: Iterable[str] | None = None
     ) -> Iterator[DecodedMessage]:
         """One trial's messages in time order, decoded. Reads only the chunks that overlap the
-        trial's time span and hold the topics asked for."""
-        start, outcome = self.trial_index(file, trial)
-        start_ns = int(start["start_ns"])
-        end_ns = None if outcome is None else int(outcome["end_ns"]) + 1
+        trial's time span and hold the topics asked for. Trial 0 gives the messages logged
+        outside any trial (the session record, the camera calibration)."""
+        if trial == 0:
+            start_ns, end_ns = None, None
+        else:
+            start, outcome = self.trial_index(file, trial)
+            start_ns = int(start["start_ns"])
+            end_ns = None if outcome is None else int(outcome["end_ns"]) + 1
         for raw in iter_file(self.index(file).path, topics, start_ns=start_ns, end_ns=end_ns):
             if raw.sequence != trial:
                 continue

@@ -458,8 +458,15 @@ class Recorder:
         with self._lock:
             if self._open_trial is log:
                 self._open_trial = None
+        # Wait until the trial's chunks are written and flushed to the OS: once the trial has
+        # ended for the caller, a SIGKILL can no longer lose it. (A sweep keeps every core
+        # busy, so overlapping the write with the next trial would gain nothing.)
+        done = threading.Event()
         self._put(held)
-        self._put(_Marker("trial_end"))
+        self._put(_Marker("trial_end", done))
+        while not done.wait(0.5):
+            self._check()
+        self._check()
 
 
 class TrialLog:
@@ -500,8 +507,9 @@ class TrialLog:
         return self._outcome_written
 
     def close(self) -> None:
-        """End the trial: its messages are written and flushed. Without an outcome the trial
-        stays incomplete (the reader leaves it out unless asked)."""
+        """End the trial: its messages are written and flushed to the OS before this returns
+        (so it survives a SIGKILL; fsync follows within ``fsync_interval_s``). Without an
+        outcome the trial stays incomplete (the reader leaves it out unless asked)."""
         if self._closed:
             return
         self._closed = True

@@ -1,0 +1,284 @@
+"""The recording format: round trip of every channel, schemas, crash safety, resumed sweeps,
+and a trial table read from the small chunks only."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import threading
+from pathlib import Path
+
+import cv2
+import jsonschema
+import numpy as np
+import pytest
+from recording_samples import (
+    CAMERA,
+    SECOND,
+    frame,
+    killed_recording,
+    log_trial,
+    session,
+    write_recording,
+)
+
+from piflog.errors import InputError, RecordingExistsError
+from piflog.model import ActionParams, Grid, NoiseModel, OutcomeLabel, TrialOutcome, trial_seed
+from piflog.recording import Recorder, open_dataset
+from piflog.recording import channels as ch
+from piflog.recording.mcapio import ScanReport, chunk_topics, iter_linear, read_summary
+from piflog.recording.reader import TRIAL_SCHEMA, iter_file
+
+ROOT = Path(__file__).resolve().parents[1]
+TRIAL_TOPICS = {
+    ch.TRIAL_START.topic,
+    ch.CAMERA_IMAGE.topic,
+    ch.CONTACT_FORCE.topic,
+    ch.WORLD_TF.topic,
+    ch.MARKER_POSES.topic,
+    ch.MARKER_DETECTIONS.topic,
+    ch.SERVO.topic,
+    ch.PHASE.topic,
+    ch.OUTCOME.topic,
+}
+
+
+def test_every_channel_round_trips(tmp_path):
+    path = tmp_path / "s.mcap"
+    cells = write_recording(path, trials=3, images=2)
+    ds = open_dataset(path)
+    assert ds.warnings == []
+    table = ds.trials()
+    assert table.columns == list(TRIAL_SCHEMA)
+    assert table["trial"].to_list() == [1, 2, 3]
+    assert table["x_mm"].to_list() == [c.x_mm for c in cells]
+    assert table["phi_deg"].to_list() == [c.phi_deg for c in cells]
+    assert table["seed"].to_list() == [trial_seed(1, c, 1) for c in cells]
+    assert table["d"].to_list() == [1, 2, 3] and table["success"].to_list() == [False, True, True]
+    assert table["source"].unique().to_list() == ["sim"]
+    assert table["session"].unique().to_list() == ["test-session-1"]
+    noise = NoiseModel().sample(np.random.default_rng(trial_seed(1, cells[1], 1)))
+    assert table["crate_noise_pos_mm"][1] == pytest.approx(noise.crate.pos_mm)
+    assert table["bottle_noise_rot_axis"][1] == noise.bottle.rot_axis
+    assert table["crate_disp_mm"].to_list() == [0.4] * 3
+
+    (sess,) = ds.sessions()
+    assert sess["grid"] == Grid.coarse().to_dict() and sess["camera"]["k"] == list(CAMERA.k)
+    assert sess["noise"]["crate_pos_sigma_mm"] == 3.5 and sess["notes"] == "test session"
+
+    messages = list(ds.messages(path, 2))
+    assert {m.topic for m in messages} == TRIAL_TOPICS
+    assert messages[0].topic == ch.TRIAL_START.topic and messages[-1].topic == ch.OUTCOME.topic
+    times = [m.log_time_ns for m in messages]
+    assert times == sorted(times) and all(m.trial == 2 for m in messages)
+    assert times[0] >= 2 * SECOND and times[-1] < 3 * SECOND
+    by_topic: dict[str, list] = {}
+    for m in messages:
+        by_topic.setdefault(m.topic, []).append(m.data)
+
+    images = by_topic[ch.CAMERA_IMAGE.topic]
+    assert [img.format for img in images] == ["jpeg", "jpeg"]
+    decoded = cv2.imdecode(np.frombuffer(images[1].data, np.uint8), cv2.IMREAD_COLOR)
+    expected = cv2.imencode(".jpg", frame(21))[1]
+    assert images[1].data == expected.tobytes()  # encoded bytes are kept as given
+    assert decoded.shape == (48, 64, 3)
+    assert np.abs(decoded.astype(int) - frame(21)).mean() < 8  # arrays are JPEG-encoded
+    assert images[0].timestamp.seconds == 2 and images[0].timestamp.nanos == 1000
+
+    forces = by_topic[ch.CONTACT_FORCE.topic][0]
+    expected_force = np.abs(np.sin(np.arange(50) / 7.0 + 2)) * 30
+    np.testing.assert_allclose(forces["hole_n"], expected_force, atol=1e-4)
+    assert forces["t_ns"][1] - forces["t_ns"][0] == 4_166_666
+    assert forces["filter"] == "moving_average_20"
+
+    tfs = by_topic[ch.WORLD_TF.topic]
+    assert len(tfs) == 3
+    last = {t.child_frame_id: t for t in tfs[2].transforms}
+    assert set(last) == {"bottle", "crate", "hole"}
+    assert last["bottle"].parent_frame_id == "world"
+    assert last["bottle"].translation.x == pytest.approx(0.02)
+    assert last["bottle"].rotation.w == 1.0
+    (markers,) = by_topic[ch.MARKER_POSES.topic]
+    assert {t.child_frame_id for t in markers.transforms} == {"marker_m1", "marker_m3"}
+    assert {t.parent_frame_id for t in markers.transforms} == {"camera"}
+    assert by_topic[ch.MARKER_DETECTIONS.topic][0]["detections"][0]["name"] == "m1"
+    assert by_topic[ch.SERVO.topic][0]["error_position_m"] == [0.001, 0.0, 0.002]
+    assert [p["phase"] for p in by_topic[ch.PHASE.topic]] == ["approach", "tilt", "insert"]
+    outcome = TrialOutcome.from_dict(by_topic[ch.OUTCOME.topic][0])
+    assert outcome.d is OutcomeLabel.SUCCESS_BIG_FORCE and outcome.success
+    assert outcome.max_hole_force_n == pytest.approx(expected_force.max())
+    start = by_topic[ch.TRIAL_START.topic][0]
+    assert start["key"] == f"{cells[1]},rep=1" and start["path"][0]["phase"] == "approach"
+
+    outside = list(ds.messages(path, 0))  # messages outside any trial
+    assert [m.topic for m in outside] == [ch.SESSION.topic, ch.CAMERA_CALIBRATION.topic]
+    calib = outside[1].data
+    assert (calib.width, calib.height) == (640, 480) and list(calib.K) == list(CAMERA.k)
+    assert list(calib.D) == list(CAMERA.d) and calib.distortion_model == "plumb_bob"
+
+    only = list(ds.messages(path, 3, topics=[ch.CONTACT_FORCE.topic]))
+    assert [m.topic for m in only] == [ch.CONTACT_FORCE.topic]
+    with pytest.raises(InputError, match="no trial 9"):
+        list(ds.messages(path, 9))
+
+
+def test_every_json_message_validates_against_its_schema_file(tmp_path):
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=2, images=1)
+    seen: set[str] = set()
+    validators: dict[str, jsonschema.protocols.Validator] = {}
+    for raw in iter_file(path):
+        if raw.message_encoding != "json":
+            assert raw.message_encoding == "protobuf" and raw.schema_name.startswith("foxglove.")
+            continue
+        name = raw.schema_name.removeprefix("piflog.")
+        if name not in validators:
+            schema = json.loads((ROOT / "schemas" / f"{name}.json").read_text())
+            jsonschema.Draft202012Validator.check_schema(schema)
+            validators[name] = jsonschema.Draft202012Validator(schema)
+        validators[name].validate(json.loads(raw.data))
+        seen.add(raw.topic)
+    assert seen == {c.topic for c in ch.ALL if c.is_json and c is not ch.LABEL}
+
+
+def test_schemas_registered_in_the_file_are_the_schema_files(tmp_path):
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=1, images=1)
+    with open(path, "rb") as f:
+        summary = read_summary(path, f)
+    assert summary is not None
+    names = set()
+    for schema in summary.schemas.values():
+        names.add(schema.name)
+        if schema.encoding == "jsonschema":
+            file = ROOT / "schemas" / f"{schema.name.removeprefix('piflog.')}.json"
+            assert json.loads(schema.data) == json.loads(file.read_text())
+    assert {f"piflog.{p.stem}" for p in (ROOT / "schemas").glob("*.json")} - names == {
+        "piflog.Label"  # lives in the label sidecar
+    }
+    assert {"foxglove.CompressedImage", "foxglove.FrameTransforms"} <= names
+    assert "foxglove.CameraCalibration" in names
+
+
+def test_trial_table_reads_only_the_table_chunks(tmp_path):
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=6, images=8)
+    with open(path, "rb") as f:
+        summary = read_summary(path, f)
+    assert summary is not None
+    table_chunks = [
+        ci for ci in summary.chunk_indexes if chunk_topics(summary, ci) & set(ch.TABLE_TOPICS)
+    ]
+    image_chunks = [
+        ci for ci in summary.chunk_indexes if ch.CAMERA_IMAGE.topic in chunk_topics(summary, ci)
+    ]
+    assert len(table_chunks) == 7 and len(image_chunks) >= 6  # session + one per trial
+    for ci in table_chunks:  # images and bulk data never share a chunk with the table
+        assert chunk_topics(summary, ci) <= {c.topic for c in ch.ALL if c.chunk == "table"}
+    ds = open_dataset(path)
+    assert ds.trials().height == 6
+    assert ds.read_stats.chunks == len(table_chunks)
+    assert ds.read_stats.bytes == sum(ci.chunk_length for ci in table_chunks)
+    assert ds.read_stats.bytes < path.stat().st_size / 10
+
+
+def test_messages_carry_trial_sequence_and_times_within_the_trial(tmp_path):
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=3, images=2)
+    ds = open_dataset(path)
+    spans = {r["trial"]: (r["start_ns"], r["end_ns"]) for r in ds.trials().iter_rows(named=True)}
+    with open(path, "rb") as f:
+        for raw in iter_linear(f, ScanReport()):
+            if raw.topic in (ch.SESSION.topic, ch.CAMERA_CALIBRATION.topic):
+                assert raw.sequence == 0
+                continue
+            start, end = spans[raw.sequence]
+            assert start <= raw.log_time <= end
+
+
+def test_a_killed_writer_keeps_every_ended_trial(tmp_path):
+    path = tmp_path / "killed.mcap"
+    ended = killed_recording(path, "kill-session", after=4)
+    assert ended >= 4
+    ds = open_dataset(path)
+    table = ds.trials()
+    complete = [n for n in range(1, ended + 1) if n != 2]  # trial 2 ended without an outcome
+    assert table["trial"].to_list() == complete
+    assert table["d"].to_list() == [n % 6 for n in complete]
+    full = ds.trials(include_incomplete=True)
+    assert full["trial"].to_list() == list(range(1, ended + 1))
+    assert full["complete"].to_list() == [n != 2 for n in range(1, ended + 1)]
+    (warning,) = ds.warnings
+    assert "not closed" in warning and f"{ended - 1} complete trials kept" in warning
+    assert "1 unfinished trial left out" in warning
+    # every message of an ended trial is there
+    assert {m.topic for m in ds.messages(path, ended)} == TRIAL_TOPICS
+    assert len([m for m in ds.messages(path, ended) if m.topic == ch.CAMERA_IMAGE.topic]) == 25
+
+
+def test_a_resumed_sweep_shows_each_trial_once_complete(tmp_path):
+    """Shard A (killed) ended trial 2 without an outcome; the resume, shard B of the same
+    session, runs that trial again and completes it, and runs again one trial A completed."""
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    cells = Grid.coarse().cells()
+    ended = killed_recording(a, "sweep-1", after=3)
+    with Recorder(b, session(1, "sweep-1")) as rec:
+        for number, cell in ((1, cells[1]), (2, cells[2])):  # A's trials 2 and 3, same keys
+            with rec.trial(cell, rep=1, seed=7, time_ns=(100 + number) * SECOND) as t:
+                log_trial(t, number, images=1)
+    ds = open_dataset([tmp_path])
+    table = ds.trials()
+    assert table.height == ended
+    assert table["key"].n_unique() == ended and table["complete"].all()
+    from_b = table.filter(table["file"] == str(b.resolve()))
+    assert from_b["key"].to_list() == [f"{cells[1]},rep=1"]  # A's unfinished trial 2
+    from_a = table.filter(table["file"] == str(a.resolve()))
+    assert f"{cells[2]},rep=1" in from_a["key"].to_list()  # first complete copy wins
+    assert ds.trials(include_incomplete=True).height == ended  # completed by the resume
+    assert open_dataset(a).trials(include_incomplete=True)["complete"].to_list()[1] is False
+
+
+def test_recorder_never_overwrites(tmp_path):
+    path = tmp_path / "s.mcap"
+    path.write_bytes(b"precious")
+    with pytest.raises(RecordingExistsError, match="already exists"):
+        Recorder(path, session()).open()
+    assert path.read_bytes() == b"precious"
+    with pytest.raises(InputError, match="does not exist"):
+        Recorder(tmp_path / "nope" / "s.mcap", session()).open()
+
+
+def test_a_camera_thread_and_the_main_thread_log_at_once(tmp_path):
+    path = tmp_path / "s.mcap"
+    jpeg = cv2.imencode(".jpg", frame(0))[1].tobytes()
+    with Recorder(path, session()) as rec, rec.trial(ActionParams(0, 0), time_ns=SECOND) as t:
+
+        def camera() -> None:
+            for k in range(200):
+                t.log_image(jpeg, time_ns=SECOND + 10 + k)
+
+        thread = threading.Thread(target=camera)
+        thread.start()
+        for k in range(200):
+            t.log_servo_step(
+                {"iteration": k, "distance_m": 0.1, "converged": False},
+                time_ns=SECOND + 10 + k,
+            )
+        thread.join()
+        t.set_outcome(TrialOutcome(None, None), end_ns=2 * SECOND)
+    counts: dict[str, int] = {}
+    for m in open_dataset(path).messages(path, 1):
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+    assert counts[ch.CAMERA_IMAGE.topic] == 200 and counts[ch.SERVO.topic] == 200
+    row = open_dataset(path).trials().row(0, named=True)
+    assert row["success"] is None and row["d"] is None  # a real trial awaiting its label
+
+
+def test_a_closed_recording_is_byte_stable_when_read(tmp_path):
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=2, images=1)
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    ds = open_dataset(path)
+    ds.trials()
+    list(ds.messages(path, 1))
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
