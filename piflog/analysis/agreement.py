@@ -1,0 +1,120 @@
+"""Real trials against the simulation (paper, sections 4.2-4.3).
+
+Per tested parameter set (and per blind / not blind): trials, success rate, mean label d and
+the label histogram. The KDE of the labels d over the tested sets (each trial one sample,
+weight d) shares the simulated maps' box and grid. Agreement is the Spearman rank correlation,
+over the tested sets, between the simulated combined value (the product map, bilinear at the
+set) and the real mean d; the same over the blind and the not-blind trials alone. A
+correlation needs at least 3 sets with varying values on both sides, else it is null with the
+reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import polars as pl
+from scipy.stats import spearmanr
+
+from piflog.analysis.kde import KDE2D
+from piflog.analysis.maps import SearchBox, weighted_kde
+
+LABELS = tuple(range(6))
+
+
+def real_sets(real: pl.DataFrame, *, by_blind: bool = False) -> pl.DataFrame:
+    """One row per tested set (x_mm, phi_deg[, blind]) of labelled real trials: trials,
+    successes, success_rate, mean_d, and d_0..d_5 (label counts)."""
+    keys = ["x_mm", "phi_deg", *(["blind"] if by_blind else [])]
+    labelled = real.filter(pl.col("d").is_not_null())
+    return (
+        labelled.group_by(keys)
+        .agg(
+            pl.len().alias("trials"),
+            pl.col("success").fill_null(False).sum().alias("successes"),
+            pl.col("d").mean().alias("mean_d"),
+            *[(pl.col("d") == d).sum().alias(f"d_{d}") for d in LABELS],
+        )
+        .with_columns((pl.col("successes") / pl.col("trials")).alias("success_rate"))
+        .sort(keys)
+    )
+
+
+def spearman(sim_values: np.ndarray, real_values: np.ndarray) -> dict[str, Any]:
+    """{n_sets, rho, p_value, reason}: rho and p null when it cannot be computed."""
+    n = len(sim_values)
+    out: dict[str, Any] = {"n_sets": n, "rho": None, "p_value": None, "reason": None}
+    if n < 3:
+        out["reason"] = f"{n} tested sets; a rank correlation needs at least 3"
+    elif np.ptp(sim_values) == 0 or np.ptp(real_values) == 0:
+        out["reason"] = "constant values on one side; no ranking to compare"
+    else:
+        result = spearmanr(sim_values, real_values)
+        out["rho"] = float(result.statistic)
+        out["p_value"] = float(result.pvalue)
+    return out
+
+
+@dataclass(frozen=True)
+class RealAnalysis:
+    sets: pl.DataFrame  # per (x_mm, phi_deg, blind), plus sim_product / sim_sum columns
+    kdes: dict[str, KDE2D]  # "real_labels", and "real_labels_blind" / "_not_blind" when mixed
+    agreement: dict[str, Any] | None
+    notes: tuple[str, ...]
+
+
+def analyze_real(
+    real: pl.DataFrame,
+    box: SearchBox,
+    *,
+    grid_size: int,
+    sim_at: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] | None,
+) -> RealAnalysis:
+    """The labelled real trials: per-set table, label KDEs, agreement with ``sim_at`` (map name
+    -> interpolator over (x_mm, phi_deg); None without simulated trials)."""
+    labelled = real.filter(pl.col("d").is_not_null())
+    notes: list[str] = []
+    kdes: dict[str, KDE2D] = {}
+    subsets = {"real_labels": labelled}
+    blind = labelled["blind"].fill_null(False)
+    if blind.any() and not blind.all():
+        subsets["real_labels_not_blind"] = labelled.filter(~blind)
+        subsets["real_labels_blind"] = labelled.filter(blind)
+    for name, part in subsets.items():
+        points = part.select("x_mm", "phi_deg").to_numpy().astype(float)
+        k, note = weighted_kde(
+            points, part["d"].to_numpy().astype(float), box, grid_size, f"{name} KDE"
+        )
+        if k is not None:
+            kdes[name] = k
+            notes.extend(k.warnings)
+        if note:
+            notes.append(note)
+
+    sets = real_sets(labelled, by_blind=True)
+    agreement: dict[str, Any] | None = None
+    if sim_at is not None and len(sets):
+        xs, ps = sets["x_mm"].to_numpy(), sets["phi_deg"].to_numpy()
+        sets = sets.with_columns(
+            *[pl.Series(f"sim_{name}", f(xs, ps)) for name, f in sim_at.items()]
+        )
+        agreement = {}
+        for split, frame in (
+            ("all", real_sets(labelled)),
+            ("not_blind", real_sets(labelled.filter(~blind))),
+            ("blind", real_sets(labelled.filter(blind))),
+        ):
+            if split != "all" and len(frame) == 0:
+                agreement[split] = None
+                continue
+            fx, fp = frame["x_mm"].to_numpy(), frame["phi_deg"].to_numpy()
+            mean_d = frame["mean_d"].to_numpy()
+            entry = spearman(sim_at["product"](fx, fp), mean_d)
+            entry["rho_sum"] = spearman(sim_at["sum"](fx, fp), mean_d)["rho"]
+            agreement[split] = entry
+    elif sim_at is None:
+        notes.append("agreement: no simulated trials in the input; nothing to compare with")
+    return RealAnalysis(sets, kdes, agreement, tuple(notes))
