@@ -150,6 +150,9 @@ class _MessageChecker:
                     at = "/".join(str(p) for p in error.absolute_path) or "message"
                     self._find(channel, f"{at}: {error.message}", message.sequence)
             if isinstance(data, dict) and isinstance(data.get("trial"), int):
+                if data["trial"] != message.sequence and channel.topic != ch.LABEL.topic:
+                    problem = f"trial field {data['trial']} but MCAP sequence {message.sequence}"
+                    self._find(channel, problem, message.sequence)
                 if channel.topic == ch.TRIAL_START.topic:
                     self.starts.add(data["trial"])
                 elif channel.topic == ch.OUTCOME.topic:
