@@ -1,10 +1,163 @@
-"""`piflog view` (being built: see the open issues)."""
+"""`piflog view`: replay recorded trials in the Rerun viewer."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
+from cli.common import console, err_console, parse_params, progress, warn
+from piflog.errors import InputError
+from piflog.model import ActionParams
+from piflog.recording.reader import open_dataset
+from piflog.viz.blueprints import TrialLayout
+from piflog.viz.replay import (
+    default_layout,
+    default_output,
+    rerun_binary,
+    select_trials,
+    write_view,
+)
 
-def command() -> None:
-    """Not built yet."""
-    raise typer.Exit(3)
+LOOPBACK = "127.0.0.1"
+
+
+def command(
+    paths: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Recordings: .mcap files, folders of them, or globs.", show_default=False
+        ),
+    ],
+    trial: Annotated[
+        int | None, typer.Option("--trial", "-t", help="Trial number N (1-based, per file).")
+    ] = None,
+    params: Annotated[
+        ActionParams | None,
+        typer.Option(
+            "--set",
+            parser=parse_params,
+            metavar="x=MM,phi=DEG",
+            help="Every trial (all reps) of one parameter set, e.g. x=3.5,phi=5.",
+        ),
+    ] = None,
+    failed: Annotated[bool, typer.Option("--failed", help="Every failed trial.")] = False,
+    all_trials: Annotated[bool, typer.Option("--all", help="Every trial.")] = False,
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            "--output", "-o", help="The .rrd to write (default: NAME.view.rrd next to the input)."
+        ),
+    ] = None,
+    layout: Annotated[
+        str | None,
+        typer.Option(
+            "--layout",
+            help="side (trials next to each other) or overlay (curves and scenes on top of each "
+            "other); default: side for up to 4 trials, else overlay.",
+        ),
+    ] = None,
+    spawn: Annotated[
+        bool, typer.Option("--spawn", help="Also open the written .rrd in a native Rerun viewer.")
+    ] = False,
+    serve_web: Annotated[
+        bool,
+        typer.Option(
+            "--serve-web",
+            help="Also serve it to a browser on 127.0.0.1 (web viewer + gRPC) until Ctrl-C.",
+        ),
+    ] = False,
+    web_port: Annotated[int, typer.Option(help="--serve-web: HTTP port of the web viewer.")] = 9090,
+    grpc_port: Annotated[int, typer.Option(help="--serve-web: port of the gRPC server.")] = 9876,
+) -> None:
+    """Convert the selected trials of recordings into a Rerun recording (.rrd); say how to open it.
+
+    Per trial: camera frames with the detected markers; the 3D scene (crate, hole, bottle, camera).
+
+    Also: marker axes, the planned vs the executed path, contact forces with the 150 N limit.
+
+    And: the phases, crate displacement from marker M3, the outcome and the label history.
+
+    Timelines: trial_time (since each trial's start) and log_time (the recording's clock).
+
+    Without a selection, a recording of up to 4 trials is shown whole.
+    """
+    if layout not in (None, "side", "overlay"):
+        raise InputError(f"--layout {layout!r}: expected side or overlay")
+    if spawn and serve_web:
+        raise InputError("choose one of --spawn and --serve-web")
+    ds = open_dataset(paths)
+    warn(ds.warnings)
+    selected = select_trials(ds, trial=trial, params=params, failed=failed, all_trials=all_trials)
+    out = output if output is not None else default_output(ds)
+    if out.suffix == ".mcap":
+        raise InputError(f"--output {out}: would overwrite a recording; expected an .rrd path")
+    chosen_layout: TrialLayout | None = (
+        "side" if layout == "side" else "overlay" if layout == "overlay" else None
+    )
+    with progress(transient=True) as bar:
+        task = bar.add_task("view", total=len(selected), rate="")
+        write_view(
+            ds,
+            selected,
+            out,
+            layout=chosen_layout,
+            on_trial=lambda sel, _summary: bar.advance(task),
+        )
+    shown = chosen_layout or default_layout(len(selected))
+    console.print(
+        f"wrote {out} ({len(selected)} trial{'s' if len(selected) != 1 else ''}, {shown} layout)"
+    )
+    if spawn:
+        _spawn_viewer(out)
+    elif serve_web:
+        _serve_web(out, web_port=web_port, grpc_port=grpc_port)
+    else:
+        console.print(f"open it with: rerun {out}")
+
+
+def _rerun(*args: str) -> list[str]:
+    return [str(rerun_binary()), *args]
+
+
+def _spawn_viewer(out: Path) -> None:
+    try:
+        subprocess.Popen(_rerun(str(out)), start_new_session=True)  # the viewer outlives us
+    except OSError as exc:
+        raise InputError(f"--spawn: could not start the Rerun viewer: {exc}") from None
+    console.print(f"opened {out} in the Rerun viewer")
+
+
+def _serve_web(out: Path, *, web_port: int, grpc_port: int) -> None:
+    """Serve ``out`` on loopback until interrupted: the web viewer over HTTP, the data over
+    gRPC (`rerun --serve-web`)."""
+    url = f"http://{LOOPBACK}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOOPBACK}%3A{grpc_port}%2Fproxy"
+    args = _rerun(
+        "--serve-web",
+        "--bind",
+        LOOPBACK,
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        str(out),
+    )
+    # CI: no telemetry from the server either; RUST_LOG: only its warnings reach the terminal
+    env = {**os.environ, "CI": os.environ.get("CI", "1"), "RUST_LOG": "warn"}
+    server = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL)
+    console.print(f"serving {out}: open {url}  (Ctrl-C to stop)", soft_wrap=True)
+    try:
+        code = server.wait()
+    except KeyboardInterrupt:
+        server.terminate()
+        server.wait(timeout=10)
+        return
+    err_console.print(
+        f"piflog: error: the Rerun web server stopped (exit code {code}; is port {web_port} or "
+        f"{grpc_port} in use? see --web-port, --grpc-port)",
+        markup=False,
+    )
+    raise typer.Exit(1)

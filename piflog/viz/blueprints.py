@@ -1,0 +1,199 @@
+"""Every Rerun layout piflog sends, in one place: one function per view, one per layout.
+
+Change a layout here and both `piflog view` and `piflog analyze` (and the live views of
+`piflog record ... --rerun`) follow. Views take the entity paths from the modules that write the
+data (:class:`piflog.viz.trial.TrialPaths`, :mod:`piflog.viz.live`), never string literals of
+their own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import rerun.blueprint as rrb
+
+from piflog.viz.trial import TRIALS_ROOT, TrialPaths
+
+# =========================================================================== piflog view
+
+
+@dataclass(frozen=True)
+class TrialView:
+    """A trial as the blueprint sees it: its entity paths and a short title."""
+
+    paths: TrialPaths
+    title: str  # e.g. "trial 12 · x=3.5 φ=5 · d=5"
+
+
+TrialLayout = Literal["side", "overlay"]
+
+#: Side-by-side columns beyond this become tabs (one trial per tab).
+MAX_SIDE_BY_SIDE = 4
+
+
+def trial_scene_view(trial: TrialView) -> rrb.Spatial3DView:
+    """The 3D scene: crate, hole, bottle, camera frustum, marker axes, planned vs executed path."""
+    return rrb.Spatial3DView(origin=trial.paths.scene, name=f"{trial.title} · 3D")
+
+
+def trial_camera_view(trial: TrialView) -> rrb.Spatial2DView:
+    """Camera frames with the detected marker outlines and ids drawn over them."""
+    return rrb.Spatial2DView(origin=trial.paths.image, name=f"{trial.title} · camera")
+
+
+def trial_force_view(trial: TrialView) -> rrb.TimeSeriesView:
+    """Contact forces (hole, rest of crate; raw and filtered) and the 150 N limit."""
+    return rrb.TimeSeriesView(
+        origin=trial.paths.force,
+        name=f"{trial.title} · contact force [N]",
+        plot_legend=rrb.PlotLegend(corner="LeftTop"),
+    )
+
+
+def trial_phase_view(trial: TrialView) -> rrb.StateTimelineView:
+    """The action's phases as labelled spans."""
+    return rrb.StateTimelineView(origin=trial.paths.phase, name=f"{trial.title} · phases")
+
+
+def trial_displacement_view(trial: TrialView) -> rrb.TimeSeriesView:
+    """Crate displacement from marker M3 (and ground truth in simulation)."""
+    return rrb.TimeSeriesView(
+        origin=trial.paths.displacement,
+        name=f"{trial.title} · crate displacement",
+        plot_legend=rrb.PlotLegend(corner="LeftTop"),
+    )
+
+
+def trial_outcome_view(trial: TrialView) -> rrb.TextDocumentView:
+    """Outcome, parameters, perturbation and the label history."""
+    return rrb.TextDocumentView(origin=trial.paths.outcome, name=f"{trial.title} · outcome")
+
+
+def trial_layout(trial: TrialView) -> rrb.Horizontal:
+    """One trial on the whole screen: scene and camera left, curves and outcome right."""
+    return rrb.Horizontal(
+        rrb.Vertical(trial_scene_view(trial), trial_camera_view(trial), row_shares=[3, 2]),
+        rrb.Vertical(
+            trial_force_view(trial),
+            trial_phase_view(trial),
+            trial_displacement_view(trial),
+            trial_outcome_view(trial),
+            row_shares=[3, 1, 2, 2],
+        ),
+        column_shares=[3, 2],
+        name=trial.title,
+    )
+
+
+def trial_column(trial: TrialView) -> rrb.Vertical:
+    """One trial as a column, for placing trials side by side."""
+    return rrb.Vertical(
+        trial_scene_view(trial),
+        trial_camera_view(trial),
+        trial_force_view(trial),
+        trial_phase_view(trial),
+        trial_displacement_view(trial),
+        trial_outcome_view(trial),
+        row_shares=[3, 2, 2, 1, 2, 2],
+        name=trial.title,
+    )
+
+
+def trials_side_by_side(trials: Sequence[TrialView]) -> rrb.Container:
+    """Trials next to each other (columns); beyond :data:`MAX_SIDE_BY_SIDE`, one tab each."""
+    if len(trials) == 1:
+        return trial_layout(trials[0])
+    if len(trials) <= MAX_SIDE_BY_SIDE:
+        return rrb.Horizontal(contents=[trial_column(t) for t in trials])
+    return rrb.Tabs(contents=[trial_layout(t) for t in trials])
+
+
+def _contents(trials: Sequence[TrialView], attribute: str) -> list[str]:
+    return [f"+ {getattr(t.paths, attribute)}/**" for t in trials]
+
+
+def trials_overlay(trials: Sequence[TrialView]) -> rrb.Container:
+    """Trials drawn over each other: one 3D scene, one force plot, one phase lane per trial,
+    on the shared ``trial_time`` axis; each trial's camera and outcome in tabs."""
+    return rrb.Horizontal(
+        rrb.Vertical(
+            rrb.Spatial3DView(
+                origin=TRIALS_ROOT, contents=_contents(trials, "scene"), name="all trials · 3D"
+            ),
+            rrb.Tabs(contents=[trial_camera_view(t) for t in trials]),
+            row_shares=[3, 2],
+        ),
+        rrb.Vertical(
+            rrb.TimeSeriesView(
+                origin=TRIALS_ROOT,
+                contents=_contents(trials, "force"),
+                name="all trials · contact force [N]",
+                plot_legend=rrb.PlotLegend(corner="LeftTop"),
+            ),
+            rrb.StateTimelineView(
+                origin=TRIALS_ROOT, contents=_contents(trials, "phase"), name="all trials · phases"
+            ),
+            rrb.TimeSeriesView(
+                origin=TRIALS_ROOT,
+                contents=_contents(trials, "displacement"),
+                name="all trials · crate displacement",
+            ),
+            rrb.Tabs(contents=[trial_outcome_view(t) for t in trials]),
+            row_shares=[3, 1, 2, 2],
+        ),
+        column_shares=[3, 2],
+    )
+
+
+def view_blueprint(trials: Sequence[TrialView], layout: TrialLayout = "side") -> rrb.Blueprint:
+    """The blueprint `piflog view` writes: the selected trials side by side or overlaid, the
+    time panel on ``trial_time`` (the same axis for every trial)."""
+    if not trials:
+        raise ValueError("view_blueprint: no trials")
+    root = trials_side_by_side(trials) if layout == "side" else trials_overlay(trials)
+    return rrb.Blueprint(
+        root,
+        rrb.TimePanel(timeline="trial_time", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+# =========================================================================== live views
+
+
+def live_sweep_blueprint(root: str) -> rrb.Blueprint:
+    """A sweep while it runs: the success and force maps fill in, the counts climb."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=f"{root}/success_map", name="success rate (x → , φ ↓)"),
+            rrb.Spatial2DView(origin=f"{root}/force_map", name="mean max hole force (x →, φ ↓)"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin=f"{root}/progress", name="trials done / successes"),
+                rrb.TextLogView(origin=f"{root}/log", name="trials"),
+            ),
+        ),
+        rrb.TimePanel(timeline="trials_done", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+def live_camera_blueprint(root: str) -> rrb.Blueprint:
+    """The camera while recording at the robot: frames with detections, marker axes, servoing."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=f"{root}/camera/image", name="camera"),
+            rrb.Vertical(
+                rrb.Spatial3DView(origin=f"{root}/camera", name="markers (camera frame)"),
+                rrb.TimeSeriesView(origin=f"{root}/servo", name="servoing"),
+                rrb.TextLogView(origin=f"{root}/log", name="trials"),
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline="log_time", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )

@@ -1,0 +1,293 @@
+"""Live views while recording: `piflog record sim --rerun` and `piflog record real --rerun`.
+
+The API (small and stable; the recorders call only this)::
+
+    from piflog.viz.live import LiveCamera, LiveSweep, live_stream
+
+    # a simulated sweep: the success and force maps fill in as trials complete
+    with LiveSweep(grid, spawn=True) as live:             # or connect="rerun+http://127.0.0.1:9876/proxy"
+        ...
+        live.trial_done(params, rep, outcome)              # after each trial, any order
+
+    # at the robot: camera frames with detections, servoing, and the maps of the labelled trials
+    stream = live_stream("piflog_real", spawn=False, connect=url)
+    camera = LiveCamera(intrinsics, stream=stream)
+    sweep = LiveSweep(grid, stream=stream)
+    camera.frame(jpeg_bytes, time_ns, detections)          # as on /piflog/markers/detections
+    camera.marker_poses({"marker_m1": pose, ...}, time_ns)
+    camera.servo_step(step, time_ns)                       # a piflog.ServoStep dict
+    sweep.trial_done(params, rep, outcome)
+    stream.flush()
+
+``spawn=True`` starts a native viewer (a desktop is needed); ``connect=URL`` streams to a viewer
+or server already running (``rerun --serve-web`` prints its URL); ``save=PATH`` also writes the
+stream to an ``.rrd``. With none of them the calls do nothing visible: logging never fails a
+recording. The streams are the process's own (:class:`rerun.RecordingStream`, no global state).
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from piflog.model import FORCE_LIMIT_N, ActionParams, CameraIntrinsics, Grid, Pose, TrialOutcome
+from piflog.viz import blueprints
+from piflog.viz.trial import DETECTION_COLOR
+
+LIVE_ROOT = "/live"
+
+#: Pixels per grid cell in the live maps (the viewer scales images smoothly; blocks stay crisp).
+CELL_PX = 12
+_NOT_YET = (60, 60, 60)
+
+
+def live_stream(
+    application_id: str,
+    *,
+    spawn: bool = False,
+    connect: str | None = None,
+    save: str | Path | None = None,
+    blueprint: rr.blueprint.Blueprint | None = None,
+    spawn_port: int = 9876,
+) -> rr.RecordingStream:
+    """A recording stream to a spawned viewer, a running one (``connect``), and/or a file."""
+    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
+    rec.set_log_time_enabled(False)  # piflog sets log_time itself: the recording's clock
+    rec.set_log_tick_enabled(False)
+    sinks: list[Any] = []
+    if spawn:
+        rec.spawn(port=spawn_port, connect=False)
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
+    if connect:
+        sinks.append(rr.GrpcSink(connect))
+    if save is not None:
+        sinks.append(rr.FileSink(str(save)))
+    if sinks:
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
+    return rec
+
+
+def _colorize(values: np.ndarray, lo: float, hi: float, stops: np.ndarray) -> np.ndarray:
+    """RGB of ``values`` on a piecewise-linear colour scale; NaN (no trial yet) is grey."""
+    t = np.clip((np.nan_to_num(values, nan=lo) - lo) / (hi - lo), 0.0, 1.0)
+    pos = np.linspace(0.0, 1.0, len(stops))
+    rgb = np.stack([np.interp(t, pos, stops[:, c]) for c in range(3)], axis=-1)
+    rgb[np.isnan(values)] = _NOT_YET
+    return rgb.astype(np.uint8)
+
+
+_SUCCESS_STOPS = np.array([(200, 30, 30), (240, 200, 40), (30, 170, 60)], dtype=float)
+_FORCE_STOPS = np.array([(255, 255, 220), (250, 160, 40), (200, 20, 20), (90, 0, 90)], dtype=float)
+
+
+def _blocks(rgb: np.ndarray) -> np.ndarray:
+    return np.repeat(np.repeat(rgb, CELL_PX, axis=0), CELL_PX, axis=1)
+
+
+class LiveSweep:
+    """Success and force maps of a sweep that fill in as trials complete.
+
+    Maps are images with one block per grid cell: x to the right, phi downwards (rows), as in
+    :meth:`success_rate`. Success rate goes red (0) to green (1); the force map shows the mean
+    of the trials' peak hole force from 0 to twice the 150 N limit (purple beyond the limit).
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        *,
+        spawn: bool = True,
+        connect: str | None = None,
+        save: str | Path | None = None,
+        stream: rr.RecordingStream | None = None,
+        root: str = f"{LIVE_ROOT}/sweep",
+    ) -> None:
+        self.grid = grid
+        self.root = root
+        self._own_stream = stream is None
+        self.stream = stream or live_stream(
+            "piflog_sweep",
+            spawn=spawn,
+            connect=connect,
+            save=save,
+            blueprint=blueprints.live_sweep_blueprint(root),
+        )
+        shape = (len(grid.phi_deg), len(grid.x_mm))
+        self._done = np.zeros(shape, dtype=np.int64)
+        self._successes = np.zeros(shape, dtype=np.int64)
+        self._force_sum = np.zeros(shape, dtype=np.float64)
+        self._force_count = np.zeros(shape, dtype=np.int64)
+        self._x_index = {round(x, 6): i for i, x in enumerate(grid.x_mm)}
+        self._phi_index = {round(p, 6): i for i, p in enumerate(grid.phi_deg)}
+        self.trials = 0
+        self.stream.log(
+            f"{root}/progress/trials", rr.SeriesLines(names=["trials done"]), static=True
+        )
+        self.stream.log(
+            f"{root}/progress/successes",
+            rr.SeriesLines(names=["successes"], colors=[(30, 170, 60)]),
+            static=True,
+        )
+
+    def __enter__(self) -> LiveSweep:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def success_rate(self) -> np.ndarray:
+        """Per cell (rows phi, columns x): successes / finished trials; NaN before the first."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self._done > 0, self._successes / self._done, np.nan)
+
+    def mean_max_force(self) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(self._force_count > 0, self._force_sum / self._force_count, np.nan)
+
+    def trial_done(self, params: ActionParams, rep: int, outcome: TrialOutcome) -> None:
+        """Count a finished trial and redraw both maps. A cell outside the grid only counts."""
+        self.trials += 1
+        col = self._x_index.get(round(params.x_mm, 6))
+        row = self._phi_index.get(round(params.phi_deg, 6))
+        if row is not None and col is not None:
+            self._done[row, col] += 1
+            self._successes[row, col] += bool(outcome.success)
+            if outcome.max_hole_force_n is not None:
+                self._force_sum[row, col] += outcome.max_hole_force_n
+                self._force_count[row, col] += 1
+        rec = self.stream
+        rec.set_time("trials_done", sequence=self.trials)
+        rec.log(
+            f"{self.root}/success_map",
+            rr.Image(_blocks(_colorize(self.success_rate(), 0.0, 1.0, _SUCCESS_STOPS))),
+        )
+        rec.log(
+            f"{self.root}/force_map",
+            rr.Image(
+                _blocks(_colorize(self.mean_max_force(), 0.0, 2 * FORCE_LIMIT_N, _FORCE_STOPS))
+            ),
+        )
+        rec.log(f"{self.root}/progress/trials", rr.Scalars(float(self.trials)))
+        rec.log(f"{self.root}/progress/successes", rr.Scalars(float(self._successes.sum())))
+        verdict = (
+            "no verdict"
+            if outcome.success is None
+            else ("success" if outcome.success else "failure")
+        )
+        force = "" if outcome.max_hole_force_n is None else f", {outcome.max_hole_force_n:.0f} N"
+        level = rr.TextLogLevel.INFO if outcome.success else rr.TextLogLevel.WARN
+        rec.log(
+            f"{self.root}/log",
+            rr.TextLog(f"{params} rep {rep}: {verdict}{force}", level=level),
+        )
+
+    def close(self) -> None:
+        self.stream.flush()
+        if self._own_stream:
+            self.stream.disconnect()
+
+
+class LiveCamera:
+    """The camera at the robot: frames (as recorded, no re-encoding), detections drawn over
+    them, detected marker frames, visual-servoing error."""
+
+    def __init__(
+        self,
+        intrinsics: CameraIntrinsics | None = None,
+        *,
+        spawn: bool = True,
+        connect: str | None = None,
+        save: str | Path | None = None,
+        stream: rr.RecordingStream | None = None,
+        root: str = f"{LIVE_ROOT}/real",
+    ) -> None:
+        self.root = root
+        self._own_stream = stream is None
+        self.stream = stream or live_stream(
+            "piflog_real",
+            spawn=spawn,
+            connect=connect,
+            save=save,
+            blueprint=blueprints.live_camera_blueprint(root),
+        )
+        self.frames = 0
+        if intrinsics is not None:
+            self.stream.log(
+                f"{root}/camera/image",
+                rr.Pinhole(
+                    image_from_camera=intrinsics.matrix,
+                    resolution=(intrinsics.width, intrinsics.height),
+                    camera_xyz=rr.ViewCoordinates.RDF,
+                    image_plane_distance=0.15,
+                ),
+                static=True,
+            )
+
+    def _time(self, time_ns: int) -> None:
+        self.stream.set_time("log_time", timestamp=np.datetime64(int(time_ns), "ns"))
+
+    def frame(
+        self,
+        jpeg_bytes: bytes,
+        time_ns: int,
+        detections: Iterable[Mapping[str, Any]] = (),
+        *,
+        media_type: str = "image/jpeg",
+    ) -> None:
+        """One camera frame and its marker detections (``id``, ``name``, ``corners_px``)."""
+        self.frames += 1
+        self._time(time_ns)
+        image = f"{self.root}/camera/image"
+        self.stream.log(image, rr.EncodedImage(contents=jpeg_bytes, media_type=media_type))
+        found = list(detections)
+        self.stream.log(
+            f"{image}/detections",
+            rr.LineStrips2D(
+                [[*d["corners_px"], d["corners_px"][0]] for d in found],
+                colors=[DETECTION_COLOR],
+                labels=[f"{d.get('name') or 'marker'} (id {d['id']})" for d in found],
+                radii=[1.5],
+            ),
+        )
+
+    def marker_poses(self, poses: Mapping[str, Pose], time_ns: int) -> None:
+        """Detected marker frames (parent: the camera)."""
+        self._time(time_ns)
+        for name, pose in poses.items():
+            self.stream.log(
+                f"{self.root}/camera/detected/{name}",
+                rr.Transform3D(
+                    translation=pose.position_m, quaternion=rr.Quaternion(xyzw=pose.quaternion_xyzw)
+                ),
+                rr.TransformAxes3D(0.05),
+            )
+
+    def servo_step(self, step: Mapping[str, Any], time_ns: int) -> None:
+        """A visual-servoing iteration (a ``piflog.ServoStep`` dict): distance and angle error."""
+        self._time(time_ns)
+        self.stream.log(f"{self.root}/servo/distance_mm", rr.Scalars(step["distance_m"] * 1000))
+        if step.get("error_angle_deg") is not None:
+            self.stream.log(
+                f"{self.root}/servo/angle_error_deg", rr.Scalars(float(step["error_angle_deg"]))
+            )
+
+    def message(self, text: str, time_ns: int) -> None:
+        """A line in the log view (trial started, outcome entered, ...)."""
+        self._time(time_ns)
+        self.stream.log(f"{self.root}/log", rr.TextLog(text))
+
+    def close(self) -> None:
+        self.stream.flush()
+        if self._own_stream:
+            self.stream.disconnect()

@@ -1,0 +1,719 @@
+"""One recorded trial as Rerun data: what `piflog view` shows of it.
+
+Every trial gets an entity subtree of its own, ``/trials/<tag>/...`` (see :class:`TrialPaths`),
+so several trials sit in one ``.rrd`` side by side. Data carry two timelines:
+
+- ``trial_time``: time since the trial's start (a duration), the same axis for every trial, so
+  trials can be overlaid;
+- ``log_time``: the MCAP log time of the message (a timestamp; Rerun's own wall-clock
+  ``log_time`` is switched off on the streams piflog writes, so this name means the recording's
+  clock).
+
+What is drawn, from which channel:
+
+- camera frames (``/camera/image``) as ``EncodedImage``: the JPEG bytes as recorded, no
+  re-encoding; detected marker outlines and ids over them (``/piflog/markers/detections``);
+- the 3D scene: crate, target hole and bottle as primitives sized from the session's scene
+  record, moved by their ground-truth poses (``/world/tf``, parent ``world``); the camera
+  frustum (``Pinhole`` from the session's intrinsics); marker frames as axes, both the detected
+  ones (``/markers/poses``, parent ``camera``) and ground truth where the simulator logged it;
+- the planned path (``TrialStart.path``, in the hole frame), one strip per phase in the phase's
+  colour, and the executed one (the bottle's positions over time);
+- contact forces (``/piflog/trial/contact_force``): hole and rest of crate, raw and filtered,
+  with the 150 N limit;
+- phases (``/piflog/trial/phase``) as labelled spans (``StateChange``);
+- crate displacement from marker M3: change of the length of its position vector (mm) and its
+  rotation from the first reading (deg); also the crate's ground-truth motion in simulation;
+- outcome, parameters, perturbation and the label history as a markdown document.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import rerun as rr
+
+from piflog.model import FORCE_LIMIT_N, CameraIntrinsics, OutcomeLabel
+from piflog.recording import channels as ch
+from piflog.recording.reader import Dataset
+
+# --------------------------------------------------------------------------- entity layout
+
+TRIALS_ROOT = "/trials"
+
+
+@dataclass(frozen=True)
+class TrialPaths:
+    """The entity paths of one trial's subtree. Blueprints use these, never string literals."""
+
+    tag: str
+
+    @property
+    def root(self) -> str:
+        return f"{TRIALS_ROOT}/{self.tag}"
+
+    @property
+    def scene(self) -> str:
+        return f"{self.root}/scene"
+
+    @property
+    def camera(self) -> str:
+        return f"{self.scene}/camera"
+
+    @property
+    def image(self) -> str:
+        return f"{self.camera}/image"
+
+    @property
+    def detections(self) -> str:
+        return f"{self.image}/detections"
+
+    @property
+    def force(self) -> str:
+        return f"{self.root}/force"
+
+    @property
+    def phase(self) -> str:
+        return f"{self.root}/phase"
+
+    @property
+    def displacement(self) -> str:
+        return f"{self.root}/displacement"
+
+    @property
+    def outcome(self) -> str:
+        return f"{self.root}/outcome"
+
+
+# --------------------------------------------------------------------------- colours
+
+#: Phase colours (sim phases of the paper's action, then real-robot phases); others cycle.
+PHASE_COLORS: dict[str, tuple[int, int, int]] = {
+    "approach": (66, 133, 244),
+    "first_linear": (251, 188, 5),
+    "circular": (234, 67, 53),
+    "second_linear": (52, 168, 83),
+    "servo": (155, 89, 182),
+    "action": (26, 188, 156),
+    "release": (127, 140, 141),
+}
+_EXTRA_COLORS = ((230, 126, 34), (41, 128, 185), (192, 57, 43), (22, 160, 133))
+
+CRATE_COLOR = (176, 112, 58)
+HOLE_COLOR = (40, 40, 40)
+BOTTLE_COLOR = (20, 140, 90)
+EXECUTED_COLOR = (240, 240, 240)
+DETECTION_COLOR = (0, 255, 255)
+LIMIT_COLOR = (220, 20, 60)
+FORCE_COLORS = {
+    "hole_raw": (255, 190, 130),
+    "hole_filtered": (230, 100, 0),
+    "crate_raw": (150, 190, 255),
+    "crate_filtered": (30, 90, 220),
+}
+
+#: Filtered-force colours of the 2nd, 3rd, ... trial shown (the 1st uses FORCE_COLORS).
+_TRIAL_TINTS = {
+    "hole_filtered": ((170, 0, 170), (120, 60, 0), (200, 0, 60), (90, 90, 0)),
+    "crate_filtered": ((0, 150, 150), (60, 0, 160), (0, 110, 40), (40, 40, 120)),
+}
+
+
+def phase_color(phase: str, index: int = 0) -> tuple[int, int, int]:
+    return PHASE_COLORS.get(phase, _EXTRA_COLORS[index % len(_EXTRA_COLORS)])
+
+
+# --------------------------------------------------------------------------- scene shapes
+
+
+@dataclass(frozen=True)
+class SceneShapes:
+    """Sizes (metres) of the primitives drawn for the crate, the target hole and the bottle.
+
+    Frames, as the simulator defines them (``piflog/sim/geometry.py``), +z up: the crate frame at
+    the centre of the crate's bottom face, the hole frame at the centre of the hole's top opening
+    (axis +z), the bottle frame at the centre of the bottle's bottom face (axis +z).
+    """
+
+    crate_size_m: tuple[float, float, float] = (0.40, 0.30, 0.29)
+    hole_size_m: tuple[float, float] = (0.075, 0.075)
+    hole_depth_m: float = 0.25
+    bottle_radius_m: float = 0.033
+    bottle_height_m: float = 0.25
+    from_record: bool = False  # False: the defaults (no scene record in the session)
+
+
+def _metres(flat: Mapping[str, Any], *names: str) -> float | None:
+    for name in names:
+        value = flat.get(name)
+        if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
+            return float(value) / 1000.0
+    return None
+
+
+def scene_shapes(scene: Mapping[str, Any] | None) -> SceneShapes:
+    """The primitives' sizes for a session's scene record (mm fields); ``None``: defaults.
+
+    Accepts flat names (``bottle_diameter_mm``) and nested bodies (``{"bottle": {"diameter_mm":
+    66}}``); a field it does not find keeps its default, so any record still draws.
+    """
+    default = SceneShapes()
+    if not scene:
+        return default
+    flat: dict[str, Any] = dict(scene)
+    for body in ("crate", "hole", "bottle"):
+        nested = scene.get(body)
+        if isinstance(nested, Mapping):
+            flat.update({f"{body}_{k}": v for k, v in nested.items()})
+    crate: tuple[float, float, float] | None = None
+    for name in ("crate_size_mm", "crate_outer_mm", "crate_dims_mm"):
+        value = flat.get(name)
+        if isinstance(value, list | tuple) and len(value) == 3:
+            crate = (value[0] / 1000.0, value[1] / 1000.0, value[2] / 1000.0)
+            break
+    hole = _metres(flat, "hole_size_mm", "hole_width_mm", "hole_side_mm", "hole_diameter_mm")
+    depth = _metres(flat, "hole_depth_mm", "compartment_depth_mm")
+    diameter = _metres(flat, "bottle_diameter_mm")
+    radius = _metres(flat, "bottle_radius_mm")
+    height = _metres(flat, "bottle_height_mm", "bottle_length_mm")
+    return SceneShapes(
+        crate_size_m=crate or default.crate_size_m,
+        hole_size_m=(hole, hole) if hole else default.hole_size_m,
+        hole_depth_m=depth or default.hole_depth_m,
+        bottle_radius_m=radius or (diameter / 2 if diameter else default.bottle_radius_m),
+        bottle_height_m=height or default.bottle_height_m,
+        from_record=any(v is not None for v in (crate, hole, depth, diameter, radius, height)),
+    )
+
+
+# --------------------------------------------------------------------------- what a trial holds
+
+
+@dataclass
+class _Poses:
+    """Poses of one frame over time (columns)."""
+
+    t_ns: list[int] = field(default_factory=list)
+    translation: list[tuple[float, float, float]] = field(default_factory=list)
+    quaternion: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+
+@dataclass
+class TrialData:
+    """One trial's messages, gathered by channel (the read is one pass in log-time order)."""
+
+    start: dict[str, Any]
+    outcome: dict[str, Any] | None
+    image_t_ns: list[int] = field(default_factory=list)
+    image_blobs: list[bytes] = field(default_factory=list)
+    image_media: list[str] = field(default_factory=list)
+    detections: list[dict[str, Any]] = field(default_factory=list)
+    world: dict[str, _Poses] = field(default_factory=dict)
+    markers: dict[str, _Poses] = field(default_factory=dict)
+    forces: list[dict[str, Any]] = field(default_factory=list)
+    phases: list[dict[str, Any]] = field(default_factory=list)
+    calibration: CameraIntrinsics | None = None
+    messages: int = 0
+
+
+_MEDIA_TYPES = {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png"}
+
+#: What a replay reads of a trial (servo steps are not drawn).
+REPLAY_TOPICS: tuple[str, ...] = (
+    ch.TRIAL_START.topic,
+    ch.OUTCOME.topic,
+    ch.PHASE.topic,
+    ch.CONTACT_FORCE.topic,
+    ch.MARKER_DETECTIONS.topic,
+    ch.CAMERA_IMAGE.topic,
+    ch.CAMERA_CALIBRATION.topic,
+    ch.MARKER_POSES.topic,
+    ch.WORLD_TF.topic,
+)
+
+
+def _add_transforms(target: dict[str, _Poses], msg: Any, fallback_ns: int) -> None:
+    for tf in msg.transforms:
+        poses = target.setdefault(tf.child_frame_id, _Poses())
+        stamp = tf.timestamp.seconds * 1_000_000_000 + tf.timestamp.nanos
+        poses.t_ns.append(stamp or fallback_ns)
+        t, r = tf.translation, tf.rotation
+        poses.translation.append((t.x, t.y, t.z))
+        poses.quaternion.append((r.x, r.y, r.z, r.w))
+
+
+def read_trial(ds: Dataset, file: str, trial: int) -> TrialData:
+    """Gather one trial's messages: only its chunks are read (time window + topics)."""
+    start, outcome = ds.trial_index(file, trial)
+    data = TrialData(start=start, outcome=outcome)
+    for msg in ds.messages(file, trial, REPLAY_TOPICS):
+        data.messages += 1
+        if msg.topic == ch.CAMERA_IMAGE.topic:
+            data.image_t_ns.append(msg.log_time_ns)
+            data.image_blobs.append(bytes(msg.data.data))
+            data.image_media.append(_MEDIA_TYPES.get(msg.data.format.lower(), "image/jpeg"))
+        elif msg.topic == ch.WORLD_TF.topic:
+            _add_transforms(data.world, msg.data, msg.log_time_ns)
+        elif msg.topic == ch.MARKER_POSES.topic:
+            _add_transforms(data.markers, msg.data, msg.log_time_ns)
+        elif msg.topic == ch.CONTACT_FORCE.topic:
+            data.forces.append(msg.data)
+        elif msg.topic == ch.MARKER_DETECTIONS.topic:
+            data.detections.append(msg.data)
+        elif msg.topic == ch.PHASE.topic:
+            data.phases.append(msg.data)
+        elif msg.topic == ch.CAMERA_CALIBRATION.topic:
+            cal = msg.data
+            data.calibration = CameraIntrinsics(
+                width=cal.width, height=cal.height, k=tuple(cal.K), d=tuple(cal.D)
+            )
+    return data
+
+
+# --------------------------------------------------------------------------- logging
+
+
+def _time_columns(t_ns: Sequence[int] | np.ndarray, start_ns: int) -> list[rr.TimeColumn]:
+    t = np.asarray(t_ns, dtype=np.int64)
+    return [
+        rr.TimeColumn("trial_time", duration=(t - start_ns).astype("timedelta64[ns]")),
+        rr.TimeColumn("log_time", timestamp=t.astype("datetime64[ns]")),
+    ]
+
+
+def _set_time(rec: rr.RecordingStream, t_ns: int, start_ns: int) -> None:
+    rec.set_time("trial_time", duration=np.timedelta64(int(t_ns) - start_ns, "ns"))
+    rec.set_time("log_time", timestamp=np.datetime64(int(t_ns), "ns"))
+
+
+def _log_poses(rec: rr.RecordingStream, entity: str, poses: _Poses, start_ns: int) -> None:
+    order = np.argsort(np.asarray(poses.t_ns, dtype=np.int64), kind="stable")
+    t = np.asarray(poses.t_ns, dtype=np.int64)[order]
+    rec.send_columns(
+        entity,
+        indexes=_time_columns(t, start_ns),
+        columns=rr.Transform3D.columns(
+            translation=np.asarray(poses.translation, dtype=np.float64)[order],
+            quaternion=np.asarray(poses.quaternion, dtype=np.float64)[order],
+        ),
+    )
+
+
+def _log_scene(
+    rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, shapes: SceneShapes
+) -> None:
+    start_ns = int(data.start["start_ns"])
+    scene = paths.scene
+    rec.log(scene, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    # Bodies: static primitives in each body's frame; the frame's pose moves over time.
+    cx, cy, cz = shapes.crate_size_m
+    rec.log(
+        f"{scene}/crate/body",
+        rr.Boxes3D(
+            half_sizes=[(cx / 2, cy / 2, cz / 2)],
+            centers=[(0.0, 0.0, cz / 2)],
+            colors=[CRATE_COLOR],
+            fill_mode="solid",
+            labels=["crate"],
+        ),
+        static=True,
+    )
+    hx, hy = shapes.hole_size_m
+    depth = shapes.hole_depth_m
+    rec.log(
+        f"{scene}/hole/opening",
+        rr.Boxes3D(
+            half_sizes=[(hx / 2, hy / 2, depth / 2)],
+            centers=[(0.0, 0.0, -depth / 2)],
+            colors=[HOLE_COLOR],
+            fill_mode="majorwireframe",
+            radii=[0.0015],
+            labels=["target hole"],
+        ),
+        static=True,
+    )
+    rec.log(
+        f"{scene}/bottle/body",
+        rr.Cylinders3D(
+            lengths=[shapes.bottle_height_m],
+            radii=[shapes.bottle_radius_m],
+            centers=[(0.0, 0.0, shapes.bottle_height_m / 2)],
+            colors=[BOTTLE_COLOR],
+            fill_mode="solid",
+        ),
+        static=True,
+    )
+    for frame, poses in sorted(data.world.items()):
+        entity = f"{scene}/{frame}"
+        _log_poses(rec, entity, poses, start_ns)
+        if frame.startswith("marker_") or frame == "gripper":
+            rec.log(entity, rr.TransformAxes3D(0.04, show_frame=False), static=True)
+    # Detected marker frames, in the camera frame.
+    for frame, poses in sorted(data.markers.items()):
+        entity = f"{paths.camera}/detected/{frame}"
+        _log_poses(rec, entity, poses, start_ns)
+        rec.log(entity, rr.TransformAxes3D(0.05, show_frame=False), static=True)
+    _log_paths(rec, paths, data)
+
+
+def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> None:
+    waypoints = data.start.get("path") or []
+    strips: list[list[tuple[float, float, float]]] = []
+    colors: list[tuple[int, int, int]] = []
+    labels: list[str] = []
+    last: tuple[float, float, float] | None = None
+    for wp in waypoints:
+        phase = str(wp.get("phase", "path"))
+        point = tuple(float(v) for v in wp["position_m"])
+        assert len(point) == 3
+        p3 = (point[0], point[1], point[2])
+        if not labels or labels[-1] != phase:
+            strips.append([last] if last is not None else [])
+            colors.append(phase_color(phase, len(labels)))
+            labels.append(phase)
+        strips[-1].append(p3)
+        last = p3
+    if strips:
+        rec.log(
+            f"{paths.scene}/hole/planned_path",
+            rr.LineStrips3D(strips, colors=colors, labels=labels, radii=[0.002]),
+            static=True,
+        )
+    bottle = data.world.get("bottle")
+    if bottle is not None and len(bottle.t_ns) > 1:
+        order = np.argsort(np.asarray(bottle.t_ns), kind="stable")
+        executed = np.asarray(bottle.translation, dtype=np.float64)[order]
+        rec.log(
+            f"{paths.scene}/executed_path",
+            rr.LineStrips3D(
+                [executed], colors=[EXECUTED_COLOR], labels=["executed"], radii=[0.0015]
+            ),
+            static=True,
+        )
+
+
+def _log_camera(
+    rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, camera: CameraIntrinsics | None
+) -> None:
+    start_ns = int(data.start["start_ns"])
+    intrinsics = camera or data.calibration
+    if intrinsics is not None:
+        rec.log(
+            paths.image,
+            rr.Pinhole(
+                image_from_camera=intrinsics.matrix,
+                resolution=(intrinsics.width, intrinsics.height),
+                camera_xyz=rr.ViewCoordinates.RDF,  # OpenCV's optical frame
+                image_plane_distance=0.15,
+            ),
+            static=True,
+        )
+    if data.image_blobs:
+        rec.send_columns(
+            paths.image,
+            indexes=_time_columns(data.image_t_ns, start_ns),
+            columns=rr.EncodedImage.columns(blob=data.image_blobs, media_type=data.image_media),
+        )
+    for det in data.detections:
+        _set_time(rec, int(det["image_ns"]), start_ns)
+        found = det.get("detections") or []
+        outlines = [[*d["corners_px"], d["corners_px"][0]] for d in found]
+        names = [f"{d.get('name') or 'marker'} (id {d['id']})" for d in found]
+        rec.log(
+            paths.detections,
+            rr.LineStrips2D(outlines, colors=[DETECTION_COLOR], labels=names, radii=[1.5]),
+        )
+        rec.log(
+            f"{paths.detections}/corners",
+            rr.Points2D(
+                [c for d in found for c in d["corners_px"][:1]],
+                colors=[(255, 0, 0)],
+                radii=[3.0],
+            ),
+        )
+    rec.reset_time()
+
+
+def _log_forces(
+    rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, index: int, prefix: str
+) -> None:
+    start_ns = int(data.start["start_ns"])
+    series: dict[str, list[np.ndarray]] = {name: [] for name in FORCE_COLORS}
+    times: list[np.ndarray] = []
+    for batch in data.forces:
+        times.append(np.asarray(batch["t_ns"], dtype=np.int64))
+        series["hole_raw"].append(np.asarray(batch["hole_n"], dtype=np.float64))
+        series["hole_filtered"].append(np.asarray(batch["hole_filtered_n"], dtype=np.float64))
+        series["crate_raw"].append(np.asarray(batch["crate_n"], dtype=np.float64))
+        series["crate_filtered"].append(np.asarray(batch["crate_filtered_n"], dtype=np.float64))
+    names = {
+        "hole_raw": "hole (raw)",
+        "hole_filtered": "hole (filtered)",
+        "crate_raw": "rest of crate (raw)",
+        "crate_filtered": "rest of crate (filtered)",
+    }
+    if times:
+        t = np.concatenate(times)
+        order = np.argsort(t, kind="stable")
+        for name, parts in series.items():
+            entity = f"{paths.force}/{name}"
+            filtered = name.endswith("filtered")
+            color = FORCE_COLORS[name]
+            if filtered and index > 0:
+                color = _TRIAL_TINTS[name][(index - 1) % len(_TRIAL_TINTS[name])]
+            rec.log(
+                entity,
+                rr.SeriesLines(
+                    colors=[color], names=[prefix + names[name]], widths=[2.5 if filtered else 1.0]
+                ),
+                static=True,
+            )
+            rec.send_columns(
+                entity,
+                indexes=_time_columns(t[order], start_ns),
+                columns=rr.Scalars.columns(scalars=np.concatenate(parts)[order]),
+            )
+    end_ns = _end_ns(data)
+    rec.log(
+        f"{paths.force}/limit",
+        rr.SeriesLines(colors=[LIMIT_COLOR], names=[f"{FORCE_LIMIT_N:g} N limit"], widths=[1.5]),
+        static=True,
+    )
+    rec.send_columns(
+        f"{paths.force}/limit",
+        indexes=_time_columns([start_ns, end_ns], start_ns),
+        columns=rr.Scalars.columns(scalars=[FORCE_LIMIT_N, FORCE_LIMIT_N]),
+    )
+
+
+def _end_ns(data: TrialData) -> int:
+    if data.outcome is not None:
+        return int(data.outcome["end_ns"])
+    candidates = [int(data.start["start_ns"]) + 1, *data.image_t_ns]
+    candidates += [int(p["end_ns"]) for p in data.phases]
+    return max(candidates)
+
+
+def _log_phases(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> None:
+    if not data.phases:
+        return
+    start_ns = int(data.start["start_ns"])
+    phases = sorted(data.phases, key=lambda p: (int(p["start_ns"]), int(p["index"])))
+    names = list(dict.fromkeys(str(p["phase"]) for p in phases))
+    rec.log(
+        paths.phase,
+        rr.StateConfiguration(
+            values=names, colors=[phase_color(n, i) for i, n in enumerate(names)]
+        ),
+        static=True,
+    )
+    t_ns: list[int] = []
+    states: list[str] = []
+    for p in phases:
+        # a gap between phases shows as no state: reset at an end not met by the next start
+        if t_ns and states[-1] == "" and t_ns[-1] == int(p["start_ns"]):
+            t_ns.pop()
+            states.pop()
+        t_ns.append(int(p["start_ns"]))
+        states.append(str(p["phase"]))
+        t_ns.append(int(p["end_ns"]))
+        states.append("")
+    rec.send_columns(
+        paths.phase,
+        indexes=_time_columns(t_ns, start_ns),
+        columns=rr.StateChange.columns(state=states),
+    )
+
+
+def quaternion_angle_deg(q0: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotation angle (deg) from unit quaternion ``q0`` to each row of ``q`` (x, y, z, w)."""
+    dots = np.abs(q @ q0) / (np.linalg.norm(q, axis=1) * np.linalg.norm(q0))
+    return np.degrees(2.0 * np.arccos(np.clip(dots, 0.0, 1.0)))
+
+
+def _log_displacement(
+    rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, prefix: str
+) -> None:
+    start_ns = int(data.start["start_ns"])
+    curves: list[tuple[str, str, tuple[int, int, int], np.ndarray, np.ndarray]] = []
+    m3 = data.markers.get("marker_m3")
+    if m3 is not None and m3.t_ns:
+        order = np.argsort(np.asarray(m3.t_ns), kind="stable")
+        t = np.asarray(m3.t_ns, dtype=np.int64)[order]
+        p = np.asarray(m3.translation, dtype=np.float64)[order]
+        q = np.asarray(m3.quaternion, dtype=np.float64)[order]
+        length = np.linalg.norm(p, axis=1)
+        curves.append(
+            (
+                "m3_position_mm",
+                "M3 position length change (mm)",
+                (255, 99, 71),
+                t,
+                (length - length[0]) * 1000.0,
+            )
+        )
+        curves.append(
+            (
+                "m3_rotation_deg",
+                "M3 rotation (deg)",
+                (65, 105, 225),
+                t,
+                quaternion_angle_deg(q[0], q),
+            )
+        )
+    crate = data.world.get("crate")
+    if crate is not None and len(crate.t_ns) > 1:
+        order = np.argsort(np.asarray(crate.t_ns), kind="stable")
+        t = np.asarray(crate.t_ns, dtype=np.int64)[order]
+        p = np.asarray(crate.translation, dtype=np.float64)[order]
+        q = np.asarray(crate.quaternion, dtype=np.float64)[order]
+        curves.append(
+            (
+                "crate_true_mm",
+                "crate motion, ground truth (mm)",
+                (160, 160, 160),
+                t,
+                np.linalg.norm(p - p[0], axis=1) * 1000.0,
+            )
+        )
+        curves.append(
+            (
+                "crate_true_deg",
+                "crate rotation, ground truth (deg)",
+                (90, 90, 90),
+                t,
+                quaternion_angle_deg(q[0], q),
+            )
+        )
+    for name, label, color, t, values in curves:
+        entity = f"{paths.displacement}/{name}"
+        rec.log(entity, rr.SeriesLines(colors=[color], names=[prefix + label]), static=True)
+        rec.send_columns(
+            entity,
+            indexes=_time_columns(t, start_ns),
+            columns=rr.Scalars.columns(scalars=values),
+        )
+
+
+def _fmt(value: Any, unit: str = "", digits: int = 1) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "–"
+        return f"{value:.{digits}f}{unit}"
+    return f"{value}{unit}"
+
+
+def outcome_markdown(
+    data: TrialData, row: Mapping[str, Any], labels: pl.DataFrame, file_name: str
+) -> str:
+    """The trial's card: parameters, outcome, forces, displacement, perturbation, labels."""
+    s = data.start
+    o = data.outcome or {}
+    d = row.get("d")
+    verdict = (
+        "incomplete (no outcome)"
+        if data.outcome is None
+        else (
+            "not labelled yet"
+            if d is None
+            else f"{'success' if OutcomeLabel(d).is_success else 'failure'}: d = {d}, "
+            f"{OutcomeLabel(d).meaning}"
+        )
+    )
+    lines = [
+        f"## Trial {s['trial']} of `{file_name}`",
+        "",
+        f"**x = {s['x_mm']:g} mm, φ = {s['phi_deg']:g}°, rep {s['rep']}** — {verdict}",
+        "",
+        "| | |",
+        "|---|---|",
+        f"| key | `{s['key']}` |",
+        f"| seed | {_fmt(s.get('seed'))} |",
+        f"| blind | {s.get('blind', False)} |",
+        f"| recorded d | {_fmt(o.get('d'))} |",
+        f"| max hole force | {_fmt(o.get('max_hole_force_n'), ' N')} (limit {FORCE_LIMIT_N:g} N) |",
+        f"| max crate force | {_fmt(o.get('max_crate_force_n'), ' N')} |",
+        f"| crate displacement | {_fmt(o.get('crate_disp_mm'), ' mm', 2)} |",
+        f"| crate rotation | {_fmt(o.get('crate_rot_deg'), '°', 2)} |",
+        f"| reason | {o.get('reason') or '–'} |",
+        f"| duration | {_fmt((_end_ns(data) - int(s['start_ns'])) / 1e9, ' s', 2)} |",
+        f"| frames | {len(data.image_blobs)} |",
+    ]
+    noise = s.get("perturbation")
+    if noise:
+        lines += ["", "**Perturbation**", ""]
+        for body in ("crate", "bottle"):
+            b = noise.get(body) or {}
+            lines.append(
+                f"- {body}: {b.get('pos_mm', 0):+.2f} mm along {b.get('pos_axis', '?')}, "
+                f"{b.get('rot_deg', 0):+.2f}° about {b.get('rot_axis', '?')}"
+            )
+    lines += ["", "**Label history**", ""]
+    if labels.is_empty():
+        lines.append("no labels given (the recorded outcome stands)")
+    else:
+        lines += ["| when (UTC) | d | note |", "|---|---|---|"]
+        for lab in labels.iter_rows(named=True):
+            when = np.datetime64(int(lab["labelled_ns"]), "ns").astype("datetime64[s]")
+            lines.append(f"| {when} | {lab['d']} | {lab['note'] or ''} |")
+        lines.append("")
+        lines.append("the latest label wins")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class TrialSummary:
+    """What was converted of one trial (for reports and tests)."""
+
+    messages: int
+    frames: int
+    force_samples: int
+    shapes_from_record: bool
+
+
+def log_trial(
+    rec: rr.RecordingStream,
+    ds: Dataset,
+    file: str,
+    trial: int,
+    paths: TrialPaths,
+    *,
+    row: Mapping[str, Any],
+    session: Mapping[str, Any],
+    index: int = 0,
+    series_prefix: str = "",
+) -> TrialSummary:
+    """Convert trial ``trial`` of ``file`` into ``rec`` under ``paths``.
+
+    ``index`` (the trial's place among those shown) tints its filtered force curves so that
+    overlaid trials differ; ``series_prefix`` goes before each curve's legend name."""
+    data = read_trial(ds, file, trial)
+    shapes = scene_shapes(session.get("scene"))
+    camera = CameraIntrinsics.from_dict(session["camera"]) if session.get("camera") else None
+    _log_scene(rec, paths, data, shapes)
+    _log_camera(rec, paths, data, camera)
+    _log_forces(rec, paths, data, index, series_prefix)
+    _log_phases(rec, paths, data)
+    _log_displacement(rec, paths, data, series_prefix)
+    labels = ds.labels().filter((pl.col("file") == str(file)) & (pl.col("trial") == int(trial)))
+    rec.log(
+        paths.outcome,
+        rr.TextDocument(
+            outcome_markdown(data, row, labels, Path(file).name), media_type="text/markdown"
+        ),
+        static=True,
+    )
+    return TrialSummary(
+        messages=data.messages,
+        frames=len(data.image_blobs),
+        force_samples=sum(len(b["t_ns"]) for b in data.forces),
+        shapes_from_record=shapes.from_record,
+    )

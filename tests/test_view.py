@@ -1,0 +1,229 @@
+"""`piflog view`: recordings made with the Recorder, converted, verified with `rerun rrd verify`
+and read back with `rerun.chunk.RrdReader`."""
+
+from __future__ import annotations
+
+import subprocess
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+from synthetic_trials import (
+    BASE_NS,
+    TRIAL_DURATION_NS,
+    TRIAL_SPACING_NS,
+    frame_jpeg,
+    write_recording,
+)
+
+from piflog.model import Grid, OutcomeLabel
+from piflog.recording.labels import Label, add_labels
+from piflog.recording.reader import open_dataset
+from piflog.viz.live import LiveSweep
+from piflog.viz.replay import rerun_binary, select_trials, write_view
+
+GRID = Grid.parse("x=-10:10:10,phi=0|5")  # 6 trials; trials 3 and 6 fail
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_recording(tmp_path_factory.mktemp("rec") / "sweep.mcap", GRID)
+
+
+def rrd_chunks(path: Path) -> dict[str, list[tuple[bool, pa.RecordBatch]]]:
+    """entity path -> [(static, record batch)] of the recording in ``path``."""
+    out: dict[str, list[tuple[bool, pa.RecordBatch]]] = defaultdict(list)
+    for chunk in RrdReader(path).stream().to_chunks():
+        out[chunk.entity_path].append((chunk.is_static, chunk.to_record_batch()))
+    return out
+
+
+def column(chunks: dict[str, list[tuple[bool, pa.RecordBatch]]], entity: str, name: str) -> Any:
+    """The values of component column ``name`` of ``entity`` (all its chunks), as Python."""
+    values: list[Any] = []
+    for _static, batch in chunks[entity]:
+        if name in batch.schema.names:
+            values += batch.column(name).to_pylist()
+    assert values, f"{entity} has no column {name}"
+    return values
+
+
+def times_ns(
+    chunks: dict[str, list[tuple[bool, pa.RecordBatch]]], entity: str, timeline: str
+) -> list[int]:
+    """The ``timeline`` values (ns, exact) of ``entity``'s rows."""
+    out: list[int] = []
+    for _static, batch in chunks[entity]:
+        if timeline in batch.schema.names:
+            out += batch.column(timeline).cast(pa.int64()).to_pylist()
+    return out
+
+
+def verify(path: Path) -> None:
+    result = subprocess.run(
+        [str(rerun_binary()), "rrd", "verify", str(path)], capture_output=True, text=True
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def test_view_one_trial_holds_every_part(recording: Path, run_cli) -> None:
+    result = run_cli("view", str(recording), "--trial", "3")
+    assert result.returncode == 0, result.stderr
+    out = recording.with_name("sweep.view.rrd")
+    assert f"open it with: rerun {out}" in result.stdout
+    verify(out)
+    chunks = rrd_chunks(out)
+    root = "/trials/trial_0003"
+    assert {e for e in chunks if e.startswith("/trials/")} == {
+        e for e in chunks if e.startswith(root)
+    }, "only the selected trial"
+
+    # camera frames: the recorded JPEG bytes, not re-encoded, on both timelines
+    image = f"{root}/scene/camera/image"
+    blobs = column(chunks, image, "EncodedImage:blob")
+    assert len(blobs) == 8
+    assert all(bytes(b[0]) == frame_jpeg() for b in blobs)
+    assert column(chunks, image, "EncodedImage:media_type")[0] == ["image/jpeg"]
+    assert column(chunks, image, "Pinhole:image_from_camera")
+    trial_start = BASE_NS + 3 * TRIAL_SPACING_NS
+    log_times = times_ns(chunks, image, "log_time")
+    assert log_times[0] == trial_start
+    trial_times = np.array(times_ns(chunks, image, "trial_time"))
+    assert trial_times[0] == 0 and trial_times.max() < TRIAL_DURATION_NS
+    assert np.all(np.diff(trial_times) > 0)
+
+    # detections drawn over the frames: a closed outline per marker, labelled with its id
+    outlines = column(chunks, f"{image}/detections", "LineStrips2D:strips")
+    assert len(outlines) == 8 and len(outlines[0][0]) == 5
+    assert column(chunks, f"{image}/detections", "LineStrips2D:labels")[0] == ["marker_m3 (id 3)"]
+
+    # the 3D scene: primitives sized from the session's scene record, moved by /world/tf
+    half = column(chunks, f"{root}/scene/crate/body", "Boxes3D:half_sizes")[0][0]
+    assert half == pytest.approx([0.2, 0.15, 0.145])
+    assert column(chunks, f"{root}/scene/bottle/body", "Cylinders3D:radii")[0] == [
+        pytest.approx(0.033)
+    ]
+    for frame in ("crate", "hole", "bottle", "camera", "marker_m3"):
+        assert len(column(chunks, f"{root}/scene/{frame}", "Transform3D:translation")) == 40
+    detected = f"{root}/scene/camera/detected/marker_m3"
+    assert len(column(chunks, detected, "Transform3D:translation")) == 8
+    assert column(chunks, detected, "TransformAxes3D:axis_length")
+
+    # planned path: one strip per phase; executed path: the bottle's positions
+    planned = column(chunks, f"{root}/scene/hole/planned_path", "LineStrips3D:labels")[0]
+    assert planned == ["approach", "first_linear", "circular", "second_linear"]
+    executed = column(chunks, f"{root}/scene/executed_path", "LineStrips3D:strips")[0]
+    assert len(executed[0]) == 40
+
+    # forces: four curves of 200 samples and the 150 N limit over the whole trial
+    for name in ("hole_raw", "hole_filtered", "crate_raw", "crate_filtered"):
+        assert len(column(chunks, f"{root}/force/{name}", "Scalars:scalars")) == 200
+    peak = max(v[0] for v in column(chunks, f"{root}/force/hole_filtered", "Scalars:scalars"))
+    assert peak == pytest.approx(162.0, rel=0.01)
+    assert column(chunks, f"{root}/force/limit", "Scalars:scalars") == [[150.0], [150.0]]
+    limit_t = times_ns(chunks, f"{root}/force/limit", "trial_time")
+    assert limit_t == [0, TRIAL_DURATION_NS]
+
+    # phases as spans: each phase, then a reset at the end
+    states = column(chunks, f"{root}/phase", "StateChange:state")
+    assert [s[0] for s in states] == ["approach", "first_linear", "circular", "second_linear", ""]
+
+    # crate displacement from M3: the change of its position vector's length, in mm
+    disp = [v[0] for v in column(chunks, f"{root}/displacement/m3_position_mm", "Scalars:scalars")]
+    assert disp[0] == 0.0 and disp[-1] == pytest.approx(3.5, abs=0.2)
+
+    # outcome text
+    text = column(chunks, f"{root}/outcome", "TextDocument:text")[0][0]
+    assert "x = 0 mm, φ = 0°" in text and "d = 1" in text and "no labels given" in text
+
+    # Rerun's own wall-clock timelines are off: log_time is the recording's clock
+    timelines = {n for batches in chunks.values() for _, b in batches for n in b.schema.names}
+    assert "log_tick" not in timelines
+    assert RrdReader(out).blueprints(), "the blueprint is in the file"
+
+
+def test_view_several_trials_side_by_side_and_overlaid(recording: Path, tmp_path: Path) -> None:
+    ds = open_dataset(recording)
+    failed = select_trials(ds, failed=True)
+    assert [s.trial for s in failed] == [3, 6]
+    for layout in ("side", "overlay"):
+        out = tmp_path / f"failed.{layout}.rrd"
+        summaries = write_view(ds, failed, out, layout=layout)
+        assert [s.frames for s in summaries] == [8, 8]
+        verify(out)
+        chunks = rrd_chunks(out)
+        assert {e.split("/")[2] for e in chunks if e.startswith("/trials/")} == {
+            "trial_0003",
+            "trial_0006",
+        }
+        names = column(chunks, "/trials/trial_0006/force/hole_filtered", "SeriesLines:names")
+        assert names == [["trial 6: hole (filtered)"]]
+    cell = select_trials(ds, params=GRID.cells()[4])
+    assert [s.trial for s in cell] == [5]
+
+
+def test_view_shows_label_history(recording: Path, tmp_path: Path) -> None:
+    rec = tmp_path / "labelled.mcap"
+    rec.write_bytes(recording.read_bytes())
+    add_labels(rec, [Label(2, OutcomeLabel.FAILURE, "crate slid")])
+    add_labels(rec, [Label(2, OutcomeLabel.SUCCESS_BIG_FORCE, "re-checked video")])
+    ds = open_dataset(rec)
+    out = tmp_path / "labelled.rrd"
+    write_view(ds, select_trials(ds, trial=2), out)
+    text = column(rrd_chunks(out), "/trials/trial_0002/outcome", "TextDocument:text")[0][0]
+    assert text.index("crate slid") < text.index("re-checked video")
+    assert "success: d = 2" in text  # the latest label wins
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--trial", "99"], "--trial 99: no such trial"),
+        (["--trial", "1", "--failed"], "choose one of"),
+        ([], "holds 6 trials; choose with"),
+        (["--all", "-o", "x.mcap"], "would overwrite a recording"),
+        (["--all", "--layout", "grid"], "--layout 'grid'"),
+    ],
+)
+def test_view_bad_input_is_one_line_exit_2(
+    recording: Path, run_cli, args: list[str], expected: str
+) -> None:
+    before = recording.read_bytes()
+    result = run_cli("view", str(recording), *args)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("piflog: error:") and expected in lines[0]
+    assert recording.read_bytes() == before
+
+
+def test_view_missing_path(run_cli, tmp_path: Path) -> None:
+    result = run_cli("view", str(tmp_path / "nope.mcap"))
+    assert result.returncode == 2 and "no such file" in result.stderr
+
+
+def test_live_sweep_fills_maps(tmp_path: Path) -> None:
+    out = tmp_path / "live.rrd"
+    grid = Grid.parse("x=-10:10:10,phi=0|5")
+    with LiveSweep(grid, spawn=False, save=out) as live:
+        live.trial_done(grid.cells()[0], 1, _outcome(True, 20.0))
+        live.trial_done(grid.cells()[0], 2, _outcome(False, 180.0))
+        live.trial_done(grid.cells()[5], 1, _outcome(True, 5.0))
+    verify(out)
+    chunks = rrd_chunks(out)
+    maps = column(chunks, f"{live.root}/success_map", "Image:buffer")
+    assert len(maps) == 3  # one map per finished trial
+    counts = [v[0] for v in column(chunks, f"{live.root}/progress/trials", "Scalars:scalars")]
+    assert counts == [1.0, 2.0, 3.0]
+    assert live.success_rate()[0, 0] == 0.5 and live.success_rate()[1, 2] == 1.0
+    assert np.isnan(live.success_rate()[0, 1])
+
+
+def _outcome(success: bool, force: float):
+    from piflog.model import TrialOutcome
+
+    d = OutcomeLabel.SUCCESS_SMALL_FORCE if success else OutcomeLabel.FAILURE
+    return TrialOutcome(success=success, d=d, max_hole_force_n=force)
