@@ -29,13 +29,18 @@ def command(
         ),
     ] = None,
 ) -> None:
-    """Check a recording: magic, summary and indexes, chunk CRCs, and every JSON message
-    against the JSON Schema of its channel (protobuf messages must parse).
+    """Check a recording for damage; with --recover OUT, write a repaired copy.
 
-    Exit code 0: clean. 1: damage found (each finding is listed). 2: bad input (missing file,
-    not an MCAP file, OUT exists).
-    A recording whose writer was killed has no summary: that is damage, and --recover OUT
-    repairs it into a new file holding every complete trial.
+    Checks the MCAP magic, the summary and indexes, every chunk's CRC,
+    and every JSON message against the JSON Schema of its channel
+    (protobuf messages must parse).
+
+    Exit code 0: clean. 1: damage found (each finding is listed).
+    2: bad input (a missing file, not an MCAP file, OUT already exists).
+
+    A recording whose writer was killed has no summary: that is damage;
+    --recover OUT writes every intact chunk (every ended trial) into a new,
+    fully indexed file. The input is never modified.
     """
     check_magic(path)  # bad input fails before anything is shown or written
     if recover is not None and recover.exists():

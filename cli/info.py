@@ -26,9 +26,12 @@ def command(
 ) -> None:
     """Show what recordings hold, per file and in total.
 
-    Per file: session and source, trials complete / incomplete, every channel with its schema,
-    encoding and message count, the time span and the size. A file whose writer was killed
-    (no summary) is read by a linear scan: a warning on stderr says what was lost (exit 0).
+    Per file: session and source, trials complete / incomplete, every
+    channel with its schema, encoding and message count, the time span,
+    the number of chunks and the size. --json prints it all for scripts.
+
+    A file whose writer was killed (no summary) is read by a linear scan;
+    a warning on stderr says what was lost, and the exit code stays 0.
     """
     info = recording_info(paths)
     warn(info.warnings)

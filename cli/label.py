@@ -43,11 +43,13 @@ def command(
 ) -> None:
     """Label trials of a recording with the outcome d (0..5, the paper's meaning).
 
-    One trial: piflog label REC --trial N --d D [--note TEXT]
-    Many trials: piflog label REC --from labels.csv  (header trial,d[,note])
+    One trial:    piflog label REC --trial N --d D [--note TEXT]
+    Many trials:  piflog label REC --from labels.csv   (header trial,d[,note])
 
-    Labels go to a sidecar file NAME.labels.mcap beside the recording, which is never rewritten.
-    Labelling a trial again adds a label: the latest wins in the trial table, the history stays.
+    N is the trial's 1-based position in the recording (column "trial" of
+    the trial table). Labels go to a sidecar NAME.labels.mcap beside the
+    recording, which is never rewritten. Labelling a trial again adds a
+    label: the latest wins in the trial table, and the history is kept.
     Every label is checked before anything is written.
     """
     if from_csv is not None:
@@ -64,5 +66,8 @@ def command(
         console.print(
             f"{recording}: trial {label.trial} labelled d={int(label.d)} ({label.d.meaning})",
             markup=False,
+            soft_wrap=True,
         )
-    console.print(f"labels kept in {sidecar} ({history} in its history)", markup=False)
+    console.print(
+        f"labels kept in {sidecar} ({history} in its history)", markup=False, soft_wrap=True
+    )
