@@ -1,0 +1,47 @@
+"""`piflog view --serve-web` in a real headless browser: the screenshot shows the recording.
+
+Needs Debian's chromium and playwright-core (``.ci/install-system-deps``); skips, saying which is
+missing, where they are not installed. Takes about 30 s (the wasm viewer needs ~20 s to draw in a
+software-rendered browser).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from synthetic_trials import FRAME_BGR, write_recording
+from web_screenshot import free_port, missing_browser, screenshot_served, view_command
+
+from piflog.model import Grid
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.slow,
+    pytest.mark.skipif(missing_browser() is not None, reason=str(missing_browser())),
+]
+
+
+def _near(img: np.ndarray, bgr: tuple[int, int, int], tol: int = 40) -> int:
+    """How many pixels are within ``tol`` of colour ``bgr`` on every channel."""
+    return int(np.all(np.abs(img.astype(int) - np.array(bgr)) <= tol, axis=-1).sum())
+
+
+def test_serve_web_screenshot_shows_the_trial(tmp_path: Path) -> None:
+    recording = write_recording(tmp_path / "sweep.mcap", Grid.parse("x=0|10,phi=0"))
+    web, grpc = free_port(), free_port()
+    out = tmp_path / "trial.png"
+    log = screenshot_served(view_command(recording, web, grpc, "--trial", "2"), web, grpc, out)
+    assert f"serving {tmp_path / 'sweep.view.rrd'}" in log
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape == (1000, 1600, 3)
+    # not a blank or loading page: many distinct colours, real contrast
+    assert img.std() > 20
+    assert len(np.unique(img.reshape(-1, 3) // 16, axis=0)) > 50
+    # the camera frames of the recording (solid magenta, a colour nothing else in the viewer
+    # has) are drawn in the camera view
+    assert _near(img, FRAME_BGR) > 20_000
+    # the filtered hole force curve (orange) is drawn in the force plot
+    assert _near(img, (0, 100, 230), tol=30) > 200

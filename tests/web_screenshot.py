@@ -1,0 +1,175 @@
+"""Screenshots of the Rerun web viewer in headless chromium (for the web test and the README).
+
+::
+
+    python tests/web_screenshot.py view RECORDING.mcap OUT.png [-- VIEW ARGS...]  # piflog view
+    python tests/web_screenshot.py rrd FILE.rrd OUT.png                         # rerun --serve-web
+
+Both serve on 127.0.0.1 only (free ports), wait for the wasm viewer to draw (``--wait``, 20 s by
+default), take the screenshot with ``tests/web/screenshot.js`` (playwright-core driving
+``/usr/bin/chromium``) and stop the server's process group.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+WEB = Path(__file__).resolve().parent / "web"
+ROOT = WEB.parents[1]
+CHROMIUM = Path(os.environ.get("CHROMIUM", "/usr/bin/chromium"))
+
+
+def missing_browser() -> str | None:
+    """Why a screenshot cannot be taken here, or None if it can."""
+    if not CHROMIUM.exists():
+        return f"no browser: {CHROMIUM} not installed (.ci/install-system-deps installs it)"
+    if shutil.which("node") is None:
+        return "no node: install nodejs (.ci/install-system-deps)"
+    if not (WEB / "node_modules" / "playwright-core").is_dir():
+        return "playwright-core not installed: run 'npm ci' in tests/web"
+    return None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_listening(port: int, timeout_s: float, server: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if server.poll() is not None:
+            raise RuntimeError(f"server exited with {server.returncode} before listening")
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.2)
+    raise RuntimeError(f"nothing listens on 127.0.0.1:{port} after {timeout_s} s")
+
+
+def viewer_url(web_port: int, grpc_port: int) -> str:
+    return f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+
+
+def screenshot_served(
+    server_args: list[str],
+    web_port: int,
+    grpc_port: int,
+    out: Path,
+    *,
+    wait_s: float = 20.0,
+    size: str = "1600x1000",
+    startup_timeout_s: float = 120.0,
+) -> str:
+    """Start ``server_args`` (a command serving the web viewer on ``web_port`` and the data on
+    ``grpc_port``), screenshot the viewer into ``out``; returns the server's output."""
+    env = {**os.environ, "CI": "1"}
+    log = out.with_suffix(".server.log")
+    with open(log, "wb") as sink:
+        server = subprocess.Popen(
+            server_args,
+            stdout=sink,
+            stderr=subprocess.STDOUT,
+            env=env,
+            cwd=ROOT,
+            start_new_session=True,  # its own process group: stopped as one below
+        )
+        try:
+            _wait_listening(web_port, startup_timeout_s, server)
+            _wait_listening(grpc_port, startup_timeout_s, server)
+            shot = subprocess.run(
+                [
+                    "node",
+                    str(WEB / "screenshot.js"),
+                    viewer_url(web_port, grpc_port),
+                    str(out),
+                    "--wait",
+                    str(wait_s),
+                    "--size",
+                    size,
+                ],
+                capture_output=True,
+                text=True,
+                timeout=wait_s + 120,
+                cwd=WEB,
+            )
+            if shot.returncode != 0:
+                raise RuntimeError(f"screenshot.js failed: {shot.stderr.strip()[-2000:]}")
+        finally:
+            os.killpg(server.pid, signal.SIGTERM)
+            try:
+                server.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(server.pid, signal.SIGKILL)
+                server.wait()
+    text = log.read_text(errors="replace")
+    log.unlink()
+    return text
+
+
+def view_command(recording: Path, web_port: int, grpc_port: int, *view_args: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "view",
+        str(recording),
+        *view_args,
+        "--serve-web",
+        "--web-port",
+        str(web_port),
+        "--grpc-port",
+        str(grpc_port),
+    ]
+
+
+def rrd_command(rrd: Path, web_port: int, grpc_port: int) -> list[str]:
+    from piflog.viz.replay import rerun_binary
+
+    return [
+        str(rerun_binary()),
+        "--serve-web",
+        "--bind",
+        "127.0.0.1",
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        str(rrd),
+    ]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("kind", choices=["view", "rrd"])
+    parser.add_argument("input", type=Path)
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--wait", type=float, default=20.0)
+    parser.add_argument("--size", default="1600x1000")
+    parser.add_argument("view_args", nargs="*", help="after --: arguments for piflog view")
+    args = parser.parse_args()
+    reason = missing_browser()
+    if reason:
+        print(reason, file=sys.stderr)
+        return 2
+    web, grpc = free_port(), free_port()
+    if args.kind == "view":
+        cmd = view_command(args.input.resolve(), web, grpc, *args.view_args)
+    else:
+        cmd = rrd_command(args.input.resolve(), web, grpc)
+    screenshot_served(cmd, web, grpc, args.out.resolve(), wait_s=args.wait, size=args.size)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
