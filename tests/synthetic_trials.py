@@ -16,6 +16,7 @@ import numpy as np
 from piflog.model import ActionParams, CameraIntrinsics, Grid, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import channels as ch
 from piflog.recording.writer import Recorder, SessionInfo
+from piflog.sim.geometry import SceneGeometry
 
 BASE_NS = 1_800_000_000_000_000_000
 TRIAL_SPACING_NS = 10_000_000_000
@@ -23,7 +24,10 @@ TRIAL_DURATION_NS = 2_000_000_000
 PHASES = ("approach", "first_linear", "circular", "second_linear")
 FRAME_BGR = (200, 20, 230)  # magenta in BGR: RGB (230, 20, 200)
 CAMERA = CameraIntrinsics(width=320, height=240, k=(300.0, 0, 160.0, 0, 300.0, 120.0, 0, 0, 1))
-SCENE = {"crate_size_mm": [400, 300, 290], "hole_size_mm": 72, "bottle_diameter_mm": 66}
+GEOMETRY = SceneGeometry(bottle_radius_mm=33.0)
+SCENE = {"geometry": GEOMETRY.to_dict()}
+CRATE_Z = GEOMETRY.crate_height_mm / 2000  # the crate frame is its bounding-box centre
+HOLE = tuple(v / 1000 for v in GEOMETRY.target_hole_mm)
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> tuple[float, float, float, float]:
@@ -77,7 +81,6 @@ def write_recording(
         markers={"dictionary": "DICT_4X4_50", "size_m": 0.05, "ids": {"m1": 1, "m2": 2, "m3": 3}},
         created_ns=BASE_NS - 1,
     )
-    hole = Pose((0.05, 0.0, 0.29))
     n = 0
     with Recorder(path, session) as rec:
         for params in grid.cells():
@@ -89,7 +92,6 @@ def write_recording(
                     params,
                     rep,
                     jpeg,
-                    hole,
                     frames,
                     steps,
                     force_samples,
@@ -104,7 +106,6 @@ def _write_trial(
     params: ActionParams,
     rep: int,
     jpeg: bytes,
-    hole: Pose,
     frames: int,
     steps: int,
     force_samples: int,
@@ -134,14 +135,15 @@ def _write_trial(
             t = t0 + k * TRIAL_DURATION_NS // steps
             s = k / steps
             crate_dx = 0.004 * s if fail else 0.0002 * s
+            bottle = (HOLE[0] + x * (1 - s), HOLE[1], CRATE_Z + HOLE[2] + 0.08 * (1 - s) - 0.03 * s)
             trial.log_transforms(
                 {
-                    "crate": Pose((crate_dx, 0.0, 0.0)),
-                    "hole": Pose((hole.position_m[0] + crate_dx, 0.0, hole.position_m[2])),
-                    "bottle": Pose((0.05 + x * (1 - s), 0.0, 0.29 + 0.08 * (1 - s))),
-                    "gripper": Pose((0.05 + x * (1 - s), 0.0, 0.29 + 0.08 * (1 - s) + 0.27)),
+                    "crate": Pose((crate_dx, 0.0, CRATE_Z)),
+                    "hole": Pose((HOLE[0] + crate_dx, HOLE[1], CRATE_Z + HOLE[2])),
+                    "bottle": Pose(bottle),
+                    "gripper": Pose((bottle[0], bottle[1], bottle[2] + 0.16)),
                     "camera": CAMERA_POSE,
-                    "marker_m3": Pose((crate_dx, -0.15, 0.15)),
+                    "marker_m3": Pose((crate_dx, -0.16, CRATE_Z)),
                 },
                 time_ns=t,
             )

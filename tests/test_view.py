@@ -14,6 +14,7 @@ import pytest
 from rerun.chunk import RrdReader
 from synthetic_trials import (
     BASE_NS,
+    GEOMETRY,
     TRIAL_DURATION_NS,
     TRIAL_SPACING_NS,
     frame_jpeg,
@@ -103,10 +104,10 @@ def test_view_one_trial_holds_every_part(recording: Path, run_cli) -> None:
 
     # the 3D scene: primitives sized from the session's scene record, moved by /world/tf
     half = column(chunks, f"{root}/scene/crate/body", "Boxes3D:half_sizes")[0][0]
-    assert half == pytest.approx([0.2, 0.15, 0.145])
-    assert column(chunks, f"{root}/scene/bottle/body", "Cylinders3D:radii")[0] == [
-        pytest.approx(0.033)
-    ]
+    assert half == pytest.approx([v / 2000 for v in GEOMETRY.crate_size_mm])
+    radii = column(chunks, f"{root}/scene/bottle/body", "Cylinders3D:radii")[0]
+    assert radii == pytest.approx([0.033, GEOMETRY.bottle_neck_radius_mm / 1000])  # from the record
+    assert len(column(chunks, f"{root}/scene/crate/holes", "Cylinders3D:centers")[0]) == 19
     for frame in ("crate", "hole", "bottle", "camera", "marker_m3"):
         assert len(column(chunks, f"{root}/scene/{frame}", "Transform3D:translation")) == 40
     detected = f"{root}/scene/camera/detected/marker_m3"

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +42,7 @@ import rerun as rr
 from piflog.model import FORCE_LIMIT_N, CameraIntrinsics, OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.reader import Dataset
+from piflog.sim.geometry import SceneGeometry
 
 # --------------------------------------------------------------------------- entity layout
 
@@ -107,6 +108,7 @@ _EXTRA_COLORS = ((230, 126, 34), (41, 128, 185), (192, 57, 43), (22, 160, 133))
 
 CRATE_COLOR = (176, 112, 58)
 HOLE_COLOR = (40, 40, 40)
+TARGET_HOLE_COLOR = (255, 230, 0)
 BOTTLE_COLOR = (20, 140, 90)
 EXECUTED_COLOR = (240, 240, 240)
 DETECTION_COLOR = (0, 255, 255)
@@ -132,63 +134,91 @@ def phase_color(phase: str, index: int = 0) -> tuple[int, int, int]:
 # --------------------------------------------------------------------------- scene shapes
 
 
-@dataclass(frozen=True)
-class SceneShapes:
-    """Sizes (metres) of the primitives drawn for the crate, the target hole and the bottle.
+def scene_geometry(scene: Mapping[str, Any] | None) -> tuple[SceneGeometry, bool]:
+    """The simulated geometry a session's scene record describes, and whether the record had
+    any of it (False: :class:`SceneGeometry`'s defaults, e.g. for a real session).
 
-    Frames, as the simulator defines them (``piflog/sim/geometry.py``), +z up: the crate frame at
-    the centre of the crate's bottom face, the hole frame at the centre of the hole's top opening
-    (axis +z), the bottle frame at the centre of the bottle's bottom face (axis +z).
+    The record is ``SceneGeometry.to_dict()`` itself or holds it under ``"geometry"``; fields
+    this version does not know are ignored, so an older or newer record still draws.
     """
-
-    crate_size_m: tuple[float, float, float] = (0.40, 0.30, 0.29)
-    hole_size_m: tuple[float, float] = (0.075, 0.075)
-    hole_depth_m: float = 0.25
-    bottle_radius_m: float = 0.033
-    bottle_height_m: float = 0.25
-    from_record: bool = False  # False: the defaults (no scene record in the session)
-
-
-def _metres(flat: Mapping[str, Any], *names: str) -> float | None:
-    for name in names:
-        value = flat.get(name)
-        if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
-            return float(value) / 1000.0
-    return None
-
-
-def scene_shapes(scene: Mapping[str, Any] | None) -> SceneShapes:
-    """The primitives' sizes for a session's scene record (mm fields); ``None``: defaults.
-
-    Accepts flat names (``bottle_diameter_mm``) and nested bodies (``{"bottle": {"diameter_mm":
-    66}}``); a field it does not find keeps its default, so any record still draws.
-    """
-    default = SceneShapes()
     if not scene:
-        return default
-    flat: dict[str, Any] = dict(scene)
-    for body in ("crate", "hole", "bottle"):
-        nested = scene.get(body)
-        if isinstance(nested, Mapping):
-            flat.update({f"{body}_{k}": v for k, v in nested.items()})
-    crate: tuple[float, float, float] | None = None
-    for name in ("crate_size_mm", "crate_outer_mm", "crate_dims_mm"):
-        value = flat.get(name)
-        if isinstance(value, list | tuple) and len(value) == 3:
-            crate = (value[0] / 1000.0, value[1] / 1000.0, value[2] / 1000.0)
-            break
-    hole = _metres(flat, "hole_size_mm", "hole_width_mm", "hole_side_mm", "hole_diameter_mm")
-    depth = _metres(flat, "hole_depth_mm", "compartment_depth_mm")
-    diameter = _metres(flat, "bottle_diameter_mm")
-    radius = _metres(flat, "bottle_radius_mm")
-    height = _metres(flat, "bottle_height_mm", "bottle_length_mm")
-    return SceneShapes(
-        crate_size_m=crate or default.crate_size_m,
-        hole_size_m=(hole, hole) if hole else default.hole_size_m,
-        hole_depth_m=depth or default.hole_depth_m,
-        bottle_radius_m=radius or (diameter / 2 if diameter else default.bottle_radius_m),
-        bottle_height_m=height or default.bottle_height_m,
-        from_record=any(v is not None for v in (crate, hole, depth, diameter, radius, height)),
+        return SceneGeometry(), False
+    nested = scene.get("geometry")
+    source: Mapping[str, Any] = nested if isinstance(nested, Mapping) else scene
+    known = {f.name for f in fields(SceneGeometry)}
+    values = {k: v for k, v in source.items() if k in known and isinstance(v, int | float)}
+    if not values:
+        return SceneGeometry(), False
+    try:
+        return SceneGeometry(**values), True
+    except (TypeError, ValueError):
+        return SceneGeometry(), False
+
+
+def _log_bodies(rec: rr.RecordingStream, scene: str, geo: SceneGeometry) -> None:
+    """Static primitives in each body's own frame (the simulator's frames, see
+    ``piflog/sim/geometry.py``): crate at its bounding-box centre, hole at the centre of its top
+    opening, bottle at the centre of its bottom, all z up."""
+    mm = 1e-3
+    cx, cy, cz = geo.crate_size_mm
+    rec.log(
+        f"{scene}/crate/body",
+        rr.Boxes3D(
+            half_sizes=[(cx * mm / 2, cy * mm / 2, cz * mm / 2)],
+            colors=[CRATE_COLOR],
+            fill_mode="solid",
+            labels=["crate"],
+            show_labels=False,
+        ),
+        static=True,
+    )
+    # every hole of the deck as a dark disc on the crate's top face (the target one is drawn
+    # by the hole frame below, so it moves with the hole's own pose)
+    target = (geo.target_row, geo.target_col)
+    others = [
+        geo.hole_center_mm(r, c)
+        for r in range(geo.hole_rows)
+        for c in range(geo.hole_cols)
+        if (r, c) != target
+    ]
+    if others:
+        rec.log(
+            f"{scene}/crate/holes",
+            rr.Cylinders3D(
+                lengths=[0.002] * len(others),
+                radii=[geo.hole_radius_mm * mm] * len(others),
+                centers=[(x * mm, y * mm, z * mm + 0.001) for x, y, z in others],
+                colors=[HOLE_COLOR],
+                fill_mode="solid",
+            ),
+            static=True,
+        )
+    depth = geo.top_thickness_mm * mm
+    rec.log(
+        f"{scene}/hole/opening",
+        rr.Cylinders3D(
+            lengths=[depth],
+            radii=[geo.hole_radius_mm * mm],
+            centers=[(0.0, 0.0, -depth / 2 + 0.001)],
+            colors=[TARGET_HOLE_COLOR],
+            fill_mode="majorwireframe",
+            line_radii=[0.0015],
+            labels=["target hole"],
+        ),
+        static=True,
+    )
+    body = geo.bottle_body_height_mm * mm
+    neck = (geo.bottle_height_mm - geo.bottle_body_height_mm) * mm
+    rec.log(
+        f"{scene}/bottle/body",
+        rr.Cylinders3D(
+            lengths=[body, neck],
+            radii=[geo.bottle_radius_mm * mm, geo.bottle_neck_radius_mm * mm],
+            centers=[(0.0, 0.0, body / 2), (0.0, 0.0, body + neck / 2)],
+            colors=[BOTTLE_COLOR],
+            fill_mode="solid",
+        ),
+        static=True,
     )
 
 
@@ -306,49 +336,12 @@ def _log_poses(rec: rr.RecordingStream, entity: str, poses: _Poses, start_ns: in
 
 
 def _log_scene(
-    rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, shapes: SceneShapes
+    rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, geo: SceneGeometry
 ) -> None:
     start_ns = int(data.start["start_ns"])
     scene = paths.scene
     rec.log(scene, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    # Bodies: static primitives in each body's frame; the frame's pose moves over time.
-    cx, cy, cz = shapes.crate_size_m
-    rec.log(
-        f"{scene}/crate/body",
-        rr.Boxes3D(
-            half_sizes=[(cx / 2, cy / 2, cz / 2)],
-            centers=[(0.0, 0.0, cz / 2)],
-            colors=[CRATE_COLOR],
-            fill_mode="solid",
-            labels=["crate"],
-        ),
-        static=True,
-    )
-    hx, hy = shapes.hole_size_m
-    depth = shapes.hole_depth_m
-    rec.log(
-        f"{scene}/hole/opening",
-        rr.Boxes3D(
-            half_sizes=[(hx / 2, hy / 2, depth / 2)],
-            centers=[(0.0, 0.0, -depth / 2)],
-            colors=[HOLE_COLOR],
-            fill_mode="majorwireframe",
-            radii=[0.0015],
-            labels=["target hole"],
-        ),
-        static=True,
-    )
-    rec.log(
-        f"{scene}/bottle/body",
-        rr.Cylinders3D(
-            lengths=[shapes.bottle_height_m],
-            radii=[shapes.bottle_radius_m],
-            centers=[(0.0, 0.0, shapes.bottle_height_m / 2)],
-            colors=[BOTTLE_COLOR],
-            fill_mode="solid",
-        ),
-        static=True,
-    )
+    _log_bodies(rec, scene, geo)
     for frame, poses in sorted(data.world.items()):
         entity = f"{scene}/{frame}"
         _log_poses(rec, entity, poses, start_ns)
@@ -379,6 +372,10 @@ def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> N
             labels.append(phase)
         strips[-1].append(p3)
         last = p3
+    keep = [i for i, strip in enumerate(strips) if len(strip) > 1]
+    strips = [strips[i] for i in keep]
+    colors = [colors[i] for i in keep]
+    labels = [labels[i] for i in keep]
     if strips:
         rec.log(
             f"{paths.scene}/hole/planned_path",
@@ -696,9 +693,9 @@ def log_trial(
     ``index`` (the trial's place among those shown) tints its filtered force curves so that
     overlaid trials differ; ``series_prefix`` goes before each curve's legend name."""
     data = read_trial(ds, file, trial)
-    shapes = scene_shapes(session.get("scene"))
+    geo, from_record = scene_geometry(session.get("scene"))
     camera = CameraIntrinsics.from_dict(session["camera"]) if session.get("camera") else None
-    _log_scene(rec, paths, data, shapes)
+    _log_scene(rec, paths, data, geo)
     _log_camera(rec, paths, data, camera)
     _log_forces(rec, paths, data, index, series_prefix)
     _log_phases(rec, paths, data)
@@ -715,5 +712,5 @@ def log_trial(
         messages=data.messages,
         frames=len(data.image_blobs),
         force_samples=sum(len(b["t_ns"]) for b in data.forces),
-        shapes_from_record=shapes.from_record,
+        shapes_from_record=from_record,
     )
