@@ -278,6 +278,11 @@ def _add_transforms(target: dict[str, _Poses], msg: Any, fallback_ns: int) -> No
         poses.quaternion.append((r.x, r.y, r.z, r.w))
 
 
+def _intrinsics(cal: Any) -> CameraIntrinsics:
+    """From a ``foxglove.CameraCalibration``."""
+    return CameraIntrinsics(width=cal.width, height=cal.height, k=tuple(cal.K), d=tuple(cal.D))
+
+
 def read_trial(ds: Dataset, file: str, trial: int) -> TrialData:
     """Gather one trial's messages: only its chunks are read (time window + topics)."""
     start, outcome = ds.trial_index(file, trial)
@@ -299,10 +304,7 @@ def read_trial(ds: Dataset, file: str, trial: int) -> TrialData:
         elif msg.topic == ch.PHASE.topic:
             data.phases.append(msg.data)
         elif msg.topic == ch.CAMERA_CALIBRATION.topic:
-            cal = msg.data
-            data.calibration = CameraIntrinsics(
-                width=cal.width, height=cal.height, k=tuple(cal.K), d=tuple(cal.D)
-            )
+            data.calibration = _intrinsics(msg.data)
     return data
 
 
@@ -695,6 +697,10 @@ def log_trial(
     data = read_trial(ds, file, trial)
     geo, from_record = scene_geometry(session.get("scene"))
     camera = CameraIntrinsics.from_dict(session["camera"]) if session.get("camera") else None
+    if camera is None and data.calibration is None:
+        # a calibration logged outside any trial (trial 0): only its table chunks are read
+        for msg in ds.messages(file, 0, [ch.CAMERA_CALIBRATION.topic]):
+            data.calibration = _intrinsics(msg.data)
     _log_scene(rec, paths, data, geo)
     _log_camera(rec, paths, data, camera)
     _log_forces(rec, paths, data, index, series_prefix)
