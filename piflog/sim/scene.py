@@ -1,0 +1,678 @@
+"""The pybullet scene: table, dynamic crate with round holes, bottle, compliant drive, markers,
+camera.
+
+One :class:`Scene` per process (build it once per worker). Hooks for the other parts
+(documented in ``docs/parts/sim.md``): :meth:`Scene.render` (a BGR frame and its time),
+:attr:`Scene.intrinsics`, :meth:`Scene.camera_pose`, :meth:`Scene.gripper_pose`,
+:meth:`Scene.move_gripper` (an incremental step of the arm, simulated with the drive) and
+:meth:`Scene.ground_truth` (every frame's pose).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from piflog.model import CameraIntrinsics, Pose
+from piflog.sim import transforms as tf
+from piflog.sim.geometry import CameraConfig, DriveConfig, MarkerConfig, SceneGeometry
+
+MM = 1e-3
+GRAVITY = 9.81
+HOLE_LINK = 0  # the crate's link holding the target hole's walls
+#: pybullet gives convex mesh hulls a fixed 1 mm collision margin (measured: the gap seen by
+#: getClosestPoints is 1 mm short of the geometry); the deck pieces are inset by it.
+HULL_MARGIN_MM = 1.0
+PARK = (3.0, 3.0, 1.0)  # where the bottle waits between trials: off the table, touching nothing
+
+
+@dataclass(frozen=True)
+class ContactSample:
+    """Total contact force vectors' magnitudes (N) of one physics step."""
+
+    hole_n: float
+    crate_n: float
+
+
+def tile_pieces(
+    geom: SceneGeometry, inner_mm: float, outer_mm: float | None = None
+) -> list[list[tuple[float, float]]]:
+    """The deck around one hole as convex pieces (mm, hole axis at the origin), one per side of
+    the hole polygon (N flats, one facing +x): the part of its angular sector between the flat
+    at distance ``inner_mm`` from the axis and either the flat at ``outer_mm`` (a ring) or the
+    square tile's boundary. Each piece is convex: a wedge cut by the square and a half-plane."""
+    n = geom.hole_segments
+    sec = 1 / math.cos(math.pi / n)
+    half = geom.hole_pitch_mm / 2
+    pieces = []
+    for k in range(n):
+        a1, a2 = (k - 0.5) * 2 * math.pi / n, (k + 0.5) * 2 * math.pi / n
+        pts = [(inner_mm * sec * math.cos(a1), inner_mm * sec * math.sin(a1))]
+        if outer_mm is not None:
+            pts.append((outer_mm * sec * math.cos(a1), outer_mm * sec * math.sin(a1)))
+            pts.append((outer_mm * sec * math.cos(a2), outer_mm * sec * math.sin(a2)))
+        else:
+            pts.append(_ray_to_square(a1, half))
+            for corner_angle in (math.pi / 4, 3 * math.pi / 4, 5 * math.pi / 4, 7 * math.pi / 4):
+                a = corner_angle
+                while a < a1:
+                    a += 2 * math.pi
+                if a1 < a < a2:
+                    pts.append(
+                        (half * math.copysign(1, math.cos(a)), half * math.copysign(1, math.sin(a)))
+                    )
+            pts.append(_ray_to_square(a2, half))
+        pts.append((inner_mm * sec * math.cos(a2), inner_mm * sec * math.sin(a2)))
+        pieces.append(pts)
+    return pieces
+
+
+def _ray_to_square(angle: float, half: float) -> tuple[float, float]:
+    c, s = math.cos(angle), math.sin(angle)
+    t = half / max(abs(c), abs(s))
+    return (t * c, t * s)
+
+
+def _write_prism_obj(path: Path, polygon: Sequence[tuple[float, float]], z0: float, z1: float) -> None:
+    """An OBJ prism (metres) from a convex polygon (mm) between heights z0 and z1 (mm)."""
+    n = len(polygon)
+    lines = [f"v {x * MM:.7f} {y * MM:.7f} {z * MM:.7f}" for z in (z0, z1) for x, y in polygon]
+    lines += ["f " + " ".join(str(i + 1) for i in reversed(range(n)))]
+    lines += ["f " + " ".join(str(n + i + 1) for i in range(n))]
+    for i in range(n):
+        j = (i + 1) % n
+        lines.append(f"f {i + 1} {j + 1} {n + j + 1} {n + i + 1}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+class Scene:
+    """The simulated Peg-in-Hole cell. Connects its own pybullet client (``DIRECT``)."""
+
+    def __init__(
+        self,
+        geom: SceneGeometry | None = None,
+        drive: DriveConfig | None = None,
+        markers: MarkerConfig | None = None,
+        camera: CameraConfig | None = None,
+    ) -> None:
+        self.geom = geom or SceneGeometry()
+        self.geom.check()
+        self.drive = drive or DriveConfig()
+        self.markers = markers or MarkerConfig()
+        self.camera = camera or CameraConfig()
+        self._tmp = Path(tempfile.mkdtemp(prefix="piflog-scene-"))
+        self.cid = p.connect(p.DIRECT)
+        try:
+            self._build()
+        except BaseException:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------------ building
+
+    def _build(self) -> None:
+        g, d, cid = self.geom, self.drive, self.cid
+        p.resetSimulation(physicsClientId=cid)
+        p.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=d.timestep_s,
+            numSolverIterations=d.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=cid,
+        )
+        margin = d.collision_margin_mm * MM
+        # table: a static box, top face at world z = 0
+        table_half = (0.8, 0.6, 0.02)
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=table_half, physicsClientId=cid)
+        vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=table_half, rgbaColor=(0.62, 0.5, 0.38, 1), physicsClientId=cid
+        )
+        self.table = p.createMultiBody(0, col, vis, (0, 0, -table_half[2]), physicsClientId=cid)
+        p.changeDynamics(self.table, -1, lateralFriction=1.0, physicsClientId=cid)
+        self._build_crate(margin)
+        self._build_bottle(margin)
+        self._build_visual_bodies()
+        # settle the crate on the table, then keep that state: every trial starts from it
+        for _ in range(240):
+            p.stepSimulation(physicsClientId=cid)
+        self._park_bottle()
+        p.resetBaseVelocity(self.crate, (0, 0, 0), (0, 0, 0), physicsClientId=cid)
+        self.crate_rest = self._body_pose(self.crate)
+        self.hole_rest = tf.compose(self.crate_rest, self._hole_in_crate)
+        self._check_clearance()
+        self._state = p.saveState(physicsClientId=cid)
+
+    def _build_crate(self, margin: float) -> None:
+        g, cid = self.geom, self.cid
+        sx, sy, sz = g.crate_size_mm
+        w, t_top = g.crate_wall_mm, g.top_thickness_mm
+        boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = [
+            ((sx / 2, sy / 2, w / 2), (0, 0, -sz / 2 + w / 2)),  # floor
+            ((sx / 2, w / 2, sz / 2), (0, sy / 2 - w / 2, 0)),  # side walls
+            ((sx / 2, w / 2, sz / 2), (0, -sy / 2 + w / 2, 0)),
+            ((w / 2, sy / 2, sz / 2), (sx / 2 - w / 2, 0, 0)),  # end walls
+            ((w / 2, sy / 2, sz / 2), (-sx / 2 + w / 2, 0, 0)),
+        ]
+        ledge_x = g.hole_cols * g.hole_pitch_mm / 2 + g.crate_ledge_mm / 2
+        for sign in (1, -1):  # the handle ends' top decks
+            boxes.append(
+                ((g.crate_ledge_mm / 2, sy / 2, t_top / 2), (sign * ledge_x, 0, sz / 2 - t_top / 2))
+            )
+        # convex hulls carry pybullet's fixed 1 mm margin (changeDynamics does not reach a
+        # compound's children): inset them by it so that the effective surfaces are the
+        # geometry's. Checked by _check_clearance after building.
+        m = HULL_MARGIN_MM
+        r_hole = g.hole_radius_mm
+        full = self._prisms("deck", tile_pieces(g, r_hole + m), -t_top + m, -m)
+        ring = self._prisms("ring", tile_pieces(g, r_hole + m, r_hole + g.hole_wall_mm), -t_top + m, -m)
+        rest = self._prisms("rest", tile_pieces(g, r_hole + g.hole_wall_mm), -t_top + m, -m)
+        types, halves, files, positions = [], [], [], []
+        for half, pos in boxes:
+            types.append(p.GEOM_BOX)
+            halves.append([v * MM for v in half])
+            files.append("")
+            positions.append([v * MM for v in pos])
+        for row in range(g.hole_rows):
+            for col in range(g.hole_cols):
+                target = (row, col) == (g.target_row, g.target_col)
+                centre = [v * MM for v in g.hole_center_mm(row, col)]
+                for f in rest if target else full:
+                    types.append(p.GEOM_MESH)
+                    halves.append([0, 0, 0])
+                    files.append(f)
+                    positions.append(centre)
+        base_col = p.createCollisionShapeArray(
+            shapeTypes=types,
+            halfExtents=halves,
+            fileNames=files,
+            meshScales=[[1, 1, 1]] * len(types),
+            collisionFramePositions=positions,
+            physicsClientId=cid,
+        )
+        hole_col = p.createCollisionShapeArray(
+            shapeTypes=[p.GEOM_MESH] * len(ring),
+            fileNames=ring,
+            meshScales=[[1, 1, 1]] * len(ring),
+            collisionFramePositions=[[0, 0, 0]] * len(ring),
+            physicsClientId=cid,
+        )
+        crate_obj = self._tmp / "crate_visual.obj"
+        _write_crate_visual(crate_obj, g, boxes)
+        base_vis = p.createVisualShape(
+            p.GEOM_MESH, fileName=str(crate_obj), rgbaColor=(0.1, 0.45, 0.2, 1), physicsClientId=cid
+        )
+        hole_obj = self._tmp / "hole_visual.obj"
+        _write_hole_visual(hole_obj, g)
+        hole_vis = p.createVisualShape(
+            p.GEOM_MESH, fileName=str(hole_obj), rgbaColor=(0.15, 0.55, 0.25, 1), physicsClientId=cid
+        )
+        hole_pos = [v * MM for v in g.target_hole_mm]
+        self._hole_in_crate = Pose((hole_pos[0], hole_pos[1], hole_pos[2]))
+        self.crate = p.createMultiBody(
+            baseMass=g.crate_mass_kg - g.hole_link_mass_kg,
+            baseCollisionShapeIndex=base_col,
+            baseVisualShapeIndex=base_vis,
+            basePosition=(0, 0, (sz / 2 + 0.5) * MM),
+            linkMasses=[g.hole_link_mass_kg],
+            linkCollisionShapeIndices=[hole_col],
+            linkVisualShapeIndices=[hole_vis],
+            linkPositions=[hole_pos],
+            linkOrientations=[(0, 0, 0, 1)],
+            linkInertialFramePositions=[(0, 0, -t_top / 2 * MM)],
+            linkInertialFrameOrientations=[(0, 0, 0, 1)],
+            linkParentIndices=[0],
+            linkJointTypes=[p.JOINT_FIXED],
+            linkJointAxis=[(0, 0, 1)],
+            physicsClientId=cid,
+        )
+        for link in (-1, HOLE_LINK):
+            p.changeDynamics(
+                self.crate,
+                link,
+                lateralFriction=g.table_crate_friction if link == -1 else g.bottle_crate_friction,
+                collisionMargin=margin,
+                physicsClientId=cid,
+            )
+
+    def _prisms(self, name: str, polygons: list[list[tuple[float, float]]], z0: float, z1: float) -> list[str]:
+        files = []
+        for k, polygon in enumerate(polygons):
+            f = self._tmp / f"{name}_{k:02d}.obj"
+            _write_prism_obj(f, polygon, z0, z1)
+            files.append(str(f))
+        return files
+
+    def _check_clearance(self) -> None:
+        """The bottle upright on the hole axis must see the clearance all round (the hull
+        margin compensation holds)."""
+        cid = self.cid
+        bottom = tf.compose(self.hole_rest, Pose((0.0, 0.0, -self.geom.top_thickness_mm / 2 * MM)))
+        com = tf.compose(bottom, self._bottom_to_com)
+        p.resetBasePositionAndOrientation(self.bottle, com.position_m, com.quaternion_xyzw, physicsClientId=cid)
+        pts = p.getClosestPoints(self.bottle, self.crate, 0.01, physicsClientId=cid)
+        gap_mm = min(c[8] for c in pts) / MM
+        if abs(gap_mm - self.geom.hole_clearance_mm) > 0.05:
+            raise RuntimeError(
+                f"scene: effective hole clearance {gap_mm:.3f} mm, expected "
+                f"{self.geom.hole_clearance_mm} mm (pybullet's hull margin changed?)"
+            )
+        self._park_bottle()
+
+    def _build_bottle(self, margin: float) -> None:
+        g, cid = self.geom, self.cid
+        com = g.bottle_com_height_mm
+        body_h = g.bottle_body_height_mm
+        shoulder_h = 30.0
+        neck_h = g.bottle_height_mm - body_h - shoulder_h
+        shoulder_r = (g.bottle_radius_mm + g.bottle_neck_radius_mm) / 2
+        parts = [  # (radius, length, centre height above the bottom) in mm
+            (g.bottle_radius_mm, body_h, body_h / 2),
+            (shoulder_r, shoulder_h, body_h + shoulder_h / 2),
+            (g.bottle_neck_radius_mm, neck_h, body_h + shoulder_h + neck_h / 2),
+        ]
+        radii = [r * MM for r, _, _ in parts]
+        lengths = [h * MM for _, h, _ in parts]
+        frames = [[0, 0, (z - com) * MM] for _, _, z in parts]
+        col = p.createCollisionShapeArray(
+            shapeTypes=[p.GEOM_CYLINDER] * 3,
+            radii=radii,
+            lengths=lengths,
+            collisionFramePositions=frames,
+            physicsClientId=cid,
+        )
+        vis = p.createVisualShapeArray(
+            shapeTypes=[p.GEOM_CYLINDER] * 3,
+            radii=radii,
+            lengths=lengths,
+            visualFramePositions=frames,
+            rgbaColors=[(0.35, 0.2, 0.05, 0.95)] * 3,
+            physicsClientId=cid,
+        )
+        self.bottle = p.createMultiBody(g.bottle_mass_kg, col, vis, PARK, physicsClientId=cid)
+        p.changeDynamics(
+            self.bottle,
+            -1,
+            lateralFriction=g.bottle_crate_friction,
+            collisionMargin=margin,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            physicsClientId=cid,
+        )
+        self._bottom_to_com = Pose((0.0, 0.0, com * MM))
+        self._com_to_bottom = Pose((0.0, 0.0, -com * MM))
+        self.grip_from_com_m = (g.grip_height_mm - com) * MM
+
+    def _park_bottle(self) -> None:
+        """Put the bottle out of the way (beside the table, in the void), at rest."""
+        p.resetBasePositionAndOrientation(self.bottle, PARK, (0, 0, 0, 1), physicsClientId=self.cid)
+        p.resetBaseVelocity(self.bottle, (0, 0, 0), (0, 0, 0), physicsClientId=self.cid)
+
+    def _build_visual_bodies(self) -> None:
+        """Marker quads and the gripper: visual only (no collision, no mass), placed when a
+        frame is rendered."""
+        import cv2
+
+        cid = self.cid
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.markers.dictionary))
+        self.marker_bodies: dict[str, int] = {}
+        for name in ("m1", "m2", "m3"):
+            marker_id = getattr(self.markers, name)
+            cells = 200
+            img = cv2.aruco.generateImageMarker(dictionary, marker_id, cells)
+            quiet = cells // 6  # one module of white border all round
+            img = cv2.copyMakeBorder(img, quiet, quiet, quiet, quiet, cv2.BORDER_CONSTANT, value=255)
+            png = self._tmp / f"marker_{name}.png"
+            cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+            half = self.markers.size_of(name) / 2 * (img.shape[0] / cells)  # with the border
+            verts = [[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]]
+            uvs = [[0, 0], [1, 0], [1, 1], [0, 1]]
+            vis = p.createVisualShape(
+                p.GEOM_MESH,
+                vertices=verts,
+                indices=[0, 2, 1, 0, 3, 2],
+                uvs=uvs,
+                normals=[[0, 0, 1]] * 4,
+                physicsClientId=cid,
+            )
+            body = p.createMultiBody(0, -1, vis, (0, 0, -5), physicsClientId=cid)
+            tex = p.loadTexture(str(png), physicsClientId=cid)
+            p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1), physicsClientId=cid)
+            self.marker_bodies[name] = body
+        hand = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=(0.02, 0.045, 0.03), rgbaColor=(0.3, 0.3, 0.35, 1), physicsClientId=cid
+        )
+        self.gripper_body = p.createMultiBody(0, -1, hand, (0, 0, -5), physicsClientId=cid)
+
+    # ------------------------------------------------------------------ state
+
+    def reset(self) -> None:
+        """Back to the saved start state (crate at rest on the table, bottle parked)."""
+        p.restoreState(self._state, physicsClientId=self.cid)
+
+    def close(self) -> None:
+        if getattr(self, "cid", None) is not None and p.isConnected(self.cid):
+            p.disconnect(self.cid)
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self) -> Scene:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ poses
+
+    def _body_pose(self, body: int) -> Pose:
+        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
+        return Pose(tuple(pos), tuple(orn))  # type: ignore[arg-type]
+
+    def crate_pose(self) -> Pose:
+        return self._body_pose(self.crate)
+
+    def hole_pose(self) -> Pose:
+        """The target hole's true pose (it moves with the crate)."""
+        return tf.compose(self.crate_pose(), self._hole_in_crate)
+
+    def bottle_pose(self) -> Pose:
+        """The bottle frame (centre of its bottom)."""
+        return tf.compose(self._body_pose(self.bottle), self._com_to_bottom)
+
+    @property
+    def hole_in_crate(self) -> Pose:
+        return self._hole_in_crate
+
+    def marker_offsets(self) -> dict[str, tuple[str, Pose]]:
+        """Each marker's mount: (parent body frame, pose in it). Marker frames follow ArUco:
+        origin at the centre, x right, y up in the marker image, z out of the face."""
+        g = self.geom
+        sx, sy, sz = (v * MM for v in g.crate_size_mm)
+        ledge_x = (g.hole_cols * g.hole_pitch_mm / 2 + g.crate_ledge_mm / 2) * MM
+        face_minus_y = tf.quat_from_matrix(np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float))
+        return {
+            # on the gripper's -y face (towards the camera), 40 mm above the grip point
+            "m1": ("gripper", Pose((0.0, -0.0455, 0.04), face_minus_y)),
+            # flat on the +x handle deck, facing up
+            "m2": ("crate", Pose((ledge_x, -0.06, sz / 2 + 0.0005))),
+            # on the -y side wall, facing the camera
+            "m3": ("crate", Pose((0.12, -sy / 2 - 0.0005, -0.01), face_minus_y)),
+        }
+
+    def ground_truth(self, gripper: Pose) -> dict[str, Pose]:
+        """World poses of bottle, crate, hole, gripper and the three markers."""
+        crate = self.crate_pose()
+        out = {
+            "bottle": self.bottle_pose(),
+            "crate": crate,
+            "hole": tf.compose(crate, self._hole_in_crate),
+            "gripper": gripper,
+        }
+        for name, (parent, offset) in self.marker_offsets().items():
+            out[f"marker_{name}"] = tf.compose(crate if parent == "crate" else gripper, offset)
+        return out
+
+    # ------------------------------------------------------------------ camera
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The camera's pinhole model (OpenCV convention: pixel centres at integers)."""
+        c = self.camera
+        f = c.focal_px
+        k = (f, 0.0, (c.width - 1) / 2, 0.0, f, (c.height - 1) / 2, 0.0, 0.0, 1.0)
+        return CameraIntrinsics(width=c.width, height=c.height, k=k, frame_id="camera")
+
+    def camera_pose(self) -> Pose:
+        """world <- camera, OpenCV axes (x right, y down, z forward)."""
+        crate = self.crate_rest
+        eye = np.array(tf.apply(crate, tuple(v * MM for v in self.camera.eye_mm)))
+        target = np.array(tf.apply(crate, tuple(v * MM for v in self.camera.target_mm)))
+        z = target - eye
+        z /= np.linalg.norm(z)
+        x = np.cross(z, (0.0, 0.0, 1.0))
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        return Pose(tuple(eye), tf.quat_from_matrix(np.column_stack([x, y, z])))  # type: ignore[arg-type]
+
+    def render(self, gripper: Pose | None = None, *, time_ns: int = 0) -> tuple[np.ndarray, int]:
+        """Render the camera (ER_TINY_RENDERER): a BGR uint8 array and the time it stands for.
+        The gripper and markers are placed first (the gripper at ``gripper`` or where the
+        drive holds it)."""
+        import cv2
+
+        cid, c = self.cid, self.camera
+        grip = gripper if gripper is not None else self.gripper_pose()
+        truth = self.ground_truth(grip)
+        for name, body in self.marker_bodies.items():
+            pose = truth[f"marker_{name}"]
+            p.resetBasePositionAndOrientation(body, pose.position_m, pose.quaternion_xyzw, physicsClientId=cid)
+        hand = tf.compose(grip, Pose((0.0, 0.0, 0.0)))
+        p.resetBasePositionAndOrientation(
+            self.gripper_body, hand.position_m, hand.quaternion_xyzw, physicsClientId=cid
+        )
+        cam = self.camera_pose()
+        eye = np.array(cam.position_m)
+        rot = tf.matrix_from_quat(cam.quaternion_xyzw)
+        view = p.computeViewMatrix(
+            eye.tolist(), (eye + rot[:, 2]).tolist(), (-rot[:, 1]).tolist(), physicsClientId=cid
+        )
+        proj = p.computeProjectionMatrixFOV(
+            c.fov_y_deg, c.width / c.height, c.near_m, c.far_m, physicsClientId=cid
+        )
+        _, _, rgba, _, _ = p.getCameraImage(
+            c.width,
+            c.height,
+            view,
+            proj,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=cid,
+        )
+        img = np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)
+        return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR), time_ns
+
+    # ------------------------------------------------------------------ the drive
+
+    def hold(self, gripper: Pose, bottle_in_gripper: Pose) -> None:
+        """Place the bottle in the gripper at ``gripper`` (free space only: this teleports) and
+        make the drive hold it there."""
+        bottom = tf.compose(tf.compose(gripper, self._gripper_to_bottom()), bottle_in_gripper)
+        com = tf.compose(bottom, self._bottom_to_com)
+        p.resetBasePositionAndOrientation(self.bottle, com.position_m, com.quaternion_xyzw, physicsClientId=self.cid)
+        p.resetBaseVelocity(self.bottle, (0, 0, 0), (0, 0, 0), physicsClientId=self.cid)
+        self._gripper = gripper
+        self._bottle_in_gripper = bottle_in_gripper
+        self.gripped = True
+
+    def _gripper_to_bottom(self) -> Pose:
+        return Pose((0.0, 0.0, -self.geom.grip_height_mm * MM))
+
+    def gripper_pose(self) -> Pose:
+        """Where the arm holds the gripper now (the drive's set point)."""
+        return getattr(self, "_gripper", Pose((0.0, 0.0, 1.0 + self.geom.grip_height_mm * MM)))
+
+    def grip_target(self, gripper: Pose) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        """The set point of the bottle's grip point and orientation for a gripper pose."""
+        bottom = tf.compose(tf.compose(gripper, self._gripper_to_bottom()), self._bottle_in_gripper)
+        grip = tf.compose(bottom, Pose((0.0, 0.0, self.geom.grip_height_mm * MM)))
+        return grip.position_m, grip.quaternion_xyzw
+
+    def drive_step(
+        self,
+        grip_pos: Sequence[float],
+        orn: Sequence[float],
+        grip_vel: Sequence[float] = (0.0, 0.0, 0.0),
+        omega: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> bool:
+        """Apply the drive's spring-damper force and torque for one step (then call
+        ``stepSimulation``). Returns False once the grip is lost (the bottle deviated more
+        than the slip limits): from then on the drive lets go."""
+        if not self.gripped:
+            return False
+        cid, d, bottle = self.cid, self.drive, self.bottle
+        pos, q = p.getBasePositionAndOrientation(bottle, physicsClientId=cid)
+        lin, ang = p.getBaseVelocity(bottle, physicsClientId=cid)
+        qx, qy, qz, qw = q
+        # the bottle axis and the grip point's offset from the centre of mass
+        ax = 2 * (qx * qz + qw * qy)
+        ay = 2 * (qy * qz - qw * qx)
+        az = 1 - 2 * (qx * qx + qy * qy)
+        h = self.grip_from_com_m
+        rx, ry, rz = ax * h, ay * h, az * h
+        px, py, pz = pos[0] + rx, pos[1] + ry, pos[2] + rz
+        # velocity of the grip point: v + w x r
+        vx = lin[0] + ang[1] * rz - ang[2] * ry
+        vy = lin[1] + ang[2] * rx - ang[0] * rz
+        vz = lin[2] + ang[0] * ry - ang[1] * rx
+        ex, ey, ez = grip_pos[0] - px, grip_pos[1] - py, grip_pos[2] - pz
+        # rotation error: q_target * conj(q) as a rotation vector (world frame)
+        tx, ty, tz, tw = orn
+        cw = tw * qw + tx * qx + ty * qy + tz * qz
+        cx = -tw * qx + tx * qw - ty * qz + tz * qy
+        cy = -tw * qy + ty * qw - tz * qx + tx * qz
+        cz = -tw * qz + tz * qw - tx * qy + ty * qx
+        if cw < 0:
+            cw, cx, cy, cz = -cw, -cx, -cy, -cz
+        vn = math.sqrt(cx * cx + cy * cy + cz * cz)
+        angle = 2 * math.atan2(vn, cw)
+        dist = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if dist > d.slip_distance_mm * MM or angle > math.radians(d.slip_angle_deg):
+            self.gripped = False
+            return False
+        k, c = d.stiffness_n_per_m, d.damping_ns_per_m
+        fx = k * ex + c * (grip_vel[0] - vx)
+        fy = k * ey + c * (grip_vel[1] - vy)
+        fz = k * ez + c * (grip_vel[2] - vz)
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if fn > d.force_limit_n:
+            s = d.force_limit_n / fn
+            fx, fy, fz = fx * s, fy * s, fz * s
+        scale = angle / vn if vn > 1e-12 else 2.0
+        erx, ery, erz = cx * scale, cy * scale, cz * scale
+        wx, wy, wz = omega[0] - ang[0], omega[1] - ang[1], omega[2] - ang[2]
+        # split rotation error and rate into twist (about the bottle axis) and tilt
+        e_ax = erx * ax + ery * ay + erz * az
+        w_ax = wx * ax + wy * ay + wz * az
+        kt, dt_, ka, da = (
+            d.tilt_stiffness_nm_per_rad,
+            d.tilt_damping_nms_per_rad,
+            d.twist_stiffness_nm_per_rad,
+            d.twist_damping_nms_per_rad,
+        )
+        mx = kt * (erx - e_ax * ax) + dt_ * (wx - w_ax * ax) + (ka * e_ax + da * w_ax) * ax
+        my = kt * (ery - e_ax * ay) + dt_ * (wy - w_ax * ay) + (ka * e_ax + da * w_ax) * ay
+        mz = kt * (erz - e_ax * az) + dt_ * (wz - w_ax * az) + (ka * e_ax + da * w_ax) * az
+        mn = math.sqrt(mx * mx + my * my + mz * mz)
+        if mn > d.torque_limit_nm:
+            s = d.torque_limit_nm / mn
+            mx, my, mz = mx * s, my * s, mz * s
+        # the arm carries the bottle's weight: m g up, at the grip point, minus its torque r x mg
+        wgt = self.geom.bottle_mass_kg * GRAVITY
+        mx -= ry * wgt
+        my += rx * wgt
+        p.applyExternalForce(bottle, -1, (fx, fy, fz + wgt), (px, py, pz), p.WORLD_FRAME, physicsClientId=cid)
+        p.applyExternalTorque(bottle, -1, (mx, my, mz), p.WORLD_FRAME, physicsClientId=cid)
+        return True
+
+    def contact_sample(self) -> ContactSample:
+        """Contact forces (N) on the bottle after the last step: the magnitude of the summed
+        normal + friction force vectors against the target hole's deck piece, and against the
+        rest of the crate, from pybullet's contact reports."""
+        hx = hy = hz = cx = cy = cz = 0.0
+        for c in p.getContactPoints(self.bottle, self.crate, physicsClientId=self.cid):
+            n, fn, f1, d1, f2, d2 = c[7], c[9], c[10], c[11], c[12], c[13]
+            vx = n[0] * fn + d1[0] * f1 + d2[0] * f2
+            vy = n[1] * fn + d1[1] * f1 + d2[1] * f2
+            vz = n[2] * fn + d1[2] * f1 + d2[2] * f2
+            if c[4] == HOLE_LINK:
+                hx += vx
+                hy += vy
+                hz += vz
+            else:
+                cx += vx
+                cy += vy
+                cz += vz
+        return ContactSample(math.sqrt(hx * hx + hy * hy + hz * hz), math.sqrt(cx * cx + cy * cy + cz * cz))
+
+    def move_gripper(
+        self,
+        delta_position_m: Sequence[float],
+        delta_rotation_xyzw: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+        *,
+        duration_s: float = 0.1,
+    ) -> Pose:
+        """One incremental arm step (for visual servoing): move the gripper by ``delta``
+        (world-frame translation; rotation applied in the world frame about the gripper
+        origin) in a straight line over ``duration_s``, simulating the drive. Returns the new
+        gripper pose. Call :meth:`hold` first."""
+        start = self.gripper_pose()
+        dq = tuple(float(v) for v in delta_rotation_xyzw)
+        end = Pose(
+            tuple(float(a + b) for a, b in zip(start.position_m, delta_position_m, strict=True)),  # type: ignore[arg-type]
+            tf.quat_mul(dq, start.quaternion_xyzw),  # type: ignore[arg-type]
+        )
+        n = max(1, round(duration_s / self.drive.timestep_s))
+        for i in range(1, n + 1):
+            pose = tf.interpolate(start, end, i / n)
+            self._gripper = pose
+            pos, orn = self.grip_target(pose)
+            self.drive_step(pos, orn)
+            p.stepSimulation(physicsClientId=self.cid)
+        return end
+
+
+def _write_crate_visual(
+    path: Path,
+    geom: SceneGeometry,
+    boxes: Sequence[tuple[tuple[float, float, float], tuple[float, float, float]]],
+) -> None:
+    """One OBJ (metres, crate frame) with the walls, floor, ledges and every deck tile but the
+    target's, for rendering."""
+    verts: list[str] = []
+    faces: list[str] = []
+
+    def add_prism(polygon: Sequence[tuple[float, float]], z0: float, z1: float, off: tuple[float, float]) -> None:
+        base = len(verts)
+        n = len(polygon)
+        for z in (z0, z1):
+            verts.extend(f"v {(x + off[0]) * MM:.7f} {(y + off[1]) * MM:.7f} {z * MM:.7f}" for x, y in polygon)
+        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
+        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
+        for i in range(n):
+            j = (i + 1) % n
+            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
+
+    for half, pos in boxes:
+        hx, hy, hz = half
+        square = [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)]
+        add_prism(square, pos[2] - hz, pos[2] + hz, (pos[0], pos[1]))
+    top = geom.crate_height_mm / 2
+    for row in range(geom.hole_rows):
+        for col in range(geom.hole_cols):
+            if (row, col) == (geom.target_row, geom.target_col):
+                continue
+            cx, cy, _ = geom.hole_center_mm(row, col)
+            for piece in tile_pieces(geom, geom.hole_radius_mm):
+                add_prism(piece, top - geom.top_thickness_mm, top, (cx, cy))
+    path.write_text("\n".join(verts + faces) + "\n")
+
+
+def _write_hole_visual(path: Path, geom: SceneGeometry) -> None:
+    verts: list[str] = []
+    faces: list[str] = []
+    for piece in tile_pieces(geom, geom.hole_radius_mm):
+        base = len(verts)
+        n = len(piece)
+        for z in (-geom.top_thickness_mm, 0.0):
+            verts.extend(f"v {x * MM:.7f} {y * MM:.7f} {z * MM:.7f}" for x, y in piece)
+        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
+        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
+        for i in range(n):
+            j = (i + 1) % n
+            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
+    path.write_text("\n".join(verts + faces) + "\n")

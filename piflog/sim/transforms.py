@@ -1,0 +1,140 @@
+"""Rigid transforms on :class:`piflog.model.Pose` (quaternions x, y, z, w), scalar and vectorised."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from piflog.model import Axis, Pose
+
+Quat = tuple[float, float, float, float]
+Vec = tuple[float, float, float]
+
+
+def quat_mul(a: Sequence[float], b: Sequence[float]) -> Quat:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def quat_conj(q: Sequence[float]) -> Quat:
+    return (-q[0], -q[1], -q[2], q[3])
+
+
+def rotate(q: Sequence[float], v: Sequence[float]) -> Vec:
+    x, y, z, w = q
+    # v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)
+    tx = 2 * (y * v[2] - z * v[1])
+    ty = 2 * (z * v[0] - x * v[2])
+    tz = 2 * (x * v[1] - y * v[0])
+    return (
+        v[0] + w * tx + y * tz - z * ty,
+        v[1] + w * ty + z * tx - x * tz,
+        v[2] + w * tz + x * ty - y * tx,
+    )
+
+
+def compose(a: Pose, b: Pose) -> Pose:
+    """a * b: the pose b given in frame a, expressed in a's parent."""
+    r = rotate(a.quaternion_xyzw, b.position_m)
+    pa = a.position_m
+    return Pose((pa[0] + r[0], pa[1] + r[1], pa[2] + r[2]), quat_mul(a.quaternion_xyzw, b.quaternion_xyzw))
+
+
+def inverse(a: Pose) -> Pose:
+    qi = quat_conj(a.quaternion_xyzw)
+    r = rotate(qi, a.position_m)
+    return Pose((-r[0], -r[1], -r[2]), qi)
+
+
+def apply(a: Pose, v: Sequence[float]) -> Vec:
+    r = rotate(a.quaternion_xyzw, v)
+    return (a.position_m[0] + r[0], a.position_m[1] + r[1], a.position_m[2] + r[2])
+
+
+def axis_angle(axis: Axis | Sequence[float], angle_rad: float) -> Quat:
+    vec = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}[axis] if isinstance(axis, str) else axis
+    n = math.sqrt(sum(c * c for c in vec))
+    s = math.sin(angle_rad / 2) / n
+    return (vec[0] * s, vec[1] * s, vec[2] * s, math.cos(angle_rad / 2))
+
+
+def angle_between(a: Sequence[float], b: Sequence[float]) -> float:
+    """The rotation angle (rad) between two orientations."""
+    d = abs(sum(x * y for x, y in zip(a, b, strict=True)))
+    return 2 * math.acos(min(1.0, d))
+
+
+def matrix_from_quat(q: Sequence[float]) -> np.ndarray:
+    x, y, z, w = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_from_matrix(m: np.ndarray) -> Quat:
+    m = np.asarray(m, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = ((m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s)
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
+    n = math.sqrt(sum(c * c for c in q))
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def interpolate(a: Pose, b: Pose, f: float) -> Pose:
+    """Linear in position, spherical-linear in orientation."""
+    pos = tuple(x + f * (y - x) for x, y in zip(a.position_m, b.position_m, strict=True))
+    qa, qb = np.array(a.quaternion_xyzw), np.array(b.quaternion_xyzw)
+    if float(qa @ qb) < 0:
+        qb = -qb
+    q = qa + f * (qb - qa)  # nlerp: the steps are small
+    q /= np.linalg.norm(q)
+    return Pose(pos, tuple(float(v) for v in q))  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- vectorised
+
+
+def quat_mul_n(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise products of (N, 4) or (4,) quaternion arrays."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, float), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, float), -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def rotate_n(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors (N, 3) or (3,) by quaternions (N, 4) or (4,)."""
+    q = np.asarray(q, float)
+    v = np.asarray(v, float)
+    u, w = q[..., :3], q[..., 3:4]
+    t = 2 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)

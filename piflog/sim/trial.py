@@ -1,0 +1,277 @@
+"""One simulated Peg-in-Hole trial: noise, the path driven through the compliant drive, forces,
+ground truth, the verdict — and writing it into a recording.
+
+:func:`run_trial` is the one trial function every backend (process pool, Ray) calls; it returns
+a :class:`TrialResult` (plain data), which :func:`record_trial` writes through a
+:class:`~piflog.recording.TrialLog`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pybullet as p
+
+from piflog.model import (
+    ActionParams,
+    BodyPerturbation,
+    OutcomeLabel,
+    Perturbation,
+    Pose,
+    TrialOutcome,
+)
+from piflog.recording import Recorder
+from piflog.sim import transforms as tf
+from piflog.sim.path import PHASES, ActionPath, plan, trajectory
+from piflog.sim.scene import MM, Scene
+
+#: Virtual clock: trial i of a sweep starts at base + i * TRIAL_SLOT_NS (a trial lasts < 5 s).
+TRIAL_SLOT_NS = 10_000_000_000
+
+#: d for a success from its highest filtered hole force (N): below the first -> 5 (no contact
+#: force), below the second -> 4 (small), below the third -> 3 (medium), else 2 (big).
+D_THRESHOLDS_N = (1.0, 10.0, 40.0)
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """What one trial needs: the cell, repetition, its seed and drawn perturbation, and its
+    index in the sweep's full trial list (for the virtual clock)."""
+
+    params: ActionParams
+    rep: int
+    seed: int
+    index: int
+    perturbation: Perturbation
+
+    @property
+    def key(self) -> str:
+        return f"{self.params},rep={self.rep}"
+
+
+@dataclass
+class TrialResult:
+    spec: TrialSpec
+    outcome: TrialOutcome
+    path: ActionPath
+    start_ns: int
+    end_ns: int
+    phases: list[tuple[str, int, int]]  # (phase, start_ns, end_ns)
+    t_ns: np.ndarray  # one sample per physics step
+    hole_n: np.ndarray
+    crate_n: np.ndarray
+    hole_filtered_n: np.ndarray
+    crate_filtered_n: np.ndarray
+    filter: str
+    tf_samples: list[tuple[int, dict[str, Pose]]] = field(default_factory=list)
+    images: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    camera: Pose | None = None
+
+    def row(self) -> dict[str, Any]:
+        """The trial's line of the trial table (what determinism is checked on)."""
+        o = self.outcome
+        return {
+            "key": self.spec.key,
+            "x_mm": self.spec.params.x_mm,
+            "phi_deg": self.spec.params.phi_deg,
+            "rep": self.spec.rep,
+            "seed": self.spec.seed,
+            "success": o.success,
+            "d": None if o.d is None else int(o.d),
+            "max_hole_force_n": o.max_hole_force_n,
+            "max_crate_force_n": o.max_crate_force_n,
+        }
+
+
+def perturbation_pose(noise: BodyPerturbation) -> Pose:
+    """A body perturbation as a transform in that body's frame: translation along one axis,
+    rotation about one axis (both through the body's origin)."""
+    t = [0.0, 0.0, 0.0]
+    t["xyz".index(noise.pos_axis)] = noise.pos_mm * MM
+    return Pose((t[0], t[1], t[2]), tf.axis_angle(noise.rot_axis, math.radians(noise.rot_deg)))
+
+
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Causal moving average over the last ``window`` samples (fewer at the start)."""
+    if window <= 1 or len(values) == 0:
+        return values.copy()
+    c = np.cumsum(np.concatenate([[0.0], values]))
+    n = np.arange(1, len(values) + 1)
+    lo = np.maximum(n - window, 0)
+    return (c[n] - c[lo]) / (n - lo)
+
+
+def label_for(success: bool, gripped: bool, max_hole_n: float) -> OutcomeLabel:
+    if not gripped:
+        return OutcomeLabel.FELL
+    if not success:
+        return OutcomeLabel.FAILURE
+    small, medium, big = D_THRESHOLDS_N
+    if max_hole_n < small:
+        return OutcomeLabel.SUCCESS_NO_FORCE
+    if max_hole_n < medium:
+        return OutcomeLabel.SUCCESS_SMALL_FORCE
+    if max_hole_n < big:
+        return OutcomeLabel.SUCCESS_MEDIUM_FORCE
+    return OutcomeLabel.SUCCESS_BIG_FORCE
+
+
+def run_trial(
+    scene: Scene,
+    spec: TrialSpec,
+    *,
+    start_ns: int,
+    ground_truth: bool = True,
+    image_rate_hz: float = 0.0,
+) -> TrialResult:
+    """Run one trial from the saved start state.
+
+    Noise: the crate noise N_c (about the crate's origin) is realised as the error of the crate
+    pose the robot believes — the path is planned in the hole frame of crate_rest * N_c^-1 while
+    the crate rests flat on the table. The bottle-to-hole relative pose is exactly that of a
+    crate perturbed by N_c, without a crate floating above or sunk into the table. The bottle
+    noise N_b is the bottle's pose error in the gripper (about the bottle frame's origin).
+    """
+    scene.reset()
+    g, d, cid = scene.geom, scene.drive, scene.cid
+    path = plan(spec.params, g)
+    traj = trajectory(path, d)
+    n = len(traj)
+    believed_crate = tf.compose(scene.crate_rest, tf.inverse(perturbation_pose(spec.perturbation.crate)))
+    hole = tf.compose(believed_crate, scene.hole_in_crate)
+    bottle_noise = perturbation_pose(spec.perturbation.bottle)
+    grip = np.array([0.0, 0.0, g.grip_height_mm * MM])
+    # commanded poses in the world, every step: gripper, and the bottle's grip point set point
+    q_path = tf.quat_mul_n(hole.quaternion_xyzw, traj.quaternion_xyzw)
+    p_path = np.asarray(hole.position_m) + tf.rotate_n(hole.quaternion_xyzw, traj.position_m)
+    p_gripper = p_path + tf.rotate_n(q_path, grip)
+    q_bottle = tf.quat_mul_n(q_path, bottle_noise.quaternion_xyzw)
+    p_bottle = p_path + tf.rotate_n(q_path, bottle_noise.position_m)
+    p_grip = p_bottle + tf.rotate_n(q_bottle, grip)
+    v_grip = np.diff(p_grip, axis=0, prepend=p_grip[:1]) / traj.dt_s
+    omega = tf.rotate_n(hole.quaternion_xyzw, traj.angular_velocity_rad_s)
+    first = Pose(tuple(p_gripper[0]), tuple(q_path[0]))  # type: ignore[arg-type]
+    scene.hold(first, bottle_noise)
+
+    dt_ns = round(traj.dt_s * 1e9)
+    t_ns = start_ns + dt_ns * np.arange(1, n + 1, dtype=np.int64)
+    hole_n = np.zeros(n)
+    crate_n = np.zeros(n)
+    tf_every = max(1, round(1.0 / (d.tf_rate_hz * traj.dt_s)))
+    if tf_every * traj.dt_s > 1.0 / d.tf_rate_hz + 1e-12:
+        tf_every -= 1
+    img_every = max(1, round(1.0 / (image_rate_hz * traj.dt_s))) if image_rate_hz > 0 else 0
+    tf_samples: list[tuple[int, dict[str, Pose]]] = []
+    images: list[tuple[int, np.ndarray]] = []
+    crate0 = scene.crate_pose()
+    max_disp = max_rot = 0.0
+    step = p.stepSimulation
+    drive_step = scene.drive_step
+    sample = scene.contact_sample
+    pg, qb, vg, om = p_grip.tolist(), q_bottle.tolist(), v_grip.tolist(), omega.tolist()
+    for k in range(n):
+        drive_step(pg[k], qb[k], vg[k], om[k])
+        step(physicsClientId=cid)
+        c = sample()
+        hole_n[k] = c.hole_n
+        crate_n[k] = c.crate_n
+        last = k == n - 1
+        if (ground_truth and k % tf_every == 0) or last:
+            gripper = Pose(tuple(p_gripper[k]), tuple(q_path[k]))  # type: ignore[arg-type]
+            scene._gripper = gripper
+            truth = scene.ground_truth(gripper)
+            crate = truth["crate"]
+            disp = math.dist(crate.position_m, crate0.position_m)
+            rot = tf.angle_between(crate.quaternion_xyzw, crate0.quaternion_xyzw)
+            max_disp, max_rot = max(max_disp, disp), max(max_rot, rot)
+            if ground_truth:
+                tf_samples.append((int(t_ns[k]), truth))
+        if img_every and k % img_every == 0:
+            gripper = Pose(tuple(p_gripper[k]), tuple(q_path[k]))  # type: ignore[arg-type]
+            img, _ = scene.render(gripper)
+            images.append((int(t_ns[k]), img))
+
+    window = max(1, round(d.force_filter_ms * 1e-3 / traj.dt_s))
+    hole_f = moving_average(hole_n, window)
+    crate_f = moving_average(crate_n, window)
+    # the verdict: the bottle bottom relative to the true hole, after the second linear motion
+    rel = tf.compose(tf.inverse(scene.hole_pose()), scene.bottle_pose())
+    x, y, z = rel.position_m
+    radial_mm = math.hypot(x, y) / MM
+    inside = z / MM <= -g.inside_depth_mm and radial_mm <= g.hole_clearance_mm + g.inside_tolerance_mm
+    gripped = scene.gripped
+    success = bool(gripped and inside)
+    max_hole = float(hole_f.max()) if n else 0.0
+    max_crate = float(crate_f.max()) if n else 0.0
+    label = label_for(success, gripped, max_hole)
+    if not gripped:
+        reason = "bottle left the gripper"
+    elif success:
+        reason = f"bottom {-z / MM:.1f} mm inside, {radial_mm:.1f} mm off the hole axis"
+    else:
+        reason = f"stuck: bottom {z / MM:+.1f} mm from the rim, {radial_mm:.1f} mm off the hole axis"
+    outcome = TrialOutcome(
+        success=success,
+        d=label,
+        max_hole_force_n=round(max_hole, 4),
+        max_crate_force_n=round(max_crate, 4),
+        crate_disp_mm=round(max_disp / MM, 4),
+        crate_rot_deg=round(math.degrees(max_rot), 4),
+        reason=reason,
+    )
+    phases = [(PHASES[i], int(t_ns[a] - dt_ns), int(t_ns[b])) for i, a, b in traj.phase_spans()]
+    return TrialResult(
+        spec=spec,
+        outcome=outcome,
+        path=path,
+        start_ns=start_ns,
+        end_ns=int(t_ns[-1]),
+        phases=phases,
+        t_ns=t_ns,
+        hole_n=hole_n,
+        crate_n=crate_n,
+        hole_filtered_n=hole_f,
+        crate_filtered_n=crate_f,
+        filter=f"moving_average_{d.force_filter_ms:g}ms_causal",
+        tf_samples=tf_samples,
+        images=images,
+        camera=scene.camera_pose() if ground_truth else None,
+    )
+
+
+def record_trial(rec: Recorder, result: TrialResult) -> None:
+    """Write one trial: start (params, rep, seed, perturbation, planned path), phases, forces
+    (one message per phase, every physics step), ground truth on /world/tf, frames, outcome."""
+    spec = result.spec
+    with rec.trial(
+        spec.params,
+        rep=spec.rep,
+        seed=spec.seed,
+        key=spec.key,
+        perturbation=spec.perturbation,
+        path=result.path.to_dicts(),
+        time_ns=result.start_ns,
+    ) as trial:
+        t = result.t_ns
+        for index, (phase, start, end) in enumerate(result.phases):
+            trial.log_phase(phase, index=index, start_ns=start, end_ns=end)
+            sel = (t > start) & (t <= end)
+            if sel.any():
+                trial.log_contact_forces(
+                    t[sel],
+                    hole_n=result.hole_n[sel],
+                    crate_n=result.crate_n[sel],
+                    hole_filtered_n=result.hole_filtered_n[sel],
+                    crate_filtered_n=result.crate_filtered_n[sel],
+                    filter=result.filter,
+                )
+        for i, (time_ns, poses) in enumerate(result.tf_samples):
+            if i == 0 and result.camera is not None:
+                poses = {**poses, "camera": result.camera}
+            trial.log_transforms(poses, parent="world", time_ns=time_ns)
+        for time_ns, image in result.images:
+            trial.log_image(image, time_ns=time_ns)
+        trial.set_outcome(result.outcome, end_ns=result.end_ns)
