@@ -153,9 +153,14 @@ def test_schemas_registered_in_the_file_are_the_schema_files(tmp_path):
         if schema.encoding == "jsonschema":
             file = ROOT / "schemas" / f"{schema.name.removeprefix('piflog.')}.json"
             assert json.loads(schema.data) == json.loads(file.read_text())
-    assert {f"piflog.{p.stem}" for p in (ROOT / "schemas").glob("*.json")} - names == {
-        "piflog.Label"  # lives in the label sidecar
-    }
+    # every channel's schema is in the file (labels live in the sidecar), each JSON one from
+    # its schema file
+    assert names == {c.schema for c in ch.ALL if c is not ch.LABEL}
+    for c in ch.ALL:
+        assert (
+            not c.is_json
+            or (ROOT / "schemas" / f"{c.schema.removeprefix('piflog.')}.json").is_file()
+        )
     assert {"foxglove.CompressedImage", "foxglove.FrameTransforms"} <= names
     assert "foxglove.CameraCalibration" in names
 

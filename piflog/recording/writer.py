@@ -69,6 +69,10 @@ CHUNK_COMPRESSION: dict[ChunkClass, CompressionType] = {
 }
 
 
+#: Camera frames are handed to the writer thread in batches of about this many bytes.
+IMAGE_BATCH_BYTES = 1024 * 1024
+
+
 @dataclass(frozen=True)
 class SessionInfo:
     """What the session record carries: all that analysis and replay need besides the trials."""
@@ -293,6 +297,12 @@ class Recorder:
         self._open_trial: TrialLog | None = None
         self._lock = threading.Lock()
         self._closed = False
+        # Camera frames go to the writer thread in batches of about IMAGE_BATCH_BYTES: one
+        # queue hand-over per frame made the two threads fight for the GIL and doubled the
+        # CPU time of writing images. Frames are not on disk before their chunk ends anyway.
+        self._images: list[_Item] = []
+        self._images_bytes = 0
+        self._images_lock = threading.Lock()
 
     # -- life cycle
 
@@ -372,9 +382,27 @@ class Recorder:
             except queue.Full:
                 self._check()
 
+    def _put_image(self, item: _Item) -> None:
+        with self._images_lock:
+            self._images.append(item)
+            self._images_bytes += len(item[2])
+            if self._images_bytes >= IMAGE_BATCH_BYTES:
+                self._put_images()
+
+    def _put_images(self) -> None:
+        """Hand the batched frames to the writer thread (call with ``_images_lock`` held)."""
+        if self._images:
+            batch, self._images, self._images_bytes = self._images, [], 0
+            self._put(batch)
+
+    def _flush_images(self) -> None:
+        with self._images_lock:
+            self._put_images()
+
     def sync(self) -> None:
         """Write everything logged so far and fsync it; returns once it is on disk."""
         done = threading.Event()
+        self._flush_images()
         self._put(_Marker("sync", done))
         while not done.wait(0.5):
             self._check()
@@ -387,6 +415,7 @@ class Recorder:
         if self._open_trial is not None:
             self._open_trial.close()
         if self._error is None:
+            self._flush_images()
             self._queue.put(_Marker("close"))
         self._thread.join()
         self._closed = True
@@ -402,7 +431,10 @@ class Recorder:
 
     def log(self, channel: Channel, payload: bytes, *, time_ns: int, trial: int = 0) -> None:
         """Low-level: enqueue one encoded message (``trial`` 0 = outside any trial)."""
-        self._put((channel, int(time_ns), payload, trial))
+        if channel.chunk == "image":
+            self._put_image((channel, int(time_ns), payload, trial))
+        else:
+            self._put((channel, int(time_ns), payload, trial))
 
     def log_calibration(self, intrinsics: CameraIntrinsics, *, time_ns: int | None = None) -> None:
         t = time.time_ns() if time_ns is None else time_ns
@@ -462,6 +494,7 @@ class Recorder:
         # ended for the caller, a SIGKILL can no longer lose it. (A sweep keeps every core
         # busy, so overlapping the write with the next trial would gain nothing.)
         done = threading.Event()
+        self._flush_images()
         self._put(held)
         self._put(_Marker("trial_end", done))
         while not done.wait(0.5):
