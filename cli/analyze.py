@@ -1,10 +1,145 @@
-"""`piflog analyze` (being built: see the open issues)."""
+"""`piflog analyze`: maps, KDEs, the best set, sim-vs-real agreement, crate displacement."""
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+from typing import Annotated
+
 import typer
+from rich.markup import escape
+from rich.table import Table
+
+from cli.common import console, err_console, progress, warn
+from piflog.analysis.run import Analysis, analyze, default_outdir, write_outputs
+from piflog.errors import InputError
+from piflog.recording.reader import open_dataset
 
 
-def command() -> None:
-    """Not built yet."""
-    raise typer.Exit(3)
+def command(
+    paths: Annotated[
+        list[str],
+        typer.Argument(
+            help="Recordings: .mcap files, folders (every .mcap below) or globs; sim and real "
+            "sessions may be mixed.",
+            show_default=False,
+        ),
+    ],
+    outdir: Annotated[
+        Path | None,
+        typer.Option(
+            "-o",
+            "--outdir",
+            help="Output folder (default: DIR/analysis/ for a folder, NAME.analysis/ beside a "
+            "file). An earlier analysis there is replaced as a whole, only after success.",
+            show_default=False,
+        ),
+    ] = None,
+    spawn: Annotated[
+        bool, typer.Option("--spawn", help="Open the Rerun viewer on the result.")
+    ] = False,
+    grid_size: Annotated[
+        int,
+        typer.Option(
+            "--grid-size", help="Fine KDE grid per axis (rounded up to a power of 2).", min=16
+        ),
+    ] = 256,
+    no_displacement: Annotated[
+        bool, typer.Option("--no-displacement", help="Skip reading the marker-M3 poses.")
+    ] = False,
+    no_lattice_fallback: Annotated[
+        bool,
+        typer.Option(
+            "--no-lattice-fallback",
+            help="Keep a KDE that resolves single cells (a spike on each tested set) instead "
+            "of redoing it with N = the number of distinct sets.",
+        ),
+    ] = False,
+) -> None:
+    """Rebuild the paper's maps from logs and show them in Rerun.
+
+    From the simulated trials: success rate and mean max hole force per
+    cell (150 N limit flagged), the diffusion KDEs of success (weights 1/0)
+    and of the force score q = clip(1 - F/150 N, 0, 1), their product (the
+    decision) and normalised sum, the best set (the product's maximum on the
+    fine grid) and further peaks. From labelled real trials: the KDE of the
+    labels d, per-set statistics and the Spearman agreement with the
+    simulated product (all, blind, not blind). From marker M3: crate
+    translation and rotation per trial, peaks and contact spikes.
+
+    Writes analysis.rrd (with its layout), summary.json, trials.parquet,
+    displacement.parquet and PNG images of the maps into OUTDIR.
+    """
+    start = time.perf_counter()
+    dataset = open_dataset(paths)
+    warn(dataset.warnings)
+    target = outdir if outdir is not None else default_outdir(list(paths))
+    table = dataset.trials()
+    with progress(transient=True) as bar:
+        task = bar.add_task("reading marker poses", total=max(table.height, 1), rate="")
+
+        def on_file(file: str, trials: int) -> None:
+            bar.advance(task, trials)
+
+        result = analyze(
+            dataset,
+            grid_size=grid_size,
+            displacement=not no_displacement,
+            lattice_fallback=not no_lattice_fallback,
+            table=table,
+            on_file=on_file,
+        )
+    warn(result.fallbacks)
+    warn(result.warnings)
+    files = write_outputs(result, target)
+    _print_peaks(result)
+    console.print(
+        f"wrote {target}/ ({', '.join(sorted(p.name for p in files.values()))}) "
+        f"in {time.perf_counter() - start:.1f} s",
+        markup=False,
+        soft_wrap=True,
+    )
+    if spawn:
+        _spawn(files["rrd"])
+
+
+def _print_peaks(result: Analysis) -> None:
+    if not result.peaks:
+        console.print("no best set: no simulated trial succeeded (or none was given)")
+        return
+    table = Table(title="best set and peaks of the combined (product) map")
+    for name in ("rank", "x [mm]", "phi [deg]", "value", "nearest cell", "success", "force [N]"):
+        table.add_column(escape(name), justify="right")
+    for p in result.peaks:
+        cell = p.cell
+        rate = cell["success_rate"]
+        force = cell["mean_force_n"]
+        table.add_row(
+            str(p.rank),
+            f"{p.x_mm:.2f}",
+            f"{p.phi_deg:.2f}",
+            f"{p.value:.3f}",
+            escape(f"[{cell['x_mm']:g}, {cell['phi_deg']:g}] ({cell['trials']})"),
+            "-" if rate is None else f"{rate:.0%}",
+            "-" if force is None else f"{force:.0f}",
+        )
+    console.print(table)
+    if result.real is not None and result.real.agreement:
+        entry = result.real.agreement["all"]
+        rho = "n/a" if entry["rho"] is None else f"{entry['rho']:.3f}"
+        console.print(f"sim vs real: Spearman rho = {rho} over {entry['n_sets']} sets")
+
+
+def _spawn(rrd: Path) -> None:
+    """Open the viewer on the file (a desktop is needed)."""
+    import subprocess
+    import sys
+
+    try:
+        subprocess.Popen(  # our own interpreter, our own file
+            [sys.executable, "-m", "rerun", str(rrd)],
+            start_new_session=True,
+        )
+    except OSError as exc:
+        raise InputError(f"--spawn: cannot start the Rerun viewer ({exc})") from None
+    err_console.print(f"opened the Rerun viewer on {rrd}")

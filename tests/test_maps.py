@@ -119,18 +119,25 @@ def real_table(sets: list[tuple[float, float, int]]) -> pl.DataFrame:
     return pl.DataFrame(rows)
 
 
-def test_few_successes_on_a_lattice_are_flagged_as_spiky() -> None:
+def test_few_successes_on_a_lattice_fall_back_to_distinct_sets() -> None:
     table = synthetic_table()
-    # keep only the successes of the 9 cells nearest the best set
+    # keep only the successes of the cells nearest the best set: 8 sets, 5 reps each
     near = (abs(pl.col("x_mm") - BEST[0]) <= 6) & (abs(pl.col("phi_deg") - BEST[1]) <= 3)
     table = table.with_columns((pl.col("success") & near).alias("success"))
     box = SearchBox.from_values(table["x_mm"], table["phi_deg"])
+    raw = sim_maps(table, box, grid_size=128, lattice_fallback=False)
+    assert raw.success_kde is not None
+    # the fixed point's only root is the small one: a spike on each set, and a warning
+    assert raw.success_kde.roots == 1 and raw.success_kde.bandwidth[0] < 1.0
+    assert any(w.startswith("success KDE") and "single cells" in w for w in raw.warnings)
     maps = sim_maps(table, box, grid_size=128)
     assert maps.success_kde is not None
-    # 36 successes on 6 cells: the fixed point's only root is the small one
-    assert maps.success_kde.roots == 1 and maps.success_kde.bandwidth[0] < 1.0
-    assert [w for w in maps.warnings if w.startswith("success KDE")]
-    assert "resolves single cells" in maps.warnings[0]
+    sets = table.filter(pl.col("success")).select("x_mm", "phi_deg").unique().height
+    assert sets == 8
+    assert maps.success_kde.sample_size == sets  # N = the distinct sets with a success
+    assert maps.success_kde.bandwidth[0] > 2.5 and maps.success_kde.bandwidth[1] > 1.0
+    assert any("re-estimated with N = 8 distinct sets" in f for f in maps.fallbacks)
+    assert not any(w.startswith("success KDE") for w in maps.warnings)
 
 
 def test_real_sets_and_agreement() -> None:

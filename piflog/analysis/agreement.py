@@ -63,6 +63,7 @@ class RealAnalysis:
     sets: pl.DataFrame  # per (x_mm, phi_deg, blind), plus sim_product / sim_sum columns
     kdes: dict[str, KDE2D]  # "real_labels", and "real_labels_blind" / "_not_blind" when mixed
     agreement: dict[str, Any] | None
+    fallbacks: tuple[str, ...]
     notes: tuple[str, ...]
 
 
@@ -72,11 +73,13 @@ def analyze_real(
     *,
     grid_size: int,
     sim_at: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] | None,
+    lattice_fallback: bool = True,
 ) -> RealAnalysis:
     """The labelled real trials: per-set table, label KDEs, agreement with ``sim_at`` (map name
     -> interpolator over (x_mm, phi_deg); None without simulated trials)."""
     labelled = real.filter(pl.col("d").is_not_null())
     notes: list[str] = []
+    fallbacks: list[str] = []
     kdes: dict[str, KDE2D] = {}
     subsets = {"real_labels": labelled}
     blind = labelled["blind"].fill_null(False)
@@ -85,14 +88,18 @@ def analyze_real(
         subsets["real_labels_blind"] = labelled.filter(blind)
     for name, part in subsets.items():
         points = part.select("x_mm", "phi_deg").to_numpy().astype(float)
-        k, note = weighted_kde(
-            points, part["d"].to_numpy().astype(float), box, grid_size, f"{name} KDE"
+        made = weighted_kde(
+            points,
+            part["d"].to_numpy().astype(float),
+            box,
+            grid_size,
+            f"{name} KDE",
+            lattice_fallback=lattice_fallback,
         )
-        if k is not None:
-            kdes[name] = k
-            notes.extend(k.warnings)
-        if note:
-            notes.append(note)
+        if made.kde is not None:
+            kdes[name] = made.kde
+        fallbacks.extend(made.fallbacks)
+        notes.extend(made.warnings)
 
     sets = real_sets(labelled, by_blind=True)
     agreement: dict[str, Any] | None = None
@@ -117,4 +124,4 @@ def analyze_real(
             agreement[split] = entry
     elif sim_at is None:
         notes.append("agreement: no simulated trials in the input; nothing to compare with")
-    return RealAnalysis(sets, kdes, agreement, tuple(notes))
+    return RealAnalysis(sets, kdes, agreement, tuple(fallbacks), tuple(notes))

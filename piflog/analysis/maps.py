@@ -175,34 +175,79 @@ def fine_axes(box: SearchBox, grid_size: int) -> tuple[np.ndarray, np.ndarray]:
     return x0 + (np.arange(g) + 0.5) * (x1 - x0) / g, y0 + (np.arange(g) + 0.5) * (y1 - y0) / g
 
 
+@dataclass(frozen=True)
+class MapKDE:
+    """A KDE made for a map, with what the map's reader should know about it."""
+
+    kde: KDE2D | None
+    fallbacks: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()
+
+
 def weighted_kde(
-    points: np.ndarray, weights: np.ndarray, box: SearchBox, grid_size: int, what: str
-) -> tuple[KDE2D | None, str | None]:
-    """The KDE over the box, or None and a note when no sample has a positive weight."""
-    if points.shape[0] == 0 or float(np.sum(weights)) <= 0:
-        return None, f"{what}: no sample with a positive weight; its map is zero"
-    return kde2d(points, weights, grid_size=grid_size, limits=box.limits), None
+    points: np.ndarray,
+    weights: np.ndarray,
+    box: SearchBox,
+    grid_size: int,
+    what: str,
+    *,
+    lattice_fallback: bool = True,
+) -> MapKDE:
+    """The KDE of weighted samples over the box (None when no weight is positive).
+
+    Lattice fallback: samples repeated on a lattice of tested sets can make the fixed point's
+    only root the small one, and the estimate then resolves single cells (a bandwidth under
+    half a cell step: a spike on each set). Repeated trials at one set say nothing about the
+    density between sets, so the estimate is then redone with the number of distinct sets of
+    positive weight as the sample size N (``sample_size``); that is recorded as a fallback.
+    With ``lattice_fallback=False``, or when the redone estimate still resolves single cells,
+    the estimate is kept with a warning."""
+    positive = weights > 0
+    if points.shape[0] == 0 or not positive.any():
+        return MapKDE(None, (f"{what}: no sample with a positive weight; its map is zero",))
+    k = kde2d(points, weights, grid_size=grid_size, limits=box.limits)
+    fallbacks = list(k.warnings)
+    spiky = lattice_warning(what, k, box)
+    locations = len(np.unique(points[positive], axis=0))
+    if spiky and lattice_fallback and locations < k.sample_size:
+        redone = kde2d(
+            points, weights, grid_size=grid_size, limits=box.limits, sample_size=locations
+        )
+        fallbacks = list(redone.warnings)
+        fallbacks.append(
+            f"{what}: the fixed point ({k.roots} root(s)) resolved single cells (bandwidth "
+            f"{k.bandwidth[0]:.3g} mm x {k.bandwidth[1]:.3g} deg); re-estimated with N = "
+            f"{locations} distinct sets as the sample size: bandwidth "
+            f"{redone.bandwidth[0]:.3g} mm x {redone.bandwidth[1]:.3g} deg"
+        )
+        k, spiky = redone, lattice_warning(what, redone, box)
+    return MapKDE(k, tuple(fallbacks), tuple(spiky))
 
 
-def sim_maps(sim: pl.DataFrame, box: SearchBox, *, grid_size: int = 256) -> SimMaps:
+def sim_maps(
+    sim: pl.DataFrame, box: SearchBox, *, grid_size: int = 256, lattice_fallback: bool = True
+) -> SimMaps:
     """Cell maps, the success KDE (weights 1/0), the force-score KDE (weights q), and the
-    combined product and sum (module docstring)."""
+    combined product and sum (module docstring); ``lattice_fallback``: :func:`weighted_kde`."""
     cells = cell_maps(sim, box)
     points = sim.select("x_mm", "phi_deg").to_numpy().astype(float)
     success = sim["success"].fill_null(False).to_numpy().astype(float)
     force = sim["max_hole_force_n"].to_numpy().astype(float)
     has_force = np.isfinite(force)
-    fallbacks: list[str] = []
-    notes: list[str] = []
-    s_kde, note = weighted_kde(points, success, box, grid_size, "success KDE")
-    q_kde, note2 = weighted_kde(
-        points[has_force], force_score(force[has_force]), box, grid_size, "force-score KDE"
+    s_map = weighted_kde(
+        points, success, box, grid_size, "success KDE", lattice_fallback=lattice_fallback
     )
-    fallbacks += [n for n in (note, note2) if n]
-    for name, k in (("success KDE", s_kde), ("force-score KDE", q_kde)):
-        if k is not None:
-            fallbacks.extend(k.warnings)
-            notes.extend(lattice_warning(name, k, box))
+    q_map = weighted_kde(
+        points[has_force],
+        force_score(force[has_force]),
+        box,
+        grid_size,
+        "force-score KDE",
+        lattice_fallback=lattice_fallback,
+    )
+    s_kde, q_kde = s_map.kde, q_map.kde
+    fallbacks = [*s_map.fallbacks, *q_map.fallbacks]
+    notes = [*s_map.warnings, *q_map.warnings]
     if (~has_force).any():
         notes.append(
             f"force-score KDE: {int((~has_force).sum())} trials without a recorded force left out"
@@ -224,9 +269,8 @@ def lattice_warning(name: str, k: KDE2D, box: SearchBox) -> list[str]:
         return []
     return [
         f"{name}: bandwidth {k.bandwidth[0]:.3g} mm x {k.bandwidth[1]:.3g} deg is under half a "
-        f"cell step ({steps[0]:g} mm, {steps[1]:g} deg): the fixed point ({k.roots} root(s)) "
-        f"resolves single cells, so the map has a spike on each tested cell; read the cell "
-        f"maps beside it"
+        f"cell step ({steps[0]:g} mm, {steps[1]:g} deg): the estimate resolves single cells, "
+        f"so the map has a spike on each tested set; read the cell maps beside it"
     ]
 
 

@@ -14,6 +14,7 @@ from typing import Literal
 
 import rerun.blueprint as rrb
 
+from piflog.viz.analysis import AnalysisPaths
 from piflog.viz.trial import TRIALS_ROOT, TrialPaths
 
 # =========================================================================== piflog view
@@ -194,6 +195,81 @@ def live_camera_blueprint(root: str) -> rrb.Blueprint:
             column_shares=[3, 2],
         ),
         rrb.TimePanel(timeline="log_time", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+# =========================================================================== piflog analyze
+
+
+def analysis_map_view(origin: str, name: str) -> rrb.Spatial2DView:
+    """One map (x →, φ ↑) with what is drawn over it (samples, peaks, sets: its children)."""
+    return rrb.Spatial2DView(origin=origin, name=name)
+
+
+def analysis_blueprint(
+    paths: AnalysisPaths,
+    *,
+    has_sim: bool,
+    real_kdes: Sequence[str] = (),
+    displacement_sets: Sequence[str] = (),
+) -> rrb.Blueprint:
+    """The blueprint `piflog analyze` writes: tabs for the simulated maps (cell maps, KDEs,
+    product and sum with the peaks), the real-label KDEs, the crate displacement (every trial,
+    then one tab per listed set, the per-set peak histograms and per-cell peaks), the summary."""
+    tabs: list[rrb.Container | rrb.View] = []
+    if has_sim:
+        tabs.append(
+            rrb.Horizontal(
+                rrb.Grid(
+                    analysis_map_view(paths.success_rate, "success rate per cell"),
+                    analysis_map_view(paths.kde_success, "success KDE"),
+                    analysis_map_view(paths.product, "combined: product (decision)"),
+                    analysis_map_view(paths.mean_force, "mean max hole force [N] per cell"),
+                    analysis_map_view(paths.kde_force_score, "force-score KDE"),
+                    analysis_map_view(paths.sum, "combined: normalised sum"),
+                    grid_columns=3,
+                ),
+                rrb.TextDocumentView(origin=paths.summary, name="summary"),
+                column_shares=[4, 1],
+                name="maps",
+            )
+        )
+    if real_kdes:
+        tabs.append(
+            rrb.Horizontal(
+                *[analysis_map_view(paths.real_kde(k), k.replace("_", " ")) for k in real_kdes],
+                *([analysis_map_view(paths.product, "simulated product")] if has_sim else []),
+                name="real",
+            )
+        )
+    if displacement_sets:
+        per_set = [
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin=f"{paths.translation}/{s}", name=f"{s} · |p| change [mm]"),
+                rrb.TimeSeriesView(origin=f"{paths.rotation}/{s}", name=f"{s} · rotation [deg]"),
+                rrb.BarChartView(origin=f"{paths.peak_hist}/{s}", name=f"{s} · peak [mm] histogram"),
+                name=s,
+            )
+            for s in displacement_sets
+        ]
+        overview = rrb.Vertical(
+            rrb.Horizontal(
+                rrb.TimeSeriesView(origin=paths.translation, name="all trials · |p| change [mm]"),
+                rrb.TimeSeriesView(origin=paths.rotation, name="all trials · rotation [deg]"),
+            ),
+            rrb.Horizontal(
+                analysis_map_view(paths.peak_map_mm, "median peak translation per cell [mm]"),
+                analysis_map_view(paths.peak_map_deg, "median peak rotation per cell [deg]"),
+            ),
+            name="all trials",
+        )
+        tabs.append(rrb.Tabs(overview, *per_set, name="displacement"))
+    tabs.append(rrb.TextDocumentView(origin=paths.summary, name="summary"))
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs),
+        rrb.TimePanel(timeline="trial_time", state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )

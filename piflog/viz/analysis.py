@@ -1,0 +1,320 @@
+"""The analysis in Rerun: every map, KDE, peak, sample, displacement curve and the summary text.
+
+Maps are ``DepthImage``s of the raw values with a colormap (hovering shows the value), one
+pixel per fine-grid bin, x to the right and phi upwards (image row 0 is the box's largest phi).
+Points drawn over them (samples, peaks, tested real sets, flagged cells) use the same pixel
+coordinates, see :func:`to_pixels`. Cell maps are drawn on the fine grid (each bin shows its
+nearest cell) so that every map shares the same pixels; an untested cell shows 0.
+
+Displacement curves run on the ``trial_time`` timeline (seconds from the trial's first marker
+pose), one entity per trial below its parameter set, so a set's view overlays its trials.
+Everything else is static. The layout is :func:`piflog.viz.blueprints.analysis_blueprint`.
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import rerun as rr
+
+from piflog.analysis.kde import Limits2D
+
+if TYPE_CHECKING:
+    from piflog.analysis.run import Analysis
+
+APPLICATION_ID = "piflog_analysis"
+SUCCESS_COLOR = (80, 220, 80)
+FAILURE_COLOR = (230, 60, 60)
+PEAK_COLOR = (255, 255, 255)
+REAL_COLOR = (255, 70, 70)
+HIST_BINS_MM = np.arange(0.0, 12.5, 0.5)  # peak translation histogram per set
+
+
+@dataclass(frozen=True)
+class AnalysisPaths:
+    """Entity paths of the analysis recording (the blueprint takes them from here)."""
+
+    success_rate: str = "/maps/success_rate"
+    mean_force: str = "/maps/mean_force_n"
+    kde_success: str = "/kde/success"
+    kde_force_score: str = "/kde/force_score"
+    product: str = "/combined/product"
+    sum: str = "/combined/sum"
+    real: str = "/real"
+    translation: str = "/displacement/translation_mm"
+    rotation: str = "/displacement/rotation_deg"
+    peak_hist: str = "/displacement/peak_histogram_mm"
+    peak_map_mm: str = "/displacement/peak_mm_per_cell"
+    peak_map_deg: str = "/displacement/peak_deg_per_cell"
+    summary: str = "/summary"
+
+    def real_kde(self, name: str) -> str:
+        return f"{self.real}/{name}"
+
+
+PATHS = AnalysisPaths()
+
+
+def set_name(x_mm: float, phi_deg: float, blind: bool | None = None, source: str = "") -> str:
+    """An entity path part for a parameter set, e.g. ``real x=3.5 phi=5 blind``."""
+    text = f"{source + ' ' if source else ''}x={x_mm:g} phi={phi_deg:g}"
+    if blind:
+        text += " blind"
+    return rr.escape_entity_path_part(text)
+
+
+def to_pixels(limits: Limits2D, size: int, x_mm: np.ndarray, phi_deg: np.ndarray) -> np.ndarray:
+    """Pixel positions (u, v) of points in a map image of ``size`` x ``size`` over ``limits``."""
+    (x0, x1), (p0, p1) = limits
+    u = (np.asarray(x_mm, float) - x0) / (x1 - x0) * size
+    v = (p1 - np.asarray(phi_deg, float)) / (p1 - p0) * size
+    return np.stack([u, v], axis=-1)
+
+
+def _image(values: np.ndarray) -> np.ndarray:
+    """``values[i, j]`` (x, phi) as an image array (rows phi descending, columns x)."""
+    return np.ascontiguousarray(np.nan_to_num(values, nan=0.0).T[::-1]).astype(np.float32)
+
+
+def _log_map(rec: rr.RecordingStream, path: str, values: np.ndarray) -> None:
+    finite = values[np.isfinite(values)]
+    lo = float(finite.min()) if finite.size else 0.0
+    hi = float(finite.max()) if finite.size else 1.0
+    rec.log(
+        path,
+        rr.DepthImage(
+            _image(values), meter=1.0, colormap="viridis", depth_range=(lo, max(hi, lo + 1e-12))
+        ),
+        static=True,
+    )
+
+
+def log_analysis(rec: rr.RecordingStream, result: Analysis, summary: dict[str, Any]) -> None:
+    """Log everything of ``result`` into ``rec``."""
+    from piflog.analysis.run import kdes
+
+    limits = result.box.limits
+    g = result.grid_size
+    every = kdes(result)
+    sim = result.sim_trials
+    if result.sim is not None:
+        m = result.sim
+        cells = m.cells
+        _log_map(rec, PATHS.success_rate, cells.on_grid(cells.success_rate, m.x, m.y))
+        _log_map(rec, PATHS.mean_force, cells.on_grid(cells.mean_force_n, m.x, m.y))
+        a, b = np.nonzero(cells.over_limit)
+        if a.size:
+            rec.log(
+                f"{PATHS.mean_force}/over_limit",
+                rr.Points2D(
+                    to_pixels(limits, g, cells.box.x_cells[a], cells.box.phi_cells[b]),
+                    colors=REAL_COLOR,
+                    radii=1.5,
+                ),
+                static=True,
+            )
+        samples = to_pixels(limits, g, sim["x_mm"].to_numpy(), sim["phi_deg"].to_numpy())
+        ok = sim["success"].fill_null(False).to_numpy()
+        colors = np.where(ok[:, None], [SUCCESS_COLOR], [FAILURE_COLOR]).astype(np.uint8)
+        for path, key in ((PATHS.kde_success, "success"), (PATHS.kde_force_score, "force_score")):
+            k = every.get(key)
+            _log_map(rec, path, k.density if k is not None else np.zeros((g, g)))
+            rec.log(f"{path}/samples", rr.Points2D(samples, colors=colors, radii=1.0), static=True)
+        for path, values in ((PATHS.product, m.product), (PATHS.sum, m.sum)):
+            _log_map(rec, path, values)
+            if result.peaks:
+                xs = np.array([p.x_mm for p in result.peaks])
+                ps = np.array([p.phi_deg for p in result.peaks])
+                rec.log(
+                    f"{path}/peaks",
+                    rr.Points2D(
+                        to_pixels(limits, g, xs, ps),
+                        colors=PEAK_COLOR,
+                        radii=3.0,
+                        labels=[
+                            f"{p.rank}: [{p.x_mm:.1f} mm, {p.phi_deg:.1f}°] {p.value:.3f}"
+                            for p in result.peaks
+                        ],
+                        show_labels=True,
+                    ),
+                    static=True,
+                )
+    if result.real is not None:
+        sets = result.real.sets
+        set_px = to_pixels(limits, g, sets["x_mm"].to_numpy(), sets["phi_deg"].to_numpy())
+        labels = [
+            f"[{x:g}, {p:g}]{' blind' if bl else ''} d̄={d:.1f} ({n})"
+            for x, p, bl, d, n in sets.select("x_mm", "phi_deg", "blind", "mean_d", "trials").rows()
+        ]
+        for name, k in result.real.kdes.items():
+            path = PATHS.real_kde(name)
+            _log_map(rec, path, k.density)
+            rec.log(
+                f"{path}/sets",
+                rr.Points2D(set_px, colors=REAL_COLOR, radii=2.5, labels=labels),
+                static=True,
+            )
+    _log_displacement(rec, result)
+    rec.log(
+        PATHS.summary,
+        rr.TextDocument(summary_markdown(summary), media_type="text/markdown"),
+        static=True,
+    )
+
+
+def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
+    if not result.series:
+        return
+    meta = {
+        (f, t): (x, p, src, bl)
+        for f, t, x, p, src, bl in result.table.select(
+            "file", "trial", "x_mm", "phi_deg", "source", "blind"
+        ).rows()
+    }
+    files = {f: i for i, f in enumerate(dict.fromkeys(s.file for s in result.series))}
+    for s in result.series:
+        x, p, src, blind = meta[(s.file, s.trial)]
+        name = set_name(x, p, blind, src)
+        leaf = f"f{files[s.file]}_t{s.trial}" if len(files) > 1 else f"t{s.trial}"
+        index = [rr.TimeColumn("trial_time", duration=s.t_s)]
+        rec.send_columns(
+            f"{PATHS.translation}/{name}/{leaf}",
+            indexes=index,
+            columns=rr.Scalars.columns(scalars=s.translation_mm),
+        )
+        rec.send_columns(
+            f"{PATHS.rotation}/{name}/{leaf}",
+            indexes=index,
+            columns=rr.Scalars.columns(scalars=s.rotation_deg),
+        )
+    peaks = result.displacement
+    for (x, p, src, blind), part in peaks.group_by(
+        "x_mm", "phi_deg", "session_source", "blind", maintain_order=True
+    ):
+        counts, _ = np.histogram(part["peak_mm"].to_numpy(), bins=HIST_BINS_MM)
+        rec.log(
+            f"{PATHS.peak_hist}/{set_name(float(x), float(p), bool(blind), str(src))}",
+            rr.BarChart(counts, abscissa=HIST_BINS_MM[:-1]),
+            static=True,
+        )
+    sim_sets = result.displacement_sets.filter(result.displacement_sets["session_source"] == "sim")
+    if result.sim is not None and sim_sets.height:
+        cells = result.sim.cells
+        for col, path in (
+            ("peak_mm_median", PATHS.peak_map_mm),
+            ("peak_deg_median", PATHS.peak_map_deg),
+        ):
+            grid = np.full(cells.box.shape, np.nan)
+            ia = cells.box.cell_index(sim_sets["x_mm"].to_numpy(), 0)
+            ib = cells.box.cell_index(sim_sets["phi_deg"].to_numpy(), 1)
+            grid[ia, ib] = sim_sets[col].to_numpy()
+            _log_map(rec, path, cells.on_grid(grid, result.sim.x, result.sim.y))
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """The summary as a short Markdown page."""
+    lines = ["# piflog analysis", ""]
+    c = summary["counts"]
+    lines.append(
+        f"{c['trials']} trials ({c['sim_trials']} simulated, {c['real_trials']} real, "
+        f"{c['real_labelled']} labelled) from {c['files']} file(s); "
+        f"{c['cells']} cells, {c['cells_over_force_limit']} over the "
+        f"{summary['force_limit_n']:g} N limit."
+    )
+    lines.append("")
+    best = summary["best"]
+    if best:
+        lines.append(
+            f"**Best set** (max of the product map): x = {best['x_mm']:.2f} mm, "
+            f"phi = {best['phi_deg']:.2f} deg, value {best['value']:.3f}"
+        )
+    else:
+        lines.append("**Best set**: none (no simulated trial with a success)")
+    if summary["peaks"]:
+        lines += ["", "| rank | x [mm] | phi [deg] | value | cell | success | mean force [N] |"]
+        lines.append("|---|---|---|---|---|---|---|")
+        for p in summary["peaks"]:
+            cell = p["cell"]
+            rate = "-" if cell["success_rate"] is None else f"{cell['success_rate']:.0%}"
+            force = "-" if cell["mean_force_n"] is None else f"{cell['mean_force_n']:.0f}"
+            lines.append(
+                f"| {p['rank']} | {p['x_mm']:.2f} | {p['phi_deg']:.2f} | {p['value']:.3f} | "
+                f"[{cell['x_mm']:g}, {cell['phi_deg']:g}] | {rate} | {force} |"
+            )
+    lines += ["", "## Bandwidths (kernel std)", ""]
+    for name, k in summary["kde"].items():
+        if k is None:
+            lines.append(f"- {name}: none")
+        else:
+            bw = k["bandwidth"]
+            lines.append(
+                f"- {name}: {bw['x_mm']:.3g} mm x {bw['phi_deg']:.3g} deg "
+                f"({k['roots']} root(s){'' if k['converged'] else ', fallback'})"
+            )
+    agreement = summary["agreement"]
+    if agreement:
+        lines += ["", "## Sim vs real (Spearman, product map vs mean d)", ""]
+        for split, entry in agreement.items():
+            if entry is None:
+                continue
+            rho = "null" if entry["rho"] is None else f"{entry['rho']:.3f}"
+            why = f" ({entry['reason']})" if entry.get("reason") else ""
+            lines.append(f"- {split}: rho = {rho} over {entry['n_sets']} sets{why}")
+    disp = summary["displacement"]
+    if disp:
+        lines += ["", "## Crate displacement (marker M3)", ""]
+        lines.append(f"- {disp['trials']} trials; sources: {disp['sources']}")
+        lines.append(f"- noise floor: {disp['noise_floor']}")
+        lines.append(f"- {disp['tracking_note']}")
+    for title, key in (("Fallbacks", "fallbacks"), ("Warnings", "warnings")):
+        if summary[key]:
+            lines += ["", f"## {title}", ""] + [f"- {w}" for w in summary[key]]
+    return "\n".join(lines) + "\n"
+
+
+MAX_SET_TABS = 12
+
+
+def displacement_tabs(result: Analysis) -> list[str]:
+    """The sets that get a displacement tab: every real set, then the sim cells nearest the
+    peaks, at most :data:`MAX_SET_TABS`."""
+    if not result.series:
+        return []
+    names: list[str] = []
+    sets = result.displacement_sets
+    for x, p, src, blind in (
+        sets.filter(sets["session_source"] == "real")
+        .select("x_mm", "phi_deg", "session_source", "blind")
+        .rows()
+    ):
+        names.append(set_name(x, p, blind, src))
+    tested = {
+        (x, p)
+        for x, p in sets.filter(sets["session_source"] == "sim").select("x_mm", "phi_deg").rows()
+    }
+    for peak in result.peaks:
+        cell = (peak.cell["x_mm"], peak.cell["phi_deg"])
+        if cell in tested:
+            names.append(set_name(cell[0], cell[1], False, "sim"))
+    return list(dict.fromkeys(names))[:MAX_SET_TABS]
+
+
+def write_rrd(result: Analysis, path: Path, *, summary: dict[str, Any]) -> None:
+    """Write the analysis recording with its blueprint to ``path``."""
+    from piflog.viz.blueprints import analysis_blueprint
+
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+    blueprint = analysis_blueprint(
+        PATHS,
+        has_sim=result.sim is not None,
+        real_kdes=list(result.real.kdes) if result.real is not None else [],
+        displacement_sets=displacement_tabs(result),
+    )
+    rec.save(path, default_blueprint=blueprint)
+    log_analysis(rec, result, summary)
+    rec.flush()
+    rec.disconnect()
