@@ -133,9 +133,11 @@ def test_view_one_trial_holds_every_part(recording: Path, run_cli) -> None:
     states = column(chunks, f"{root}/phase", "StateChange:state")
     assert [s[0] for s in states] == ["approach", "first_linear", "circular", "second_linear", ""]
 
-    # crate displacement from M3: the change of its position vector's length, in mm
-    disp = [v[0] for v in column(chunks, f"{root}/displacement/m3_position_mm", "Scalars:scalars")]
-    assert disp[0] == 0.0 and disp[-1] == pytest.approx(3.5, abs=0.2)
+    # crate displacement from M3 (the analysis's definition): |p| change against the quiet start
+    disp = column(chunks, f"{root}/displacement/detections_mm", "Scalars:scalars")
+    disp = [v[0] for v in disp]
+    assert len(disp) == 8 and max(disp) - min(disp) == pytest.approx(3.5, abs=0.05)
+    assert column(chunks, f"{root}/displacement/ground_truth_mm", "Scalars:scalars")
 
     # outcome text
     text = column(chunks, f"{root}/outcome", "TextDocument:text")[0][0]

@@ -22,8 +22,9 @@ What is drawn, from which channel:
 - contact forces (``/piflog/trial/contact_force``): hole and rest of crate, raw and filtered,
   with the 150 N limit;
 - phases (``/piflog/trial/phase``) as labelled spans (``StateChange``);
-- crate displacement from marker M3: change of the length of its position vector (mm) and its
-  rotation from the first reading (deg); also the crate's ground-truth motion in simulation;
+- crate displacement from marker M3, as the analysis computes it: the change of the length of
+  its position vector (mm) and its rotation (deg) against the trial's quiet start; detected,
+  and ground truth where the simulator logged it;
 - outcome, parameters, perturbation and the label history as a markdown document.
 """
 
@@ -39,6 +40,8 @@ import numpy as np
 import polars as pl
 import rerun as rr
 
+from piflog.analysis.displacement import DETECTIONS, GROUND_TRUTH, MARKER, series_from_poses
+from piflog.errors import InputError
 from piflog.model import FORCE_LIMIT_N, CameraIntrinsics, OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.reader import Dataset
@@ -150,8 +153,8 @@ def scene_geometry(scene: Mapping[str, Any] | None) -> tuple[SceneGeometry, bool
     if not values:
         return SceneGeometry(), False
     try:
-        return SceneGeometry(**values), True
-    except (TypeError, ValueError):
+        return SceneGeometry.from_dict(values), True
+    except (TypeError, ValueError, InputError):
         return SceneGeometry(), False
 
 
@@ -530,74 +533,41 @@ def _log_phases(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> 
     )
 
 
-def quaternion_angle_deg(q0: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Rotation angle (deg) from unit quaternion ``q0`` to each row of ``q`` (x, y, z, w)."""
-    dots = np.abs(q @ q0) / (np.linalg.norm(q, axis=1) * np.linalg.norm(q0))
-    return np.degrees(2.0 * np.arccos(np.clip(dots, 0.0, 1.0)))
-
-
 def _log_displacement(
     rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, prefix: str
 ) -> None:
+    """Marker M3's displacement as the analysis defines it
+    (:func:`piflog.analysis.displacement.series_from_poses`): detected, and ground truth where
+    the simulator logged the marker's true pose."""
     start_ns = int(data.start["start_ns"])
-    curves: list[tuple[str, str, tuple[int, int, int], np.ndarray, np.ndarray]] = []
-    m3 = data.markers.get("marker_m3")
-    if m3 is not None and m3.t_ns:
-        order = np.argsort(np.asarray(m3.t_ns), kind="stable")
-        t = np.asarray(m3.t_ns, dtype=np.int64)[order]
-        p = np.asarray(m3.translation, dtype=np.float64)[order]
-        q = np.asarray(m3.quaternion, dtype=np.float64)[order]
-        length = np.linalg.norm(p, axis=1)
-        curves.append(
-            (
-                "m3_position_mm",
-                "M3 position length change (mm)",
-                (255, 99, 71),
-                t,
-                (length - length[0]) * 1000.0,
+    sources = (
+        (data.markers.get(MARKER), DETECTIONS, "M3", ((255, 99, 71), (65, 105, 225))),
+        (data.world.get(MARKER), GROUND_TRUTH, "M3 ground truth", ((150, 150, 150), (80, 80, 80))),
+    )
+    for poses, source, name, (mm_color, deg_color) in sources:
+        if poses is None or len(poses.t_ns) < 2:
+            continue
+        t = np.asarray(poses.t_ns, dtype=np.int64)
+        series = series_from_poses(
+            "",
+            0,
+            source,
+            t,
+            np.asarray(poses.translation, dtype=np.float64),
+            np.asarray(poses.quaternion, dtype=np.float64),
+        )
+        t_sorted = np.sort(t, kind="stable")  # series_from_poses orders the same way
+        for suffix, label, color, values in (
+            ("mm", f"{name}: |p| change (mm)", mm_color, series.translation_mm),
+            ("deg", f"{name}: rotation (deg)", deg_color, series.rotation_deg),
+        ):
+            entity = f"{paths.displacement}/{source}_{suffix}"
+            rec.log(entity, rr.SeriesLines(colors=[color], names=[prefix + label]), static=True)
+            rec.send_columns(
+                entity,
+                indexes=_time_columns(t_sorted, start_ns),
+                columns=rr.Scalars.columns(scalars=values),
             )
-        )
-        curves.append(
-            (
-                "m3_rotation_deg",
-                "M3 rotation (deg)",
-                (65, 105, 225),
-                t,
-                quaternion_angle_deg(q[0], q),
-            )
-        )
-    crate = data.world.get("crate")
-    if crate is not None and len(crate.t_ns) > 1:
-        order = np.argsort(np.asarray(crate.t_ns), kind="stable")
-        t = np.asarray(crate.t_ns, dtype=np.int64)[order]
-        p = np.asarray(crate.translation, dtype=np.float64)[order]
-        q = np.asarray(crate.quaternion, dtype=np.float64)[order]
-        curves.append(
-            (
-                "crate_true_mm",
-                "crate motion, ground truth (mm)",
-                (160, 160, 160),
-                t,
-                np.linalg.norm(p - p[0], axis=1) * 1000.0,
-            )
-        )
-        curves.append(
-            (
-                "crate_true_deg",
-                "crate rotation, ground truth (deg)",
-                (90, 90, 90),
-                t,
-                quaternion_angle_deg(q[0], q),
-            )
-        )
-    for name, label, color, t, values in curves:
-        entity = f"{paths.displacement}/{name}"
-        rec.log(entity, rr.SeriesLines(colors=[color], names=[prefix + label]), static=True)
-        rec.send_columns(
-            entity,
-            indexes=_time_columns(t, start_ns),
-            columns=rr.Scalars.columns(scalars=values),
-        )
 
 
 def _fmt(value: Any, unit: str = "", digits: int = 1) -> str:
