@@ -287,3 +287,27 @@ def test_a_closed_recording_is_byte_stable_when_read(tmp_path):
     ds.trials()
     list(ds.messages(path, 1))
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+
+
+def test_frame_transforms_bytes_parse_to_the_protobuf_message():
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    from piflog.model import Pose
+    from piflog.recording.writer import frame_transforms_bytes
+
+    rng = np.random.default_rng(3)
+    for time_ns in (0, 999, SECOND, 1_765_000_000_123_456_789):
+        poses = {
+            "bottle": Pose(tuple(rng.normal(size=3)), tuple(rng.normal(size=4))),
+            "marker_m1": Pose((0.0, -0.0, 1e-300), (0.0, 0.0, 0.0, 1.0)),
+        }
+        expected = FrameTransforms()
+        for child, pose in poses.items():
+            tf = expected.transforms.add()
+            tf.timestamp.FromNanoseconds(time_ns)
+            tf.parent_frame_id, tf.child_frame_id = "world", child
+            tf.translation.x, tf.translation.y, tf.translation.z = pose.position_m
+            tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = pose.quaternion_xyzw
+        got = FrameTransforms()
+        got.ParseFromString(frame_transforms_bytes("world", poses, time_ns))
+        assert got == expected

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import struct
 import threading
 import time
 import uuid
@@ -141,25 +142,58 @@ def _timestamp(msg_field: Any, time_ns: int) -> None:
 
 def frame_transforms(parent: str, poses: Mapping[str, Pose], time_ns: int) -> FrameTransforms:
     """A ``foxglove.FrameTransforms`` with one transform ``parent -> child`` per pose."""
-    # field by field: ~3x faster than building sub-messages with keyword arguments
     msg = FrameTransforms()
-    seconds, nanos = divmod(int(time_ns), 1_000_000_000)
-    for child, pose in poses.items():
-        tf = msg.transforms.add()
-        tf.timestamp.seconds = seconds
-        tf.timestamp.nanos = nanos
-        tf.parent_frame_id = parent
-        tf.child_frame_id = child
-        p, q = pose.position_m, pose.quaternion_xyzw
-        t, r = tf.translation, tf.rotation
-        t.x = p[0]
-        t.y = p[1]
-        t.z = p[2]
-        r.x = q[0]
-        r.y = q[1]
-        r.z = q[2]
-        r.w = q[3]
+    msg.ParseFromString(frame_transforms_bytes(parent, poses, time_ns))
     return msg
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _field(tag: bytes, payload: bytes) -> bytes:
+    return tag + _varint(len(payload)) + payload
+
+
+# foxglove.FrameTransform: timestamp = 1, parent_frame_id = 2, child_frame_id = 3,
+# translation = 4 (Vector3: x, y, z = 1, 2, 3), rotation = 5 (Quaternion: x, y, z, w = 1..4);
+# doubles are fixed64 fields (wire type 1): tags 0x09, 0x11, 0x19, 0x21.
+_TRANSLATION = struct.Struct("<BdBdBd")
+_ROTATION = struct.Struct("<BdBdBdBd")
+
+
+def frame_transforms_bytes(parent: str, poses: Mapping[str, Pose], time_ns: int) -> bytes:
+    """The serialized ``foxglove.FrameTransforms`` of ``poses`` (see :func:`frame_transforms`).
+
+    Written straight in protobuf's wire format: half the time of filling the message field by
+    field, which matters at 38 messages a simulated trial. Zero doubles are written too (a
+    protobuf writer would leave them out); a reader gets the same message.
+    """
+    seconds, nanos = divmod(int(time_ns), 1_000_000_000)
+    stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (
+        b"\x10" + _varint(nanos) if nanos else b""
+    )
+    head = _field(b"\x0a", stamp) + _field(b"\x12", parent.encode())
+    parts = []
+    for child, pose in poses.items():
+        p, q = pose.position_m, pose.quaternion_xyzw
+        body = b"".join(
+            (
+                head,
+                _field(b"\x1a", child.encode()),
+                b"\x22\x1b",  # translation: 3 x (tag + double) = 27 bytes
+                _TRANSLATION.pack(0x09, p[0], 0x11, p[1], 0x19, p[2]),
+                b"\x2a\x24",  # rotation: 4 x (tag + double) = 36 bytes
+                _ROTATION.pack(0x09, q[0], 0x11, q[1], 0x19, q[2], 0x21, q[3]),
+            )
+        )
+        parts.append(_field(b"\x0a", body))
+    return b"".join(parts)
 
 
 def camera_calibration(intrinsics: CameraIntrinsics, time_ns: int) -> CameraCalibration:
@@ -599,7 +633,7 @@ class TrialLog:
         """Log ``parent -> child`` transforms: ground truth on ``/world/tf`` (parent ``world``),
         marker detections on ``/markers/poses`` (parent ``camera``)."""
         t = time.time_ns() if time_ns is None else int(time_ns)
-        return self._log(channel, frame_transforms(parent, poses, t).SerializeToString(), t)
+        return self._log(channel, frame_transforms_bytes(parent, poses, t), t)
 
     def log_contact_forces(
         self,
