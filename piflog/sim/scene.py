@@ -353,8 +353,18 @@ class Scene:
     # ------------------------------------------------------------------ state
 
     def reset(self) -> None:
-        """Back to the saved start state (crate at rest on the table, bottle parked)."""
-        p.restoreState(self._state, physicsClientId=self.cid)
+        """Back to the saved start state (crate at rest on the table, bottle parked).
+
+        ``restoreState`` alone keeps the contact manifolds (and their warm-start impulses) of
+        the last trial, so results would depend on what ran before. Moving every body apart
+        and running collision detection first drops them: each trial then starts from exactly
+        the same state (checked by the determinism tests)."""
+        cid = self.cid
+        p.restoreState(self._state, physicsClientId=cid)
+        for i, body in enumerate((self.crate, self.bottle)):
+            p.resetBasePositionAndOrientation(body, (50.0 * (i + 1), 50.0, 50.0), (0, 0, 0, 1), physicsClientId=cid)
+        p.performCollisionDetection(physicsClientId=cid)
+        p.restoreState(self._state, physicsClientId=cid)
 
     def close(self) -> None:
         if getattr(self, "cid", None) is not None and p.isConnected(self.cid):

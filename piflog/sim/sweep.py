@@ -1,0 +1,385 @@
+"""The sweep: every (x, phi) cell of a grid, ``reps`` times under noise, each trial recorded.
+
+::
+
+    config = SweepConfig.new(Grid.paper(), reps=5, seed=1)
+    summary = run_sweep(config, "recordings/sweep-1", workers=2)
+
+A process pool over the cores; each worker builds the scene once (in the pool initializer) and
+writes its own MCAP shard (``shard-NNN.mcap``; every shard carries the same session id and its
+``shard`` number). Trial i of the full trial list (cells x-major, then repetitions) gets the noise
+seed ``trial_seed(seed, cell, rep)`` and the virtual time slot ``base_ns + i * TRIAL_SLOT_NS``,
+and starts from the same saved physics state, so the trial table does not depend on the number
+of workers or their order.
+
+Resume: the session record holds everything a run needs (grid, reps, seed, noise, scene, the
+clock base), so :func:`resume_config` rebuilds the config from the folder, and :func:`run_sweep`
+runs only the trials without a complete copy there, into new shard files.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import re
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from multiprocessing import util as mp_util
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from piflog.errors import InputError, RecordingExistsError
+from piflog.model import ActionParams, Grid, NoiseModel, trial_seed
+from piflog.recording import Recorder, SessionInfo, open_dataset
+from piflog.sim.geometry import CameraConfig, DriveConfig, MarkerConfig, SceneGeometry
+from piflog.sim.scene import Scene
+from piflog.sim.trial import TRIAL_SLOT_NS, TrialSpec, record_trial, run_trial
+
+SHARD_PATTERN = re.compile(r"^shard-(\d+)\.mcap$")
+SWEEP_FORMAT = "piflog.sim.sweep/1"
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """Everything that decides a sweep's results (stored in every shard's session record)."""
+
+    grid: Grid
+    reps: int
+    seed: int
+    noise: NoiseModel = field(default_factory=NoiseModel)
+    geometry: SceneGeometry = field(default_factory=SceneGeometry)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    markers: MarkerConfig = field(default_factory=MarkerConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    image_rate_hz: float = 0.0  # camera frames per second of sim time; 0 = none
+    session_id: str = field(default_factory=lambda: uuid.uuid4().hex)
+    base_ns: int = field(default_factory=time.time_ns)  # the virtual clock's origin
+    record: bool = True  # False: run the physics only (benchmark baseline), write nothing
+
+    def __post_init__(self) -> None:
+        if self.reps < 1:
+            raise InputError(f"reps {self.reps}: expected an integer >= 1")
+        if self.image_rate_hz < 0:
+            raise InputError(f"image rate {self.image_rate_hz}: expected >= 0 frames per second")
+        self.geometry.check()
+
+    @classmethod
+    def new(cls, grid: Grid, *, reps: int = 5, seed: int = 0, **kw: Any) -> SweepConfig:
+        return cls(grid=grid, reps=reps, seed=seed, **kw)
+
+    def scene_record(self) -> dict[str, Any]:
+        return {
+            "geometry": self.geometry.to_dict(),
+            "drive": self.drive.to_dict(),
+            "camera": self.camera.to_dict(),
+            "image_rate_hz": self.image_rate_hz,
+        }
+
+    def session_info(self, shard: int, intrinsics: Any = None) -> SessionInfo:
+        return SessionInfo(
+            source="sim",
+            session_id=self.session_id,
+            seed=self.seed,
+            grid=self.grid,
+            reps=self.reps,
+            noise=self.noise,
+            scene=self.scene_record(),
+            markers=self.markers.to_dict(),
+            camera=intrinsics,
+            shard=shard,
+            notes="piflog record sim",
+            extra={"format": SWEEP_FORMAT, "base_ns": self.base_ns},
+        )
+
+    @classmethod
+    def from_session(cls, session: dict[str, Any]) -> SweepConfig:
+        """The config a session record describes (for ``--resume``)."""
+        extra = session.get("extra") or {}
+        scene = session.get("scene") or {}
+        if extra.get("format") != SWEEP_FORMAT or session.get("source") != "sim":
+            raise InputError("recording is not a piflog sim sweep (no sweep record to resume)")
+        ids = (session.get("markers") or {}).get("ids", {})
+        sizes = (session.get("markers") or {}).get("sizes_m", {})
+        return cls(
+            grid=Grid.from_dict(session["grid"]),
+            reps=int(session["reps"]),
+            seed=int(session["seed"]),
+            noise=NoiseModel(**session["noise"]),
+            geometry=SceneGeometry.from_dict(scene["geometry"]),
+            drive=DriveConfig.from_dict(scene["drive"]),
+            markers=MarkerConfig(
+                dictionary=session["markers"]["dictionary"],
+                size_m=float(session["markers"]["size_m"]),
+                m1=int(ids.get("m1", 1)),
+                m2=int(ids.get("m2", 2)),
+                m3=int(ids.get("m3", 3)),
+                m3_size_m=float(sizes.get("m3", session["markers"]["size_m"])),
+            ),
+            camera=CameraConfig(**_tuples(scene["camera"])),
+            image_rate_hz=float(scene.get("image_rate_hz", 0.0)),
+            session_id=str(session["session_id"]),
+            base_ns=int(extra["base_ns"]),
+        )
+
+
+def _tuples(data: dict[str, Any]) -> dict[str, Any]:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+
+
+def plan_trials(config: SweepConfig) -> list[TrialSpec]:
+    """Every trial of the sweep, in the fixed order (cells x-major, repetitions 1..reps), each
+    with its seed and perturbation drawn from it."""
+    specs = []
+    for i, (params, rep) in enumerate(
+        (params, rep) for params in config.grid.cells() for rep in range(1, config.reps + 1)
+    ):
+        seed = trial_seed(config.seed, params, rep)
+        pert = config.noise.sample(np.random.default_rng(seed))
+        specs.append(TrialSpec(params=params, rep=rep, seed=seed, index=i, perturbation=pert))
+    return specs
+
+
+def trial_start_ns(config: SweepConfig, spec: TrialSpec) -> int:
+    return config.base_ns + spec.index * TRIAL_SLOT_NS
+
+
+# --------------------------------------------------------------------------- one worker
+
+
+class SweepWorker:
+    """A scene and (when recording) one shard writer: what each pool worker or Ray actor holds."""
+
+    def __init__(self, config: SweepConfig, shard_path: Path | None, shard: int) -> None:
+        self.config = config
+        self.scene = Scene(config.geometry, config.drive, config.markers, config.camera)
+        self.recorder: Recorder | None = None
+        if config.record and shard_path is not None:
+            info = config.session_info(shard, self.scene.intrinsics)
+            self.recorder = Recorder(shard_path, info)
+            self.recorder.open()
+
+    def run(self, spec: TrialSpec) -> dict[str, Any]:
+        cfg = self.config
+        result = run_trial(
+            self.scene,
+            spec,
+            start_ns=trial_start_ns(cfg, spec),
+            ground_truth=cfg.record,
+            image_rate_hz=cfg.image_rate_hz if cfg.record else 0.0,
+        )
+        if self.recorder is not None:
+            record_trial(self.recorder, result)
+        return result.row()
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        self.scene.close()
+
+
+_worker: SweepWorker | None = None
+
+
+def _init_worker(config: SweepConfig, out_dir: str | None, counter: Any, first_shard: int) -> None:
+    global _worker
+    with counter.get_lock():
+        k = first_shard + counter.value
+        counter.value += 1
+    path = Path(out_dir) / f"shard-{k:03d}.mcap" if out_dir is not None else None
+    _worker = SweepWorker(config, path, k)
+    # closes the shard (summary + indexes) when the pool lets the worker exit
+    mp_util.Finalize(_worker, _worker.close, exitpriority=10)
+
+
+def _run_one(spec: TrialSpec) -> dict[str, Any]:
+    assert _worker is not None, "worker not initialised"
+    return _worker.run(spec)
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+@dataclass(frozen=True)
+class SweepSummary:
+    out_dir: Path | None
+    planned: int  # trials in the whole sweep
+    already_done: int  # complete before this run (resume)
+    ran: int
+    successes: int  # over all complete trials
+    complete: int
+    elapsed_s: float
+    workers: int
+    seed: int
+    session_id: str
+
+    def line(self) -> str:
+        rate = self.ran / self.elapsed_s if self.elapsed_s > 0 else 0.0
+        share = 100.0 * self.successes / self.complete if self.complete else 0.0
+        resumed = f" ({self.already_done} already done, {self.ran} run now)" if self.already_done else ""
+        where = f" -> {self.out_dir}" if self.out_dir is not None else ""
+        return (
+            f"{self.complete}/{self.planned} trials{resumed}, {self.successes} successes "
+            f"({share:.1f} %), {self.elapsed_s:.1f} s ({rate:.1f} trials/s, {self.workers} "
+            f"workers), seed {self.seed}{where}"
+        )
+
+
+def existing_shards(out_dir: Path) -> list[int]:
+    return sorted(int(m.group(1)) for f in out_dir.iterdir() if (m := SHARD_PATTERN.match(f.name)))
+
+
+def resume_config(out_dir: str | Path, **requested: Any) -> SweepConfig:
+    """The config stored in a sweep folder. ``requested`` options that are not None must agree
+    with it (grid as a Grid, reps, seed, image_rate_hz); a conflict is an InputError."""
+    folder = Path(out_dir)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such sweep folder to resume")
+    dataset = open_dataset(folder)
+    sessions = dataset.sessions()
+    if len(sessions) != 1:
+        raise InputError(f"{folder}: holds {len(sessions)} sessions, expected one sweep")
+    config = SweepConfig.from_session(sessions[0])
+    stored = {
+        "grid": config.grid,
+        "reps": config.reps,
+        "seed": config.seed,
+        "image_rate_hz": config.image_rate_hz,
+    }
+    for name, value in requested.items():
+        if value is not None and value != stored[name]:
+            shown = "the stored grid" if name == "grid" else repr(stored[name])
+            raise InputError(
+                f"--{name.replace('_', '-')} conflicts with {folder} (recorded with {shown}); "
+                "leave it out to resume"
+            )
+    return config
+
+
+def completed_keys(out_dir: Path, session_id: str) -> set[str]:
+    table = open_dataset(out_dir).trials()
+    return set(table.filter(table["session"] == session_id)["key"].to_list())
+
+
+def run_sweep(
+    config: SweepConfig,
+    out_dir: str | Path | None,
+    *,
+    workers: int | None = None,
+    resume: bool = False,
+    backend: str = "local",
+    on_start: Callable[[int, int], None] | None = None,
+    on_result: Callable[[dict[str, Any]], None] | None = None,
+) -> SweepSummary:
+    """Run (or resume) a sweep into ``out_dir`` (None with ``config.record`` False: nothing is
+    written). ``on_start(to_run, already_done)`` is called once before the first trial,
+    ``on_result(row)`` after each completed trial, in the caller's process."""
+    n_workers = (os.cpu_count() or 1) if workers is None else workers
+    if n_workers < 1:
+        raise InputError(f"workers {workers}: expected an integer >= 1")
+    if backend not in ("local", "ray"):
+        raise InputError(f"backend {backend!r}: expected 'local' or 'ray'")
+    specs = plan_trials(config)
+    folder = None if out_dir is None else Path(out_dir)
+    done: set[str] = set()
+    first_shard = 0
+    if folder is not None and config.record:
+        if resume:
+            done = completed_keys(folder, config.session_id)
+            shards = existing_shards(folder)
+            first_shard = shards[-1] + 1 if shards else 0
+        elif folder.exists():
+            raise RecordingExistsError(
+                f"{folder}: already exists; piflog never overwrites a sweep (use --resume to "
+                "finish it, or another -o)"
+            )
+        else:
+            if not folder.parent.is_dir():
+                raise InputError(f"{folder}: folder {folder.parent} does not exist")
+            folder.mkdir()
+    todo = [s for s in specs if s.key not in done]
+    already = len(specs) - len(todo)
+    if on_start is not None:
+        on_start(len(todo), already)
+    rows: list[dict[str, Any]] = []
+
+    def collect(row: dict[str, Any]) -> None:
+        rows.append(row)
+        if on_result is not None:
+            on_result(row)
+
+    t0 = time.perf_counter()
+    n_workers = max(1, min(n_workers, len(todo))) if todo else n_workers
+    if todo:
+        if backend == "ray":
+            from piflog.sim.ray_backend import run_on_ray
+
+            run_on_ray(config, todo, folder, n_workers, first_shard, collect)
+        else:
+            _run_local(config, todo, folder, n_workers, first_shard, collect)
+    elapsed = time.perf_counter() - t0
+    if folder is not None and config.record:
+        table = open_dataset(folder).trials()
+        table = table.filter(table["session"] == config.session_id)
+        complete, successes = table.height, int(table["success"].sum())
+    else:
+        complete, successes = len(rows), sum(bool(r["success"]) for r in rows)
+    return SweepSummary(
+        out_dir=folder,
+        planned=len(specs),
+        already_done=already,
+        ran=len(rows),
+        successes=successes,
+        complete=complete,
+        elapsed_s=elapsed,
+        workers=n_workers,
+        seed=config.seed,
+        session_id=config.session_id,
+    )
+
+
+def _run_local(
+    config: SweepConfig,
+    todo: Sequence[TrialSpec],
+    folder: Path | None,
+    workers: int,
+    first_shard: int,
+    collect: Callable[[dict[str, Any]], None],
+) -> None:
+    ctx = mp.get_context("fork")
+    counter = ctx.Value("i", 0)
+    out = str(folder) if folder is not None and config.record else None
+    chunk = max(1, min(8, len(todo) // (workers * 16)))
+    pool = ctx.Pool(workers, _init_worker, (config, out, counter, first_shard))
+    try:
+        for row in pool.imap_unordered(_run_one, todo, chunksize=chunk):
+            collect(row)
+        pool.close()  # workers exit normally: their shards are closed with a summary
+        pool.join()
+    except BaseException:
+        pool.terminate()
+        pool.join()
+        raise
+
+
+def run_inline(config: SweepConfig, specs: Sequence[TrialSpec], shard_path: Path | None) -> list[dict[str, Any]]:
+    """Run trials in this process with one scene (tests, small jobs)."""
+    worker = SweepWorker(replace(config, record=config.record and shard_path is not None), shard_path, 0)
+    try:
+        return [worker.run(s) for s in specs]
+    finally:
+        worker.close()
+
+
+def default_out_dir(root: str | Path = "recordings") -> Path:
+    """``recordings/sweep-<UTC timestamp>``: a rerun never collides."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return Path(root) / f"sweep-{stamp}"
+
+
+def cell_of(row: dict[str, Any]) -> ActionParams:
+    return ActionParams(float(row["x_mm"]), float(row["phi_deg"]))
