@@ -230,3 +230,62 @@ def _outcome(success: bool, force: float):
 
     d = OutcomeLabel.SUCCESS_SMALL_FORCE if success else OutcomeLabel.FAILURE
     return TrialOutcome(success=success, d=d, max_hole_force_n=force)
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a server's --save stream has none
+def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> None:
+    """`record real --rerun --connect URL`: frames as given, detections, maps in a second tab."""
+    import os
+    import signal
+    import time
+
+    from synthetic_trials import CAMERA
+    from web_screenshot import free_port
+
+    from piflog.model import Pose
+    from piflog.viz.live import LiveCamera
+
+    port = free_port()
+    received = tmp_path / "received.rrd"
+    server = subprocess.Popen(
+        [
+            str(rerun_binary()),
+            "--serve-grpc",
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--save",
+            str(received),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while not received.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        jpeg = frame_jpeg()
+        corners = [[1.0, 1.0], [9.0, 1.0], [9.0, 9.0], [1.0, 9.0]]
+        grid = Grid.parse("x=0,phi=0|5")
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        with LiveCamera(CAMERA, grid=grid, spawn=False, connect=url) as camera:
+            for i in range(3):
+                t = BASE_NS + i * 33_000_000
+                camera.frame(jpeg, t, [{"id": 1, "name": "marker_m1", "corners_px": corners}])
+                camera.marker_poses({"marker_m1": Pose((0.0, 0.0, 0.5))}, t)
+                camera.servo_step({"distance_m": 0.01 / (i + 1), "error_angle_deg": 1.0}, t)
+            camera.trial_done(grid.cells()[1], 1, _outcome(True, 12.0))
+        time.sleep(1.0)  # the server writes what it received
+    finally:
+        os.killpg(server.pid, signal.SIGINT)
+        server.wait(timeout=10)
+    chunks = rrd_chunks(received)
+    image = f"{camera.root}/camera/image"
+    assert [bytes(b[0]) for b in column(chunks, image, "EncodedImage:blob")] == [jpeg] * 3
+    assert times_ns(chunks, image, "log_time") == [BASE_NS + i * 33_000_000 for i in range(3)]
+    assert column(chunks, f"{image}/detections", "LineStrips2D:labels")[0] == ["marker_m1 (id 1)"]
+    assert len(column(chunks, f"{camera.root}/servo/distance_mm", "Scalars:scalars")) == 3
+    assert camera.sweep is not None
+    assert column(chunks, f"{camera.sweep.root}/success_map", "Image:buffer")

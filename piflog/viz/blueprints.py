@@ -165,39 +165,53 @@ def view_blueprint(trials: Sequence[TrialView], layout: TrialLayout = "side") ->
 # =========================================================================== live views
 
 
+def live_sweep_layout(root: str) -> rrb.Horizontal:
+    """The maps of a sweep (or of the labelled real trials) and the running counts."""
+    return rrb.Horizontal(
+        rrb.Spatial2DView(origin=f"{root}/success_map", name="success rate (x →, φ ↓)"),
+        rrb.Spatial2DView(origin=f"{root}/force_map", name="mean peak hole force (x →, φ ↓)"),
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"{root}/progress", name="trials done / successes"),
+            rrb.TextLogView(origin=f"{root}/log", name="trials"),
+        ),
+        name="sweep",
+    )
+
+
+def live_camera_layout(root: str) -> rrb.Horizontal:
+    """The camera at the robot: frames with detections, marker axes, servoing."""
+    return rrb.Horizontal(
+        rrb.Spatial2DView(origin=f"{root}/camera/image", name="camera"),
+        rrb.Vertical(
+            rrb.Spatial3DView(origin=f"{root}/camera", name="markers (camera frame)"),
+            rrb.TimeSeriesView(origin=f"{root}/servo", name="servoing"),
+            rrb.TextLogView(origin=f"{root}/log", name="trials"),
+        ),
+        column_shares=[3, 2],
+        name="camera",
+    )
+
+
+def _live(root: rrb.Container, timeline: str) -> rrb.Blueprint:
+    return rrb.Blueprint(
+        root,
+        rrb.TimePanel(timeline=timeline, state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
 def live_sweep_blueprint(root: str) -> rrb.Blueprint:
     """A sweep while it runs: the success and force maps fill in, the counts climb."""
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(origin=f"{root}/success_map", name="success rate (x → , φ ↓)"),
-            rrb.Spatial2DView(origin=f"{root}/force_map", name="mean max hole force (x →, φ ↓)"),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin=f"{root}/progress", name="trials done / successes"),
-                rrb.TextLogView(origin=f"{root}/log", name="trials"),
-            ),
-        ),
-        rrb.TimePanel(timeline="trials_done", state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-    )
+    return _live(live_sweep_layout(root), "trials_done")
 
 
-def live_camera_blueprint(root: str) -> rrb.Blueprint:
-    """The camera while recording at the robot: frames with detections, marker axes, servoing."""
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(origin=f"{root}/camera/image", name="camera"),
-            rrb.Vertical(
-                rrb.Spatial3DView(origin=f"{root}/camera", name="markers (camera frame)"),
-                rrb.TimeSeriesView(origin=f"{root}/servo", name="servoing"),
-                rrb.TextLogView(origin=f"{root}/log", name="trials"),
-            ),
-            column_shares=[3, 2],
-        ),
-        rrb.TimePanel(timeline="log_time", state="collapsed"),
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-    )
+def live_camera_blueprint(root: str, sweep_root: str | None = None) -> rrb.Blueprint:
+    """Recording at the robot: the camera, and (``sweep_root``) the maps of the trials so far
+    in a second tab."""
+    if sweep_root is None:
+        return _live(live_camera_layout(root), "log_time")
+    return _live(rrb.Tabs(live_camera_layout(root), live_sweep_layout(sweep_root)), "log_time")
 
 
 # =========================================================================== piflog analyze

@@ -10,14 +10,12 @@ The API (small and stable; the recorders call only this)::
         live.trial_done(params, rep, outcome)              # after each trial, any order
 
     # at the robot: camera frames with detections, servoing, and the maps of the labelled trials
-    stream = live_stream("piflog_real", spawn=False, connect=url)
-    camera = LiveCamera(intrinsics, stream=stream)
-    sweep = LiveSweep(grid, stream=stream)
-    camera.frame(jpeg_bytes, time_ns, detections)          # as on /piflog/markers/detections
-    camera.marker_poses({"marker_m1": pose, ...}, time_ns)
-    camera.servo_step(step, time_ns)                       # a piflog.ServoStep dict
-    sweep.trial_done(params, rep, outcome)
-    stream.flush()
+    with LiveCamera(intrinsics, grid=grid, spawn=False, connect=url) as camera:
+        camera.frame(jpeg_bytes, time_ns, detections)      # as on /piflog/markers/detections
+        camera.marker_poses({"marker_m1": pose, ...}, time_ns)
+        camera.servo_step(step, time_ns)                   # a piflog.ServoStep dict
+        camera.message("trial 3 started", time_ns)
+        camera.trial_done(params, rep, outcome)            # fills the maps (second tab)
 
 ``spawn=True`` starts a native viewer (a desktop is needed); ``connect=URL`` streams to a viewer
 or server already running (``rerun --serve-web`` prints its URL); ``save=PATH`` also writes the
@@ -31,7 +29,7 @@ import uuid
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import rerun as rr
@@ -135,7 +133,7 @@ class LiveSweep:
             static=True,
         )
 
-    def __enter__(self) -> LiveSweep:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(
@@ -206,6 +204,7 @@ class LiveCamera:
         self,
         intrinsics: CameraIntrinsics | None = None,
         *,
+        grid: Grid | None = None,
         spawn: bool = True,
         connect: str | None = None,
         save: str | Path | None = None,
@@ -213,13 +212,20 @@ class LiveCamera:
         root: str = f"{LIVE_ROOT}/real",
     ) -> None:
         self.root = root
+        sweep_root = f"{root}/sweep" if grid is not None else None
         self._own_stream = stream is None
         self.stream = stream or live_stream(
             "piflog_real",
             spawn=spawn,
             connect=connect,
             save=save,
-            blueprint=blueprints.live_camera_blueprint(root),
+            blueprint=blueprints.live_camera_blueprint(root, sweep_root),
+        )
+        #: the maps of the trials finished so far (with ``grid``), on the same stream
+        self.sweep = (
+            None
+            if grid is None or sweep_root is None
+            else LiveSweep(grid, stream=self.stream, root=sweep_root)
         )
         self.frames = 0
         if intrinsics is not None:
@@ -281,6 +287,22 @@ class LiveCamera:
             self.stream.log(
                 f"{self.root}/servo/angle_error_deg", rr.Scalars(float(step["error_angle_deg"]))
             )
+
+    def trial_done(self, params: ActionParams, rep: int, outcome: TrialOutcome) -> None:
+        """A finished (labelled) trial: fills the maps when the camera was given a grid."""
+        if self.sweep is not None:
+            self.sweep.trial_done(params, rep, outcome)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
 
     def message(self, text: str, time_ns: int) -> None:
         """A line in the log view (trial started, outcome entered, ...)."""
