@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 from typing import Annotated
@@ -11,7 +12,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from cli.common import console, err_console, progress, warn
-from piflog.analysis.run import Analysis, analyze, default_outdir, write_outputs
+from piflog.analysis.run import Analysis, analyze, check_outdir, default_outdir, write_outputs
 from piflog.errors import InputError
 from piflog.recording.reader import open_dataset
 
@@ -74,12 +75,20 @@ def command(
     dataset = open_dataset(paths)
     warn(dataset.warnings)
     target = outdir if outdir is not None else default_outdir(list(paths))
+    check_outdir(target)  # before the work: refuse a folder that is not an earlier analysis
     table = dataset.trials()
-    with progress(transient=True) as bar:
-        task = bar.add_task("reading marker poses", total=max(table.height, 1), rate="")
+    # the bar only on a terminal: a transient bar still leaves an empty line in a pipe
+    bar = progress(transient=True) if err_console.is_terminal else None
+    with bar if bar is not None else contextlib.nullcontext():
+        task = (
+            bar.add_task("reading marker poses", total=max(table.height, 1), rate="")
+            if bar is not None
+            else None
+        )
 
         def on_file(file: str, trials: int) -> None:
-            bar.advance(task, trials)
+            if bar is not None and task is not None:
+                bar.advance(task, trials)
 
         result = analyze(
             dataset,

@@ -349,9 +349,11 @@ def default_outdir(paths: list[str | Path]) -> Path:
     return first.with_name(first.stem + ".analysis")
 
 
-def _replaceable(outdir: Path) -> None:
+def check_outdir(outdir: Path) -> None:
     """An existing OUTDIR may only be an earlier analysis (or empty): never a user's folder."""
     if not outdir.exists():
+        if not outdir.parent.is_dir():
+            raise InputError(f"{outdir}: folder {outdir.parent} does not exist")
         return
     if not outdir.is_dir():
         raise InputError(f"{outdir}: exists and is not a folder; choose another -o OUTDIR")
@@ -378,7 +380,7 @@ def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:
     from piflog.viz.analysis import write_rrd
 
     outdir = Path(outdir)
-    _replaceable(outdir)
+    check_outdir(outdir)
     parent = outdir.parent
     if not parent.is_dir():
         raise InputError(f"{outdir}: folder {parent} does not exist")

@@ -21,9 +21,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import rerun as rr
 
-from piflog.analysis.kde import Limits2D
-
 if TYPE_CHECKING:
+    from piflog.analysis.kde import Limits2D
     from piflog.analysis.run import Analysis
 
 APPLICATION_ID = "piflog_analysis"
@@ -60,10 +59,11 @@ PATHS = AnalysisPaths()
 
 
 def set_name(x_mm: float, phi_deg: float, blind: bool | None = None, source: str = "") -> str:
-    """An entity path part for a parameter set, e.g. ``real x=3.5 phi=5 blind``."""
-    text = f"{source + ' ' if source else ''}x={x_mm:g} phi={phi_deg:g}"
+    """An entity path part for a parameter set, e.g. ``real_x3.5_phi-5_blind`` (characters
+    that need no escaping, so the viewer shows it as written)."""
+    text = f"{source + '_' if source else ''}x{x_mm:g}_phi{phi_deg:g}"
     if blind:
-        text += " blind"
+        text += "_blind"
     return rr.escape_entity_path_part(text)
 
 

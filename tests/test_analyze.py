@@ -1,0 +1,167 @@
+"""`piflog analyze` end to end on recordings made here through the Recorder API: the .rrd is
+read back with Rerun's own reader, summary.json validates against its schema, the parquet has
+one row per trial, and bad input leaves nothing half-written."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import polars as pl
+import pytest
+from rerun.chunk import RrdReader
+from synthetic_sweep import BEST, SECOND, write_real_session, write_sim_sweep
+
+from piflog.model import Grid
+from piflog.recording.reader import TRIAL_SCHEMA
+
+SCHEMA = json.loads((Path(__file__).parents[1] / "schemas" / "AnalysisSummary.json").read_text())
+GRID = Grid.parse("x=-20:15:5,phi=-44:24:4")  # 8 x 18 cells, both success regions inside
+REAL_SETS = [(3.5, 5.0, 5), (-10.0, -30.0, 4), (10.0, -30.0, 1), (-15.0, 20.0, 0)]
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("logs")
+    write_sim_sweep(folder / "sim.mcap", GRID, reps=3, poses_per_trial=11)
+    write_real_session(folder / "real.mcap", REAL_SETS, reps=3, poses_per_trial=11)
+    write_real_session(
+        folder / "blind.mcap", REAL_SETS, reps=3, blind=True, poses_per_trial=11, seed=5
+    )
+    return folder
+
+
+def entities(rrd: Path) -> dict[str, list[str]]:
+    """Entity path -> component columns, from Rerun's own reader."""
+    out: dict[str, list[str]] = {}
+    for chunk in RrdReader(rrd).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        cols = [name for name in batch.schema.names if ":" in name]
+        out.setdefault(str(chunk.entity_path), []).extend(cols)
+    return out
+
+
+def test_analyze_mixed_sim_and_real(recordings: Path, run_cli) -> None:
+    r = run_cli("analyze", str(recordings))
+    assert r.returncode == 0, r.stderr
+    out = recordings / "analysis"
+    # the table of the best set and the peaks
+    assert "best set and peaks" in r.stdout and "Spearman" in r.stdout
+
+    summary = json.loads((out / "summary.json").read_text())
+    jsonschema.validate(summary, SCHEMA)
+    best, second = summary["peaks"][0], summary["peaks"][1]
+    assert summary["best"] == best
+    # within a grid step (5 mm, 4 deg) of the known optimum and of the second region
+    assert abs(best["x_mm"] - BEST[0]) <= 5 and abs(best["phi_deg"] - BEST[1]) <= 4
+    assert abs(second["x_mm"] - SECOND[0]) <= 5 and abs(second["phi_deg"] - SECOND[1]) <= 4
+    assert best["cell"]["trials"] == 3 and best["cell"]["success_rate"] == 1.0
+    counts = summary["counts"]
+    assert counts["sim_trials"] == len(GRID) * 3 and counts["real_trials"] == 2 * 4 * 3
+    assert counts["cells"] == len(GRID) and counts["real_sets"] == 4
+    assert summary["limits"]["x_mm"] == [-22.5, 17.5] and summary["limits"]["phi_deg"] == [-46, 26]
+    assert set(summary["bandwidth"]) >= {"success", "force_score", "real_labels"}
+    assert {"real_labels_blind", "real_labels_not_blind"} <= set(summary["kde"])
+    agreement = summary["agreement"]
+    assert agreement["all"]["n_sets"] == 4 and agreement["all"]["rho"] > 0.5
+    assert agreement["blind"]["n_sets"] == 4 and agreement["not_blind"]["n_sets"] == 4
+    disp = summary["displacement"]
+    assert disp["sources"] == {"ground_truth": len(GRID) * 3, "detections": 24}
+    assert "millimetre" in disp["tracking_note"]
+
+    trials = pl.read_parquet(out / "trials.parquet")
+    assert trials.height == counts["trials"] == len(GRID) * 3 + 24
+    assert trials.columns == list(TRIAL_SCHEMA)
+    assert trials.select("file", "trial").unique().height == trials.height
+
+    for name in (
+        "map_success_rate",
+        "map_mean_force",
+        "kde_success",
+        "kde_force_score",
+        "combined_product",
+        "combined_sum",
+        "kde_real_labels",
+    ):
+        assert (out / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    found = entities(out / "analysis.rrd")
+    for path in (
+        "/maps/success_rate",
+        "/maps/mean_force_n",
+        "/kde/success",
+        "/kde/force_score",
+        "/combined/product",
+        "/combined/sum",
+        "/real/real_labels",
+    ):
+        assert "DepthImage:buffer" in found[path], path
+    assert "Points2D:positions" in found["/combined/product/peaks"]
+    assert "Points2D:labels" in found["/combined/product/peaks"]
+    assert "Points2D:positions" in found["/kde/success/samples"]
+    assert "Points2D:positions" in found["/real/real_labels/sets"]
+    assert "TextDocument:text" in found["/summary"]
+    # files in name order: f0 blind.mcap, f1 real.mcap, f2 sim.mcap; trial 1 of each at its set
+    assert "Scalars:scalars" in found["/displacement/translation_mm/real_x3.5_phi5/f1_t1"]
+    assert "Scalars:scalars" in found["/displacement/rotation_deg/real_x3.5_phi5_blind/f0_t1"]
+    assert "Scalars:scalars" in found["/displacement/translation_mm/sim_x-20_phi-44/f2_t1"]
+    curves = [p for p in found if p.startswith("/displacement/translation_mm/")]
+    assert len(curves) == counts["trials"]  # one curve per trial, below its set
+    assert any(p.startswith("/displacement/peak_histogram_mm/real_x10_phi-30") for p in found)
+
+
+def test_rerun_replaces_an_earlier_analysis_as_a_whole(recordings: Path, run_cli) -> None:
+    out = recordings.parent / "out-replace"
+    assert run_cli("analyze", str(recordings / "sim.mcap"), "-o", str(out)).returncode == 0
+    (out / "stray.txt").write_text("from the earlier run")
+    r = run_cli("analyze", str(recordings / "sim.mcap"), "-o", str(out), "--no-displacement")
+    assert r.returncode == 0, r.stderr
+    assert not (out / "stray.txt").exists()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["displacement"] is None and summary["agreement"] is None
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".out-replace")]
+
+
+def test_default_outdir_beside_a_file(recordings: Path, run_cli, tmp_path: Path) -> None:
+    sim = tmp_path / "one.mcap"
+    write_sim_sweep(sim, Grid.parse("x=0|5,phi=0|4"), reps=2, poses_per_trial=0)
+    r = run_cli("analyze", str(sim))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "one.analysis" / "summary.json").exists()
+
+
+def test_refuses_a_folder_that_is_not_an_analysis(
+    recordings: Path, run_cli, tmp_path: Path
+) -> None:
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    r = run_cli("analyze", str(recordings / "sim.mcap"), "-o", str(mine))
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "not a piflog analysis folder" in r.stderr
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+
+
+def test_no_complete_trial_exits_2_and_writes_nothing(run_cli, tmp_path: Path) -> None:
+    from piflog.model import ActionParams
+    from piflog.recording.writer import Recorder, SessionInfo
+
+    path = tmp_path / "empty.mcap"
+    with Recorder(path, SessionInfo(source="sim")) as rec, rec.trial(ActionParams(0, 0)):
+        pass  # begun, never given an outcome
+    r = run_cli("analyze", str(path))
+    assert r.returncode == 2
+    assert "no complete trial" in r.stderr and r.stderr.count("\n") == 1
+    assert "Traceback" not in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.mcap"]
+
+
+def test_real_session_without_labels_exits_2(recordings: Path, run_cli, tmp_path: Path) -> None:
+    path = tmp_path / "unlabelled.mcap"
+    write_real_session(path, REAL_SETS[:2], reps=2, labelled=False, poses_per_trial=0)
+    r = run_cli("analyze", str(recordings / "sim.mcap"), str(path), "-o", str(tmp_path / "out"))
+    assert r.returncode == 2
+    assert "has no labelled trial" in r.stderr and "piflog label" in r.stderr
+    assert not (tmp_path / "out").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
