@@ -36,14 +36,33 @@ for many diffusion times at once) and extended with weights:
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import numpy as np
 from scipy.fft import dct, dctn, idct, idctn
 from scipy.optimize import brentq, minimize_scalar
+
+_BLAS: Any = None
+
+
+def one_blas_thread() -> AbstractContextManager[object]:
+    """BLAS on one thread for the fixed point's small matrix products: multi-threaded
+    OpenBLAS on them was 13x slower on a loaded 2-core machine and no faster on an idle one."""
+    global _BLAS
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - a declared dependency
+        return contextlib.nullcontext()
+    if _BLAS is None:
+        _BLAS = ThreadpoolController()
+    return cast(AbstractContextManager[object], _BLAS.limit(limits=1, user_api="blas"))
+
 
 Limits1D = tuple[float, float]
 Limits2D = tuple[tuple[float, float], tuple[float, float]]
@@ -53,6 +72,7 @@ Limits2D = tuple[tuple[float, float], tuple[float, float]]
 #: spiky estimates, wanted only when nothing larger exists), ratio 1.155 above; local dips of
 #: |f| between scan points are searched as well, so close root pairs are not missed.
 SCAN_TIMES = np.concatenate([np.geomspace(1e-9, 1e-4, 13)[:-1], np.geomspace(1e-4, 0.1, 49)])
+SCAN_BLOCKS = [12, 28]  # split points of SCAN_TIMES: below 1e-4, 1e-4..1e-3, above
 T_MAX = 0.1
 
 
@@ -325,8 +345,9 @@ def kde2d(
     transformed[:, 0] /= 2
     functional = _Functional2D(transformed**2, n_eff)
 
-    with np.errstate(all="ignore"):
-        h = functional.fixed_point(SCAN_TIMES)
+    with np.errstate(all="ignore"), one_blas_thread():
+        # in blocks of like magnitude: the larger times then cut more of the cosine series
+        h = np.concatenate([functional.fixed_point(b) for b in np.split(SCAN_TIMES, SCAN_BLOCKS)])
         t_star, roots = _largest_root(h, functional.scalar)
         found: tuple[float, ...] | None = None
         if t_star is not None:
