@@ -311,3 +311,28 @@ def test_frame_transforms_bytes_parse_to_the_protobuf_message():
         got = FrameTransforms()
         got.ParseFromString(frame_transforms_bytes("world", poses, time_ns))
         assert got == expected
+
+
+def test_fast_summary_and_chunk_parsing_match_the_mcap_package(tmp_path):
+    from mcap.data_stream import ReadDataStream
+    from mcap.reader import SeekingReader
+    from mcap.records import Chunk
+    from mcap.stream_reader import breakup_chunk
+
+    from piflog.recording.mcapio import read_chunk
+
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=3, images=2)
+    with open(path, "rb") as f:
+        ours = read_summary(path, f)
+        f.seek(0)
+        theirs = SeekingReader(f).get_summary()
+        assert ours is not None and theirs is not None
+        assert ours.chunk_indexes == theirs.chunk_indexes and len(ours.chunk_indexes) >= 8
+        assert ours.schemas == theirs.schemas and ours.channels == theirs.channels
+        assert ours.statistics == theirs.statistics
+        assert {ci.compression for ci in ours.chunk_indexes} == {"zstd", ""}
+        for ci in ours.chunk_indexes:
+            f.seek(ci.chunk_start_offset + 9)
+            expected = breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
+            assert read_chunk(f, ci, validate_crc=True) == expected

@@ -8,17 +8,33 @@ torn tail is reported, not raised.
 from __future__ import annotations
 
 import heapq
+import io
 import os
 import struct
+import threading
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
+import lz4.frame
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, ChunkIndex, Footer, McapRecord, Message, Schema
+from mcap.opcode import Opcode
+from mcap.records import (
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    Footer,
+    McapRecord,
+    Message,
+    MetadataIndex,
+    Schema,
+    Statistics,
+)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
@@ -85,9 +101,95 @@ def read_summary(path: Path, stream: IO[bytes]) -> Summary | None:
     if not has_footer(path):
         return None
     try:
-        return SeekingReader(stream).get_summary()
-    except (McapError, struct.error, ValueError, EOFError):
+        size = stream.seek(0, os.SEEK_END)
+        footer_at = size - len(MAGIC) - _FOOTER.size
+        stream.seek(footer_at)
+        opcode, length, summary_start, _offsets, _crc = _FOOTER.unpack(stream.read(_FOOTER.size))
+        if opcode != Opcode.FOOTER or length != _FOOTER.size - 9 or summary_start == 0:
+            return None
+        if not len(MAGIC) <= summary_start <= footer_at:
+            return None
+        stream.seek(summary_start)
+        return parse_summary(stream.read(footer_at - summary_start))
+    except (McapError, struct.error, ValueError, EOFError, OSError, KeyError):
         return None
+
+
+# Record framing: opcode (u8) and length (u64); MCAP is little-endian throughout.
+_RECORD = struct.Struct("<BQ")
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length 20, summary start, summary offset start, crc
+_CHUNK_INDEX_HEAD = struct.Struct("<QQQQI")  # start/end time, chunk offset/length, map bytes
+_CHUNK_HEAD = struct.Struct("<QQQII")  # start/end time, uncompressed size/crc, compression len
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_U64 = struct.Struct("<Q")
+_SUMMARY_RECORDS: dict[int, Any] = {
+    Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel,
+    Opcode.STATISTICS: Statistics,
+    Opcode.ATTACHMENT_INDEX: AttachmentIndex,
+    Opcode.METADATA_INDEX: MetadataIndex,
+}
+
+
+def _mcap_record(cls: Any, data: bytes, start: int, end: int) -> Any:
+    """A record parsed by the mcap package (for the few records that are not hot)."""
+    return cls.read(ReadDataStream(io.BytesIO(data[start:end])))
+
+
+def parse_summary(data: bytes) -> Summary:
+    """The records of a summary section.
+
+    Same result as the mcap package's reader, ~10x faster on chunk indexes: a recording has
+    two or three chunks a trial, and the trial table of a 2925-trial sweep begins by reading
+    all their indexes.
+    """
+    summary = Summary()
+    pos, size = 0, len(data)
+    while pos < size:
+        opcode, length = _RECORD.unpack_from(data, pos)
+        start = pos + _RECORD.size
+        end = start + length
+        if end > size:
+            raise McapError(f"summary record at {pos} runs past the summary")
+        if opcode == Opcode.CHUNK_INDEX:
+            summary.chunk_indexes.append(_chunk_index(data, start))
+        elif opcode in _SUMMARY_RECORDS:
+            record = _mcap_record(_SUMMARY_RECORDS[opcode], data, start, end)
+            if isinstance(record, Schema):
+                summary.schemas[record.id] = record
+            elif isinstance(record, Channel):
+                summary.channels[record.id] = record
+            elif isinstance(record, Statistics):
+                summary.statistics = record
+            elif isinstance(record, AttachmentIndex):
+                summary.attachment_indexes.append(record)
+            else:
+                summary.metadata_indexes.append(record)
+        pos = end
+    return summary
+
+
+def _chunk_index(data: bytes, pos: int) -> ChunkIndex:
+    start_time, end_time, offset, length, map_bytes = _CHUNK_INDEX_HEAD.unpack_from(data, pos)
+    pos += _CHUNK_INDEX_HEAD.size
+    offsets = dict(struct.iter_unpack("<HQ", data[pos : pos + map_bytes]))
+    pos += map_bytes
+    (index_length,) = _U64.unpack_from(data, pos)
+    (name_length,) = struct.unpack_from("<I", data, pos + 8)
+    pos += 12
+    compression = data[pos : pos + name_length].decode()
+    compressed, uncompressed = struct.unpack_from("<QQ", data, pos + name_length)
+    return ChunkIndex(
+        message_start_time=start_time,
+        message_end_time=end_time,
+        chunk_start_offset=offset,
+        chunk_length=length,
+        message_index_offsets=offsets,
+        message_index_length=index_length,
+        compression=compression,
+        compressed_size=compressed,
+        uncompressed_size=uncompressed,
+    )
 
 
 @dataclass
@@ -101,10 +203,77 @@ class ReadStats:
 def read_chunk(
     stream: IO[bytes], chunk_index: ChunkIndex, *, validate_crc: bool = False
 ) -> list[McapRecord]:
-    """The records of the chunk that ``chunk_index`` points at (raises on a damaged chunk)."""
-    stream.seek(chunk_index.chunk_start_offset + 1 + 8)  # skip opcode and record length
-    chunk = Chunk.read(ReadDataStream(stream))
-    return breakup_chunk(chunk, validate_crc=validate_crc)
+    """The records of the chunk that ``chunk_index`` points at (raises on a damaged chunk).
+
+    Parses the chunk's messages directly (the hot path of every indexed read); schema and
+    channel records in it are left to the mcap package.
+    """
+    stream.seek(chunk_index.chunk_start_offset)
+    raw = stream.read(chunk_index.chunk_length)
+    opcode, length = _RECORD.unpack_from(raw, 0)
+    if opcode != Opcode.CHUNK or _RECORD.size + length > len(raw):
+        raise McapError(f"no chunk at byte {chunk_index.chunk_start_offset}")
+    pos = _RECORD.size
+    _start, _end, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(raw, pos)
+    pos += _CHUNK_HEAD.size
+    compression = raw[pos : pos + name_length].decode()
+    pos += name_length
+    (records_length,) = _U64.unpack_from(raw, pos)
+    pos += _U64.size
+    records = raw[pos : pos + records_length]
+    if len(records) != records_length:
+        raise McapError(f"chunk at byte {chunk_index.chunk_start_offset} is cut short")
+    if compression == "zstd":
+        records = _zstd().decompress(records, max_output_size=uncompressed_size)
+    elif compression == "lz4":
+        records = lz4.frame.decompress(records)
+    elif compression:
+        raise McapError(f"unknown chunk compression {compression!r}")
+    if validate_crc and crc != 0 and zlib.crc32(records) != crc:
+        raise McapError(
+            f"chunk CRC mismatch: recorded {crc:#010x}, computed {zlib.crc32(records):#010x}"
+        )
+    return parse_chunk_records(records)
+
+
+_local = threading.local()
+
+
+def _zstd() -> zstandard.ZstdDecompressor:
+    """This thread's zstd decompressor (making one per chunk cost as much as decompressing)."""
+    decompressor: zstandard.ZstdDecompressor | None = getattr(_local, "zstd", None)
+    if decompressor is None:
+        decompressor = _local.zstd = zstandard.ZstdDecompressor()
+    return decompressor
+
+
+def parse_chunk_records(data: bytes) -> list[McapRecord]:
+    """The records of a chunk's (uncompressed) content."""
+    out: list[McapRecord] = []
+    pos, size = 0, len(data)
+    while pos < size:
+        opcode, length = _RECORD.unpack_from(data, pos)
+        start = pos + _RECORD.size
+        end = start + length
+        if end > size:
+            raise McapError(f"chunk record at {pos} runs past the chunk")
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
+            out.append(
+                Message(
+                    channel_id=channel_id,
+                    sequence=sequence,
+                    log_time=log_time,
+                    publish_time=publish_time,
+                    data=data[start + _MESSAGE_HEAD.size : end],
+                )
+            )
+        elif opcode == Opcode.SCHEMA:
+            out.append(_mcap_record(Schema, data, start, end))
+        elif opcode == Opcode.CHANNEL:
+            out.append(_mcap_record(Channel, data, start, end))
+        pos = end
+    return out
 
 
 def chunk_topics(summary: Summary, chunk_index: ChunkIndex) -> set[str]:

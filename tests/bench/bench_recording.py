@@ -149,7 +149,14 @@ def bench_table(folder: Path, frames: list[bytes]) -> dict[str, float]:
     def table(path: Path) -> None:
         assert open_dataset(path).trials().height == 2925
 
-    t_plain, t_images = best(lambda: table(plain)), best(lambda: table(images))
+    # interleaved, best of 7 each: the machine is shared, and load comes and goes
+    runs: dict[Path, list[float]] = {plain: [], images: []}
+    for _ in range(7):
+        for path in (plain, images):
+            t = time.perf_counter()
+            table(path)
+            runs[path].append(time.perf_counter() - t)
+    t_plain, t_images = min(runs[plain]), min(runs[images])
     stats = {}
     for name, path in (("plain", plain), ("images", images)):
         ds = open_dataset(path)
