@@ -40,6 +40,7 @@ class SelectedTrial:
     trial: int
     view: TrialView
     row: dict[str, Any]
+    short: str  # "trial 12", or "f2 trial 12" when several files are shown
 
 
 def _title(row: dict[str, Any], multi_file: bool, file_index: int) -> str:
@@ -99,7 +100,12 @@ def select_trials(
             f"f{index + 1}_trial_{row['trial']:04d}" if multi_file else f"trial_{row['trial']:04d}"
         )
         view = TrialView(paths=TrialPaths(tag), title=_title(row, multi_file, index))
-        out.append(SelectedTrial(file=row["file"], trial=int(row["trial"]), view=view, row=row))
+        short = f"f{index + 1} trial {row['trial']}" if multi_file else f"trial {row['trial']}"
+        out.append(
+            SelectedTrial(
+                file=row["file"], trial=int(row["trial"]), view=view, row=row, short=short
+            )
+        )
     return out
 
 
@@ -172,7 +178,7 @@ def write_view(
                 row=sel.row,
                 session=sessions.get(sel.file, {}),
                 index=index,
-                series_prefix=f"trial {sel.trial}: " if len(selected) > 1 else "",
+                series_prefix=f"{sel.short}: " if len(selected) > 1 else "",
             )
             summaries.append(summary)
             if on_trial is not None:

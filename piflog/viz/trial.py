@@ -109,11 +109,12 @@ PHASE_COLORS: dict[str, tuple[int, int, int]] = {
 }
 _EXTRA_COLORS = ((230, 126, 34), (41, 128, 185), (192, 57, 43), (22, 160, 133))
 
-CRATE_COLOR = (176, 112, 58)
-HOLE_COLOR = (40, 40, 40)
+# the simulator's colours (piflog/sim/scene.py), so the 3D scene matches its camera frames
+CRATE_COLOR = (26, 115, 51)
+HOLE_COLOR = (25, 45, 30)
 TARGET_HOLE_COLOR = (255, 230, 0)
-BOTTLE_COLOR = (20, 140, 90)
-EXECUTED_COLOR = (240, 240, 240)
+BOTTLE_COLOR = (89, 51, 13)
+EXECUTED_COLOR = (30, 30, 30)
 DETECTION_COLOR = (0, 255, 255)
 LIMIT_COLOR = (220, 20, 60)
 FORCE_COLORS = {
@@ -207,6 +208,7 @@ def _log_bodies(rec: rr.RecordingStream, scene: str, geo: SceneGeometry) -> None
             fill_mode="majorwireframe",
             line_radii=[0.0015],
             labels=["target hole"],
+            show_labels=False,
         ),
         static=True,
     )
@@ -384,7 +386,8 @@ def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> N
     if strips:
         rec.log(
             f"{paths.scene}/hole/planned_path",
-            rr.LineStrips3D(strips, colors=colors, labels=labels, radii=[0.002]),
+            # labelled (hover) but not drawn: the phase colours are those of the phase lanes
+            rr.LineStrips3D(strips, colors=colors, labels=labels, radii=[0.002], show_labels=False),
             static=True,
         )
     bottle = data.world.get("bottle")
@@ -394,7 +397,11 @@ def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> N
         rec.log(
             f"{paths.scene}/executed_path",
             rr.LineStrips3D(
-                [executed], colors=[EXECUTED_COLOR], labels=["executed"], radii=[0.0015]
+                [executed],
+                colors=[EXECUTED_COLOR],
+                labels=["executed"],
+                radii=[0.0015],
+                show_labels=False,
             ),
             static=True,
         )
