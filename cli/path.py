@@ -1,10 +1,86 @@
-"""`piflog path` (being built: see the open issues)."""
+"""`piflog path`: the action's waypoints for one parameter set, in the hole frame."""
 
 from __future__ import annotations
 
+import json
+from typing import Annotated
+
 import typer
 
+from cli.common import console
+from piflog.model import ActionParams
+from piflog.sim.geometry import SceneGeometry
+from piflog.sim.path import plan
 
-def command() -> None:
-    """Not built yet."""
-    raise typer.Exit(3)
+
+def command(
+    x: Annotated[
+        float,
+        typer.Option(
+            "--x",
+            help="Lateral offset x (mm) of the bottle-bottom centre from the hole axis at "
+            "the touch.",
+        ),
+    ],
+    phi: Annotated[
+        float,
+        typer.Option(
+            "--phi",
+            help="Initial tilt phi (deg) of the bottle axis about the hole's +y axis (top "
+            "towards +x).",
+        ),
+    ],
+    as_json: Annotated[
+        bool,
+        typer.Option("--json", help="Print JSON (waypoints, pivot, frames) instead of a table."),
+    ] = False,
+) -> None:
+    """Print the four-step Peg-in-Hole path (paper 3.2) for one (x, phi) in the hole frame.
+
+    Hole frame: origin at the centre of the hole's top opening, z up the hole axis. Each waypoint
+    is the pose of the bottle frame (centre of the bottle bottom, z up its axis) at the end of a
+    phase: approach (start, 50 mm above the rim), first_linear (touch), circular (upright),
+    second_linear (inside). Signs and a drawing: docs/parts/sim.md.
+    """
+    geom = SceneGeometry()
+    path = plan(ActionParams(x, phi), geom)
+    waypoints = path.to_dicts()
+    if as_json:
+        out = {
+            "x_mm": x,
+            "phi_deg": phi,
+            "frame": "hole: origin at the centre of the hole's top opening, z up the hole axis",
+            "pose_of": "bottle: centre of the bottle bottom, z up the bottle axis",
+            "touch": path.touch.kind,
+            "pivot_m": [path.touch.pivot_x_mm / 1000, 0.0, path.touch.pivot_z_mm / 1000],
+            "rotation_axis": [0.0, 1.0, 0.0],
+            "waypoints": waypoints,
+            "geometry": {
+                "bottle_radius_mm": geom.bottle_radius_mm,
+                "hole_radius_mm": geom.hole_radius_mm,
+                "approach_height_mm": geom.approach_height_mm,
+                "insertion_depth_mm": geom.insertion_depth_mm,
+            },
+        }
+        typer.echo(json.dumps(out, indent=2))
+        return
+    console.print(
+        f"path for x={x:g} mm, phi={phi:g} deg (hole frame, bottle-bottom pose); "
+        f"touch: {path.touch.kind}",
+        markup=False,
+        soft_wrap=True,
+    )
+    console.print(
+        f"{'phase ends':<14} {'x mm':>9} {'y mm':>9} {'z mm':>9} {'tilt deg':>9}", markup=False
+    )
+    for w in path.waypoints:
+        px, py, pz = w.position_mm
+        console.print(
+            f"{w.phase:<14} {px:9.3f} {py:9.3f} {pz:9.3f} {w.tilt_deg:9.3f}", markup=False
+        )
+    console.print(
+        f"circular motion about the pivot ({path.touch.pivot_x_mm:.3f}, 0, "
+        f"{path.touch.pivot_z_mm:.3f}) mm, "
+        "axis +y",
+        markup=False,
+    )

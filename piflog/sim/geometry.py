@@ -180,8 +180,8 @@ class CameraConfig:
     height: int = 480
     fov_y_deg: float = 50.0
     # eye and look-at point in the crate frame, mm
-    eye_mm: tuple[float, float, float] = (250.0, -600.0, 550.0)
-    target_mm: tuple[float, float, float] = (150.0, -60.0, 200.0)
+    eye_mm: tuple[float, float, float] = (320.0, -580.0, 480.0)
+    target_mm: tuple[float, float, float] = (170.0, -120.0, 230.0)
     near_m: float = 0.05
     far_m: float = 3.0
 

@@ -206,7 +206,10 @@ def trajectory(path: ActionPath, drive: DriveConfig) -> Trajectory:
     if abs(phi) > 1e-12:
         n = _steps(abs(phi) / drive.angular_speed_deg_s, dt)
         psi = phi * (1 - np.arange(1, n + 1) / n)  # tilt goes phi -> 0
-        rel_x, rel_z = at_touch.position_mm[0] - t.pivot_x_mm, at_touch.position_mm[2] - t.pivot_z_mm
+        rel_x, rel_z = (
+            at_touch.position_mm[0] - t.pivot_x_mm,
+            at_touch.position_mm[2] - t.pivot_z_mm,
+        )
         a = np.radians(psi - phi)
         xs = t.pivot_x_mm + rel_x * np.cos(a) + rel_z * np.sin(a)
         zs = t.pivot_z_mm - rel_x * np.sin(a) + rel_z * np.cos(a)
@@ -229,7 +232,9 @@ def trajectory(path: ActionPath, drive: DriveConfig) -> Trajectory:
     return Trajectory(p, q, vel, omega, np.concatenate(phase).astype(np.int8), dt)
 
 
-def interference_mm(path: ActionPath, geom: SceneGeometry, drive: DriveConfig | None = None) -> float:
+def interference_mm(
+    path: ActionPath, geom: SceneGeometry, drive: DriveConfig | None = None
+) -> float:
     """The deepest overlap, along the whole nominal trajectory, between the bottle's outline and
     the crate deck beyond either hole edge, in the hole's xz-plane (0 = the path never presses
     into the crate). Checks the bottle's lower 100 mm: the rest stays far above the deck."""

@@ -22,9 +22,7 @@ def _import_ray() -> Any:
     try:
         import ray
     except ImportError:
-        raise InputError(
-            "--backend ray needs Ray: pip install 'piflog[ray]'"
-        ) from None
+        raise InputError("--backend ray needs Ray: pip install 'piflog[ray]'") from None
     return ray
 
 
@@ -58,7 +56,11 @@ def run_on_ray(
         actors = []
         for k in range(workers):
             shard = first_shard + k
-            path = None if folder is None or not config.record else str(folder / f"shard-{shard:03d}.mcap")
+            path = (
+                None
+                if folder is None or not config.record
+                else str(folder / f"shard-{shard:03d}.mcap")
+            )
             actors.append(actor_cls.remote(config, path, shard))
         pool = ray.util.ActorPool(actors)
         for row in pool.map_unordered(lambda actor, spec: actor.run.remote(spec), list(todo)):

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 
 from piflog.model import CameraIntrinsics, Pose
 from piflog.sim import transforms as tf
+from piflog.sim._pybullet import p
 from piflog.sim.geometry import CameraConfig, DriveConfig, MarkerConfig, SceneGeometry
 
 MM = 1e-3
@@ -80,7 +80,9 @@ def _ray_to_square(angle: float, half: float) -> tuple[float, float]:
     return (t * c, t * s)
 
 
-def _write_prism_obj(path: Path, polygon: Sequence[tuple[float, float]], z0: float, z1: float) -> None:
+def _write_prism_obj(
+    path: Path, polygon: Sequence[tuple[float, float]], z0: float, z1: float
+) -> None:
     """An OBJ prism (metres) from a convex polygon (mm) between heights z0 and z1 (mm)."""
     n = len(polygon)
     lines = [f"v {x * MM:.7f} {y * MM:.7f} {z * MM:.7f}" for z in (z0, z1) for x, y in polygon]
@@ -118,7 +120,7 @@ class Scene:
     # ------------------------------------------------------------------ building
 
     def _build(self) -> None:
-        g, d, cid = self.geom, self.drive, self.cid
+        d, cid = self.drive, self.cid
         p.resetSimulation(physicsClientId=cid)
         p.setGravity(0, 0, -GRAVITY, physicsClientId=cid)
         p.setPhysicsEngineParameter(
@@ -153,12 +155,15 @@ class Scene:
         g, cid = self.geom, self.cid
         sx, sy, sz = g.crate_size_mm
         w, t_top = g.crate_wall_mm, g.top_thickness_mm
+        wall_h = sz - w
         boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = [
             ((sx / 2, sy / 2, w / 2), (0, 0, -sz / 2 + w / 2)),  # floor
-            ((sx / 2, w / 2, sz / 2), (0, sy / 2 - w / 2, 0)),  # side walls
-            ((sx / 2, w / 2, sz / 2), (0, -sy / 2 + w / 2, 0)),
-            ((w / 2, sy / 2, sz / 2), (sx / 2 - w / 2, 0, 0)),  # end walls
-            ((w / 2, sy / 2, sz / 2), (-sx / 2 + w / 2, 0, 0)),
+            # walls stand on the floor (only the floor touches the table: 4 contact points
+            # instead of 20, which costs the solver ~3x less per step)
+            ((sx / 2, w / 2, wall_h / 2), (0, sy / 2 - w / 2, w / 2)),  # side walls
+            ((sx / 2, w / 2, wall_h / 2), (0, -sy / 2 + w / 2, w / 2)),
+            ((w / 2, sy / 2, wall_h / 2), (sx / 2 - w / 2, 0, w / 2)),  # end walls
+            ((w / 2, sy / 2, wall_h / 2), (-sx / 2 + w / 2, 0, w / 2)),
         ]
         ledge_x = g.hole_cols * g.hole_pitch_mm / 2 + g.crate_ledge_mm / 2
         for sign in (1, -1):  # the handle ends' top decks
@@ -171,7 +176,9 @@ class Scene:
         m = HULL_MARGIN_MM
         r_hole = g.hole_radius_mm
         full = self._prisms("deck", tile_pieces(g, r_hole + m), -t_top + m, -m)
-        ring = self._prisms("ring", tile_pieces(g, r_hole + m, r_hole + g.hole_wall_mm), -t_top + m, -m)
+        ring = self._prisms(
+            "ring", tile_pieces(g, r_hole + m, r_hole + g.hole_wall_mm), -t_top + m, -m
+        )
         rest = self._prisms("rest", tile_pieces(g, r_hole + g.hole_wall_mm), -t_top + m, -m)
         types, halves, files, positions = [], [], [], []
         for half, pos in boxes:
@@ -211,7 +218,10 @@ class Scene:
         hole_obj = self._tmp / "hole_visual.obj"
         _write_hole_visual(hole_obj, g)
         hole_vis = p.createVisualShape(
-            p.GEOM_MESH, fileName=str(hole_obj), rgbaColor=(0.15, 0.55, 0.25, 1), physicsClientId=cid
+            p.GEOM_MESH,
+            fileName=str(hole_obj),
+            rgbaColor=(0.15, 0.55, 0.25, 1),
+            physicsClientId=cid,
         )
         hole_pos = [v * MM for v in g.target_hole_mm]
         self._hole_in_crate = Pose((hole_pos[0], hole_pos[1], hole_pos[2]))
@@ -241,7 +251,9 @@ class Scene:
                 physicsClientId=cid,
             )
 
-    def _prisms(self, name: str, polygons: list[list[tuple[float, float]]], z0: float, z1: float) -> list[str]:
+    def _prisms(
+        self, name: str, polygons: list[list[tuple[float, float]]], z0: float, z1: float
+    ) -> list[str]:
         files = []
         for k, polygon in enumerate(polygons):
             f = self._tmp / f"{name}_{k:02d}.obj"
@@ -255,7 +267,9 @@ class Scene:
         cid = self.cid
         bottom = tf.compose(self.hole_rest, Pose((0.0, 0.0, -self.geom.top_thickness_mm / 2 * MM)))
         com = tf.compose(bottom, self._bottom_to_com)
-        p.resetBasePositionAndOrientation(self.bottle, com.position_m, com.quaternion_xyzw, physicsClientId=cid)
+        p.resetBasePositionAndOrientation(
+            self.bottle, com.position_m, com.quaternion_xyzw, physicsClientId=cid
+        )
         pts = p.getClosestPoints(self.bottle, self.crate, 0.01, physicsClientId=cid)
         gap_mm = min(c[8] for c in pts) / MM
         if abs(gap_mm - self.geom.hole_clearance_mm) > 0.05:
@@ -327,12 +341,14 @@ class Scene:
             cells = 200
             img = cv2.aruco.generateImageMarker(dictionary, marker_id, cells)
             quiet = cells // 6  # one module of white border all round
-            img = cv2.copyMakeBorder(img, quiet, quiet, quiet, quiet, cv2.BORDER_CONSTANT, value=255)
+            img = cv2.copyMakeBorder(
+                img, quiet, quiet, quiet, quiet, cv2.BORDER_CONSTANT, value=255
+            )
             png = self._tmp / f"marker_{name}.png"
             cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
             half = self.markers.size_of(name) / 2 * (img.shape[0] / cells)  # with the border
             verts = [[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]]
-            uvs = [[0, 0], [1, 0], [1, 1], [0, 1]]
+            uvs = [[1, 0], [0, 0], [0, 1], [1, 1]]  # the tiny renderer mirrors u
             vis = p.createVisualShape(
                 p.GEOM_MESH,
                 vertices=verts,
@@ -343,10 +359,15 @@ class Scene:
             )
             body = p.createMultiBody(0, -1, vis, (0, 0, -5), physicsClientId=cid)
             tex = p.loadTexture(str(png), physicsClientId=cid)
-            p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1), physicsClientId=cid)
+            p.changeVisualShape(
+                body, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1), physicsClientId=cid
+            )
             self.marker_bodies[name] = body
         hand = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=(0.02, 0.045, 0.03), rgbaColor=(0.3, 0.3, 0.35, 1), physicsClientId=cid
+            p.GEOM_BOX,
+            halfExtents=(0.02, 0.045, 0.03),
+            rgbaColor=(0.3, 0.3, 0.35, 1),
+            physicsClientId=cid,
         )
         self.gripper_body = p.createMultiBody(0, -1, hand, (0, 0, -5), physicsClientId=cid)
 
@@ -362,7 +383,9 @@ class Scene:
         cid = self.cid
         p.restoreState(self._state, physicsClientId=cid)
         for i, body in enumerate((self.crate, self.bottle)):
-            p.resetBasePositionAndOrientation(body, (50.0 * (i + 1), 50.0, 50.0), (0, 0, 0, 1), physicsClientId=cid)
+            p.resetBasePositionAndOrientation(
+                body, (50.0 * (i + 1), 50.0, 50.0), (0, 0, 0, 1), physicsClientId=cid
+            )
         p.performCollisionDetection(physicsClientId=cid)
         p.restoreState(self._state, physicsClientId=cid)
 
@@ -381,7 +404,7 @@ class Scene:
 
     def _body_pose(self, body: int) -> Pose:
         pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.cid)
-        return Pose(tuple(pos), tuple(orn))  # type: ignore[arg-type]
+        return Pose(tuple(pos), tuple(orn))
 
     def crate_pose(self) -> Pose:
         return self._body_pose(self.crate)
@@ -402,12 +425,12 @@ class Scene:
         """Each marker's mount: (parent body frame, pose in it). Marker frames follow ArUco:
         origin at the centre, x right, y up in the marker image, z out of the face."""
         g = self.geom
-        sx, sy, sz = (v * MM for v in g.crate_size_mm)
+        _, sy, sz = (v * MM for v in g.crate_size_mm)
         ledge_x = (g.hole_cols * g.hole_pitch_mm / 2 + g.crate_ledge_mm / 2) * MM
-        face_minus_y = tf.quat_from_matrix(np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float))
+        face_minus_y = tf.quat_from_matrix(np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float))
         return {
-            # on the gripper's -y face (towards the camera), 40 mm above the grip point
-            "m1": ("gripper", Pose((0.0, -0.0455, 0.04), face_minus_y)),
+            # on the gripper's -y face (towards the camera), at the grip point
+            "m1": ("gripper", Pose((0.0, -0.0455, 0.0), face_minus_y)),
             # flat on the +x handle deck, facing up
             "m2": ("crate", Pose((ledge_x, -0.06, sz / 2 + 0.0005))),
             # on the -y side wall, facing the camera
@@ -447,7 +470,7 @@ class Scene:
         x = np.cross(z, (0.0, 0.0, 1.0))
         x /= np.linalg.norm(x)
         y = np.cross(z, x)
-        return Pose(tuple(eye), tf.quat_from_matrix(np.column_stack([x, y, z])))  # type: ignore[arg-type]
+        return Pose(tuple(eye), tf.quat_from_matrix(np.column_stack([x, y, z])))
 
     def render(self, gripper: Pose | None = None, *, time_ns: int = 0) -> tuple[np.ndarray, int]:
         """Render the camera (ER_TINY_RENDERER): a BGR uint8 array and the time it stands for.
@@ -460,7 +483,9 @@ class Scene:
         truth = self.ground_truth(grip)
         for name, body in self.marker_bodies.items():
             pose = truth[f"marker_{name}"]
-            p.resetBasePositionAndOrientation(body, pose.position_m, pose.quaternion_xyzw, physicsClientId=cid)
+            p.resetBasePositionAndOrientation(
+                body, pose.position_m, pose.quaternion_xyzw, physicsClientId=cid
+            )
         hand = tf.compose(grip, Pose((0.0, 0.0, 0.0)))
         p.resetBasePositionAndOrientation(
             self.gripper_body, hand.position_m, hand.quaternion_xyzw, physicsClientId=cid
@@ -493,7 +518,9 @@ class Scene:
         make the drive hold it there."""
         bottom = tf.compose(tf.compose(gripper, self._gripper_to_bottom()), bottle_in_gripper)
         com = tf.compose(bottom, self._bottom_to_com)
-        p.resetBasePositionAndOrientation(self.bottle, com.position_m, com.quaternion_xyzw, physicsClientId=self.cid)
+        p.resetBasePositionAndOrientation(
+            self.bottle, com.position_m, com.quaternion_xyzw, physicsClientId=self.cid
+        )
         p.resetBaseVelocity(self.bottle, (0, 0, 0), (0, 0, 0), physicsClientId=self.cid)
         self._gripper = gripper
         self._bottle_in_gripper = bottle_in_gripper
@@ -502,11 +529,17 @@ class Scene:
     def _gripper_to_bottom(self) -> Pose:
         return Pose((0.0, 0.0, -self.geom.grip_height_mm * MM))
 
+    def set_gripper(self, gripper: Pose) -> None:
+        """Record where the arm holds the gripper (the trial loop drives the set point)."""
+        self._gripper = gripper
+
     def gripper_pose(self) -> Pose:
         """Where the arm holds the gripper now (the drive's set point)."""
         return getattr(self, "_gripper", Pose((0.0, 0.0, 1.0 + self.geom.grip_height_mm * MM)))
 
-    def grip_target(self, gripper: Pose) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    def grip_target(
+        self, gripper: Pose
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
         """The set point of the bottle's grip point and orientation for a gripper pose."""
         bottom = tf.compose(tf.compose(gripper, self._gripper_to_bottom()), self._bottle_in_gripper)
         grip = tf.compose(bottom, Pose((0.0, 0.0, self.geom.grip_height_mm * MM)))
@@ -585,7 +618,9 @@ class Scene:
         wgt = self.geom.bottle_mass_kg * GRAVITY
         mx -= ry * wgt
         my += rx * wgt
-        p.applyExternalForce(bottle, -1, (fx, fy, fz + wgt), (px, py, pz), p.WORLD_FRAME, physicsClientId=cid)
+        p.applyExternalForce(
+            bottle, -1, (fx, fy, fz + wgt), (px, py, pz), p.WORLD_FRAME, physicsClientId=cid
+        )
         p.applyExternalTorque(bottle, -1, (mx, my, mz), p.WORLD_FRAME, physicsClientId=cid)
         return True
 
@@ -607,7 +642,9 @@ class Scene:
                 cx += vx
                 cy += vy
                 cz += vz
-        return ContactSample(math.sqrt(hx * hx + hy * hy + hz * hz), math.sqrt(cx * cx + cy * cy + cz * cz))
+        return ContactSample(
+            math.sqrt(hx * hx + hy * hy + hz * hz), math.sqrt(cx * cx + cy * cy + cz * cz)
+        )
 
     def move_gripper(
         self,
@@ -624,7 +661,7 @@ class Scene:
         dq = tuple(float(v) for v in delta_rotation_xyzw)
         end = Pose(
             tuple(float(a + b) for a, b in zip(start.position_m, delta_position_m, strict=True)),  # type: ignore[arg-type]
-            tf.quat_mul(dq, start.quaternion_xyzw),  # type: ignore[arg-type]
+            tf.quat_mul(dq, start.quaternion_xyzw),
         )
         n = max(1, round(duration_s / self.drive.timestep_s))
         for i in range(1, n + 1):
@@ -646,11 +683,16 @@ def _write_crate_visual(
     verts: list[str] = []
     faces: list[str] = []
 
-    def add_prism(polygon: Sequence[tuple[float, float]], z0: float, z1: float, off: tuple[float, float]) -> None:
+    def add_prism(
+        polygon: Sequence[tuple[float, float]], z0: float, z1: float, off: tuple[float, float]
+    ) -> None:
         base = len(verts)
         n = len(polygon)
         for z in (z0, z1):
-            verts.extend(f"v {(x + off[0]) * MM:.7f} {(y + off[1]) * MM:.7f} {z * MM:.7f}" for x, y in polygon)
+            verts.extend(
+                f"v {(x + off[0]) * MM:.7f} {(y + off[1]) * MM:.7f} {z * MM:.7f}"
+                for x, y in polygon
+            )
         faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
         faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
         for i in range(n):

@@ -220,13 +220,26 @@ class SweepSummary:
     def line(self) -> str:
         rate = self.ran / self.elapsed_s if self.elapsed_s > 0 else 0.0
         share = 100.0 * self.successes / self.complete if self.complete else 0.0
-        resumed = f" ({self.already_done} already done, {self.ran} run now)" if self.already_done else ""
+        resumed = (
+            f" ({self.already_done} already done, {self.ran} run now)" if self.already_done else ""
+        )
         where = f" -> {self.out_dir}" if self.out_dir is not None else ""
         return (
             f"{self.complete}/{self.planned} trials{resumed}, {self.successes} successes "
             f"({share:.1f} %), {self.elapsed_s:.1f} s ({rate:.1f} trials/s, {self.workers} "
             f"workers), seed {self.seed}{where}"
         )
+
+
+def check_new_out_dir(folder: Path) -> None:
+    """A new sweep's folder must not exist (piflog never overwrites) and needs its parent."""
+    if folder.exists():
+        raise RecordingExistsError(
+            f"{folder}: already exists; piflog never overwrites a sweep (use --resume to "
+            "finish it, or another -o)"
+        )
+    if not folder.parent.is_dir():
+        raise InputError(f"{folder}: folder {folder.parent} does not exist")
 
 
 def existing_shards(out_dir: Path) -> list[int]:
@@ -292,14 +305,8 @@ def run_sweep(
             done = completed_keys(folder, config.session_id)
             shards = existing_shards(folder)
             first_shard = shards[-1] + 1 if shards else 0
-        elif folder.exists():
-            raise RecordingExistsError(
-                f"{folder}: already exists; piflog never overwrites a sweep (use --resume to "
-                "finish it, or another -o)"
-            )
         else:
-            if not folder.parent.is_dir():
-                raise InputError(f"{folder}: folder {folder.parent} does not exist")
+            check_new_out_dir(folder)
             folder.mkdir()
     todo = [s for s in specs if s.key not in done]
     already = len(specs) - len(todo)
@@ -366,9 +373,13 @@ def _run_local(
         raise
 
 
-def run_inline(config: SweepConfig, specs: Sequence[TrialSpec], shard_path: Path | None) -> list[dict[str, Any]]:
+def run_inline(
+    config: SweepConfig, specs: Sequence[TrialSpec], shard_path: Path | None
+) -> list[dict[str, Any]]:
     """Run trials in this process with one scene (tests, small jobs)."""
-    worker = SweepWorker(replace(config, record=config.record and shard_path is not None), shard_path, 0)
+    worker = SweepWorker(
+        replace(config, record=config.record and shard_path is not None), shard_path, 0
+    )
     try:
         return [worker.run(s) for s in specs]
     finally:

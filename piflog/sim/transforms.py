@@ -1,4 +1,5 @@
-"""Rigid transforms on :class:`piflog.model.Pose` (quaternions x, y, z, w), scalar and vectorised."""
+"""Rigid transforms on :class:`piflog.model.Pose` (quaternions x, y, z, w), scalar and
+vectorised."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from piflog.model import Axis, Pose
 
@@ -45,7 +47,9 @@ def compose(a: Pose, b: Pose) -> Pose:
     """a * b: the pose b given in frame a, expressed in a's parent."""
     r = rotate(a.quaternion_xyzw, b.position_m)
     pa = a.position_m
-    return Pose((pa[0] + r[0], pa[1] + r[1], pa[2] + r[2]), quat_mul(a.quaternion_xyzw, b.quaternion_xyzw))
+    return Pose(
+        (pa[0] + r[0], pa[1] + r[1], pa[2] + r[2]), quat_mul(a.quaternion_xyzw, b.quaternion_xyzw)
+    )
 
 
 def inverse(a: Pose) -> Pose:
@@ -60,7 +64,11 @@ def apply(a: Pose, v: Sequence[float]) -> Vec:
 
 
 def axis_angle(axis: Axis | Sequence[float], angle_rad: float) -> Quat:
-    vec = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}[axis] if isinstance(axis, str) else axis
+    vec = (
+        {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}[axis]
+        if isinstance(axis, str)
+        else axis
+    )
     n = math.sqrt(sum(c * c for c in vec))
     s = math.sin(angle_rad / 2) / n
     return (vec[0] * s, vec[1] * s, vec[2] * s, math.cos(angle_rad / 2))
@@ -116,7 +124,7 @@ def interpolate(a: Pose, b: Pose, f: float) -> Pose:
 # --------------------------------------------------------------------------- vectorised
 
 
-def quat_mul_n(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def quat_mul_n(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """Row-wise products of (N, 4) or (4,) quaternion arrays."""
     ax, ay, az, aw = np.moveaxis(np.asarray(a, float), -1, 0)
     bx, by, bz, bw = np.moveaxis(np.asarray(b, float), -1, 0)
@@ -131,7 +139,7 @@ def quat_mul_n(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def rotate_n(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+def rotate_n(q: ArrayLike, v: ArrayLike) -> np.ndarray:
     """Rotate vectors (N, 3) or (3,) by quaternions (N, 4) or (4,)."""
     q = np.asarray(q, float)
     v = np.asarray(v, float)

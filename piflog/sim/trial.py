@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pybullet as p
 
 from piflog.model import (
     ActionParams,
@@ -25,6 +24,7 @@ from piflog.model import (
 )
 from piflog.recording import Recorder
 from piflog.sim import transforms as tf
+from piflog.sim._pybullet import p
 from piflog.sim.path import PHASES, ActionPath, plan, trajectory
 from piflog.sim.scene import MM, Scene
 
@@ -83,6 +83,7 @@ class TrialResult:
             "d": None if o.d is None else int(o.d),
             "max_hole_force_n": o.max_hole_force_n,
             "max_crate_force_n": o.max_crate_force_n,
+            "outcome": o.to_dict(),
         }
 
 
@@ -140,7 +141,9 @@ def run_trial(
     path = plan(spec.params, g)
     traj = trajectory(path, d)
     n = len(traj)
-    believed_crate = tf.compose(scene.crate_rest, tf.inverse(perturbation_pose(spec.perturbation.crate)))
+    believed_crate = tf.compose(
+        scene.crate_rest, tf.inverse(perturbation_pose(spec.perturbation.crate))
+    )
     hole = tf.compose(believed_crate, scene.hole_in_crate)
     bottle_noise = perturbation_pose(spec.perturbation.bottle)
     grip = np.array([0.0, 0.0, g.grip_height_mm * MM])
@@ -153,7 +156,7 @@ def run_trial(
     p_grip = p_bottle + tf.rotate_n(q_bottle, grip)
     v_grip = np.diff(p_grip, axis=0, prepend=p_grip[:1]) / traj.dt_s
     omega = tf.rotate_n(hole.quaternion_xyzw, traj.angular_velocity_rad_s)
-    first = Pose(tuple(p_gripper[0]), tuple(q_path[0]))  # type: ignore[arg-type]
+    first = Pose(tuple(p_gripper[0]), tuple(q_path[0]))
     scene.hold(first, bottle_noise)
 
     dt_ns = round(traj.dt_s * 1e9)
@@ -178,19 +181,21 @@ def run_trial(
         c = sample()
         hole_n[k] = c.hole_n
         crate_n[k] = c.crate_n
-        last = k == n - 1
-        if (ground_truth and k % tf_every == 0) or last:
-            gripper = Pose(tuple(p_gripper[k]), tuple(q_path[k]))  # type: ignore[arg-type]
-            scene._gripper = gripper
-            truth = scene.ground_truth(gripper)
-            crate = truth["crate"]
-            disp = math.dist(crate.position_m, crate0.position_m)
-            rot = tf.angle_between(crate.quaternion_xyzw, crate0.quaternion_xyzw)
-            max_disp, max_rot = max(max_disp, disp), max(max_rot, rot)
+        if k % tf_every == 0 or k == n - 1:  # crate displacement at the tf rate, always
             if ground_truth:
+                gripper = Pose(tuple(p_gripper[k]), tuple(q_path[k]))
+                scene.set_gripper(gripper)
+                truth = scene.ground_truth(gripper)
                 tf_samples.append((int(t_ns[k]), truth))
+                crate = truth["crate"]
+            else:
+                crate = scene.crate_pose()
+            max_disp = max(max_disp, math.dist(crate.position_m, crate0.position_m))
+            rot = tf.angle_between(crate.quaternion_xyzw, crate0.quaternion_xyzw)
+            max_rot = max(max_rot, rot)
         if img_every and k % img_every == 0:
-            gripper = Pose(tuple(p_gripper[k]), tuple(q_path[k]))  # type: ignore[arg-type]
+            gripper = Pose(tuple(p_gripper[k]), tuple(q_path[k]))
+            scene.set_gripper(gripper)
             img, _ = scene.render(gripper)
             images.append((int(t_ns[k]), img))
 
@@ -201,7 +206,9 @@ def run_trial(
     rel = tf.compose(tf.inverse(scene.hole_pose()), scene.bottle_pose())
     x, y, z = rel.position_m
     radial_mm = math.hypot(x, y) / MM
-    inside = z / MM <= -g.inside_depth_mm and radial_mm <= g.hole_clearance_mm + g.inside_tolerance_mm
+    inside = (
+        z / MM <= -g.inside_depth_mm and radial_mm <= g.hole_clearance_mm + g.inside_tolerance_mm
+    )
     gripped = scene.gripped
     success = bool(gripped and inside)
     max_hole = float(hole_f.max()) if n else 0.0
@@ -212,7 +219,9 @@ def run_trial(
     elif success:
         reason = f"bottom {-z / MM:.1f} mm inside, {radial_mm:.1f} mm off the hole axis"
     else:
-        reason = f"stuck: bottom {z / MM:+.1f} mm from the rim, {radial_mm:.1f} mm off the hole axis"
+        reason = (
+            f"stuck: bottom {z / MM:+.1f} mm from the rim, {radial_mm:.1f} mm off the hole axis"
+        )
     outcome = TrialOutcome(
         success=success,
         d=label,
