@@ -131,6 +131,8 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
             stats = summary.statistics
             counts = stats.channel_message_counts if stats else {}
             for cid, channel in sorted(summary.channels.items()):
+                if not counts.get(cid):
+                    continue  # the recorder registers every channel up front; list used ones
                 schema = summary.schemas.get(channel.schema_id)
                 channels.append(
                     ChannelInfo(

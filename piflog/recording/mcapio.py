@@ -433,6 +433,92 @@ def iter_linear(
                 yield _raw(schemas.get(channel.schema_id), channel, item)
 
 
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, then the message head
+_INDEX_ENTRY = struct.Struct("<QQ")  # log time, offset of the message in the chunk
+
+
+def write_chunk(
+    writer: Writer,
+    stream: IO[bytes],
+    messages: list[tuple[int, int, bytes, int]],
+    compression: CompressionType,
+) -> None:
+    """Write ``messages`` (channel id, log time, payload, sequence) as one chunk with its message
+    indexes straight to ``stream``, and enter it in ``writer``'s chunk indexes and statistics as
+    the writer itself would.
+
+    The camera frames' path: the mcap writer copies each payload three times on its way to the
+    file, which halved the image write throughput; this copies it once. The channels must
+    already be registered (and their records written) with ``writer``.
+    """
+    if not messages:
+        return
+    stats = getattr(writer, "_Writer__statistics", None)
+    chunk_indexes = getattr(writer, "_Writer__chunk_indices", None)
+    if stats is None or chunk_indexes is None:
+        raise RecordingError("unsupported mcap version: cannot write a chunk")
+    writer.flush()  # nothing of the writer's own may be pending in its buffers
+    parts: list[bytes] = []
+    index: dict[int, list[bytes]] = {}
+    offset = 0
+    for channel_id, log_time, data, sequence in messages:
+        head = _MESSAGE_RECORD.pack(
+            Opcode.MESSAGE, _MESSAGE_HEAD.size + len(data), channel_id, sequence, log_time, log_time
+        )
+        index.setdefault(channel_id, []).append(_INDEX_ENTRY.pack(log_time, offset))
+        parts += (head, data)
+        offset += len(head) + len(data)
+    records = b"".join(parts)
+    if compression == CompressionType.ZSTD:
+        name, stored = "zstd", zstandard.compress(records)
+    elif compression == CompressionType.LZ4:
+        name, stored = "lz4", lz4.frame.compress(records)
+    else:
+        name, stored = "", records
+    start_time = min(m[1] for m in messages)
+    end_time = max(m[1] for m in messages)
+    body_length = _CHUNK_HEAD.size + len(name) + _U64.size + len(stored)
+    chunk_start = stream.tell()
+    stream.write(
+        _RECORD.pack(Opcode.CHUNK, body_length)
+        + _CHUNK_HEAD.pack(start_time, end_time, len(records), zlib.crc32(records), len(name))
+        + name.encode()
+        + _U64.pack(len(stored))
+    )
+    stream.write(stored)
+    index_start = position = stream.tell()
+    index_records: list[bytes] = []
+    index_offsets: dict[int, int] = {}
+    for channel_id, entries in index.items():
+        body = struct.pack("<HI", channel_id, _INDEX_ENTRY.size * len(entries)) + b"".join(entries)
+        record = _RECORD.pack(Opcode.MESSAGE_INDEX, len(body)) + body
+        index_offsets[channel_id] = position
+        position += len(record)
+        index_records.append(record)
+    stream.write(b"".join(index_records))
+    chunk_indexes.append(
+        ChunkIndex(
+            message_start_time=start_time,
+            message_end_time=end_time,
+            chunk_start_offset=chunk_start,
+            chunk_length=_RECORD.size + body_length,
+            message_index_offsets=index_offsets,
+            message_index_length=position - index_start,
+            compression=name,
+            compressed_size=len(stored),
+            uncompressed_size=len(records),
+        )
+    )
+    stats.message_start_time = (
+        min(start_time, stats.message_start_time) if stats.message_count else start_time
+    )
+    stats.message_end_time = max(end_time, stats.message_end_time)
+    stats.message_count += len(messages)
+    stats.chunk_count += 1
+    for channel_id, entries in index.items():
+        stats.channel_message_counts[channel_id] += len(entries)
+
+
 def set_compression(writer: Writer, compression: CompressionType) -> None:
     """Set the compression of the writer's next chunks.
 

@@ -53,7 +53,7 @@ from piflog.model import (
 )
 from piflog.recording import channels as ch
 from piflog.recording.channels import Channel, ChunkClass
-from piflog.recording.mcapio import set_compression
+from piflog.recording.mcapio import set_compression, write_chunk
 
 _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.CameraCalibration": CameraCalibration,
@@ -239,8 +239,17 @@ class _FileWriter:
         }
         self._held_bytes = 0
         self._held_limit = chunk_size
+        self._images: list[tuple[int, int, bytes, int]] = []  # channel id, time, payload, seq
+        self._images_bytes = 0
         self._fsync_interval_s = fsync_interval_s
         self._last_fsync = time.monotonic()
+        # Every channel is registered up front: its schema and channel records then go into
+        # the first chunk (with the session record), before any image chunk, which this
+        # writer writes itself (see write_chunk) and which a linear scan of a torn file can
+        # only read if it knows the channel already.
+        for channel in ch.ALL:
+            if channel is not ch.LABEL:
+                self._channel_id(channel)
 
     def _channel_id(self, channel: Channel) -> int:
         cid = self._channel_ids.get(channel.topic)
@@ -267,7 +276,10 @@ class _FileWriter:
 
     def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
         if channel.chunk == "image":
-            self._add(channel, log_time, payload, sequence)
+            self._images.append((self._channel_id(channel), log_time, payload, sequence))
+            self._images_bytes += len(payload)
+            if self._images_bytes >= self._held_limit:
+                self._write_images()
             return
         self._held[channel.chunk].append((channel, log_time, payload, sequence))
         self._held_bytes += len(payload)
@@ -278,7 +290,7 @@ class _FileWriter:
         held = self._held[chunk]
         if not held:
             return
-        self._writer.flush()  # end the image chunk in progress
+        self._write_images()  # end the image chunk in progress
         set_compression(self._writer, CHUNK_COMPRESSION[chunk])
         for item in held:
             self._add(*item)
@@ -287,8 +299,15 @@ class _FileWriter:
         self._held_bytes -= sum(len(item[2]) for item in held)
         held.clear()
 
+    def _write_images(self) -> None:
+        write_chunk(self._writer, self._stream, self._images, CHUNK_COMPRESSION["image"])
+        self._images.clear()
+        self._images_bytes = 0
+
     def end_trial(self, *, force_sync: bool = False) -> None:
-        # bulk before table: the outcome (in the table chunk) is what marks a trial complete
+        # images, then bulk, then table: the outcome (in the table chunk) is what marks a
+        # trial complete, so a complete trial has all its data before it in the file
+        self._write_images()
         self._write_held("bulk")
         self._write_held("table")
         now = time.monotonic()

@@ -82,8 +82,14 @@ def bench_images(folder: Path, frames: list[bytes]) -> dict[str, float]:
                 t.log_image(data, time_ns=SECOND + k)
             t.set_outcome(TrialOutcome(None, None), end_ns=2 * SECOND)
 
-    t_plain = best(plain)
-    t_rec = best(recorded)
+    # interleaved, best of 7 each: the machine is shared, and load comes and goes
+    runs: dict[str, list[float]] = {"plain": [], "recorded": []}
+    for _ in range(7):
+        for name, fn in (("plain", plain), ("recorded", recorded)):
+            t = time.perf_counter()
+            fn()
+            runs[name].append(time.perf_counter() - t)
+    t_plain, t_rec = min(runs["plain"]), min(runs["recorded"])
     saved = writer.CHUNK_COMPRESSION["image"]
     writer.CHUNK_COMPRESSION["image"] = CompressionType.ZSTD
     try:
