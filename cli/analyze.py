@@ -5,16 +5,17 @@ from __future__ import annotations
 import contextlib
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
 from cli.common import console, err_console, progress, warn
-from piflog.analysis.run import Analysis, analyze, check_outdir, default_outdir, write_outputs
 from piflog.errors import InputError
-from piflog.recording.reader import open_dataset
+
+if TYPE_CHECKING:
+    from piflog.analysis.run import Analysis
 
 
 def command(
@@ -71,6 +72,14 @@ def command(
     Writes analysis.rrd (with its layout), summary.json, trials.parquet,
     displacement.parquet and PNG images of the maps into OUTDIR.
     """
+    # imported here, not at start-up: every other piflog command loads this module too
+    import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
+
+    import piflog.analysis.figures
+    import piflog.viz.analysis  # noqa: F401
+    from piflog.analysis.run import analyze, check_outdir, default_outdir, write_outputs
+    from piflog.recording.reader import open_dataset
+
     start = time.perf_counter()
     dataset = open_dataset(paths)
     warn(dataset.warnings)

@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 import polars as pl
-from scipy.stats import spearmanr
 
 from piflog.analysis.kde import KDE2D
 from piflog.analysis.maps import SearchBox, weighted_kde
@@ -52,6 +51,8 @@ def spearman(sim_values: np.ndarray, real_values: np.ndarray) -> dict[str, Any]:
     elif np.ptp(sim_values) == 0 or np.ptp(real_values) == 0:
         out["reason"] = "constant values on one side; no ranking to compare"
     else:
+        from scipy.stats import spearmanr  # scipy.stats takes ~1 s to import: only when used
+
         result = spearmanr(sim_values, real_values)
         out["rho"] = float(result.statistic)
         out["p_value"] = float(result.pvalue)

@@ -85,9 +85,16 @@ def series_from_poses(
         trial=trial,
         source=source,
         t_s=(t_ns - t_ns[0]) / 1e9,
-        translation_mm=(length - float(np.median(length[:quiet]))) * 1000.0,
+        translation_mm=(length - _median(length[:quiet])) * 1000.0,
         rotation_deg=np.degrees(2 * np.arccos(dot)),
     )
+
+
+def _median(values: np.ndarray) -> float:
+    """The median of a short array (np.median costs ~40 us of overhead per call)."""
+    s = np.sort(values)
+    n = len(s)
+    return float(s[n // 2] if n % 2 else (s[n // 2 - 1] + s[n // 2]) / 2)
 
 
 def _quiet_count(n: int) -> int:
@@ -98,8 +105,8 @@ def _quiet_count(n: int) -> int:
 def _floor(values: np.ndarray, minimum: float) -> tuple[float, float]:
     """(median, floor) of a series' quiet first part."""
     quiet = values[: _quiet_count(len(values))]
-    median = float(np.median(quiet))
-    robust_std = 1.4826 * float(np.median(np.abs(quiet - median)))
+    median = _median(quiet)
+    robust_std = 1.4826 * _median(np.abs(quiet - median))
     return median, max(K_SIGMA * robust_std, minimum)
 
 

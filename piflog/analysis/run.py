@@ -373,7 +373,8 @@ def check_outdir(outdir: Path) -> None:
 
 
 def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:
-    """Write analysis.rrd, summary.json, trials.parquet, displacement.parquet and the PNG maps
+    """Write analysis.rrd, summary.json, trials.parquet, displacement.parquet (one row per
+    trial with M3 poses) and displacement_sets.parquet (per set) and the PNG maps
     into a temporary folder beside ``outdir``, then put it in place of ``outdir`` as a whole.
     On any failure nothing is left behind and an earlier ``outdir`` is untouched."""
     from piflog.analysis.figures import write_images
@@ -401,6 +402,8 @@ def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:
         if result.displacement.height:
             files["displacement"] = tmp / "displacement.parquet"
             result.displacement.write_parquet(files["displacement"])
+            files["displacement_sets"] = tmp / "displacement_sets.parquet"
+            result.displacement_sets.write_parquet(files["displacement_sets"])
         write_rrd(result, files["rrd"], summary=data)
         for name, path in write_images(result, tmp).items():
             files[name] = path

@@ -22,6 +22,7 @@ import numpy as np
 import rerun as rr
 
 if TYPE_CHECKING:
+    from piflog.analysis.displacement import DisplacementSeries
     from piflog.analysis.kde import Limits2D
     from piflog.analysis.run import Analysis
 
@@ -49,6 +50,8 @@ class AnalysisPaths:
     peak_hist: str = "/displacement/peak_histogram_mm"
     peak_map_mm: str = "/displacement/peak_mm_per_cell"
     peak_map_deg: str = "/displacement/peak_deg_per_cell"
+    peak_map_mm_p90: str = "/displacement/peak_mm_p90_per_cell"
+    peak_map_deg_p90: str = "/displacement/peak_deg_p90_per_cell"
     summary: str = "/summary"
 
     def real_kde(self, name: str) -> str:
@@ -166,6 +169,32 @@ def log_analysis(rec: rr.RecordingStream, result: Analysis, summary: dict[str, A
     )
 
 
+#: Above this many simulated trials, only the trials of the sets with a tab of their own get a
+#: curve each; every other simulated set gets its median curve (keeps a 2925-trial sweep to
+#: ~1200 series instead of ~5850, and the viewer readable).
+MAX_SIM_CURVES = 600
+
+
+def _median_curve(series: list[DisplacementSeries]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The median translation and rotation of a set's trials on the first trial's times."""
+    t = series[0].t_s
+    mm = np.median([np.interp(t, s.t_s, s.translation_mm) for s in series], axis=0)
+    deg = np.median([np.interp(t, s.t_s, s.rotation_deg) for s in series], axis=0)
+    return t, mm, deg
+
+
+def _send_curve(
+    rec: rr.RecordingStream, leaf: str, t: np.ndarray, mm: np.ndarray, deg: np.ndarray
+) -> None:
+    index = [rr.TimeColumn("trial_time", duration=t)]
+    rec.send_columns(
+        f"{PATHS.translation}/{leaf}", indexes=index, columns=rr.Scalars.columns(scalars=mm)
+    )
+    rec.send_columns(
+        f"{PATHS.rotation}/{leaf}", indexes=index, columns=rr.Scalars.columns(scalars=deg)
+    )
+
+
 def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
     if not result.series:
         return
@@ -176,28 +205,29 @@ def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
         ).rows()
     }
     files = {f: i for i, f in enumerate(dict.fromkeys(s.file for s in result.series))}
+    tabs = set(displacement_tabs(result))
+    sim_count = sum(1 for s in result.series if meta[(s.file, s.trial)][2] == "sim")
+    by_set: dict[str, list[DisplacementSeries]] = {}
     for s in result.series:
         x, p, src, blind = meta[(s.file, s.trial)]
         name = set_name(x, p, blind, src)
+        if src == "sim" and sim_count > MAX_SIM_CURVES and name not in tabs:
+            by_set.setdefault(name, []).append(s)
+            continue
         leaf = f"f{files[s.file]}_t{s.trial}" if len(files) > 1 else f"t{s.trial}"
-        index = [rr.TimeColumn("trial_time", duration=s.t_s)]
-        rec.send_columns(
-            f"{PATHS.translation}/{name}/{leaf}",
-            indexes=index,
-            columns=rr.Scalars.columns(scalars=s.translation_mm),
-        )
-        rec.send_columns(
-            f"{PATHS.rotation}/{name}/{leaf}",
-            indexes=index,
-            columns=rr.Scalars.columns(scalars=s.rotation_deg),
-        )
+        _send_curve(rec, f"{name}/{leaf}", s.t_s, s.translation_mm, s.rotation_deg)
+    for name, group in by_set.items():
+        _send_curve(rec, f"{name}/median_of_{len(group)}", *_median_curve(group))
     peaks = result.displacement
     for (x, p, src, blind), part in peaks.group_by(
         "x_mm", "phi_deg", "session_source", "blind", maintain_order=True
     ):
+        name = set_name(float(x), float(p), bool(blind), str(src))
+        if src == "sim" and name not in tabs:
+            continue  # simulated sets: the per-cell maps of median and 90th percentile peaks
         counts, _ = np.histogram(part["peak_mm"].to_numpy(), bins=HIST_BINS_MM)
         rec.log(
-            f"{PATHS.peak_hist}/{set_name(float(x), float(p), bool(blind), str(src))}",
+            f"{PATHS.peak_hist}/{name}",
             rr.BarChart(counts, abscissa=HIST_BINS_MM[:-1]),
             static=True,
         )
@@ -207,6 +237,8 @@ def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
         for col, path in (
             ("peak_mm_median", PATHS.peak_map_mm),
             ("peak_deg_median", PATHS.peak_map_deg),
+            ("peak_mm_p90", PATHS.peak_map_mm_p90),
+            ("peak_deg_p90", PATHS.peak_map_deg_p90),
         ):
             grid = np.full(cells.box.shape, np.nan)
             ia = cells.box.cell_index(sim_sets["x_mm"].to_numpy(), 0)

@@ -261,9 +261,13 @@ def analysis_blueprint(
     if displacement_sets:
         per_set = [
             rrb.Vertical(
-                rrb.TimeSeriesView(origin=f"{paths.translation}/{s}", name=f"{s} · |p| change [mm]"),
+                rrb.TimeSeriesView(
+                    origin=f"{paths.translation}/{s}", name=f"{s} · |p| change [mm]"
+                ),
                 rrb.TimeSeriesView(origin=f"{paths.rotation}/{s}", name=f"{s} · rotation [deg]"),
-                rrb.BarChartView(origin=f"{paths.peak_hist}/{s}", name=f"{s} · peak [mm] histogram"),
+                rrb.BarChartView(
+                    origin=f"{paths.peak_hist}/{s}", name=f"{s} · peak [mm] histogram"
+                ),
                 name=s,
             )
             for s in displacement_sets
@@ -274,8 +278,10 @@ def analysis_blueprint(
                 rrb.TimeSeriesView(origin=paths.rotation, name="all trials · rotation [deg]"),
             ),
             rrb.Horizontal(
-                analysis_map_view(paths.peak_map_mm, "median peak translation per cell [mm]"),
+                analysis_map_view(paths.peak_map_mm, "median peak |p| change per cell [mm]"),
+                analysis_map_view(paths.peak_map_mm_p90, "90th pct. peak |p| change [mm]"),
                 analysis_map_view(paths.peak_map_deg, "median peak rotation per cell [deg]"),
+                analysis_map_view(paths.peak_map_deg_p90, "90th pct. peak rotation [deg]"),
             ),
             name="all trials",
         )
