@@ -83,12 +83,15 @@ def bench_images(folder: Path, frames: list[bytes]) -> dict[str, float]:
             t.set_outcome(TrialOutcome(None, None), end_ns=2 * SECOND)
 
     # interleaved, best of 7 each: the machine is shared, and load comes and goes
+    # (CPU time too: it is what the load of other processes disturbs least)
     runs: dict[str, list[float]] = {"plain": [], "recorded": []}
+    cpu: dict[str, list[float]] = {"plain": [], "recorded": []}
     for _ in range(7):
         for name, fn in (("plain", plain), ("recorded", recorded)):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             fn()
             runs[name].append(time.perf_counter() - t)
+            cpu[name].append(time.process_time() - c)
     t_plain, t_rec = min(runs["plain"]), min(runs["recorded"])
     saved = writer.CHUNK_COMPRESSION["image"]
     writer.CHUNK_COMPRESSION["image"] = CompressionType.ZSTD
@@ -105,6 +108,7 @@ def bench_images(folder: Path, frames: list[bytes]) -> dict[str, float]:
         "plain_mb_s": total / 1e6 / t_plain,
         "recorder_mb_s": total / 1e6 / t_rec,
         "ratio": t_plain / t_rec,
+        "cpu_ratio": min(cpu["plain"]) / min(cpu["recorded"]),
         "zstd_mb_s": total / 1e6 / t_zstd,
         "zstd_write_time_x": t_zstd / t_rec,
         "zstd_size_saving": 1 - zstd_size / none_size,
@@ -157,11 +161,13 @@ def bench_table(folder: Path, frames: list[bytes]) -> dict[str, float]:
 
     # interleaved, best of 7 each: the machine is shared, and load comes and goes
     runs: dict[Path, list[float]] = {plain: [], images: []}
+    cpu: dict[Path, list[float]] = {plain: [], images: []}
     for _ in range(7):
         for path in (plain, images):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             table(path)
             runs[path].append(time.perf_counter() - t)
+            cpu[path].append(time.process_time() - c)
     t_plain, t_images = min(runs[plain]), min(runs[images])
     stats = {}
     for name, path in (("plain", plain), ("images", images)):
@@ -173,6 +179,7 @@ def bench_table(folder: Path, frames: list[bytes]) -> dict[str, float]:
         "table_s_plain": t_plain,
         "table_s_images": t_images,
         "ratio": t_images / t_plain,
+        "cpu_ratio": min(cpu[images]) / min(cpu[plain]),
         "chunks_read_plain": stats["plain"][0],
         "chunks_read_images": stats["images"][0],
         "bytes_read_images": stats["images"][1],
@@ -231,7 +238,8 @@ def main() -> None:
     img = bench_images(folder, frames)
     print(
         f"[1] image write: plain file {img['plain_mb_s']:.0f} MB/s, Recorder "
-        f"{img['recorder_mb_s']:.0f} MB/s -> ratio {img['ratio']:.2f} (target >= 0.5); "
+        f"{img['recorder_mb_s']:.0f} MB/s -> ratio {img['ratio']:.2f} (target >= 0.5; "
+        f"in CPU time {img['cpu_ratio']:.2f}); "
         f"with zstd image chunks {img['zstd_mb_s']:.0f} MB/s = {img['zstd_write_time_x']:.1f}x "
         f"the write time for {100 * img['zstd_size_saving']:.1f} % smaller"
     )
@@ -245,7 +253,8 @@ def main() -> None:
         f"[2] trial table of 2925 trials: {table['table_s_plain'] * 1000:.0f} ms without images "
         f"({table['file_bytes_plain'] / 1e6:.0f} MB file), {table['table_s_images'] * 1000:.0f} ms "
         f"with a frame per trial ({table['file_bytes_images'] / 1e6:.0f} MB file) -> ratio "
-        f"{table['ratio']:.2f} (target <= 1.5); chunks read {table['chunks_read_plain']} vs "
+        f"{table['ratio']:.2f} (target <= 1.5; in CPU time {table['cpu_ratio']:.2f}); "
+        f"chunks read {table['chunks_read_plain']} vs "
         f"{table['chunks_read_images']} ({table['bytes_read_images'] / 1e6:.2f} MB read)"
     )
     print("[4] compression of real chunk contents:")
