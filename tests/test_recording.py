@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -336,3 +339,39 @@ def test_fast_summary_and_chunk_parsing_match_the_mcap_package(tmp_path):
             f.seek(ci.chunk_start_offset + 9)
             expected = breakup_chunk(Chunk.read(ReadDataStream(f)), validate_crc=True)
             assert read_chunk(f, ci, validate_crc=True) == expected
+
+
+FSYNC_SCRIPT = """
+import sys, time
+from pathlib import Path
+import recording_samples as rs
+from piflog.model import Grid
+from piflog.recording import Recorder
+start = time.monotonic()
+with Recorder(Path(sys.argv[1]), rs.session()) as rec:
+    for i, cell in enumerate(Grid.paper().cells()[:300]):
+        with rec.trial(cell, time_ns=(i + 1) * rs.SECOND) as t:
+            rs.log_trial(t, i + 1, images=0, forces=10)
+print(time.monotonic() - start)
+"""
+
+
+@pytest.mark.skipif(shutil.which("strace") is None, reason="needs strace to count fsync calls")
+def test_fsync_runs_at_most_about_once_a_second(tmp_path):
+    """300 trials, each flushed as it ends, but fsync'd at most once a second (and at close)."""
+    trace = tmp_path / "trace.txt"
+    strace = ["strace", "-f", "-qq", "-e", "trace=fsync,fdatasync", "-o", str(trace)]
+    r = subprocess.run(
+        [*strace, sys.executable, "-c", FSYNC_SCRIPT, str(tmp_path / "s.mcap")],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).parent,
+        timeout=300,
+    )
+    if r.returncode != 0 and "ptrace" in r.stderr:
+        pytest.skip(f"strace cannot trace here: {r.stderr.strip()}")
+    assert r.returncode == 0, r.stderr
+    seconds = float(r.stdout.strip().splitlines()[-1])
+    fsyncs = sum("fsync(" in line for line in trace.read_text().splitlines())
+    assert 1 <= fsyncs <= int(seconds) + 2, (fsyncs, seconds)
+    assert open_dataset(tmp_path / "s.mcap").trials().height == 300
