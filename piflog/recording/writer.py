@@ -61,8 +61,9 @@ _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.FrameTransforms": FrameTransforms,
 }
 
-#: Compression per chunk class. JSON shrinks ~7x with zstd; JPEG frames do not shrink and zstd
-#: on them costs ~2.5x the write time (measured in tests/bench/bench_recording.py).
+#: Compression per chunk class. Bulk chunks (JSON forces, protobuf transforms) shrink 6-7x with
+#: zstd (lz4: 3-4x); JPEG frames do not shrink at all and zstd on them made the image write
+#: 1.5-2.5x slower (measured in tests/bench/bench_recording.py, see schemas/README.md).
 CHUNK_COMPRESSION: dict[ChunkClass, CompressionType] = {
     "table": CompressionType.ZSTD,
     "bulk": CompressionType.ZSTD,
@@ -229,7 +230,6 @@ class _FileWriter:
     def __init__(self, stream: IO[bytes], chunk_size: int, fsync_interval_s: float) -> None:
         self._stream = stream
         self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.NONE)
-        set_compression(self._writer, CHUNK_COMPRESSION["image"])
         self._writer.start(profile="", library=f"piflog {piflog.__version__}")
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
@@ -295,7 +295,6 @@ class _FileWriter:
         for item in held:
             self._add(*item)
         self._writer.flush()
-        set_compression(self._writer, CHUNK_COMPRESSION["image"])
         self._held_bytes -= sum(len(item[2]) for item in held)
         held.clear()
 
