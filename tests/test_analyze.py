@@ -13,6 +13,7 @@ import pytest
 from rerun.chunk import RrdReader
 from synthetic_sweep import BEST, SECOND, write_real_session, write_sim_sweep
 
+from cli.main import main
 from piflog.model import Grid
 from piflog.recording.reader import TRIAL_SCHEMA
 
@@ -111,35 +112,32 @@ def test_analyze_mixed_sim_and_real(recordings: Path, run_cli) -> None:
     assert any(p.startswith("/displacement/peak_histogram_mm/real_x10_phi-30") for p in found)
 
 
-def test_rerun_replaces_an_earlier_analysis_as_a_whole(recordings: Path, run_cli) -> None:
+def test_rerun_replaces_an_earlier_analysis_as_a_whole(recordings: Path) -> None:
     out = recordings.parent / "out-replace"
-    assert run_cli("analyze", str(recordings / "sim.mcap"), "-o", str(out)).returncode == 0
+    assert main(["analyze", str(recordings / "sim.mcap"), "-o", str(out)]) == 0
     (out / "stray.txt").write_text("from the earlier run")
-    r = run_cli("analyze", str(recordings / "sim.mcap"), "-o", str(out), "--no-displacement")
-    assert r.returncode == 0, r.stderr
+    assert main(["analyze", str(recordings / "sim.mcap"), "-o", str(out), "--no-displacement"]) == 0
     assert not (out / "stray.txt").exists()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["displacement"] is None and summary["agreement"] is None
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".out-replace")]
 
 
-def test_default_outdir_beside_a_file(recordings: Path, run_cli, tmp_path: Path) -> None:
+def test_default_outdir_beside_a_file(tmp_path: Path) -> None:
     sim = tmp_path / "one.mcap"
     write_sim_sweep(sim, Grid.parse("x=0|5,phi=0|4"), reps=2, poses_per_trial=0)
-    r = run_cli("analyze", str(sim))
-    assert r.returncode == 0, r.stderr
+    assert main(["analyze", str(sim)]) == 0
     assert (tmp_path / "one.analysis" / "summary.json").exists()
 
 
-def test_refuses_a_folder_that_is_not_an_analysis(
-    recordings: Path, run_cli, tmp_path: Path
-) -> None:
+def test_refuses_a_folder_that_is_not_an_analysis(recordings: Path, capsys, tmp_path: Path) -> None:
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "notes.txt").write_text("keep me")
-    r = run_cli("analyze", str(recordings / "sim.mcap"), "-o", str(mine))
-    assert r.returncode == 2
-    assert r.stderr.count("\n") == 1 and "not a piflog analysis folder" in r.stderr
+    code = main(["analyze", str(recordings / "sim.mcap"), "-o", str(mine)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "not a piflog analysis folder" in err
     assert [p.name for p in mine.iterdir()] == ["notes.txt"]
 
 
@@ -157,11 +155,12 @@ def test_no_complete_trial_exits_2_and_writes_nothing(run_cli, tmp_path: Path) -
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.mcap"]
 
 
-def test_real_session_without_labels_exits_2(recordings: Path, run_cli, tmp_path: Path) -> None:
+def test_real_session_without_labels_exits_2(recordings: Path, capsys, tmp_path: Path) -> None:
     path = tmp_path / "unlabelled.mcap"
     write_real_session(path, REAL_SETS[:2], reps=2, labelled=False, poses_per_trial=0)
-    r = run_cli("analyze", str(recordings / "sim.mcap"), str(path), "-o", str(tmp_path / "out"))
-    assert r.returncode == 2
-    assert "has no labelled trial" in r.stderr and "piflog label" in r.stderr
+    code = main(["analyze", str(recordings / "sim.mcap"), str(path), "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert "has no labelled trial" in err and "piflog label" in err
     assert not (tmp_path / "out").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]

@@ -138,8 +138,9 @@ def log_analysis(rec: rr.RecordingStream, result: Analysis, summary: dict[str, A
                         to_pixels(limits, g, xs, ps),
                         colors=PEAK_COLOR,
                         radii=3.0,
-                        labels=[
-                            f"{p.rank}: [{p.x_mm:.1f} mm, {p.phi_deg:.1f}°] {p.value:.3f}"
+                        labels=[  # the product's value: the peaks are the product's
+                            f"{p.rank}: [{p.x_mm:.1f} mm, {p.phi_deg:.1f}°]"
+                            + (f" {p.value:.3f}" if path == PATHS.product else "")
                             for p in result.peaks
                         ],
                         show_labels=True,
