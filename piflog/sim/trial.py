@@ -159,8 +159,8 @@ def run_trial(
     first = Pose(tuple(p_gripper[0]), tuple(q_path[0]))
     scene.hold(first, bottle_noise)
 
-    dt_ns = round(traj.dt_s * 1e9)
-    t_ns = start_ns + dt_ns * np.arange(1, n + 1, dtype=np.int64)
+    # step k ends at k * dt exactly (to the ns): 30 Hz ground truth is every 8th 1/240 s step
+    t_ns = start_ns + np.round(np.arange(1, n + 1) * traj.dt_s * 1e9).astype(np.int64)
     hole_n = np.zeros(n)
     crate_n = np.zeros(n)
     tf_every = max(1, round(1.0 / (d.tf_rate_hz * traj.dt_s)))
@@ -231,7 +231,10 @@ def run_trial(
         crate_rot_deg=round(math.degrees(max_rot), 4),
         reason=reason,
     )
-    phases = [(PHASES[i], int(t_ns[a] - dt_ns), int(t_ns[b])) for i, a, b in traj.phase_spans()]
+    phases = [
+        (PHASES[i], int(t_ns[a - 1]) if a > 0 else start_ns, int(t_ns[b]))
+        for i, a, b in traj.phase_spans()
+    ]
     return TrialResult(
         spec=spec,
         outcome=outcome,

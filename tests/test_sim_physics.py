@@ -1,0 +1,134 @@
+"""The simulated trial against the geometry and the paper's sensitivities (real pybullet)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from piflog.model import ActionParams, BodyPerturbation, OutcomeLabel, Perturbation
+from piflog.sim.path import interference_mm, plan
+from piflog.sim.scene import Scene
+from piflog.sim.trial import TrialResult, TrialSpec, run_trial
+
+
+@pytest.fixture(scope="module")
+def scene():
+    with Scene() as s:
+        yield s
+
+
+def run(scene: Scene, x: float, phi: float, crate: BodyPerturbation | None = None) -> TrialResult:
+    pert = Perturbation(crate=crate or BodyPerturbation())
+    spec = TrialSpec(ActionParams(x, phi), rep=1, seed=0, index=0, perturbation=pert)
+    return run_trial(scene, spec, start_ns=0, ground_truth=False)
+
+
+def geometric_verdict(x: float, phi: float, scene: Scene) -> bool | None:
+    """What the path and the clearance say, computed here from the path's waypoints and the
+    swept outline: True (clear success), False (clear failure), None (too close to call)."""
+    g = scene.geom
+    path = plan(ActionParams(x, phi), g)
+    off = abs(path.upright_x_mm) - g.hole_clearance_mm  # > 0: upright bottle overlaps the rim
+    press = interference_mm(path, g)
+    if off <= 1e-9 and press <= 1e-9:  # touching the wall at most (the tilted paths end so)
+        return True
+    if off > 2.0 or press > 2.0:
+        return False
+    return None
+
+
+# cells across the map: inside the band (straight, tilted both ways, the wide part at large
+# |phi|) and outside it (lands on the rim, face on the near edge, far off)
+CELLS = [
+    (0.0, 0.0),
+    (0.0, 10.0),
+    (0.0, -24.0),
+    (-5.0, -40.0),
+    (10.0, 44.0),
+    (5.0, 0.0),
+    (-10.0, 4.0),
+    (15.0, 20.0),
+    (-20.0, -30.0),
+    (30.0, -10.0),
+]
+
+
+def test_noise_free_success_band_matches_geometry(scene: Scene) -> None:
+    verdicts = {cell: geometric_verdict(*cell, scene) for cell in CELLS}
+    assert None not in verdicts.values(), verdicts  # the chosen cells are clear-cut
+    assert sum(verdicts.values()) >= 4 and sum(not v for v in verdicts.values()) >= 4
+    for (x, phi), expected in verdicts.items():
+        outcome = run(scene, x, phi).outcome
+        assert outcome.success is expected, (x, phi, outcome)
+
+
+def jam_threshold(scene: Scene, values: list[float], make: callable) -> float:
+    """The first value at which the straight insertion fails; every value below succeeds."""
+    results = [(v, bool(run(scene, 0.0, 0.0, make(v)).outcome.success)) for v in values]
+    failing = [v for v, ok in results if not ok]
+    assert failing, results
+    first = failing[0]
+    assert all(ok for v, ok in results if v < first), results
+    assert all(not ok for v, ok in results if v >= first), results  # no success beyond
+    return first
+
+
+def test_straight_insertion_jams_at_about_2_5_mm_lateral(scene: Scene) -> None:
+    values = [2.0 + 0.125 * i for i in range(10)]  # 2.0 .. 3.125 mm
+    for sign in (1, -1):
+        t = jam_threshold(
+            scene, values, lambda v, s=sign: BodyPerturbation(pos_axis="x", pos_mm=s * v)
+        )
+        assert abs(t - 2.5) <= 0.2 * 2.5, t
+
+
+@pytest.mark.parametrize("axis", ["y", "z"])  # pitch and yaw about the crate's own origin
+def test_straight_insertion_jams_at_about_0_8_deg_pitch_yaw(scene: Scene, axis: str) -> None:
+    values = [0.5 + 0.1 * i for i in range(9)]  # 0.5 .. 1.3 deg
+    t = jam_threshold(scene, values, lambda v: BodyPerturbation(rot_axis=axis, rot_deg=v))
+    assert abs(t - 0.8) <= 0.5 * 0.8, t
+
+
+def test_forces_grade_failure_above_scraping_above_clean(scene: Scene) -> None:
+    clean = run(scene, 0.0, 0.0)
+    scraping = [run(scene, 0.0, phi) for phi in (10.0, 20.0, -30.0)]
+    failing = run(scene, -5.0, 5.0)
+    assert clean.outcome.success and clean.outcome.d == OutcomeLabel.SUCCESS_NO_FORCE
+    assert clean.outcome.max_hole_force_n == 0.0
+    assert not failing.outcome.success and failing.outcome.d == OutcomeLabel.FAILURE
+    for s in scraping:  # the tilted path ends with the bottle against the far wall
+        o = s.outcome
+        assert o.success
+        assert (
+            clean.outcome.max_hole_force_n < o.max_hole_force_n < failing.outcome.max_hole_force_n
+        )
+        assert o.d in (OutcomeLabel.SUCCESS_SMALL_FORCE, OutcomeLabel.SUCCESS_MEDIUM_FORCE)
+    # newtons from the contact reports, finite and near the drive's press (not 0-or-limit)
+    f = failing.outcome.max_hole_force_n
+    assert 60.0 < f < 200.0
+    for r in [clean, failing, *scraping]:
+        assert np.isfinite(r.hole_n).all() and np.isfinite(r.crate_n).all()
+        assert len(r.hole_n) == len(r.t_ns)
+
+
+def test_force_grades_with_how_far_the_path_presses(scene: Scene) -> None:
+    """A jam's force is the drive's spring pressed by the rest of the path: the same bottle
+    landing on the rim with less of the path left gives a smaller force, not one limit."""
+    deep = run(scene, 5.0, 0.0)
+    # the crate 15 mm lower than the robot believes: the path presses 15 mm less past the rim
+    shallow = run(scene, 5.0, 0.0, BodyPerturbation(pos_axis="z", pos_mm=-15.0))
+    assert not deep.outcome.success and not shallow.outcome.success
+    assert 20.0 < shallow.outcome.max_hole_force_n < 0.8 * deep.outcome.max_hole_force_n
+
+
+def test_the_filter_and_the_raw_series(scene: Scene) -> None:
+    r = run(scene, 3.5, 5.0)
+    window = round(scene.drive.force_filter_ms / 1000 / scene.drive.timestep_s)
+    k = int(np.argmax(r.hole_n))
+    lo = max(0, k - window + 1)
+    assert r.hole_filtered_n[k] == pytest.approx(r.hole_n[lo : k + 1].mean())
+    assert r.outcome.max_hole_force_n == pytest.approx(r.hole_filtered_n.max(), abs=1e-3)
+    assert "moving_average_20ms" in r.filter
+    assert math.isfinite(r.outcome.crate_disp_mm)

@@ -1,0 +1,276 @@
+"""The sweep: recording content, determinism across workers, kill -9 + resume, refusals, bad
+input, the markers file, rendered frames (real pybullet, real MCAP files, the real CLI)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import jsonschema
+import numpy as np
+import polars as pl
+import pytest
+import yaml
+
+from piflog.model import Grid, NoiseModel
+from piflog.recording import channels as ch
+from piflog.recording import open_dataset
+from piflog.sim.geometry import MarkerConfig, write_markers_yaml
+from piflog.sim.sweep import SweepConfig, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+GRID = "x=-10:10:5,phi=-20:20:10"  # 5 x 5 cells
+REPS = 2
+SEED = 11
+TABLE_COLUMNS = [
+    "key",
+    "x_mm",
+    "phi_deg",
+    "rep",
+    "seed",
+    "success",
+    "d",
+    "max_hole_force_n",
+    "max_crate_force_n",
+    "crate_disp_mm",
+    "crate_rot_deg",
+    *[
+        f"{b}_noise_{f}"
+        for b in ("crate", "bottle")
+        for f in ("pos_axis", "pos_mm", "rot_axis", "rot_deg")
+    ],
+]
+
+
+def table(folder: Path) -> pl.DataFrame:
+    return open_dataset(folder).trials().select(TABLE_COLUMNS).sort("key")
+
+
+def cli(*args: str, **kw) -> subprocess.CompletedProcess[str]:
+    """The real command in a subprocess, as a user runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "cli.main", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+        **kw,
+    )
+
+
+def cli_here(capsys, *args: str) -> subprocess.CompletedProcess[str]:
+    """The same entry point in this process (saves the interpreter start for quick refusals)."""
+    from cli.main import main
+
+    capsys.readouterr()
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(list(args), code, out, err)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    """The uninterrupted sweep, 2 workers, through the CLI."""
+    out = tmp_path_factory.mktemp("ref") / "sweep"
+    r = cli(
+        "record",
+        "sim",
+        "--grid",
+        GRID,
+        "--reps",
+        str(REPS),
+        "--seed",
+        str(SEED),
+        "--workers",
+        "2",
+        "-o",
+        str(out),
+    )
+    assert r.returncode == 0, r.stderr
+    assert f"{5 * 5 * REPS}/{5 * 5 * REPS} trials" in r.stdout
+    return out
+
+
+def test_reference_sweep_records_every_trial(reference: Path) -> None:
+    ds = open_dataset(reference)
+    assert ds.warnings == []
+    assert sorted(f.name for f in ds.files) == ["shard-000.mcap", "shard-001.mcap"]
+    sessions = ds.sessions()
+    assert len(sessions) == 1  # both shards share one session id
+    s = sessions[0]
+    assert s["source"] == "sim" and s["seed"] == SEED and s["reps"] == REPS
+    assert Grid.from_dict(s["grid"]) == Grid.parse(GRID)
+    assert s["noise"] == NoiseModel().to_dict()
+    assert s["scene"]["geometry"]["hole_clearance_mm"] > 0 and s["camera"]["width"] == 640
+    assert s["markers"]["ids"] == {"m1": 1, "m2": 2, "m3": 3}
+    t = ds.trials()
+    assert t.height == 50 and t["key"].n_unique() == 50
+    assert t["success"].sum() > 0 and (~t["success"]).sum() > 0
+
+
+def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> None:
+    ds = open_dataset(reference)
+    row = ds.trials().filter(pl.col("key") == "x=0,phi=10,rep=1").row(0, named=True)
+    msgs = list(ds.messages(row["file"], row["trial"]))
+    by_topic: dict[str, list] = {}
+    for m in msgs:
+        by_topic.setdefault(m.topic, []).append(m)
+        assert row["start_ns"] <= m.log_time_ns <= row["end_ns"]
+        if m.schema.startswith("piflog."):
+            jsonschema.validate(m.data, ch.json_schema(m.schema))
+    start = by_topic[ch.TRIAL_START.topic][0].data
+    assert start["perturbation"]["crate"]["pos_axis"] in "xyz" and len(start["path"]) == 4
+    phases = [m.data["phase"] for m in by_topic[ch.PHASE.topic]]
+    assert phases == ["approach", "first_linear", "circular", "second_linear"]
+    forces = by_topic[ch.CONTACT_FORCE.topic]
+    assert 1 <= len(forces) <= 4  # batched: one message per phase, not one per step
+    t = np.concatenate([f.data["t_ns"] for f in forces])
+    dt = np.diff(t)
+    assert np.all(np.abs(dt - 1e9 / 240) <= 1)  # every physics step
+    assert forces[0].data["filter"].startswith("moving_average_20ms")
+    hole = np.concatenate([f.data["hole_filtered_n"] for f in forces])
+    assert max(hole) == pytest.approx(row["max_hole_force_n"], abs=1e-3)
+    tfs = by_topic[ch.WORLD_TF.topic]
+    times = np.array([m.log_time_ns for m in tfs])
+    assert np.diff(times).max() <= 1e9 / 30 + 1  # ground truth at >= 30 Hz
+    frames = {tr.child_frame_id for tr in tfs[1].data.transforms}
+    assert frames >= {"bottle", "crate", "hole", "gripper", "marker_m1", "marker_m2", "marker_m3"}
+    assert {tr.parent_frame_id for tr in tfs[1].data.transforms} == {"world"}
+    outcome = by_topic[ch.OUTCOME.topic][0].data
+    assert outcome["success"] is True and outcome["d"] in (3, 4, 5)
+
+
+def test_same_table_with_one_worker(reference: Path, tmp_path: Path) -> None:
+    config = SweepConfig.new(Grid.parse(GRID), reps=REPS, seed=SEED)
+    run_sweep(config, tmp_path / "one", workers=1)
+    assert table(tmp_path / "one").equals(table(reference))
+
+
+def test_kill_9_and_resume_gives_the_same_table(reference: Path, tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli.main", "record", "sim", "--grid", GRID, "--reps", str(REPS),
+         "--seed", str(SEED), "--workers", "2", "-o", str(out)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    done = 0
+    while time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+        try:
+            done = open_dataset(out).trials().height
+        except Exception:  # folder or shards not there yet
+            continue
+        if done >= 6:
+            break
+    assert proc.poll() is None, "the sweep ended before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its workers, as a crash would
+    proc.wait()
+    ds = open_dataset(out)
+    partial = ds.trials().height
+    assert 0 < partial < 50
+    before = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in out.iterdir()}
+    r = cli("record", "sim", "--resume", "-o", str(out), "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    assert "already done" in r.stdout
+    after = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in out.iterdir()}
+    assert all(after[name] == digest for name, digest in before.items())  # old shards untouched
+    assert len(after) > len(before)  # new shards
+    assert table(out).equals(table(reference))
+
+
+def test_existing_folder_is_refused(reference: Path) -> None:
+    before = {f.name: f.stat().st_mtime_ns for f in reference.iterdir()}
+    r = cli("record", "sim", "--grid", "coarse", "-o", str(reference))
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "already exists" in r.stderr
+    assert {f.name: f.stat().st_mtime_ns for f in reference.iterdir()} == before
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--grid", "x=1:0:1,phi=0"], "grid spec"),
+        (["--grid", "banana"], "grid spec"),
+        (["--reps", "0"], "--reps"),
+        (["--workers", "0"], "--workers"),
+        (["--backend", "slurm"], "--backend"),
+    ],
+)
+def test_bad_input_one_line_exit_2(capsys, args: list[str], needle: str, tmp_path: Path) -> None:
+    r = cli_here(capsys, "record", "sim", *args, "-o", str(tmp_path / "new"))
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and needle in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "new").exists()
+
+
+def test_resume_refuses_non_dataset_and_conflicts(capsys, reference: Path, tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "a.mcap").write_bytes(b"not an mcap file at all")
+    for folder in ("empty", "junk", "missing"):
+        r = cli_here(capsys, "record", "sim", "--resume", "-o", str(tmp_path / folder))
+        assert r.returncode == 2 and r.stderr.strip().count("\n") == 0, r.stderr
+    r = cli_here(capsys, "record", "sim", "--resume", "-o", str(reference), "--seed", str(SEED + 1))
+    assert r.returncode == 2 and "--seed conflicts" in r.stderr
+    r = cli_here(capsys, "record", "sim", "--resume", "-o", str(reference), "--grid", "coarse")
+    assert r.returncode == 2 and "--grid conflicts" in r.stderr
+    r = cli_here(
+        capsys,
+        "record",
+        "sim",
+        "--resume",
+        "-o",
+        str(reference),
+        "--seed",
+        str(SEED),
+        "--reps",
+        str(REPS),
+    )
+    assert r.returncode == 0 and "0 run now" in r.stdout  # agreeing options are fine
+
+
+def test_markers_file(tmp_path: Path) -> None:
+    path = write_markers_yaml(tmp_path / "markers.yaml")
+    data = yaml.safe_load(path.read_text())
+    assert data["dictionary"] == "DICT_4X4_50" and hasattr(cv2.aruco, data["dictionary"])
+    assert data["ids"] == {"m1": 1, "m2": 2, "m3": 3}
+    assert (
+        data["size_m"] == MarkerConfig().size_m
+        and data["sizes_m"]["m3"] == MarkerConfig().m3_size_m
+    )
+
+
+def test_images_show_the_three_markers(tmp_path: Path) -> None:
+    out = tmp_path / "img"
+    r = cli("record", "sim", "--grid", "x=0,phi=20", "--reps", "1", "--seed", "1", "--images",
+            "--fps", "4", "--workers", "1", "-o", str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    ds = open_dataset(out)
+    session = ds.sessions()[0]
+    k = np.array(session["camera"]["k"]).reshape(3, 3)
+    assert k[0, 0] > 0 and session["scene"]["image_rate_hz"] == 4
+    row = ds.trials().row(0, named=True)
+    frames = [m for m in ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic])]
+    assert len(frames) >= 4
+    img = cv2.imdecode(np.frombuffer(frames[0].data.data, np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (480, 640, 3)
+    detector = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), cv2.aruco.DetectorParameters()
+    )
+    _, ids, _ = detector.detectMarkers(img)
+    assert ids is not None and sorted(ids.ravel().tolist()) == [1, 2, 3]
+    calib = list(
+        open_dataset(out).messages(row["file"], row["trial"], topics=[ch.CAMERA_CALIBRATION.topic])
+    )
+    assert calib == [] or calib[0].data.width == 640
+    info = json.dumps(session)
+    assert "image_rate_hz" in info
