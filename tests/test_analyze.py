@@ -164,3 +164,14 @@ def test_real_session_without_labels_exits_2(recordings: Path, capsys, tmp_path:
     assert "has no labelled trial" in err and "piflog label" in err
     assert not (tmp_path / "out").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def test_real_only_input_has_no_best_and_no_agreement(recordings: Path, tmp_path: Path) -> None:
+    out = tmp_path / "real-only"
+    assert main(["analyze", str(recordings / "real.mcap"), "-o", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    jsonschema.validate(summary, SCHEMA)
+    assert summary["best"] is None and summary["peaks"] == [] and summary["agreement"] is None
+    assert summary["counts"]["real_sets"] == 4 and summary["kde"]["real_labels"] is not None
+    assert (out / "kde_real_labels.png").exists() and not (out / "combined_product.png").exists()
+    assert pl.read_parquet(out / "trials.parquet").height == 12

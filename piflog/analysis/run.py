@@ -196,7 +196,7 @@ def _search_box(dataset: Dataset, sim: pl.DataFrame, real: pl.DataFrame) -> Sear
                 xs += list(grid.get("x_mm", []))
                 ps += list(grid.get("phi_deg", []))
     box = SearchBox.from_values(xs, ps)
-    if real.height:
+    if sim.height and real.height:
         (x0, x1), (p0, p1) = box.limits
         half_x = (x1 - x0) / (2 * len(box.x_cells))
         half_p = (p1 - p0) / (2 * len(box.phi_cells))
