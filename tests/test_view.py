@@ -289,3 +289,30 @@ def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> No
     assert len(column(chunks, f"{camera.root}/servo/distance_mm", "Scalars:scalars")) == 3
     assert camera.sweep is not None
     assert column(chunks, f"{camera.sweep.root}/success_map", "Image:buffer")
+
+
+def test_view_shows_an_incomplete_trial_as_such(tmp_path: Path) -> None:
+    """A trial without an outcome (the robot stopped mid-trial) is still replayable."""
+    from piflog.model import ActionParams, Pose
+    from piflog.recording.writer import Recorder, SessionInfo
+
+    path = tmp_path / "stopped.mcap"
+    with (
+        Recorder(path, SessionInfo(source="real")) as rec,
+        rec.trial(ActionParams(3.5, 5.0), time_ns=BASE_NS) as trial,
+    ):
+        trial.log_image(frame_jpeg(), time_ns=BASE_NS + 10)
+        trial.log_transforms({"bottle": Pose((0, 0, 0.1))}, time_ns=BASE_NS + 20)
+        trial.log_phase("servo", index=0, start_ns=BASE_NS, end_ns=BASE_NS + 30)
+    ds = open_dataset(path)
+    selected = select_trials(ds)  # one trial: shown without a selector
+    assert [s.trial for s in selected] == [1] and "incomplete" in selected[0].view.title
+    out = tmp_path / "stopped.view.rrd"
+    write_view(ds, selected, out)
+    verify(out)
+    chunks = rrd_chunks(out)
+    text = column(chunks, "/trials/trial_0001/outcome", "TextDocument:text")[0][0]
+    assert "incomplete (no outcome)" in text
+    assert times_ns(chunks, "/trials/trial_0001/force/limit", "trial_time") == [0, 30]
+    # a real session without scene record or camera still draws the default scene
+    assert column(chunks, "/trials/trial_0001/scene/crate/body", "Boxes3D:half_sizes")
