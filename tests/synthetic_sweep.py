@@ -53,10 +53,23 @@ def write_sim_sweep(
     reps: int = 5,
     seed: int = 7,
     poses_per_trial: int = 21,
+    other_frames: bool = False,
     start_ns: int = 1_700_000_000_000_000_000,
 ) -> int:
     """A simulated sweep: per cell, round(reps * p) successes; force falls where success is
-    likely. Ground-truth M3 poses on /world/tf. Returns the number of trials."""
+    likely. Ground-truth M3 poses on /world/tf, with ``other_frames`` also the simulator's
+    other bodies in each message (crate, hole, bottle, gripper, M1, M2), as piflog.sim logs
+    them. Returns the number of trials."""
+    others = (
+        {
+            name: Pose((0.1 * i, 0.2, 0.7), (0.0, 0.0, 0.0, 1.0))
+            for i, name in enumerate(
+                ("crate", "hole", "bottle", "gripper", "marker_m1", "marker_m2")
+            )
+        }
+        if other_frames
+        else {}
+    )
     rng = np.random.default_rng(seed)
     count = 0
     with Recorder(path, SessionInfo(source="sim", seed=seed, grid=grid, reps=reps)) as rec:
@@ -72,7 +85,9 @@ def write_sim_sweep(
                         poses = marker_poses(poses_per_trial, *spike, 0.0, rng)
                         for k, pose in enumerate(poses):
                             t = t0 + 1000 + k * (TRIAL_NS // 2 // poses_per_trial)
-                            trial.log_transforms({"marker_m3": pose}, parent="world", time_ns=t)
+                            trial.log_transforms(
+                                {**others, "marker_m3": pose}, parent="world", time_ns=t
+                            )
                     force = 180.0 * (1 - p) + rep
                     trial.set_outcome(
                         TrialOutcome(

@@ -22,16 +22,18 @@ median exceeds the floor.
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import polars as pl
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
 from piflog.recording import channels as ch
-from piflog.recording.reader import Dataset, decode, iter_file
+from piflog.recording.mcapio import RawMessage, check_magic, iter_indexed, read_summary
+from piflog.recording.reader import Dataset, iter_file
 
 MARKER = "marker_m3"
 DETECTIONS = "detections"
@@ -170,13 +172,28 @@ def read_series(
     return out
 
 
+def _raw_pose_messages(path: Path) -> Iterator[RawMessage]:
+    """The two pose channels of a file: through the indexes in file order when it has a
+    summary (half the cost of a log-time-ordered read; each trial's poses are sorted by time
+    afterwards), else by the reader's linear scan."""
+    topics = list(_TOPIC_SOURCE)
+    check_magic(path)
+    with open(path, "rb") as stream:
+        summary = read_summary(path, stream)
+        if summary is not None and summary.chunk_indexes:
+            yield from iter_indexed(stream, summary, topics, log_time_order=False)
+            return
+    yield from iter_file(path, topics)
+
+
 def _read_file_poses(path: Path, wanted: set[int]) -> dict[int, dict[str, list[tuple[float, ...]]]]:
     """trial -> source -> [(t_ns, x, y, z, qx, qy, qz, qw)] of marker M3."""
     found: dict[int, dict[str, list[tuple[float, ...]]]] = defaultdict(lambda: defaultdict(list))
-    for raw in iter_file(path, list(_TOPIC_SOURCE)):
+    msg = FrameTransforms()  # one message object, parsed into again and again: no allocations
+    for raw in _raw_pose_messages(path):
         if raw.sequence not in wanted:
             continue
-        msg = decode(raw)
+        msg.ParseFromString(raw.data)
         for tf in msg.transforms:
             if tf.child_frame_id != MARKER:
                 continue
@@ -185,6 +202,7 @@ def _read_file_poses(path: Path, wanted: set[int]) -> dict[int, dict[str, list[t
             found[raw.sequence][_TOPIC_SOURCE[raw.topic]].append(
                 (stamp, t.x, t.y, t.z, r.x, r.y, r.z, r.w)
             )
+            break
     return found
 
 

@@ -1,7 +1,8 @@
-"""`piflog analyze` on a 2925-trial recording of the paper's grid (13 x 45 cells x 5 reps, made
-here with the Recorder: synthetic outcomes with a known optimum, 21 ground-truth M3 poses per
-trial on /world/tf) plus a labelled real session of 10 sets x 10 trials. Target: <= 2 s after
-start-up (imports done), reading, computing and writing everything.
+"""`piflog analyze` on a 2925-trial recording of the paper's grid (13 x 45 cells x 5 reps) plus
+a labelled real session (10 sets x 10 trials), made here with the Recorder: synthetic outcomes
+with a known optimum, 51 ground-truth poses per trial on /world/tf, each message with the 7
+bodies piflog.sim logs at 30 Hz. Target: <= 2 s after start-up (imports done), reading,
+computing and writing everything. Prints wall and CPU time (the machine may be shared).
 
     python tests/bench/bench_analyze.py [--keep DIR]
 """
@@ -32,7 +33,7 @@ def main() -> None:
     sim = folder / "sweep.mcap"
     if not sim.exists():
         t = time.perf_counter()
-        n = write_sim_sweep(sim, Grid.paper(), reps=5)
+        n = write_sim_sweep(sim, Grid.paper(), reps=5, poses_per_trial=51, other_frames=True)
         write_real_session(folder / "real.mcap", PAPER_REAL_SETS, reps=10)
         print(f"wrote {n} sim trials + 100 real in {time.perf_counter() - t:.1f} s ({folder})")
 
