@@ -1,10 +1,181 @@
-"""`piflog record real` (being built: see the open issues)."""
+"""`piflog record real`: record trials at the robot (camera frames, marker poses, labels)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
+from cli.common import console, err_console, warn
+from piflog.errors import InputError
+from piflog.recording import SessionInfo
+from piflog.recording.labels import read_labels_csv
+from piflog.vision.calibration import load_intrinsics
+from piflog.vision.detect import DetectorSettings, MarkerDetector
+from piflog.vision.markers import MarkerConfig
+from piflog.vision.real import read_plan, read_segments, record_real
+from piflog.vision.sources import open_source
 
-def command() -> None:
-    """Not built yet."""
-    raise typer.Exit(3)
+
+def command(
+    source: Annotated[
+        str,
+        typer.Option(
+            "--source",
+            help="Camera index (0, 1, ...), an image folder, or a video file.",
+            show_default=False,
+        ),
+    ],
+    calib: Annotated[
+        Path,
+        typer.Option(
+            "--calib",
+            help="Camera calibration: ROS camera_info YAML or OpenCV FileStorage YAML.",
+            show_default=False,
+        ),
+    ],
+    markers: Annotated[
+        Path,
+        typer.Option(
+            "--markers",
+            help="Markers YAML: dictionary, size_m, ids {m1, m2, m3}, sizes_m.",
+            show_default=False,
+        ),
+    ],
+    plan: Annotated[
+        Path,
+        typer.Option(
+            "--plan",
+            help="Plan CSV with header x_mm,phi_deg,trials (sets and repetitions).",
+            show_default=False,
+        ),
+    ],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "-o",
+            "--output",
+            help="The recording to write (.mcap); never overwritten.",
+            show_default=False,
+        ),
+    ],
+    shuffle: Annotated[
+        int | None,
+        typer.Option("--shuffle", help="Run the plan's trials in an order shuffled by this seed."),
+    ] = None,
+    blind: Annotated[
+        bool,
+        typer.Option(
+            "--blind", help="Blind session: the crate pose is not updated before the action."
+        ),
+    ] = False,
+    labels: Annotated[
+        Path | None,
+        typer.Option(
+            "--labels", help="Labels CSV (trial,d[,note]; trial = 1-based): implies --no-prompt."
+        ),
+    ] = None,
+    no_prompt: Annotated[
+        bool,
+        typer.Option(
+            "--no-prompt", help="No questions: cut trials by --frames-per-trial or --segments."
+        ),
+    ] = False,
+    frames_per_trial: Annotated[
+        int | None,
+        typer.Option(
+            "--frames-per-trial", help="Without a prompt: N consecutive frames per trial."
+        ),
+    ] = None,
+    segments: Annotated[
+        Path | None,
+        typer.Option(
+            "--segments",
+            help="Without a prompt: CSV trial,start_frame,end_frame (0-based, inclusive).",
+        ),
+    ] = None,
+    realtime: Annotated[
+        bool,
+        typer.Option(
+            "--realtime/--fast",
+            help="Replay a video or folder at its own rate, or as fast as possible.",
+        ),
+    ] = True,
+    fps: Annotated[float, typer.Option("--fps", help="Frame rate of an image folder.")] = 30.0,
+    clahe: Annotated[
+        bool, typer.Option("--clahe/--no-clahe", help="CLAHE before detection (paper: on).")
+    ] = True,
+    clahe_clip: Annotated[float, typer.Option("--clahe-clip", help="CLAHE clip limit.")] = 2.0,
+    clahe_tiles: Annotated[int, typer.Option("--clahe-tiles", help="CLAHE tile grid (N x N).")] = 8,
+    notes: Annotated[str, typer.Option("--notes", help="Free text stored with the session.")] = "",
+) -> None:
+    """Record a real session: for each trial of the plan, frames and ArUco marker poses
+    (CLAHE + sub-pixel corners + IPPE_SQUARE) and the operator's outcome d (0..5).
+
+    Interactive by default: shows the next set, starts on Enter, stops on Enter, asks for d.
+    Ctrl-C ends the session cleanly, keeping every finished trial.
+    """
+    if output.exists():
+        raise InputError(f"{output}: already exists; piflog never overwrites a recording")
+    if not output.parent.is_dir():
+        raise InputError(f"{output}: folder {output.parent} does not exist")
+    if clahe_tiles < 1 or clahe_clip <= 0:
+        raise InputError("--clahe-tiles must be >= 1 and --clahe-clip > 0")
+    if fps <= 0:
+        raise InputError(f"--fps {fps}: expected a rate > 0")
+    prompt = labels is None and not no_prompt
+    if prompt and (frames_per_trial is not None or segments is not None):
+        raise InputError("--frames-per-trial and --segments need --no-prompt or --labels")
+    intrinsics = load_intrinsics(calib)
+    marker_config = MarkerConfig.load(markers)
+    trials = read_plan(plan, shuffle_seed=shuffle)
+    cut = read_segments(segments) if segments is not None else None
+    label_rows = read_labels_csv(labels) if labels is not None else None
+    settings = DetectorSettings(
+        clahe=clahe, clahe_clip_limit=clahe_clip, clahe_tile_grid=(clahe_tiles, clahe_tiles)
+    )
+    frames = open_source(source, realtime=realtime, fps=fps)
+    session = SessionInfo(
+        source="real",
+        seed=shuffle,
+        markers=marker_config.to_dict(),
+        camera=intrinsics,
+        blind=blind,
+        notes=notes,
+        extra={
+            "source": frames.name,
+            "fps": frames.fps,
+            "plan": str(plan),
+            "detector": {
+                "clahe": settings.clahe,
+                "clahe_clip_limit": settings.clahe_clip_limit,
+                "clahe_tile_grid": list(settings.clahe_tile_grid),
+                "corner_refinement": "subpix" if settings.subpix else "none",
+            },
+        },
+    )
+    result = record_real(
+        output,
+        session,
+        frames,
+        MarkerDetector(marker_config, intrinsics, settings),
+        trials,
+        ask=input if prompt else None,
+        tell=(lambda text: console.print(text, markup=False, highlight=False)) if prompt else None,
+        labels=label_rows,
+        frames_per_trial=frames_per_trial,
+        segments=cut,
+    )
+    warn(result.warnings)
+    labelled = sum(t.d is not None for t in result.trials if t.complete)
+    err_console.print(
+        f"{output}: {result.complete_trials} trials kept ({labelled} labelled), "
+        f"{result.frames_logged} frames logged, {result.frames_dropped} dropped "
+        f"(source delivered {result.frames_read})",
+        markup=False,
+        highlight=False,
+    )
+    if result.interrupted:
+        err_console.print("piflog: interrupted: every finished trial is kept", markup=False)
+        raise typer.Exit(130)

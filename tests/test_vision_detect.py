@@ -64,7 +64,7 @@ def test_pose_accuracy_on_antialiased_renders(rendered):
 
 
 def test_detections_carry_both_solutions_and_ambiguity(rendered):
-    scenes, frames = rendered
+    _, frames = rendered
     detections = MarkerDetector(CONFIG, K).detect(frames[0])
     assert [d.name for d in detections] == ["marker_m1", "marker_m2", "marker_m3"]
     for d in detections:
@@ -97,7 +97,7 @@ def test_unlisted_id_is_kept_and_per_marker_size_is_used():
 
 
 def test_clahe_detects_at_least_as_many_and_more_under_hard_lighting(rendered):
-    scenes, frames = rendered
+    _, frames = rendered
     on = MarkerDetector(CONFIG, K)
     off = MarkerDetector(CONFIG, K, DetectorSettings(clahe=False))
     assert sum(map(len, map(on.detect, frames))) >= sum(map(len, map(off.detect, frames)))

@@ -263,7 +263,7 @@ def calibrate(images: Sequence[str | os.PathLike[str]], board: Board) -> Calibra
                 f"calibration image {path}: {shape[0]}x{shape[1]}, others {size[0]}x{size[1]}"
             )
         if charuco_detector is None:
-            found, corners = cv2.findChessboardCorners(
+            found, corners = cv2.findChessboardCorners(  # type: ignore[call-overload]
                 gray,
                 (board.cols, board.rows),
                 cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE,
@@ -280,7 +280,7 @@ def calibrate(images: Sequence[str | os.PathLike[str]], board: Board) -> Calibra
             if ch_ids is None or len(ch_ids) < 6:
                 skipped.append(str(path))
                 continue
-            obj, img = board.charuco().matchImagePoints(ch_corners, ch_ids)
+            obj, img = board.charuco().matchImagePoints(ch_corners, ch_ids)  # type: ignore[call-overload]
             object_points.append(obj.reshape(-1, 3).astype(np.float32))
             image_points.append(img.reshape(-1, 2).astype(np.float32))
         used.append(str(path))

@@ -30,7 +30,7 @@ def marker_texture(
 ) -> np.ndarray:
     """The marker (black square of ``px`` pixels) on a white quiet zone ``quiet`` x side wide."""
     square = cv2.aruco.generateImageMarker(config.aruco_dictionary, marker_id, px, borderBits=1)
-    pad = int(round(px * quiet))
+    pad = round(px * quiet)
     return cv2.copyMakeBorder(square, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
 
 
@@ -133,7 +133,7 @@ def hard_lighting(frame: np.ndarray, rng: np.random.Generator, kind: str) -> np.
     """The lighting CLAHE is for: ``dim`` (a dark, low-contrast frame), ``gradient`` (strong
     brightness fall-off across the frame), ``glare`` (a bright washed-out blob over part of the
     scene). Sensor noise is added to each."""
-    img = frame.astype(np.float32)
+    img: np.ndarray = frame.astype(np.float64)
     h, w = img.shape[:2]
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     if kind == "dim":

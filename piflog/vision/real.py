@@ -1,0 +1,582 @@
+"""Recording a real session: camera frames, marker detections and the operator's verdict per
+trial, into one MCAP file. A library function: it never prints; it asks and tells through the
+callables it is given, so the CLI, a test or a robot stack can drive it.
+
+Threads: a *pump* reads the source (pacing a file to its rate) into a bounded queue; a full
+queue means the consumer fell behind a real-time source, and the frame is counted as dropped
+(a camera would have dropped it too). The consumer detects markers and logs each frame into
+the open trial; the Recorder's own thread writes the file. The main thread only prompts.
+
+Frame accounting, checked at the end: every frame the source delivered is either logged into
+a trial, seen between trials, or dropped; for a file, the source's frame count is compared too.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from piflog.errors import InputError, PiflogError
+from piflog.model import ActionParams, OutcomeLabel, TrialOutcome
+from piflog.recording import Recorder, SessionInfo, TrialLog
+from piflog.recording import channels as ch
+from piflog.recording.labels import Label
+from piflog.vision.detect import MarkerDetector
+from piflog.vision.sources import Frame, FrameSource
+
+# --------------------------------------------------------------------------- plan and cuts
+
+
+@dataclass(frozen=True)
+class PlannedTrial:
+    params: ActionParams
+    rep: int
+
+
+def _read_csv(path: str | os.PathLike[str], header: Sequence[str], what: str) -> list[list[str]]:
+    p = Path(path)
+    expected = ",".join(header)
+    if not p.is_file():
+        raise InputError(f"{what} {p}: no such file (expected a CSV with header {expected})")
+    try:
+        with open(p, newline="", encoding="utf-8-sig") as f:
+            rows = [r for r in csv.reader(f) if any(c.strip() for c in r)]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"{what} {p}: cannot read as CSV ({exc})") from None
+    got = [h.strip().lower() for h in rows[0]] if rows else []
+    if got != list(header):
+        raise InputError(f"{what} {p}: header {','.join(got)!r}, expected {expected}")
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise InputError(f"{what} {p}:{line}: {len(row)} fields, expected {len(header)}")
+    return [[c.strip() for c in r] for r in rows[1:]]
+
+
+def read_plan(
+    path: str | os.PathLike[str], *, shuffle_seed: int | None = None
+) -> list[PlannedTrial]:
+    """The plan CSV ``x_mm,phi_deg,trials``: each set ``trials`` times, in file order (the
+    paper: 10 sets x 10 trials), or shuffled by ``shuffle_seed``."""
+    trials: list[PlannedTrial] = []
+    reps: dict[ActionParams, int] = {}
+    for line, row in enumerate(_read_csv(path, ("x_mm", "phi_deg", "trials"), "plan"), start=2):
+        try:
+            params = ActionParams(float(row[0]), float(row[1]))
+            count = int(row[2])
+        except ValueError:
+            raise InputError(
+                f"plan {path}:{line}: expected numbers x_mm, phi_deg and an integer trials"
+            ) from None
+        if not (np.isfinite(params.x_mm) and np.isfinite(params.phi_deg)) or count < 1:
+            raise InputError(f"plan {path}:{line}: finite x_mm, phi_deg and trials >= 1 expected")
+        for _ in range(count):
+            reps[params] = reps.get(params, 0) + 1
+            trials.append(PlannedTrial(params, reps[params]))
+    if not trials:
+        raise InputError(f"plan {path}: no rows below the header x_mm,phi_deg,trials")
+    if shuffle_seed is not None:
+        order = np.random.default_rng(shuffle_seed).permutation(len(trials))
+        trials = [trials[i] for i in order]
+    return trials
+
+
+def read_segments(path: str | os.PathLike[str]) -> list[tuple[int, int]]:
+    """The segments CSV ``trial,start_frame,end_frame`` (0-based, inclusive), trials 1, 2, ...
+    in order, not overlapping."""
+    out: list[tuple[int, int]] = []
+    for line, row in enumerate(
+        _read_csv(path, ("trial", "start_frame", "end_frame"), "segments"), start=2
+    ):
+        try:
+            trial, start, end = (int(v) for v in row)
+        except ValueError:
+            raise InputError(f"segments {path}:{line}: expected three integers") from None
+        if trial != len(out) + 1:
+            raise InputError(f"segments {path}:{line}: trial {trial}, expected {len(out) + 1}")
+        if start < 0 or end < start or (out and start <= out[-1][1]):
+            raise InputError(
+                f"segments {path}:{line}: frames {start}..{end} must be >= 0, in order and not "
+                "overlap the trial before"
+            )
+        out.append((start, end))
+    if not out:
+        raise InputError(f"segments {path}: no rows below the header trial,start_frame,end_frame")
+    return out
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass
+class TrialReport:
+    trial: int
+    params: ActionParams
+    rep: int
+    frames: int = 0
+    frames_with_markers: int = 0
+    expected_frames: int | None = None
+    dropped: int = 0
+    d: OutcomeLabel | None = None
+    complete: bool = False
+
+
+@dataclass
+class RealSessionResult:
+    path: Path
+    trials: list[TrialReport] = field(default_factory=list)
+    frames_read: int = 0  # delivered by the source
+    frames_logged: int = 0
+    frames_idle: int = 0  # seen between trials
+    frames_dropped: int = 0
+    frames_discarded: int = 0  # read ahead when the session ended
+    source_frame_count: int | None = None
+    interrupted: bool = False
+    source_ended: bool = False
+    warnings: list[str] = field(default_factory=list)
+    detect_s: float = 0.0  # time spent detecting and logging frames
+
+    @property
+    def complete_trials(self) -> int:
+        return sum(t.complete for t in self.trials)
+
+
+Ask = Callable[[str], str]
+Tell = Callable[[str], None]
+
+
+# --------------------------------------------------------------------------- the frame pump
+
+
+class _Pump(threading.Thread):
+    """Reads the source into a queue; drops (and counts) frames a real-time source delivers
+    while the queue is full."""
+
+    END = None
+
+    def __init__(self, source: FrameSource, depth: int) -> None:
+        super().__init__(name="piflog-frames", daemon=True)
+        self.source = source
+        self.queue: queue.Queue[Frame | None] = queue.Queue(maxsize=depth)
+        self.read = 0
+        self.dropped = 0
+        self.dropped_indices: list[int] = []
+        self.discarded = 0  # read, then thrown away when the session ended before them
+        self.error: BaseException | None = None
+        self._halt = threading.Event()
+        self._finished = False
+
+    def run(self) -> None:
+        try:
+            for frame in self.source.frames():
+                if self._halt.is_set():
+                    break
+                self.read += 1
+                if self.source.realtime:
+                    try:
+                        self.queue.put_nowait(frame)
+                    except queue.Full:
+                        self.dropped += 1
+                        self.dropped_indices.append(frame.index)
+                    continue
+                while True:
+                    try:
+                        self.queue.put(frame, timeout=0.2)
+                        break
+                    except queue.Full:
+                        if self._halt.is_set():
+                            self.discarded += 1
+                            break
+        except BaseException as exc:  # raised on the consumer's thread
+            self.error = exc
+        finally:
+            while not self._halt.is_set():
+                try:
+                    self.queue.put(self.END, timeout=0.2)
+                    break
+                except queue.Full:
+                    continue
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                frame = self.queue.get_nowait()
+            except queue.Empty:
+                return
+            if frame is not None:
+                self.discarded += 1
+
+    def finish(self) -> None:
+        """Stop reading; frames still queued are counted as discarded; consumers get END."""
+        if self._finished:
+            return
+        self._finished = True
+        self._halt.set()
+        self._drain()
+        self.join(timeout=5)
+        self._drain()
+        self.queue.put(self.END)
+
+    def get(self, timeout: float | None = None) -> Frame | None:
+        frame = self.queue.get(timeout=timeout)
+        if frame is None and self.error is not None:
+            if isinstance(self.error, PiflogError):
+                raise self.error
+            raise InputError(f"source {self.source.name}: reading failed: {self.error}")
+        return frame
+
+
+def log_frame(trial: TrialLog, frame: Frame, detector: MarkerDetector) -> int:
+    """Log one frame into a trial: the image (its own JPEG bytes when it has them), marker poses
+    on ``/markers/poses`` and the detections JSON. Returns the number of markers found."""
+    detections = detector.detect(frame.image)
+    trial.log_image(frame.jpeg if frame.jpeg is not None else frame.image, time_ns=frame.time_ns)
+    if detections:
+        trial.log_transforms(
+            {d.name: d.pose for d in detections},
+            parent="camera",
+            channel=ch.MARKER_POSES,
+            time_ns=frame.time_ns,
+        )
+    trial.log_detections(
+        frame=frame.index,
+        image_ns=frame.time_ns,
+        detections=[d.to_json() for d in detections],
+        clahe=detector.settings.clahe,
+    )
+    return len(detections)
+
+
+def _restore_sigint() -> None:
+    """Re-install Python's own SIGINT handler at the OS level. A native library under the video
+    source replaced it (seen with OpenCV 5.1's FFmpeg backend: Ctrl-C stopped reaching Python),
+    which would turn Ctrl-C into nothing at an operator prompt."""
+    if threading.current_thread() is threading.main_thread():
+        handler = signal.getsignal(signal.SIGINT)
+        if handler is not None:
+            signal.signal(signal.SIGINT, handler)
+
+
+def _outcome(d: OutcomeLabel | None, note: str = "") -> TrialOutcome:
+    if d is None:
+        return TrialOutcome(success=None, d=None)
+    return TrialOutcome(success=d.is_success, d=d, reason=note)
+
+
+# --------------------------------------------------------------------------- the session
+
+
+def label_prompt() -> str:
+    lines = [f"  {d.value}  {d.meaning}" for d in OutcomeLabel]
+    return "Outcome d of this trial:\n" + "\n".join(lines)
+
+
+def ask_label(ask: Ask, tell: Tell) -> OutcomeLabel:
+    """Ask for d until the answer is an integer 0..5."""
+    tell(label_prompt())
+    while True:
+        answer = ask("d [0-5]: ")
+        try:
+            return OutcomeLabel.parse(answer)
+        except InputError:
+            tell(f"{answer.strip()!r} is not a label: type one digit 0..5")
+
+
+def record_real(
+    path: str | os.PathLike[str],
+    session: SessionInfo,
+    source: FrameSource,
+    detector: MarkerDetector,
+    plan: Sequence[PlannedTrial],
+    *,
+    ask: Ask | None = None,
+    tell: Tell | None = None,
+    labels: Sequence[Label] | None = None,
+    frames_per_trial: int | None = None,
+    segments: Sequence[tuple[int, int]] | None = None,
+    queue_depth: int | None = None,
+) -> RealSessionResult:
+    """Record ``plan`` from ``source`` into ``path``.
+
+    With ``ask`` (interactive): for each trial, tell what comes next, start on Enter, record
+    until Enter, ask for d. Without (scripted): trials are cut by ``frames_per_trial`` or
+    ``segments`` and labelled from ``labels`` (trials without a label stay unlabelled).
+    Ctrl-C (KeyboardInterrupt) ends the session cleanly: every finished trial is kept and the
+    file is closed with its summary; the trial in progress stays incomplete.
+    """
+    tell = tell or (lambda _text: None)
+    if ask is None:
+        cuts = _cuts(plan, frames_per_trial, segments)
+        by_trial = {label.trial: label for label in labels or ()}
+        beyond = sorted(t for t in by_trial if t > len(cuts))
+        if beyond:
+            raise InputError(f"labels: trial {beyond[0]} is past the {len(cuts)} trials to record")
+    elif not source.realtime:
+        raise InputError(
+            "--fast replays without pacing, which an operator cannot follow: use it with "
+            "--no-prompt or --labels"
+        )
+    depth = queue_depth or max(8, round(source.fps))  # ~1 s of frames
+    result = RealSessionResult(Path(path), source_frame_count=source.frame_count)
+    with Recorder(path, session) as rec:
+        pump = _Pump(source, depth)
+        pump.start()
+        try:
+            if ask is None:
+                _scripted(rec, pump, detector, plan, cuts, by_trial, result)
+            else:
+                _interactive(rec, pump, detector, plan, ask, tell, result)
+        except KeyboardInterrupt:
+            result.interrupted = True
+        finally:
+            pump.finish()
+            source.close()
+            result.frames_read = pump.read
+            result.frames_dropped = pump.dropped
+            result.frames_discarded = pump.discarded
+    _check_counts(result)
+    return result
+
+
+def _cuts(
+    plan: Sequence[PlannedTrial],
+    frames_per_trial: int | None,
+    segments: Sequence[tuple[int, int]] | None,
+) -> list[tuple[int, int]]:
+    if (frames_per_trial is None) == (segments is None):
+        raise InputError(
+            "without a prompt, trials are cut by --frames-per-trial N or by --segments CSV "
+            "(one of them)"
+        )
+    if segments is not None:
+        if len(segments) > len(plan):
+            raise InputError(f"segments: {len(segments)} trials, the plan has {len(plan)}")
+        return list(segments)
+    assert frames_per_trial is not None
+    if frames_per_trial < 1:
+        raise InputError(f"--frames-per-trial {frames_per_trial}: expected an integer >= 1")
+    n = frames_per_trial
+    return [(i * n, i * n + n - 1) for i in range(len(plan))]
+
+
+def _scripted(
+    rec: Recorder,
+    pump: _Pump,
+    detector: MarkerDetector,
+    plan: Sequence[PlannedTrial],
+    cuts: Sequence[tuple[int, int]],
+    labels: dict[int, Label],
+    result: RealSessionResult,
+) -> None:
+    k = 0  # the cut being recorded
+    trial: TrialLog | None = None
+    report: TrialReport | None = None
+    last_ns = 0
+
+    def finish(end_ns: int) -> None:
+        nonlocal trial, report
+        assert trial is not None and report is not None
+        label = labels.get(trial.number)
+        report.d = None if label is None else label.d
+        report.dropped = sum(1 for i in pump.dropped_indices if cuts[k][0] <= i <= cuts[k][1])
+        if report.frames == report.expected_frames:
+            trial.set_outcome(
+                _outcome(report.d, "" if label is None else label.note), end_ns=end_ns
+            )
+            report.complete = True
+        else:
+            result.warnings.append(
+                f"trial {trial.number}: {report.frames} of {report.expected_frames} frames "
+                "(source ended or frames dropped): kept incomplete"
+            )
+        trial.close()
+        trial, report = None, None
+
+    try:
+        while k < len(cuts):
+            frame = pump.get()
+            if frame is None:
+                result.source_ended = True
+                break
+            if result.frames_logged + result.frames_idle == 0:
+                _restore_sigint()
+            while k < len(cuts) and frame.index > cuts[k][1]:  # the cut's last frame was dropped
+                if trial is not None:
+                    finish(last_ns)
+                k += 1
+            if k >= len(cuts):
+                result.frames_idle += 1
+                break
+            start, end = cuts[k]
+            if frame.index < start:
+                result.frames_idle += 1
+                continue
+            if trial is None:
+                planned = plan[k]
+                trial = rec.trial(planned.params, rep=planned.rep, time_ns=frame.time_ns)
+                report = TrialReport(
+                    trial.number, planned.params, planned.rep, expected_frames=end - start + 1
+                )
+                result.trials.append(report)
+            assert report is not None
+            t0 = time.perf_counter()
+            found = log_frame(trial, frame, detector)
+            result.detect_s += time.perf_counter() - t0
+            result.frames_logged += 1
+            report.frames += 1
+            report.frames_with_markers += found > 0
+            last_ns = frame.time_ns
+            if frame.index == end:
+                finish(frame.time_ns)
+                k += 1
+        if trial is not None:  # the source ended inside a cut
+            finish(last_ns)
+    finally:
+        if trial is not None:  # interrupted: left incomplete
+            trial.close()
+
+
+class _Live:
+    """The consumer of the interactive session: logs frames into the trial that is open."""
+
+    def __init__(self, pump: _Pump, detector: MarkerDetector, result: RealSessionResult) -> None:
+        self.pump = pump
+        self.detector = detector
+        self.result = result
+        self.ended = threading.Event()
+        self.error: BaseException | None = None
+        self._lock = threading.Lock()
+        self._trial: TrialLog | None = None
+        self._report: TrialReport | None = None
+        self._thread = threading.Thread(target=self._run, name="piflog-detect", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            while True:
+                frame = self.pump.get()
+                if frame is None:
+                    return
+                with self._lock:
+                    trial, report = self._trial, self._report
+                    if trial is None or report is None or frame.time_ns < trial.start_ns:
+                        self.result.frames_idle += 1
+                        continue
+                    t0 = time.perf_counter()
+                    found = log_frame(trial, frame, self.detector)
+                    self.result.detect_s += time.perf_counter() - t0
+                    self.result.frames_logged += 1
+                    report.frames += 1
+                    report.frames_with_markers += found > 0
+        except BaseException as exc:
+            self.error = exc
+        finally:
+            self.ended.set()
+
+    def start_trial(self, trial: TrialLog, report: TrialReport) -> int:
+        with self._lock:
+            self._trial, self._report = trial, report
+            return self.pump.dropped
+
+    def stop_trial(self) -> int:
+        """Stop logging into the open trial (waits for the frame in progress)."""
+        with self._lock:
+            self._trial, self._report = None, None
+            return self.pump.dropped
+
+    def join(self) -> None:
+        self._thread.join(timeout=5)
+
+    def check(self) -> None:
+        if self.error is not None:
+            if isinstance(self.error, PiflogError):
+                raise self.error
+            raise InputError(f"recording frames failed: {self.error}") from self.error
+
+
+def _interactive(
+    rec: Recorder,
+    pump: _Pump,
+    detector: MarkerDetector,
+    plan: Sequence[PlannedTrial],
+    ask: Ask,
+    tell: Tell,
+    result: RealSessionResult,
+) -> None:
+    live = _Live(pump, detector, result)
+    trial: TrialLog | None = None
+    try:
+        for i, planned in enumerate(plan, start=1):
+            p = planned.params
+            tell(
+                f"Next: trial {i} of {len(plan)}: x = {p.x_mm:g} mm, phi = {p.phi_deg:g} deg "
+                f"(set {p}, repetition {planned.rep})"
+            )
+            _restore_sigint()
+            ask("Press Enter to start recording ")
+            live.check()
+            if live.ended.is_set():
+                result.source_ended = True
+                tell("The source has no more frames: session ends.")
+                break
+            trial = rec.trial(p, rep=planned.rep, time_ns=time.time_ns())
+            report = TrialReport(trial.number, p, planned.rep)
+            result.trials.append(report)
+            dropped0 = live.start_trial(trial, report)
+            _restore_sigint()
+            ask("Recording... press Enter to stop ")
+            end_ns = time.time_ns()
+            report.dropped = live.stop_trial() - dropped0
+            live.check()
+            tell(
+                f"Trial {trial.number}: {report.frames} frames "
+                f"({report.frames_with_markers} with markers), {report.dropped} dropped"
+            )
+            if live.ended.is_set():
+                result.source_ended = True
+            report.d = ask_label(ask, tell)
+            trial.set_outcome(_outcome(report.d), end_ns=end_ns)
+            report.complete = True
+            trial.close()
+            trial = None
+            if result.source_ended:
+                tell("The source has no more frames: session ends.")
+                break
+    finally:
+        live.stop_trial()
+        if trial is not None:  # interrupted mid-trial: kept incomplete
+            trial.close()
+        pump.finish()
+        live.join()
+
+
+def _check_counts(result: RealSessionResult) -> None:
+    accounted = (
+        result.frames_logged + result.frames_idle + result.frames_dropped + result.frames_discarded
+    )
+    if not result.interrupted and accounted != result.frames_read:
+        result.warnings.append(
+            f"frame count: the source delivered {result.frames_read} frames, "
+            f"{accounted} are accounted for"
+        )
+    if result.frames_dropped:
+        result.warnings.append(
+            f"{result.frames_dropped} frames dropped: detection fell behind the source rate"
+        )
+    if (
+        result.source_ended
+        and result.source_frame_count is not None
+        and result.frames_read != result.source_frame_count
+    ):
+        result.warnings.append(
+            f"frame count: the source announced {result.source_frame_count} frames and "
+            f"delivered {result.frames_read}"
+        )

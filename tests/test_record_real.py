@@ -1,0 +1,279 @@
+"""`piflog record real` end to end: a video the test renders, real MCAP files read back, the
+interactive prompts driven through a pty, Ctrl-C mid-trial."""
+
+from __future__ import annotations
+
+import os
+import pty
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from piflog.recording import open_dataset
+from piflog.vision.calibration import write_ros_yaml
+from piflog.vision.markers import MarkerConfig
+from piflog.vision.real import read_plan
+from piflog.vision.synthetic import default_intrinsics, random_scene, render
+
+ROOT = Path(__file__).resolve().parents[1]
+K = default_intrinsics()
+CONFIG = MarkerConfig()
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """A 30 fps MJPG video of 120 frames (three markers each), calibration, markers, plan."""
+    d = tmp_path_factory.mktemp("real")
+    rng = np.random.default_rng(5)
+    writer = cv2.VideoWriter(str(d / "video.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 30, (640, 480))
+    for _ in range(120):
+        frame = render(K, random_scene(rng, K, [1, 2, 3]), CONFIG, supersample=2)
+        writer.write(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
+    writer.release()
+    # a 15 s video for the operator tests: the source runs from the start, prompts or not
+    writer = cv2.VideoWriter(str(d / "long.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 30, (640, 480))
+    loop = [render(K, random_scene(rng, K, [1, 2, 3]), CONFIG, supersample=2) for _ in range(15)]
+    for i in range(450):
+        writer.write(cv2.cvtColor(loop[i % len(loop)], cv2.COLOR_GRAY2BGR))
+    writer.release()
+    write_ros_yaml(K, d / "camera.yaml")
+    CONFIG.write(d / "markers.yaml")
+    (d / "plan.csv").write_text("x_mm,phi_deg,trials\n3.5,5,2\n-10,-30,1\n")
+    return d
+
+
+def base_args(d: Path, out: Path, video: str = "video.avi") -> list[str]:
+    return [
+        "record",
+        "real",
+        "--source",
+        str(d / video),
+        "--calib",
+        str(d / "camera.yaml"),
+        "--markers",
+        str(d / "markers.yaml"),
+        "--plan",
+        str(d / "plan.csv"),
+        "-o",
+        str(out),
+    ]
+
+
+def frames_per_trial(path: Path) -> dict[int, int]:
+    ds = open_dataset([path])
+    return {
+        int(t): sum(1 for _ in ds.messages(path, int(t), ["/camera/image"]))
+        for t in ds.trials()["trial"]
+    }
+
+
+def test_scripted_session_with_labels_and_segments(inputs, tmp_path, run_cli):
+    out = tmp_path / "s.mcap"
+    (tmp_path / "labels.csv").write_text("trial,d,note\n1,5,clean\n2,1,\n3,0,fell\n")
+    (tmp_path / "seg.csv").write_text("trial,start_frame,end_frame\n1,0,29\n2,40,59\n3,70,119\n")
+    r = run_cli(
+        *base_args(inputs, out),
+        "--labels",
+        str(tmp_path / "labels.csv"),
+        "--segments",
+        str(tmp_path / "seg.csv"),
+        "--fast",
+    )
+    assert r.returncode == 0, r.stderr
+    table = open_dataset([out]).trials()
+    assert table["x_mm"].to_list() == [3.5, 3.5, -10.0]
+    assert table["phi_deg"].to_list() == [5.0, 5.0, -30.0]
+    assert table["rep"].to_list() == [1, 2, 1]
+    assert table["d"].to_list() == [5, 1, 0]
+    assert table["success"].to_list() == [True, False, False]
+    assert table["source"].to_list() == ["real"] * 3
+    assert frames_per_trial(out) == {1: 30, 2: 20, 3: 50}
+    # every frame's three markers went on /markers/poses, camera -> marker_m*
+    ds = open_dataset([out])
+    poses = list(ds.messages(out, 2, ["/markers/poses"]))
+    dets = list(ds.messages(out, 2, ["/piflog/markers/detections"]))
+    assert len(poses) == len(dets) == 20
+    children = {tf.child_frame_id for m in poses for tf in m.data.transforms}
+    assert children == {"marker_m1", "marker_m2", "marker_m3"}
+    assert {tf.parent_frame_id for m in poses for tf in m.data.transforms} == {"camera"}
+    assert [m.data["frame"] for m in dets] == list(range(40, 60))
+    assert all(len(m.data["detections"]) == 3 for m in dets)
+    # the video's own JPEG bytes are logged, not re-encoded
+    image = next(ds.messages(out, 1, ["/camera/image"])).data
+    cap = cv2.VideoCapture(str(inputs / "video.avi"))
+    cap.set(cv2.CAP_PROP_FORMAT, -1)
+    ok, raw = cap.read()
+    assert ok and image.data == raw.tobytes() and image.format == "jpeg"
+    session = ds.sessions()[0]
+    assert session["markers"]["ids"] == {"m1": 1, "m2": 2, "m3": 3}
+    assert session["camera"]["k"][0] == 600.0 and session["blind"] is False
+
+
+def test_realtime_frames_per_trial_drops_nothing(inputs, tmp_path, run_cli):
+    out = tmp_path / "rt.mcap"
+    t0 = time.monotonic()
+    r = run_cli(*base_args(inputs, out), "--no-prompt", "--frames-per-trial", "30", "--blind")
+    elapsed = time.monotonic() - t0
+    assert r.returncode == 0, r.stderr
+    assert "0 dropped" in r.stderr and "warning" not in r.stderr
+    assert elapsed >= 90 / 30  # paced: 90 frames at 30 fps
+    table = open_dataset([out]).trials()
+    assert table["d"].to_list() == [None, None, None] and table["blind"].to_list() == [True] * 3
+    assert frames_per_trial(out) == {1: 30, 2: 30, 3: 30}
+
+
+def test_shuffle_is_seeded(inputs):
+    a = read_plan(inputs / "plan.csv", shuffle_seed=3)
+    assert a == read_plan(inputs / "plan.csv", shuffle_seed=3)
+    assert sorted(map(str, (t.params for t in a))) == sorted(
+        map(str, (t.params for t in read_plan(inputs / "plan.csv")))
+    )
+
+
+def test_bad_inputs_are_one_line_errors_and_nothing_is_lost(inputs, tmp_path, run_cli):
+    out = tmp_path / "keep.mcap"
+    out.write_bytes(b"precious")
+    r = run_cli(*base_args(inputs, out), "--no-prompt", "--frames-per-trial", "10")
+    assert r.returncode == 2 and "never overwrites" in r.stderr and out.read_bytes() == b"precious"
+    new = tmp_path / "new.mcap"
+    (tmp_path / "labels.csv").write_text("trial,d\n7,5\n")
+    cases = [
+        (["--labels", str(tmp_path / "labels.csv"), "--frames-per-trial", "10"], "trial 7"),
+        (["--no-prompt"], "--frames-per-trial"),
+        (["--fast"], "--fast"),
+    ]
+    for extra, needle in cases:
+        r = run_cli(*base_args(inputs, new), *extra)
+        assert r.returncode == 2, (extra, r.stderr)
+        assert needle in r.stderr and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+        assert not new.exists()
+    r = run_cli(
+        *[a if a != str(inputs / "video.avi") else "nope.avi" for a in base_args(inputs, new)]
+    )
+    assert r.returncode == 2 and "source 'nope.avi'" in r.stderr
+
+
+class Pty:
+    """The CLI on a pseudo-terminal, as an operator would run it."""
+
+    def __init__(self, args: list[str]) -> None:
+        master, slave = pty.openpty()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "cli.main", *args],
+            stdin=slave,
+            stdout=slave,
+            stderr=slave,
+            cwd=ROOT,
+            close_fds=True,
+            env={**os.environ, "COLUMNS": "200"},
+            # a shell running the tests in the background may ignore SIGINT; an operator's
+            # terminal does not
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
+        os.close(slave)
+        self.master = master
+        self.seen = ""
+
+    def expect(self, text: str, timeout: float = 30) -> str:
+        deadline = time.monotonic() + timeout
+        while text not in self.seen:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"no {text!r} in output:\n{self.seen}")
+            ready, _, _ = select.select([self.master], [], [], left)
+            if ready:
+                try:
+                    chunk = os.read(self.master, 4096).decode(errors="replace")
+                except OSError:
+                    chunk = ""
+                if not chunk and self.proc.poll() is not None:
+                    raise AssertionError(f"exited before {text!r}:\n{self.seen}")
+                self.seen += chunk
+        before, _, self.seen = self.seen.partition(text)
+        return before + text
+
+    def send(self, text: str) -> None:
+        os.write(self.master, text.encode())
+
+    def finish(self, timeout: float = 30) -> int:
+        deadline = time.monotonic() + timeout
+        try:
+            while time.monotonic() < deadline:
+                ready, _, _ = select.select([self.master], [], [], 0.2)
+                if ready:
+                    try:
+                        chunk = os.read(self.master, 4096).decode(errors="replace")
+                    except OSError:
+                        break
+                    if not chunk:
+                        break
+                    self.seen += chunk
+                elif self.proc.poll() is not None:
+                    break
+            return self.proc.wait(max(1.0, deadline - time.monotonic()))
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+            os.close(self.master)
+
+
+def test_interactive_prompts_reask_bad_labels(inputs, tmp_path):
+    out = tmp_path / "live.mcap"
+    (tmp_path / "one.csv").write_text("x_mm,phi_deg,trials\n3.5,5,2\n")
+    args = base_args(inputs, out, "long.avi")
+    args[args.index(str(inputs / "plan.csv"))] = str(tmp_path / "one.csv")
+    term = Pty(args)
+    for answers in (["7", "x", "4"], ["", "2"]):
+        assert "x = 3.5 mm, phi = 5 deg" in term.expect("Press Enter to start")
+        term.send("\n")
+        term.expect("press Enter to stop")
+        time.sleep(0.4)
+        term.send("\n")
+        prompt = term.expect("d [0-5]:")
+        assert (
+            "bottle fell from the gripper" in prompt and "success, with no contact force" in prompt
+        )
+        for answer in answers[:-1]:
+            term.send(answer + "\n")
+            term.expect("is not a label")
+            term.expect("d [0-5]:")
+        term.send(answers[-1] + "\n")
+    assert term.finish() == 0, term.seen
+    table = open_dataset([out]).trials()
+    assert table["d"].to_list() == [4, 2]
+    assert table["rep"].to_list() == [1, 2]
+    counts = frames_per_trial(out)
+    assert all(n >= 5 for n in counts.values()), counts  # ~0.4 s at 30 fps each
+
+
+def test_ctrl_c_mid_trial_keeps_finished_trials(inputs, tmp_path):
+    out = tmp_path / "int.mcap"
+    term = Pty(base_args(inputs, out, "long.avi"))
+    term.expect("Press Enter to start")
+    term.send("\n")
+    term.expect("press Enter to stop")
+    time.sleep(0.3)
+    term.send("\n")
+    term.expect("d [0-5]:")
+    term.send("5\n")
+    term.expect("Press Enter to start")
+    term.send("\n")
+    term.expect("press Enter to stop")
+    time.sleep(0.5)
+    term.proc.send_signal(signal.SIGINT)
+    assert term.finish() == 130, term.seen
+    assert "every finished trial is kept" in term.seen
+    ds = open_dataset([out])
+    assert not ds.warnings  # closed with its summary, nothing torn
+    table = ds.trials()
+    assert table["trial"].to_list() == [1] and table["d"].to_list() == [5]
+    full = ds.trials(include_incomplete=True)
+    assert full["trial"].to_list() == [1, 2] and full["complete"].to_list() == [True, False]
