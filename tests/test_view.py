@@ -316,3 +316,33 @@ def test_view_shows_an_incomplete_trial_as_such(tmp_path: Path) -> None:
     assert times_ns(chunks, "/trials/trial_0001/force/limit", "trial_time") == [0, 30]
     # a real session without scene record or camera still draws the default scene
     assert column(chunks, "/trials/trial_0001/scene/crate/body", "Boxes3D:half_sizes")
+
+
+def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
+    """The replay's read of a trial (its time window, REPLAY_TOPICS) fetches a few chunks of a
+    file of many (tests/bench/bench_view.py measures it on 2925 trials)."""
+    from piflog.recording.mcapio import ReadStats, iter_indexed, read_summary
+    from piflog.viz.trial import REPLAY_TOPICS, read_trial
+
+    path = write_recording(tmp_path / "many.mcap", Grid.parse("x=-30:30:5,phi=0|4|8"), frames=2)
+    ds = open_dataset(path)
+    data = read_trial(ds, str(path), 20)
+    assert data.start["trial"] == 20 and len(data.image_blobs) == 2
+    stats = ReadStats()
+    with open(path, "rb") as stream:
+        summary = read_summary(path, stream)
+        assert summary is not None
+        start, end = int(data.start["start_ns"]), int(data.outcome["end_ns"]) + 1
+        got = list(
+            iter_indexed(
+                stream,
+                summary,
+                REPLAY_TOPICS,
+                start_ns=start,
+                end_ns=end,
+                log_time_order=True,
+                stats=stats,
+            )
+        )
+    assert {raw.sequence for raw in got} == {20}
+    assert len(summary.chunk_indexes) > 100 and stats.chunks <= 4
