@@ -43,6 +43,19 @@ def entities(rrd: Path) -> dict[str, list[str]]:
     return out
 
 
+def view_names(rrd: Path) -> set[str]:
+    """The display names of the views in the file's blueprint (its own store)."""
+    reader = RrdReader(rrd)
+    (blueprint,) = reader.blueprints()
+    names: set[str] = set()
+    for chunk in reader.stream(store=blueprint).to_chunks():
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:display_name" in batch.schema.names:
+            for value in batch.column("ViewBlueprint:display_name").to_pylist():
+                names.update(value or [])
+    return names
+
+
 def test_analyze_mixed_sim_and_real(recordings: Path, run_cli) -> None:
     r = run_cli("analyze", str(recordings))
     assert r.returncode == 0, r.stderr
@@ -107,6 +120,20 @@ def test_analyze_mixed_sim_and_real(recordings: Path, run_cli) -> None:
     assert "Scalars:scalars" in found["/displacement/translation_mm/real_x3.5_phi5/f1_t1"]
     assert "Scalars:scalars" in found["/displacement/rotation_deg/real_x3.5_phi5_blind/f0_t1"]
     assert "Scalars:scalars" in found["/displacement/translation_mm/sim_x-20_phi-44/f2_t1"]
+    views = view_names(out / "analysis.rrd")
+    for name in (
+        "success rate per cell",
+        "success KDE",
+        "force-score KDE",
+        "summary",
+        "combined: product (decision)",
+        "combined: normalised sum",
+        "real labels",
+        "real labels blind",
+        "all trials · |p| change [mm]",
+        "real_x3.5_phi5 · |p| change [mm]",
+    ):
+        assert name in views, name
     curves = [p for p in found if p.startswith("/displacement/translation_mm/")]
     assert len(curves) == counts["trials"]  # one curve per trial, below its set
     assert any(p.startswith("/displacement/peak_histogram_mm/real_x10_phi-30") for p in found)
