@@ -43,7 +43,10 @@ def command(
     grid_size: Annotated[
         int,
         typer.Option(
-            "--grid-size", help="Fine KDE grid per axis (rounded up to a power of 2).", min=16
+            "--grid-size",
+            help="Fine KDE grid per axis (rounded up to a power of 2).",
+            min=16,
+            max=2048,
         ),
     ] = 256,
     no_displacement: Annotated[
@@ -70,7 +73,8 @@ def command(
     translation and rotation per trial, peaks and contact spikes.
 
     Writes analysis.rrd (with its layout), summary.json, trials.parquet,
-    displacement.parquet and PNG images of the maps into OUTDIR.
+    displacement.parquet (per trial), displacement_sets.parquet (per set)
+    and PNG images of the maps into OUTDIR.
     """
     # imported here, not at start-up: every other piflog command loads this module too
     import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
