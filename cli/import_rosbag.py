@@ -1,10 +1,77 @@
-"""`piflog import rosbag` (being built: see the open issues)."""
+"""`piflog import rosbag`: a ROS 1 or ROS 2 bag (images, camera info, marker poses) as a
+piflog recording, cut into trials by a CSV."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 
+from cli.common import err_console, warn
+from piflog.errors import InputError
+from piflog.vision.rosbag import import_rosbag, parse_pose_topics, read_trials_csv
 
-def command() -> None:
-    """Not built yet."""
-    raise typer.Exit(3)
+
+def command(
+    bag: Annotated[
+        Path,
+        typer.Argument(help="A ROS 1 .bag file or a ROS 2 bag folder.", show_default=False),
+    ],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "-o",
+            "--output",
+            help="The recording to write (.mcap); never overwritten.",
+            show_default=False,
+        ),
+    ],
+    trials: Annotated[
+        Path,
+        typer.Option(
+            "--trials",
+            help="CSV trial,start_s,end_s[,d][,x_mm,phi_deg][,note]: seconds from the bag's start.",
+            show_default=False,
+        ),
+    ],
+    image: Annotated[
+        str | None,
+        typer.Option("--image", help="Image topic (sensor_msgs/Image or CompressedImage)."),
+    ] = None,
+    pose: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--pose",
+            help="Marker pose topic (geometry_msgs/PoseStamped) and its "
+            "marker: TOPIC=m1. Repeat for each marker.",
+        ),
+    ] = None,
+    camera_info: Annotated[
+        str | None,
+        typer.Option("--camera-info", help="CameraInfo topic (default: the first in the bag)."),
+    ] = None,
+) -> None:
+    """Import a ROS bag (no ROS install needed) as a piflog recording: frames, the camera
+    calibration, and marker poses on /markers/poses (camera -> marker_NAME), in trials."""
+    if output.exists():
+        raise InputError(f"{output}: already exists; piflog never overwrites a recording")
+    spans, has_params = read_trials_csv(trials)
+    result = import_rosbag(
+        bag,
+        output,
+        image_topic=image,
+        pose_topics=parse_pose_topics(pose or []),
+        trials=spans,
+        camera_info_topic=camera_info,
+        has_params=has_params,
+    )
+    warn(result.warnings)
+    err_console.print(
+        f"{output}: {result.trials} trials, {sum(result.images.values())} images, "
+        f"{sum(result.poses.values())} marker poses ({result.outside} messages outside the "
+        "trials left out)",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )

@@ -1,0 +1,312 @@
+"""Import a ROS 1 or ROS 2 bag (the ``rosbags`` library, no ROS install) as a piflog recording.
+
+Read: ``sensor_msgs/Image`` or ``CompressedImage`` frames (JPEG kept as is, raw images
+JPEG-encoded), ``sensor_msgs/CameraInfo`` (the first one becomes the session's calibration),
+and aruco_ros ``geometry_msgs/PoseStamped`` marker poses, each topic named as a marker
+(``/aruco/m1/pose=m1`` -> child frame ``marker_m1`` of ``camera`` on ``/markers/poses``).
+Trials and labels come from a CSV ``trial,start_s,end_s[,d]`` in seconds from the bag's start
+(optional columns ``x_mm``, ``phi_deg`` give each trial's parameter set; ``note`` a note).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from piflog.errors import InputError
+from piflog.model import ActionParams, CameraIntrinsics, OutcomeLabel, Pose, TrialOutcome
+from piflog.recording import Recorder, SessionInfo, TrialLog
+from piflog.recording import channels as ch
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+
+
+@dataclass(frozen=True)
+class TrialSpan:
+    trial: int
+    start_s: float
+    end_s: float
+    d: OutcomeLabel | None = None
+    params: ActionParams = ActionParams(0.0, 0.0)
+    note: str = ""
+
+
+@dataclass
+class ImportResult:
+    path: Path
+    trials: int = 0
+    images: dict[int, int] = field(default_factory=dict)  # per trial
+    poses: dict[int, int] = field(default_factory=dict)
+    outside: int = 0  # messages outside every trial, not imported
+    camera: CameraIntrinsics | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+def read_trials_csv(path: str | os.PathLike[str]) -> tuple[list[TrialSpan], bool]:
+    """The trials CSV; returns the spans and whether it gave parameter sets."""
+    p = Path(path)
+    expected = "trial,start_s,end_s[,d][,x_mm,phi_deg][,note]"
+    if not p.is_file():
+        raise InputError(f"trials {p}: no such file (expected a CSV with header {expected})")
+    try:
+        with open(p, newline="", encoding="utf-8-sig") as f:
+            rows = [r for r in csv.reader(f) if any(c.strip() for c in r)]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"trials {p}: cannot read as CSV ({exc})") from None
+    header = [h.strip().lower() for h in rows[0]] if rows else []
+    known = {"trial", "start_s", "end_s", "d", "x_mm", "phi_deg", "note"}
+    if (
+        header[:3] != ["trial", "start_s", "end_s"]
+        or not set(header) <= known
+        or (("x_mm" in header) != ("phi_deg" in header))
+    ):
+        raise InputError(f"trials {p}: header {','.join(header)!r}, expected {expected}")
+    has_params = "x_mm" in header
+    spans: list[TrialSpan] = []
+    for line, row in enumerate(rows[1:], start=2):
+        if len(row) != len(header):
+            raise InputError(f"trials {p}:{line}: {len(row)} fields, expected {len(header)}")
+        cell = dict(zip(header, (c.strip() for c in row), strict=True))
+        try:
+            trial, start, end = int(cell["trial"]), float(cell["start_s"]), float(cell["end_s"])
+            params = (
+                ActionParams(float(cell["x_mm"]), float(cell["phi_deg"]))
+                if has_params
+                else ActionParams(0.0, 0.0)
+            )
+        except ValueError:
+            raise InputError(
+                f"trials {p}:{line}: trial must be an integer, start_s/end_s (and x_mm, phi_deg) "
+                "numbers"
+            ) from None
+        if trial != len(spans) + 1:
+            raise InputError(f"trials {p}:{line}: trial {trial}, expected {len(spans) + 1}")
+        if not 0 <= start <= end or (spans and start <= spans[-1].end_s):
+            raise InputError(
+                f"trials {p}:{line}: {start}..{end} s must be >= 0, in order, not overlapping"
+            )
+        d = OutcomeLabel.parse(cell["d"], what=f"trials {p}:{line}: d") if cell.get("d") else None
+        spans.append(TrialSpan(trial, start, end, d, params, cell.get("note", "")))
+    if not spans:
+        raise InputError(f"trials {p}: no rows below the header")
+    return spans, has_params
+
+
+def parse_pose_topics(specs: Sequence[str]) -> dict[str, str]:
+    """``TOPIC=marker_name`` options -> {topic: frame name}."""
+    out: dict[str, str] = {}
+    for spec in specs:
+        topic, sep, name = spec.partition("=")
+        name = name.strip().removeprefix("marker_")
+        if not sep or not topic.strip() or not name:
+            raise InputError(f"--pose {spec!r}: expected TOPIC=marker_name, e.g. /aruco/pose=m1")
+        out[topic.strip()] = f"marker_{name}"
+    return out
+
+
+def _field(msg: Any, *names: str) -> Any:
+    """A field by its ROS 2 or ROS 1 name (CameraInfo's ``k`` is ``K`` in ROS 1)."""
+    for name in names:
+        if hasattr(msg, name):
+            return getattr(msg, name)
+    raise AttributeError(names[0])
+
+
+def _intrinsics(msg: Any) -> CameraIntrinsics:
+    return CameraIntrinsics(
+        width=int(msg.width),
+        height=int(msg.height),
+        k=tuple(float(v) for v in _field(msg, "k", "K")),
+        d=tuple(float(v) for v in _field(msg, "d", "D")) or (0.0,) * 5,
+        distortion_model=str(msg.distortion_model or "plumb_bob"),
+        frame_id="camera",
+    )
+
+
+def _raw_image(msg: Any) -> np.ndarray:
+    enc = str(msg.encoding).lower()
+    data = np.asarray(msg.data, dtype=np.uint8)
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    rows = data[: h * step].reshape(h, step)
+    if enc in ("mono8", "8uc1"):
+        return rows[:, :w].copy()
+    if enc in ("mono16", "16uc1"):
+        img16 = rows[:, : 2 * w].copy().view("<u2" if not msg.is_bigendian else ">u2")
+        return (img16 >> 8).astype(np.uint8)
+    channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "8uc3": 3}.get(enc)
+    if channels is None:
+        raise InputError(
+            f"image encoding {msg.encoding!r}: expected mono8, mono16, rgb8, bgr8, rgba8 or bgra8"
+        )
+    img = rows[:, : w * channels].reshape(h, w, channels)
+    conversion = {
+        "rgb8": cv2.COLOR_RGB2BGR,
+        "rgba8": cv2.COLOR_RGBA2BGR,
+        "bgra8": cv2.COLOR_BGRA2BGR,
+    }
+    return cv2.cvtColor(img, conversion[enc]) if enc in conversion else img.copy()
+
+
+def import_rosbag(
+    bag: str | os.PathLike[str],
+    output: str | os.PathLike[str],
+    *,
+    image_topic: str | None,
+    pose_topics: Mapping[str, str],
+    trials: Sequence[TrialSpan],
+    camera_info_topic: str | None = None,
+    has_params: bool = True,
+) -> ImportResult:
+    from rosbags.highlevel import AnyReader, AnyReaderError
+
+    bag_path = Path(bag)
+    if not bag_path.exists():
+        raise InputError(f"bag {bag_path}: not found (a ROS 1 .bag file or a ROS 2 bag folder)")
+    result = ImportResult(Path(output))
+    if not has_params:
+        result.warnings.append(
+            "the trials CSV has no x_mm,phi_deg columns: trials recorded with x=0, phi=0"
+        )
+    try:
+        reader = AnyReader([bag_path])
+        reader.open()
+    except (AnyReaderError, OSError, ValueError) as exc:
+        raise InputError(f"bag {bag_path}: not a readable ROS 1 or ROS 2 bag ({exc})") from None
+    try:
+        by_topic = {c.topic: c for c in reader.connections}
+
+        def connection(topic: str, types: Sequence[str], option: str) -> Any:
+            conn = by_topic.get(topic)
+            if conn is None:
+                raise InputError(
+                    f"{option} {topic}: not in the bag (topics: {', '.join(sorted(by_topic))})"
+                )
+            if conn.msgtype not in types:
+                raise InputError(
+                    f"{option} {topic}: type {conn.msgtype}, expected {' or '.join(types)}"
+                )
+            return conn
+
+        image_conn = connection(image_topic, IMAGE_TYPES, "--image") if image_topic else None
+        pose_conns = {
+            connection(t, (POSE_TYPE,), "--pose").id: name for t, name in pose_topics.items()
+        }
+        if camera_info_topic:
+            info_conns = [connection(camera_info_topic, (CAMERA_INFO_TYPE,), "--camera-info")]
+        else:
+            info_conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE][:1]
+        for _, _, raw in reader.messages(connections=info_conns):
+            result.camera = _intrinsics(reader.deserialize(raw, info_conns[0].msgtype))
+            break
+        if result.camera is None:
+            result.warnings.append("the bag has no sensor_msgs/CameraInfo: no calibration recorded")
+        wanted = ([image_conn] if image_conn is not None else []) + [
+            c for c in reader.connections if c.id in pose_conns
+        ]
+        if not wanted:
+            raise InputError("import rosbag: give --image TOPIC and/or --pose TOPIC=marker_name")
+        session = SessionInfo(
+            source="real",
+            camera=result.camera,
+            notes=f"imported from ROS bag {bag_path.name}",
+            extra={
+                "imported_from": str(bag_path),
+                "image_topic": image_topic,
+                "pose_topics": dict(pose_topics),
+            },
+        )
+        t0 = int(reader.start_time)
+        spans = [(t0 + round(s.start_s * 1e9), t0 + round(s.end_s * 1e9), s) for s in trials]
+        with Recorder(output, session) as rec:
+            k = 0
+            trial: TrialLog | None = None
+
+            def close(span: TrialSpan, end_ns: int) -> None:
+                nonlocal trial
+                assert trial is not None
+                d = span.d
+                trial.set_outcome(
+                    TrialOutcome(
+                        success=None if d is None else d.is_success, d=d, reason=span.note
+                    ),
+                    end_ns=end_ns,
+                )
+                trial.close()
+                trial = None
+                result.trials += 1
+
+            try:
+                for conn, t, raw in reader.messages(connections=wanted):
+                    while k < len(spans) and t > spans[k][1]:
+                        if trial is None:  # a trial with no message: still a trial
+                            trial = rec.trial(
+                                spans[k][2].params,
+                                rep=_rep(trials, spans[k][2]),
+                                time_ns=spans[k][0],
+                            )
+                        close(spans[k][2], spans[k][1])
+                        k += 1
+                    if k >= len(spans) or t < spans[k][0]:
+                        result.outside += 1
+                        continue
+                    start_ns, _, span = spans[k]
+                    if trial is None:
+                        trial = rec.trial(span.params, rep=_rep(trials, span), time_ns=start_ns)
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    if image_conn is not None and conn.id == image_conn.id:
+                        _log_image(trial, msg, conn.msgtype, t)
+                        result.images[span.trial] = result.images.get(span.trial, 0) + 1
+                    else:
+                        p, q = msg.pose.position, msg.pose.orientation
+                        pose = Pose((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+                        trial.log_transforms(
+                            {pose_conns[conn.id]: pose},
+                            parent="camera",
+                            channel=ch.MARKER_POSES,
+                            time_ns=t,
+                        )
+                        result.poses[span.trial] = result.poses.get(span.trial, 0) + 1
+                while k < len(spans):  # trials after the last message
+                    if trial is None:
+                        trial = rec.trial(
+                            spans[k][2].params, rep=_rep(trials, spans[k][2]), time_ns=spans[k][0]
+                        )
+                    close(spans[k][2], spans[k][1])
+                    k += 1
+            finally:
+                if trial is not None:
+                    trial.close()
+    finally:
+        reader.close()
+    return result
+
+
+def _rep(trials: Sequence[TrialSpan], span: TrialSpan) -> int:
+    """The repetition of a trial's parameter set: 1 + earlier trials with the same set."""
+    return 1 + sum(1 for s in trials if s.trial < span.trial and s.params == span.params)
+
+
+def _log_image(trial: TrialLog, msg: Any, msgtype: str, t: int) -> None:
+    if msgtype.endswith("CompressedImage"):
+        fmt = str(msg.format).lower()
+        data = bytes(np.asarray(msg.data, dtype=np.uint8))
+        if "jpeg" in fmt or "jpg" in fmt:
+            trial.log_image(data, format="jpeg", time_ns=t)
+        elif "png" in fmt:
+            trial.log_image(data, format="png", time_ns=t)
+        else:
+            image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            if image is None:
+                raise InputError(f"compressed image format {msg.format!r}: cannot decode")
+            trial.log_image(image, time_ns=t)
+    else:
+        trial.log_image(_raw_image(msg), time_ns=t)
