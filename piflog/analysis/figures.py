@@ -35,6 +35,8 @@ class Mark:
     phi_deg: float
     label: str
     color: tuple[int, int, int] = (255, 255, 255)  # BGR
+    marker: int = cv2.MARKER_CROSS
+    size: int = 14
 
 
 def _nice_step(span: float) -> float:
@@ -80,8 +82,8 @@ def render_map(
             cv2.circle(canvas, px(sx, sp), 2, tuple(int(v) for v in c), -1, cv2.LINE_AA)
     for m in marks:
         u, v = px(m.x_mm, m.phi_deg)
-        cv2.drawMarker(canvas, (u, v), BLACK, cv2.MARKER_CROSS, 16, 4, cv2.LINE_AA)
-        cv2.drawMarker(canvas, (u, v), m.color, cv2.MARKER_CROSS, 14, 2, cv2.LINE_AA)
+        cv2.drawMarker(canvas, (u, v), BLACK, m.marker, m.size + 2, 4, cv2.LINE_AA)
+        cv2.drawMarker(canvas, (u, v), m.color, m.marker, m.size, 2, cv2.LINE_AA)
         cv2.putText(canvas, m.label, (u + 8, v - 8), FONT, 0.45, BLACK, 3, cv2.LINE_AA)
         cv2.putText(canvas, m.label, (u + 8, v - 8), FONT, 0.45, m.color, 1, cv2.LINE_AA)
 
@@ -170,7 +172,14 @@ def write_images(result: Analysis, folder: Path) -> dict[str, Path]:
             ),
         )
         flagged = [
-            Mark(float(cells.box.x_cells[a]), float(cells.box.phi_cells[b]), "", (40, 40, 255))
+            Mark(
+                float(cells.box.x_cells[a]),
+                float(cells.box.phi_cells[b]),
+                "",
+                (40, 40, 255),
+                cv2.MARKER_TILTED_CROSS,
+                8,
+            )
             for a, b in zip(*np.nonzero(cells.over_limit), strict=True)
         ]
         save(
