@@ -132,12 +132,13 @@ def test_import_ros2_bag_gives_the_poses(bag, tmp_path, run_cli):
         m2 = [tf for m in poses for tf in m.data.transforms if tf.child_frame_id == "marker_m2"]
         assert len(m1) == len(m2) == len(frames)
         for tf, i in zip(m1, frames, strict=True):
-            (x, y, z), (qx, qy, qz, qw) = m1_pose(i)
+            (x, y, z), quaternion = m1_pose(i)
             assert tf.parent_frame_id == "camera"
             assert (tf.translation.x, tf.translation.y, tf.translation.z) == pytest.approx(
                 (x, y, z), abs=1e-12
             )
-            assert (tf.rotation.x, tf.rotation.w) == pytest.approx((qx, qw), abs=1e-12)
+            r = tf.rotation
+            assert (r.x, r.y, r.z, r.w) == pytest.approx(quaternion, abs=1e-12)
         assert all(tf.translation.z == 0.5 for tf in m2)
 
 

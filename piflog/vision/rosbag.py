@@ -36,7 +36,7 @@ class TrialSpan:
     start_s: float
     end_s: float
     d: OutcomeLabel | None = None
-    params: ActionParams = ActionParams(0.0, 0.0)
+    params: ActionParams = field(default_factory=lambda: ActionParams(0.0, 0.0))
     note: str = ""
 
 
@@ -261,7 +261,7 @@ def import_rosbag(
                     start_ns, _, span = spans[k]
                     if trial is None:
                         trial = rec.trial(span.params, rep=_rep(trials, span), time_ns=start_ns)
-                    msg = reader.deserialize(raw, conn.msgtype)
+                    msg: Any = reader.deserialize(raw, conn.msgtype)
                     if image_conn is not None and conn.id == image_conn.id:
                         _log_image(trial, msg, conn.msgtype, t)
                         result.images[span.trial] = result.images.get(span.trial, 0) + 1
