@@ -313,9 +313,47 @@ def test_view_shows_an_incomplete_trial_as_such(tmp_path: Path) -> None:
     chunks = rrd_chunks(out)
     text = column(chunks, "/trials/trial_0001/outcome", "TextDocument:text")[0][0]
     assert "incomplete (no outcome)" in text
-    assert times_ns(chunks, "/trials/trial_0001/force/limit", "trial_time") == [0, 30]
-    # a real session without scene record or camera still draws the default scene
+    assert times_ns(chunks, "/trials/trial_0001/phase", "trial_time") == [0, 30]
+    # no force was measured: no curves and no limit line
+    assert not any(e.startswith("/trials/trial_0001/force") for e in chunks)
+    # a session without a scene record still draws the default scene around its poses
     assert column(chunks, "/trials/trial_0001/scene/crate/body", "Boxes3D:half_sizes")
+
+
+def test_view_real_session_without_ground_truth_is_the_camera_frame(tmp_path: Path) -> None:
+    from synthetic_trials import CAMERA
+
+    from piflog.model import ActionParams, Pose, TrialOutcome
+    from piflog.recording import channels as ch
+    from piflog.recording.writer import Recorder, SessionInfo
+
+    path = tmp_path / "real.mcap"
+    with (
+        Recorder(path, SessionInfo(source="real", camera=CAMERA)) as rec,
+        rec.trial(ActionParams(3.5, 5.0), time_ns=BASE_NS) as trial,
+    ):
+        trial.log_image(frame_jpeg(), time_ns=BASE_NS + 10)
+        trial.log_transforms(
+            {"marker_m2": Pose((0.0, 0.0, 0.6))},
+            parent="camera",
+            channel=ch.MARKER_POSES,
+            time_ns=BASE_NS + 10,
+        )
+        trial.set_outcome(
+            TrialOutcome(success=True, d=OutcomeLabel.SUCCESS_NO_FORCE), end_ns=BASE_NS + 100
+        )
+    ds = open_dataset(path)
+    out = tmp_path / "real.rrd"
+    write_view(ds, select_trials(ds), out)
+    chunks = rrd_chunks(out)
+    root = "/trials/trial_0001/scene"
+    import rerun as rr
+
+    rdf = rr.ViewCoordinates.RDF.as_arrow_array().to_pylist()
+    assert column(chunks, root, "ViewCoordinates:xyz") == [rdf]  # the camera's optical frame
+    assert f"{root}/crate/body" not in chunks  # no ground truth: no simulated bodies
+    assert column(chunks, f"{root}/camera/image", "Pinhole:image_from_camera")
+    assert len(column(chunks, f"{root}/camera/detected/marker_m2", "Transform3D:translation")) == 1
 
 
 def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:

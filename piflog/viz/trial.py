@@ -347,8 +347,12 @@ def _log_scene(
 ) -> None:
     start_ns = int(data.start["start_ns"])
     scene = paths.scene
-    rec.log(scene, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    _log_bodies(rec, scene, geo)
+    if not data.world:
+        # no ground truth (a real session): the scene is the camera's frame, bodies unknown
+        rec.log(scene, rr.ViewCoordinates.RDF, static=True)
+    else:
+        rec.log(scene, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        _log_bodies(rec, scene, geo)
     for frame, poses in sorted(data.world.items()):
         entity = f"{scene}/{frame}"
         _log_poses(rec, entity, poses, start_ns)
@@ -370,16 +374,16 @@ def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> N
     last: tuple[float, float, float] | None = None
     for wp in waypoints:
         phase = str(wp.get("phase", "path"))
-        point = tuple(float(v) for v in wp["position_m"])
-        assert len(point) == 3
-        p3 = (point[0], point[1], point[2])
+        x, y, z = (float(v) for v in wp["position_m"])
+        p3 = (x, y, z)
+        # a strip per run of one phase, starting where the previous one ended
         if not labels or labels[-1] != phase:
             strips.append([last] if last is not None else [])
             colors.append(phase_color(phase, len(labels)))
             labels.append(phase)
         strips[-1].append(p3)
         last = p3
-    keep = [i for i, strip in enumerate(strips) if len(strip) > 1]
+    keep = [i for i, strip in enumerate(strips) if len(strip) > 1]  # one point draws nothing
     strips = [strips[i] for i in keep]
     colors = [colors[i] for i in keep]
     labels = [labels[i] for i in keep]
@@ -438,7 +442,7 @@ def _log_camera(
             paths.detections,
             rr.LineStrips2D(outlines, colors=[DETECTION_COLOR], labels=names, radii=[1.5]),
         )
-        rec.log(
+        rec.log(  # each marker's corner 0 (ArUco's top-left): shows how the marker is turned
             f"{paths.detections}/corners",
             rr.Points2D(
                 [c for d in found for c in d["corners_px"][:1]],
@@ -488,6 +492,8 @@ def _log_forces(
                 indexes=_time_columns(t[order], start_ns),
                 columns=rr.Scalars.columns(scalars=np.concatenate(parts)[order]),
             )
+    if not times:
+        return  # no force measurement (a real trial): no curves, no limit line
     end_ns = _end_ns(data)
     rec.log(
         f"{paths.force}/limit",
