@@ -45,6 +45,22 @@ def render(
     quiet: float = 0.25,
 ) -> np.ndarray:
     """A gray 8-bit frame of the markers seen by a distortion-free pinhole camera."""
+    planes = []
+    for m in markers:
+        tex = marker_texture(config, m.id, px=texture_px, quiet=quiet)
+        planes.append((tex, m.size_m / texture_px, m.pose))
+    return render_planes(intrinsics, planes, supersample=supersample, background=background)
+
+
+def render_planes(
+    intrinsics: CameraIntrinsics,
+    planes: Sequence[tuple[np.ndarray, float, Pose]],
+    *,
+    supersample: int = 4,
+    background: int = 110,
+) -> np.ndarray:
+    """Gray textures on planes: each ``(texture, metres per texel, pose)`` is centred on its
+    pose's origin, x right and y up as the texture is drawn, z out of its front."""
     s = supersample
     k = intrinsics.matrix.copy()
     # low-res pixel u covers high-res pixels s*u .. s*u+s-1, whose centre is s*u + (s-1)/2
@@ -54,27 +70,26 @@ def render(
     k[1, 2] = k[1, 2] * s + (s - 1) / 2
     size = (intrinsics.width * s, intrinsics.height * s)
     canvas = np.full((size[1], size[0]), background, np.uint8)
-    for m in markers:
-        tex = marker_texture(config, m.id, px=texture_px, quiet=quiet)
-        n = tex.shape[0]
-        pad = (n - texture_px) / 2
-        # texture pixel centre (i + 0.5) in texels -> marker plane (x right, y up), metres
-        m_per_px = m.size_m / texture_px
-        half = n / 2
+    for tex, m_per_px, pose in planes:
+        h_px, w_px = tex.shape[:2]
+        # texel (col, row) -> plane (x right, y up), metres; texel centres at integer coords
         tex_to_plane = np.array(
             [
-                [m_per_px, 0, (0.5 - half) * m_per_px],
-                [0, -m_per_px, (half - 0.5) * m_per_px],
+                [m_per_px, 0, (0.5 - w_px / 2) * m_per_px],
+                [0, -m_per_px, (h_px / 2 - 0.5) * m_per_px],
                 [0, 0, 1],
             ]
         )
-        del pad
-        r = Rotation.from_quat(m.pose.quaternion_xyzw).as_matrix()
-        t = np.asarray(m.pose.position_m, float)
+        r = Rotation.from_quat(pose.quaternion_xyzw).as_matrix()
+        t = np.asarray(pose.position_m, float)
         plane_to_img = k @ np.column_stack([r[:, 0], r[:, 1], t])
-        h = plane_to_img @ tex_to_plane
         cv2.warpPerspective(
-            tex, h, size, dst=canvas, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT
+            tex,
+            plane_to_img @ tex_to_plane,
+            size,
+            dst=canvas,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_TRANSPARENT,
         )
     return cv2.resize(canvas, (intrinsics.width, intrinsics.height), interpolation=cv2.INTER_AREA)
 
