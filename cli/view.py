@@ -49,7 +49,10 @@ def command(
     output: Annotated[
         Path | None,
         typer.Option(
-            "--output", "-o", help="The .rrd to write (default: NAME.view.rrd next to the input)."
+            "--output",
+            "-o",
+            help="The .rrd to write (default: NAME.view.rrd next to the input); an earlier "
+            ".rrd there is replaced, a recording never.",
         ),
     ] = None,
     layout: Annotated[
