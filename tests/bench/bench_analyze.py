@@ -4,7 +4,10 @@ with a known optimum, 51 ground-truth poses per trial on /world/tf, each message
 bodies piflog.sim logs at 30 Hz. Target: <= 2 s after start-up (imports done), reading,
 computing and writing everything. Prints wall and CPU time (the machine may be shared).
 
-    python tests/bench/bench_analyze.py [--keep DIR]
+    python tests/bench/bench_analyze.py [--keep DIR] [--lean]
+
+``--lean``: 21 poses per trial with the marker alone in each message (the lower bound of the
+pose volume).
 """
 
 from __future__ import annotations
@@ -33,7 +36,10 @@ def main() -> None:
     sim = folder / "sweep.mcap"
     if not sim.exists():
         t = time.perf_counter()
-        n = write_sim_sweep(sim, Grid.paper(), reps=5, poses_per_trial=51, other_frames=True)
+        lean = "--lean" in sys.argv
+        n = write_sim_sweep(
+            sim, Grid.paper(), reps=5, poses_per_trial=21 if lean else 51, other_frames=not lean
+        )
         write_real_session(folder / "real.mcap", PAPER_REAL_SETS, reps=10)
         print(f"wrote {n} sim trials + 100 real in {time.perf_counter() - t:.1f} s ({folder})")
 
