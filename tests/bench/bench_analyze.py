@@ -13,6 +13,7 @@ pose volume).
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -20,6 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import scipy.stats  # noqa: F401 - start-up imports, as `piflog analyze` does them
 from synthetic_sweep import PAPER_REAL_SETS, write_real_session, write_sim_sweep
 
 import piflog.analysis.figures
@@ -64,6 +66,8 @@ def main() -> None:
         if best is not None:
             print(f"  best [{best.x_mm:.2f} mm, {best.phi_deg:.2f} deg] value {best.value:.3f}")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs; target <= 2 s")
+    if keep is None:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 if __name__ == "__main__":
