@@ -276,6 +276,7 @@ def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> No
                 camera.frame(jpeg, t, [{"id": 1, "name": "marker_m1", "corners_px": corners}])
                 camera.marker_poses({"marker_m1": Pose((0.0, 0.0, 0.5))}, t)
                 camera.servo_step({"distance_m": 0.01 / (i + 1), "error_angle_deg": 1.0}, t)
+            camera.frame(np.full((4, 6, 3), 7, np.uint8), BASE_NS + 10**8)  # a raw BGR frame
             camera.trial_done(grid.cells()[1], 1, _outcome(True, 12.0))
         time.sleep(1.0)  # the server writes what it received
     finally:
@@ -284,7 +285,9 @@ def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> No
     chunks = rrd_chunks(received)
     image = f"{camera.root}/camera/image"
     assert [bytes(b[0]) for b in column(chunks, image, "EncodedImage:blob")] == [jpeg] * 3
-    assert times_ns(chunks, image, "log_time") == [BASE_NS + i * 33_000_000 for i in range(3)]
+    assert len(column(chunks, image, "Image:buffer")[0][0]) == 4 * 6 * 3
+    expected = [BASE_NS + i * 33_000_000 for i in range(3)] + [BASE_NS + 10**8]
+    assert times_ns(chunks, image, "log_time") == expected
     assert column(chunks, f"{image}/detections", "LineStrips2D:labels")[0] == ["marker_m1 (id 1)"]
     assert len(column(chunks, f"{camera.root}/servo/distance_mm", "Scalars:scalars")) == 3
     assert camera.sweep is not None

@@ -245,17 +245,24 @@ class LiveCamera:
 
     def frame(
         self,
-        jpeg_bytes: bytes,
+        jpeg_bytes: bytes | np.ndarray,
         time_ns: int,
         detections: Iterable[Mapping[str, Any]] = (),
         *,
         media_type: str = "image/jpeg",
     ) -> None:
-        """One camera frame and its marker detections (``id``, ``name``, ``corners_px``)."""
+        """One camera frame and its marker detections (``id``, ``name``, ``corners_px``).
+
+        Encoded bytes go out as they are (``EncodedImage``); a BGR or grey array (a camera that
+        delivers raw frames) as an ``Image``, without encoding it here."""
         self.frames += 1
         self._time(time_ns)
         image = f"{self.root}/camera/image"
-        self.stream.log(image, rr.EncodedImage(contents=jpeg_bytes, media_type=media_type))
+        if isinstance(jpeg_bytes, np.ndarray):
+            color = rr.ColorModel.BGR if jpeg_bytes.ndim == 3 else rr.ColorModel.L
+            self.stream.log(image, rr.Image(jpeg_bytes, color_model=color))
+        else:
+            self.stream.log(image, rr.EncodedImage(contents=jpeg_bytes, media_type=media_type))
         found = list(detections)
         self.stream.log(
             f"{image}/detections",
