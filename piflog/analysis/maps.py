@@ -206,14 +206,14 @@ def weighted_kde(
     if points.shape[0] == 0 or not positive.any():
         return MapKDE(None, (f"{what}: no sample with a positive weight; its map is zero",))
     k = kde2d(points, weights, grid_size=grid_size, limits=box.limits)
-    fallbacks = list(k.warnings)
+    fallbacks = [f"{what}: {w}" for w in k.warnings]
     spiky = lattice_warning(what, k, box)
     locations = len(np.unique(points[positive], axis=0))
     if spiky and lattice_fallback and locations < k.sample_size:
         redone = kde2d(
             points, weights, grid_size=grid_size, limits=box.limits, sample_size=locations
         )
-        fallbacks = list(redone.warnings)
+        fallbacks = [f"{what}: {w}" for w in redone.warnings]
         fallbacks.append(
             f"{what}: the fixed point ({k.roots} root(s)) resolved single cells (bandwidth "
             f"{k.bandwidth[0]:.3g} mm x {k.bandwidth[1]:.3g} deg); re-estimated with N = "
