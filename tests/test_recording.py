@@ -81,6 +81,7 @@ def test_every_channel_round_trips(tmp_path):
 
     images = by_topic[ch.CAMERA_IMAGE.topic]
     assert [img.format for img in images] == ["jpeg", "jpeg"]
+    assert [img.frame_id for img in images] == ["camera", "camera"]
     decoded = cv2.imdecode(np.frombuffer(images[1].data, np.uint8), cv2.IMREAD_COLOR)
     expected = cv2.imencode(".jpg", frame(21))[1]
     assert images[1].data == expected.tobytes()  # encoded bytes are kept as given

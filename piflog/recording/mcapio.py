@@ -440,16 +440,17 @@ _INDEX_ENTRY = struct.Struct("<QQ")  # log time, offset of the message in the ch
 def write_chunk(
     writer: Writer,
     stream: IO[bytes],
-    messages: list[tuple[int, int, bytes, int]],
+    messages: list[tuple[int, int, tuple[bytes, ...], int]],
     compression: CompressionType,
 ) -> None:
-    """Write ``messages`` (channel id, log time, payload, sequence) as one chunk with its message
-    indexes straight to ``stream``, and enter it in ``writer``'s chunk indexes and statistics as
-    the writer itself would.
+    """Write ``messages`` (channel id, log time, payload in parts, sequence) as one chunk with
+    its message indexes straight to ``stream``, and enter it in ``writer``'s chunk indexes and
+    statistics as the writer itself would.
 
     The camera frames' path: the mcap writer copies each payload three times on its way to the
-    file, which halved the image write throughput; this copies it once. The channels must
-    already be registered (and their records written) with ``writer``.
+    file, which halved the image write throughput. Here an uncompressed chunk goes to the file
+    with one gathering write (``os.writev``) of the payloads as they are: no copy at all. The
+    channels must already be registered (and their records written) with ``writer``.
     """
     if not messages:
         return
@@ -457,36 +458,42 @@ def write_chunk(
     chunk_indexes = getattr(writer, "_Writer__chunk_indices", None)
     if stats is None or chunk_indexes is None:
         raise RecordingError("unsupported mcap version: cannot write a chunk")
-    writer.flush()  # nothing of the writer's own may be pending in its buffers
     parts: list[bytes] = []
     index: dict[int, list[bytes]] = {}
     offset = 0
-    for channel_id, log_time, data, sequence in messages:
+    for channel_id, log_time, payload, sequence in messages:
+        size = sum(len(part) for part in payload)
         head = _MESSAGE_RECORD.pack(
-            Opcode.MESSAGE, _MESSAGE_HEAD.size + len(data), channel_id, sequence, log_time, log_time
+            Opcode.MESSAGE, _MESSAGE_HEAD.size + size, channel_id, sequence, log_time, log_time
         )
         index.setdefault(channel_id, []).append(_INDEX_ENTRY.pack(log_time, offset))
-        parts += (head, data)
-        offset += len(head) + len(data)
-    records = b"".join(parts)
-    if compression == CompressionType.ZSTD:
-        name, stored = "zstd", zstandard.compress(records)
-    elif compression == CompressionType.LZ4:
-        name, stored = "lz4", lz4.frame.compress(records)
+        parts.append(head)
+        parts.extend(payload)
+        offset += len(head) + size
+    crc = 0
+    for part in parts:
+        crc = zlib.crc32(part, crc)
+    if compression == CompressionType.NONE:
+        name, stored, stored_size = "", parts, offset
     else:
-        name, stored = "", records
+        records = b"".join(parts)
+        if compression == CompressionType.ZSTD:
+            name, packed = "zstd", zstandard.compress(records)
+        else:
+            name, packed = "lz4", lz4.frame.compress(records)
+        stored, stored_size = [packed], len(packed)
     start_time = min(m[1] for m in messages)
     end_time = max(m[1] for m in messages)
-    body_length = _CHUNK_HEAD.size + len(name) + _U64.size + len(stored)
-    chunk_start = stream.tell()
-    stream.write(
+    body_length = _CHUNK_HEAD.size + len(name) + _U64.size + stored_size
+    chunk_head = (
         _RECORD.pack(Opcode.CHUNK, body_length)
-        + _CHUNK_HEAD.pack(start_time, end_time, len(records), zlib.crc32(records), len(name))
+        + _CHUNK_HEAD.pack(start_time, end_time, offset, crc, len(name))
         + name.encode()
-        + _U64.pack(len(stored))
+        + _U64.pack(stored_size)
     )
-    stream.write(stored)
-    index_start = position = stream.tell()
+    writer.flush()  # nothing of the writer's own may be pending in its buffers
+    chunk_start = stream.tell()
+    index_start = position = chunk_start + len(chunk_head) + stored_size
     index_records: list[bytes] = []
     index_offsets: dict[int, int] = {}
     for channel_id, entries in index.items():
@@ -495,7 +502,7 @@ def write_chunk(
         index_offsets[channel_id] = position
         position += len(record)
         index_records.append(record)
-    stream.write(b"".join(index_records))
+    _write_all(stream, [chunk_head, *stored, *index_records])
     chunk_indexes.append(
         ChunkIndex(
             message_start_time=start_time,
@@ -505,8 +512,8 @@ def write_chunk(
             message_index_offsets=index_offsets,
             message_index_length=position - index_start,
             compression=name,
-            compressed_size=len(stored),
-            uncompressed_size=len(records),
+            compressed_size=stored_size,
+            uncompressed_size=offset,
         )
     )
     stats.message_start_time = (
@@ -517,6 +524,32 @@ def write_chunk(
     stats.chunk_count += 1
     for channel_id, entries in index.items():
         stats.channel_message_counts[channel_id] += len(entries)
+
+
+_IOV_MAX = 1024  # POSIX guarantees at least 16; Linux allows 1024 buffers per writev
+
+
+def _write_all(stream: IO[bytes], parts: list[bytes]) -> None:
+    """Append ``parts`` to ``stream``: one gathering write to its file, or plain writes."""
+    try:
+        fd = stream.fileno()
+    except (AttributeError, OSError, io.UnsupportedOperation):
+        for part in parts:
+            stream.write(part)
+        return
+    stream.flush()
+    views = [memoryview(part) for part in parts if part]
+    i = 0
+    while i < len(views):
+        written = os.writev(fd, views[i : i + _IOV_MAX])
+        while written and i < len(views):  # a short write: go on where it stopped
+            if written >= len(views[i]):
+                written -= len(views[i])
+                i += 1
+            else:
+                views[i] = views[i][written:]
+                written = 0
+    stream.seek(0, os.SEEK_END)  # the buffered stream's position follows the file's end
 
 
 def set_compression(writer: Writer, compression: CompressionType) -> None:

@@ -72,7 +72,7 @@ CHUNK_COMPRESSION: dict[ChunkClass, CompressionType] = {
 
 
 #: Camera frames are handed to the writer thread in batches of about this many bytes.
-IMAGE_BATCH_BYTES = 1024 * 1024
+IMAGE_BATCH_BYTES = 4 * 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -197,6 +197,30 @@ def frame_transforms_bytes(parent: str, poses: Mapping[str, Pose], time_ns: int)
     return b"".join(parts)
 
 
+def compressed_image_parts(
+    data: bytes, *, format: str, frame_id: str, time_ns: int
+) -> tuple[bytes, bytes]:
+    """A serialized ``foxglove.CompressedImage`` as (head, data): the message is ``head + data``.
+
+    The frame's bytes are never copied here; the writer copies them once, into the file.
+    Fields: timestamp = 1, frame_id = 4, format = 3, data = 2 (data last, any order is valid).
+    """
+    seconds, nanos = divmod(int(time_ns), 1_000_000_000)
+    stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (
+        b"\x10" + _varint(nanos) if nanos else b""
+    )
+    head = b"".join(
+        (
+            _field(b"\x0a", stamp),
+            _field(b"\x22", frame_id.encode()) if frame_id else b"",
+            _field(b"\x1a", format.encode()) if format else b"",
+            b"\x12",
+            _varint(len(data)),
+        )
+    )
+    return head, data
+
+
 def camera_calibration(intrinsics: CameraIntrinsics, time_ns: int) -> CameraCalibration:
     msg = CameraCalibration()
     _timestamp(msg.timestamp, time_ns)
@@ -216,6 +240,15 @@ def camera_calibration(intrinsics: CameraIntrinsics, time_ns: int) -> CameraCali
 # Queue items: (channel, log_time_ns, payload, sequence) for a message, a list of them for a
 # trial's held messages (one queue operation per trial, not per message), a _Marker for control.
 _Item = tuple[Channel, int, bytes, int]
+# A camera frame: its payload in parts (see compressed_image_parts), joined only in the file.
+_ImageItem = tuple[Channel, int, tuple[bytes, ...], int]
+
+
+@dataclass(frozen=True)
+class _Images:
+    """A batch of camera frames for the writer thread."""
+
+    items: list[_ImageItem]
 
 
 @dataclass(frozen=True)
@@ -239,7 +272,7 @@ class _FileWriter:
         }
         self._held_bytes = 0
         self._held_limit = chunk_size
-        self._images: list[tuple[int, int, bytes, int]] = []  # channel id, time, payload, seq
+        self._images: list[tuple[int, int, tuple[bytes, ...], int]] = []  # id, time, parts, seq
         self._images_bytes = 0
         self._fsync_interval_s = fsync_interval_s
         self._last_fsync = time.monotonic()
@@ -274,12 +307,16 @@ class _FileWriter:
             self._channel_id(channel), log_time, payload, publish_time=log_time, sequence=sequence
         )
 
-    def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
-        if channel.chunk == "image":
-            self._images.append((self._channel_id(channel), log_time, payload, sequence))
-            self._images_bytes += len(payload)
+    def images(self, items: list[_ImageItem]) -> None:
+        for channel, log_time, parts, sequence in items:
+            self._images.append((self._channel_id(channel), log_time, parts, sequence))
+            self._images_bytes += sum(len(part) for part in parts)
             if self._images_bytes >= self._held_limit:
                 self._write_images()
+
+    def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
+        if channel.chunk == "image":
+            self.images([(channel, log_time, (payload,), sequence)])
             return
         self._held[channel.chunk].append((channel, log_time, payload, sequence))
         self._held_bytes += len(payload)
@@ -342,7 +379,9 @@ class Recorder:
         self.session = session
         self._chunk_size = chunk_size
         self._fsync_interval_s = fsync_interval_s
-        self._queue: queue.Queue[_Item | list[_Item] | _Marker] = queue.Queue(maxsize=queue_size)
+        self._queue: queue.Queue[_Item | list[_Item] | _Images | _Marker] = queue.Queue(
+            maxsize=queue_size
+        )
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._trial_count = 0
@@ -352,7 +391,7 @@ class Recorder:
         # Camera frames go to the writer thread in batches of about IMAGE_BATCH_BYTES: one
         # queue hand-over per frame made the two threads fight for the GIL and doubled the
         # CPU time of writing images. Frames are not on disk before their chunk ends anyway.
-        self._images: list[_Item] = []
+        self._images: list[_ImageItem] = []
         self._images_bytes = 0
         self._images_lock = threading.Lock()
 
@@ -402,6 +441,8 @@ class Recorder:
                     file_writer.end_trial(force_sync=item.kind == "sync")
                     if item.done is not None:
                         item.done.set()
+                elif isinstance(item, _Images):
+                    file_writer.images(item.items)
                 elif isinstance(item, list):
                     for message in item:
                         file_writer.message(*message)
@@ -425,7 +466,7 @@ class Recorder:
         if self._thread is None or self._closed:
             raise RecordingError(f"{self.path}: recorder is not open")
 
-    def _put(self, item: _Item | list[_Item] | _Marker) -> None:
+    def _put(self, item: _Item | list[_Item] | _Images | _Marker) -> None:
         self._check()
         while True:
             try:
@@ -434,10 +475,10 @@ class Recorder:
             except queue.Full:
                 self._check()
 
-    def _put_image(self, item: _Item) -> None:
+    def _put_image(self, item: _ImageItem) -> None:
         with self._images_lock:
             self._images.append(item)
-            self._images_bytes += len(item[2])
+            self._images_bytes += sum(len(part) for part in item[2])
             if self._images_bytes >= IMAGE_BATCH_BYTES:
                 self._put_images()
 
@@ -445,7 +486,7 @@ class Recorder:
         """Hand the batched frames to the writer thread (call with ``_images_lock`` held)."""
         if self._images:
             batch, self._images, self._images_bytes = self._images, [], 0
-            self._put(batch)
+            self._put(_Images(batch))
 
     def _flush_images(self) -> None:
         with self._images_lock:
@@ -484,7 +525,8 @@ class Recorder:
     def log(self, channel: Channel, payload: bytes, *, time_ns: int, trial: int = 0) -> None:
         """Low-level: enqueue one encoded message (``trial`` 0 = outside any trial)."""
         if channel.chunk == "image":
-            self._put_image((channel, int(time_ns), payload, trial))
+            self._check()
+            self._put_image((channel, int(time_ns), (payload,), trial))
         else:
             self._put((channel, int(time_ns), payload, trial))
 
@@ -634,11 +676,13 @@ class TrialLog:
             data, format = buf.tobytes(), "jpeg"
         else:
             data = bytes(image)
+        if self._closed:
+            raise RecordingError(f"trial {self.number} is closed")
         t = time.time_ns() if time_ns is None else int(time_ns)
-        msg = CompressedImage(frame_id=frame_id, data=data, format=format)
-        _timestamp(msg.timestamp, t)
+        parts = compressed_image_parts(data, format=format, frame_id=frame_id, time_ns=t)
+        self._rec._put_image((ch.CAMERA_IMAGE, t, parts, self.number))
         self.frames += 1
-        return self._log(ch.CAMERA_IMAGE, msg.SerializeToString(), t)
+        return t
 
     def log_transforms(
         self,
