@@ -21,6 +21,7 @@ from synthetic_trials import (
     write_recording,
 )
 
+from cli.main import main
 from piflog.model import Grid, OutcomeLabel
 from piflog.recording.labels import Label, add_labels
 from piflog.recording.reader import open_dataset
@@ -193,19 +194,18 @@ def test_view_shows_label_history(recording: Path, tmp_path: Path) -> None:
     ],
 )
 def test_view_bad_input_is_one_line_exit_2(
-    recording: Path, run_cli, args: list[str], expected: str
+    recording: Path, capsys: pytest.CaptureFixture[str], args: list[str], expected: str
 ) -> None:
     before = recording.read_bytes()
-    result = run_cli("view", str(recording), *args)
-    assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
+    assert main(["view", str(recording), *args]) == 2  # in-process: the CLI's own entry point
+    lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("piflog: error:") and expected in lines[0]
     assert recording.read_bytes() == before
 
 
-def test_view_missing_path(run_cli, tmp_path: Path) -> None:
-    result = run_cli("view", str(tmp_path / "nope.mcap"))
-    assert result.returncode == 2 and "no such file" in result.stderr
+def test_view_missing_path(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["view", str(tmp_path / "nope.mcap")]) == 2
+    assert "no such file" in capsys.readouterr().err
 
 
 def test_live_sweep_fills_maps(tmp_path: Path) -> None:
@@ -287,7 +287,7 @@ def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> No
     assert [bytes(b[0]) for b in column(chunks, image, "EncodedImage:blob")] == [jpeg] * 3
     assert len(column(chunks, image, "Image:buffer")[0][0]) == 4 * 6 * 3
     expected = [BASE_NS + i * 33_000_000 for i in range(3)] + [BASE_NS + 10**8]
-    assert times_ns(chunks, image, "log_time") == expected
+    assert sorted(times_ns(chunks, image, "log_time")) == expected  # chunks in any order
     assert column(chunks, f"{image}/detections", "LineStrips2D:labels")[0] == ["marker_m1 (id 1)"]
     assert len(column(chunks, f"{camera.root}/servo/distance_mm", "Scalars:scalars")) == 3
     assert camera.sweep is not None
