@@ -33,7 +33,13 @@ def test_serve_web_screenshot_shows_the_trial(tmp_path: Path) -> None:
     recording = write_recording(tmp_path / "sweep.mcap", Grid.parse("x=0|10,phi=0"))
     web, grpc = free_port(), free_port()
     out = tmp_path / "trial.png"
-    log = screenshot_served(view_command(recording, web, grpc, "--trial", "2"), web, grpc, out)
+    log = screenshot_served(
+        view_command(recording, web, grpc, "--trial", "2"),
+        web,
+        grpc,
+        out,
+        ready=lambda png: _near(cv2.imread(str(png)), FRAME_BGR) > 20_000,  # else wait longer
+    )
     assert f"serving {tmp_path / 'sweep.view.rrd'}" in log
     img = cv2.imread(str(out))
     assert img is not None and img.shape == (1000, 1600, 3)

@@ -20,6 +20,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 WEB = Path(__file__).resolve().parent / "web"
@@ -69,9 +70,14 @@ def screenshot_served(
     wait_s: float = 20.0,
     size: str = "1600x1000",
     startup_timeout_s: float = 120.0,
+    ready: Callable[[Path], bool] | None = None,
+    attempts: int = 2,
 ) -> str:
     """Start ``server_args`` (a command serving the web viewer on ``web_port`` and the data on
-    ``grpc_port``), screenshot the viewer into ``out``; returns the server's output."""
+    ``grpc_port``), screenshot the viewer into ``out``; returns the server's output.
+
+    With ``ready``, a screenshot it rejects (the viewer still loading on a slow machine) is
+    taken again, waiting twice as long, up to ``attempts`` times."""
     env = {**os.environ, "CI": "1"}
     log = out.with_suffix(".server.log")
     with open(log, "wb") as sink:
@@ -86,24 +92,12 @@ def screenshot_served(
         try:
             _wait_listening(web_port, startup_timeout_s, server)
             _wait_listening(grpc_port, startup_timeout_s, server)
-            shot = subprocess.run(
-                [
-                    "node",
-                    str(WEB / "screenshot.js"),
-                    viewer_url(web_port, grpc_port),
-                    str(out),
-                    "--wait",
-                    str(wait_s),
-                    "--size",
-                    size,
-                ],
-                capture_output=True,
-                text=True,
-                timeout=wait_s + 120,
-                cwd=WEB,
-            )
-            if shot.returncode != 0:
-                raise RuntimeError(f"screenshot.js failed: {shot.stderr.strip()[-2000:]}")
+            wait = wait_s
+            for _attempt in range(max(1, attempts)):
+                _screenshot(viewer_url(web_port, grpc_port), out, wait, size)
+                if ready is None or ready(out):
+                    break
+                wait *= 2
         finally:
             os.killpg(server.pid, signal.SIGTERM)
             try:
@@ -114,6 +108,18 @@ def screenshot_served(
     text = log.read_text(errors="replace")
     log.unlink()
     return text
+
+
+def _screenshot(url: str, out: Path, wait_s: float, size: str) -> None:
+    shot = subprocess.run(
+        ["node", str(WEB / "screenshot.js"), url, str(out), "--wait", str(wait_s), "--size", size],
+        capture_output=True,
+        text=True,
+        timeout=wait_s + 120,
+        cwd=WEB,
+    )
+    if shot.returncode != 0:
+        raise RuntimeError(f"screenshot.js failed: {shot.stderr.strip()[-2000:]}")
 
 
 def view_command(recording: Path, web_port: int, grpc_port: int, *view_args: str) -> list[str]:
