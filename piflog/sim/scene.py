@@ -424,6 +424,12 @@ class Scene:
     def marker_offsets(self) -> dict[str, tuple[str, Pose]]:
         """Each marker's mount: (parent body frame, pose in it). Marker frames follow ArUco:
         origin at the centre, x right, y up in the marker image, z out of the face."""
+        cached: dict[str, tuple[str, Pose]] | None = getattr(self, "_marker_offsets", None)
+        if cached is None:
+            cached = self._marker_offsets = self._compute_marker_offsets()
+        return cached
+
+    def _compute_marker_offsets(self) -> dict[str, tuple[str, Pose]]:
         g = self.geom
         _, sy, sz = (v * MM for v in g.crate_size_mm)
         ledge_x = (g.hole_cols * g.hole_pitch_mm / 2 + g.crate_ledge_mm / 2) * MM
@@ -449,6 +455,47 @@ class Scene:
         for name, (parent, offset) in self.marker_offsets().items():
             out[f"marker_{name}"] = tf.compose(crate if parent == "crate" else gripper, offset)
         return out
+
+    def ground_truth_series(
+        self,
+        crate_p: np.ndarray,
+        crate_q: np.ndarray,
+        bottle_com_p: np.ndarray,
+        bottle_com_q: np.ndarray,
+        gripper_p: np.ndarray,
+        gripper_q: np.ndarray,
+    ) -> list[dict[str, Pose]]:
+        """:meth:`ground_truth` for many samples at once, from the raw body poses (crate,
+        bottle centre of mass) and the gripper poses (arrays (S, 3) and (S, 4))."""
+        out: dict[str, tuple[np.ndarray, np.ndarray]] = {
+            "bottle": (
+                bottle_com_p + tf.rotate_n(bottle_com_q, self._com_to_bottom.position_m),
+                bottle_com_q,
+            ),
+            "crate": (crate_p, crate_q),
+        }
+        parents = {"crate": (crate_p, crate_q), "gripper": (gripper_p, gripper_q)}
+        mounts = {"hole": ("crate", self._hole_in_crate), "gripper": None}
+        for name, mount in mounts.items():
+            if mount is None:
+                out[name] = (gripper_p, gripper_q)
+                continue
+            pp, pq = parents[mount[0]]
+            out[name] = (
+                pp + tf.rotate_n(pq, mount[1].position_m),
+                tf.quat_mul_n(pq, mount[1].quaternion_xyzw),
+            )
+        for name, (parent, offset) in self.marker_offsets().items():
+            pp, pq = parents[parent]
+            out[f"marker_{name}"] = (
+                pp + tf.rotate_n(pq, offset.position_m),
+                tf.quat_mul_n(pq, offset.quaternion_xyzw),
+            )
+        lists = {k: (v[0].tolist(), v[1].tolist()) for k, v in out.items()}
+        return [
+            {k: Pose(tuple(ps[i]), tuple(qs[i])) for k, (ps, qs) in lists.items()}
+            for i in range(len(crate_p))
+        ]
 
     # ------------------------------------------------------------------ camera
 

@@ -167,38 +167,52 @@ def run_trial(
     if tf_every * traj.dt_s > 1.0 / d.tf_rate_hz + 1e-12:
         tf_every -= 1
     img_every = max(1, round(1.0 / (image_rate_hz * traj.dt_s))) if image_rate_hz > 0 else 0
-    tf_samples: list[tuple[int, dict[str, Pose]]] = []
     images: list[tuple[int, np.ndarray]] = []
     crate0 = scene.crate_pose()
-    max_disp = max_rot = 0.0
+    sampled: list[int] = []  # steps with a ground-truth sample (the tf rate, and the last)
+    crate_poses: list[tuple[Any, Any]] = []
+    bottle_poses: list[tuple[Any, Any]] = []
+    get_pose = p.getBasePositionAndOrientation
     step = p.stepSimulation
     drive_step = scene.drive_step
     sample = scene.contact_sample
     pg, qb, vg, om = p_grip.tolist(), q_bottle.tolist(), v_grip.tolist(), omega.tolist()
+    gp, gq = p_gripper.tolist(), q_path.tolist()
     for k in range(n):
         drive_step(pg[k], qb[k], vg[k], om[k])
         step(physicsClientId=cid)
         c = sample()
         hole_n[k] = c.hole_n
         crate_n[k] = c.crate_n
-        if k % tf_every == 0 or k == n - 1:  # crate displacement at the tf rate, always
+        if k % tf_every == 0 or k == n - 1:  # raw poses now, derived frames after the loop
+            sampled.append(k)
+            crate_poses.append(get_pose(scene.crate, physicsClientId=cid))
             if ground_truth:
-                gripper = Pose(tuple(p_gripper[k]), tuple(q_path[k]))
-                scene.set_gripper(gripper)
-                truth = scene.ground_truth(gripper)
-                tf_samples.append((int(t_ns[k]), truth))
-                crate = truth["crate"]
-            else:
-                crate = scene.crate_pose()
-            max_disp = max(max_disp, math.dist(crate.position_m, crate0.position_m))
-            rot = tf.angle_between(crate.quaternion_xyzw, crate0.quaternion_xyzw)
-            max_rot = max(max_rot, rot)
+                bottle_poses.append(get_pose(scene.bottle, physicsClientId=cid))
         if img_every and k % img_every == 0:
-            gripper = Pose(tuple(p_gripper[k]), tuple(q_path[k]))
+            gripper = Pose(tuple(gp[k]), tuple(gq[k]))
             scene.set_gripper(gripper)
             img, _ = scene.render(gripper)
             images.append((int(t_ns[k]), img))
 
+    scene.set_gripper(Pose(tuple(gp[-1]), tuple(gq[-1])))
+    crate_p = np.array([c[0] for c in crate_poses])
+    crate_q = np.array([c[1] for c in crate_poses])
+    max_disp = float(np.linalg.norm(crate_p - np.array(crate0.position_m), axis=1).max())
+    dots = np.clip(np.abs(crate_q @ np.array(crate0.quaternion_xyzw)), 0.0, 1.0)
+    max_rot = float(2 * np.arccos(dots).max())
+    tf_samples: list[tuple[int, dict[str, Pose]]] = []
+    if ground_truth:
+        idx = np.array(sampled)
+        frames = scene.ground_truth_series(
+            crate_p,
+            crate_q,
+            np.array([b[0] for b in bottle_poses]),
+            np.array([b[1] for b in bottle_poses]),
+            p_gripper[idx],
+            q_path[idx],
+        )
+        tf_samples = [(int(t_ns[k]), f) for k, f in zip(sampled, frames, strict=True)]
     window = max(1, round(d.force_filter_ms * 1e-3 / traj.dt_s))
     hole_f = moving_average(hole_n, window)
     crate_f = moving_average(crate_n, window)
