@@ -6,7 +6,7 @@ Chunk classes keep the trial table fast to read: the Python MCAP writer puts eve
 current chunk, so the recorder writes each class in chunks of its own. ``table`` chunks (session,
 trial start, phases, outcome) are tiny and are all the trial table reads; ``bulk`` chunks hold
 per-step and per-frame data; ``image`` chunks hold camera frames, uncompressed (JPEG does not
-shrink, and zstd on it made the image write 1.5-2.5x slower). Measured figures and the
+shrink, and zstd on it made the image write 1.5-3x slower). Measured figures and the
 reasons are in ``schemas/README.md``.
 """
 

@@ -63,7 +63,7 @@ _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
 
 #: Compression per chunk class. Bulk chunks (JSON forces, protobuf transforms) shrink 6-7x with
 #: zstd (lz4: 3-4x); JPEG frames do not shrink at all and zstd on them made the image write
-#: 1.5-2.5x slower (measured in tests/bench/bench_recording.py, see schemas/README.md).
+#: 1.5-3x slower (measured in tests/bench/bench_recording.py, see schemas/README.md).
 CHUNK_COMPRESSION: dict[ChunkClass, CompressionType] = {
     "table": CompressionType.ZSTD,
     "bulk": CompressionType.ZSTD,
