@@ -43,9 +43,10 @@ def test_serve_web_screenshot_shows_the_trial(tmp_path: Path) -> None:
     assert f"serving {tmp_path / 'sweep.view.rrd'}" in log
     img = cv2.imread(str(out))
     assert img is not None and img.shape == (1000, 1600, 3)
-    # not a blank or loading page: many distinct colours, real contrast
-    assert img.std() > 20
-    assert len(np.unique(img.reshape(-1, 3) // 16, axis=0)) > 50
+    # not a blank or loading page: real contrast and many distinct colours (measured: the empty
+    # viewer page has std 20 and 80 colour bins, this recording std ~54 and ~520 bins)
+    assert img.std() > 35
+    assert len(np.unique(img.reshape(-1, 3) // 16, axis=0)) > 200
     # the camera frames of the recording (solid magenta, a colour nothing else in the viewer
     # has) are drawn in the camera view
     assert _near(img, FRAME_BGR) > 20_000
