@@ -9,6 +9,7 @@ a :class:`TrialResult` (plain data), which :func:`record_trial` writes through a
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,7 +23,7 @@ from piflog.model import (
     Pose,
     TrialOutcome,
 )
-from piflog.recording import Recorder
+from piflog.recording import Recorder, TrialLog
 from piflog.sim import transforms as tf
 from piflog.sim._pybullet import p
 from piflog.sim.path import PHASES, ActionPath, plan, trajectory
@@ -268,7 +269,15 @@ def run_trial(
     )
 
 
-def record_trial(rec: Recorder, result: TrialResult) -> None:
+def record_trial(
+    rec: Recorder,
+    result: TrialResult,
+    *,
+    # vision part (piflog/sim/servo.py): messages logged before the action, e.g. the servo
+    # phase, and the trial's start when it begins before the action does
+    prelude: Callable[[TrialLog], None] | None = None,
+    start_ns: int | None = None,
+) -> None:
     """Write one trial: start (params, rep, seed, perturbation, planned path), phases, forces
     (one message per phase, every physics step), ground truth on /world/tf, frames, outcome."""
     spec = result.spec
@@ -279,8 +288,10 @@ def record_trial(rec: Recorder, result: TrialResult) -> None:
         key=spec.key,
         perturbation=spec.perturbation,
         path=result.path.to_dicts(),
-        time_ns=result.start_ns,
+        time_ns=result.start_ns if start_ns is None else start_ns,
     ) as trial:
+        if prelude is not None:
+            prelude(trial)
         t = result.t_ns
         for index, (phase, start, end) in enumerate(result.phases):
             trial.log_phase(phase, index=index, start_ns=start, end_ns=end)
