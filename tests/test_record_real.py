@@ -277,3 +277,30 @@ def test_ctrl_c_mid_trial_keeps_finished_trials(inputs, tmp_path):
     assert table["trial"].to_list() == [1] and table["d"].to_list() == [5]
     full = ds.trials(include_incomplete=True)
     assert full["trial"].to_list() == [1, 2] and full["complete"].to_list() == [True, False]
+
+
+def test_image_folder_source_keeps_jpeg_bytes_and_messages_match_schemas(inputs, tmp_path, run_cli):
+    import json
+
+    import jsonschema
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    rng = np.random.default_rng(9)
+    for i in range(12):
+        frame = render(K, random_scene(rng, K, [1, 2]), CONFIG, supersample=2)
+        cv2.imwrite(str(folder / f"f{i:03d}.jpg"), frame)
+    out = tmp_path / "folder.mcap"
+    args = base_args(inputs, out)
+    args[args.index(str(inputs / "video.avi"))] = str(folder)
+    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "4", "--fast")
+    assert r.returncode == 0, r.stderr
+    assert frames_per_trial(out) == {1: 4, 2: 4, 3: 4}
+    ds = open_dataset([out])
+    first = next(ds.messages(out, 1, ["/camera/image"])).data
+    assert first.data == (folder / "f000.jpg").read_bytes()
+    schema = json.loads((ROOT / "schemas" / "MarkerDetections.json").read_text())
+    dets = [m.data for m in ds.messages(out, 2, ["/piflog/markers/detections"])]
+    for message in dets:
+        jsonschema.validate(message, schema)
+    assert [d["name"] for d in dets[0]["detections"]] == ["marker_m1", "marker_m2"]
