@@ -159,6 +159,10 @@ def test_bad_inputs_are_one_line_errors_and_nothing_is_lost(inputs, tmp_path, ru
         *[a if a != str(inputs / "video.avi") else "nope.avi" for a in base_args(inputs, new)]
     )
     assert r.returncode == 2 and "source 'nope.avi'" in r.stderr
+    r = run_cli(*[a if a != str(inputs / "video.avi") else "7" for a in base_args(inputs, new)])
+    assert r.returncode == 2 and r.stderr.strip() == (
+        "piflog: error: source 7: no camera with that index can be opened"
+    )
 
 
 class Pty:

@@ -76,7 +76,16 @@ class CameraSource:
 
     def __init__(self, index: int, *, width: int | None = None, height: int | None = None) -> None:
         self.name = f"camera {index}"
-        self._cap = cv2.VideoCapture(index)
+        # a missing device makes OpenCV log two WARN lines of its own; the InputError says it
+        logging = getattr(cv2, "utils", None) and getattr(cv2.utils, "logging", None)
+        previous = logging.getLogLevel() if logging else None
+        if logging:
+            logging.setLogLevel(logging.LOG_LEVEL_ERROR)
+        try:
+            self._cap = cv2.VideoCapture(index)
+        finally:
+            if logging:
+                logging.setLogLevel(previous)
         if not self._cap.isOpened():
             raise InputError(f"source {index}: no camera with that index can be opened")
         if width:
