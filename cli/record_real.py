@@ -167,6 +167,8 @@ def command(
         frames_per_trial=frames_per_trial,
         segments=cut,
     )
+    if result.interrupted and prompt:
+        err_console.print()  # end the prompt line that Ctrl-C cut
     warn(result.warnings)
     labelled = sum(t.d is not None for t in result.trials if t.complete)
     err_console.print(
@@ -175,6 +177,7 @@ def command(
         f"(source delivered {result.frames_read})",
         markup=False,
         highlight=False,
+        soft_wrap=True,
     )
     if result.interrupted:
         err_console.print("piflog: interrupted: every finished trial is kept", markup=False)
