@@ -138,3 +138,8 @@ def test_markers_file_round_trip_and_errors(tmp_path):
             MarkerConfig.load(bad)
     with pytest.raises(InputError, match="not found"):
         MarkerConfig.load(tmp_path / "absent.yaml")
+
+
+def test_frame_size_must_match_the_calibration():
+    with pytest.raises(InputError, match="frame is 320x240, the calibration is for 640x480"):
+        MarkerDetector(CONFIG, K).detect(np.zeros((240, 320), np.uint8))

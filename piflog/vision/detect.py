@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from piflog.errors import InputError
 from piflog.model import CameraIntrinsics, Pose
 from piflog.vision.markers import MarkerConfig
 
@@ -115,6 +116,12 @@ class MarkerDetector:
         return self._clahe.apply(gray) if self._clahe is not None else gray
 
     def detect(self, frame: np.ndarray) -> list[MarkerDetection]:
+        h, w = frame.shape[:2]
+        if (w, h) != (self.intrinsics.width, self.intrinsics.height):
+            raise InputError(
+                f"frame is {w}x{h}, the calibration is for {self.intrinsics.width}x"
+                f"{self.intrinsics.height}: calibrate at the camera's resolution"
+            )
         gray = self.preprocess(frame)
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None:
