@@ -167,3 +167,96 @@ def test_import_errors_are_one_line(bag, tmp_path, run_cli):
         "/x",
     )
     assert r.returncode == 2 and "not found" in r.stderr
+
+
+def test_import_ros1_bag_with_raw_images(tmp_path, run_cli):
+    """A ROS 1 bag: raw rgb8 sensor_msgs/Image (JPEG-encoded on import), CameraInfo with
+    ROS 1 field names (K, D), a PoseStamped topic."""
+    from rosbags.rosbag1 import Writer as Writer1
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    t1 = ts.types
+    bag = tmp_path / "session.bag"
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    rgb[:, :, 0] = 200  # red in RGB order
+
+    def hdr(t: int):
+        sec, nsec = divmod(t, 1_000_000_000)
+        return t1["std_msgs/msg/Header"](
+            seq=0, stamp=t1["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="cam"
+        )
+
+    with Writer1(bag) as writer:
+        info = writer.add_connection("/cam/info", "sensor_msgs/msg/CameraInfo", typestore=ts)
+        image = writer.add_connection("/cam/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        pose = writer.add_connection("/aruco/pose", "geometry_msgs/msg/PoseStamped", typestore=ts)
+        roi = t1["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
+        msg = t1["sensor_msgs/msg/CameraInfo"](
+            header=hdr(T0),
+            height=48,
+            width=64,
+            distortion_model="plumb_bob",
+            D=np.zeros(5),
+            K=np.array([400.0, 0, 32, 0, 400, 24, 0, 0, 1]),
+            R=np.eye(3).ravel(),
+            P=np.zeros(12),
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
+        )
+        writer.write(info, T0, ts.serialize_ros1(msg, info.msgtype))
+        g = "geometry_msgs/msg/"
+        for i in range(10):
+            t = T0 + i * 100_000_000
+            img = t1["sensor_msgs/msg/Image"](
+                header=hdr(t),
+                height=48,
+                width=64,
+                encoding="rgb8",
+                is_bigendian=0,
+                step=64 * 3,
+                data=rgb.ravel(),
+            )
+            writer.write(image, t, ts.serialize_ros1(img, image.msgtype))
+            p = t1[g + "PoseStamped"](
+                header=hdr(t),
+                pose=t1[g + "Pose"](
+                    position=t1[g + "Point"](x=0.01 * i, y=0.0, z=0.5),
+                    orientation=t1[g + "Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                ),
+            )
+            writer.write(pose, t, ts.serialize_ros1(p, pose.msgtype))
+    trials = tmp_path / "trials.csv"
+    trials.write_text("trial,start_s,end_s,d\n1,0,0.95,3\n")
+    out = tmp_path / "ros1.mcap"
+    r = run_cli(
+        "import",
+        "rosbag",
+        str(bag),
+        "-o",
+        str(out),
+        "--image",
+        "/cam/image_raw",
+        "--pose",
+        "/aruco/pose=m3",
+        "--trials",
+        str(trials),
+    )
+    assert r.returncode == 0, r.stderr
+    assert "no x_mm,phi_deg" in r.stderr  # said, not silently zero
+    ds = open_dataset([out])
+    assert ds.trials()["d"].to_list() == [3]
+    assert ds.sessions()[0]["camera"]["k"][0] == 400.0
+    images = list(ds.messages(out, 1, ["/camera/image"]))
+    assert len(images) == 10
+    decoded = cv2.imdecode(np.frombuffer(images[0].data.data, np.uint8), cv2.IMREAD_COLOR)
+    assert abs(int(decoded[24, 32, 2]) - 200) <= 3 and int(decoded[24, 32, 0]) <= 3  # BGR: red
+    xs = [
+        tf.translation.x
+        for m in ds.messages(out, 1, ["/markers/poses"])
+        for tf in m.data.transforms
+        if tf.child_frame_id == "marker_m3"
+    ]
+    assert xs == pytest.approx([0.01 * i for i in range(10)])
