@@ -36,7 +36,7 @@ def test_ray_backend_matches_local(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     a = open_dataset(tmp_path / "local").trials().select(COLUMNS).sort("key")
     b = open_dataset(tmp_path / "ray").trials().select(COLUMNS).sort("key")
     assert a.equals(b)
-    assert sorted(f.name for f in (tmp_path / "ray").iterdir()) == [
+    assert sorted(f.name for f in (tmp_path / "ray").glob("*.mcap")) == [
         "shard-000.mcap",
         "shard-001.mcap",
     ]

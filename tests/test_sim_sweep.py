@@ -102,6 +102,8 @@ def test_reference_sweep_records_every_trial(reference: Path) -> None:
     ds = open_dataset(reference)
     assert ds.warnings == []
     assert sorted(f.name for f in ds.files) == ["shard-000.mcap", "shard-001.mcap"]
+    markers = yaml.safe_load((reference / "markers.yaml").read_text())
+    assert markers == MarkerConfig().to_dict()
     sessions = ds.sessions()
     assert len(sessions) == 1  # both shards share one session id
     s = sessions[0]

@@ -35,7 +35,13 @@ import numpy as np
 from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams, Grid, NoiseModel, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
-from piflog.sim.geometry import CameraConfig, DriveConfig, MarkerConfig, SceneGeometry
+from piflog.sim.geometry import (
+    CameraConfig,
+    DriveConfig,
+    MarkerConfig,
+    SceneGeometry,
+    write_markers_yaml,
+)
 from piflog.sim.scene import Scene
 from piflog.sim.trial import TRIAL_SLOT_NS, TrialSpec, record_trial, run_trial
 
@@ -308,6 +314,8 @@ def run_sweep(
         else:
             check_new_out_dir(folder)
             folder.mkdir()
+            # the scene's markers file, for `piflog record real --markers` / the vision part
+            write_markers_yaml(folder / "markers.yaml", config.markers)
     todo = [s for s in specs if s.key not in done]
     already = len(specs) - len(todo)
     if on_start is not None:
