@@ -132,3 +132,30 @@ def test_the_filter_and_the_raw_series(scene: Scene) -> None:
     assert r.outcome.max_hole_force_n == pytest.approx(r.hole_filtered_n.max(), abs=1e-3)
     assert "moving_average_20ms" in r.filter
     assert math.isfinite(r.outcome.crate_disp_mm)
+
+
+def test_hooks_for_servoing(scene: Scene) -> None:
+    """What the vision part's closed loop uses: render, intrinsics, incremental arm steps."""
+    from piflog.model import Pose
+    from piflog.sim import transforms as tf
+
+    scene.reset()
+    start = tf.compose(scene.hole_rest, Pose((0.0, 0.0, 0.25)))  # gripper 250 mm above the rim
+    scene.hold(start, Pose((0.0, 0.0, 0.0)))
+    img, t = scene.render(time_ns=123)
+    k = scene.intrinsics
+    assert img.shape == (k.height, k.width, 3) and img.dtype == np.uint8 and t == 123
+    assert k.matrix[0, 0] == pytest.approx(scene.camera.focal_px)
+    for _ in range(3):
+        end = scene.move_gripper((0.01, -0.005, 0.0), duration_s=0.1)
+    assert end.position_m == pytest.approx(np.add(start.position_m, (0.03, -0.015, 0.0)))
+    assert scene.gripper_pose() == end
+    for _ in range(24):  # let the spring settle on the last set point
+        scene.move_gripper((0.0, 0.0, 0.0), duration_s=1 / 240)
+    bottle = scene.bottle_pose()
+    expected = tf.compose(end, Pose((0.0, 0.0, -scene.geom.grip_height_mm / 1000)))
+    assert math.dist(bottle.position_m, expected.position_m) < 0.001  # follows within 1 mm
+    truth = scene.ground_truth(scene.gripper_pose())
+    assert truth["marker_m1"].position_m == pytest.approx(
+        tf.compose(end, scene.marker_offsets()["m1"][1]).position_m
+    )
