@@ -84,7 +84,8 @@ def run_sim_servo(
     """Reset the scene, hold the bottle ``start_offset_m`` (world) away from the goal, and servo."""
     scene.reset()
     goal = goal_gripper(scene, above_m)
-    base = config or ServoConfig()
+    # at most 30 x 0.2 s = 6 s of sim time: with the ~1.1 s action it fits a 10 s trial slot
+    base = config or ServoConfig(max_iterations=30)
     offset, m2_in_crate = teach(scene, detector, goal)
     config = ServoConfig(
         offset=offset,
