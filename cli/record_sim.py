@@ -82,7 +82,8 @@ def command(
         str,
         typer.Option(
             "--backend",
-            help="local (process pool) or ray (extra piflog[ray]; RAY_ADDRESS selects a cluster).",
+            help="local (process pool) or ray (extra piflog\\[ray]; RAY_ADDRESS selects a "
+            "cluster).",
         ),
     ] = "local",
     rerun: Annotated[
