@@ -508,7 +508,14 @@ class Scene:
         return CameraIntrinsics(width=c.width, height=c.height, k=k, frame_id="camera")
 
     def camera_pose(self) -> Pose:
-        """world <- camera, OpenCV axes (x right, y down, z forward)."""
+        """world <- camera, OpenCV axes (x right, y down, z forward). The camera stands still
+        (placed relative to the crate's rest pose)."""
+        cached: Pose | None = getattr(self, "_camera_pose", None)
+        if cached is None:
+            cached = self._camera_pose = self._compute_camera_pose()
+        return cached
+
+    def _compute_camera_pose(self) -> Pose:
         crate = self.crate_rest
         eye = np.array(tf.apply(crate, tuple(v * MM for v in self.camera.eye_mm)))
         target = np.array(tf.apply(crate, tuple(v * MM for v in self.camera.target_mm)))
