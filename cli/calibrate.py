@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import err_console, warn
+from cli.common import err_console, progress, warn
 from piflog.errors import InputError
 from piflog.vision.calibration import Board, calibrate, write_ros_yaml
 
@@ -45,7 +45,9 @@ def command(
     spec = Board.parse(board)
     if output.exists():
         raise InputError(f"{output}: already exists; not overwritten")
-    result = calibrate(images, spec)
+    with progress(transient=True) as bar:
+        task = bar.add_task("finding the board", total=len(images), rate="")
+        result = calibrate(images, spec, on_image=lambda: bar.advance(task))
     if result.skipped:
         warn(
             [f"board not found in {len(result.skipped)} image(s): {', '.join(result.skipped[:5])}"]

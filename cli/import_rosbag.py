@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import err_console, warn
+from cli.common import err_console, progress, warn
 from piflog.errors import InputError
 from piflog.vision.rosbag import import_rosbag, parse_pose_topics, read_trials_csv
 
@@ -57,15 +57,19 @@ def command(
     if output.exists():
         raise InputError(f"{output}: already exists; piflog never overwrites a recording")
     spans, has_params = read_trials_csv(trials)
-    result = import_rosbag(
-        bag,
-        output,
-        image_topic=image,
-        pose_topics=parse_pose_topics(pose or []),
-        trials=spans,
-        camera_info_topic=camera_info,
-        has_params=has_params,
-    )
+    topics = parse_pose_topics(pose or [])
+    with progress(transient=True) as bar:
+        task = bar.add_task("importing", total=None, rate="")
+        result = import_rosbag(
+            bag,
+            output,
+            image_topic=image,
+            pose_topics=topics,
+            trials=spans,
+            camera_info_topic=camera_info,
+            has_params=has_params,
+            on_progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )
     warn(result.warnings)
     err_console.print(
         f"{output}: {result.trials} trials, {sum(result.images.values())} images, "

@@ -16,7 +16,7 @@ The ROS YAML is what ``camera_calibration`` (ROS) writes::
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -241,8 +241,14 @@ class CalibrationResult:
     skipped: list[str]
 
 
-def calibrate(images: Sequence[str | os.PathLike[str]], board: Board) -> CalibrationResult:
-    """Find the board in each image and solve for K and the plumb_bob distortion."""
+def calibrate(
+    images: Sequence[str | os.PathLike[str]],
+    board: Board,
+    *,
+    on_image: Callable[[], None] | None = None,
+) -> CalibrationResult:
+    """Find the board in each image and solve for K and the plumb_bob distortion.
+    ``on_image`` is called after each image (a progress bar)."""
     object_points: list[np.ndarray] = []
     image_points: list[np.ndarray] = []
     used: list[str] = []
@@ -270,6 +276,8 @@ def calibrate(images: Sequence[str | os.PathLike[str]], board: Board) -> Calibra
             )
             if not found:
                 skipped.append(str(path))
+                if on_image is not None:
+                    on_image()
                 continue
             criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
             corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), criteria)
@@ -279,11 +287,15 @@ def calibrate(images: Sequence[str | os.PathLike[str]], board: Board) -> Calibra
             ch_corners, ch_ids, _, _ = charuco_detector.detectBoard(gray)
             if ch_ids is None or len(ch_ids) < 6:
                 skipped.append(str(path))
+                if on_image is not None:
+                    on_image()
                 continue
             obj, img = board.charuco().matchImagePoints(ch_corners, ch_ids)  # type: ignore[call-overload]
             object_points.append(obj.reshape(-1, 3).astype(np.float32))
             image_points.append(img.reshape(-1, 2).astype(np.float32))
         used.append(str(path))
+        if on_image is not None:
+            on_image()
     if size is None:
         raise InputError("calibrate: no images given")
     if len(used) < 3:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import csv
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -165,7 +165,9 @@ def import_rosbag(
     trials: Sequence[TrialSpan],
     camera_info_topic: str | None = None,
     has_params: bool = True,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> ImportResult:
+    """Write the bag's trials into ``output``; ``on_progress(done, total)`` counts messages."""
     from rosbags.highlevel import AnyReader, AnyReaderError
 
     bag_path = Path(bag)
@@ -244,8 +246,13 @@ def import_rosbag(
                 trial = None
                 result.trials += 1
 
+            total = sum(c.msgcount for c in wanted)
+            done = 0
             try:
                 for conn, t, raw in reader.messages(connections=wanted):
+                    done += 1
+                    if on_progress is not None and (done % 100 == 0 or done == total):
+                        on_progress(done, total)
                     while k < len(spans) and t > spans[k][1]:
                         if trial is None:  # a trial with no message: still a trial
                             trial = rec.trial(
