@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, err_console, warn
+from cli.common import console, err_console, progress, warn
 from piflog.errors import InputError
 from piflog.recording import SessionInfo
 from piflog.recording.labels import read_labels_csv
@@ -155,18 +155,31 @@ def command(
             },
         },
     )
-    result = record_real(
-        output,
-        session,
-        frames,
-        MarkerDetector(marker_config, intrinsics, settings),
-        trials,
-        ask=input if prompt else None,
-        tell=(lambda text: console.print(text, markup=False, highlight=False)) if prompt else None,
-        labels=label_rows,
-        frames_per_trial=frames_per_trial,
-        segments=cut,
-    )
+    detector = MarkerDetector(marker_config, intrinsics, settings)
+    if prompt:
+        result = record_real(
+            output,
+            session,
+            frames,
+            detector,
+            trials,
+            ask=input,
+            tell=lambda text: console.print(text, markup=False, highlight=False),
+        )
+    else:
+        with progress(transient=True) as bar:
+            task = bar.add_task("recording", total=None, rate="")
+            result = record_real(
+                output,
+                session,
+                frames,
+                detector,
+                trials,
+                labels=label_rows,
+                frames_per_trial=frames_per_trial,
+                segments=cut,
+                on_progress=lambda done, last: bar.update(task, completed=done, total=last),
+            )
     if result.interrupted and prompt:
         err_console.print()  # end the prompt line that Ctrl-C cut
     warn(result.warnings)

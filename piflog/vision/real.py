@@ -303,6 +303,7 @@ def record_real(
     frames_per_trial: int | None = None,
     segments: Sequence[tuple[int, int]] | None = None,
     queue_depth: int | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> RealSessionResult:
     """Record ``plan`` from ``source`` into ``path``.
 
@@ -311,6 +312,7 @@ def record_real(
     ``segments`` and labelled from ``labels`` (trials without a label stay unlabelled).
     Ctrl-C (KeyboardInterrupt) ends the session cleanly: every finished trial is kept and the
     file is closed with its summary; the trial in progress stays incomplete.
+    ``on_progress(frame, last)`` follows a scripted session through the source.
     """
     tell = tell or (lambda _text: None)
     if ask is None:
@@ -331,7 +333,7 @@ def record_real(
         pump.start()
         try:
             if ask is None:
-                _scripted(rec, pump, detector, plan, cuts, by_trial, result)
+                _scripted(rec, pump, detector, plan, cuts, by_trial, result, on_progress)
             else:
                 _interactive(rec, pump, detector, plan, ask, tell, result)
         except KeyboardInterrupt:
@@ -375,8 +377,10 @@ def _scripted(
     cuts: Sequence[tuple[int, int]],
     labels: dict[int, Label],
     result: RealSessionResult,
+    on_progress: Callable[[int, int], None] | None,
 ) -> None:
     k = 0  # the cut being recorded
+    last_frame = cuts[-1][1] + 1
     trial: TrialLog | None = None
     report: TrialReport | None = None
     last_ns = 0
@@ -408,6 +412,8 @@ def _scripted(
                 break
             if result.frames_logged + result.frames_idle == 0:
                 _restore_sigint()
+            if on_progress is not None and frame.index % 10 == 0:
+                on_progress(frame.index, last_frame)
             while k < len(cuts) and frame.index > cuts[k][1]:  # the cut's last frame was dropped
                 if trial is not None:
                     finish(last_ns)
