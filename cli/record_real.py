@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Annotated
 
@@ -9,13 +10,21 @@ import typer
 
 from cli.common import console, err_console, progress, warn
 from piflog.errors import InputError
+from piflog.model import Grid
 from piflog.recording import SessionInfo
-from piflog.recording.labels import read_labels_csv
+from piflog.recording.labels import Label, read_labels_csv
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.vision.markers import MarkerConfig
-from piflog.vision.real import read_plan, read_segments, record_real
-from piflog.vision.sources import open_source
+from piflog.vision.real import (
+    LiveObserver,
+    PlannedTrial,
+    RealSessionResult,
+    read_plan,
+    read_segments,
+    record_real,
+)
+from piflog.vision.sources import FrameSource, open_source
 
 
 def command(
@@ -109,6 +118,22 @@ def command(
     clahe_clip: Annotated[float, typer.Option("--clahe-clip", help="CLAHE clip limit.")] = 2.0,
     clahe_tiles: Annotated[int, typer.Option("--clahe-tiles", help="CLAHE tile grid (N x N).")] = 8,
     notes: Annotated[str, typer.Option("--notes", help="Free text stored with the session.")] = "",
+    rerun: Annotated[
+        bool,
+        typer.Option(
+            "--rerun",
+            help="Show the camera, detections and the maps of labelled trials in a spawned "
+            "Rerun viewer while recording.",
+        ),
+    ] = False,
+    connect: Annotated[
+        str | None,
+        typer.Option(
+            "--connect",
+            help="Stream the live view to a running Rerun viewer at this URL "
+            "(e.g. rerun+http://127.0.0.1:9876/proxy).",
+        ),
+    ] = None,
 ) -> None:
     """Record a real session: for each trial of the plan, frames and ArUco marker poses
     (CLAHE + sub-pixel corners + IPPE_SQUARE) and the operator's outcome d (0..5).
@@ -156,30 +181,30 @@ def command(
         },
     )
     detector = MarkerDetector(marker_config, intrinsics, settings)
-    if prompt:
-        result = record_real(
+    with contextlib.ExitStack() as stack:
+        live = None
+        if rerun or connect:
+            from piflog.viz.live import LiveCamera
+
+            plan_grid = Grid(
+                x_mm=tuple(sorted({t.params.x_mm for t in trials})),
+                phi_deg=tuple(sorted({t.params.phi_deg for t in trials})),
+            )
+            live = stack.enter_context(
+                LiveCamera(intrinsics, grid=plan_grid, spawn=rerun, connect=connect)
+            )
+        result = _record(
             output,
             session,
             frames,
             detector,
             trials,
-            ask=input,
-            tell=lambda text: console.print(text, markup=False, highlight=False),
+            prompt,
+            label_rows,
+            frames_per_trial,
+            cut,
+            live,
         )
-    else:
-        with progress(transient=True) as bar:
-            task = bar.add_task("recording", total=None, rate="")
-            result = record_real(
-                output,
-                session,
-                frames,
-                detector,
-                trials,
-                labels=label_rows,
-                frames_per_trial=frames_per_trial,
-                segments=cut,
-                on_progress=lambda done, last: bar.update(task, completed=done, total=last),
-            )
     if result.interrupted and prompt:
         err_console.print()  # end the prompt line that Ctrl-C cut
     warn(result.warnings)
@@ -195,3 +220,42 @@ def command(
     if result.interrupted:
         err_console.print("piflog: interrupted: every finished trial is kept", markup=False)
         raise typer.Exit(130)
+
+
+def _record(
+    output: Path,
+    session: SessionInfo,
+    frames: FrameSource,
+    detector: MarkerDetector,
+    trials: list[PlannedTrial],
+    prompt: bool,
+    label_rows: list[Label] | None,
+    frames_per_trial: int | None,
+    cut: list[tuple[int, int]] | None,
+    live: LiveObserver | None,
+) -> RealSessionResult:
+    if prompt:
+        return record_real(
+            output,
+            session,
+            frames,
+            detector,
+            trials,
+            ask=input,
+            tell=lambda text: console.print(text, markup=False, highlight=False),
+            live=live,
+        )
+    with progress(transient=True) as bar:
+        task = bar.add_task("recording", total=None, rate="")
+        return record_real(
+            output,
+            session,
+            frames,
+            detector,
+            trials,
+            labels=label_rows,
+            frames_per_trial=frames_per_trial,
+            segments=cut,
+            on_progress=lambda done, last: bar.update(task, completed=done, total=last),
+            live=live,
+        )

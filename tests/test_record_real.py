@@ -308,3 +308,33 @@ def test_image_folder_source_keeps_jpeg_bytes_and_messages_match_schemas(inputs,
     for message in dets:
         jsonschema.validate(message, schema)
     assert [d["name"] for d in dets[0]["detections"]] == ["marker_m1", "marker_m2"]
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a server's --save stream has none
+def test_live_view_streams_frames_and_maps(inputs, tmp_path, run_cli):
+    """`record real --connect URL`: every logged frame reaches the viewer, and the labelled
+    trials fill the maps."""
+    from rrd_helpers import column, rerun_server, rrd_chunks
+
+    out = tmp_path / "live.mcap"
+    (tmp_path / "labels.csv").write_text("trial,d\n1,5\n2,4\n3,1\n")
+    received = tmp_path / "received.rrd"
+    with rerun_server(received) as url:
+        r = run_cli(
+            *base_args(inputs, out),
+            "--labels",
+            str(tmp_path / "labels.csv"),
+            "--frames-per-trial",
+            "10",
+            "--fast",
+            "--connect",
+            url,
+        )
+    assert r.returncode == 0, r.stderr
+    assert sum(frames_per_trial(out).values()) == 30
+    chunks = rrd_chunks(received)
+    frames = column(chunks, "/live/real/camera/image", "EncodedImage:blob")
+    assert len(frames) == 30
+    labels = column(chunks, "/live/real/camera/image/detections", "LineStrips2D:labels")
+    assert {"marker_m1 (id 1)", "marker_m2 (id 2)", "marker_m3 (id 3)"} <= set(labels[0])
+    assert column(chunks, "/live/real/sweep/success_map", "Image:buffer")

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pytest
-from rerun.chunk import RrdReader
+from rrd_helpers import column, rerun_server, rrd_chunks, times_ns, verify
 from synthetic_trials import (
     BASE_NS,
     GEOMETRY,
@@ -34,42 +34,6 @@ GRID = Grid.parse("x=-10:10:10,phi=0|5")  # 6 trials; trials 3 and 6 fail
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_recording(tmp_path_factory.mktemp("rec") / "sweep.mcap", GRID)
-
-
-def rrd_chunks(path: Path) -> dict[str, list[tuple[bool, pa.RecordBatch]]]:
-    """entity path -> [(static, record batch)] of the recording in ``path``."""
-    out: dict[str, list[tuple[bool, pa.RecordBatch]]] = defaultdict(list)
-    for chunk in RrdReader(path).stream().to_chunks():
-        out[chunk.entity_path].append((chunk.is_static, chunk.to_record_batch()))
-    return out
-
-
-def column(chunks: dict[str, list[tuple[bool, pa.RecordBatch]]], entity: str, name: str) -> Any:
-    """The values of component column ``name`` of ``entity`` (all its chunks), as Python."""
-    values: list[Any] = []
-    for _static, batch in chunks[entity]:
-        if name in batch.schema.names:
-            values += batch.column(name).to_pylist()
-    assert values, f"{entity} has no column {name}"
-    return values
-
-
-def times_ns(
-    chunks: dict[str, list[tuple[bool, pa.RecordBatch]]], entity: str, timeline: str
-) -> list[int]:
-    """The ``timeline`` values (ns, exact) of ``entity``'s rows."""
-    out: list[int] = []
-    for _static, batch in chunks[entity]:
-        if timeline in batch.schema.names:
-            out += batch.column(timeline).cast(pa.int64()).to_pylist()
-    return out
-
-
-def verify(path: Path) -> None:
-    result = subprocess.run(
-        [str(rerun_binary()), "rrd", "verify", str(path)], capture_output=True, text=True
-    )
-    assert result.returncode == 0, result.stderr
 
 
 def test_view_one_trial_holds_every_part(recording: Path, run_cli) -> None:
@@ -235,41 +199,16 @@ def _outcome(success: bool, force: float):
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a server's --save stream has none
 def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> None:
     """`record real --rerun --connect URL`: frames as given, detections, maps in a second tab."""
-    import os
-    import signal
-    import time
-
     from synthetic_trials import CAMERA
-    from web_screenshot import free_port
 
     from piflog.model import Pose
     from piflog.viz.live import LiveCamera
 
-    port = free_port()
     received = tmp_path / "received.rrd"
-    server = subprocess.Popen(
-        [
-            str(rerun_binary()),
-            "--serve-grpc",
-            "--bind",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--save",
-            str(received),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    try:
-        deadline = time.monotonic() + 30
-        while not received.exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
+    with rerun_server(received) as url:
         jpeg = frame_jpeg()
         corners = [[1.0, 1.0], [9.0, 1.0], [9.0, 9.0], [1.0, 9.0]]
         grid = Grid.parse("x=0,phi=0|5")
-        url = f"rerun+http://127.0.0.1:{port}/proxy"
         with LiveCamera(CAMERA, grid=grid, spawn=False, connect=url) as camera:
             for i in range(3):
                 t = BASE_NS + i * 33_000_000
@@ -278,10 +217,6 @@ def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> No
                 camera.servo_step({"distance_m": 0.01 / (i + 1), "error_angle_deg": 1.0}, t)
             camera.frame(np.full((4, 6, 3), 7, np.uint8), BASE_NS + 10**8)  # a raw BGR frame
             camera.trial_done(grid.cells()[1], 1, _outcome(True, 12.0))
-        time.sleep(1.0)  # the server writes what it received
-    finally:
-        os.killpg(server.pid, signal.SIGINT)
-        server.wait(timeout=10)
     chunks = rrd_chunks(received)
     image = f"{camera.root}/camera/image"
     assert [bytes(b[0]) for b in column(chunks, image, "EncodedImage:blob")] == [jpeg] * 3

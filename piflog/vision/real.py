@@ -19,19 +19,31 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
 from piflog.errors import InputError, PiflogError
-from piflog.model import ActionParams, OutcomeLabel, TrialOutcome
+from piflog.model import ActionParams, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.recording.labels import Label
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import Frame, FrameSource
+
+
+class LiveObserver(Protocol):
+    """What a live view gets while a session records (``piflog.viz.live.LiveCamera`` is one)."""
+
+    def frame(self, image: bytes | np.ndarray, time_ns: int, detections: Any) -> None: ...
+
+    def marker_poses(self, poses: Mapping[str, Pose], time_ns: int) -> None: ...
+
+    def trial_done(self, params: ActionParams, rep: int, outcome: TrialOutcome) -> None: ...
+
 
 # --------------------------------------------------------------------------- plan and cuts
 
@@ -234,14 +246,23 @@ class _Pump(threading.Thread):
         return frame
 
 
-def log_frame(trial: TrialLog, frame: Frame, detector: MarkerDetector) -> int:
+def log_frame(
+    trial: TrialLog, frame: Frame, detector: MarkerDetector, live: LiveObserver | None = None
+) -> int:
     """Log one frame into a trial: the image (its own JPEG bytes when it has them), marker poses
-    on ``/markers/poses`` and the detections JSON. Returns the number of markers found."""
+    on ``/markers/poses`` and the detections JSON; show it on ``live``. Returns the number of
+    markers found."""
     detections = detector.detect(frame.image)
-    trial.log_image(frame.jpeg if frame.jpeg is not None else frame.image, time_ns=frame.time_ns)
+    image = frame.jpeg if frame.jpeg is not None else frame.image
+    trial.log_image(image, time_ns=frame.time_ns)
+    poses = {d.name: d.pose for d in detections}
+    if live is not None:
+        live.frame(image, frame.time_ns, [d.to_json() for d in detections])
+        if poses:
+            live.marker_poses(poses, frame.time_ns)
     if detections:
         trial.log_transforms(
-            {d.name: d.pose for d in detections},
+            poses,
             parent="camera",
             channel=ch.MARKER_POSES,
             time_ns=frame.time_ns,
@@ -304,6 +325,7 @@ def record_real(
     segments: Sequence[tuple[int, int]] | None = None,
     queue_depth: int | None = None,
     on_progress: Callable[[int, int], None] | None = None,
+    live: LiveObserver | None = None,
 ) -> RealSessionResult:
     """Record ``plan`` from ``source`` into ``path``.
 
@@ -312,7 +334,8 @@ def record_real(
     ``segments`` and labelled from ``labels`` (trials without a label stay unlabelled).
     Ctrl-C (KeyboardInterrupt) ends the session cleanly: every finished trial is kept and the
     file is closed with its summary; the trial in progress stays incomplete.
-    ``on_progress(frame, last)`` follows a scripted session through the source.
+    ``on_progress(frame, last)`` follows a scripted session through the source; ``live`` is
+    shown every frame and every finished trial.
     """
     tell = tell or (lambda _text: None)
     if ask is None:
@@ -333,9 +356,9 @@ def record_real(
         pump.start()
         try:
             if ask is None:
-                _scripted(rec, pump, detector, plan, cuts, by_trial, result, on_progress)
+                _scripted(rec, pump, detector, plan, cuts, by_trial, result, on_progress, live)
             else:
-                _interactive(rec, pump, detector, plan, ask, tell, result)
+                _interactive(rec, pump, detector, plan, ask, tell, result, live)
         except KeyboardInterrupt:
             result.interrupted = True
         finally:
@@ -378,6 +401,7 @@ def _scripted(
     labels: dict[int, Label],
     result: RealSessionResult,
     on_progress: Callable[[int, int], None] | None,
+    live: LiveObserver | None,
 ) -> None:
     k = 0  # the cut being recorded
     last_frame = cuts[-1][1] + 1
@@ -392,10 +416,11 @@ def _scripted(
         report.d = None if label is None else label.d
         report.dropped = sum(1 for i in pump.dropped_indices if cuts[k][0] <= i <= cuts[k][1])
         if report.frames == report.expected_frames:
-            trial.set_outcome(
-                _outcome(report.d, "" if label is None else label.note), end_ns=end_ns
-            )
+            outcome = _outcome(report.d, "" if label is None else label.note)
+            trial.set_outcome(outcome, end_ns=end_ns)
             report.complete = True
+            if live is not None:
+                live.trial_done(trial.params, trial.rep, outcome)
         else:
             result.warnings.append(
                 f"trial {trial.number}: {report.frames} of {report.expected_frames} frames "
@@ -434,7 +459,7 @@ def _scripted(
                 result.trials.append(report)
             assert report is not None
             t0 = time.perf_counter()
-            found = log_frame(trial, frame, detector)
+            found = log_frame(trial, frame, detector, live)
             result.detect_s += time.perf_counter() - t0
             result.frames_logged += 1
             report.frames += 1
@@ -453,8 +478,15 @@ def _scripted(
 class _Live:
     """The consumer of the interactive session: logs frames into the trial that is open."""
 
-    def __init__(self, pump: _Pump, detector: MarkerDetector, result: RealSessionResult) -> None:
+    def __init__(
+        self,
+        pump: _Pump,
+        detector: MarkerDetector,
+        result: RealSessionResult,
+        live: LiveObserver | None,
+    ) -> None:
         self.pump = pump
+        self.live = live
         self.detector = detector
         self.result = result
         self.ended = threading.Event()
@@ -477,7 +509,7 @@ class _Live:
                         self.result.frames_idle += 1
                         continue
                     t0 = time.perf_counter()
-                    found = log_frame(trial, frame, self.detector)
+                    found = log_frame(trial, frame, self.detector, self.live)
                     self.result.detect_s += time.perf_counter() - t0
                     self.result.frames_logged += 1
                     report.frames += 1
@@ -516,8 +548,9 @@ def _interactive(
     ask: Ask,
     tell: Tell,
     result: RealSessionResult,
+    observer: LiveObserver | None,
 ) -> None:
-    live = _Live(pump, detector, result)
+    live = _Live(pump, detector, result, observer)
     trial: TrialLog | None = None
     try:
         for i, planned in enumerate(plan, start=1):
@@ -549,8 +582,11 @@ def _interactive(
             if live.ended.is_set():
                 result.source_ended = True
             report.d = ask_label(ask, tell)
-            trial.set_outcome(_outcome(report.d), end_ns=end_ns)
+            outcome = _outcome(report.d)
+            trial.set_outcome(outcome, end_ns=end_ns)
             report.complete = True
+            if observer is not None:
+                observer.trial_done(p, planned.rep, outcome)
             trial.close()
             trial = None
             if result.source_ended:
