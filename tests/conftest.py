@@ -20,7 +20,9 @@ SCHEMAS = ROOT / "schemas"
 def run_cli():
     """Run ``piflog ARGS`` in a subprocess, as a user would; returns the CompletedProcess."""
 
-    def run(*args: str, input: str | None = None, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    def run(
+        *args: str, input: str | None = None, timeout: float = 600
+    ) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
             [sys.executable, "-m", "cli.main", *args],
             capture_output=True,
