@@ -3,14 +3,11 @@ and read back with `rerun.chunk.RrdReader`."""
 
 from __future__ import annotations
 
-import subprocess
-from collections import defaultdict
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-import pyarrow as pa
 import pytest
+from rerun.chunk import RrdReader
 from rrd_helpers import column, rerun_server, rrd_chunks, times_ns, verify
 from synthetic_trials import (
     BASE_NS,
@@ -26,7 +23,7 @@ from piflog.model import Grid, OutcomeLabel
 from piflog.recording.labels import Label, add_labels
 from piflog.recording.reader import open_dataset
 from piflog.viz.live import LiveSweep
-from piflog.viz.replay import rerun_binary, select_trials, write_view
+from piflog.viz.replay import select_trials, write_view
 
 GRID = Grid.parse("x=-10:10:10,phi=0|5")  # 6 trials; trials 3 and 6 fail
 
