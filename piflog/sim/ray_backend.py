@@ -35,8 +35,6 @@ def run_on_ray(
     collect: Callable[[dict[str, Any]], None],
 ) -> None:
     ray = _import_ray()
-    from piflog.sim.sweep import SweepWorker
-
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     started = False
     if not ray.is_initialized():
@@ -69,7 +67,6 @@ def run_on_ray(
     finally:
         if started:
             ray.shutdown()
-    _ = SweepWorker  # the actor wraps it
 
 
 class _Actor:

@@ -540,9 +540,8 @@ class Scene:
             p.resetBasePositionAndOrientation(
                 body, pose.position_m, pose.quaternion_xyzw, physicsClientId=cid
             )
-        hand = tf.compose(grip, Pose((0.0, 0.0, 0.0)))
         p.resetBasePositionAndOrientation(
-            self.gripper_body, hand.position_m, hand.quaternion_xyzw, physicsClientId=cid
+            self.gripper_body, grip.position_m, grip.quaternion_xyzw, physicsClientId=cid
         )
         cam = self.camera_pose()
         eye = np.array(cam.position_m)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import tempfile
 import time
@@ -26,12 +27,18 @@ from piflog.model import Grid
 from piflog.sim.sweep import SweepConfig, run_sweep
 
 
-def timed(config: SweepConfig, out: Path | None, workers: int) -> float:
-    t0 = time.perf_counter()
+def children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def timed(config: SweepConfig, out: Path | None, workers: int) -> tuple[float, float]:
+    """Wall time and the CPU time of the worker processes (robust to other load)."""
+    t0, c0 = time.perf_counter(), children_cpu_s()
     summary = run_sweep(config, out, workers=workers)
     elapsed = time.perf_counter() - t0
     assert summary.ran == summary.planned, summary
-    return elapsed
+    return elapsed, children_cpu_s() - c0
 
 
 def main() -> None:
@@ -49,22 +56,30 @@ def main() -> None:
     trials = len(grid) * args.reps
     tmp = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
     print(f"trials {trials} ({args.grid} x {args.reps} reps), load before {os.getloadavg()}")
-    rec_times, bare_times = [], []
+    rec_runs, bare_runs = [], []
     try:
         for i in range(args.pairs):
-            rec_times.append(timed(config, tmp / f"rec{i}", 2))
+            rec_runs.append(timed(config, tmp / f"rec{i}", 2))
             size = sum(f.stat().st_size for f in (tmp / f"rec{i}").iterdir())
+            wall, cpu = rec_runs[-1]
             print(
-                f"  recording, 2 workers: {rec_times[-1]:.1f} s "
-                f"({trials / rec_times[-1]:.1f} trials/s, {size / 1e6:.1f} MB)"
+                f"  recording, 2 workers: {wall:.1f} s wall, {cpu:.1f} s worker CPU "
+                f"({trials / wall:.1f} trials/s, {size / 1e6:.1f} MB)"
             )
-            bare_times.append(timed(replace(config, record=False), None, 2))
-            print(f"  no recording, 2 workers: {bare_times[-1]:.1f} s")
-        rec, bare = min(rec_times), min(bare_times)
+            bare_runs.append(timed(replace(config, record=False), None, 2))
+            print(
+                f"  no recording, 2 workers: {bare_runs[-1][0]:.1f} s wall, "
+                f"{bare_runs[-1][1]:.1f} s CPU"
+            )
+        rec, bare = min(w for w, _ in rec_runs), min(w for w, _ in bare_runs)
+        rec_cpu, bare_cpu = min(c for _, c in rec_runs), min(c for _, c in bare_runs)
         print(f"wall time, recording, 2 workers: {rec:.1f} s (target <= 120 s for 2925 trials)")
-        print(f"recording overhead: {rec / bare:.3f}x (target <= 1.15)")
+        print(
+            f"recording overhead: {rec / bare:.3f}x wall, {rec_cpu / bare_cpu:.3f}x worker CPU "
+            "(target <= 1.15)"
+        )
         if not args.skip_one_worker:
-            one = timed(config, tmp / "one", 1)
+            one, _ = timed(config, tmp / "one", 1)
             print(f"  recording, 1 worker: {one:.1f} s")
             print(f"2 workers vs 1: {one / rec:.2f}x (target >= 1.7)")
     finally:
