@@ -5,7 +5,9 @@
 
 Prints, for the same trials (same seed):
 - wall time with recording, 2 workers (target <= 120 s for the paper sweep);
-- the ratio to the same trials with recording disabled (physics only; target <= 1.15);
+- the ratio to the same trials with recording disabled (physics only; target <= 1.15): from
+  the two full runs (wall and worker CPU), and trial by trial (each trial run recorded and not,
+  back to back in the same worker), which other load skews least;
 - 2 workers vs 1 (target >= 1.7x), both recording.
 and the machine's load average before and after (other work on the cores skews every figure).
 The runs are interleaved (rec, no-rec, rec, no-rec) and the faster of each pair kept, which
@@ -15,16 +17,20 @@ tempers load spikes from other processes.
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import resource
 import shutil
 import tempfile
 import time
 from dataclasses import replace
+from multiprocessing import util as mp_util
 from pathlib import Path
+from typing import Any
 
 from piflog.model import Grid
-from piflog.sim.sweep import SweepConfig, run_sweep
+from piflog.sim.sweep import SweepConfig, SweepWorker, plan_trials, run_sweep
+from piflog.sim.trial import TrialSpec
 
 
 def children_cpu_s() -> float:
@@ -39,6 +45,46 @@ def timed(config: SweepConfig, out: Path | None, workers: int) -> tuple[float, f
     elapsed = time.perf_counter() - t0
     assert summary.ran == summary.planned, summary
     return elapsed, children_cpu_s() - c0
+
+
+_pair: tuple[SweepWorker, SweepWorker] | None = None
+
+
+def _init_pair(config: SweepConfig, folder: str, counter: Any) -> None:
+    global _pair
+    with counter.get_lock():
+        k = counter.value
+        counter.value += 1
+    rec = SweepWorker(config, Path(folder) / f"shard-{k:03d}.mcap", k)
+    bare = SweepWorker(replace(config, record=False), None, k)
+    _pair = (rec, bare)
+    mp_util.Finalize(rec, rec.close, exitpriority=10)
+
+
+def _run_pair(spec: TrialSpec) -> tuple[float, float]:
+    """The same trial recorded and not, back to back (order alternating): load that drifts
+    over minutes hits both alike."""
+    assert _pair is not None
+    rec, bare = _pair
+    times = {}
+    order = (rec, bare) if spec.index % 2 else (bare, rec)
+    for worker in order:
+        t0 = time.perf_counter()
+        worker.run(spec)
+        times[worker is rec] = time.perf_counter() - t0
+    return times[True], times[False]
+
+
+def interleaved_overhead(config: SweepConfig, folder: Path, workers: int) -> float:
+    """Sum of per-trial times recorded / not recorded, both in the same 2-worker pool."""
+    ctx = mp.get_context("fork")
+    counter = ctx.Value("i", 0)
+    folder.mkdir()
+    with ctx.Pool(workers, _init_pair, (config, str(folder), counter)) as pool:
+        pairs = pool.map(_run_pair, plan_trials(config), chunksize=8)
+        pool.close()
+        pool.join()
+    return sum(a for a, _ in pairs) / sum(b for _, b in pairs)
 
 
 def main() -> None:
@@ -78,6 +124,8 @@ def main() -> None:
             f"recording overhead: {rec / bare:.3f}x wall, {rec_cpu / bare_cpu:.3f}x worker CPU "
             "(target <= 1.15)"
         )
+        ratio = interleaved_overhead(config, tmp / "pairs", 2)
+        print(f"recording overhead, trial by trial in the same pool: {ratio:.3f}x (target <= 1.15)")
         if not args.skip_one_worker:
             one, _ = timed(config, tmp / "one", 1)
             print(f"  recording, 1 worker: {one:.1f} s")
