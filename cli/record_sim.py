@@ -86,6 +86,18 @@ def command(
             "cluster).",
         ),
     ] = "local",
+    servo: Annotated[
+        bool,
+        typer.Option(
+            "--servo",
+            help="Visual servoing before each action: render, detect M1/M2, PBVS steps until "
+            "converged (frames, detections and steps recorded; slow).",
+        ),
+    ] = False,
+    blind: Annotated[
+        bool,
+        typer.Option("--blind", help="With --servo: no crate update from the final M2 reading."),
+    ] = False,
     rerun: Annotated[
         bool,
         typer.Option(
@@ -125,6 +137,8 @@ def command(
         raise InputError(f"--fps {fps}: expected a number of frames per second > 0")
     if backend not in ("local", "ray"):
         raise InputError(f"--backend {backend!r}: expected local or ray")
+    if blind and not servo:
+        raise InputError("--blind needs --servo (it skips the servo's final crate update)")
     parsed_grid = Grid.parse(grid) if grid is not None else None
     if resume:
         if out is None:
@@ -142,6 +156,8 @@ def command(
             reps=5 if reps is None else reps,
             seed=secrets.randbelow(2**31) if seed is None else seed,
             image_rate_hz=fps if images else 0.0,
+            servo=servo,
+            blind=blind,
         )
         if out is None:
             out = default_out_dir()

@@ -204,6 +204,7 @@ def test_existing_folder_is_refused(reference: Path) -> None:
         (["--reps", "0"], "--reps"),
         (["--workers", "0"], "--workers"),
         (["--backend", "slurm"], "--backend"),
+        (["--blind"], "--servo"),
     ],
 )
 def test_bad_input_one_line_exit_2(capsys, args: list[str], needle: str, tmp_path: Path) -> None:
@@ -276,3 +277,18 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
     assert calib == [] or calib[0].data.width == 640
     info = json.dumps(session)
     assert "image_rate_hz" in info
+
+
+def test_servo_before_the_action(tmp_path: Path) -> None:
+    out = tmp_path / "servo"
+    r = cli("record", "sim", "--grid", "x=0,phi=20", "--reps", "1", "--seed", "4", "--servo",
+            "--workers", "1", "-o", str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    ds = open_dataset(out)
+    assert ds.sessions()[0]["scene"]["servo"] is True
+    row = ds.trials().row(0, named=True)
+    steps = list(ds.messages(row["file"], row["trial"], topics=[ch.SERVO.topic]))
+    frames = list(ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic]))
+    assert steps and steps[-1].data["converged"] and len(frames) >= len(steps)
+    phases = [m.data["phase"] for m in ds.messages(row["file"], row["trial"], [ch.PHASE.topic])]
+    assert phases[-4:] == ["approach", "first_linear", "circular", "second_linear"]

@@ -65,6 +65,8 @@ class SweepConfig:
     session_id: str = field(default_factory=lambda: uuid.uuid4().hex)
     base_ns: int = field(default_factory=time.time_ns)  # the virtual clock's origin
     record: bool = True  # False: run the physics only (benchmark baseline), write nothing
+    servo: bool = False  # visual servoing (piflog.sim.servo) before each action
+    blind: bool = False  # servo without the final crate update from M2
 
     def __post_init__(self) -> None:
         if self.reps < 1:
@@ -83,6 +85,7 @@ class SweepConfig:
             "drive": self.drive.to_dict(),
             "camera": self.camera.to_dict(),
             "image_rate_hz": self.image_rate_hz,
+            "servo": self.servo,
         }
 
     def session_info(self, shard: int, intrinsics: Any = None) -> SessionInfo:
@@ -96,6 +99,7 @@ class SweepConfig:
             scene=self.scene_record(),
             markers=self.markers.to_dict(),
             camera=intrinsics,
+            blind=self.blind,
             shard=shard,
             notes="piflog record sim",
             extra={"format": SWEEP_FORMAT, "base_ns": self.base_ns},
@@ -127,6 +131,8 @@ class SweepConfig:
             ),
             camera=CameraConfig(**_tuples(scene["camera"])),
             image_rate_hz=float(scene.get("image_rate_hz", 0.0)),
+            servo=bool(scene.get("servo", False)),
+            blind=bool(session.get("blind", False)),
             session_id=str(session["session_id"]),
             base_ns=int(extra["base_ns"]),
         )
@@ -163,6 +169,13 @@ class SweepWorker:
         self.config = config
         self.scene = Scene(config.geometry, config.drive, config.markers, config.camera)
         self.recorder: Recorder | None = None
+        self.detector: Any = None
+        if config.servo:  # the vision part's detector, configured by the scene's markers file
+            from piflog.vision.detect import MarkerDetector
+            from piflog.vision.markers import MarkerConfig as MarkersFile
+
+            markers = MarkersFile.from_dict(config.markers.to_dict())
+            self.detector = MarkerDetector(markers, self.scene.intrinsics)
         if config.record and shard_path is not None:
             info = config.session_info(shard, self.scene.intrinsics)
             self.recorder = Recorder(shard_path, info)
@@ -170,6 +183,8 @@ class SweepWorker:
 
     def run(self, spec: TrialSpec) -> dict[str, Any]:
         cfg = self.config
+        if cfg.servo:
+            return self._run_with_servo(spec)
         result = run_trial(
             self.scene,
             spec,
@@ -180,6 +195,29 @@ class SweepWorker:
         if self.recorder is not None:
             record_trial(self.recorder, result)
         return result.row()
+
+    def _run_with_servo(self, spec: TrialSpec) -> dict[str, Any]:
+        from piflog.sim.servo import record_servo_trial, run_sim_servo
+
+        cfg, start = self.config, trial_start_ns(self.config, spec)
+        rate = cfg.image_rate_hz if cfg.record else 0.0
+        if self.recorder is not None:
+            servo, result = record_servo_trial(
+                self.recorder,
+                self.scene,
+                self.detector,
+                spec,
+                start_ns=start,
+                blind=cfg.blind,
+                image_rate_hz=rate,
+            )
+        else:
+            servo = run_sim_servo(self.scene, self.detector, start_ns=start, blind=cfg.blind)
+            result = run_trial(self.scene, spec, start_ns=servo.end_ns + 1, ground_truth=False)
+        row = result.row()
+        row["servo_iterations"] = servo.iterations
+        row["servo_converged"] = servo.converged
+        return row
 
     def close(self) -> None:
         if self.recorder is not None:
