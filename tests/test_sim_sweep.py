@@ -292,3 +292,6 @@ def test_servo_before_the_action(tmp_path: Path) -> None:
     assert steps and steps[-1].data["converged"] and len(frames) >= len(steps)
     phases = [m.data["phase"] for m in ds.messages(row["file"], row["trial"], [ch.PHASE.topic])]
     assert phases[-4:] == ["approach", "first_linear", "circular", "second_linear"]
+    # not blind: the path is planned in the crate pose measured from M2, so the drawn crate
+    # noise is gone and the cell inside the geometric band succeeds
+    assert row["success"] is True

@@ -197,23 +197,31 @@ class SweepWorker:
         return result.row()
 
     def _run_with_servo(self, spec: TrialSpec) -> dict[str, Any]:
-        from piflog.sim.servo import record_servo_trial, run_sim_servo
+        """Servo, then the action. Not blind: the path is planned in the crate pose the servo
+        measured from M2 (its error replaces the drawn crate noise, as at the robot); blind:
+        in the believed pose the drawn crate noise gives. The bottle noise applies either way."""
+        from piflog.sim.servo import log_servo, run_sim_servo
 
         cfg, start = self.config, trial_start_ns(self.config, spec)
         rate = cfg.image_rate_hz if cfg.record else 0.0
+        servo = run_sim_servo(self.scene, self.detector, start_ns=start, blind=cfg.blind)
+        believed = None if cfg.blind else servo.crate_pose
+        result = run_trial(
+            self.scene,
+            spec,
+            start_ns=servo.end_ns + 1,
+            ground_truth=cfg.record,
+            image_rate_hz=rate,
+            believed_crate=believed,
+        )
         if self.recorder is not None:
-            servo, result = record_servo_trial(
+            clahe = self.detector.settings.clahe
+            record_trial(
                 self.recorder,
-                self.scene,
-                self.detector,
-                spec,
-                start_ns=start,
-                blind=cfg.blind,
-                image_rate_hz=rate,
+                result,
+                prelude=lambda trial: log_servo(trial, servo, clahe=clahe),
+                start_ns=servo.start_ns,
             )
-        else:
-            servo = run_sim_servo(self.scene, self.detector, start_ns=start, blind=cfg.blind)
-            result = run_trial(self.scene, spec, start_ns=servo.end_ns + 1, ground_truth=False)
         row = result.row()
         row["servo_iterations"] = servo.iterations
         row["servo_converged"] = servo.converged

@@ -128,8 +128,12 @@ def run_trial(
     start_ns: int,
     ground_truth: bool = True,
     image_rate_hz: float = 0.0,
+    believed_crate: Pose | None = None,
 ) -> TrialResult:
     """Run one trial from the saved start state.
+
+    ``believed_crate``: the crate pose the robot plans the path in (world), e.g. the one visual
+    servoing measured from M2; by default the drawn crate noise decides it (below).
 
     Noise: the crate noise N_c (about the crate's origin) is realised as the error of the crate
     pose the robot believes — the path is planned in the hole frame of crate_rest * N_c^-1 while
@@ -142,9 +146,10 @@ def run_trial(
     path = plan(spec.params, g)
     traj = trajectory(path, d)
     n = len(traj)
-    believed_crate = tf.compose(
-        scene.crate_rest, tf.inverse(perturbation_pose(spec.perturbation.crate))
-    )
+    if believed_crate is None:
+        believed_crate = tf.compose(
+            scene.crate_rest, tf.inverse(perturbation_pose(spec.perturbation.crate))
+        )
     hole = tf.compose(believed_crate, scene.hole_in_crate)
     bottle_noise = perturbation_pose(spec.perturbation.bottle)
     grip = np.array([0.0, 0.0, g.grip_height_mm * MM])
