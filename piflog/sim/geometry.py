@@ -37,7 +37,7 @@ class SceneGeometry:
 
     # -- the crate: a 20 x 0.5 l beverage crate, 4 x 5 round holes
     hole_clearance_mm: float = 1.8  # radial; tuned so that > 2.5 mm lateral error jams (paper
-    # 3.3): the solver lets a rim overlap of up to ~0.7 mm slide in, like a slightly rounded rim
+    # 3.3): the solver lets a rim overlap of up to ~0.9 mm slide in, like a slightly rounded rim
     hole_wall_mm: float = 2.5  # the hole's walls: the deck ring within the web half-width of
     # the edge; contact there is "hole" force, contact with the rest of the crate "crate" force
     hole_segments: int = 24  # the hole wall is a 24-gon whose flats touch the circle
