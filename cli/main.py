@@ -6,57 +6,65 @@ and exit code 2; no traceback reaches the user for bad input.
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 import typer
 
-from cli import (
-    analyze,
-    calibrate,
-    doctor,
-    import_rosbag,
-    info,
-    label,
-    path,
-    record_real,
-    record_sim,
-    view,
-)
 from piflog.errors import InputError, PiflogError
 
-app = typer.Typer(
-    name="piflog",
-    help="Record, analyze and replay robot Peg-in-Hole experiments (MCAP in, Rerun out).",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    rich_markup_mode="rich",
-    context_settings={"help_option_names": ["-h", "--help"]},
-)
-record_app = typer.Typer(
-    help="Record trials: a simulated sweep (sim) or trials at the robot (real).",
-    no_args_is_help=True,
-)
-import_app = typer.Typer(help="Import recordings made by other tools.", no_args_is_help=True)
-app.add_typer(record_app, name="record")
-app.add_typer(import_app, name="import")
+#: Subcommand -> the module holding its ``command`` (groups map to their subcommands). Only the
+#: module a command line needs is imported: `piflog info` need not load Rerun or OpenCV.
+COMMANDS: dict[str, str | dict[str, str]] = {
+    "record": {"sim": "cli.record_sim", "real": "cli.record_real"},
+    "analyze": "cli.analyze",
+    "view": "cli.view",
+    "info": "cli.info",
+    "doctor": "cli.doctor",
+    "label": "cli.label",
+    "path": "cli.path",
+    "calibrate": "cli.calibrate",
+    "import": {"rosbag": "cli.import_rosbag"},
+}
+GROUP_HELP = {
+    "record": "Record trials: a simulated sweep (sim) or trials at the robot (real).",
+    "import": "Import recordings made by other tools.",
+}
 
-record_app.command("sim")(record_sim.command)
-record_app.command("real")(record_real.command)
-import_app.command("rosbag")(import_rosbag.command)
-app.command("analyze")(analyze.command)
-app.command("view")(view.command)
-app.command("info")(info.command)
-app.command("doctor")(doctor.command)
-app.command("label")(label.command)
-app.command("path")(path.command)
-app.command("calibrate")(calibrate.command)
+
+def build_app(args: list[str]) -> typer.Typer:
+    """The typer app, holding every command, or only the one that ``args`` names."""
+    app = typer.Typer(
+        name="piflog",
+        help="Record, analyze and replay robot Peg-in-Hole experiments (MCAP in, Rerun out).",
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+        rich_markup_mode="rich",
+        context_settings={"help_option_names": ["-h", "--help"]},
+    )
+    words = [a for a in args if not a.startswith("-")]
+    chosen = [words[0]] if words and words[0] in COMMANDS else list(COMMANDS)
+    for name in chosen:
+        target = COMMANDS[name]
+        if isinstance(target, str):
+            app.command(name)(importlib.import_module(target).command)
+            continue
+        group = typer.Typer(help=GROUP_HELP[name], no_args_is_help=True)
+        app.add_typer(group, name=name)
+        sub = words[1] if len(chosen) == 1 and len(words) > 1 else None
+        for sub_name, module in target.items():
+            if sub in target and sub != sub_name:
+                continue
+            group.command(sub_name)(importlib.import_module(module).command)
+    return app
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command; returns (and exits with) its exit code."""
     args = sys.argv[1:] if argv is None else argv
     try:
+        app = build_app(args)
         result = app(args=args, prog_name="piflog", standalone_mode=False)
         code = int(result) if isinstance(result, int) else 0
     except typer.Exit as exc:
