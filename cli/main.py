@@ -32,6 +32,10 @@ GROUP_HELP = {
 }
 
 
+def _root() -> None:
+    """Record, analyze and replay robot Peg-in-Hole experiments (MCAP in, Rerun out)."""
+
+
 def build_app(args: list[str]) -> typer.Typer:
     """The typer app, holding every command, or only the one that ``args`` names."""
     app = typer.Typer(
@@ -43,6 +47,9 @@ def build_app(args: list[str]) -> typer.Typer:
         rich_markup_mode="rich",
         context_settings={"help_option_names": ["-h", "--help"]},
     )
+    # a callback keeps the app a group even when it holds one command (typer would otherwise
+    # make that command the whole program and take its name for an argument)
+    app.callback()(_root)
     words = [a for a in args if not a.startswith("-")]
     chosen = [words[0]] if words and words[0] in COMMANDS else list(COMMANDS)
     for name in chosen:

@@ -27,7 +27,7 @@ from recording_samples import (
 
 from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams, Grid, NoiseModel, OutcomeLabel, TrialOutcome, trial_seed
-from piflog.recording import Recorder, open_dataset
+from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import ScanReport, chunk_topics, iter_linear, read_summary
 from piflog.recording.reader import TRIAL_SCHEMA, iter_file
@@ -315,6 +315,35 @@ def test_frame_transforms_bytes_parse_to_the_protobuf_message():
         got = FrameTransforms()
         got.ParseFromString(frame_transforms_bytes("world", poses, time_ns))
         assert got == expected
+
+
+def test_a_transform_series_writes_the_same_messages_as_sample_by_sample(tmp_path):
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    from piflog.model import Pose
+    from piflog.recording.writer import frame_transforms_bytes, frame_transforms_series_bytes
+
+    rng = np.random.default_rng(4)
+    times = np.array([0, 999, SECOND, 1_765_000_000_123_456_789], dtype=np.int64)
+    frames = {name: (rng.normal(size=(4, 3)), rng.normal(size=(4, 4))) for name in ("a", "bb")}
+    frames["a"][0][1] = 0.0  # zeros are written out like any value
+    series = frame_transforms_series_bytes("world", times, frames)
+    for i, t in enumerate(times):
+        poses = {n: Pose(tuple(p[i]), tuple(q[i])) for n, (p, q) in frames.items()}
+        assert series[i] == frame_transforms_bytes("world", poses, int(t))
+    # through a recording, with a static pose in the first message only
+    path = tmp_path / "series.mcap"
+    camera = Pose((1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0))
+    with (
+        Recorder(path, SessionInfo(source="sim")) as rec,
+        rec.trial(ActionParams(0, 0), time_ns=1) as trial,
+    ):
+        trial.log_transform_series(times + 10, frames, static={"camera": camera})
+    messages = list(open_dataset(path).messages(path, 1, ["/world/tf"]))
+    children = [[tf.child_frame_id for tf in m.data.transforms] for m in messages]
+    assert children == [["a", "bb", "camera"], ["a", "bb"], ["a", "bb"], ["a", "bb"]]
+    assert [m.log_time_ns for m in messages] == (times + 10).tolist()
+    assert isinstance(messages[0].data, FrameTransforms)
 
 
 def test_fast_summary_and_chunk_parsing_match_the_mcap_package(tmp_path):

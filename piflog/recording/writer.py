@@ -197,6 +197,69 @@ def frame_transforms_bytes(parent: str, poses: Mapping[str, Pose], time_ns: int)
     return b"".join(parts)
 
 
+#: One transform's translation and rotation fields, tags included (67 bytes), as a numpy
+#: record, so that a whole series of poses is laid out in wire format by one array fill.
+_POSE_WIRE = np.dtype(
+    [
+        ("h0", "S3"), ("x", "<f8"), ("h1", "u1"), ("y", "<f8"), ("h2", "u1"), ("z", "<f8"),
+        ("h3", "S3"), ("qx", "<f8"), ("h4", "u1"), ("qy", "<f8"), ("h5", "u1"), ("qz", "<f8"),
+        ("h6", "u1"), ("qw", "<f8"),
+    ]
+)  # fmt: skip
+_POSE_WIRE_HEADS = {
+    "h0": b"\x22\x1b\x09",  # translation (27 bytes), x
+    "h1": 0x11,
+    "h2": 0x19,
+    "h3": b"\x2a\x24\x09",  # rotation (36 bytes), x
+    "h4": 0x11,
+    "h5": 0x19,
+    "h6": 0x21,
+}
+
+
+def frame_transforms_series_bytes(
+    parent: str,
+    t_ns: Sequence[int] | np.ndarray,
+    frames: Mapping[str, tuple[np.ndarray, np.ndarray]],
+) -> list[bytes]:
+    """The serialized ``foxglove.FrameTransforms`` of every sample of a pose series: message i
+    holds, for each child, the pose ``frames[child] = (positions (S, 3), quaternions (S, 4))``
+    at row i, stamped ``t_ns[i]``. The same bytes as :func:`frame_transforms_bytes` per sample,
+    at a fraction of the cost (the doubles are laid out by numpy, not packed one by one)."""
+    times = [int(t) for t in t_ns]
+    names = list(frames)
+    wire = np.zeros((len(times), len(names)), dtype=_POSE_WIRE)
+    for tag_field, tag in _POSE_WIRE_HEADS.items():
+        wire[tag_field] = tag
+    for b, name in enumerate(names):
+        positions, quaternions = (np.asarray(a, dtype=float) for a in frames[name])
+        if positions.shape != (len(times), 3) or quaternions.shape != (len(times), 4):
+            raise InputError(f"pose series {name}: expected ({len(times)}, 3) and (.., 4) arrays")
+        for k, field_name in enumerate(("x", "y", "z")):
+            wire[field_name][:, b] = positions[:, k]
+        for k, field_name in enumerate(("qx", "qy", "qz", "qw")):
+            wire[field_name][:, b] = quaternions[:, k]
+    flat = wire.tobytes()
+    size = _POSE_WIRE.itemsize
+    parent_field = _field(b"\x12", parent.encode())
+    child_fields = [_field(b"\x1a", name.encode()) for name in names]
+    out = []
+    for i, time_ns in enumerate(times):
+        seconds, nanos = divmod(time_ns, 1_000_000_000)
+        stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (
+            b"\x10" + _varint(nanos) if nanos else b""
+        )
+        head = _field(b"\x0a", stamp) + parent_field
+        row = (i * len(names)) * size
+        out.append(
+            b"".join(
+                _field(b"\x0a", head + child + flat[row + b * size : row + (b + 1) * size])
+                for b, child in enumerate(child_fields)
+            )
+        )
+    return out
+
+
 def compressed_image_parts(
     data: bytes, *, format: str, frame_id: str, time_ns: int
 ) -> tuple[bytes, bytes]:
@@ -696,6 +759,26 @@ class TrialLog:
         marker detections on ``/markers/poses`` (parent ``camera``)."""
         t = time.time_ns() if time_ns is None else int(time_ns)
         return self._log(channel, frame_transforms_bytes(parent, poses, t), t)
+
+    def log_transform_series(
+        self,
+        t_ns: Sequence[int] | np.ndarray,
+        frames: Mapping[str, tuple[np.ndarray, np.ndarray]],
+        *,
+        parent: str = "world",
+        channel: Channel = ch.WORLD_TF,
+        static: Mapping[str, Pose] | None = None,
+    ) -> None:
+        """Log a series of ``parent -> child`` transforms at once: one ``FrameTransforms`` per
+        sample time, ``frames[child] = (positions (S, 3) m, quaternions (S, 4) xyzw)``; the
+        ``static`` poses (bodies that do not move) only in the first message. The messages are
+        those :meth:`log_transforms` would write sample by sample."""
+        payloads = frame_transforms_series_bytes(parent, t_ns, frames)
+        if static and payloads:
+            # serialized messages concatenate into one: the repeated transforms append
+            payloads[0] += frame_transforms_bytes(parent, static, int(t_ns[0]))
+        for t, payload in zip(t_ns, payloads, strict=True):
+            self._log(channel, payload, int(t))
 
     def log_contact_forces(
         self,

@@ -464,9 +464,10 @@ class Scene:
         bottle_com_q: np.ndarray,
         gripper_p: np.ndarray,
         gripper_q: np.ndarray,
-    ) -> list[dict[str, Pose]]:
+    ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """:meth:`ground_truth` for many samples at once, from the raw body poses (crate,
-        bottle centre of mass) and the gripper poses (arrays (S, 3) and (S, 4))."""
+        bottle centre of mass) and the gripper poses (arrays (S, 3) and (S, 4)): frame name ->
+        (positions (S, 3), quaternions (S, 4))."""
         out: dict[str, tuple[np.ndarray, np.ndarray]] = {
             "bottle": (
                 bottle_com_p + tf.rotate_n(bottle_com_q, self._com_to_bottom.position_m),
@@ -491,11 +492,7 @@ class Scene:
                 pp + tf.rotate_n(pq, offset.position_m),
                 tf.quat_mul_n(pq, offset.quaternion_xyzw),
             )
-        lists = {k: (v[0].tolist(), v[1].tolist()) for k, v in out.items()}
-        return [
-            {k: Pose(tuple(ps[i]), tuple(qs[i])) for k, (ps, qs) in lists.items()}
-            for i in range(len(crate_p))
-        ]
+        return out
 
     # ------------------------------------------------------------------ camera
 

@@ -67,7 +67,9 @@ class TrialResult:
     hole_filtered_n: np.ndarray
     crate_filtered_n: np.ndarray
     filter: str
-    tf_samples: list[tuple[int, dict[str, Pose]]] = field(default_factory=list)
+    #: ground truth at the tf rate: sample times and frame -> (positions (S, 3), quats (S, 4))
+    tf_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    tf_frames: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     images: list[tuple[int, np.ndarray]] = field(default_factory=list)
     camera: Pose | None = None
 
@@ -207,9 +209,9 @@ def run_trial(
     max_disp = float(np.linalg.norm(crate_p - np.array(crate0.position_m), axis=1).max())
     dots = np.clip(np.abs(crate_q @ np.array(crate0.quaternion_xyzw)), 0.0, 1.0)
     max_rot = float(2 * np.arccos(dots).max())
-    tf_samples: list[tuple[int, dict[str, Pose]]] = []
+    idx = np.array(sampled, dtype=np.int64)
+    frames: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     if ground_truth:
-        idx = np.array(sampled)
         frames = scene.ground_truth_series(
             crate_p,
             crate_q,
@@ -218,7 +220,6 @@ def run_trial(
             p_gripper[idx],
             q_path[idx],
         )
-        tf_samples = [(int(t_ns[k]), f) for k, f in zip(sampled, frames, strict=True)]
     window = max(1, round(d.force_filter_ms * 1e-3 / traj.dt_s))
     hole_f = moving_average(hole_n, window)
     crate_f = moving_average(crate_n, window)
@@ -268,7 +269,8 @@ def run_trial(
         hole_filtered_n=hole_f,
         crate_filtered_n=crate_f,
         filter=f"moving_average_{d.force_filter_ms:g}ms_causal",
-        tf_samples=tf_samples,
+        tf_t_ns=t_ns[idx] if ground_truth else np.zeros(0, dtype=np.int64),
+        tf_frames=frames,
         images=images,
         camera=scene.camera_pose() if ground_truth else None,
     )
@@ -310,10 +312,13 @@ def record_trial(
                     crate_filtered_n=result.crate_filtered_n[sel],
                     filter=result.filter,
                 )
-        for i, (time_ns, poses) in enumerate(result.tf_samples):
-            if i == 0 and result.camera is not None:
-                poses = {**poses, "camera": result.camera}
-            trial.log_transforms(poses, parent="world", time_ns=time_ns)
+        if result.tf_frames:
+            trial.log_transform_series(
+                result.tf_t_ns,
+                result.tf_frames,
+                parent="world",
+                static=None if result.camera is None else {"camera": result.camera},
+            )
         for time_ns, image in result.images:
             trial.log_image(image, time_ns=time_ns)
         trial.set_outcome(result.outcome, end_ns=result.end_ns)
