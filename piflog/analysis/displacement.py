@@ -21,6 +21,7 @@ median exceeds the floor.
 
 from __future__ import annotations
 
+import struct
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -186,12 +187,39 @@ def _raw_pose_messages(path: Path) -> Iterator[RawMessage]:
     yield from iter_file(path, topics)
 
 
+# The M3 transform as piflog's writer lays it out in wire format (child_frame_id, then the
+# translation and rotation with every double written): read straight from the bytes, ~10x
+# cheaper than parsing the whole FrameTransforms; anything else falls back to protobuf.
+_M3_CHILD = b"\x1a" + bytes([len(MARKER)]) + MARKER.encode()
+_M3_POSE = struct.Struct("<3sdBdBd3sdBdBdBd")
+_M3_TAGS = (b"\x22\x1b\x09", 0x11, 0x19, b"\x2a\x24\x09", 0x11, 0x19, 0x21)
+
+
+def _m3_fast(data: bytes) -> tuple[float, ...] | None:
+    """(x, y, z, qx, qy, qz, qw) of M3 when it is laid out as piflog writes it, else None."""
+    at = data.find(_M3_CHILD)
+    if at < 0 or at + len(_M3_CHILD) + _M3_POSE.size > len(data):
+        return None
+    v = _M3_POSE.unpack_from(data, at + len(_M3_CHILD))
+    if (v[0], v[2], v[4], v[6], v[8], v[10], v[12]) != _M3_TAGS:
+        return None
+    return (v[1], v[3], v[5], v[7], v[9], v[11], v[13])
+
+
 def _read_file_poses(path: Path, wanted: set[int]) -> dict[int, dict[str, list[tuple[float, ...]]]]:
-    """trial -> source -> [(t_ns, x, y, z, qx, qy, qz, qw)] of marker M3."""
+    """trial -> source -> [(t_ns, x, y, z, qx, qy, qz, qw)] of marker M3. A sample's time is
+    its transform's stamp (piflog writes it equal to the message's log time, which the fast
+    path takes)."""
     found: dict[int, dict[str, list[tuple[float, ...]]]] = defaultdict(lambda: defaultdict(list))
     msg = FrameTransforms()  # one message object, parsed into again and again: no allocations
     for raw in _raw_pose_messages(path):
         if raw.sequence not in wanted:
+            continue
+        fast = _m3_fast(raw.data)
+        if fast is not None:
+            found[raw.sequence][_TOPIC_SOURCE[raw.topic]].append((raw.log_time, *fast))
+            continue
+        if _M3_CHILD not in raw.data:
             continue
         msg.ParseFromString(raw.data)
         for tf in msg.transforms:
