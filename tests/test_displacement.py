@@ -95,3 +95,39 @@ def test_noise_floor_from_the_quiet_part() -> None:
     # 4 x the robust std of the quiet part: about 4 x 0.2 mm
     assert 0.5 < pk.floor_mm < 1.1
     assert pk.floor_deg == pytest.approx(0.1)  # the ground-truth minimum
+
+
+def test_m3_poses_read_the_same_from_piflog_bytes_and_from_any_protobuf_writer() -> None:
+    """The fast path takes piflog's own layout; a message laid out by protobuf itself (zero
+    fields left out, another field order) falls back to parsing and gives the same pose."""
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    from piflog.analysis.displacement import _m3_fast
+    from piflog.model import Pose
+    from piflog.recording.writer import frame_transforms_bytes
+
+    pose = Pose((0.25, -0.125, 0.0), (0.0, 0.0, 0.6, 0.8))
+    ours = frame_transforms_bytes("world", {"crate": pose, "marker_m3": pose}, 10**9)
+    assert _m3_fast(ours) == (0.25, -0.125, 0.0, 0.0, 0.0, 0.6, 0.8)
+    theirs = FrameTransforms()
+    theirs.ParseFromString(ours)
+    other = theirs.SerializeToString()  # protobuf leaves the zero z and qx, qy out
+    assert other != ours and _m3_fast(other) is None
+    # a file holding both layouts reads the same poses from each
+    import tempfile
+
+    from piflog.model import ActionParams
+    from piflog.recording import Recorder, SessionInfo
+    from piflog.recording import channels as ch
+
+    path = Path(tempfile.mkdtemp()) / "layouts.mcap"
+    with (
+        Recorder(path, SessionInfo(source="sim")) as rec,
+        rec.trial(ActionParams(0, 0), time_ns=10**9) as trial,
+    ):
+        rec.log(ch.WORLD_TF, ours, time_ns=10**9, trial=trial.number)
+        rec.log(ch.WORLD_TF, other, time_ns=10**9 + 1, trial=trial.number)
+    from piflog.analysis.displacement import _read_file_poses
+
+    rows = _read_file_poses(path, {1})[1]["ground_truth"]
+    assert [r[1:] for r in rows] == [(0.25, -0.125, 0.0, 0.0, 0.0, 0.6, 0.8)] * 2
