@@ -391,10 +391,20 @@ class _FileWriter:
         if not held:
             return
         self._write_images()  # end the image chunk in progress
-        set_compression(self._writer, CHUNK_COMPRESSION[chunk])
-        for item in held:
-            self._add(*item)
-        self._writer.flush()
+        if chunk == "bulk":
+            # one chunk straight to the file, as for images: the mcap writer's per-message
+            # Python was most of the writer thread's time per simulated trial
+            messages: list[tuple[int, int, tuple[bytes, ...], int]] = [
+                (self._channel_id(c), t, (payload,), seq) for c, t, payload, seq in held
+            ]
+            write_chunk(self._writer, self._stream, messages, CHUNK_COMPRESSION[chunk])
+        else:
+            # table chunks go through the mcap writer: the first one also carries the schema
+            # and channel records registered at open, which a linear scan needs first
+            set_compression(self._writer, CHUNK_COMPRESSION[chunk])
+            for item in held:
+                self._add(*item)
+            self._writer.flush()
         self._held_bytes -= sum(len(item[2]) for item in held)
         held.clear()
 
