@@ -175,6 +175,11 @@ def log_analysis(rec: rr.RecordingStream, result: Analysis, summary: dict[str, A
 #: ~1200 series instead of ~5850, and the viewer readable).
 MAX_SIM_CURVES = 600
 
+#: ... and above this many such sets, none gets a median curve either: hundreds of overlaid
+#: medians say nothing a reader can see, and the per-cell maps of the median and 90th
+#: percentile peaks show every set (for the paper sweep this halves the .rrd's writing time).
+MAX_MEDIAN_CURVES = 60
+
 
 def _median_curve(series: list[DisplacementSeries]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The median translation and rotation of a set's trials on the first trial's times."""
@@ -217,8 +222,9 @@ def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
             continue
         leaf = f"f{files[s.file]}_t{s.trial}" if len(files) > 1 else f"t{s.trial}"
         _send_curve(rec, f"{name}/{leaf}", s.t_s, s.translation_mm, s.rotation_deg)
-    for name, group in by_set.items():
-        _send_curve(rec, f"{name}/median_of_{len(group)}", *_median_curve(group))
+    if len(by_set) <= MAX_MEDIAN_CURVES:
+        for name, group in by_set.items():
+            _send_curve(rec, f"{name}/median_of_{len(group)}", *_median_curve(group))
     peaks = result.displacement
     for (x, p, src, blind), part in peaks.group_by(
         "x_mm", "phi_deg", "session_source", "blind", maintain_order=True
