@@ -295,3 +295,24 @@ def test_servo_before_the_action(tmp_path: Path) -> None:
     # not blind: the path is planned in the crate pose measured from M2, so the drawn crate
     # noise is gone and the cell inside the geometric band succeeds
     assert row["success"] is True
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a server's --save stream has none
+def test_live_view_fills_the_maps_while_recording(tmp_path: Path, run_cli) -> None:
+    """`record sim --connect URL`: every finished trial redraws the maps in the viewer."""
+    from rrd_helpers import column, rerun_server, rrd_chunks
+
+    received = tmp_path / "received.rrd"
+    out = tmp_path / "live"
+    with rerun_server(received) as url:
+        r = run_cli(
+            "record", "sim", "--grid", "x=0|3.5,phi=0|5", "--reps", "1", "--seed", "3",
+            "--workers", "1", "-o", str(out), "--connect", url,
+        )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    table = open_dataset(out).trials()
+    chunks = rrd_chunks(received)
+    assert len(column(chunks, "/live/sweep/success_map", "Image:buffer")) == table.height == 4
+    assert len(column(chunks, "/live/sweep/force_map", "Image:buffer")) == 4
+    done = column(chunks, "/live/sweep/progress/successes", "Scalars:scalars")
+    assert done[-1] == [float(table["success"].sum())]
