@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -53,3 +54,21 @@ def parse_params(value: str | None) -> ActionParams | None:
         return ActionParams.parse(value)
     except InputError as exc:
         raise typer.BadParameter(str(exc)) from None
+
+
+#: ``--rerun`` and ``--connect URL`` of the recording commands: the live view while recording.
+RerunOption = Annotated[
+    bool,
+    typer.Option(
+        "--rerun", help="Show the recording live in a spawned Rerun viewer (the maps fill in)."
+    ),
+]
+ConnectOption = Annotated[
+    str | None,
+    typer.Option(
+        "--connect",
+        help="Stream the live view to a running Rerun viewer at this URL "
+        "(e.g. rerun+http://127.0.0.1:9876/proxy).",
+        show_default=False,
+    ),
+]

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, err_console, progress, warn
+from cli.common import ConnectOption, RerunOption, console, err_console, progress, warn
 from piflog.errors import InputError
 from piflog.model import Grid
 from piflog.recording import SessionInfo
@@ -118,22 +118,8 @@ def command(
     clahe_clip: Annotated[float, typer.Option("--clahe-clip", help="CLAHE clip limit.")] = 2.0,
     clahe_tiles: Annotated[int, typer.Option("--clahe-tiles", help="CLAHE tile grid (N x N).")] = 8,
     notes: Annotated[str, typer.Option("--notes", help="Free text stored with the session.")] = "",
-    rerun: Annotated[
-        bool,
-        typer.Option(
-            "--rerun",
-            help="Show the camera, detections and the maps of labelled trials in a spawned "
-            "Rerun viewer while recording.",
-        ),
-    ] = False,
-    connect: Annotated[
-        str | None,
-        typer.Option(
-            "--connect",
-            help="Stream the live view to a running Rerun viewer at this URL "
-            "(e.g. rerun+http://127.0.0.1:9876/proxy).",
-        ),
-    ] = None,
+    rerun: RerunOption = False,
+    connect: ConnectOption = None,
 ) -> None:
     """Record a real session: for each trial of the plan, frames and ArUco marker poses
     (CLAHE + sub-pixel corners + IPPE_SQUARE) and the operator's outcome d (0..5).

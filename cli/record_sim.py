@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.common import console, progress
+from cli.common import ConnectOption, RerunOption, console, progress
 from piflog.errors import InputError
 from piflog.model import ActionParams, Grid, TrialOutcome
 
@@ -98,21 +98,8 @@ def command(
         bool,
         typer.Option("--blind", help="With --servo: no crate update from the final M2 reading."),
     ] = False,
-    rerun: Annotated[
-        bool,
-        typer.Option(
-            "--rerun", help="Stream the success and force maps to a spawned Rerun viewer."
-        ),
-    ] = False,
-    connect: Annotated[
-        str | None,
-        typer.Option(
-            "--connect",
-            help="Stream the maps to a running Rerun viewer at this URL "
-            "(e.g. rerun+http://127.0.0.1:9876/proxy).",
-            show_default=False,
-        ),
-    ] = None,
+    rerun: RerunOption = False,
+    connect: ConnectOption = None,
 ) -> None:
     """Run the Peg-in-Hole sweep: every (x, phi) cell, --reps times under the paper's pose noise.
 
