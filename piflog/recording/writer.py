@@ -468,6 +468,10 @@ class Recorder:
         self._images: list[_ImageItem] = []
         self._images_bytes = 0
         self._images_lock = threading.Lock()
+        # held by whoever writes to the file: the writer thread, or a closing trial that finds
+        # the writer idle and writes its own chunks (no hand-over between threads)
+        self._io_lock = threading.Lock()
+        self._file_writer: _FileWriter | None = None
 
     # -- life cycle
 
@@ -493,6 +497,7 @@ class Recorder:
                 f"{self.path}: already exists; piflog never overwrites a recording"
             ) from None
         file_writer = _FileWriter(stream, self._chunk_size, self._fsync_interval_s)
+        self._file_writer = file_writer
         self._thread = threading.Thread(
             target=self._run, args=(file_writer, stream), name=f"piflog-writer:{self.path.name}"
         )
@@ -508,20 +513,22 @@ class Recorder:
         try:
             while True:
                 item = self._queue.get()
-                if isinstance(item, _Marker):
-                    if item.kind == "close":
-                        file_writer.finish()
-                        return
-                    file_writer.end_trial(force_sync=item.kind == "sync")
-                    if item.done is not None:
-                        item.done.set()
-                elif isinstance(item, _Images):
-                    file_writer.images(item.items)
-                elif isinstance(item, list):
-                    for message in item:
-                        file_writer.message(*message)
-                else:
-                    file_writer.message(*item)
+                with self._io_lock:
+                    if isinstance(item, _Marker):
+                        if item.kind == "close":
+                            file_writer.finish()
+                            return
+                        file_writer.end_trial(force_sync=item.kind == "sync")
+                        if item.done is not None:
+                            item.done.set()
+                    elif isinstance(item, _Images):
+                        file_writer.images(item.items)
+                    elif isinstance(item, list):
+                        for message in item:
+                            file_writer.message(*message)
+                    else:
+                        file_writer.message(*item)
+                    self._queue.task_done()
         except BaseException as exc:  # kept and raised on the caller's thread
             self._error = exc
             while True:  # unblock producers and any waiter
@@ -532,7 +539,8 @@ class Recorder:
                 if isinstance(item, _Marker) and item.done is not None:
                     item.done.set()
         finally:
-            stream.close()
+            with self._io_lock:
+                stream.close()
 
     def _check(self) -> None:
         if self._error is not None:
@@ -661,13 +669,32 @@ class Recorder:
         # Wait until the trial's chunks are written and flushed to the OS: once the trial has
         # ended for the caller, a SIGKILL can no longer lose it. (A sweep keeps every core
         # busy, so overlapping the write with the next trial would gain nothing.)
-        done = threading.Event()
         self._flush_images()
+        if self._write_now(held):
+            return
+        done = threading.Event()
         self._put(held)
         self._put(_Marker("trial_end", done))
         while not done.wait(0.5):
             self._check()
         self._check()
+
+    def _write_now(self, held: list[_Item]) -> bool:
+        """Write a closing trial's chunks on the calling thread if the writer thread has
+        nothing queued or in hand (the usual case in a sweep): the same writes in the same
+        order, without waking another thread and waiting for it. False: queue them instead."""
+        with self._io_lock:
+            writer = self._file_writer
+            if writer is None or self._error is not None or self._queue.unfinished_tasks:
+                return False
+            try:
+                for message in held:
+                    writer.message(*message)
+                writer.end_trial()
+            except BaseException as exc:
+                self._error = exc
+                raise RecordingError(f"{self.path}: writing failed: {exc}") from exc
+        return True
 
 
 class TrialLog:
