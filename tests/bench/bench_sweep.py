@@ -10,8 +10,9 @@ Prints, for the same trials (same seed):
   back to back in the same worker), which other load skews least;
 - 2 workers vs 1 (target >= 1.7x), both recording.
 and the machine's load average before and after (other work on the cores skews every figure).
-The runs are interleaved (rec, no-rec, rec, no-rec) and the faster of each pair kept, which
-tempers load spikes from other processes.
+The runs are interleaved (rec, no-rec, rec, no-rec, ...: three pairs by default, `--pairs`)
+and the fastest of each kind kept, which tempers load spikes and the VM's drift: single pairs
+of full runs were seen to scatter from 1.12x to 1.21x.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def main() -> None:
     ap.add_argument("--grid", default="paper")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--seed", type=int, default=2024)
-    ap.add_argument("--pairs", type=int, default=1, help="interleaved rec/no-rec pairs (best kept)")
+    ap.add_argument("--pairs", type=int, default=3, help="interleaved rec/no-rec pairs (best kept)")
     ap.add_argument("--skip-one-worker", action="store_true")
     args = ap.parse_args()
     grid = Grid.parse(args.grid)
