@@ -317,20 +317,38 @@ def test_frame_transforms_bytes_parse_to_the_protobuf_message():
         assert got == expected
 
 
-def test_a_transform_series_writes_the_same_messages_as_sample_by_sample(tmp_path):
+def test_a_transform_series_writes_what_protobuf_writes(tmp_path):
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
     from piflog.model import Pose
-    from piflog.recording.writer import frame_transforms_bytes, frame_transforms_series_bytes
+    from piflog.recording.writer import frame_transforms_series_bytes
 
     rng = np.random.default_rng(4)
-    times = np.array([0, 999, SECOND, 1_765_000_000_123_456_789], dtype=np.int64)
-    frames = {name: (rng.normal(size=(4, 3)), rng.normal(size=(4, 4))) for name in ("a", "bb")}
-    frames["a"][0][1] = 0.0  # zeros are written out like any value
+    # stamps whose varints differ in length, out of order (the encoder groups them by layout)
+    times = np.array([SECOND + 5, 999, 0, 1_765_000_000_123_456_789, 7, SECOND], dtype=np.int64)
+    names = ("a", "bb", "marker_" + "m" * 150)  # a child field longer than 127 bytes
+    frames = {name: (rng.normal(size=(6, 3)), rng.normal(size=(6, 4))) for name in names}
     series = frame_transforms_series_bytes("world", times, frames)
     for i, t in enumerate(times):
-        poses = {n: Pose(tuple(p[i]), tuple(q[i])) for n, (p, q) in frames.items()}
-        assert series[i] == frame_transforms_bytes("world", poses, int(t))
+        expected = FrameTransforms()
+        for child, (p, q) in frames.items():
+            tf = expected.transforms.add()
+            tf.timestamp.FromNanoseconds(int(t))
+            tf.parent_frame_id, tf.child_frame_id = "world", child
+            tf.translation.x, tf.translation.y, tf.translation.z = p[i]
+            tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q[i]
+        # no double is zero here, so protobuf writes every field, in the same order
+        assert series[i] == expected.SerializeToString()
+    frames["a"][0][1, 0] = 0.0  # zeros are written out like any value; the message is the same
+    ours = frame_transforms_series_bytes("world", times, frames)[1]
+    got = FrameTransforms()
+    got.ParseFromString(ours)
+    assert len(ours) == len(got.SerializeToString()) + 9  # the zero's tag and 8 bytes
+    assert got.transforms[0].translation.x == 0.0 and got.transforms[0].translation.y != 0.0
+    assert [t.child_frame_id for t in got.transforms] == list(names)
+    keep = np.argsort(times)[:4]
+    times = times[keep]
+    frames = {n: (p[keep], q[keep]) for n, (p, q) in frames.items() if n != names[2]}
     # through a recording, with a static pose in the first message only
     path = tmp_path / "series.mcap"
     camera = Pose((1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0))

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import lz4.frame
+import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -239,6 +240,16 @@ def read_chunk(
 _local = threading.local()
 
 
+def _zstd_compressor() -> zstandard.ZstdCompressor:
+    """This thread's zstd compressor, made once (making one per chunk cost a third of
+    compressing a simulated trial's chunk). Level 1: on a simulated trial's bulk chunk, between
+    physics steps, zstd's default level 3 took 2.4x the time for a 4 % smaller chunk."""
+    compressor: zstandard.ZstdCompressor | None = getattr(_local, "zstd_compressor", None)
+    if compressor is None:
+        compressor = _local.zstd_compressor = zstandard.ZstdCompressor(level=1)
+    return compressor
+
+
 def _zstd() -> zstandard.ZstdDecompressor:
     """This thread's zstd decompressor (making one per chunk cost as much as decompressing)."""
     decompressor: zstandard.ZstdDecompressor | None = getattr(_local, "zstd", None)
@@ -433,8 +444,14 @@ def iter_linear(
                 yield _raw(schemas.get(channel.schema_id), channel, item)
 
 
-_MESSAGE_RECORD = struct.Struct("<BQHIQQ")  # opcode, length, then the message head
-_INDEX_ENTRY = struct.Struct("<QQ")  # log time, offset of the message in the chunk
+# A message record's head (opcode, length, channel id, sequence, log and publish time) and a
+# message index entry (log time, offset in the chunk), packed, as numpy records: a chunk's heads
+# and indexes are laid out by one array fill each, not packed message by message.
+_MESSAGE_RECORD = np.dtype(
+    [("opcode", "u1"), ("length", "<u8"), ("channel_id", "<u2"), ("sequence", "<u4"),
+     ("log_time", "<u8"), ("publish_time", "<u8")]
+)  # fmt: skip
+_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 
 
 def write_chunk(
@@ -447,10 +464,12 @@ def write_chunk(
     its message indexes straight to ``stream``, and enter it in ``writer``'s chunk indexes and
     statistics as the writer itself would.
 
-    The camera frames' path: the mcap writer copies each payload three times on its way to the
-    file, which halved the image write throughput. Here an uncompressed chunk goes to the file
-    with one gathering write (``os.writev``) of the payloads as they are: no copy at all. The
-    channels must already be registered (and their records written) with ``writer``.
+    Two reasons not to go through the writer: the camera frames' path (the mcap writer copies
+    each payload three times on its way to the file, which halved the image write throughput;
+    here an uncompressed chunk goes to the file with one gathering write, ``os.writev``, of the
+    payloads as they are), and a simulated trial's ~60 messages (the writer's per-message
+    Python was most of its recording time). The channels must already be registered (and
+    their records written) with ``writer``.
     """
     if not messages:
         return
@@ -458,32 +477,46 @@ def write_chunk(
     chunk_indexes = getattr(writer, "_Writer__chunk_indices", None)
     if stats is None or chunk_indexes is None:
         raise RecordingError("unsupported mcap version: cannot write a chunk")
+    n = len(messages)
+    ids, times, payloads, sequences = zip(*messages, strict=True)
+    channel_ids = np.array(ids, dtype=np.uint16)
+    log_times = np.array(times, dtype=np.uint64)
+    sizes = np.array([sum(map(len, payload)) for payload in payloads], dtype=np.uint64)
+    heads = np.empty(n, dtype=_MESSAGE_RECORD)
+    heads["opcode"] = Opcode.MESSAGE
+    heads["length"] = sizes + _MESSAGE_HEAD.size
+    heads["channel_id"] = channel_ids
+    heads["sequence"] = sequences
+    heads["log_time"] = heads["publish_time"] = log_times
+    record_sizes = sizes + _MESSAGE_RECORD.itemsize
+    offsets = np.cumsum(record_sizes) - record_sizes
+    offset = int(record_sizes.sum())
+    head_bytes, h = heads.tobytes(), _MESSAGE_RECORD.itemsize
     parts: list[bytes] = []
-    index: dict[int, list[bytes]] = {}
-    offset = 0
-    for channel_id, log_time, payload, sequence in messages:
-        size = sum(len(part) for part in payload)
-        head = _MESSAGE_RECORD.pack(
-            Opcode.MESSAGE, _MESSAGE_HEAD.size + size, channel_id, sequence, log_time, log_time
-        )
-        index.setdefault(channel_id, []).append(_INDEX_ENTRY.pack(log_time, offset))
-        parts.append(head)
+    for i, payload in enumerate(payloads):
+        parts.append(head_bytes[i * h : (i + 1) * h])
         parts.extend(payload)
-        offset += len(head) + size
-    crc = 0
-    for part in parts:
-        crc = zlib.crc32(part, crc)
+    index: dict[int, bytes] = {}
+    counts: dict[int, int] = {}
+    for channel_id in dict.fromkeys(channel_ids.tolist()):
+        mine = channel_ids == channel_id
+        table = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
+        table["log_time"], table["offset"] = log_times[mine], offsets[mine]
+        index[channel_id], counts[channel_id] = table.tobytes(), len(table)
     if compression == CompressionType.NONE:
         name, stored, stored_size = "", parts, offset
+        crc = 0
+        for part in parts:
+            crc = zlib.crc32(part, crc)
     else:
         records = b"".join(parts)
+        crc = zlib.crc32(records)
         if compression == CompressionType.ZSTD:
-            name, packed = "zstd", zstandard.compress(records)
+            name, packed = "zstd", _zstd_compressor().compress(records)
         else:
             name, packed = "lz4", lz4.frame.compress(records)
         stored, stored_size = [packed], len(packed)
-    start_time = min(m[1] for m in messages)
-    end_time = max(m[1] for m in messages)
+    start_time, end_time = int(log_times.min()), int(log_times.max())
     body_length = _CHUNK_HEAD.size + len(name) + _U64.size + stored_size
     chunk_head = (
         _RECORD.pack(Opcode.CHUNK, body_length)
@@ -497,7 +530,7 @@ def write_chunk(
     index_records: list[bytes] = []
     index_offsets: dict[int, int] = {}
     for channel_id, entries in index.items():
-        body = struct.pack("<HI", channel_id, _INDEX_ENTRY.size * len(entries)) + b"".join(entries)
+        body = struct.pack("<HI", channel_id, len(entries)) + entries
         record = _RECORD.pack(Opcode.MESSAGE_INDEX, len(body)) + body
         index_offsets[channel_id] = position
         position += len(record)
@@ -520,10 +553,10 @@ def write_chunk(
         min(start_time, stats.message_start_time) if stats.message_count else start_time
     )
     stats.message_end_time = max(end_time, stats.message_end_time)
-    stats.message_count += len(messages)
+    stats.message_count += n
     stats.chunk_count += 1
-    for channel_id, entries in index.items():
-        stats.channel_message_counts[channel_id] += len(entries)
+    for channel_id, count in counts.items():
+        stats.channel_message_counts[channel_id] += count
 
 
 _IOV_MAX = 1024  # POSIX guarantees at least 16; Linux allows 1024 buffers per writev
@@ -541,7 +574,11 @@ def _write_all(stream: IO[bytes], parts: list[bytes]) -> None:
     views = [memoryview(part) for part in parts if part]
     i = 0
     while i < len(views):
-        written = os.writev(fd, views[i : i + _IOV_MAX])
+        batch = views[i : i + _IOV_MAX]
+        written = os.writev(fd, batch)
+        if written == sum(map(len, batch)):  # the usual case: all of it
+            i += len(batch)
+            continue
         while written and i < len(views):  # a short write: go on where it stopped
             if written >= len(views[i]):
                 written -= len(views[i])

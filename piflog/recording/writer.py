@@ -19,10 +19,10 @@ survives a power cut without paying one fsync per trial.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import queue
-import struct
 import threading
 import time
 import uuid
@@ -165,57 +165,65 @@ def _field(tag: bytes, payload: bytes) -> bytes:
 # foxglove.FrameTransform: timestamp = 1, parent_frame_id = 2, child_frame_id = 3,
 # translation = 4 (Vector3: x, y, z = 1, 2, 3), rotation = 5 (Quaternion: x, y, z, w = 1..4);
 # doubles are fixed64 fields (wire type 1): tags 0x09, 0x11, 0x19, 0x21.
-_TRANSLATION = struct.Struct("<BdBdBd")
-_ROTATION = struct.Struct("<BdBdBdBd")
 
 
 def frame_transforms_bytes(parent: str, poses: Mapping[str, Pose], time_ns: int) -> bytes:
-    """The serialized ``foxglove.FrameTransforms`` of ``poses`` (see :func:`frame_transforms`).
-
-    Written straight in protobuf's wire format: half the time of filling the message field by
-    field, which matters at 38 messages a simulated trial. Zero doubles are written too (a
-    protobuf writer would leave them out); a reader gets the same message.
-    """
-    seconds, nanos = divmod(int(time_ns), 1_000_000_000)
-    stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (
-        b"\x10" + _varint(nanos) if nanos else b""
-    )
-    head = _field(b"\x0a", stamp) + _field(b"\x12", parent.encode())
-    parts = []
-    for child, pose in poses.items():
-        p, q = pose.position_m, pose.quaternion_xyzw
-        body = b"".join(
-            (
-                head,
-                _field(b"\x1a", child.encode()),
-                b"\x22\x1b",  # translation: 3 x (tag + double) = 27 bytes
-                _TRANSLATION.pack(0x09, p[0], 0x11, p[1], 0x19, p[2]),
-                b"\x2a\x24",  # rotation: 4 x (tag + double) = 36 bytes
-                _ROTATION.pack(0x09, q[0], 0x11, q[1], 0x19, q[2], 0x21, q[3]),
-            )
-        )
-        parts.append(_field(b"\x0a", body))
-    return b"".join(parts)
+    """The serialized ``foxglove.FrameTransforms`` of ``poses`` (see :func:`frame_transforms`):
+    :func:`frame_transforms_series_bytes` for one sample."""
+    frames = {
+        child: (np.array([pose.position_m], float), np.array([pose.quaternion_xyzw], float))
+        for child, pose in poses.items()
+    }
+    return frame_transforms_series_bytes(parent, [time_ns], frames)[0]
 
 
-#: One transform's translation and rotation fields, tags included (67 bytes), as a numpy
-#: record, so that a whole series of poses is laid out in wire format by one array fill.
-_POSE_WIRE = np.dtype(
-    [
-        ("h0", "S3"), ("x", "<f8"), ("h1", "u1"), ("y", "<f8"), ("h2", "u1"), ("z", "<f8"),
-        ("h3", "S3"), ("qx", "<f8"), ("h4", "u1"), ("qy", "<f8"), ("h5", "u1"), ("qz", "<f8"),
-        ("h6", "u1"), ("qw", "<f8"),
-    ]
+def _timestamp_bytes(time_ns: int) -> bytes:
+    """The fields of a ``google.protobuf.Timestamp`` (zero fields left out, as protobuf does)."""
+    if time_ns < 0:
+        raise InputError(f"time {time_ns} ns: expected >= 0")
+    seconds, nanos = divmod(time_ns, 1_000_000_000)
+    return _seconds_field(seconds) + (b"\x10" + _varint(nanos) if nanos else b"")
+
+
+@functools.lru_cache(maxsize=16)
+def _seconds_field(seconds: int) -> bytes:
+    """A Timestamp's seconds field (cached: a series' samples share their second)."""
+    return b"\x08" + _varint(seconds) if seconds else b""
+
+
+# A transform's translation and rotation (67 bytes): the Vector3 and Quaternion fields, each
+# double after its tag; the template holds the tags, the doubles are filled in.
+_POSE_TEMPLATE = (
+    b"\x22\x1b" + b"\x09" + bytes(8) + b"\x11" + bytes(8) + b"\x19" + bytes(8)  # translation
+    + b"\x2a\x24" + b"\x09" + bytes(8) + b"\x11" + bytes(8) + b"\x19" + bytes(8)  # rotation
+    + b"\x21" + bytes(8)
 )  # fmt: skip
-_POSE_WIRE_HEADS = {
-    "h0": b"\x22\x1b\x09",  # translation (27 bytes), x
-    "h1": 0x11,
-    "h2": 0x19,
-    "h3": b"\x2a\x24\x09",  # rotation (36 bytes), x
-    "h4": 0x11,
-    "h5": 0x19,
-    "h6": 0x21,
-}
+_POSE_DOUBLES_AT = np.array([3, 12, 21, 32, 41, 50, 59])  # where x, y, z, qx, qy, qz, qw go
+
+
+@functools.lru_cache(maxsize=64)
+def _series_layout(
+    parent: str, names: tuple[str, ...], stamp_size: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The byte layout of a ``FrameTransforms`` of ``names`` whose timestamp fields take
+    ``stamp_size`` bytes: the message with zero stamps and doubles, and the indexes where the
+    stamp (once per transform) and the 7 doubles of each transform go."""
+    parent_field = _field(b"\x12", parent.encode())
+    template, stamp_at, doubles_at = bytearray(), [], []
+    for name in names:
+        # a FrameTransform: 0x0a len, then [0x0a stamp_size stamp][parent][child][pose]
+        child = _field(b"\x1a", name.encode())
+        body_size = 2 + stamp_size + len(parent_field) + len(child) + len(_POSE_TEMPLATE)
+        template += b"\x0a" + _varint(body_size) + b"\x0a" + _varint(stamp_size)
+        stamp_at.append(len(template) + np.arange(stamp_size))
+        template += bytes(stamp_size) + parent_field + child
+        doubles_at.append(len(template) + _POSE_DOUBLES_AT[:, None] + np.arange(8))
+        template += _POSE_TEMPLATE
+    return (
+        np.frombuffer(bytes(template), dtype=np.uint8),
+        np.concatenate(stamp_at),
+        np.concatenate(doubles_at).ravel(),
+    )
 
 
 def frame_transforms_series_bytes(
@@ -225,39 +233,40 @@ def frame_transforms_series_bytes(
 ) -> list[bytes]:
     """The serialized ``foxglove.FrameTransforms`` of every sample of a pose series: message i
     holds, for each child, the pose ``frames[child] = (positions (S, 3), quaternions (S, 4))``
-    at row i, stamped ``t_ns[i]``. The same bytes as :func:`frame_transforms_bytes` per sample,
-    at a fraction of the cost (the doubles are laid out by numpy, not packed one by one)."""
-    times = [int(t) for t in t_ns]
-    names = list(frames)
-    wire = np.zeros((len(times), len(names)), dtype=_POSE_WIRE)
-    for tag_field, tag in _POSE_WIRE_HEADS.items():
-        wire[tag_field] = tag
+    at row i, stamped ``t_ns[i]``.
+
+    Written straight in protobuf's wire format, by numpy: messages whose timestamps encode to
+    the same length have the same layout, so each such group is one byte array, a template
+    with the stamps and doubles filled in by two indexed copies (a simulated trial logs ~50 of
+    these messages of 8 transforms; packing them field by field in Python cost more than the
+    rest of its recording). Doubles are written even when zero (a protobuf writer would leave
+    them out); a reader gets the same message.
+    """
+    times = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+    names = tuple(frames)
+    values = np.empty((len(times), len(names), 7), dtype="<f8")
     for b, name in enumerate(names):
         positions, quaternions = (np.asarray(a, dtype=float) for a in frames[name])
         if positions.shape != (len(times), 3) or quaternions.shape != (len(times), 4):
             raise InputError(f"pose series {name}: expected ({len(times)}, 3) and (.., 4) arrays")
-        for k, field_name in enumerate(("x", "y", "z")):
-            wire[field_name][:, b] = positions[:, k]
-        for k, field_name in enumerate(("qx", "qy", "qz", "qw")):
-            wire[field_name][:, b] = quaternions[:, k]
-    flat = wire.tobytes()
-    size = _POSE_WIRE.itemsize
-    parent_field = _field(b"\x12", parent.encode())
-    child_fields = [_field(b"\x1a", name.encode()) for name in names]
-    out = []
-    for i, time_ns in enumerate(times):
-        seconds, nanos = divmod(time_ns, 1_000_000_000)
-        stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (
-            b"\x10" + _varint(nanos) if nanos else b""
-        )
-        head = _field(b"\x0a", stamp) + parent_field
-        row = (i * len(names)) * size
-        out.append(
-            b"".join(
-                _field(b"\x0a", head + child + flat[row + b * size : row + (b + 1) * size])
-                for b, child in enumerate(child_fields)
-            )
-        )
+        values[:, b, :3] = positions
+        values[:, b, 3:] = quaternions
+    value_bytes = values.view(np.uint8).reshape(len(times), -1)
+    stamps = [_timestamp_bytes(t) for t in times.tolist()]
+    groups: dict[int, list[int]] = {}
+    for i, stamp in enumerate(stamps):
+        groups.setdefault(len(stamp), []).append(i)
+    out = [b""] * len(times)
+    for stamp_size, rows in groups.items():
+        template, stamp_at, doubles_at = _series_layout(parent, names, stamp_size)
+        grid = np.empty((len(rows), len(template)), dtype=np.uint8)
+        grid[:] = template
+        stamp_grid = np.frombuffer(b"".join(stamps[i] for i in rows), dtype=np.uint8)
+        grid[:, stamp_at] = np.tile(stamp_grid.reshape(len(rows), stamp_size), len(names))
+        grid[:, doubles_at] = value_bytes if len(rows) == len(times) else value_bytes[rows]
+        flat, size = grid.tobytes(), len(template)
+        for j, i in enumerate(rows):
+            out[i] = flat[j * size : (j + 1) * size]
     return out
 
 
@@ -269,13 +278,9 @@ def compressed_image_parts(
     The frame's bytes are never copied here; the writer copies them once, into the file.
     Fields: timestamp = 1, frame_id = 4, format = 3, data = 2 (data last, any order is valid).
     """
-    seconds, nanos = divmod(int(time_ns), 1_000_000_000)
-    stamp = (b"\x08" + _varint(seconds) if seconds else b"") + (
-        b"\x10" + _varint(nanos) if nanos else b""
-    )
     head = b"".join(
         (
-            _field(b"\x0a", stamp),
+            _field(b"\x0a", _timestamp_bytes(int(time_ns))),
             _field(b"\x22", frame_id.encode()) if frame_id else b"",
             _field(b"\x1a", format.encode()) if format else b"",
             b"\x12",
@@ -347,6 +352,7 @@ class _FileWriter:
         for channel in ch.ALL:
             if channel is not ch.LABEL:
                 self._channel_id(channel)
+        self._records_written = False  # see _write_held
 
     def _channel_id(self, channel: Channel) -> int:
         cid = self._channel_ids.get(channel.topic)
@@ -392,20 +398,22 @@ class _FileWriter:
         if not held:
             return
         self._write_images()  # end the image chunk in progress
-        if chunk == "bulk":
+        if self._records_written:
             # one chunk straight to the file, as for images: the mcap writer's per-message
-            # Python was most of the writer thread's time per simulated trial
+            # Python was most of the recording's time per simulated trial
             messages: list[tuple[int, int, tuple[bytes, ...], int]] = [
                 (self._channel_id(c), t, (payload,), seq) for c, t, payload, seq in held
             ]
             write_chunk(self._writer, self._stream, messages, CHUNK_COMPRESSION[chunk])
         else:
-            # table chunks go through the mcap writer: the first one also carries the schema
-            # and channel records registered at open, which a linear scan needs first
+            # the first chunk (the session record's) goes through the mcap writer: it also
+            # carries the schema and channel records registered at open, which a linear scan
+            # needs before any message
             set_compression(self._writer, CHUNK_COMPRESSION[chunk])
             for item in held:
                 self._add(*item)
             self._writer.flush()
+            self._records_written = True
         self._held_bytes -= sum(len(item[2]) for item in held)
         held.clear()
 

@@ -209,7 +209,8 @@ def bench_compression(folder: Path) -> list[tuple[str, str, float, float, float]
     for kind, chunks in samples.items():
         raw = sum(len(c) for c in chunks)
         for name, compress in (
-            ("zstd", zstandard.compress),
+            ("zstd-1 (piflog's)", zstandard.ZstdCompressor(level=1).compress),
+            ("zstd-3 (default)", zstandard.ZstdCompressor(level=3).compress),
             ("lz4", lz4.frame.compress),
         ):
             t = time.perf_counter()
