@@ -468,30 +468,22 @@ class Scene:
         """:meth:`ground_truth` for many samples at once, from the raw body poses (crate,
         bottle centre of mass) and the gripper poses (arrays (S, 3) and (S, 4)): frame name ->
         (positions (S, 3), quaternions (S, 4))."""
+        (bottle,) = tf.compose_n(bottle_com_p, bottle_com_q, [self._com_to_bottom])
+        offsets = self.marker_offsets()
+        on_crate = ["hole"] + [n for n, (parent, _) in offsets.items() if parent == "crate"]
+        on_gripper = [n for n, (parent, _) in offsets.items() if parent == "gripper"]
+        crate_frames = tf.compose_n(
+            crate_p, crate_q, [self._hole_in_crate] + [offsets[n][1] for n in on_crate[1:]]
+        )
+        gripper_frames = tf.compose_n(gripper_p, gripper_q, [offsets[n][1] for n in on_gripper])
+        derived = dict(zip(on_crate + on_gripper, crate_frames + gripper_frames, strict=True))
         out: dict[str, tuple[np.ndarray, np.ndarray]] = {
-            "bottle": (
-                bottle_com_p + tf.rotate_n(bottle_com_q, self._com_to_bottom.position_m),
-                bottle_com_q,
-            ),
+            "bottle": (bottle[0], bottle_com_q),
             "crate": (crate_p, crate_q),
+            "hole": derived["hole"],
+            "gripper": (gripper_p, gripper_q),
         }
-        parents = {"crate": (crate_p, crate_q), "gripper": (gripper_p, gripper_q)}
-        mounts = {"hole": ("crate", self._hole_in_crate), "gripper": None}
-        for name, mount in mounts.items():
-            if mount is None:
-                out[name] = (gripper_p, gripper_q)
-                continue
-            pp, pq = parents[mount[0]]
-            out[name] = (
-                pp + tf.rotate_n(pq, mount[1].position_m),
-                tf.quat_mul_n(pq, mount[1].quaternion_xyzw),
-            )
-        for name, (parent, offset) in self.marker_offsets().items():
-            pp, pq = parents[parent]
-            out[f"marker_{name}"] = (
-                pp + tf.rotate_n(pq, offset.position_m),
-                tf.quat_mul_n(pq, offset.quaternion_xyzw),
-            )
+        out.update((f"marker_{name}", derived[name]) for name in offsets)
         return out
 
     # ------------------------------------------------------------------ camera

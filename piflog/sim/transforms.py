@@ -146,3 +146,49 @@ def rotate_n(q: ArrayLike, v: ArrayLike) -> np.ndarray:
     u, w = q[..., :3], q[..., 3:4]
     t = 2 * np.cross(u, v)
     return v + w * t + np.cross(u, t)
+
+
+# A unit quaternion q = (x, y, z, w) rotates v by R(q) v, and each entry of R(q) is a quadratic
+# form q^T C q (with x^2 + y^2 + z^2 + w^2 = 1 folded in): _ROTATION_FORMS[i, j] = C for R[i, j].
+_ROTATION_FORMS = np.zeros((3, 3, 4, 4))
+for _i, _diagonal in enumerate(((1, -1, -1, 1), (-1, 1, -1, 1), (-1, -1, 1, 1))):
+    _ROTATION_FORMS[_i, _i] = np.diag(_diagonal)
+for (_i, _j), (_a, _b, _sign_ab), (_c, _d, _sign_cd) in (
+    ((0, 1), (0, 1, 1), (2, 3, -1)),  # 2 (xy - zw)
+    ((0, 2), (0, 2, 1), (1, 3, 1)),  # 2 (xz + yw)
+    ((1, 0), (0, 1, 1), (2, 3, 1)),  # 2 (xy + zw)
+    ((1, 2), (1, 2, 1), (0, 3, -1)),  # 2 (yz - xw)
+    ((2, 0), (0, 2, 1), (1, 3, -1)),  # 2 (xz - yw)
+    ((2, 1), (1, 2, 1), (0, 3, 1)),  # 2 (yz + xw)
+):
+    for _u, _v, _sign in ((_a, _b, _sign_ab), (_c, _d, _sign_cd)):
+        _ROTATION_FORMS[_i, _j, _u, _v] = _ROTATION_FORMS[_i, _j, _v, _u] = _sign
+
+
+def compose_n(
+    p: np.ndarray, q: np.ndarray, offsets: Sequence[Pose]
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Poses (positions (N, 3), unit quaternions (N, 4)) composed with each of ``offsets`` (one
+    fixed pose in their frame, e.g. a marker on a body): one (positions, quaternions) per offset.
+
+    A few array products for all offsets at once (a trial's ground truth needs six of these,
+    between physics steps, where every numpy call costs): the rotated offsets are quadratic
+    forms in q (one product with q's outer products), and the product with a fixed quaternion
+    is linear in q (one matrix product)."""
+    q = np.asarray(q, float)
+    n, count = len(q), len(offsets)
+    if count == 0:
+        return []
+    positions = np.array([o.position_m for o in offsets], float)  # (O, 3)
+    forms = np.einsum("ijab,oj->aboi", _ROTATION_FORMS, positions).reshape(16, 3 * count)
+    right = np.empty((4, 4 * count))
+    for k, offset in enumerate(offsets):
+        cx, cy, cz, cw = offset.quaternion_xyzw
+        # q * c = q @ right: rows are q's x, y, z, w; columns the product's (see quat_mul_n)
+        right[:, 4 * k : 4 * k + 4] = (
+            (cw, -cz, cy, -cx), (cz, cw, -cx, -cy), (-cy, cx, cw, -cz), (cx, cy, cz, cw)
+        )  # fmt: skip
+    moved = ((q[:, :, None] * q[:, None, :]).reshape(n, 16) @ forms).reshape(n, count, 3)
+    turned = (q @ right).reshape(n, count, 4)
+    p = np.asarray(p, float)
+    return [(p + moved[:, k], turned[:, k]) for k in range(count)]

@@ -1,0 +1,40 @@
+"""The vectorised pose arithmetic against the one-pose-at-a-time functions it replaces."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from piflog.model import Pose
+from piflog.sim import transforms as tf
+
+
+def _unit_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
+    q = rng.normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def test_compose_n_equals_compose_pose_by_pose() -> None:
+    rng = np.random.default_rng(7)
+    p, q = rng.normal(size=(40, 3)), _unit_quaternions(rng, 40)
+    offsets = [
+        Pose(tuple(rng.normal(size=3)), tuple(_unit_quaternions(rng, 1)[0])) for _ in range(3)
+    ] + [Pose((0.0, 0.0, -0.1))]  # a pure translation, as the bottle's centre of mass
+    composed = tf.compose_n(p, q, offsets)
+    assert len(composed) == len(offsets)
+    for (positions, quaternions), offset in zip(composed, offsets, strict=True):
+        assert positions.shape == (40, 3) and quaternions.shape == (40, 4)
+        for i in range(40):
+            expected = tf.compose(Pose(tuple(p[i]), tuple(q[i])), offset)
+            np.testing.assert_allclose(positions[i], expected.position_m, atol=1e-12)
+            sign = np.sign(quaternions[i] @ np.array(expected.quaternion_xyzw))
+            np.testing.assert_allclose(sign * quaternions[i], expected.quaternion_xyzw, atol=1e-12)
+    assert tf.compose_n(p, q, []) == []
+
+
+def test_compose_n_agrees_with_rotate_n_and_quat_mul_n() -> None:
+    rng = np.random.default_rng(8)
+    p, q = rng.normal(size=(5, 3)), _unit_quaternions(rng, 5)
+    offset = Pose((0.3, -0.2, 0.1), tuple(_unit_quaternions(rng, 1)[0]))
+    [(positions, quaternions)] = tf.compose_n(p, q, [offset])
+    np.testing.assert_allclose(positions, p + tf.rotate_n(q, offset.position_m), atol=1e-12)
+    np.testing.assert_allclose(quaternions, tf.quat_mul_n(q, offset.quaternion_xyzw), atol=1e-12)
