@@ -34,6 +34,8 @@ def run_on_ray(
     first_shard: int,
     collect: Callable[[dict[str, Any]], None],
 ) -> None:
+    from piflog.sim.sweep import batches
+
     ray = _import_ray()
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     started = False
@@ -61,8 +63,10 @@ def run_on_ray(
             )
             actors.append(actor_cls.remote(config, path, shard))
         pool = ray.util.ActorPool(actors)
-        for row in pool.map_unordered(lambda actor, spec: actor.run.remote(spec), list(todo)):
-            collect(row)
+        work = batches(config, todo, workers)
+        for rows in pool.map_unordered(lambda actor, batch: actor.run_batch.remote(batch), work):
+            for row in rows:
+                collect(row)
         ray.get([a.close.remote() for a in actors])
     finally:
         if started:
@@ -75,8 +79,8 @@ class _Actor:
 
         self.worker = SweepWorker(config, Path(path) if path else None, shard)
 
-    def run(self, spec: TrialSpec) -> dict[str, Any]:
-        return self.worker.run(spec)
+    def run_batch(self, specs: list[TrialSpec]) -> list[dict[str, Any]]:
+        return self.worker.run_batch(specs)
 
     def close(self) -> None:
         self.worker.close()

@@ -43,7 +43,7 @@ from piflog.sim.geometry import (
     write_markers_yaml,
 )
 from piflog.sim.scene import Scene
-from piflog.sim.trial import TRIAL_SLOT_NS, TrialSpec, record_trial, run_trial
+from piflog.sim.trial import TRIAL_SLOT_NS, TrialResult, TrialSpec, record_trial, run_trial
 
 SHARD_PATTERN = re.compile(r"^shard-(\d+)\.mcap$")
 SWEEP_FORMAT = "piflog.sim.sweep/1"
@@ -182,9 +182,23 @@ class SweepWorker:
             self.recorder.open()
 
     def run(self, spec: TrialSpec) -> dict[str, Any]:
+        return self.run_batch([spec])[0]
+
+    def run_batch(self, specs: Sequence[TrialSpec]) -> list[dict[str, Any]]:
+        """Run trials, then record them all, then return their rows (so a row the caller sees
+        is on disk). Recording a batch back to back, not each trial between physics, finds its
+        code and data still in the caches: measured, half the recording's cost per trial."""
+        done = [self._simulate(spec) for spec in specs]
+        if self.recorder is not None:
+            for result, _, record_options in done:
+                record_trial(self.recorder, result, **record_options)
+        return [row for _, row, _ in done]
+
+    def _simulate(self, spec: TrialSpec) -> tuple[TrialResult, dict[str, Any], dict[str, Any]]:
+        """One trial's physics: its result, its row, and what :func:`record_trial` needs."""
         cfg = self.config
         if cfg.servo:
-            return self._run_with_servo(spec)
+            return self._simulate_with_servo(spec)
         result = run_trial(
             self.scene,
             spec,
@@ -192,11 +206,11 @@ class SweepWorker:
             ground_truth=cfg.record,
             image_rate_hz=cfg.image_rate_hz if cfg.record else 0.0,
         )
-        if self.recorder is not None:
-            record_trial(self.recorder, result)
-        return result.row()
+        return result, result.row(), {}
 
-    def _run_with_servo(self, spec: TrialSpec) -> dict[str, Any]:
+    def _simulate_with_servo(
+        self, spec: TrialSpec
+    ) -> tuple[TrialResult, dict[str, Any], dict[str, Any]]:
         """Servo, then the action. Not blind: the path is planned in the crate pose the servo
         measured from M2 (its error replaces the drawn crate noise, as at the robot); blind:
         in the believed pose the drawn crate noise gives. The bottle noise applies either way."""
@@ -214,18 +228,15 @@ class SweepWorker:
             image_rate_hz=rate,
             believed_crate=believed,
         )
-        if self.recorder is not None:
-            clahe = self.detector.settings.clahe
-            record_trial(
-                self.recorder,
-                result,
-                prelude=lambda trial: log_servo(trial, servo, clahe=clahe),
-                start_ns=servo.start_ns,
-            )
+        clahe = self.detector.settings.clahe
+        record_options = {
+            "prelude": lambda trial: log_servo(trial, servo, clahe=clahe),
+            "start_ns": servo.start_ns,
+        }
         row = result.row()
         row["servo_iterations"] = servo.iterations
         row["servo_converged"] = servo.converged
-        return row
+        return result, row, record_options
 
     def close(self) -> None:
         if self.recorder is not None:
@@ -248,9 +259,9 @@ def _init_worker(config: SweepConfig, out_dir: str | None, counter: Any, first_s
     mp_util.Finalize(_worker, _worker.close, exitpriority=10)
 
 
-def _run_one(spec: TrialSpec) -> dict[str, Any]:
+def _run_batch(specs: list[TrialSpec]) -> list[dict[str, Any]]:
     assert _worker is not None, "worker not initialised"
-    return _worker.run(spec)
+    return _worker.run_batch(specs)
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -414,17 +425,25 @@ def _run_local(
     ctx = mp.get_context("fork")
     counter = ctx.Value("i", 0)
     out = str(folder) if folder is not None and config.record else None
-    chunk = max(1, min(8, len(todo) // (workers * 16)))
     pool = ctx.Pool(workers, _init_worker, (config, out, counter, first_shard))
     try:
-        for row in pool.imap_unordered(_run_one, todo, chunksize=chunk):
-            collect(row)
+        for rows in pool.imap_unordered(_run_batch, batches(config, todo, workers)):
+            for row in rows:
+                collect(row)
         pool.close()  # workers exit normally: their shards are closed with a summary
         pool.join()
     except BaseException:
         pool.terminate()
         pool.join()
         raise
+
+
+def batches(config: SweepConfig, todo: Sequence[TrialSpec], workers: int) -> list[list[TrialSpec]]:
+    """The trials in batches for the workers: up to 8 trials (recorded together, see
+    :meth:`SweepWorker.run_batch`), fewer when there are few trials, so that every worker gets
+    ~16 batches; one trial a batch with camera frames (a batch's frames wait in memory)."""
+    size = 1 if config.image_rate_hz > 0 else max(1, min(8, len(todo) // (workers * 16)))
+    return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
 
 
 def run_inline(
