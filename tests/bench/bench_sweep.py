@@ -10,9 +10,10 @@ Prints, for the same trials (same seed):
   back to back in the same worker), which other load skews least;
 - 2 workers vs 1 (target >= 1.7x), both recording.
 and the machine's load average before and after (other work on the cores skews every figure).
-The runs are interleaved (rec, no-rec, rec, no-rec, ...: three pairs by default, `--pairs`)
-and the fastest of each kind kept, which tempers load spikes and the VM's drift: single pairs
-of full runs were seen to scatter from 1.12x to 1.21x.
+The runs are interleaved in ABBA order (rec, no-rec, no-rec, rec, rec, ...: four pairs by
+default, `--pairs`) and the fastest of each kind kept, which tempers load spikes and the VM's
+drift: single pairs of full runs were seen to scatter from 1.12x to 1.24x, and in plain
+rec, no-rec order a machine speeding up over the runs counted against recording.
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ def main() -> None:
     ap.add_argument("--grid", default="paper")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--seed", type=int, default=2024)
-    ap.add_argument("--pairs", type=int, default=3, help="interleaved rec/no-rec pairs (best kept)")
+    ap.add_argument("--pairs", type=int, default=4, help="rec/no-rec pairs, ABBA (best kept)")
     ap.add_argument("--skip-one-worker", action="store_true")
     args = ap.parse_args()
     grid = Grid.parse(args.grid)
@@ -103,21 +104,28 @@ def main() -> None:
     trials = len(grid) * args.reps
     tmp = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
     print(f"trials {trials} ({args.grid} x {args.reps} reps), load before {os.getloadavg()}")
-    rec_runs, bare_runs = [], []
+    rec_runs: list[tuple[float, float]] = []
+    bare_runs: list[tuple[float, float]] = []
     try:
         for i in range(args.pairs):
-            rec_runs.append(timed(config, tmp / f"rec{i}", 2))
-            size = sum(f.stat().st_size for f in (tmp / f"rec{i}").iterdir())
-            wall, cpu = rec_runs[-1]
-            print(
-                f"  recording, 2 workers: {wall:.1f} s wall, {cpu:.1f} s worker CPU "
-                f"({trials / wall:.1f} trials/s, {size / 1e6:.1f} MB)"
-            )
-            bare_runs.append(timed(replace(config, record=False), None, 2))
-            print(
-                f"  no recording, 2 workers: {bare_runs[-1][0]:.1f} s wall, "
-                f"{bare_runs[-1][1]:.1f} s CPU"
-            )
+            # ABBA order (rec first in even pairs, last in odd ones): a machine whose speed
+            # drifts during the runs then favours neither kind
+            for record in (True, False) if i % 2 == 0 else (False, True):
+                if record:
+                    rec_runs.append(timed(config, tmp / f"rec{i}", 2))
+                    size = sum(f.stat().st_size for f in (tmp / f"rec{i}").iterdir())
+                    wall, cpu = rec_runs[-1]
+                    print(
+                        f"  recording, 2 workers: {wall:.1f} s wall, {cpu:.1f} s worker CPU "
+                        f"({trials / wall:.1f} trials/s, {size / 1e6:.1f} MB)"
+                    )
+                else:
+                    bare_runs.append(timed(replace(config, record=False), None, 2))
+                    print(
+                        f"  no recording, 2 workers: {bare_runs[-1][0]:.1f} s wall, "
+                        f"{bare_runs[-1][1]:.1f} s CPU"
+                    )
+            print(f"  pair {i + 1}: {rec_runs[-1][0] / bare_runs[-1][0]:.3f}x wall")
         rec, bare = min(w for w, _ in rec_runs), min(w for w, _ in bare_runs)
         rec_cpu, bare_cpu = min(c for _, c in rec_runs), min(c for _, c in bare_runs)
         print(f"wall time, recording, 2 workers: {rec:.1f} s (target <= 120 s for 2925 trials)")
