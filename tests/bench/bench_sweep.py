@@ -6,14 +6,15 @@
 Prints, for the same trials (same seed):
 - wall time with recording, 2 workers (target <= 120 s for the paper sweep);
 - the ratio to the same trials with recording disabled (physics only; target <= 1.15): from
-  the two full runs (wall and worker CPU), and trial by trial (each trial run recorded and not,
-  back to back in the same worker), which other load skews least;
+  the full runs (fastest of each kind, wall and worker CPU; and the median pair), and batch by
+  batch (each batch of trials run recorded and not, back to back in the same worker, as the
+  sweep runs them: physics, then recording), which drift and other load skew least;
 - 2 workers vs 1 (target >= 1.7x), both recording.
 and the machine's load average before and after (other work on the cores skews every figure).
-The runs are interleaved in ABBA order (rec, no-rec, no-rec, rec, rec, ...: four pairs by
-default, `--pairs`) and the fastest of each kind kept, which tempers load spikes and the VM's
-drift: single pairs of full runs were seen to scatter from 1.12x to 1.24x, and in plain
-rec, no-rec order a machine speeding up over the runs counted against recording.
+The full runs are interleaved in ABBA order (rec, no-rec, no-rec, rec, rec, ...: four pairs
+by default, `--pairs`; 0 skips them) and the fastest of each kind kept, which tempers load
+spikes and the VM's drift: single pairs of full runs were seen to scatter from 1.05x to 1.24x,
+and in plain rec, no-rec order a machine speeding up over the runs counted against recording.
 """
 
 from __future__ import annotations
@@ -28,10 +29,11 @@ import time
 from dataclasses import replace
 from multiprocessing import util as mp_util
 from pathlib import Path
+from statistics import median
 from typing import Any
 
 from piflog.model import Grid
-from piflog.sim.sweep import SweepConfig, SweepWorker, plan_trials, run_sweep
+from piflog.sim.sweep import SweepConfig, SweepWorker, batches, plan_trials, run_sweep
 from piflog.sim.trial import TrialSpec
 
 
@@ -63,27 +65,28 @@ def _init_pair(config: SweepConfig, folder: str, counter: Any) -> None:
     mp_util.Finalize(rec, rec.close, exitpriority=10)
 
 
-def _run_pair(spec: TrialSpec) -> tuple[float, float]:
-    """The same trial recorded and not, back to back (order alternating): load that drifts
-    over minutes hits both alike."""
+def _run_pair(batch: list[TrialSpec]) -> tuple[float, float]:
+    """The same batch of trials recorded and not, back to back (order alternating), as a sweep
+    worker runs them (physics, then recording): load that drifts over minutes hits both alike."""
     assert _pair is not None
     rec, bare = _pair
     times = {}
-    order = (rec, bare) if spec.index % 2 else (bare, rec)
+    order = (rec, bare) if batch[0].index % 2 else (bare, rec)
     for worker in order:
         t0 = time.perf_counter()
-        worker.run(spec)
+        worker.run_batch(batch)
         times[worker is rec] = time.perf_counter() - t0
     return times[True], times[False]
 
 
 def interleaved_overhead(config: SweepConfig, folder: Path, workers: int) -> float:
-    """Sum of per-trial times recorded / not recorded, both in the same 2-worker pool."""
+    """Sum of per-batch times recorded / not recorded, both in the same 2-worker pool."""
     ctx = mp.get_context("fork")
     counter = ctx.Value("i", 0)
     folder.mkdir()
+    work = batches(config, plan_trials(config), workers)
     with ctx.Pool(workers, _init_pair, (config, str(folder), counter)) as pool:
-        pairs = pool.map(_run_pair, plan_trials(config), chunksize=8)
+        pairs = pool.map(_run_pair, work, chunksize=1)
         pool.close()
         pool.join()
     return sum(a for a, _ in pairs) / sum(b for _, b in pairs)
@@ -126,16 +129,19 @@ def main() -> None:
                         f"{bare_runs[-1][1]:.1f} s CPU"
                     )
             print(f"  pair {i + 1}: {rec_runs[-1][0] / bare_runs[-1][0]:.3f}x wall")
-        rec, bare = min(w for w, _ in rec_runs), min(w for w, _ in bare_runs)
-        rec_cpu, bare_cpu = min(c for _, c in rec_runs), min(c for _, c in bare_runs)
-        print(f"wall time, recording, 2 workers: {rec:.1f} s (target <= 120 s for 2925 trials)")
-        print(
-            f"recording overhead: {rec / bare:.3f}x wall, {rec_cpu / bare_cpu:.3f}x worker CPU "
-            "(target <= 1.15)"
-        )
+        if rec_runs:
+            rec, bare = min(w for w, _ in rec_runs), min(w for w, _ in bare_runs)
+            rec_cpu, bare_cpu = min(c for _, c in rec_runs), min(c for _, c in bare_runs)
+            pair_ratios = [r[0] / b[0] for r, b in zip(rec_runs, bare_runs, strict=True)]
+            print(f"wall time, recording, 2 workers: {rec:.1f} s (target <= 120 s for 2925 trials)")
+            print(
+                f"recording overhead, fastest runs: {rec / bare:.3f}x wall, "
+                f"{rec_cpu / bare_cpu:.3f}x worker CPU; median pair {median(pair_ratios):.3f}x "
+                "wall (target <= 1.15)"
+            )
         ratio = interleaved_overhead(config, tmp / "pairs", 2)
-        print(f"recording overhead, trial by trial in the same pool: {ratio:.3f}x (target <= 1.15)")
-        if not args.skip_one_worker:
+        print(f"recording overhead, batch by batch in the same pool: {ratio:.3f}x (target <= 1.15)")
+        if rec_runs and not args.skip_one_worker:
             one, _ = timed(config, tmp / "one", 1)
             print(f"  recording, 1 worker: {one:.1f} s")
             print(f"2 workers vs 1: {one / rec:.2f}x (target >= 1.7)")
