@@ -12,7 +12,6 @@ import io
 import os
 import struct
 import threading
-import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import IO, Any
 import lz4.frame
 import numpy as np
 import zstandard
+from isal.isal_zlib import crc32
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
@@ -230,9 +230,9 @@ def read_chunk(
         records = lz4.frame.decompress(records)
     elif compression:
         raise McapError(f"unknown chunk compression {compression!r}")
-    if validate_crc and crc != 0 and zlib.crc32(records) != crc:
+    if validate_crc and crc != 0 and crc32(records) != crc:
         raise McapError(
-            f"chunk CRC mismatch: recorded {crc:#010x}, computed {zlib.crc32(records):#010x}"
+            f"chunk CRC mismatch: recorded {crc:#010x}, computed {crc32(records):#010x}"
         )
     return parse_chunk_records(records)
 
@@ -507,10 +507,10 @@ def write_chunk(
         name, stored, stored_size = "", parts, offset
         crc = 0
         for part in parts:
-            crc = zlib.crc32(part, crc)
+            crc = crc32(part, crc)
     else:
         records = b"".join(parts)
-        crc = zlib.crc32(records)
+        crc = crc32(records)
         if compression == CompressionType.ZSTD:
             name, packed = "zstd", _zstd_compressor().compress(records)
         else:

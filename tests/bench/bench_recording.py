@@ -24,7 +24,7 @@ import numpy as np
 import zstandard
 from mcap.writer import CompressionType
 
-from piflog.model import Grid, NoiseModel, OutcomeLabel, Pose, TrialOutcome, trial_seed
+from piflog.model import Grid, NoiseModel, OutcomeLabel, TrialOutcome, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset, writer
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import chunk_topics, read_chunk, read_summary
@@ -132,9 +132,11 @@ def sim_trial(rec: Recorder, i: int, cell, frames: list[bytes] | None) -> None:
         t.log_contact_forces(
             tt, hole_n=f, crate_n=f / 2, hole_filtered_n=f, crate_filtered_n=f / 2, filter="ma20"
         )
-        for k in range(38):
-            poses = {b: Pose((0.001 * k, 0.002, 0.1), (0.0, 0.0, 0.0, 1.0)) for b in BODIES}
-            t.log_transforms(poses, time_ns=start + k * 20_000_000)
+        # the ground truth as the simulator logs it: one series call for the trial's samples
+        k = np.arange(38)
+        positions = np.stack([0.001 * k, np.full(38, 0.002), np.full(38, 0.1)], axis=1)
+        identity = np.tile([0.0, 0.0, 0.0, 1.0], (38, 1))
+        t.log_transform_series(start + k * 20_000_000, {b: (positions, identity) for b in BODIES})
         for k, phase in enumerate(("approach", "contact", "tilt", "insert")):
             t.log_phase(phase, index=k, start_ns=start + k, end_ns=start + k + 1)
         d = OutcomeLabel(i % 6)
@@ -246,7 +248,7 @@ def main() -> None:
     )
     per_trial = bench_per_trial(folder)
     print(
-        f"[3] writer cost per sim trial (300 force samples, 38 FrameTransforms x 6 bodies): "
+        f"[3] writer cost per sim trial (300 force samples, a series of 38 FrameTransforms x 6 bodies): "
         f"{per_trial:.2f} ms"
     )
     table = bench_table(folder, frames[:50])
