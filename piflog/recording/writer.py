@@ -62,9 +62,10 @@ _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.FrameTransforms": FrameTransforms,
 }
 
-#: Compression per chunk class. Bulk chunks (JSON forces, protobuf transforms) shrink 6-7x with
-#: zstd (lz4: 3-4x); JPEG frames do not shrink at all and zstd on them made the image write
-#: 1.5-3x slower (measured in tests/bench/bench_recording.py, see schemas/README.md).
+#: Compression per chunk class (zstd at level 1, see mcapio._zstd_compressor). A simulated
+#: trial's bulk chunk (JSON forces, protobuf transforms) shrinks 2.9x (lz4: 2.2x); JPEG frames
+#: do not shrink at all and zstd on them made the image write 1.5-3x slower (measured in
+#: tests/bench/bench_recording.py, see schemas/README.md).
 CHUNK_COMPRESSION: dict[ChunkClass, CompressionType] = {
     "table": CompressionType.ZSTD,
     "bulk": CompressionType.ZSTD,

@@ -248,8 +248,8 @@ def main() -> None:
     )
     per_trial = bench_per_trial(folder)
     print(
-        f"[3] writer cost per sim trial (300 force samples, a series of 38 FrameTransforms x 6 bodies): "
-        f"{per_trial:.2f} ms"
+        "[3] writer cost per sim trial (300 force samples, a series of 38 FrameTransforms x 6 "
+        f"bodies): {per_trial:.2f} ms"
     )
     table = bench_table(folder, frames[:50])
     print(

@@ -33,6 +33,7 @@ from statistics import median
 from typing import Any
 
 from piflog.model import Grid
+from piflog.recording.mcapio import read_summary
 from piflog.sim.sweep import SweepConfig, SweepWorker, batches, plan_trials, run_sweep
 from piflog.sim.trial import TrialSpec
 
@@ -92,6 +93,21 @@ def interleaved_overhead(config: SweepConfig, folder: Path, workers: int) -> flo
     return sum(a for a, _ in pairs) / sum(b for _, b in pairs)
 
 
+def compression(folder: Path) -> str:
+    """The zstd chunks' compression in a recorded sweep (bulk: > 4 KB, table: smaller)."""
+    sizes = {"bulk": [0, 0], "table": [0, 0]}
+    for shard in sorted(folder.glob("shard-*.mcap")):
+        with open(shard, "rb") as f:
+            summary = read_summary(shard, f)
+        assert summary is not None, shard
+        for ci in summary.chunk_indexes:
+            if ci.compression == "zstd":
+                kind = sizes["bulk" if ci.uncompressed_size > 4096 else "table"]
+                kind[0] += ci.uncompressed_size
+                kind[1] += ci.compressed_size
+    return ", ".join(f"{k} chunks {raw / max(1, n):.2f}x" for k, (raw, n) in sizes.items())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -122,6 +138,8 @@ def main() -> None:
                         f"  recording, 2 workers: {wall:.1f} s wall, {cpu:.1f} s worker CPU "
                         f"({trials / wall:.1f} trials/s, {size / 1e6:.1f} MB)"
                     )
+                    if i == 0:
+                        print(f"  zstd: {compression(tmp / 'rec0')}")
                 else:
                     bare_runs.append(timed(replace(config, record=False), None, 2))
                     print(
