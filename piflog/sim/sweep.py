@@ -441,8 +441,10 @@ def _run_local(
 def batches(config: SweepConfig, todo: Sequence[TrialSpec], workers: int) -> list[list[TrialSpec]]:
     """The trials in batches for the workers: up to 8 trials (recorded together, see
     :meth:`SweepWorker.run_batch`), fewer when there are few trials, so that every worker gets
-    ~16 batches; one trial a batch with camera frames (a batch's frames wait in memory)."""
-    size = 1 if config.image_rate_hz > 0 else max(1, min(8, len(todo) // (workers * 16)))
+    ~16 batches; one trial a batch with camera frames (``--images``, or the servo's), which
+    would wait in memory for the batch."""
+    frames = config.image_rate_hz > 0 or config.servo
+    size = 1 if frames else max(1, min(8, len(todo) // (workers * 16)))
     return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
 
 
