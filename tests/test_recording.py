@@ -191,6 +191,26 @@ def test_trial_table_reads_only_the_table_chunks(tmp_path):
     assert ds.read_stats.bytes < path.stat().st_size / 10
 
 
+def test_a_dataset_reads_each_file_summary_once(tmp_path, monkeypatch):
+    import piflog.recording.reader as reader
+
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=3, images=1)
+    ds = open_dataset(path)
+    ds.trials()
+    expected = [list(open_dataset(path).messages(path, n)) for n in (1, 2, 3)]
+
+    def no_second_read(*args, **kwargs):
+        raise AssertionError("the summary was read again")
+
+    monkeypatch.setattr(reader, "read_summary", no_second_read)
+    got = [list(ds.messages(path, n)) for n in (1, 2, 3)]
+    assert [[(m.topic, m.log_time_ns) for m in t] for t in got] == [
+        [(m.topic, m.log_time_ns) for m in t] for t in expected
+    ]
+    assert all(len(t) > 3 for t in got)
+
+
 def test_messages_carry_trial_sequence_and_times_within_the_trial(tmp_path):
     path = tmp_path / "s.mcap"
     write_recording(path, trials=3, images=2)

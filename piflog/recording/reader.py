@@ -23,6 +23,7 @@ from typing import Any
 
 import polars as pl
 from google.protobuf.message import Message as ProtobufMessage
+from mcap.summary import Summary
 
 from piflog.errors import InputError, NotARecordingError
 from piflog.model import OutcomeLabel
@@ -105,6 +106,9 @@ class RecordingIndex:
     starts: dict[int, dict[str, Any]] = field(default_factory=dict)
     outcomes: dict[int, dict[str, Any]] = field(default_factory=dict)
     scan: ScanReport | None = None
+    #: the file's summary (None: read linearly), kept for later reads of its trials: parsing
+    #: it again was most of the time of reading one trial of a 2925-trial shard
+    summary: Summary | None = field(default=None, repr=False)
 
     @property
     def complete_trials(self) -> int:
@@ -143,12 +147,15 @@ def iter_file(
     start_ns: int | None = None,
     end_ns: int | None = None,
     report: ScanReport | None = None,
+    summary: Summary | None = None,
 ) -> Iterator[RawMessage]:
-    """Raw messages of one file: through the indexes when it has a summary, else linearly
-    (then ``report`` says what was lost at the tail)."""
+    """Raw messages of one file: through the indexes when it has a summary (``summary``: the
+    one read before, else it is read here), else linearly (then ``report`` says what was lost
+    at the tail)."""
     check_magic(path)
     with open(path, "rb") as stream:
-        summary = read_summary(path, stream)
+        if summary is None:
+            summary = read_summary(path, stream)
         if summary is not None and summary.chunk_indexes:
             yield from iter_indexed(
                 stream, summary, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
@@ -169,7 +176,7 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
     check_magic(path)
     with open(path, "rb") as stream:
         summary = read_summary(path, stream)
-        index = RecordingIndex(path=path, indexed=summary is not None)
+        index = RecordingIndex(path=path, indexed=summary is not None, summary=summary)
         if summary is not None and summary.chunk_indexes:
             raws: Iterable[RawMessage] = iter_indexed(stream, summary, ch.TABLE_TOPICS, stats=stats)
         elif summary is not None:
@@ -336,7 +343,9 @@ class Dataset:
             start, outcome = self.trial_index(file, trial)
             start_ns = int(start["start_ns"])
             end_ns = None if outcome is None else int(outcome["end_ns"]) + 1
-        for raw in iter_file(self.index(file).path, topics, start_ns=start_ns, end_ns=end_ns):
+        idx = self.index(file)
+        raws = iter_file(idx.path, topics, start_ns=start_ns, end_ns=end_ns, summary=idx.summary)
+        for raw in raws:
             if raw.sequence != trial:
                 continue
             yield DecodedMessage(
