@@ -63,7 +63,7 @@ def command(
 ) -> None:
     """Rebuild the paper's maps from logs and show them in Rerun.
 
-    From the simulated trials: success rate and mean max hole force per
+    From the simulated trials: success rate and mean max bottle-crate force per
     cell (150 N limit flagged), the diffusion KDEs of success (weights 1/0)
     and of the force score q = clip(1 - F/150 N, 0, 1), their product (the
     decision) and normalised sum, the best set (the product's maximum on the

@@ -19,8 +19,13 @@ from piflog.errors import InputError
 Axis = Literal["x", "y", "z"]
 AXES: tuple[Axis, Axis, Axis] = ("x", "y", "z")
 
-#: The allowed maximum contact force between bottle and hole (paper, section 3.4).
+#: The allowed maximum contact force between the bottle and the crate (paper, section 3.4).
 FORCE_LIMIT_N = 150.0
+
+#: d of a success from its highest filtered bottle-crate contact force (N): below the first
+#: -> 5 (no contact force), below the second -> 4 (small), below the third -> 3 (medium), else
+#: 2 (big). The simulator's verdict and the label suggested from a real wrench both use these.
+D_THRESHOLDS_N = (1.0, 10.0, 40.0)
 
 
 # --------------------------------------------------------------------------- parameters
@@ -277,6 +282,24 @@ class OutcomeLabel(IntEnum):
         return cls(int(text))
 
 
+def label_for(success: bool, max_contact_force_n: float, *, gripped: bool = True) -> OutcomeLabel:
+    """The outcome label d of a trial from its verdict and its highest contact force, with the
+    thresholds :data:`D_THRESHOLDS_N`: 0 when the grip was lost, 1 for a failure, 2..5 for a
+    success by force (big, medium, small, none)."""
+    if not gripped:
+        return OutcomeLabel.FELL
+    if not success:
+        return OutcomeLabel.FAILURE
+    small, medium, big = D_THRESHOLDS_N
+    if max_contact_force_n < small:
+        return OutcomeLabel.SUCCESS_NO_FORCE
+    if max_contact_force_n < medium:
+        return OutcomeLabel.SUCCESS_SMALL_FORCE
+    if max_contact_force_n < big:
+        return OutcomeLabel.SUCCESS_MEDIUM_FORCE
+    return OutcomeLabel.SUCCESS_BIG_FORCE
+
+
 _LABEL_MEANINGS = {
     OutcomeLabel.FELL: "bottle fell from the gripper",
     OutcomeLabel.FAILURE: "failure, with contact force",
@@ -294,8 +317,10 @@ class TrialOutcome:
     ``success`` and ``d`` are None for a real trial recorded without a verdict (labelled later
     with ``piflog label``).
 
-    ``max_hole_force_n`` is the highest (filtered) contact force between the bottle and the
-    target hole walls; ``max_crate_force_n`` the same against the rest of the crate. Crate
+    ``max_contact_force_n`` is the highest (filtered) total contact force between the bottle
+    and the crate, the paper's force (section 3.4): the vector sum of the forces on the target
+    hole's walls and on the rest of the crate, so a bottle pressing on the deck beside the hole
+    counts. ``max_hole_force_n`` and ``max_crate_force_n`` are the two parts' own peaks. Crate
     displacement peaks are filled in when they are known (sim ground truth or marker M3).
     """
 
@@ -303,6 +328,7 @@ class TrialOutcome:
     d: OutcomeLabel | None
     max_hole_force_n: float | None = None
     max_crate_force_n: float | None = None
+    max_contact_force_n: float | None = None
     crate_disp_mm: float | None = None
     crate_rot_deg: float | None = None
     reason: str = ""
@@ -319,6 +345,7 @@ class TrialOutcome:
             d=None if data.get("d") is None else OutcomeLabel(int(data["d"])),
             max_hole_force_n=data.get("max_hole_force_n"),
             max_crate_force_n=data.get("max_crate_force_n"),
+            max_contact_force_n=data.get("max_contact_force_n"),
             crate_disp_mm=data.get("crate_disp_mm"),
             crate_rot_deg=data.get("crate_rot_deg"),
             reason=data.get("reason", ""),

@@ -69,6 +69,8 @@ def log_trial(
         hole_filtered_n=force * 0.9,
         crate_filtered_n=force / 4,
         filter="moving_average_20",
+        contact_n=force * 4 / 3,
+        contact_filtered_n=force * 1.2,
     )
     for k in range(3):
         t.log_transforms(
@@ -107,7 +109,15 @@ def log_trial(
     if outcome:
         d = OutcomeLabel(number % 6)
         t.set_outcome(
-            TrialOutcome(d.is_success, d, float(force.max()), float(force.max() / 3), 0.4, 0.1),
+            TrialOutcome(
+                d.is_success,
+                d,
+                max_hole_force_n=float(force.max()),
+                max_crate_force_n=float(force.max() / 3),
+                max_contact_force_n=float(force.max() * 4 / 3),
+                crate_disp_mm=0.4,
+                crate_rot_deg=0.1,
+            ),
             end_ns=t0 + SECOND - 1,
         )
 

@@ -95,6 +95,7 @@ def write_sim_sweep(
                             d=None,
                             max_hole_force_n=force,
                             max_crate_force_n=force / 2,
+                            max_contact_force_n=force,
                         ),
                         end_ns=t0 + TRIAL_NS - 1,
                     )

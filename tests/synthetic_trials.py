@@ -173,6 +173,8 @@ def _write_trial(
             hole_filtered_n=raw * 0.9,
             crate_filtered_n=raw * 0.25,
             filter="moving_average_20ms",
+            contact_n=raw * 1.1,
+            contact_filtered_n=raw,
         )
         d = OutcomeLabel.FAILURE if fail else OutcomeLabel.SUCCESS_SMALL_FORCE
         trial.set_outcome(
@@ -181,6 +183,7 @@ def _write_trial(
                 d=d,
                 max_hole_force_n=peak * 0.9,
                 max_crate_force_n=peak * 0.25,
+                max_contact_force_n=peak,
                 crate_disp_mm=4.0 if fail else 0.2,
                 reason="jammed" if fail else "",
             ),

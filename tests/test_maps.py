@@ -40,7 +40,7 @@ def synthetic_table(reps: int = 5) -> pl.DataFrame:
                         "phi_deg": phi,
                         "rep": rep,
                         "success": rep <= wins,
-                        "max_hole_force_n": 180.0 * (1 - p) + rep,
+                        "max_contact_force_n": 180.0 * (1 - p) + rep,
                         "blind": False,
                         "d": None,
                     }

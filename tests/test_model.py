@@ -7,11 +7,13 @@ import pytest
 
 from piflog.errors import InputError
 from piflog.model import (
+    D_THRESHOLDS_N,
     ActionParams,
     Grid,
     NoiseModel,
     OutcomeLabel,
     TrialOutcome,
+    label_for,
     trial_seed,
 )
 
@@ -131,6 +133,27 @@ def test_outcome_label_meanings_and_parsing():
 
 
 def test_trial_outcome_dict_round_trip():
-    o = TrialOutcome(True, OutcomeLabel.SUCCESS_MEDIUM_FORCE, 41.5, 3.0, 0.8, 0.1, "seated")
+    o = TrialOutcome(
+        True,
+        OutcomeLabel.SUCCESS_MEDIUM_FORCE,
+        max_hole_force_n=41.5,
+        max_crate_force_n=3.0,
+        max_contact_force_n=42.0,
+        crate_disp_mm=0.8,
+        crate_rot_deg=0.1,
+        reason="seated",
+    )
     assert TrialOutcome.from_dict(o.to_dict()) == o
     assert o.to_dict()["d"] == 3
+    assert o.to_dict()["max_contact_force_n"] == 42.0
+
+
+def test_label_for_grades_successes_by_contact_force():
+    assert label_for(True, 0.5) is OutcomeLabel.SUCCESS_NO_FORCE
+    assert label_for(True, 1.0) is OutcomeLabel.SUCCESS_SMALL_FORCE
+    assert label_for(True, 9.9) is OutcomeLabel.SUCCESS_SMALL_FORCE
+    assert label_for(True, 10.0) is OutcomeLabel.SUCCESS_MEDIUM_FORCE
+    assert label_for(True, 40.0) is OutcomeLabel.SUCCESS_BIG_FORCE
+    assert label_for(False, 0.0) is OutcomeLabel.FAILURE
+    assert label_for(True, 0.0, gripped=False) is OutcomeLabel.FELL
+    assert D_THRESHOLDS_N == (1.0, 10.0, 40.0)

@@ -190,7 +190,7 @@ def _outcome(success: bool, force: float):
     from piflog.model import TrialOutcome
 
     d = OutcomeLabel.SUCCESS_SMALL_FORCE if success else OutcomeLabel.FAILURE
-    return TrialOutcome(success=success, d=d, max_hole_force_n=force)
+    return TrialOutcome(success=success, d=d, max_hole_force_n=force, max_contact_force_n=force)
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a server's --save stream has none

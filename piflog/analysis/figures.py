@@ -187,7 +187,7 @@ def write_images(result: Analysis, folder: Path) -> dict[str, Path]:
             render_map(
                 cells.on_grid(cells.mean_force_n, m.x, m.y),
                 limits,
-                title="mean max hole force per cell (x: > 150 N)",
+                title="mean max contact force per cell (x: > 150 N)",
                 unit="N",
                 marks=flagged,
             ),

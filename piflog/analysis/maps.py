@@ -28,6 +28,10 @@ import polars as pl
 from piflog.analysis.kde import KDE2D, Limits2D, kde2d
 from piflog.model import FORCE_LIMIT_N
 
+#: The trial-table column the force maps use: each trial's highest filtered total contact
+#: force between the bottle and the crate (the paper's force, section 3.4). Chosen here only.
+FORCE_COLUMN = "max_contact_force_n"
+
 
 @dataclass(frozen=True)
 class SearchBox:
@@ -126,7 +130,8 @@ def force_score(force_n: np.ndarray) -> np.ndarray:
 
 def cell_maps(sim: pl.DataFrame, box: SearchBox) -> CellMaps:
     """Success rate and mean force (the mean over repetitions of each trial's highest
-    bottle-hole force) per cell; cells whose mean force exceeds the 150 N limit are flagged."""
+    bottle-crate force, :data:`FORCE_COLUMN`) per cell; cells whose mean force exceeds the
+    150 N limit are flagged."""
     shape = box.shape
     a = box.cell_index(sim["x_mm"].to_numpy(), 0)
     b = box.cell_index(sim["phi_deg"].to_numpy(), 1)
@@ -135,7 +140,7 @@ def cell_maps(sim: pl.DataFrame, box: SearchBox) -> CellMaps:
     success = sim["success"].fill_null(False).to_numpy().astype(float)
     trials = np.bincount(flat, minlength=size).reshape(shape)
     successes = np.bincount(flat, weights=success, minlength=size).reshape(shape)
-    force = sim["max_hole_force_n"].to_numpy().astype(float)
+    force = sim[FORCE_COLUMN].to_numpy().astype(float)
     has_force = np.isfinite(force)
     force_trials = np.bincount(flat[has_force], minlength=size).reshape(shape)
     force_sum = np.bincount(flat[has_force], weights=force[has_force], minlength=size)
@@ -232,7 +237,7 @@ def sim_maps(
     cells = cell_maps(sim, box)
     points = sim.select("x_mm", "phi_deg").to_numpy().astype(float)
     success = sim["success"].fill_null(False).to_numpy().astype(float)
-    force = sim["max_hole_force_n"].to_numpy().astype(float)
+    force = sim[FORCE_COLUMN].to_numpy().astype(float)
     has_force = np.isfinite(force)
     s_map = weighted_kde(
         points, success, box, grid_size, "success KDE", lattice_fallback=lattice_fallback

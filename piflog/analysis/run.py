@@ -39,7 +39,7 @@ from piflog.analysis.displacement import (
     set_distribution,
 )
 from piflog.analysis.kde import KDE2D, bilinear
-from piflog.analysis.maps import SearchBox, SimMaps, sim_maps
+from piflog.analysis.maps import FORCE_COLUMN, SearchBox, SimMaps, sim_maps
 from piflog.analysis.peaks import Peak, find_peaks
 from piflog.errors import InputError
 from piflog.model import FORCE_LIMIT_N
@@ -309,6 +309,7 @@ def summary(result: Analysis) -> dict[str, Any]:
             "sum": "(S + Q) / 2, shown beside the product",
         },
         "force_limit_n": FORCE_LIMIT_N,
+        "force_column": FORCE_COLUMN,
         "counts": {
             "files": len(result.inputs),
             "trials": result.table.height,

@@ -836,15 +836,20 @@ class TrialLog:
         hole_filtered_n: Sequence[float] | np.ndarray,
         crate_filtered_n: Sequence[float] | np.ndarray,
         filter: str,
+        contact_n: Sequence[float] | np.ndarray | None = None,
+        contact_filtered_n: Sequence[float] | np.ndarray | None = None,
     ) -> int:
         """Log a batch of force samples (newtons): many physics steps in one message, values
-        kept to 0.1 mN. Encoded by orjson straight from the arrays (~14x faster than json on
+        kept to 0.1 mN; ``contact_n`` is the total bottle-crate force (both or neither of the
+        contact series). Encoded by orjson straight from the arrays (~14x faster than json on
         these float lists; the values were checked finite, which orjson would not do)."""
         times = np.asarray(t_ns, dtype=np.int64)
-        series = [
-            np.round(np.asarray(s, dtype=float), 4)
-            for s in (hole_n, crate_n, hole_filtered_n, crate_filtered_n)
-        ]
+        if (contact_n is None) != (contact_filtered_n is None):
+            raise InputError("contact forces: give both contact_n and contact_filtered_n")
+        given = [hole_n, crate_n, hole_filtered_n, crate_filtered_n]
+        if contact_n is not None and contact_filtered_n is not None:
+            given += [contact_n, contact_filtered_n]
+        series = [np.round(np.asarray(s, dtype=float), 4) for s in given]
         if times.ndim != 1 or any(s.shape != times.shape for s in series):
             raise InputError("contact forces: every series must be 1-D and as long as t_ns")
         if not all(np.isfinite(s).all() for s in series):
@@ -858,6 +863,9 @@ class TrialLog:
             "crate_filtered_n": series[3],
             "filter": str(filter),
         }
+        if len(series) == 6:
+            payload["contact_n"] = series[4]
+            payload["contact_filtered_n"] = series[5]
         data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
         return self._log(ch.CONTACT_FORCE, data, int(times[0]) if len(times) else None)
 

@@ -35,10 +35,13 @@ PARK = (3.0, 3.0, 1.0)  # where the bottle waits between trials: off the table, 
 
 @dataclass(frozen=True)
 class ContactSample:
-    """Total contact force vectors' magnitudes (N) of one physics step."""
+    """Contact force magnitudes (N) on the bottle in one physics step: against the target
+    hole's walls, against the rest of the crate, and in total (the magnitude of the vector sum
+    of both: the paper's bottle-crate force)."""
 
     hole_n: float
     crate_n: float
+    total_n: float
 
 
 def tile_pieces(
@@ -669,7 +672,7 @@ class Scene:
     def contact_sample(self) -> ContactSample:
         """Contact forces (N) on the bottle after the last step: the magnitude of the summed
         normal + friction force vectors against the target hole's deck piece, and against the
-        rest of the crate, from pybullet's contact reports."""
+        rest of the crate and in total, from pybullet's contact reports."""
         hx = hy = hz = cx = cy = cz = 0.0
         for c in p.getContactPoints(self.bottle, self.crate, physicsClientId=self.cid):
             n, fn, f1, d1, f2, d2 = c[7], c[9], c[10], c[11], c[12], c[13]
@@ -684,8 +687,11 @@ class Scene:
                 cx += vx
                 cy += vy
                 cz += vz
+        tx, ty, tz = hx + cx, hy + cy, hz + cz
         return ContactSample(
-            math.sqrt(hx * hx + hy * hy + hz * hz), math.sqrt(cx * cx + cy * cy + cz * cz)
+            math.sqrt(hx * hx + hy * hy + hz * hz),
+            math.sqrt(cx * cx + cy * cy + cz * cz),
+            math.sqrt(tx * tx + ty * ty + tz * tz),
         )
 
     def move_gripper(

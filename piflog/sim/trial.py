@@ -18,10 +18,10 @@ import numpy as np
 from piflog.model import (
     ActionParams,
     BodyPerturbation,
-    OutcomeLabel,
     Perturbation,
     Pose,
     TrialOutcome,
+    label_for,
 )
 from piflog.recording import Recorder, TrialLog
 from piflog.sim import transforms as tf
@@ -31,10 +31,6 @@ from piflog.sim.scene import MM, Scene
 
 #: Virtual clock: trial i of a sweep starts at base + i * TRIAL_SLOT_NS (a trial lasts < 5 s).
 TRIAL_SLOT_NS = 10_000_000_000
-
-#: d for a success from its highest filtered hole force (N): below the first -> 5 (no contact
-#: force), below the second -> 4 (small), below the third -> 3 (medium), else 2 (big).
-D_THRESHOLDS_N = (1.0, 10.0, 40.0)
 
 
 @dataclass(frozen=True)
@@ -64,8 +60,10 @@ class TrialResult:
     t_ns: np.ndarray  # one sample per physics step
     hole_n: np.ndarray
     crate_n: np.ndarray
+    contact_n: np.ndarray  # the total bottle-crate force (the paper's force)
     hole_filtered_n: np.ndarray
     crate_filtered_n: np.ndarray
+    contact_filtered_n: np.ndarray
     filter: str
     #: ground truth at the tf rate: sample times and frame -> (positions (S, 3), quats (S, 4))
     tf_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -86,6 +84,7 @@ class TrialResult:
             "d": None if o.d is None else int(o.d),
             "max_hole_force_n": o.max_hole_force_n,
             "max_crate_force_n": o.max_crate_force_n,
+            "max_contact_force_n": o.max_contact_force_n,
             "outcome": o.to_dict(),
         }
 
@@ -106,21 +105,6 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     n = np.arange(1, len(values) + 1)
     lo = np.maximum(n - window, 0)
     return (c[n] - c[lo]) / (n - lo)
-
-
-def label_for(success: bool, gripped: bool, max_hole_n: float) -> OutcomeLabel:
-    if not gripped:
-        return OutcomeLabel.FELL
-    if not success:
-        return OutcomeLabel.FAILURE
-    small, medium, big = D_THRESHOLDS_N
-    if max_hole_n < small:
-        return OutcomeLabel.SUCCESS_NO_FORCE
-    if max_hole_n < medium:
-        return OutcomeLabel.SUCCESS_SMALL_FORCE
-    if max_hole_n < big:
-        return OutcomeLabel.SUCCESS_MEDIUM_FORCE
-    return OutcomeLabel.SUCCESS_BIG_FORCE
 
 
 def run_trial(
@@ -171,6 +155,7 @@ def run_trial(
     t_ns = start_ns + np.round(np.arange(1, n + 1) * traj.dt_s * 1e9).astype(np.int64)
     hole_n = np.zeros(n)
     crate_n = np.zeros(n)
+    contact_n = np.zeros(n)
     tf_every = max(1, round(1.0 / (d.tf_rate_hz * traj.dt_s)))
     if tf_every * traj.dt_s > 1.0 / d.tf_rate_hz + 1e-12:
         tf_every -= 1
@@ -192,6 +177,7 @@ def run_trial(
         c = sample()
         hole_n[k] = c.hole_n
         crate_n[k] = c.crate_n
+        contact_n[k] = c.total_n
         if k % tf_every == 0 or k == n - 1:  # raw poses now, derived frames after the loop
             sampled.append(k)
             crate_poses.append(get_pose(scene.crate, physicsClientId=cid))
@@ -223,6 +209,7 @@ def run_trial(
     window = max(1, round(d.force_filter_ms * 1e-3 / traj.dt_s))
     hole_f = moving_average(hole_n, window)
     crate_f = moving_average(crate_n, window)
+    contact_f = moving_average(contact_n, window)
     # the verdict: the bottle bottom relative to the true hole, after the second linear motion
     rel = tf.compose(tf.inverse(scene.hole_pose()), scene.bottle_pose())
     x, y, z = rel.position_m
@@ -234,7 +221,8 @@ def run_trial(
     success = bool(gripped and inside)
     max_hole = float(hole_f.max()) if n else 0.0
     max_crate = float(crate_f.max()) if n else 0.0
-    label = label_for(success, gripped, max_hole)
+    max_contact = float(contact_f.max()) if n else 0.0
+    label = label_for(success, max_contact, gripped=gripped)
     if not gripped:
         reason = "bottle left the gripper"
     elif success:
@@ -248,6 +236,7 @@ def run_trial(
         d=label,
         max_hole_force_n=round(max_hole, 4),
         max_crate_force_n=round(max_crate, 4),
+        max_contact_force_n=round(max_contact, 4),
         crate_disp_mm=round(max_disp / MM, 4),
         crate_rot_deg=round(math.degrees(max_rot), 4),
         reason=reason,
@@ -266,8 +255,10 @@ def run_trial(
         t_ns=t_ns,
         hole_n=hole_n,
         crate_n=crate_n,
+        contact_n=contact_n,
         hole_filtered_n=hole_f,
         crate_filtered_n=crate_f,
+        contact_filtered_n=contact_f,
         filter=f"moving_average_{d.force_filter_ms:g}ms_causal",
         tf_t_ns=t_ns[idx] if ground_truth else np.zeros(0, dtype=np.int64),
         tf_frames=frames,
@@ -310,6 +301,8 @@ def record_trial(
                     crate_n=result.crate_n[sel],
                     hole_filtered_n=result.hole_filtered_n[sel],
                     crate_filtered_n=result.crate_filtered_n[sel],
+                    contact_n=result.contact_n[sel],
+                    contact_filtered_n=result.contact_filtered_n[sel],
                     filter=result.filter,
                 )
         if result.tf_frames:

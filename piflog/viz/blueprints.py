@@ -169,7 +169,7 @@ def live_sweep_layout(root: str) -> rrb.Horizontal:
     """The maps of a sweep (or of the labelled real trials) and the running counts."""
     return rrb.Horizontal(
         rrb.Spatial2DView(origin=f"{root}/success_map", name="success rate (x →, φ ↓)"),
-        rrb.Spatial2DView(origin=f"{root}/force_map", name="mean peak hole force (x →, φ ↓)"),
+        rrb.Spatial2DView(origin=f"{root}/force_map", name="mean peak contact force (x →, φ ↓)"),
         rrb.Vertical(
             rrb.TimeSeriesView(origin=f"{root}/progress", name="trials done / successes"),
             rrb.TextLogView(origin=f"{root}/log", name="trials"),
@@ -240,7 +240,7 @@ def analysis_blueprint(
                     analysis_map_view(paths.success_rate, "success rate per cell"),
                     analysis_map_view(paths.kde_success, "success KDE"),
                     analysis_map_view(paths.product, "combined: product (decision)"),
-                    analysis_map_view(paths.mean_force, "mean max hole force [N] per cell"),
+                    analysis_map_view(paths.mean_force, "mean max contact force [N] per cell"),
                     analysis_map_view(paths.kde_force_score, "force-score KDE"),
                     analysis_map_view(paths.sum, "combined: normalised sum"),
                     grid_columns=3,

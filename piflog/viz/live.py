@@ -93,7 +93,7 @@ class LiveSweep:
 
     Maps are images with one block per grid cell: x to the right, phi downwards (rows), as in
     :meth:`success_rate`. Success rate goes red (0) to green (1); the force map shows the mean
-    of the trials' peak hole force from 0 to twice the 150 N limit (purple beyond the limit).
+    of the trials' peak bottle-crate force from 0 to twice the 150 N limit (purple beyond it).
     """
 
     def __init__(
@@ -161,8 +161,8 @@ class LiveSweep:
         if row is not None and col is not None:
             self._done[row, col] += 1
             self._successes[row, col] += bool(outcome.success)
-            if outcome.max_hole_force_n is not None:
-                self._force_sum[row, col] += outcome.max_hole_force_n
+            if outcome.max_contact_force_n is not None:
+                self._force_sum[row, col] += outcome.max_contact_force_n
                 self._force_count[row, col] += 1
         rec = self.stream
         rec.set_time("trials_done", sequence=self.trials)
@@ -183,7 +183,8 @@ class LiveSweep:
             if outcome.success is None
             else ("success" if outcome.success else "failure")
         )
-        force = "" if outcome.max_hole_force_n is None else f", {outcome.max_hole_force_n:.0f} N"
+        peak = outcome.max_contact_force_n
+        force = "" if peak is None else f", {peak:.0f} N"
         level = rr.TextLogLevel.INFO if outcome.success else rr.TextLogLevel.WARN
         rec.log(
             f"{self.root}/log",

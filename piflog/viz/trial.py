@@ -122,12 +122,14 @@ FORCE_COLORS = {
     "hole_filtered": (230, 100, 0),
     "crate_raw": (150, 190, 255),
     "crate_filtered": (30, 90, 220),
+    "contact_filtered": (200, 20, 20),
 }
 
 #: Filtered-force colours of the 2nd, 3rd, ... trial shown (the 1st uses FORCE_COLORS).
 _TRIAL_TINTS = {
     "hole_filtered": ((170, 0, 170), (120, 60, 0), (200, 0, 60), (90, 90, 0)),
     "crate_filtered": ((0, 150, 150), (60, 0, 160), (0, 110, 40), (40, 40, 120)),
+    "contact_filtered": ((150, 0, 90), (140, 70, 0), (90, 0, 0), (120, 0, 160)),
 }
 
 
@@ -459,17 +461,25 @@ def _log_forces(
     start_ns = int(data.start["start_ns"])
     series: dict[str, list[np.ndarray]] = {name: [] for name in FORCE_COLORS}
     times: list[np.ndarray] = []
+    # the total bottle-crate force (the maps' force) is in recordings made since it existed
+    has_total = bool(data.forces) and all("contact_filtered_n" in b for b in data.forces)
+    if not has_total:
+        del series["contact_filtered"]
     for batch in data.forces:
         times.append(np.asarray(batch["t_ns"], dtype=np.int64))
         series["hole_raw"].append(np.asarray(batch["hole_n"], dtype=np.float64))
         series["hole_filtered"].append(np.asarray(batch["hole_filtered_n"], dtype=np.float64))
         series["crate_raw"].append(np.asarray(batch["crate_n"], dtype=np.float64))
         series["crate_filtered"].append(np.asarray(batch["crate_filtered_n"], dtype=np.float64))
+        if has_total:
+            total = np.asarray(batch["contact_filtered_n"], dtype=np.float64)
+            series["contact_filtered"].append(total)
     names = {
         "hole_raw": "hole (raw)",
         "hole_filtered": "hole (filtered)",
         "crate_raw": "rest of crate (raw)",
         "crate_filtered": "rest of crate (filtered)",
+        "contact_filtered": "bottle-crate total (filtered)",
     }
     if times:
         t = np.concatenate(times)
@@ -621,7 +631,9 @@ def outcome_markdown(
         f"| seed | {_fmt(s.get('seed'))} |",
         f"| blind | {s.get('blind', False)} |",
         f"| recorded d | {_fmt(o.get('d'))} |",
-        f"| max hole force | {_fmt(o.get('max_hole_force_n'), ' N')} (limit {FORCE_LIMIT_N:g} N) |",
+        f"| max contact force | {_fmt(o.get('max_contact_force_n'), ' N')} "
+        f"(limit {FORCE_LIMIT_N:g} N) |",
+        f"| max hole force | {_fmt(o.get('max_hole_force_n'), ' N')} |",
         f"| max crate force | {_fmt(o.get('max_crate_force_n'), ' N')} |",
         f"| crate displacement | {_fmt(o.get('crate_disp_mm'), ' mm', 2)} |",
         f"| crate rotation | {_fmt(o.get('crate_rot_deg'), '°', 2)} |",
