@@ -9,7 +9,7 @@ import typer
 
 from cli.common import console
 from piflog.model import ActionParams
-from piflog.sim.geometry import SceneGeometry
+from piflog.scene import SceneGeometry
 from piflog.sim.path import plan
 
 

@@ -13,9 +13,9 @@ from piflog.errors import InputError
 from piflog.model import Grid
 from piflog.recording import SessionInfo
 from piflog.recording.labels import Label, read_labels_csv
+from piflog.scene import MarkerConfig
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
-from piflog.vision.markers import MarkerConfig
 from piflog.vision.real import (
     LiveObserver,
     PlannedTrial,

@@ -200,42 +200,6 @@ class Perturbation:
         )
 
 
-@dataclass(frozen=True)
-class NoiseModel:
-    """Per trial, for the crate and for the bottle: one random axis of X/Y/Z and a normal value
-    along it for the position, and independently one random axis and a normal angle about it.
-
-    Defaults are the paper's standard deviations (section 3.3).
-    """
-
-    crate_pos_sigma_mm: float = 3.5
-    crate_rot_sigma_deg: float = 3.0
-    bottle_pos_sigma_mm: float = 1.0
-    bottle_rot_sigma_deg: float = 0.5
-
-    @classmethod
-    def none(cls) -> NoiseModel:
-        return cls(0.0, 0.0, 0.0, 0.0)
-
-    def sample(self, rng: np.random.Generator) -> Perturbation:
-        """Draw one perturbation. The draw order is fixed (crate position axis, value, rotation
-        axis, value; then the bottle) so that a seed always gives the same perturbation."""
-
-        def body(pos_sigma: float, rot_sigma: float) -> BodyPerturbation:
-            pos_axis = AXES[int(rng.integers(3))]
-            pos = float(rng.normal(0.0, pos_sigma)) if pos_sigma > 0 else 0.0
-            rot_axis = AXES[int(rng.integers(3))]
-            rot = float(rng.normal(0.0, rot_sigma)) if rot_sigma > 0 else 0.0
-            return BodyPerturbation(pos_axis, pos, rot_axis, rot)
-
-        crate = body(self.crate_pos_sigma_mm, self.crate_rot_sigma_deg)
-        bottle = body(self.bottle_pos_sigma_mm, self.bottle_rot_sigma_deg)
-        return Perturbation(crate=crate, bottle=bottle)
-
-    def to_dict(self) -> dict[str, float]:
-        return asdict(self)
-
-
 def trial_seed(session_seed: int, params: ActionParams, rep: int) -> int:
     """The noise seed of one trial, derived from (session seed, cell, repetition) only, so that
     results never depend on the number of workers or the order the trials run in.

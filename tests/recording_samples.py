@@ -11,7 +11,6 @@ from piflog.model import (
     ActionParams,
     CameraIntrinsics,
     Grid,
-    NoiseModel,
     OutcomeLabel,
     Pose,
     TrialOutcome,
@@ -19,6 +18,7 @@ from piflog.model import (
 )
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
+from piflog.scene import NoiseModel
 
 CAMERA = CameraIntrinsics(
     640, 480, (600.0, 0.0, 320.0, 0.0, 600.0, 240.0, 0.0, 0.0, 1.0), (0.1, -0.05, 0, 0, 0.01)

@@ -8,6 +8,7 @@ forces and an outcome. Times are a virtual clock: trial N spans [base + N*10 s, 
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import cv2
@@ -16,7 +17,7 @@ import numpy as np
 from piflog.model import ActionParams, CameraIntrinsics, Grid, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import channels as ch
 from piflog.recording.writer import Recorder, SessionInfo
-from piflog.sim.geometry import SceneGeometry
+from piflog.scene import SceneGeometry
 
 BASE_NS = 1_800_000_000_000_000_000
 TRIAL_SPACING_NS = 10_000_000_000
@@ -25,7 +26,7 @@ PHASES = ("approach", "first_linear", "circular", "second_linear")
 FRAME_BGR = (200, 20, 230)  # magenta in BGR: RGB (230, 20, 200)
 CAMERA = CameraIntrinsics(width=320, height=240, k=(300.0, 0, 160.0, 0, 300.0, 120.0, 0, 0, 1))
 GEOMETRY = SceneGeometry(bottle_radius_mm=33.0)
-SCENE = {"geometry": GEOMETRY.to_dict()}
+SCENE = {"geometry": asdict(GEOMETRY)}
 CRATE_Z = GEOMETRY.crate_height_mm / 2000  # the crate frame is its bounding-box centre
 HOLE = tuple(v / 1000 for v in GEOMETRY.target_hole_mm)
 

@@ -10,12 +10,12 @@ from piflog.model import (
     D_THRESHOLDS_N,
     ActionParams,
     Grid,
-    NoiseModel,
     OutcomeLabel,
     TrialOutcome,
     label_for,
     trial_seed,
 )
+from piflog.scene import NoiseModel
 
 
 def test_params_parse_and_print_round_trip():

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from piflog.recording import open_dataset
+from piflog.scene import MarkerConfig
 from piflog.vision.calibration import write_ros_yaml
-from piflog.vision.markers import MarkerConfig
 from piflog.vision.real import read_plan
 from piflog.vision.synthetic import default_intrinsics, random_scene, render
 

@@ -26,11 +26,12 @@ from recording_samples import (
 )
 
 from piflog.errors import InputError, RecordingExistsError
-from piflog.model import ActionParams, Grid, NoiseModel, OutcomeLabel, TrialOutcome, trial_seed
+from piflog.model import ActionParams, Grid, OutcomeLabel, TrialOutcome, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import ScanReport, chunk_topics, iter_linear, read_summary
 from piflog.recording.reader import TRIAL_SCHEMA, iter_file
+from piflog.scene import NoiseModel
 
 ROOT = Path(__file__).resolve().parents[1]
 TRIAL_TOPICS = {

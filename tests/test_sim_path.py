@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from piflog.model import ActionParams
-from piflog.sim.geometry import DriveConfig, SceneGeometry
+from piflog.scene import DriveConfig, SceneGeometry
 from piflog.sim.path import PHASES, interference_mm, plan, touch, trajectory
 
 GEOM = SceneGeometry()

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from piflog.model import ActionParams, BodyPerturbation, OutcomeLabel, Perturbation
+from piflog.scene import NoiseModel, SceneConfig
 from piflog.sim.path import interference_mm, plan
 from piflog.sim.scene import Scene
 from piflog.sim.trial import TrialResult, TrialSpec, run_trial
@@ -16,6 +17,12 @@ from piflog.sim.trial import TrialResult, TrialSpec, run_trial
 @pytest.fixture(scope="module")
 def scene():
     with Scene() as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def crate_pivot_scene():
+    with Scene(SceneConfig(noise=NoiseModel(crate_pivot="crate"))) as s:
         yield s
 
 
@@ -85,10 +92,26 @@ def test_straight_insertion_jams_at_about_2_5_mm_lateral(scene: Scene) -> None:
 
 
 @pytest.mark.parametrize("axis", ["y", "z"])  # pitch and yaw about the crate's own origin
-def test_straight_insertion_jams_at_about_0_8_deg_pitch_yaw(scene: Scene, axis: str) -> None:
+def test_straight_insertion_jams_at_about_0_8_deg_pitch_yaw_about_the_crate_origin(
+    crate_pivot_scene: Scene, axis: str
+) -> None:
+    """Turned about the crate origin, 187.5 mm away, the corner hole also moves sideways: the
+    paper's 0.8 deg sensitivity (measured 0.8-1.0 deg; docs/parts/fidelity.md)."""
     values = [0.5 + 0.1 * i for i in range(9)]  # 0.5 .. 1.3 deg
-    t = jam_threshold(scene, values, lambda v: BodyPerturbation(rot_axis=axis, rot_deg=v))
+    t = jam_threshold(
+        crate_pivot_scene, values, lambda v: BodyPerturbation(rot_axis=axis, rot_deg=v)
+    )
     assert abs(t - 0.8) <= 0.5 * 0.8, t
+
+
+def test_straight_insertion_tolerates_degrees_of_tilt_about_the_hole(scene: Scene) -> None:
+    """Turned about the hole's own centre (the default pivot) the hole stays where it was and
+    only tilts: the straight insertion jams only beyond ~5 deg of pitch, and the round hole's
+    yaw never matters (measured: 5.6-16 deg pitch/roll; docs/parts/fidelity.md)."""
+    values = [1.0, 2.0, 3.0, 4.0, 20.0]
+    pitch = jam_threshold(scene, values, lambda v: BodyPerturbation(rot_axis="y", rot_deg=v))
+    assert pitch == 20.0
+    assert run(scene, 0.0, 0.0, BodyPerturbation(rot_axis="z", rot_deg=20.0)).outcome.success
 
 
 def test_forces_grade_failure_above_scraping_above_clean(scene: Scene) -> None:
@@ -136,8 +159,8 @@ def test_the_filter_and_the_raw_series(scene: Scene) -> None:
 
 def test_hooks_for_servoing(scene: Scene) -> None:
     """What the vision part's closed loop uses: render, intrinsics, incremental arm steps."""
+    from piflog import transforms as tf
     from piflog.model import Pose
-    from piflog.sim import transforms as tf
 
     scene.reset()
     start = tf.compose(scene.hole_rest, Pose((0.0, 0.0, 0.25)))  # gripper 250 mm above the rim

@@ -19,10 +19,10 @@ import polars as pl
 import pytest
 import yaml
 
-from piflog.model import Grid, NoiseModel
+from piflog.model import Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
-from piflog.sim.geometry import MarkerConfig, write_markers_yaml
+from piflog.scene import MarkerConfig, NoiseModel, SceneConfig
 from piflog.sim.sweep import SweepConfig, batches, plan_trials, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,14 +103,15 @@ def test_reference_sweep_records_every_trial(reference: Path) -> None:
     assert ds.warnings == []
     assert sorted(f.name for f in ds.files) == ["shard-000.mcap", "shard-001.mcap"]
     markers = yaml.safe_load((reference / "markers.yaml").read_text())
-    assert markers == MarkerConfig().to_dict()
+    assert markers == SceneConfig().markers.to_dict()
     sessions = ds.sessions()
     assert len(sessions) == 1  # both shards share one session id
     s = sessions[0]
     assert s["source"] == "sim" and s["seed"] == SEED and s["reps"] == REPS
     assert Grid.from_dict(s["grid"]) == Grid.parse(GRID)
     assert s["noise"] == NoiseModel().to_dict()
-    assert s["scene"]["geometry"]["hole_clearance_mm"] > 0 and s["camera"]["width"] == 640
+    assert SceneConfig.from_dict(s["scene"]) == SceneConfig()  # the whole scene, as run
+    assert s["noise"]["crate_pivot"] == "hole" and s["camera"]["width"] == 640
     assert s["markers"]["ids"] == {"m1": 1, "m2": 2, "m3": 3}
     t = ds.trials()
     assert t.height == 50 and t["key"].n_unique() == 50
@@ -258,14 +259,13 @@ def test_resume_refuses_non_dataset_and_conflicts(capsys, reference: Path, tmp_p
 
 
 def test_markers_file(tmp_path: Path) -> None:
-    path = write_markers_yaml(tmp_path / "markers.yaml")
+    markers = SceneConfig().markers
+    path = markers.write(tmp_path / "markers.yaml")
     data = yaml.safe_load(path.read_text())
     assert data["dictionary"] == "DICT_4X4_50" and hasattr(cv2.aruco, data["dictionary"])
     assert data["ids"] == {"m1": 1, "m2": 2, "m3": 3}
-    assert (
-        data["size_m"] == MarkerConfig().size_m
-        and data["sizes_m"]["m3"] == MarkerConfig().m3_size_m
-    )
+    assert data["size_m"] == 0.05 and data["sizes_m"] == {"m3": 0.06}
+    assert MarkerConfig.load(path) == markers
 
 
 def test_images_show_the_three_markers(tmp_path: Path) -> None:
@@ -276,7 +276,7 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
     ds = open_dataset(out)
     session = ds.sessions()[0]
     k = np.array(session["camera"]["k"]).reshape(3, 3)
-    assert k[0, 0] > 0 and session["scene"]["image_rate_hz"] == 4
+    assert k[0, 0] > 0 and session["extra"]["image_rate_hz"] == 4
     row = ds.trials().row(0, named=True)
     frames = [m for m in ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic])]
     assert len(frames) >= 4
@@ -301,7 +301,7 @@ def test_servo_before_the_action(tmp_path: Path) -> None:
             "--workers", "1", "-o", str(out))  # fmt: skip
     assert r.returncode == 0, r.stderr
     ds = open_dataset(out)
-    assert ds.sessions()[0]["scene"]["servo"] is True
+    assert ds.sessions()[0]["extra"]["servo"] is True
     row = ds.trials().row(0, named=True)
     steps = list(ds.messages(row["file"], row["trial"], topics=[ch.SERVO.topic]))
     frames = list(ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic]))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from piflog import transforms as tf
 from piflog.model import Pose
-from piflog.sim import transforms as tf
 
 
 def _unit_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:

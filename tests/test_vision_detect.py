@@ -7,8 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from piflog.errors import InputError
+from piflog.scene import MarkerConfig
 from piflog.vision.detect import DetectorSettings, MarkerDetector
-from piflog.vision.markers import MarkerConfig
 from piflog.vision.synthetic import (
     PlacedMarker,
     default_intrinsics,

@@ -9,13 +9,12 @@ import pybullet as p
 import pytest
 from scipy.spatial.transform import Rotation
 
+from piflog import transforms as tf
 from piflog.model import Pose
-from piflog.sim import transforms as tf
-from piflog.sim.geometry import MarkerConfig as SimMarkers
-from piflog.sim.geometry import write_markers_yaml
+from piflog.scene import MarkerConfig, SceneConfig
 from piflog.sim.scene import Scene
 from piflog.vision.detect import MarkerDetector
-from piflog.vision.markers import MarkerConfig
+from piflog.vision.markers import aruco_dictionary
 from piflog.vision.synthetic import default_intrinsics, random_scene
 
 CONFIG = MarkerConfig()
@@ -56,7 +55,7 @@ def test_pose_accuracy_on_pybullet_renders(client, tmp_path):
     bodies = {}
     for marker_id in (1, 2, 3):
         png = str(tmp_path / f"m{marker_id}.png")
-        image = cv2.aruco.generateImageMarker(CONFIG.aruco_dictionary, marker_id, 240)
+        image = cv2.aruco.generateImageMarker(aruco_dictionary(CONFIG), marker_id, 240)
         cv2.imwrite(png, cv2.cvtColor(image, cv2.COLOR_GRAY2BGR))
         bodies[marker_id] = (
             textured_quad(cid, 0.025, png),
@@ -120,7 +119,7 @@ def test_sim_scene_camera_markers_detected(tmp_path):
     the distance in depth; and the scene's marker frames are turned 180 deg about their normal
     relative to ArUco's (reported to the simulation part), so only the normal is compared.
     """
-    write_markers_yaml(tmp_path / "markers.yaml", SimMarkers())
+    SceneConfig().markers.write(tmp_path / "markers.yaml")
     config = MarkerConfig.load(tmp_path / "markers.yaml")
     with Scene() as scene:
         detector = MarkerDetector(config, scene.intrinsics)

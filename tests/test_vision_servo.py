@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from piflog import transforms as tf
 from piflog.model import Pose
-from piflog.sim import transforms as tf
+from piflog.scene import MarkerConfig
 from piflog.vision.detect import MarkerDetector
-from piflog.vision.markers import MarkerConfig
 from piflog.vision.servo import (
     ServoConfig,
     ServoStep,

@@ -11,11 +11,11 @@ import pytest
 
 from piflog.model import ActionParams, Perturbation
 from piflog.recording import Recorder, SessionInfo, open_dataset
+from piflog.scene import MarkerConfig
 from piflog.sim.scene import Scene
 from piflog.sim.servo import record_servo_trial, run_sim_servo
 from piflog.sim.trial import TrialSpec
 from piflog.vision.detect import MarkerDetector
-from piflog.vision.markers import MarkerConfig
 
 MARKERS = MarkerConfig(sizes_m={"m3": 0.06})  # the scene's markers file
 

@@ -47,7 +47,6 @@ from piflog.model import (
     ActionParams,
     CameraIntrinsics,
     Grid,
-    NoiseModel,
     Perturbation,
     Pose,
     TrialOutcome,
@@ -55,6 +54,7 @@ from piflog.model import (
 from piflog.recording import channels as ch
 from piflog.recording.channels import Channel, ChunkClass
 from piflog.recording.mcapio import set_compression, write_chunk
+from piflog.scene import NoiseModel
 
 _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.CameraCalibration": CameraCalibration,

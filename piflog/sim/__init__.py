@@ -1,6 +1,6 @@
 """The simulated Peg-in-Hole sweep (paper sections 3.2-3.4): scene, action path, trial, sweep.
 
-- :mod:`piflog.sim.geometry`: the scene's numbers (one dataclass each), the markers file.
+- the scene description (geometry, drive, noise, markers, camera) is :mod:`piflog.scene`.
 - :mod:`piflog.sim.path`: the four-step action path from (x, phi), pure functions.
 - :mod:`piflog.sim.scene`: the pybullet scene with its compliant drive and camera.
 - :mod:`piflog.sim.trial`: one trial (noise, drive, forces, verdict) and its recording.

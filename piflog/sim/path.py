@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piflog.model import ActionParams
-from piflog.sim.geometry import DriveConfig, SceneGeometry
+from piflog.scene import DriveConfig, SceneGeometry
 
 PHASES = ("approach", "first_linear", "circular", "second_linear")
 

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from piflog import transforms as tf
 from piflog.model import CameraIntrinsics, Pose
-from piflog.sim import transforms as tf
+from piflog.scene import SceneConfig, SceneGeometry
 from piflog.sim._pybullet import p
-from piflog.sim.geometry import CameraConfig, DriveConfig, MarkerConfig, SceneGeometry
 
 MM = 1e-3
 GRAVITY = 9.81
@@ -100,18 +100,13 @@ def _write_prism_obj(
 class Scene:
     """The simulated Peg-in-Hole cell. Connects its own pybullet client (``DIRECT``)."""
 
-    def __init__(
-        self,
-        geom: SceneGeometry | None = None,
-        drive: DriveConfig | None = None,
-        markers: MarkerConfig | None = None,
-        camera: CameraConfig | None = None,
-    ) -> None:
-        self.geom = geom or SceneGeometry()
-        self.geom.check()
-        self.drive = drive or DriveConfig()
-        self.markers = markers or MarkerConfig()
-        self.camera = camera or CameraConfig()
+    def __init__(self, config: SceneConfig | None = None) -> None:
+        #: the scene description this pybullet scene is built from (checked when it was made)
+        self.config = config or SceneConfig()
+        self.geom = self.config.geometry
+        self.drive = self.config.drive
+        self.markers = self.config.markers
+        self.camera = self.config.camera
         self._tmp = Path(tempfile.mkdtemp(prefix="piflog-scene-"))
         self.cid = p.connect(p.DIRECT)
         try:
@@ -339,8 +334,8 @@ class Scene:
         cid = self.cid
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.markers.dictionary))
         self.marker_bodies: dict[str, int] = {}
-        for name in ("m1", "m2", "m3"):
-            marker_id = getattr(self.markers, name)
+        for name in self.markers.ids:
+            marker_id = self.markers.ids[name]
             cells = 200
             img = cv2.aruco.generateImageMarker(dictionary, marker_id, cells)
             quiet = cells // 6  # one module of white border all round
@@ -349,7 +344,7 @@ class Scene:
             )
             png = self._tmp / f"marker_{name}.png"
             cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
-            half = self.markers.size_of(name) / 2 * (img.shape[0] / cells)  # with the border
+            half = self.markers.role_size(name) / 2 * (img.shape[0] / cells)  # with the border
             verts = [[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]]
             uvs = [[1, 0], [0, 0], [0, 1], [1, 1]]  # the tiny renderer mirrors u
             vis = p.createVisualShape(
@@ -437,7 +432,7 @@ class Scene:
         _, sy, sz = (v * MM for v in g.crate_size_mm)
         ledge_x = (g.hole_cols * g.hole_pitch_mm / 2 + g.crate_ledge_mm / 2) * MM
         face_minus_y = tf.quat_from_matrix(np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float))
-        return {
+        mounts = {
             # on the gripper's -y face (towards the camera), at the grip point
             "m1": ("gripper", Pose((0.0, -0.0455, 0.0), face_minus_y)),
             # flat on the +x handle deck, facing up
@@ -445,6 +440,7 @@ class Scene:
             # on the -y side wall, facing the camera
             "m3": ("crate", Pose((0.12, -sy / 2 - 0.0005, -0.01), face_minus_y)),
         }
+        return {role: mounts[role] for role in self.markers.ids}
 
     def ground_truth(self, gripper: Pose) -> dict[str, Pose]:
         """World poses of bottle, crate, hole, gripper and the three markers."""
@@ -496,8 +492,8 @@ class Scene:
         """The camera's pinhole model (OpenCV convention: pixel centres at integers)."""
         c = self.camera
         f = c.focal_px
-        k = (f, 0.0, (c.width - 1) / 2, 0.0, f, (c.height - 1) / 2, 0.0, 0.0, 1.0)
-        return CameraIntrinsics(width=c.width, height=c.height, k=k, frame_id="camera")
+        k = (f, 0.0, (c.width_px - 1) / 2, 0.0, f, (c.height_px - 1) / 2, 0.0, 0.0, 1.0)
+        return CameraIntrinsics(width=c.width_px, height=c.height_px, k=k, frame_id="camera")
 
     def camera_pose(self) -> Pose:
         """world <- camera, OpenCV axes (x right, y down, z forward). The camera stands still
@@ -542,18 +538,18 @@ class Scene:
             eye.tolist(), (eye + rot[:, 2]).tolist(), (-rot[:, 1]).tolist(), physicsClientId=cid
         )
         proj = p.computeProjectionMatrixFOV(
-            c.fov_y_deg, c.width / c.height, c.near_m, c.far_m, physicsClientId=cid
+            c.fov_y_deg, c.width_px / c.height_px, c.near_m, c.far_m, physicsClientId=cid
         )
         _, _, rgba, _, _ = p.getCameraImage(
-            c.width,
-            c.height,
+            c.width_px,
+            c.height_px,
             view,
             proj,
             renderer=p.ER_TINY_RENDERER,
             flags=p.ER_NO_SEGMENTATION_MASK,
             physicsClientId=cid,
         )
-        img = np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)
+        img = np.asarray(rgba, dtype=np.uint8).reshape(c.height_px, c.width_px, 4)
         return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR), time_ns
 
     # ------------------------------------------------------------------ the drive

@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from piflog import transforms as tf
 from piflog.model import Pose
 from piflog.recording import Recorder, TrialLog
 from piflog.recording import channels as ch
-from piflog.sim import transforms as tf
 from piflog.sim.scene import Scene
 from piflog.sim.trial import TrialResult, TrialSpec, record_trial, run_trial
 from piflog.vision.detect import MarkerDetector

@@ -33,15 +33,9 @@ from typing import Any
 import numpy as np
 
 from piflog.errors import InputError, RecordingExistsError
-from piflog.model import ActionParams, Grid, NoiseModel, trial_seed
+from piflog.model import ActionParams, Grid, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
-from piflog.sim.geometry import (
-    CameraConfig,
-    DriveConfig,
-    MarkerConfig,
-    SceneGeometry,
-    write_markers_yaml,
-)
+from piflog.scene import SceneConfig
 from piflog.sim.scene import Scene
 from piflog.sim.trial import TRIAL_SLOT_NS, TrialResult, TrialSpec, record_trial, run_trial
 
@@ -56,11 +50,7 @@ class SweepConfig:
     grid: Grid
     reps: int
     seed: int
-    noise: NoiseModel = field(default_factory=NoiseModel)
-    geometry: SceneGeometry = field(default_factory=SceneGeometry)
-    drive: DriveConfig = field(default_factory=DriveConfig)
-    markers: MarkerConfig = field(default_factory=MarkerConfig)
-    camera: CameraConfig = field(default_factory=CameraConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
     image_rate_hz: float = 0.0  # camera frames per second of sim time; 0 = none
     session_id: str = field(default_factory=lambda: uuid.uuid4().hex)
     base_ns: int = field(default_factory=time.time_ns)  # the virtual clock's origin
@@ -73,73 +63,52 @@ class SweepConfig:
             raise InputError(f"reps {self.reps}: expected an integer >= 1")
         if self.image_rate_hz < 0:
             raise InputError(f"image rate {self.image_rate_hz}: expected >= 0 frames per second")
-        self.geometry.check()
 
     @classmethod
     def new(cls, grid: Grid, *, reps: int = 5, seed: int = 0, **kw: Any) -> SweepConfig:
         return cls(grid=grid, reps=reps, seed=seed, **kw)
 
-    def scene_record(self) -> dict[str, Any]:
-        return {
-            "geometry": self.geometry.to_dict(),
-            "drive": self.drive.to_dict(),
-            "camera": self.camera.to_dict(),
-            "image_rate_hz": self.image_rate_hz,
-            "servo": self.servo,
-        }
-
     def session_info(self, shard: int, intrinsics: Any = None) -> SessionInfo:
+        """The session record: the whole scene under ``scene`` (and its noise and markers at
+        the top, where every session keeps them), the sweep's own options under ``extra``."""
         return SessionInfo(
             source="sim",
             session_id=self.session_id,
             seed=self.seed,
             grid=self.grid,
             reps=self.reps,
-            noise=self.noise,
-            scene=self.scene_record(),
-            markers=self.markers.to_dict(),
+            noise=self.scene.noise,
+            scene=self.scene.to_dict(),
+            markers=self.scene.markers.to_dict(),
             camera=intrinsics,
             blind=self.blind,
             shard=shard,
             notes="piflog record sim",
-            extra={"format": SWEEP_FORMAT, "base_ns": self.base_ns},
+            extra={
+                "format": SWEEP_FORMAT,
+                "base_ns": self.base_ns,
+                "image_rate_hz": self.image_rate_hz,
+                "servo": self.servo,
+            },
         )
 
     @classmethod
     def from_session(cls, session: dict[str, Any]) -> SweepConfig:
         """The config a session record describes (for ``--resume``)."""
         extra = session.get("extra") or {}
-        scene = session.get("scene") or {}
         if extra.get("format") != SWEEP_FORMAT or session.get("source") != "sim":
             raise InputError("recording is not a piflog sim sweep (no sweep record to resume)")
-        ids = (session.get("markers") or {}).get("ids", {})
-        sizes = (session.get("markers") or {}).get("sizes_m", {})
         return cls(
             grid=Grid.from_dict(session["grid"]),
             reps=int(session["reps"]),
             seed=int(session["seed"]),
-            noise=NoiseModel(**session["noise"]),
-            geometry=SceneGeometry.from_dict(scene["geometry"]),
-            drive=DriveConfig.from_dict(scene["drive"]),
-            markers=MarkerConfig(
-                dictionary=session["markers"]["dictionary"],
-                size_m=float(session["markers"]["size_m"]),
-                m1=int(ids.get("m1", 1)),
-                m2=int(ids.get("m2", 2)),
-                m3=int(ids.get("m3", 3)),
-                m3_size_m=float(sizes.get("m3", session["markers"]["size_m"])),
-            ),
-            camera=CameraConfig(**_tuples(scene["camera"])),
-            image_rate_hz=float(scene.get("image_rate_hz", 0.0)),
-            servo=bool(scene.get("servo", False)),
+            scene=SceneConfig.from_dict(session.get("scene"), where="the recorded scene"),
+            image_rate_hz=float(extra.get("image_rate_hz", 0.0)),
+            servo=bool(extra.get("servo", False)),
             blind=bool(session.get("blind", False)),
             session_id=str(session["session_id"]),
             base_ns=int(extra["base_ns"]),
         )
-
-
-def _tuples(data: dict[str, Any]) -> dict[str, Any]:
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
 
 
 def plan_trials(config: SweepConfig) -> list[TrialSpec]:
@@ -150,7 +119,7 @@ def plan_trials(config: SweepConfig) -> list[TrialSpec]:
         (params, rep) for params in config.grid.cells() for rep in range(1, config.reps + 1)
     ):
         seed = trial_seed(config.seed, params, rep)
-        pert = config.noise.sample(np.random.default_rng(seed))
+        pert = config.scene.noise.sample(np.random.default_rng(seed))
         specs.append(TrialSpec(params=params, rep=rep, seed=seed, index=i, perturbation=pert))
     return specs
 
@@ -167,15 +136,13 @@ class SweepWorker:
 
     def __init__(self, config: SweepConfig, shard_path: Path | None, shard: int) -> None:
         self.config = config
-        self.scene = Scene(config.geometry, config.drive, config.markers, config.camera)
+        self.scene = Scene(config.scene)
         self.recorder: Recorder | None = None
         self.detector: Any = None
         if config.servo:  # the vision part's detector, configured by the scene's markers file
             from piflog.vision.detect import MarkerDetector
-            from piflog.vision.markers import MarkerConfig as MarkersFile
 
-            markers = MarkersFile.from_dict(config.markers.to_dict())
-            self.detector = MarkerDetector(markers, self.scene.intrinsics)
+            self.detector = MarkerDetector(config.scene.markers, self.scene.intrinsics)
         if config.record and shard_path is not None:
             info = config.session_info(shard, self.scene.intrinsics)
             self.recorder = Recorder(shard_path, info)
@@ -372,7 +339,7 @@ def run_sweep(
             check_new_out_dir(folder)
             folder.mkdir()
             # the scene's markers file, for `piflog record real --markers` / the vision part
-            write_markers_yaml(folder / "markers.yaml", config.markers)
+            config.scene.markers.write(folder / "markers.yaml")
     todo = [s for s in specs if s.key not in done]
     already = len(specs) - len(todo)
     if on_start is not None:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from piflog import transforms as tf
 from piflog.model import (
     ActionParams,
     BodyPerturbation,
@@ -24,7 +25,7 @@ from piflog.model import (
     label_for,
 )
 from piflog.recording import Recorder, TrialLog
-from piflog.sim import transforms as tf
+from piflog.scene import CratePivot
 from piflog.sim._pybullet import p
 from piflog.sim.path import PHASES, ActionPath, plan, trajectory
 from piflog.sim.scene import MM, Scene
@@ -97,6 +98,24 @@ def perturbation_pose(noise: BodyPerturbation) -> Pose:
     return Pose((t[0], t[1], t[2]), tf.axis_angle(noise.rot_axis, math.radians(noise.rot_deg)))
 
 
+def believed_crate_pose(
+    crate_rest: Pose, hole_in_crate: Pose, noise: BodyPerturbation, pivot: CratePivot
+) -> Pose:
+    """The crate pose the robot believes (world) when the crate noise N is its pose error.
+
+    The crate rests where it is; the robot plans in a crate that is off by N. The paper adds
+    the noise "to the hole frame": with ``pivot="hole"`` N acts in the target hole's frame
+    (crate_rest * H * N^-1 * H^-1, H = the hole in the crate), so a rotation error turns the
+    believed hole about its own centre. ``pivot="crate"`` turns it about the crate origin
+    (crate_rest * N^-1), which also shifts a corner hole ~10 mm per 3 deg."""
+    error = tf.inverse(perturbation_pose(noise))
+    if pivot == "crate":
+        return tf.compose(crate_rest, error)
+    return tf.compose(
+        tf.compose(tf.compose(crate_rest, hole_in_crate), error), tf.inverse(hole_in_crate)
+    )
+
+
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     """Causal moving average over the last ``window`` samples (fewer at the start)."""
     if window <= 1 or len(values) == 0:
@@ -121,11 +140,12 @@ def run_trial(
     ``believed_crate``: the crate pose the robot plans the path in (world), e.g. the one visual
     servoing measured from M2; by default the drawn crate noise decides it (below).
 
-    Noise: the crate noise N_c (about the crate's origin) is realised as the error of the crate
-    pose the robot believes — the path is planned in the hole frame of crate_rest * N_c^-1 while
-    the crate rests flat on the table. The bottle-to-hole relative pose is exactly that of a
-    crate perturbed by N_c, without a crate floating above or sunk into the table. The bottle
-    noise N_b is the bottle's pose error in the gripper (about the bottle frame's origin).
+    Noise: the crate noise N_c is realised as the error of the crate pose the robot believes
+    (:func:`believed_crate_pose`, about the hole or the crate origin as the scene's
+    ``noise.crate_pivot`` says) while the crate rests flat on the table. The bottle-to-hole
+    relative pose is exactly that of a crate perturbed by N_c, without a crate floating above
+    or sunk into the table. The bottle noise N_b is the bottle's pose error in the gripper
+    (about the bottle frame's origin).
     """
     scene.reset()
     g, d, cid = scene.geom, scene.drive, scene.cid
@@ -133,8 +153,11 @@ def run_trial(
     traj = trajectory(path, d)
     n = len(traj)
     if believed_crate is None:
-        believed_crate = tf.compose(
-            scene.crate_rest, tf.inverse(perturbation_pose(spec.perturbation.crate))
+        believed_crate = believed_crate_pose(
+            scene.crate_rest,
+            scene.hole_in_crate,
+            spec.perturbation.crate,
+            scene.config.noise.crate_pivot,
         )
     hole = tf.compose(believed_crate, scene.hole_in_crate)
     bottle_noise = perturbation_pose(spec.perturbation.bottle)

@@ -18,7 +18,8 @@ from scipy.spatial.transform import Rotation
 
 from piflog.errors import InputError
 from piflog.model import CameraIntrinsics, Pose
-from piflog.vision.markers import MarkerConfig
+from piflog.scene import MarkerConfig
+from piflog.vision.markers import aruco_dictionary
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,7 @@ class MarkerDetector:
         # The default (3 px) lost 2-3 % of fully visible markers on rendered frames (OpenCV 5.1,
         # tests/test_vision_detect.py); 0 found every one, with no duplicate.
         params.minDistanceToBorder = 0
-        self._detector = cv2.aruco.ArucoDetector(markers.aruco_dictionary, params)
+        self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(markers), params)
         self._clahe = (
             cv2.createCLAHE(
                 clipLimit=self.settings.clahe_clip_limit,

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from piflog import transforms as tf
 from piflog.model import Pose
-from piflog.sim import transforms as tf
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
 

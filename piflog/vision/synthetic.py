@@ -15,7 +15,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from piflog.model import CameraIntrinsics, Pose
-from piflog.vision.markers import MarkerConfig
+from piflog.scene import MarkerConfig
+from piflog.vision.markers import aruco_dictionary
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,7 @@ def marker_texture(
     config: MarkerConfig, marker_id: int, *, px: int = 480, quiet: float = 0.25
 ) -> np.ndarray:
     """The marker (black square of ``px`` pixels) on a white quiet zone ``quiet`` x side wide."""
-    square = cv2.aruco.generateImageMarker(config.aruco_dictionary, marker_id, px, borderBits=1)
+    square = cv2.aruco.generateImageMarker(aruco_dictionary(config), marker_id, px, borderBits=1)
     pad = round(px * quiet)
     return cv2.copyMakeBorder(square, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
 

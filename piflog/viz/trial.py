@@ -41,11 +41,10 @@ import polars as pl
 import rerun as rr
 
 from piflog.analysis.displacement import DETECTIONS, GROUND_TRUTH, MARKER, series_from_poses
-from piflog.errors import InputError
 from piflog.model import FORCE_LIMIT_N, CameraIntrinsics, OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.reader import Dataset
-from piflog.sim.geometry import SceneGeometry
+from piflog.scene import SceneGeometry
 
 # --------------------------------------------------------------------------- entity layout
 
@@ -152,18 +151,21 @@ def scene_geometry(scene: Mapping[str, Any] | None) -> tuple[SceneGeometry, bool
     nested = scene.get("geometry")
     source: Mapping[str, Any] = nested if isinstance(nested, Mapping) else scene
     known = {f.name for f in fields(SceneGeometry)}
-    values = {k: v for k, v in source.items() if k in known and isinstance(v, int | float)}
+    values: dict[str, Any] = {
+        k: v for k, v in source.items() if k in known and isinstance(v, int | float)
+    }
     if not values:
         return SceneGeometry(), False
     try:
-        return SceneGeometry.from_dict(values), True
-    except (TypeError, ValueError, InputError):
+        geometry = SceneGeometry(**values)
+    except TypeError:
         return SceneGeometry(), False
+    return (SceneGeometry(), False) if geometry.problems() else (geometry, True)
 
 
 def _log_bodies(rec: rr.RecordingStream, scene: str, geo: SceneGeometry) -> None:
     """Static primitives in each body's own frame (the simulator's frames, see
-    ``piflog/sim/geometry.py``): crate at its bounding-box centre, hole at the centre of its top
+    ``piflog/scene.py``): crate at its bounding-box centre, hole at the centre of its top
     opening, bottle at the centre of its bottom, all z up."""
     mm = 1e-3
     cx, cy, cz = geo.crate_size_mm

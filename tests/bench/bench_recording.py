@@ -24,10 +24,11 @@ import numpy as np
 import zstandard
 from mcap.writer import CompressionType
 
-from piflog.model import Grid, NoiseModel, OutcomeLabel, TrialOutcome, trial_seed
+from piflog.model import Grid, OutcomeLabel, TrialOutcome, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset, writer
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import chunk_topics, read_chunk, read_summary
+from piflog.scene import NoiseModel
 
 SECOND = 1_000_000_000
 BODIES = ("bottle", "crate", "hole", "marker_m1", "marker_m2", "marker_m3")
