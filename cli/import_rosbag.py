@@ -10,7 +10,7 @@ import typer
 
 from cli.common import err_console, progress, warn
 from piflog.errors import InputError
-from piflog.vision.rosbag import import_rosbag, parse_pose_topics, read_trials_csv
+from piflog.sessions.rosbag import import_rosbag, parse_pose_topics, read_trials_csv
 
 
 def command(

@@ -16,7 +16,7 @@ from piflog.recording.labels import Label, read_labels_csv
 from piflog.scene import MarkerConfig
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
-from piflog.vision.real import (
+from piflog.sessions.real import (
     LiveObserver,
     PlannedTrial,
     RealSessionResult,

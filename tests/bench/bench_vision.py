@@ -26,7 +26,7 @@ from piflog.model import ActionParams
 from piflog.recording import SessionInfo, open_dataset
 from piflog.scene import MarkerConfig
 from piflog.vision.detect import DetectorSettings, MarkerDetector
-from piflog.vision.real import PlannedTrial, record_real
+from piflog.sessions.real import PlannedTrial, record_real
 from piflog.vision.sources import VideoSource
 from piflog.vision.synthetic import default_intrinsics, random_scene, render
 

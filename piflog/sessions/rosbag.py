@@ -10,7 +10,6 @@ Trials and labels come from a CSV ``trial,start_s,end_s[,d]`` in seconds from th
 
 from __future__ import annotations
 
-import csv
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,10 +23,12 @@ from piflog.errors import InputError
 from piflog.model import ActionParams, CameraIntrinsics, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
+from piflog.sessions.csvfiles import read_csv_rows
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+TRIALS_OPTIONAL = ("d", "x_mm", "phi_deg", "note")
 
 
 @dataclass(frozen=True)
@@ -54,28 +55,15 @@ class ImportResult:
 def read_trials_csv(path: str | os.PathLike[str]) -> tuple[list[TrialSpan], bool]:
     """The trials CSV; returns the spans and whether it gave parameter sets."""
     p = Path(path)
-    expected = "trial,start_s,end_s[,d][,x_mm,phi_deg][,note]"
-    if not p.is_file():
-        raise InputError(f"trials {p}: no such file (expected a CSV with header {expected})")
-    try:
-        with open(p, newline="", encoding="utf-8-sig") as f:
-            rows = [r for r in csv.reader(f) if any(c.strip() for c in r)]
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(f"trials {p}: cannot read as CSV ({exc})") from None
-    header = [h.strip().lower() for h in rows[0]] if rows else []
-    known = {"trial", "start_s", "end_s", "d", "x_mm", "phi_deg", "note"}
-    if (
-        header[:3] != ["trial", "start_s", "end_s"]
-        or not set(header) <= known
-        or (("x_mm" in header) != ("phi_deg" in header))
-    ):
-        raise InputError(f"trials {p}: header {','.join(header)!r}, expected {expected}")
+    header, rows = read_csv_rows(
+        p, what="trials", required=("trial", "start_s", "end_s"), optional=TRIALS_OPTIONAL
+    )
+    if ("x_mm" in header) != ("phi_deg" in header):
+        raise InputError(f"trials {p}: x_mm and phi_deg come together (one is missing)")
     has_params = "x_mm" in header
     spans: list[TrialSpan] = []
-    for line, row in enumerate(rows[1:], start=2):
-        if len(row) != len(header):
-            raise InputError(f"trials {p}:{line}: {len(row)} fields, expected {len(header)}")
-        cell = dict(zip(header, (c.strip() for c in row), strict=True))
+    for row in rows:
+        cell, line = row.cells, row.line
         try:
             trial, start, end = int(cell["trial"]), float(cell["start_s"]), float(cell["end_s"])
             params = (
@@ -96,8 +84,6 @@ def read_trials_csv(path: str | os.PathLike[str]) -> tuple[list[TrialSpan], bool
             )
         d = OutcomeLabel.parse(cell["d"], what=f"trials {p}:{line}: d") if cell.get("d") else None
         spans.append(TrialSpan(trial, start, end, d, params, cell.get("note", "")))
-    if not spans:
-        raise InputError(f"trials {p}: no rows below the header")
     return spans, has_params
 
 

@@ -13,7 +13,6 @@ a trial, seen between trials, or dropped; for a file, the source's frame count i
 
 from __future__ import annotations
 
-import csv
 import os
 import queue
 import signal
@@ -31,6 +30,7 @@ from piflog.model import ActionParams, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.recording.labels import Label
+from piflog.sessions.csvfiles import read_csv_rows
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import Frame, FrameSource
 
@@ -54,25 +54,6 @@ class PlannedTrial:
     rep: int
 
 
-def _read_csv(path: str | os.PathLike[str], header: Sequence[str], what: str) -> list[list[str]]:
-    p = Path(path)
-    expected = ",".join(header)
-    if not p.is_file():
-        raise InputError(f"{what} {p}: no such file (expected a CSV with header {expected})")
-    try:
-        with open(p, newline="", encoding="utf-8-sig") as f:
-            rows = [r for r in csv.reader(f) if any(c.strip() for c in r)]
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(f"{what} {p}: cannot read as CSV ({exc})") from None
-    got = [h.strip().lower() for h in rows[0]] if rows else []
-    if got != list(header):
-        raise InputError(f"{what} {p}: header {','.join(got)!r}, expected {expected}")
-    for line, row in enumerate(rows[1:], start=2):
-        if len(row) != len(header):
-            raise InputError(f"{what} {p}:{line}: {len(row)} fields, expected {len(header)}")
-    return [[c.strip() for c in r] for r in rows[1:]]
-
-
 def read_plan(
     path: str | os.PathLike[str], *, shuffle_seed: int | None = None
 ) -> list[PlannedTrial]:
@@ -80,21 +61,22 @@ def read_plan(
     paper: 10 sets x 10 trials), or shuffled by ``shuffle_seed``."""
     trials: list[PlannedTrial] = []
     reps: dict[ActionParams, int] = {}
-    for line, row in enumerate(_read_csv(path, ("x_mm", "phi_deg", "trials"), "plan"), start=2):
+    _, rows = read_csv_rows(path, what="plan", required=("x_mm", "phi_deg", "trials"))
+    for row in rows:
         try:
-            params = ActionParams(float(row[0]), float(row[1]))
-            count = int(row[2])
+            params = ActionParams(float(row.cells["x_mm"]), float(row.cells["phi_deg"]))
+            count = int(row.cells["trials"])
         except ValueError:
             raise InputError(
-                f"plan {path}:{line}: expected numbers x_mm, phi_deg and an integer trials"
+                f"plan {path}:{row.line}: expected numbers x_mm, phi_deg and an integer trials"
             ) from None
         if not (np.isfinite(params.x_mm) and np.isfinite(params.phi_deg)) or count < 1:
-            raise InputError(f"plan {path}:{line}: finite x_mm, phi_deg and trials >= 1 expected")
+            raise InputError(
+                f"plan {path}:{row.line}: finite x_mm, phi_deg and trials >= 1 expected"
+            )
         for _ in range(count):
             reps[params] = reps.get(params, 0) + 1
             trials.append(PlannedTrial(params, reps[params]))
-    if not trials:
-        raise InputError(f"plan {path}: no rows below the header x_mm,phi_deg,trials")
     if shuffle_seed is not None:
         order = np.random.default_rng(shuffle_seed).permutation(len(trials))
         trials = [trials[i] for i in order]
@@ -105,11 +87,11 @@ def read_segments(path: str | os.PathLike[str]) -> list[tuple[int, int]]:
     """The segments CSV ``trial,start_frame,end_frame`` (0-based, inclusive), trials 1, 2, ...
     in order, not overlapping."""
     out: list[tuple[int, int]] = []
-    for line, row in enumerate(
-        _read_csv(path, ("trial", "start_frame", "end_frame"), "segments"), start=2
-    ):
+    _, rows = read_csv_rows(path, what="segments", required=("trial", "start_frame", "end_frame"))
+    for row in rows:
+        line = row.line
         try:
-            trial, start, end = (int(v) for v in row)
+            trial, start, end = (int(row.cells[k]) for k in ("trial", "start_frame", "end_frame"))
         except ValueError:
             raise InputError(f"segments {path}:{line}: expected three integers") from None
         if trial != len(out) + 1:
@@ -120,8 +102,6 @@ def read_segments(path: str | os.PathLike[str]) -> list[tuple[int, int]]:
                 "overlap the trial before"
             )
         out.append((start, end))
-    if not out:
-        raise InputError(f"segments {path}: no rows below the header trial,start_frame,end_frame")
     return out
 
 
