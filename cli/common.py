@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from collections.abc import Iterable
 from typing import Annotated
 
@@ -72,3 +73,15 @@ ConnectOption = Annotated[
         show_default=False,
     ),
 ]
+
+
+def plural(count: int, word: str, many: str | None = None) -> str:
+    """``1 trial``, ``2 trials`` (``many`` for an irregular plural)."""
+    return f"{count} {word if count == 1 else (many or word + 's')}"
+
+
+def interrupted(signum: int | None, message: str) -> typer.Exit:
+    """Say what an interrupted command kept (one line on stderr); returns the exit to raise:
+    128 + the signal, as a shell reports it (SIGINT 130, SIGTERM 143)."""
+    err_console.print(f"piflog: interrupted: {message}", markup=False, soft_wrap=True)
+    return typer.Exit(128 + int(signum or signal.SIGINT))

@@ -14,8 +14,6 @@ from piflog.model import Grid
 from piflog.recording import SessionInfo
 from piflog.recording.labels import Label, read_labels_csv
 from piflog.scene import MarkerConfig
-from piflog.vision.calibration import load_intrinsics
-from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.sessions.real import (
     LiveObserver,
     PlannedTrial,
@@ -24,6 +22,8 @@ from piflog.sessions.real import (
     read_segments,
     record_real,
 )
+from piflog.vision.calibration import load_intrinsics
+from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.vision.sources import FrameSource, open_source
 
 

@@ -4,14 +4,26 @@ from __future__ import annotations
 
 import contextlib
 import secrets
+import shlex
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from cli.common import ConnectOption, RerunOption, console, progress
-from piflog.errors import InputError
+from cli.common import (
+    ConnectOption,
+    RerunOption,
+    console,
+    interrupted,
+    plural,
+    progress,
+    warn,
+)
+from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams, Grid, TrialOutcome
+
+if TYPE_CHECKING:
+    from piflog.sim.sweep import SweepSummary
 
 
 def command(
@@ -56,7 +68,7 @@ def command(
         int | None,
         typer.Option(
             "--workers",
-            help="Worker processes (Ray actors). Default: every core.",
+            help="Worker processes (with --backend ray: Ray actors). Default: every core.",
             show_default=False,
         ),
     ] = None,
@@ -67,8 +79,13 @@ def command(
         ),
     ] = False,
     fps: Annotated[
-        float, typer.Option("--fps", help="Frames per second of simulated time with --images.")
-    ] = 10.0,
+        float | None,
+        typer.Option(
+            "--fps",
+            help="Frames per second of simulated time (needs --images). Default: 10.",
+            show_default=False,
+        ),
+    ] = None,
     resume: Annotated[
         bool,
         typer.Option(
@@ -106,9 +123,13 @@ def command(
     Each trial is recorded (start with noise and planned path, phases, contact forces every
     physics step, ground-truth poses at 30 Hz, outcome) so that `piflog analyze DIR` rebuilds
     the maps from the files alone.
+
+    Ctrl-C (or SIGTERM) stops cleanly: each worker finishes or drops the trial in hand and
+    closes its shard, and the command prints how to resume (exit code 130, or 143 on SIGTERM).
     """
     # imported here: pybullet (which prints a banner) loads only for this command
     from piflog.sim.sweep import (
+        ResumeConflictError,
         SweepConfig,
         check_new_out_dir,
         default_out_dir,
@@ -120,8 +141,11 @@ def command(
         raise InputError(f"--reps {reps}: expected an integer >= 1")
     if workers is not None and workers < 1:
         raise InputError(f"--workers {workers}: expected an integer >= 1")
-    if fps <= 0:
-        raise InputError(f"--fps {fps}: expected a number of frames per second > 0")
+    if fps is not None and not images:
+        raise InputError(f"--fps {fps:g} needs --images (it is the rate of the camera frames)")
+    if fps is not None and fps <= 0:
+        raise InputError(f"--fps {fps:g}: expected a number of frames per second > 0")
+    rate = (10.0 if fps is None else fps) if images else None
     if backend not in ("local", "ray"):
         raise InputError(f"--backend {backend!r}: expected local or ray")
     if blind and not servo:
@@ -130,31 +154,39 @@ def command(
     if resume:
         if out is None:
             raise InputError("--resume needs -o DIR: the sweep folder to finish")
-        config = resume_config(
-            out,
-            grid=parsed_grid,
-            reps=reps,
-            seed=seed,
-            image_rate_hz=(fps if images else None),
-        )
+        try:
+            config = resume_config(out, grid=parsed_grid, reps=reps, seed=seed, image_rate_hz=rate)
+        except ResumeConflictError as exc:
+            flag = {"image_rate_hz": "--fps"}.get(exc.name, f"--{exc.name}")
+            raise InputError(
+                f"{flag} conflicts with {out} (recorded with {exc.recorded}); leave it out "
+                "to resume"
+            ) from None
     else:
         config = SweepConfig.new(
             parsed_grid or Grid.paper(),
             reps=5 if reps is None else reps,
             seed=secrets.randbelow(2**31) if seed is None else seed,
-            image_rate_hz=fps if images else 0.0,
+            image_rate_hz=rate or 0.0,
             servo=servo,
             blind=blind,
         )
         if out is None:
             out = default_out_dir()
             out.parent.mkdir(parents=True, exist_ok=True)
-        check_new_out_dir(out)
+        try:
+            check_new_out_dir(out)
+        except RecordingExistsError as exc:
+            hint = "--resume finishes it, or" if out.is_dir() else "give"
+            raise RecordingExistsError(f"{exc} ({hint} another -o)") from None
     live: Any = None
     if rerun or connect:
-        from piflog.viz.live import LiveSweep
+        from piflog.viz.live import LiveSweep, LiveViewUnavailable
 
-        live = LiveSweep(config.grid, spawn=rerun, connect=connect)
+        try:
+            live = LiveSweep(config.grid, spawn=rerun, connect=connect)
+        except LiveViewUnavailable as exc:
+            warn([f"{exc}: recording without the live view"])
     bar = progress()
     task = bar.add_task("sweep", total=None, rate="")
     state = {"done": 0}
@@ -163,7 +195,8 @@ def command(
         bar.update(task, total=to_run)
         if already:
             console.print(
-                f"resuming {out}: {already} trials complete, {to_run} to run", markup=False
+                f"resuming {out}: {plural(already, 'trial')} complete, {to_run} to run",
+                markup=False,
             )
 
     def on_result(row: dict[str, Any]) -> None:
@@ -191,4 +224,31 @@ def command(
                 on_start=on_start,
                 on_result=on_result,
             )
-    console.print(summary.line(), markup=False, soft_wrap=True)
+    if live is not None:
+        warn(live.warnings)
+    if summary.stopped_by is not None and not out.exists():
+        raise interrupted(summary.stopped_by, "stopped before the first trial: nothing recorded")
+    console.print(summary_line(summary), markup=False, soft_wrap=True)
+    if summary.stopped_by is not None:
+        resume_command = f"piflog record sim --resume -o {shlex.quote(str(out))}"
+        raise interrupted(
+            summary.stopped_by,
+            f"{summary.complete} of {plural(summary.planned, 'trial')} kept, every shard "
+            f"closed; resume with: {resume_command}",
+        )
+
+
+def summary_line(summary: SweepSummary) -> str:
+    share = 100.0 * summary.successes / summary.complete if summary.complete else 0.0
+    resumed = (
+        f" ({summary.already_done} already done, {summary.ran} run now)"
+        if summary.already_done
+        else ""
+    )
+    where = f" -> {summary.out_dir}" if summary.out_dir is not None else ""
+    return (
+        f"{summary.complete}/{plural(summary.planned, 'trial')}{resumed}, "
+        f"{plural(summary.successes, 'success', 'successes')} ({share:.1f} %), "
+        f"{summary.elapsed_s:.1f} s ({summary.rate:.1f} trials/s, "
+        f"{plural(summary.workers, 'worker')}), seed {summary.seed}{where}"
+    )

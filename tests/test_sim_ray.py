@@ -36,9 +36,8 @@ def test_ray_backend_matches_local(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     a = open_dataset(tmp_path / "local").trials().select(COLUMNS).sort("key")
     b = open_dataset(tmp_path / "ray").trials().select(COLUMNS).sort("key")
     assert a.equals(b)
-    assert sorted(f.name for f in (tmp_path / "ray").glob("*.mcap")) == [
-        "shard-000.mcap",
-        "shard-001.mcap",
-    ]
+    shards = sorted(f.name for f in (tmp_path / "ray").glob("*.mcap"))
+    # one per actor, and one per run an actor took over at the end
+    assert shards[:2] == ["shard-000.mcap", "shard-001.mcap"] and len(shards) <= 4, shards
     assert open_dataset(tmp_path / "ray").warnings == []
     assert os.environ.get("RAY_USAGE_STATS_ENABLED") == "0"

@@ -4,6 +4,7 @@ input, the markers file, rendered frames (real pybullet, real MCAP files, the re
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import signal
@@ -23,7 +24,8 @@ from piflog.model import Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig, NoiseModel, SceneConfig
-from piflog.sim.sweep import SweepConfig, batches, plan_trials, run_sweep
+from piflog.sim.sweep import ShardScheduler, SweepConfig, batches, plan_trials, run_sweep
+from piflog.sim.trial import TRIAL_SLOT_NS
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = "x=-10:10:5,phi=-20:20:10"  # 5 x 5 cells
@@ -53,6 +55,28 @@ def table(folder: Path) -> pl.DataFrame:
     return open_dataset(folder).trials().select(TABLE_COLUMNS).sort("key")
 
 
+def shard_spans(folder: Path) -> dict[str, tuple[int, int]]:
+    """Each shard's [first, last] log time, from its summary through mcap's own reader (which
+    fails on a shard left without one)."""
+    from mcap.reader import make_reader
+
+    spans = {}
+    for f in sorted(folder.glob("shard-*.mcap")):
+        with open(f, "rb") as stream:
+            reader = make_reader(stream)
+            stats = reader.get_summary().statistics
+            assert sum(1 for _ in reader.iter_messages()) == stats.message_count
+        spans[f.name] = (stats.message_start_time, stats.message_end_time)
+    return spans
+
+
+def assert_one_timeline(folder: Path, before_ns: int) -> None:
+    """Shards never overlap in time, and none ends after ``before_ns`` (no future)."""
+    spans = sorted(shard_spans(folder).values())
+    assert all(a[1] < b[0] for a, b in itertools.pairwise(spans)), spans
+    assert spans[-1][1] <= before_ns
+
+
 def cli(*args: str, **kw) -> subprocess.CompletedProcess[str]:
     """The real command in a subprocess, as a user runs it."""
     return subprocess.run(
@@ -79,6 +103,7 @@ def cli_here(capsys, *args: str) -> subprocess.CompletedProcess[str]:
 def reference(tmp_path_factory) -> Path:
     """The uninterrupted sweep, 2 workers, through the CLI."""
     out = tmp_path_factory.mktemp("ref") / "sweep"
+    t0 = time.time_ns()
     r = cli(
         "record",
         "sim",
@@ -95,13 +120,15 @@ def reference(tmp_path_factory) -> Path:
     )
     assert r.returncode == 0, r.stderr
     assert f"{5 * 5 * REPS}/{5 * 5 * REPS} trials" in r.stdout
+    assert_one_timeline(out, t0)
     return out
 
 
 def test_reference_sweep_records_every_trial(reference: Path) -> None:
     ds = open_dataset(reference)
     assert ds.warnings == []
-    assert sorted(f.name for f in ds.files) == ["shard-000.mcap", "shard-001.mcap"]
+    names = sorted(f.name for f in ds.files)  # one per worker, and one per run taken over
+    assert names[:2] == ["shard-000.mcap", "shard-001.mcap"] and len(names) <= 6, names
     markers = yaml.safe_load((reference / "markers.yaml").read_text())
     assert markers == SceneConfig().markers.to_dict()
     sessions = ds.sessions()
@@ -150,10 +177,106 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
     assert outcome["success"] is True and outcome["d"] in (3, 4, 5)
 
 
+def slots(folder: Path) -> pl.DataFrame:
+    """Each trial's start on the virtual clock, as a slot number from the clock's origin."""
+    base = open_dataset(folder).sessions()[0]["extra"]["base_ns"]
+    t = open_dataset(folder).trials().sort("key")
+    return t.select("key", slot=(pl.col("start_ns") - base) / TRIAL_SLOT_NS)
+
+
 def test_same_table_with_one_worker(reference: Path, tmp_path: Path) -> None:
     config = SweepConfig.new(Grid.parse(GRID), reps=REPS, seed=SEED)
     run_sweep(config, tmp_path / "one", workers=1)
     assert table(tmp_path / "one").equals(table(reference))
+    assert slots(tmp_path / "one").equals(slots(reference))  # start times too
+    assert [f.name for f in open_dataset(tmp_path / "one").files] == ["shard-000.mcap"]
+
+
+def interrupt(out: Path, sig: signal.Signals, *, group: bool, after: int = 6):
+    """Start the reference sweep into ``out``, send ``sig`` once ``after`` trials are on disk
+    (to the process group, as a terminal's Ctrl-C, or to the command alone); returns the
+    finished process and its output."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli.main", "record", "sim", "--grid", GRID, "--reps", str(REPS),
+         "--seed", str(SEED), "--workers", "2", "-o", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+        # a shell running the tests in the background may ignore SIGINT; a terminal does not
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+        try:
+            if open_dataset(out).trials().height >= after:
+                break
+        except Exception:  # folder or shards not there yet
+            continue
+    assert proc.poll() is None, "the sweep ended before it could be interrupted"
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    return proc.returncode, stdout, stderr
+
+
+def test_ctrl_c_closes_every_shard_and_resume_finishes_the_sweep(
+    reference: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "interrupted"
+    t0 = time.time_ns()
+    code, stdout, stderr = interrupt(out, signal.SIGINT, group=True)
+    assert code == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    kept = open_dataset(out)
+    assert kept.warnings == []  # every shard has its summary: nothing torn
+    partial = kept.trials().height
+    assert 0 < partial < 50
+    line = [x for x in stderr.splitlines() if x.startswith("piflog: interrupted")]
+    assert line == [
+        f"piflog: interrupted: {partial} of 50 trials kept, every shard closed; resume with: "
+        f"piflog record sim --resume -o {out}"
+    ], stderr
+    assert f"{partial}/50 trials" in stdout
+    shard_spans(out)  # mcap's own reader reads each shard through its summary
+    r = cli("record", "sim", "--resume", "-o", str(out), "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    assert table(out).equals(table(reference))
+    assert slots(out).equals(slots(reference))
+    assert_one_timeline(out, t0)  # the resumed shards fill the gaps the interrupted ones left
+
+
+def test_sigterm_to_the_command_alone_stops_cleanly(tmp_path: Path) -> None:
+    out = tmp_path / "terminated"
+    code, _, stderr = interrupt(out, signal.SIGTERM, group=False)
+    assert code == 143, stderr
+    assert "Traceback" not in stderr and "piflog: interrupted: " in stderr
+    assert open_dataset(out).warnings == []
+    assert len(shard_spans(out)) > 0 and open_dataset(out).trials().height > 0
+
+
+def test_shard_scheduler_gives_each_shard_one_run_of_slots() -> None:
+    config = SweepConfig.new(Grid.parse(GRID), reps=REPS, seed=SEED)
+    todo = [s for s in plan_trials(config) if not 10 <= s.index < 14]  # a resume's gap
+    scheduler = ShardScheduler(todo, workers=3, batch=2, first_shard=4)
+    by_shard: dict[int, list[int]] = {}
+    worker = 0
+    active = {0, 1, 2}
+    while active:  # workers ask in turn; one is three times as fast as the others
+        for _ in range(3 if worker == 0 else 1):
+            task = scheduler.next_task(worker)
+            if task is None:
+                active.discard(worker)
+                break
+            by_shard.setdefault(task.shard, []).extend(s.index for s in task.specs)
+        worker = (worker + 1) % 3
+    handed = sorted(i for indexes in by_shard.values() for i in indexes)
+    assert handed == [s.index for s in todo]  # every trial once
+    assert min(by_shard) == 4
+    for indexes in by_shard.values():  # one unbroken run of slots per shard, in order
+        assert indexes == list(range(indexes[0], indexes[0] + len(indexes)))
+    assert len(by_shard) > 3  # the fast worker took over the end of the slow ones' runs
 
 
 def test_kill_9_and_resume_gives_the_same_table(reference: Path, tmp_path: Path) -> None:

@@ -1,10 +1,12 @@
 """``--backend ray``: the sweep's trials as Ray tasks on actors (extra ``piflog[ray]``).
 
 Each actor is a :class:`~piflog.sim.sweep.SweepWorker`: it builds the scene once and writes its
-own shard into the output folder (which must be on a filesystem every node sees). The trial
-function, seeds, virtual clock and saved start state are the local backend's, so the same seed
-gives the same trial table. Connects to the cluster in ``RAY_ADDRESS`` when set, else starts a
-local Ray instance on 127.0.0.1 with one CPU per worker (and stops it afterwards).
+shards into the output folder (which must be on a filesystem every node sees). The trial
+function, seeds, virtual clock, saved start state and the scheduling of trials into shards are
+the local backend's, so the same seed gives the same trial table. SIGINT / SIGTERM: no new task
+goes out, the actors finish the ones they hold and close their shards. Connects to the
+cluster in ``RAY_ADDRESS`` when set, else starts a local Ray instance on 127.0.0.1 with one CPU
+per worker (and stops it afterwards).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from piflog.errors import InputError
+from piflog.sim.pool import IN_FLIGHT, StopFlag
 from piflog.sim.trial import TrialSpec
 
 
@@ -22,7 +25,7 @@ def _import_ray() -> Any:
     try:
         import ray
     except ImportError:
-        raise InputError("--backend ray needs Ray: pip install 'piflog[ray]'") from None
+        raise InputError("the Ray backend needs Ray: pip install 'piflog[ray]'") from None
     return ray
 
 
@@ -33,8 +36,12 @@ def run_on_ray(
     workers: int,
     first_shard: int,
     collect: Callable[[dict[str, Any]], None],
+    stop: StopFlag,
 ) -> None:
-    from piflog.sim.sweep import batches
+    """The local backend's scheduling (:class:`~piflog.sim.sweep.ShardScheduler`) on actors:
+    each actor holds up to two tasks; once ``stop`` is set no task is sent, the ones out are
+    awaited and every actor closes its shard."""
+    from piflog.sim.sweep import ShardScheduler, batch_size
 
     ray = _import_ray()
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
@@ -53,20 +60,29 @@ def run_on_ray(
             started = True
     try:
         actor_cls = ray.remote(num_cpus=1)(_Actor)
-        actors = []
+        out = None if folder is None or not config.record else str(folder)
+        actors = [actor_cls.remote(config, out) for _ in range(workers)]
+        scheduler = ShardScheduler(
+            todo, workers, batch_size(config, len(todo), workers), first_shard
+        )
+        pending: dict[Any, int] = {}  # task ref -> actor
+
+        def feed(k: int) -> None:
+            while not stop.is_set() and sum(1 for a in pending.values() if a == k) < IN_FLIGHT:
+                task = scheduler.next_task(k)
+                if task is None:
+                    return
+                pending[actors[k].handle.remote(task)] = k
+
         for k in range(workers):
-            shard = first_shard + k
-            path = (
-                None
-                if folder is None or not config.record
-                else str(folder / f"shard-{shard:03d}.mcap")
-            )
-            actors.append(actor_cls.remote(config, path, shard))
-        pool = ray.util.ActorPool(actors)
-        work = batches(config, todo, workers)
-        for rows in pool.map_unordered(lambda actor, batch: actor.run_batch.remote(batch), work):
-            for row in rows:
-                collect(row)
+            feed(k)
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.25)
+            for ref in ready:
+                k = pending.pop(ref)
+                for row in ray.get(ref):
+                    collect(row)
+                feed(k)
         ray.get([a.close.remote() for a in actors])
     finally:
         if started:
@@ -74,13 +90,13 @@ def run_on_ray(
 
 
 class _Actor:
-    def __init__(self, config: Any, path: str | None, shard: int) -> None:
+    def __init__(self, config: Any, out_dir: str | None) -> None:
         from piflog.sim.sweep import SweepWorker
 
-        self.worker = SweepWorker(config, Path(path) if path else None, shard)
+        self.worker = SweepWorker(config, Path(out_dir) if out_dir else None)
 
-    def run_batch(self, specs: list[TrialSpec]) -> list[dict[str, Any]]:
-        return self.worker.run_batch(specs)
+    def handle(self, task: Any) -> list[dict[str, Any]]:
+        return self.worker.handle(task)
 
     def close(self) -> None:
         self.worker.close()

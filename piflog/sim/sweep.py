@@ -5,28 +5,38 @@
     config = SweepConfig.new(Grid.paper(), reps=5, seed=1)
     summary = run_sweep(config, "recordings/sweep-1", workers=2)
 
-A process pool over the cores; each worker builds the scene once (in the pool initializer) and
-writes its own MCAP shard (``shard-NNN.mcap``; every shard carries the same session id and its
-``shard`` number). Trial i of the full trial list (cells x-major, then repetitions) gets the noise
-seed ``trial_seed(seed, cell, rep)`` and the virtual time slot ``base_ns + i * TRIAL_SLOT_NS``,
-and starts from the same saved physics state, so the trial table does not depend on the number
-of workers or their order.
+Worker processes (:mod:`piflog.sim.pool`); each builds the scene once and writes MCAP shards
+(``shard-NNN.mcap``; every shard carries the same session id and its ``shard`` number). Trial i
+of the full trial list (cells x-major, then repetitions) gets the noise seed
+``trial_seed(seed, cell, rep)`` and the virtual time slot ``base_ns + i * TRIAL_SLOT_NS``, and
+starts from the same saved physics state, so the trial table (start times included) does not
+depend on the number of workers or their order.
+
+The virtual clock ends where the sweep started (``base_ns`` = the start minus the sweep's
+length), so no log time lies in the future. Each shard holds one unbroken run of trial slots
+(:class:`ShardScheduler`), so shards never overlap in time: opened together (Foxglove), they
+make one timeline.
 
 Resume: the session record holds everything a run needs (grid, reps, seed, noise, scene, the
 clock base), so :func:`resume_config` rebuilds the config from the folder, and :func:`run_sweep`
 runs only the trials without a complete copy there, into new shard files.
+
+Stopping: SIGINT or SIGTERM ends the run cleanly (see :mod:`piflog.sim.pool`): every worker
+finishes or drops the trial in hand and closes its shard; :attr:`SweepSummary.stopped_by`
+names the signal, and a resume runs the rest.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import contextlib
 import os
 import re
+import signal
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from multiprocessing import util as mp_util
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +46,7 @@ from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams, Grid, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.scene import SceneConfig
+from piflog.sim.pool import StopFlag, WorkerPool, catch_stop_signals
 from piflog.sim.scene import Scene
 from piflog.sim.trial import TRIAL_SLOT_NS, TrialResult, TrialSpec, record_trial, run_trial
 
@@ -66,6 +77,7 @@ class SweepConfig:
 
     @classmethod
     def new(cls, grid: Grid, *, reps: int = 5, seed: int = 0, **kw: Any) -> SweepConfig:
+        kw.setdefault("base_ns", clock_origin(len(grid) * reps))
         return cls(grid=grid, reps=reps, seed=seed, **kw)
 
     def session_info(self, shard: int, intrinsics: Any = None) -> SessionInfo:
@@ -124,38 +136,80 @@ def plan_trials(config: SweepConfig) -> list[TrialSpec]:
     return specs
 
 
+def clock_origin(trials: int, now_ns: int | None = None) -> int:
+    """The virtual clock's origin for a sweep of ``trials`` starting now: its last slot ends
+    now (a log time in the future would put the sweep ahead of everything else a user opens)."""
+    return (time.time_ns() if now_ns is None else now_ns) - trials * TRIAL_SLOT_NS
+
+
 def trial_start_ns(config: SweepConfig, spec: TrialSpec) -> int:
     return config.base_ns + spec.index * TRIAL_SLOT_NS
+
+
+def shard_name(shard: int) -> str:
+    return f"shard-{shard:03d}.mcap"
 
 
 # --------------------------------------------------------------------------- one worker
 
 
 class SweepWorker:
-    """A scene and (when recording) one shard writer: what each pool worker or Ray actor holds."""
+    """A scene and (when recording) the shard it writes: what each worker process or Ray actor
+    holds. :meth:`handle` runs a :class:`ShardTask`, opening the task's shard first when it is
+    not the one open (a worker that takes over the end of another's run starts a new shard)."""
 
-    def __init__(self, config: SweepConfig, shard_path: Path | None, shard: int) -> None:
+    def __init__(self, config: SweepConfig, out_dir: Path | None) -> None:
         self.config = config
+        self.out_dir = out_dir if config.record else None
         self.scene = Scene(config.scene)
         self.recorder: Recorder | None = None
+        self.shard: int | None = None
         self.detector: Any = None
         if config.servo:  # the vision part's detector, configured by the scene's markers file
             from piflog.vision.detect import MarkerDetector
 
             self.detector = MarkerDetector(config.scene.markers, self.scene.intrinsics)
-        if config.record and shard_path is not None:
-            info = config.session_info(shard, self.scene.intrinsics)
-            self.recorder = Recorder(shard_path, info)
+
+    def open_shard(self, shard: int, start_ns: int) -> None:
+        """Close the open shard and start ``shard``, its session record at ``start_ns`` (the
+        slot of its first trial: a shard's messages all lie within its own span)."""
+        self.close_shard()
+        self.shard = shard
+        if self.out_dir is not None:
+            info = self.config.session_info(shard, self.scene.intrinsics)
+            self.recorder = Recorder(
+                self.out_dir / shard_name(shard), replace(info, created_ns=start_ns)
+            )
             self.recorder.open()
+
+    def close_shard(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        self.shard = None
+
+    def handle(self, task: ShardTask, stop: StopFlag | None = None) -> list[dict[str, Any]]:
+        """Run a task's trials into its shard; with ``stop`` set, the trials not yet begun are
+        dropped (a resume runs them)."""
+        if task.shard != self.shard:
+            self.open_shard(task.shard, trial_start_ns(self.config, task.specs[0]))
+        return self.run_batch(task.specs, stop=stop.is_set if stop is not None else None)
 
     def run(self, spec: TrialSpec) -> dict[str, Any]:
         return self.run_batch([spec])[0]
 
-    def run_batch(self, specs: Sequence[TrialSpec]) -> list[dict[str, Any]]:
+    def run_batch(
+        self, specs: Sequence[TrialSpec], *, stop: Callable[[], bool] | None = None
+    ) -> list[dict[str, Any]]:
         """Run trials, then record them all, then return their rows (so a row the caller sees
         is on disk). Recording a batch back to back, not each trial between physics, finds its
-        code and data still in the caches: measured, half the recording's cost per trial."""
-        done = [self._simulate(spec) for spec in specs]
+        code and data still in the caches: measured, half the recording's cost per trial.
+        ``stop()`` true: the trials not yet begun are left out."""
+        done = []
+        for spec in specs:
+            if stop is not None and stop():
+                break
+            done.append(self._simulate(spec))
         if self.recorder is not None:
             for result, _, record_options in done:
                 record_trial(self.recorder, result, **record_options)
@@ -206,29 +260,90 @@ class SweepWorker:
         return result, row, record_options
 
     def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
+        self.close_shard()
         self.scene.close()
 
 
-_worker: SweepWorker | None = None
+@dataclass(frozen=True)
+class ShardTask:
+    """Trials for one worker, to record into ``shard``."""
+
+    shard: int
+    specs: list[TrialSpec]
 
 
-def _init_worker(config: SweepConfig, out_dir: str | None, counter: Any, first_shard: int) -> None:
-    global _worker
-    with counter.get_lock():
-        k = first_shard + counter.value
-        counter.value += 1
-    path = Path(out_dir) / f"shard-{k:03d}.mcap" if out_dir is not None else None
-    _worker = SweepWorker(config, path, k)
-    # closes the shard (summary + indexes) when the pool lets the worker exit
-    mp_util.Finalize(_worker, _worker.close, exitpriority=10)
+@dataclass
+class _Run:
+    """Trials with consecutive indexes (slots), handed out from ``next`` up to ``end``."""
+
+    specs: Sequence[TrialSpec]
+    next: int
+    end: int
+    shard: int = -1
+
+    @property
+    def left(self) -> int:
+        return self.end - self.next
 
 
-def _run_batch(specs: list[TrialSpec]) -> list[dict[str, Any]]:
-    assert _worker is not None, "worker not initialised"
-    return _worker.run_batch(specs)
+class ShardScheduler:
+    """Hands out a sweep's trials so that every shard holds one unbroken run of slots.
+
+    The trials to run are cut where their indexes jump (a resume runs the gaps an earlier run
+    left) and, until there is one run per worker, the longest run is halved. Each worker takes
+    a run, a new shard, and goes through it batch by batch; a worker whose run is done takes
+    the next run, or the second half of what is left of the longest one (a new shard again),
+    which keeps every worker busy to the end while no two shards interleave in time.
+    """
+
+    def __init__(
+        self, todo: Sequence[TrialSpec], workers: int, batch: int, first_shard: int = 0
+    ) -> None:
+        self.batch = max(1, batch)
+        self.next_shard = first_shard
+        runs: list[_Run] = []
+        for i, spec in enumerate(todo):
+            if runs and spec.index == todo[i - 1].index + 1:
+                runs[-1].end = i + 1
+            else:
+                runs.append(_Run(todo, i, i + 1))
+        while runs and len(runs) < workers:
+            longest = max(runs, key=lambda r: r.left)
+            if longest.left < 2:
+                break
+            mid = longest.next + longest.left // 2
+            runs.insert(runs.index(longest) + 1, _Run(todo, mid, longest.end))
+            longest.end = mid
+        self.waiting = deque(runs)
+        self.current: dict[int, _Run] = {}
+
+    def next_task(self, worker: int) -> ShardTask | None:
+        run = self.current.get(worker)
+        if run is None or run.left <= 0:
+            run = self._take()
+            if run is None:
+                self.current.pop(worker, None)
+                return None
+            run.shard = self.next_shard
+            self.next_shard += 1
+            self.current[worker] = run
+        specs = list(run.specs[run.next : min(run.next + self.batch, run.end)])
+        run.next += len(specs)
+        return ShardTask(run.shard, specs)
+
+    def _take(self) -> _Run | None:
+        if self.waiting:
+            return self.waiting.popleft()
+        busy = [r for r in self.current.values() if r.left > 0]
+        if not busy:
+            return None
+        victim = max(busy, key=lambda r: r.left)
+        if victim.left < 2 * self.batch:  # not worth a shard: its worker ends it soon
+            return None
+        mid = victim.next + victim.left // 2
+        stolen = _Run(victim.specs, mid, victim.end)
+        victim.end = mid
+        return stolen
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -246,30 +361,34 @@ class SweepSummary:
     workers: int
     seed: int
     session_id: str
+    stopped_by: signal.Signals | None = None  # SIGINT / SIGTERM: the run was interrupted
 
-    def line(self) -> str:
-        rate = self.ran / self.elapsed_s if self.elapsed_s > 0 else 0.0
-        share = 100.0 * self.successes / self.complete if self.complete else 0.0
-        resumed = (
-            f" ({self.already_done} already done, {self.ran} run now)" if self.already_done else ""
-        )
-        where = f" -> {self.out_dir}" if self.out_dir is not None else ""
-        return (
-            f"{self.complete}/{self.planned} trials{resumed}, {self.successes} successes "
-            f"({share:.1f} %), {self.elapsed_s:.1f} s ({rate:.1f} trials/s, {self.workers} "
-            f"workers), seed {self.seed}{where}"
-        )
+    @property
+    def rate(self) -> float:
+        """Trials run per second."""
+        return self.ran / self.elapsed_s if self.elapsed_s > 0 else 0.0
 
 
 def check_new_out_dir(folder: Path) -> None:
     """A new sweep's folder must not exist (piflog never overwrites) and needs its parent."""
+    if folder.is_dir():
+        raise RecordingExistsError(f"{folder}: already exists; piflog never overwrites a sweep")
     if folder.exists():
         raise RecordingExistsError(
-            f"{folder}: already exists; piflog never overwrites a sweep (use --resume to "
-            "finish it, or another -o)"
+            f"{folder}: is a file; a sweep writes a new folder of shards, and piflog never "
+            "overwrites"
         )
     if not folder.parent.is_dir():
         raise InputError(f"{folder}: folder {folder.parent} does not exist")
+
+
+class ResumeConflictError(InputError):
+    """An option given to a resume disagrees with the sweep's stored config."""
+
+    def __init__(self, folder: Path, name: str, recorded: str) -> None:
+        self.name = name  # the config's name: grid, reps, seed, image_rate_hz
+        self.recorded = recorded
+        super().__init__(f"{name} conflicts with {folder} (recorded with {recorded})")
 
 
 def existing_shards(out_dir: Path) -> list[int]:
@@ -278,7 +397,8 @@ def existing_shards(out_dir: Path) -> list[int]:
 
 def resume_config(out_dir: str | Path, **requested: Any) -> SweepConfig:
     """The config stored in a sweep folder. ``requested`` options that are not None must agree
-    with it (grid as a Grid, reps, seed, image_rate_hz); a conflict is an InputError."""
+    with it (grid as a Grid, reps, seed, image_rate_hz); a conflict is a
+    :class:`ResumeConflictError`."""
     folder = Path(out_dir)
     if not folder.is_dir():
         raise InputError(f"{folder}: no such sweep folder to resume")
@@ -296,10 +416,7 @@ def resume_config(out_dir: str | Path, **requested: Any) -> SweepConfig:
     for name, value in requested.items():
         if value is not None and value != stored[name]:
             shown = "the stored grid" if name == "grid" else repr(stored[name])
-            raise InputError(
-                f"--{name.replace('_', '-')} conflicts with {folder} (recorded with {shown}); "
-                "leave it out to resume"
-            )
+            raise ResumeConflictError(folder, name, shown)
     return config
 
 
@@ -317,10 +434,15 @@ def run_sweep(
     backend: str = "local",
     on_start: Callable[[int, int], None] | None = None,
     on_result: Callable[[dict[str, Any]], None] | None = None,
+    stop: StopFlag | None = None,
 ) -> SweepSummary:
     """Run (or resume) a sweep into ``out_dir`` (None with ``config.record`` False: nothing is
     written). ``on_start(to_run, already_done)`` is called once before the first trial,
-    ``on_result(row)`` after each completed trial, in the caller's process."""
+    ``on_result(row)`` after each completed trial, in the caller's process.
+
+    SIGINT and SIGTERM stop the run cleanly (every shard closed, the trials done kept) and the
+    summary's ``stopped_by`` names the signal; a caller that handles the signals itself passes
+    its own ``stop`` flag, set when it wants the run to end."""
     n_workers = (os.cpu_count() or 1) if workers is None else workers
     if n_workers < 1:
         raise InputError(f"workers {workers}: expected an integer >= 1")
@@ -328,43 +450,53 @@ def run_sweep(
         raise InputError(f"backend {backend!r}: expected 'local' or 'ray'")
     specs = plan_trials(config)
     folder = None if out_dir is None else Path(out_dir)
-    done: set[str] = set()
-    first_shard = 0
-    if folder is not None and config.record:
-        if resume:
-            done = completed_keys(folder, config.session_id)
-            shards = existing_shards(folder)
-            first_shard = shards[-1] + 1 if shards else 0
-        else:
-            check_new_out_dir(folder)
-            folder.mkdir()
-            # the scene's markers file, for `piflog record real --markers` / the vision part
-            config.scene.markers.write(folder / "markers.yaml")
-    todo = [s for s in specs if s.key not in done]
-    already = len(specs) - len(todo)
-    if on_start is not None:
-        on_start(len(todo), already)
-    rows: list[dict[str, Any]] = []
+    flag = stop if stop is not None else StopFlag()
+    with catch_stop_signals(flag) if stop is None else contextlib.nullcontext(flag):
+        done: set[str] = set()
+        first_shard = 0
+        created = False
+        if folder is not None and config.record:
+            if resume:
+                done = completed_keys(folder, config.session_id)
+                shards = existing_shards(folder)
+                first_shard = shards[-1] + 1 if shards else 0
+            else:
+                check_new_out_dir(folder)
+                folder.mkdir()
+                created = True
+                # the scene's markers file, for `piflog record real --markers` / the vision part
+                config.scene.markers.write(folder / "markers.yaml")
+        todo = [s for s in specs if s.key not in done]
+        already = len(specs) - len(todo)
+        if on_start is not None:
+            on_start(len(todo), already)
+        rows: list[dict[str, Any]] = []
 
-    def collect(row: dict[str, Any]) -> None:
-        rows.append(row)
-        if on_result is not None:
-            on_result(row)
+        def collect(row: dict[str, Any]) -> None:
+            rows.append(row)
+            if on_result is not None:
+                on_result(row)
 
-    t0 = time.perf_counter()
-    n_workers = max(1, min(n_workers, len(todo))) if todo else n_workers
-    if todo:
-        if backend == "ray":
-            from piflog.sim.ray_backend import run_on_ray
+        t0 = time.perf_counter()
+        n_workers = max(1, min(n_workers, len(todo))) if todo else n_workers
+        if todo and not flag.is_set():
+            if backend == "ray":
+                from piflog.sim.ray_backend import run_on_ray
 
-            run_on_ray(config, todo, folder, n_workers, first_shard, collect)
-        else:
-            _run_local(config, todo, folder, n_workers, first_shard, collect)
-    elapsed = time.perf_counter() - t0
-    if folder is not None and config.record:
+                run_on_ray(config, todo, folder, n_workers, first_shard, collect, flag)
+            else:
+                _run_local(config, todo, folder, n_workers, first_shard, collect, flag)
+        elapsed = time.perf_counter() - t0
+    if created and folder is not None and not existing_shards(folder):
+        # stopped before a worker opened its shard: nothing was recorded, leave nothing behind
+        (folder / "markers.yaml").unlink(missing_ok=True)
+        folder.rmdir()
+    if folder is not None and config.record and folder.is_dir() and existing_shards(folder):
         table = open_dataset(folder).trials()
         table = table.filter(table["session"] == config.session_id)
         complete, successes = table.height, int(table["success"].sum())
+    elif folder is not None and config.record:
+        complete, successes = 0, 0
     else:
         complete, successes = len(rows), sum(bool(r["success"]) for r in rows)
     return SweepSummary(
@@ -378,6 +510,7 @@ def run_sweep(
         workers=n_workers,
         seed=config.seed,
         session_id=config.session_id,
+        stopped_by=flag.signal,
     )
 
 
@@ -388,44 +521,32 @@ def _run_local(
     workers: int,
     first_shard: int,
     collect: Callable[[dict[str, Any]], None],
+    stop: StopFlag,
 ) -> None:
-    ctx = mp.get_context("fork")
-    counter = ctx.Value("i", 0)
-    out = str(folder) if folder is not None and config.record else None
-    pool = ctx.Pool(workers, _init_worker, (config, out, counter, first_shard))
-    try:
-        for rows in pool.imap_unordered(_run_batch, batches(config, todo, workers)):
-            for row in rows:
-                collect(row)
-        pool.close()  # workers exit normally: their shards are closed with a summary
-        pool.join()
-    except BaseException:
-        pool.terminate()
-        pool.join()
-        raise
+    scheduler = ShardScheduler(todo, workers, batch_size(config, len(todo), workers), first_shard)
+    out = folder if config.record else None
+
+    def on_rows(_worker: int, rows: list[dict[str, Any]]) -> None:
+        for row in rows:
+            collect(row)
+
+    pool = WorkerPool(lambda: SweepWorker(config, out), workers, stop)
+    pool.run(scheduler.next_task, on_rows)
 
 
-def batches(config: SweepConfig, todo: Sequence[TrialSpec], workers: int) -> list[list[TrialSpec]]:
-    """The trials in batches for the workers: up to 8 trials (recorded together, see
+def batch_size(config: SweepConfig, trials: int, workers: int) -> int:
+    """Trials a worker runs, then records, at a time: up to 8 (recorded together, see
     :meth:`SweepWorker.run_batch`), fewer when there are few trials, so that every worker gets
     ~16 batches; one trial a batch with camera frames (``--images``, or the servo's), which
     would wait in memory for the batch."""
     frames = config.image_rate_hz > 0 or config.servo
-    size = 1 if frames else max(1, min(8, len(todo) // (workers * 16)))
+    return 1 if frames else max(1, min(8, trials // (workers * 16)))
+
+
+def batches(config: SweepConfig, todo: Sequence[TrialSpec], workers: int) -> list[list[TrialSpec]]:
+    """The trials in batches of :func:`batch_size`, in order."""
+    size = batch_size(config, len(todo), workers)
     return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
-
-
-def run_inline(
-    config: SweepConfig, specs: Sequence[TrialSpec], shard_path: Path | None
-) -> list[dict[str, Any]]:
-    """Run trials in this process with one scene (tests, small jobs)."""
-    worker = SweepWorker(
-        replace(config, record=config.record and shard_path is not None), shard_path, 0
-    )
-    try:
-        return [worker.run(s) for s in specs]
-    finally:
-        worker.close()
 
 
 def default_out_dir(root: str | Path = "recordings") -> Path:

@@ -21,10 +21,19 @@ The API (small and stable; the recorders call only this)::
 or server already running (``rerun --serve-web`` prints its URL); ``save=PATH`` also writes the
 stream to an ``.rrd``. With none of them the calls do nothing visible: logging never fails a
 recording. The streams are the process's own (:class:`rerun.RecordingStream`, no global state).
+
+A live view is an extra and never fails a recording: a viewer that cannot be reached (nothing
+listens at ``connect``; no display to spawn one on) is :class:`LiveViewUnavailable`, raised at
+once by the constructor (Rerun itself would retry for 6 s and fail at the first flush, and wait
+5 s more when disconnecting); trouble later (the viewer closed while recording) becomes a line
+in ``warnings``.
 """
 
 from __future__ import annotations
 
+import os
+import socket
+import sys
 import uuid
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -34,6 +43,7 @@ from typing import Any, Self
 import numpy as np
 import rerun as rr
 
+from piflog.errors import PiflogError
 from piflog.model import FORCE_LIMIT_N, ActionParams, CameraIntrinsics, Grid, Pose, TrialOutcome
 from piflog.viz import blueprints
 from piflog.viz.trial import DETECTION_COLOR
@@ -45,6 +55,51 @@ CELL_PX = 12
 _NOT_YET = (60, 60, 60)
 
 
+#: Seconds to wait for a viewer's port to answer.
+CONNECT_TIMEOUT_S = 1.0
+#: Seconds the last flush may take when a live view closes.
+CLOSE_FLUSH_S = 3.0
+
+
+class LiveViewUnavailable(PiflogError):
+    """No viewer to stream to: the message says why (one line)."""
+
+
+def has_display() -> bool:
+    """Whether a native window can open: on Linux and the BSDs an X11 or Wayland display must
+    be named; macOS and Windows always have one."""
+    if sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+def grpc_address(url: str) -> tuple[str, int]:
+    """Host and port of a Rerun gRPC URL (``rerun+http://HOST:PORT/proxy``)."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url.replace("rerun+", "", 1))
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise LiveViewUnavailable(
+            f"{url}: not a Rerun viewer URL (expected rerun+http://HOST:PORT/proxy)"
+        )
+    return parts.hostname, port or (443 if parts.scheme == "https" else 80)
+
+
+def check_reachable(url: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Raise :class:`LiveViewUnavailable` unless something accepts connections at ``url``."""
+    host, port = grpc_address(url)
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise LiveViewUnavailable(f"no Rerun viewer reachable at {url} ({reason})") from None
+
+
 def live_stream(
     application_id: str,
     *,
@@ -54,14 +109,28 @@ def live_stream(
     blueprint: rr.blueprint.Blueprint | None = None,
     spawn_port: int = 9876,
 ) -> rr.RecordingStream:
-    """A recording stream to a spawned viewer, a running one (``connect``), and/or a file."""
+    """A recording stream to a spawned viewer, a running one (``connect``), and/or a file.
+    Raises :class:`LiveViewUnavailable` when the viewer cannot be reached."""
+    if spawn and not has_display():
+        raise LiveViewUnavailable(
+            "cannot open a Rerun viewer: no display (DISPLAY and WAYLAND_DISPLAY are unset)"
+        )
+    if connect:
+        check_reachable(connect)
     rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
     rec.set_log_time_enabled(False)  # piflog sets log_time itself: the recording's clock
     rec.set_log_tick_enabled(False)
     sinks: list[Any] = []
     if spawn:
         rec.spawn(port=spawn_port, connect=False)
-        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
+        spawned = f"rerun+http://127.0.0.1:{spawn_port}/proxy"
+        try:
+            check_reachable(spawned)
+        except LiveViewUnavailable:
+            raise LiveViewUnavailable(
+                f"the spawned Rerun viewer does not listen at {spawned} (it could not start)"
+            ) from None
+        sinks.append(rr.GrpcSink(spawned))
     if connect:
         sinks.append(rr.GrpcSink(connect))
     if save is not None:
@@ -69,6 +138,18 @@ def live_stream(
     if sinks:
         rec.set_sinks(*sinks, default_blueprint=blueprint)
     return rec
+
+
+def close_stream(stream: rr.RecordingStream) -> list[str]:
+    """Flush and disconnect a live stream; a viewer gone meanwhile is a warning, not an error
+    (the flush waits at most :data:`CLOSE_FLUSH_S`)."""
+    try:
+        stream.flush(timeout_sec=CLOSE_FLUSH_S)
+    except Exception as exc:  # the Rerun SDK raises RuntimeError when the viewer is gone
+        stream.disconnect()
+        return [f"live view: {exc}; the recording is not affected"]
+    stream.disconnect()
+    return []
 
 
 def _colorize(values: np.ndarray, lo: float, hi: float, stops: np.ndarray) -> np.ndarray:
@@ -108,6 +189,7 @@ class LiveSweep:
     ) -> None:
         self.grid = grid
         self.root = root
+        self.warnings: list[str] = []
         self._own_stream = stream is None
         self.stream = stream or live_stream(
             "piflog_sweep",
@@ -192,9 +274,8 @@ class LiveSweep:
         )
 
     def close(self) -> None:
-        self.stream.flush()
         if self._own_stream:
-            self.stream.disconnect()
+            self.warnings.extend(close_stream(self.stream))
 
 
 class LiveCamera:
@@ -213,6 +294,7 @@ class LiveCamera:
         root: str = f"{LIVE_ROOT}/real",
     ) -> None:
         self.root = root
+        self.warnings: list[str] = []
         sweep_root = f"{root}/sweep" if grid is not None else None
         self._own_stream = stream is None
         self.stream = stream or live_stream(
@@ -318,6 +400,5 @@ class LiveCamera:
         self.stream.log(f"{self.root}/log", rr.TextLog(text))
 
     def close(self) -> None:
-        self.stream.flush()
         if self._own_stream:
-            self.stream.disconnect()
+            self.warnings.extend(close_stream(self.stream))

@@ -60,8 +60,9 @@ def _init_pair(config: SweepConfig, folder: str, counter: Any) -> None:
     with counter.get_lock():
         k = counter.value
         counter.value += 1
-    rec = SweepWorker(config, Path(folder) / f"shard-{k:03d}.mcap", k)
-    bare = SweepWorker(replace(config, record=False), None, k)
+    rec = SweepWorker(config, Path(folder))
+    rec.open_shard(k, config.base_ns)
+    bare = SweepWorker(replace(config, record=False), None)
     _pair = (rec, bare)
     mp_util.Finalize(rec, rec.close, exitpriority=10)
 
