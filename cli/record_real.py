@@ -3,12 +3,22 @@
 from __future__ import annotations
 
 import contextlib
+import signal
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from cli.common import ConnectOption, RerunOption, console, err_console, progress, warn
+from cli.common import (
+    ConnectOption,
+    RerunOption,
+    console,
+    err_console,
+    interrupted,
+    plural,
+    progress,
+    warn,
+)
 from piflog.errors import InputError
 from piflog.model import Grid
 from piflog.recording import SessionInfo
@@ -18,6 +28,7 @@ from piflog.sessions.real import (
     LiveObserver,
     PlannedTrial,
     RealSessionResult,
+    numbers,
     read_plan,
     read_segments,
     record_real,
@@ -138,6 +149,18 @@ def command(
     prompt = labels is None and not no_prompt
     if prompt and (frames_per_trial is not None or segments is not None):
         raise InputError("--frames-per-trial and --segments need --no-prompt or --labels")
+    if not prompt and (frames_per_trial is None) == (segments is None):
+        raise InputError(
+            "without prompts (--no-prompt, --labels), trials are cut by --frames-per-trial N "
+            "or by --segments CSV (one of them)"
+        )
+    if frames_per_trial is not None and frames_per_trial < 1:
+        raise InputError(f"--frames-per-trial {frames_per_trial}: expected an integer >= 1")
+    if prompt and not realtime:
+        raise InputError(
+            "--fast replays without pacing, which an operator cannot follow: use it with "
+            "--no-prompt or --labels"
+        )
     intrinsics = load_intrinsics(calib)
     marker_config = MarkerConfig.load(markers)
     trials = read_plan(plan, shuffle_seed=shuffle)
@@ -170,15 +193,18 @@ def command(
     with contextlib.ExitStack() as stack:
         live = None
         if rerun or connect:
-            from piflog.viz.live import LiveCamera
+            from piflog.viz.live import LiveCamera, LiveViewUnavailable
 
             plan_grid = Grid(
                 x_mm=tuple(sorted({t.params.x_mm for t in trials})),
                 phi_deg=tuple(sorted({t.params.phi_deg for t in trials})),
             )
-            live = stack.enter_context(
-                LiveCamera(intrinsics, grid=plan_grid, spawn=rerun, connect=connect)
-            )
+            try:
+                live = stack.enter_context(
+                    LiveCamera(intrinsics, grid=plan_grid, spawn=rerun, connect=connect)
+                )
+            except LiveViewUnavailable as exc:
+                warn([f"{exc}: recording without the live view"])
         result = _record(
             output,
             session,
@@ -194,18 +220,33 @@ def command(
     if result.interrupted and prompt:
         err_console.print()  # end the prompt line that Ctrl-C cut
     warn(result.warnings)
-    labelled = sum(t.d is not None for t in result.trials if t.complete)
-    err_console.print(
-        f"{output}: {result.complete_trials} trials kept ({labelled} labelled), "
-        f"{result.frames_logged} frames logged, {result.frames_dropped} dropped "
-        f"(source delivered {result.frames_read})",
-        markup=False,
-        highlight=False,
-        soft_wrap=True,
-    )
+    if live is not None:
+        warn(live.warnings)
+    for line in summary_lines(output, result):
+        err_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if result.interrupted:
-        err_console.print("piflog: interrupted: every finished trial is kept", markup=False)
-        raise typer.Exit(130)
+        raise interrupted(signal.SIGINT, "every finished trial is kept")
+
+
+def summary_lines(output: Path, result: RealSessionResult) -> list[str]:
+    """What was recorded: trials against the plan, frames, frames with markers (per session
+    and per trial)."""
+    labelled = sum(t.d is not None for t in result.trials if t.complete)
+    missing = (
+        f"; plan trials {numbers(result.not_recorded)} not recorded" if result.not_recorded else ""
+    )
+    lines = [
+        f"{output}: {result.complete_trials} of {plural(result.planned, 'planned trial')} kept "
+        f"({labelled} labelled){missing}; {plural(result.frames_logged, 'frame')} logged, "
+        f"{result.frames_with_markers} with markers, {result.frames_dropped} dropped (source "
+        f"delivered {result.frames_read})"
+    ]
+    if result.trials:
+        per_trial = ", ".join(
+            f"{t.trial}: {t.frames_with_markers}/{t.frames}" for t in result.trials
+        )
+        lines.append(f"frames with markers per trial: {per_trial}")
+    return lines
 
 
 def _record(

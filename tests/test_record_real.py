@@ -158,7 +158,7 @@ def test_bad_inputs_are_one_line_errors_and_nothing_is_lost(inputs, tmp_path, ru
     r = run_cli(
         *[a if a != str(inputs / "video.avi") else "nope.avi" for a in base_args(inputs, new)]
     )
-    assert r.returncode == 2 and "source 'nope.avi'" in r.stderr
+    assert r.returncode == 2 and "source nope.avi: no such file" in r.stderr
     r = run_cli(*[a if a != str(inputs / "video.avi") else "7" for a in base_args(inputs, new)])
     assert r.returncode == 2 and r.stderr.strip() == (
         "piflog: error: source 7: no camera with that index can be opened"
@@ -338,3 +338,138 @@ def test_live_view_streams_frames_and_maps(inputs, tmp_path, run_cli):
     labels = column(chunks, "/live/real/camera/image/detections", "LineStrips2D:labels")
     assert {"marker_m1 (id 1)", "marker_m2 (id 2)", "marker_m3 (id 3)"} <= set(labels[0])
     assert column(chunks, "/live/real/sweep/success_map", "Image:buffer")
+
+
+def write_video(path: Path, frames: list[np.ndarray], size: tuple[int, int] = (640, 480)) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, size)
+    for frame in frames:
+        writer.write(frame if frame.ndim == 3 else cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
+    writer.release()
+    return path
+
+
+def replace_arg(args: list[str], old: str, new: str) -> list[str]:
+    return [new if a == old else a for a in args]
+
+
+def test_source_ending_before_the_plan_names_the_trials_left_out(inputs, tmp_path, run_cli):
+    """A plan of 6 trials, 30 frames each, from a 120-frame video: trials 5-6 and their labels
+    are not recorded, and the command says so."""
+    (tmp_path / "six.csv").write_text("x_mm,phi_deg,trials\n3.5,5,4\n-10,-30,2\n")
+    (tmp_path / "labels.csv").write_text("trial,d\n1,5\n2,4\n3,1\n4,5\n5,2\n6,0\n")
+    out = tmp_path / "short.mcap"
+    args = replace_arg(base_args(inputs, out), str(inputs / "plan.csv"), str(tmp_path / "six.csv"))
+    r = run_cli(*args, "--labels", str(tmp_path / "labels.csv"), "--frames-per-trial", "30",
+                "--fast")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if line.startswith("piflog: warning")]
+    assert len(warnings) == 1, r.stderr
+    assert (
+        "the source ended after 4 of the plan's 6 trials: trials 5-6 (x=-10,phi=-30)"
+        in (warnings[0])
+    )
+    assert "their labels (trials 5-6) are not recorded either" in warnings[0]
+    assert "4 of 6 planned trials kept (4 labelled); plan trials 5-6 not recorded" in r.stderr
+    assert open_dataset([out]).trials().height == 4
+
+
+def test_no_markers_seen_is_warned_and_counted(inputs, tmp_path, run_cli):
+    blank = write_video(tmp_path / "blank.avi", [np.full((480, 640), 128, np.uint8)] * 20)
+    (tmp_path / "two.csv").write_text("x_mm,phi_deg,trials\n3.5,5,2\n")
+    out = tmp_path / "blank.mcap"
+    args = replace_arg(base_args(inputs, out), str(inputs / "video.avi"), str(blank))
+    args = replace_arg(args, str(inputs / "plan.csv"), str(tmp_path / "two.csv"))
+    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "10", "--fast")
+    assert r.returncode == 0, r.stderr
+    assert "piflog: warning: no marker seen in any of the 20 frames logged" in r.stderr
+    assert "20 frames logged, 0 with markers" in r.stderr
+    assert "frames with markers per trial: 1: 0/10, 2: 0/10" in r.stderr
+    # markers in some trials only: the trial without is named
+    rng = np.random.default_rng(2)
+    marked = [render(K, random_scene(rng, K, [1, 2]), CONFIG, supersample=2) for _ in range(10)]
+    mixed = write_video(tmp_path / "mixed.avi", marked + [np.full((480, 640), 128, np.uint8)] * 10)
+    out2 = tmp_path / "mixed.mcap"
+    args = replace_arg(base_args(inputs, out2), str(inputs / "video.avi"), str(mixed))
+    args = replace_arg(args, str(inputs / "plan.csv"), str(tmp_path / "two.csv"))
+    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "10", "--fast")
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if line.startswith("piflog: warning")]
+    assert warnings == ["piflog: warning: trial 2: no marker seen in its 10 frames"], r.stderr
+    assert "frames with markers per trial: 1: 10/10, 2: 0/10" in r.stderr
+
+
+def test_interactive_warns_before_asking_d_when_no_marker_was_seen(inputs, tmp_path):
+    blank = write_video(tmp_path / "blank.avi", [np.full((480, 640), 128, np.uint8)] * 150)
+    (tmp_path / "one.csv").write_text("x_mm,phi_deg,trials\n3.5,5,1\n")
+    out = tmp_path / "blank.mcap"
+    args = replace_arg(base_args(inputs, out), str(inputs / "video.avi"), str(blank))
+    term = Pty(replace_arg(args, str(inputs / "plan.csv"), str(tmp_path / "one.csv")))
+    term.expect("Press Enter to start")
+    term.send("\n")
+    term.expect("press Enter to stop")
+    time.sleep(0.3)
+    term.send("\n")
+    before = term.expect("d [0-5]:")
+    assert "(0 with markers)" in before and "Warning: no marker was seen in this trial" in before
+    term.send("1\n")
+    assert term.finish() == 0, term.seen
+
+
+def test_a_refused_source_leaves_no_recording(inputs, tmp_path, run_cli):
+    small = write_video(
+        tmp_path / "small.avi", [np.full((240, 320), 90, np.uint8)] * 10, size=(320, 240)
+    )
+    out = tmp_path / "r.mcap"
+    args = base_args(inputs, out)
+    r = run_cli(*replace_arg(args, str(inputs / "video.avi"), str(small)), "--no-prompt",
+                "--frames-per-trial", "5", "--fast")  # fmt: skip
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == (
+        f"piflog: error: source {small}: frames are 320x240, the calibration is for 640x480: "
+        "calibrate at the camera's resolution"
+    )
+    assert not out.exists()
+    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "30", "--fast")  # same -o, right video
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize(
+    ("markers", "needle"),
+    [
+        ("ids: {m1: 1, m2: 2, m_3: 3}\n", "ids.m_3: unknown marker role (did you mean m3?)"),
+        ("size_m: 5\n", "size_m: 5 m: expected the black square's side in metres"),
+        ("size_m: 0.05\nsizes_m: {m3: 60}\n", "sizes_m.m3: 60 m"),
+    ],
+)
+def test_marker_file_mistakes_are_one_line_errors(inputs, tmp_path, run_cli, markers, needle):
+    (tmp_path / "markers.yaml").write_text(markers)
+    out = tmp_path / "m.mcap"
+    args = replace_arg(base_args(inputs, out), str(inputs / "markers.yaml"),
+                       str(tmp_path / "markers.yaml"))  # fmt: skip
+    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "10", "--fast")
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, r.stderr
+    assert str(tmp_path / "markers.yaml") in r.stderr and not out.exists()
+
+
+def test_missing_video_says_no_such_file(inputs, tmp_path, run_cli):
+    out, gone = tmp_path / "x.mcap", tmp_path / "gone.avi"
+    args = replace_arg(base_args(inputs, out), str(inputs / "video.avi"), str(gone))
+    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "10")
+    assert r.returncode == 2
+    assert r.stderr.strip() == (
+        f"piflog: error: source {gone}: no such file or folder (expected a video or images)"
+    )
+
+
+def test_unreachable_live_view_is_one_warning(inputs, tmp_path, run_cli):
+    out = tmp_path / "l.mcap"
+    r = run_cli(*base_args(inputs, out), "--no-prompt", "--frames-per-trial", "30", "--fast",
+                "--connect", "rerun+http://127.0.0.1:9/proxy")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if "warning" in line.lower()]
+    assert warnings == [
+        "piflog: warning: no Rerun viewer reachable at rerun+http://127.0.0.1:9/proxy "
+        "(Connection refused): recording without the live view"
+    ], r.stderr
+    assert open_dataset([out]).trials().height == 3

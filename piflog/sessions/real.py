@@ -135,10 +135,17 @@ class RealSessionResult:
     source_ended: bool = False
     warnings: list[str] = field(default_factory=list)
     detect_s: float = 0.0  # time spent detecting and logging frames
+    planned: int = 0  # trials in the plan
+    not_recorded: list[int] = field(default_factory=list)  # plan positions (1-based) never begun
+    labels_not_recorded: list[int] = field(default_factory=list)  # their labels, given but unused
 
     @property
     def complete_trials(self) -> int:
         return sum(t.complete for t in self.trials)
+
+    @property
+    def frames_with_markers(self) -> int:
+        return sum(t.frames_with_markers for t in self.trials)
 
 
 Ask = Callable[[str], str]
@@ -318,6 +325,7 @@ def record_real(
     shown every frame and every finished trial.
     """
     tell = tell or (lambda _text: None)
+    by_trial: dict[int, Label] = {}
     if ask is None:
         cuts = _cuts(plan, frames_per_trial, segments)
         by_trial = {label.trial: label for label in labels or ()}
@@ -326,11 +334,14 @@ def record_real(
             raise InputError(f"labels: trial {beyond[0]} is past the {len(cuts)} trials to record")
     elif not source.realtime:
         raise InputError(
-            "--fast replays without pacing, which an operator cannot follow: use it with "
-            "--no-prompt or --labels"
+            "a source read without pacing (as fast as possible) cannot be followed by an "
+            "operator: cut and label its trials without prompts"
         )
+    check_source(source, detector)  # before the output exists: a refused source leaves nothing
     depth = queue_depth or max(8, round(source.fps))  # ~1 s of frames
-    result = RealSessionResult(Path(path), source_frame_count=source.frame_count)
+    result = RealSessionResult(
+        Path(path), source_frame_count=source.frame_count, planned=len(plan)
+    )
     with Recorder(path, session) as rec:
         pump = _Pump(source, depth)
         pump.start()
@@ -348,7 +359,70 @@ def record_real(
             result.frames_dropped = pump.dropped
             result.frames_discarded = pump.discarded
     _check_counts(result)
+    _check_plan(result, plan, by_trial)
+    _check_markers(result)
     return result
+
+
+def check_source(source: FrameSource, detector: MarkerDetector) -> None:
+    """Refuse a source whose frames do not have the calibration's size (when the source knows
+    its size before the first frame)."""
+    k = detector.intrinsics
+    if source.frame_size is not None and source.frame_size != (k.width, k.height):
+        w, h = source.frame_size
+        raise InputError(
+            f"source {source.name}: frames are {w}x{h}, the calibration is for "
+            f"{k.width}x{k.height}: calibrate at the camera's resolution"
+        )
+
+
+def numbers(values: Sequence[int]) -> str:
+    """``1-3, 5, 7-8``: sorted integers with their runs joined."""
+    runs: list[list[int]] = []
+    for v in sorted(values):
+        if runs and v == runs[-1][-1] + 1:
+            runs[-1].append(v)
+        else:
+            runs.append([v])
+    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else f"{r[0]}" for r in runs)
+
+
+def _check_plan(
+    result: RealSessionResult, plan: Sequence[PlannedTrial], labels: Mapping[int, Label]
+) -> None:
+    """Name the planned trials that were never begun (and the labels given for them), unless
+    the operator stopped the session."""
+    missing = list(range(len(result.trials) + 1, len(plan) + 1))
+    result.not_recorded = missing
+    result.labels_not_recorded = sorted(t for t in labels if t in missing)
+    if not missing or result.interrupted:
+        return
+    why = "the source ended" if result.source_ended else "the cuts end"
+    sets = sorted({str(plan[i - 1].params) for i in missing})
+    shown = "; ".join(sets[:4]) + ("; ..." if len(sets) > 4 else "")
+    label_note = (
+        f"; their labels (trials {numbers(result.labels_not_recorded)}) are not recorded either"
+        if result.labels_not_recorded
+        else ""
+    )
+    result.warnings.append(
+        f"{why} after {len(result.trials)} of the plan's {len(plan)} trials: trials "
+        f"{numbers(missing)} ({shown}) were not recorded{label_note}"
+    )
+
+
+def _check_markers(result: RealSessionResult) -> None:
+    """Warn about trials in which no marker was seen (a wrong markers file, dictionary or
+    size, a covered camera): one line for the session when none was seen at all."""
+    if result.frames_logged and not result.frames_with_markers:
+        result.warnings.append(
+            f"no marker seen in any of the {result.frames_logged} frames logged: check the "
+            "markers file (dictionary, ids) against the printed markers, and the camera's view"
+        )
+        return
+    blind = [t for t in result.trials if t.frames and not t.frames_with_markers]
+    for t in blind:
+        result.warnings.append(f"trial {t.trial}: no marker seen in its {t.frames} frames")
 
 
 def _cuts(
@@ -358,7 +432,7 @@ def _cuts(
 ) -> list[tuple[int, int]]:
     if (frames_per_trial is None) == (segments is None):
         raise InputError(
-            "without a prompt, trials are cut by --frames-per-trial N or by --segments CSV "
+            "without prompts, trials are cut by a number of frames per trial or by segments "
             "(one of them)"
         )
     if segments is not None:
@@ -367,7 +441,7 @@ def _cuts(
         return list(segments)
     assert frames_per_trial is not None
     if frames_per_trial < 1:
-        raise InputError(f"--frames-per-trial {frames_per_trial}: expected an integer >= 1")
+        raise InputError(f"frames per trial {frames_per_trial}: expected an integer >= 1")
     n = frames_per_trial
     return [(i * n, i * n + n - 1) for i in range(len(plan))]
 
@@ -559,6 +633,11 @@ def _interactive(
                 f"Trial {trial.number}: {report.frames} frames "
                 f"({report.frames_with_markers} with markers), {report.dropped} dropped"
             )
+            if not report.frames_with_markers:
+                tell(
+                    f"Warning: no marker was seen in this trial's {report.frames} frames "
+                    "(check the camera's view and the markers file before labelling it)."
+                )
             if live.ended.is_set():
                 result.source_ended = True
             report.d = ask_label(ask, tell)

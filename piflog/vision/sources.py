@@ -37,6 +37,7 @@ class FrameSource(Protocol):
     fps: float
     realtime: bool
     frame_count: int | None  # known for files and folders
+    frame_size: tuple[int, int] | None  # (width, height) when known before the first frame
 
     def frames(self) -> Iterator[Frame]: ...
 
@@ -68,6 +69,12 @@ class _Pacer:
         return time.time_ns()
 
 
+def _capture_size(cap: cv2.VideoCapture) -> tuple[int, int] | None:
+    width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0)
+    height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0)
+    return (width, height) if width > 0 and height > 0 else None
+
+
 class CameraSource:
     """A camera device (``cv2.VideoCapture(index)``); frames are stamped when read."""
 
@@ -93,6 +100,7 @@ class CameraSource:
         if height:
             self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
         self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 30.0)
+        self.frame_size = _capture_size(self._cap)
 
     def frames(self) -> Iterator[Frame]:
         index = 0
@@ -121,6 +129,7 @@ class VideoSource:
         self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0) or 30.0
         count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self.frame_count: int | None = count if count > 0 else None
+        self.frame_size = _capture_size(self._cap)
         fourcc = int(self._cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little")
         self._raw = fourcc.upper() == b"MJPG" and bool(self._cap.set(cv2.CAP_PROP_FORMAT, -1))
 
@@ -166,6 +175,8 @@ class ImageFolderSource:
                 f"source {self.path}: folder holds no images ({', '.join(IMAGE_SUFFIXES)})"
             )
         self.frame_count: int | None = len(self.files)
+        first = cv2.imread(str(self.files[0]), cv2.IMREAD_UNCHANGED)
+        self.frame_size = None if first is None else (first.shape[1], first.shape[0])
 
     def frames(self) -> Iterator[Frame]:
         pacer = _Pacer(self.fps, self.realtime)
@@ -189,6 +200,7 @@ class SimCameraSource:
 
     realtime: bool = False
     frame_count: int | None = None
+    frame_size: tuple[int, int] | None = None
 
     def __init__(
         self,
@@ -226,6 +238,8 @@ def open_source(
         return ImageFolderSource(path, fps=fps or 30.0, realtime=realtime)
     if path.is_file():
         return VideoSource(path, realtime=realtime)
+    if path.suffix or len(path.parts) > 1:  # meant as a file or folder
+        raise InputError(f"source {spec}: no such file or folder (expected a video or images)")
     raise InputError(
         f"source {spec!r}: expected a camera index (0, 1, ...), an image folder or a video file"
     )
