@@ -11,7 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, err_console, progress, warn
+from cli.common import console, err_console, progress, spawn_viewer, warn
 from piflog.errors import InputError
 
 if TYPE_CHECKING:
@@ -122,7 +122,7 @@ def command(
         soft_wrap=True,
     )
     if spawn:
-        _spawn(files["rrd"])
+        spawn_viewer(files["rrd"])
 
 
 def _print_peaks(result: Analysis) -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import signal
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -85,3 +87,48 @@ def interrupted(signum: int | None, message: str) -> typer.Exit:
     128 + the signal, as a shell reports it (SIGINT 130, SIGTERM 143)."""
     err_console.print(f"piflog: interrupted: {message}", markup=False, soft_wrap=True)
     return typer.Exit(128 + int(signum or signal.SIGINT))
+
+
+#: Seconds a spawned viewer is watched: one that cannot start (no display, no GPU) ends sooner.
+VIEWER_START_S = 2.0
+
+
+def spawn_viewer(path: Path) -> None:
+    """``--spawn``: open a written ``.rrd`` in a native Rerun viewer that outlives the command.
+    Without a display, or when the viewer ends at once, the error says so (and that the file
+    is written); the viewer's own log goes to a file, never onto the terminal later."""
+    import subprocess
+    import tempfile
+    import time
+
+    from piflog.viz.live import has_display
+    from piflog.viz.replay import rerun_binary
+
+    if not has_display():
+        raise InputError(
+            f"--spawn: no display to open the Rerun viewer on (DISPLAY and WAYLAND_DISPLAY are "
+            f"unset); {path} is written: open it with 'rerun {path}' where there is one"
+        )
+    log = Path(tempfile.gettempdir()) / f"piflog-viewer-{os.getpid()}.log"
+    try:
+        with open(log, "wb") as sink:
+            viewer = subprocess.Popen(
+                [str(rerun_binary()), str(path)],
+                stdout=sink,
+                stderr=sink,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,  # the viewer outlives us
+            )
+    except OSError as exc:
+        raise InputError(f"--spawn: could not start the Rerun viewer: {exc}") from None
+    deadline = time.monotonic() + VIEWER_START_S
+    while time.monotonic() < deadline and viewer.poll() is None:
+        time.sleep(0.1)
+    if viewer.poll() is not None and viewer.returncode != 0:
+        lines = [x for x in log.read_text(errors="replace").splitlines() if x.strip()]
+        why = lines[-1].strip() if lines else f"exit code {viewer.returncode}"
+        raise InputError(
+            f"--spawn: the Rerun viewer could not start ({why}); {path} is written: open it "
+            f"with 'rerun {path}'"
+        )
+    console.print(f"opened {path} in the Rerun viewer", markup=False, soft_wrap=True)

@@ -9,12 +9,16 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, err_console, parse_params, progress, warn
+from cli.common import console, err_console, parse_params, plural, progress, spawn_viewer, warn
 from piflog.errors import InputError
 from piflog.model import ActionParams
 from piflog.recording.reader import open_dataset
 from piflog.viz.blueprints import TrialLayout
+from piflog.viz.live import has_display
 from piflog.viz.replay import (
+    Selection,
+    TooManyTrialsError,
+    ViewExistsError,
     default_layout,
     default_output,
     rerun_binary,
@@ -33,7 +37,16 @@ def command(
         ),
     ],
     trial: Annotated[
-        int | None, typer.Option("--trial", "-t", help="Trial number N (1-based, per file).")
+        str | None,
+        typer.Option(
+            "--trial",
+            "-t",
+            metavar="N|KEY",
+            help="One trial: N, its 1-based number in a file (numbers count per file, so N "
+            "needs one file, e.g. DIR/shard-000.mcap), or its key, unique in the recordings "
+            "(x=MM,phi=DEG,rep=R, as `piflog info` lists).",
+            show_default=False,
+        ),
     ] = None,
     params: Annotated[
         ActionParams | None,
@@ -51,8 +64,9 @@ def command(
         typer.Option(
             "--output",
             "-o",
-            help="The .rrd to write (default: NAME.view.rrd next to the input); an earlier "
-            ".rrd there is replaced, a recording never.",
+            help="The .rrd to write (default: NAME.SELECTION.view.rrd next to the input, e.g. "
+            "NAME.failed.view.rrd, NAME.x3.5_phi5.view.rrd); an earlier view is replaced only "
+            "by a view of the same selection, a recording never.",
         ),
     ] = None,
     layout: Annotated[
@@ -92,10 +106,27 @@ def command(
         raise InputError(f"--layout {layout!r}: expected side or overlay")
     if spawn and serve_web:
         raise InputError("choose one of --spawn and --serve-web")
+    if sum([trial is not None, params is not None, failed, all_trials]) > 1:
+        raise InputError("choose one of --trial, --set, --failed, --all")
+    if spawn and not has_display():
+        raise InputError(
+            "--spawn: no display to open the Rerun viewer on (DISPLAY and WAYLAND_DISPLAY are "
+            "unset): leave --spawn out and open the .rrd where there is one, or use --serve-web"
+        )
+    number = int(trial) if trial is not None and trial.strip().isdigit() else None
+    key = trial.strip() if trial is not None and number is None else None
+    selection = Selection(
+        trial=number, key=key, params=params, failed=failed, all_trials=all_trials
+    )
     ds = open_dataset(paths)
     warn(ds.warnings)
-    selected = select_trials(ds, trial=trial, params=params, failed=failed, all_trials=all_trials)
-    out = output if output is not None else default_output(ds)
+    try:
+        selected = select_trials(
+            ds, trial=number, key=key, params=params, failed=failed, all_trials=all_trials
+        )
+    except InputError as exc:
+        raise InputError(_flagged(selection, exc)) from None
+    out = output if output is not None else default_output(ds, selection)
     if out.suffix == ".mcap":
         raise InputError(f"--output {out}: would overwrite a recording; expected an .rrd path")
     chosen_layout: TrialLayout | None = (
@@ -103,35 +134,47 @@ def command(
     )
     with progress(transient=True) as bar:
         task = bar.add_task("view", total=len(selected), rate="")
-        write_view(
-            ds,
-            selected,
-            out,
-            layout=chosen_layout,
-            on_trial=lambda sel, _summary: bar.advance(task),
-        )
+        try:
+            write_view(
+                ds,
+                selected,
+                out,
+                layout=chosen_layout,
+                on_trial=lambda sel, _summary: bar.advance(task),
+                selection=selection,
+            )
+        except ViewExistsError as exc:
+            raise ViewExistsError(f"{exc} (give another --output, or remove it)") from None
     shown = chosen_layout or default_layout(len(selected))
     console.print(
-        f"wrote {out} ({len(selected)} trial{'s' if len(selected) != 1 else ''}, {shown} layout)"
+        f"wrote {out} ({plural(len(selected), 'trial')}, {shown} layout)",
+        markup=False,
+        soft_wrap=True,
     )
     if spawn:
-        _spawn_viewer(out)
+        spawn_viewer(out)
     elif serve_web:
         _serve_web(out, web_port=web_port, grpc_port=grpc_port)
     else:
-        console.print(f"open it with: rerun {out}")
+        console.print(f"open it with: rerun {out}", markup=False, soft_wrap=True)
 
 
 def _rerun(*args: str) -> list[str]:
     return [str(rerun_binary()), *args]
 
 
-def _spawn_viewer(out: Path) -> None:
-    try:
-        subprocess.Popen(_rerun(str(out)), start_new_session=True)  # the viewer outlives us
-    except OSError as exc:
-        raise InputError(f"--spawn: could not start the Rerun viewer: {exc}") from None
-    console.print(f"opened {out} in the Rerun viewer")
+def _flagged(selection: Selection, exc: InputError) -> str:
+    """A selection error with the option it is about (the library names the trial or set)."""
+    message = str(exc)
+    if isinstance(exc, TooManyTrialsError):
+        return (
+            f"{exc.what}: holds {exc.count} trials; choose with --trial N|KEY, "
+            "--set x=..,phi=.., --failed or --all"
+        )
+    named = selection.trial is not None or selection.key is not None or selection.params
+    if named and message.startswith(("trial ", "set ")):
+        return f"--{message}"
+    return f"--failed: {message}" if selection.failed else message
 
 
 def _serve_web(out: Path, *, web_port: int, grpc_port: int) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import polars as pl
 import pytest
 from rerun.chunk import RrdReader
 from rrd_helpers import column, rerun_server, rrd_chunks, times_ns, verify
@@ -36,7 +37,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_view_one_trial_holds_every_part(recording: Path, run_cli) -> None:
     result = run_cli("view", str(recording), "--trial", "3")
     assert result.returncode == 0, result.stderr
-    out = recording.with_name("sweep.view.rrd")
+    out = recording.with_name("sweep.trial3.view.rrd")  # named after the selection
     assert f"open it with: rerun {out}" in result.stdout
     verify(out)
     chunks = rrd_chunks(out)
@@ -148,6 +149,7 @@ def test_view_shows_label_history(recording: Path, tmp_path: Path) -> None:
     ("args", "expected"),
     [
         (["--trial", "99"], "--trial 99: no such trial"),
+        (["--trial", "x=3.5,phi=5,rep=1"], "--trial x=3.5,phi=5,rep=1: no trial with this key"),
         (["--trial", "1", "--failed"], "choose one of"),
         ([], "holds 6 trials; choose with"),
         (["--all", "-o", "x.mcap"], "would overwrite a recording"),
@@ -319,3 +321,87 @@ def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
         )
     assert {raw.sequence for raw in got} == {20}
     assert len(summary.chunk_indexes) > 100 and stats.chunks <= 4
+
+
+def test_view_set_not_tested_lists_the_nearest_sets(
+    recording: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["view", str(recording), "--set", "x=3.5,phi=5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"piflog: error: --set x=3.5,phi=5: no trial with these parameters in {recording}; "
+        "nearest tested: x=0,phi=5; x=0,phi=0; x=10,phi=5"
+    )
+
+
+def test_views_are_named_after_their_selection_and_never_replace_another(
+    recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec = tmp_path / "sweep.mcap"
+    rec.write_bytes(recording.read_bytes())
+    assert main(["view", str(rec), "--failed"]) == 0
+    assert main(["view", str(rec), "--set", "x=0,phi=5"]) == 0
+    assert main(["view", str(rec), "--set", "x=-10,phi=0"]) == 0
+    failed, cell = tmp_path / "sweep.failed.view.rrd", tmp_path / "sweep.x0_phi5.view.rrd"
+    assert failed.exists() and cell.exists() and (tmp_path / "sweep.x-10_phi0.view.rrd").exists()
+    assert {e.split("/")[2] for e in rrd_chunks(failed) if e.startswith("/trials/")} == {
+        "trial_0003",
+        "trial_0006",
+    }
+    before = failed.read_bytes()
+    capsys.readouterr()
+    assert main(["view", str(rec), "--set", "x=0,phi=5", "-o", str(failed)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"piflog: error: {failed}: holds the view of failed trials; a view of set x=0,phi=5 "
+        "does not replace it (give another --output, or remove it)"
+    ]
+    assert failed.read_bytes() == before
+    other = tmp_path / "notes.rrd"
+    other.write_bytes(b"not a view")
+    assert main(["view", str(rec), "--failed", "-o", str(other)]) == 2
+    assert "is not a piflog view" in capsys.readouterr().err and other.read_bytes() == b"not a view"
+    assert main(["view", str(rec), "--failed"]) == 0  # the same selection is replaced
+    verify(failed)
+
+
+def test_view_trial_by_key(recording: Path, tmp_path: Path) -> None:
+    ds = open_dataset(recording)
+    row = ds.trials().filter(pl.col("trial") == 5).row(0, named=True)
+    out = tmp_path / "k.rrd"
+    assert main(["view", str(recording), "--trial", row["key"], "-o", str(out)]) == 0
+    assert {e.split("/")[2] for e in rrd_chunks(out) if e.startswith("/trials/")} == {"trial_0005"}
+    assert main(["view", str(recording), "--trial", "x=9,phi=9,rep=1", "-o", str(out)]) == 2
+
+
+def test_spawn_without_a_display_says_so_and_writes_nothing(recording: Path, run_cli) -> None:
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = subprocess.run(
+        [sys.executable, "-m", "cli.main", "view", str(recording), "--trial", "2", "--spawn"],
+        capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[1],
+    )  # fmt: skip
+    assert r.returncode == 2 and "opened" not in r.stdout
+    assert r.stderr.strip().startswith("piflog: error: --spawn: no display")
+    assert not recording.with_name("sweep.trial2.view.rrd").exists()
+
+
+def test_spawn_reports_a_viewer_that_cannot_start(
+    recording: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A display is named but none answers: the real viewer binary ends at once, and the error
+    says so instead of claiming success."""
+    from cli.common import spawn_viewer
+    from piflog.errors import InputError
+
+    out = tmp_path / "s.rrd"
+    ds = open_dataset(recording)
+    write_view(ds, select_trials(ds, trial=1), out)
+    monkeypatch.setenv("DISPLAY", ":97")
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(InputError, match="the Rerun viewer could not start") as err:
+        spawn_viewer(out)
+    assert str(out) in str(err.value) and "\n" not in str(err.value)

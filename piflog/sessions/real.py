@@ -339,9 +339,7 @@ def record_real(
         )
     check_source(source, detector)  # before the output exists: a refused source leaves nothing
     depth = queue_depth or max(8, round(source.fps))  # ~1 s of frames
-    result = RealSessionResult(
-        Path(path), source_frame_count=source.frame_count, planned=len(plan)
-    )
+    result = RealSessionResult(Path(path), source_frame_count=source.frame_count, planned=len(plan))
     with Recorder(path, session) as rec:
         pump = _Pump(source, depth)
         pump.start()

@@ -4,7 +4,7 @@
 
     ds = open_dataset("recordings/demo")
     chosen = select_trials(ds, failed=True)
-    write_view(ds, chosen, Path("demo.view.rrd"))
+    write_view(ds, chosen, default_output(ds, Selection(failed=True)))  # demo.failed.view.rrd
 
 The ``.rrd`` is written to a temporary name beside the target and moved into place when it is
 complete, so an interrupted run never leaves half a file under the target's name.
@@ -13,6 +13,7 @@ complete, so an interrupted run never leaves half a file under the target's name
 from __future__ import annotations
 
 import os
+import re
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from typing import Any
 import polars as pl
 import rerun as rr
 
-from piflog.errors import InputError
+from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams, OutcomeLabel
 from piflog.recording.reader import Dataset
 from piflog.viz.blueprints import MAX_SIDE_BY_SIDE, TrialLayout, TrialView, view_blueprint
@@ -43,6 +44,53 @@ class SelectedTrial:
     short: str  # "trial 12", or "f2 trial 12" when several files are shown
 
 
+class TooManyTrialsError(InputError):
+    """Nothing was selected in a dataset too large to show whole."""
+
+    def __init__(self, what: str, count: int) -> None:
+        self.what, self.count = what, count
+        super().__init__(
+            f"{what}: holds {count} trials; choose a trial, a set, the failed ones or all"
+        )
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Which trials a view shows: one of a trial number (within its file), a trial key, a
+    parameter set, the failed trials, or all of them (nothing chosen: all)."""
+
+    trial: int | None = None
+    key: str | None = None
+    params: ActionParams | None = None
+    failed: bool = False
+    all_trials: bool = False
+
+    def __post_init__(self) -> None:
+        chosen = [self.trial is not None, self.key is not None, self.params is not None]
+        if sum([*chosen, self.failed, self.all_trials]) > 1:
+            raise InputError("one selection at a time: a trial, a set, the failed ones or all")
+
+    def describe(self) -> str:
+        if self.trial is not None:
+            return f"trial {self.trial}"
+        if self.key is not None:
+            return f"trial {self.key}"
+        if self.params is not None:
+            return f"set {self.params}"
+        return "failed trials" if self.failed else "all trials"
+
+    def slug(self) -> str:
+        """The selection in a file name: ``trial3``, ``x3.5_phi5_rep2``, ``x3.5_phi5``,
+        ``failed``, ``all``."""
+        if self.trial is not None:
+            return f"trial{self.trial}"
+        if self.key is not None:
+            return re.sub(r"[^A-Za-z0-9.+-]+", "_", self.key.replace("=", "")).strip("_")
+        if self.params is not None:
+            return str(self.params).replace("=", "").replace(",", "_")
+        return "failed" if self.failed else "all"
+
+
 def _title(row: dict[str, Any], multi_file: bool, file_index: int) -> str:
     d = row.get("d")
     verdict = "incomplete" if not row["complete"] else ("?" if d is None else f"d={d}")
@@ -52,45 +100,87 @@ def _title(row: dict[str, Any], multi_file: bool, file_index: int) -> str:
     return f"{where}trial {row['trial']} · x={row['x_mm']:g} φ={row['phi_deg']:g} · {verdict}"
 
 
+def _by_key(table: pl.DataFrame, key: str, what: str) -> pl.DataFrame:
+    """The trials whose key is ``key``, as written or as the set and repetition it names
+    (``x=3.5,phi=5,rep=2``, numbers compared as numbers)."""
+    chosen = table.filter(pl.col("key") == key)
+    base, sep, rep = key.replace(" ", "").rpartition(",rep=")
+    if chosen.is_empty() and sep and rep.isdigit():
+        params = ActionParams.parse(base)
+        chosen = table.filter(_at(params) & (pl.col("rep") == int(rep)))
+    if chosen.is_empty():
+        example = table["key"][0]
+        raise InputError(
+            f"trial {key}: no trial with this key in {what} (keys look like {example})"
+        )
+    if chosen.height > 1:
+        raise InputError(
+            f"trial {key}: {chosen.height} trials have this key in {what} (several sessions): "
+            "choose one file"
+        )
+    return chosen
+
+
+def _at(params: ActionParams) -> pl.Expr:
+    return ((pl.col("x_mm") - params.x_mm).abs() < 1e-6) & (
+        (pl.col("phi_deg") - params.phi_deg).abs() < 1e-6
+    )
+
+
+def nearest_sets(table: pl.DataFrame, params: ActionParams, count: int = 3) -> list[ActionParams]:
+    """The tested parameter sets nearest to ``params`` (mm and degrees weighed alike)."""
+    cells = table.select("x_mm", "phi_deg").unique()
+    dist = (cells["x_mm"] - params.x_mm) ** 2 + (cells["phi_deg"] - params.phi_deg) ** 2
+    ordered = cells.with_columns(dist=dist).sort("dist", "x_mm", "phi_deg").head(count)
+    return [ActionParams(x, phi) for x, phi in ordered.select("x_mm", "phi_deg").iter_rows()]
+
+
 def select_trials(
     ds: Dataset,
     *,
     trial: int | None = None,
+    key: str | None = None,
     params: ActionParams | None = None,
     failed: bool = False,
     all_trials: bool = False,
 ) -> list[SelectedTrial]:
     """The trials `piflog view` converts: one selector, or none (then every trial of a small
-    dataset; a large one needs a selector). Incomplete trials are included (shown as such)."""
-    if sum([trial is not None, params is not None, failed, all_trials]) > 1:
-        raise InputError("choose one of --trial, --set, --failed, --all")
+    dataset; a large one needs a selector). Incomplete trials are included (shown as such).
+    A trial number counts within one file, so it needs a dataset of one file; a key names a
+    trial in any dataset where it is unique."""
+    Selection(trial, key, params, failed, all_trials)  # one selector at most
     table = ds.trials(include_incomplete=True)
     what = ", ".join(str(f) for f in ds.files)
     if table.is_empty():
         raise InputError(f"{what}: holds no trials")
     if trial is not None:
+        if len(ds.files) > 1:
+            raise InputError(
+                f"trial {trial}: trial numbers count within one file, and {len(ds.files)} files "
+                f"are given: choose one file (e.g. {ds.files[0]}), or a trial's key (e.g. "
+                f"{table['key'][0]})"
+            )
         chosen = table.filter(pl.col("trial") == trial)
         if chosen.is_empty():
             last = max(table["trial"].to_list())
-            raise InputError(f"--trial {trial}: no such trial in {what} (trials 1..{last})")
+            raise InputError(f"trial {trial}: no such trial in {what} (trials 1..{last})")
+    elif key is not None:
+        chosen = _by_key(table, key, what)
     elif params is not None:
-        chosen = table.filter(
-            ((pl.col("x_mm") - params.x_mm).abs() < 1e-6)
-            & ((pl.col("phi_deg") - params.phi_deg).abs() < 1e-6)
-        )
+        chosen = table.filter(_at(params))
         if chosen.is_empty():
-            raise InputError(f"--set {params}: no trial with these parameters in {what}")
+            near = "; ".join(str(p) for p in nearest_sets(table, params))
+            raise InputError(
+                f"set {params}: no trial with these parameters in {what}; nearest tested: {near}"
+            )
     elif failed:
         chosen = table.filter(pl.col("complete") & (pl.col("success") == False))  # noqa: E712
         if chosen.is_empty():
-            raise InputError(f"--failed: {what} holds no failed trial")
+            raise InputError(f"{what} holds no failed trial")
     elif all_trials or table.height <= DEFAULT_ALL_LIMIT:
         chosen = table
     else:
-        raise InputError(
-            f"{what}: holds {table.height} trials; choose with --trial N, --set x=..,phi=.., "
-            "--failed or --all"
-        )
+        raise TooManyTrialsError(what, table.height)
     file_order = {str(f): i for i, f in enumerate(ds.files)}
     multi_file = chosen["file"].n_unique() > 1
     out = []
@@ -109,13 +199,52 @@ def select_trials(
     return out
 
 
-def default_output(ds: Dataset) -> Path:
-    """``NAME.view.rrd`` beside the input (for a folder: inside it, named after it)."""
+def default_output(ds: Dataset, selection: Selection | None = None) -> Path:
+    """``NAME.SELECTION.view.rrd`` beside the input (for a folder: inside it, named after it),
+    e.g. ``sweep.failed.view.rrd``, ``sweep.x3.5_phi5.view.rrd``: views of different
+    selections never share a name."""
+    slug = (selection or Selection()).slug()
     first = ds.files[0]
     if len(ds.files) == 1:
-        return first.with_name(first.name.removesuffix(".mcap") + ".view.rrd")
+        return first.with_name(f"{first.name.removesuffix('.mcap')}.{slug}.view.rrd")
     common = Path(os.path.commonpath([str(f.parent) for f in ds.files]))
-    return common / f"{common.name}.view.rrd"
+    return common / f"{common.name}.{slug}.view.rrd"
+
+
+class ViewExistsError(RecordingExistsError):
+    """The target holds a view of other trials (or is no piflog view): it is not replaced."""
+
+
+#: The recording property naming what a view shows (read back before a view is replaced).
+VIEW_PROPERTY = "piflog_view"
+
+
+def view_origin(path: Path) -> tuple[str, str] | None:
+    """(selection, inputs) of a view piflog wrote, from its recording property (written
+    first, so the file is read no further); None when ``path`` is not such a view."""
+    from rerun.chunk import RrdReader
+
+    try:
+        for chunk in RrdReader(path).stream():
+            if chunk.entity_path == f"/__properties/{VIEW_PROPERTY}":
+                row = chunk.to_record_batch().to_pylist()[0]
+                return str(row["selection"][0]), str(row["inputs"][0])
+    except Exception:  # not an .rrd Rerun can read
+        return None
+    return None
+
+
+def _check_replace(out: Path, selection: str, inputs: str) -> None:
+    if not out.exists():
+        return
+    origin = view_origin(out)
+    if origin is None:
+        raise ViewExistsError(f"{out}: already exists and is not a piflog view; not replaced")
+    if origin != (selection, inputs):
+        shown = origin[0] if origin[1] == inputs else f"{origin[0]} of {origin[1]}"
+        raise ViewExistsError(
+            f"{out}: holds the view of {shown}; a view of {selection} does not replace it"
+        )
 
 
 def default_layout(count: int) -> TrialLayout:
@@ -153,12 +282,19 @@ def write_view(
     *,
     layout: TrialLayout | None = None,
     on_trial: Callable[[SelectedTrial, TrialSummary], None] | None = None,
+    selection: Selection | None = None,
 ) -> list[TrialSummary]:
-    """Write ``selected`` to ``out`` (an ``.rrd`` with its blueprint); returns what each held."""
+    """Write ``selected`` to ``out`` (an ``.rrd`` with its blueprint); returns what each held.
+    The file records what it shows (``selection``, default: the trials by name, and the
+    inputs); an existing ``out`` is replaced only by a view of the same selection of the same
+    inputs (:class:`ViewExistsError` otherwise)."""
     if out.suffix != ".rrd":
         raise InputError(f"{out}: the output must be an .rrd file")
     if not out.parent.is_dir():
         raise InputError(f"{out}: folder {out.parent} does not exist")
+    shown = selection.describe() if selection is not None else ", ".join(s.short for s in selected)
+    inputs = ", ".join(str(f) for f in ds.files)
+    _check_replace(out, shown, inputs)
     chosen_layout = layout or default_layout(len(selected))
     blueprint = view_blueprint([s.view for s in selected], chosen_layout)
     sessions = {str(f): ds.index(f).session or {} for f in ds.files}
@@ -168,6 +304,8 @@ def write_view(
     try:
         rec.save(tmp, default_blueprint=blueprint)
         rec.send_recording_name(out.name.removesuffix(".rrd"))
+        rec.send_property(VIEW_PROPERTY, rr.AnyValues(selection=shown, inputs=inputs))
+        rec.flush()  # the property's chunk first in the file: view_origin finds it at once
         for index, sel in enumerate(selected):
             summary = log_trial(
                 rec,
