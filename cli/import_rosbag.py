@@ -8,9 +8,9 @@ from typing import Annotated
 
 import typer
 
-from cli.common import err_console, progress, warn
+from cli.common import err_console, plural, progress, warn
 from piflog.errors import InputError
-from piflog.sessions.rosbag import import_rosbag, parse_pose_topics, read_trials_csv
+from piflog.sessions.rosbag import TopicError, import_rosbag, parse_pose_topics, read_trials_csv
 
 
 def command(
@@ -43,8 +43,8 @@ def command(
         list[str] | None,
         typer.Option(
             "--pose",
-            help="Marker pose topic (geometry_msgs/PoseStamped) and its "
-            "marker: TOPIC=m1. Repeat for each marker.",
+            help="Marker pose topic (geometry_msgs/PoseStamped) and its marker's role "
+            "(m1 gripper, m2 crate top, m3 crate side): TOPIC=m1. Repeat for each marker.",
         ),
     ] = None,
     camera_info: Annotated[
@@ -56,24 +56,30 @@ def command(
     calibration, and marker poses on /markers/poses (camera -> marker_NAME), in trials."""
     if output.exists():
         raise InputError(f"{output}: already exists; piflog never overwrites a recording")
+    if not image and not pose:
+        raise InputError("nothing to import: give --image TOPIC and/or --pose TOPIC=ROLE")
     spans, has_params = read_trials_csv(trials)
-    topics = parse_pose_topics(pose or [])
-    with progress(transient=True) as bar:
-        task = bar.add_task("importing", total=None, rate="")
-        result = import_rosbag(
-            bag,
-            output,
-            image_topic=image,
-            pose_topics=topics,
-            trials=spans,
-            camera_info_topic=camera_info,
-            has_params=has_params,
-            on_progress=lambda done, total: bar.update(task, completed=done, total=total),
-        )
+    try:
+        topics = parse_pose_topics(pose or [])
+        with progress(transient=True) as bar:
+            task = bar.add_task("importing", total=None, rate="")
+            result = import_rosbag(
+                bag,
+                output,
+                image_topic=image,
+                pose_topics=topics,
+                trials=spans,
+                camera_info_topic=camera_info,
+                has_params=has_params,
+                on_progress=lambda done, total: bar.update(task, completed=done, total=total),
+            )
+    except TopicError as exc:  # the library names the topic's kind; the option is ours
+        raise InputError(f"--{exc.what.replace('_', '-')} {exc.detail}") from None
     warn(result.warnings)
+    images, poses = sum(result.images.values()), sum(result.poses.values())
     err_console.print(
-        f"{output}: {result.trials} trials, {sum(result.images.values())} images, "
-        f"{sum(result.poses.values())} marker poses ({result.outside} messages outside the "
+        f"{output}: {plural(result.trials, 'trial')}, {plural(images, 'image')}, "
+        f"{plural(poses, 'marker pose')} ({plural(result.outside, 'message')} outside the "
         "trials left out)",
         markup=False,
         highlight=False,

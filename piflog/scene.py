@@ -391,6 +391,12 @@ def _unknown_role(role: str) -> str:
     return f"unknown marker role{hint}; expected {roles}"
 
 
+def role_problem(role: str) -> str | None:
+    """None for a marker role piflog knows (m1, m2, m3), else what is wrong with it (with a
+    did-you-mean): for whatever takes a role besides the markers file."""
+    return None if role in MARKER_ROLES else _unknown_role(role)
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """The scene camera: a pinhole in front of the crate (-y side), looking down at the target

@@ -150,10 +150,14 @@ def test_import_errors_are_one_line(bag, tmp_path, run_cli):
     for args, needle in (
         (["--image", "/nope"], "--image /nope: not in the bag"),
         (["--pose", "/camera/camera_info=m1"], "expected geometry_msgs/msg/PoseStamped"),
-        (["--pose", "m1"], "TOPIC=marker_name"),
+        (["--pose", "m1"], "--pose 'm1': expected TOPIC=ROLE"),
+        (["--pose", "/aruco/m2/pose=m4"], "--pose '/aruco/m2/pose=m4': 'm4': unknown marker role"),
+        (["--pose", "/aruco/m2/pose=m_2"], "'m_2': unknown marker role (did you mean m2?)"),
+        ([], "nothing to import: give --image TOPIC and/or --pose TOPIC=ROLE"),
     ):
         r = run_cli("import", "rosbag", str(path), "-o", str(out), "--trials", str(trials), *args)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert not out.exists()
     r = run_cli(
         "import",
@@ -260,3 +264,51 @@ def test_import_ros1_bag_with_raw_images(tmp_path, run_cli):
         if tf.child_frame_id == "marker_m3"
     ]
     assert xs == pytest.approx([0.01 * i for i in range(10)])
+
+
+def test_session_and_calibration_are_at_the_bags_time(bag, tmp_path, run_cli):
+    """Not at the time of the import: the file spans the bag's trials, and the calibration
+    comes before the first image."""
+    from mcap.reader import make_reader
+
+    path, _ = bag
+    trials = tmp_path / "trials.csv"
+    trials.write_text("trial,start_s,end_s\n1,0,1.45\n")
+    out = tmp_path / "timed.mcap"
+    r = run_cli("import", "rosbag", str(path), "-o", str(out), "--image",
+                "/camera/image/compressed", "--trials", str(trials))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        stats = reader.get_summary().statistics
+        times = {
+            channel.topic: message.log_time
+            for _, channel, message in reader.iter_messages(
+                topics=["/piflog/session", "/camera/calibration"]
+            )
+        }
+    assert times == {"/piflog/session": T0, "/camera/calibration": T0}
+    assert stats.message_start_time == T0
+    assert stats.message_end_time <= T0 + 1_450_000_000
+    assert open_dataset([out]).sessions()[0]["created_ns"] == T0
+
+
+def test_trial_window_outside_the_bag_is_an_error(bag, tmp_path, run_cli):
+    path, _ = bag
+    trials = tmp_path / "late.csv"
+    trials.write_text("trial,start_s,end_s\n1,0,1\n2,12,15\n")  # the bag lasts 3.9 s
+    out = tmp_path / "late.mcap"
+    r = run_cli("import", "rosbag", str(path), "-o", str(out), "--image",
+                "/camera/image/compressed", "--trials", str(trials))  # fmt: skip
+    assert r.returncode == 2 and not out.exists()
+    assert r.stderr.strip() == (
+        "piflog: error: trials: trial 2 (12..15 s) starts after the bag ends (3.900 s after its "
+        "first message; times are seconds from the bag's start)"
+    )
+    # a window inside the bag without a message is recorded, and said
+    trials.write_text("trial,start_s,end_s\n1,0,1\n2,1.02,1.08\n")
+    r = run_cli("import", "rosbag", str(path), "-o", str(out), "--image",
+                "/camera/image/compressed", "--trials", str(trials))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "piflog: warning: trial 2: no image or marker pose in its window" in r.stderr
+    assert "2 trials, 11 images" in r.stderr

@@ -23,6 +23,7 @@ from piflog.errors import InputError
 from piflog.model import ActionParams, CameraIntrinsics, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
+from piflog.scene import role_problem
 from piflog.sessions.csvfiles import read_csv_rows
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
@@ -87,14 +88,27 @@ def read_trials_csv(path: str | os.PathLike[str]) -> tuple[list[TrialSpan], bool
     return spans, has_params
 
 
+class TopicError(InputError):
+    """A topic given for ``what`` (``image``, ``pose``, ``camera_info``) cannot be used."""
+
+    def __init__(self, what: str, detail: str) -> None:
+        self.what, self.detail = what, detail
+        super().__init__(f"{what.replace('_', ' ')} {detail}")
+
+
 def parse_pose_topics(specs: Sequence[str]) -> dict[str, str]:
-    """``TOPIC=marker_name`` options -> {topic: frame name}."""
+    """``TOPIC=ROLE`` (``/aruco/m1/pose=m1``; roles m1, m2, m3) -> {topic: frame name}."""
     out: dict[str, str] = {}
     for spec in specs:
         topic, sep, name = spec.partition("=")
         name = name.strip().removeprefix("marker_")
         if not sep or not topic.strip() or not name:
-            raise InputError(f"--pose {spec!r}: expected TOPIC=marker_name, e.g. /aruco/pose=m1")
+            raise TopicError("pose", f"{spec!r}: expected TOPIC=ROLE, e.g. /aruco/m1/pose=m1")
+        problem = role_problem(name)
+        if problem is not None:
+            raise TopicError("pose", f"{spec!r}: {name!r}: {problem}")
+        if topic.strip() in out:
+            raise TopicError("pose", f"{spec!r}: topic {topic.strip()} is given twice")
         out[topic.strip()] = f"marker_{name}"
     return out
 
@@ -172,24 +186,24 @@ def import_rosbag(
     try:
         by_topic = {c.topic: c for c in reader.connections}
 
-        def connection(topic: str, types: Sequence[str], option: str) -> Any:
+        def connection(topic: str, types: Sequence[str], what: str) -> Any:
             conn = by_topic.get(topic)
             if conn is None:
-                raise InputError(
-                    f"{option} {topic}: not in the bag (topics: {', '.join(sorted(by_topic))})"
+                raise TopicError(
+                    what, f"{topic}: not in the bag (topics: {', '.join(sorted(by_topic))})"
                 )
             if conn.msgtype not in types:
-                raise InputError(
-                    f"{option} {topic}: type {conn.msgtype}, expected {' or '.join(types)}"
+                raise TopicError(
+                    what, f"{topic}: type {conn.msgtype}, expected {' or '.join(types)}"
                 )
             return conn
 
-        image_conn = connection(image_topic, IMAGE_TYPES, "--image") if image_topic else None
+        image_conn = connection(image_topic, IMAGE_TYPES, "image") if image_topic else None
         pose_conns = {
-            connection(t, (POSE_TYPE,), "--pose").id: name for t, name in pose_topics.items()
+            connection(t, (POSE_TYPE,), "pose").id: name for t, name in pose_topics.items()
         }
         if camera_info_topic:
-            info_conns = [connection(camera_info_topic, (CAMERA_INFO_TYPE,), "--camera-info")]
+            info_conns = [connection(camera_info_topic, (CAMERA_INFO_TYPE,), "camera_info")]
         else:
             info_conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE][:1]
         for _, _, raw in reader.messages(connections=info_conns):
@@ -201,9 +215,19 @@ def import_rosbag(
             c for c in reader.connections if c.id in pose_conns
         ]
         if not wanted:
-            raise InputError("import rosbag: give --image TOPIC and/or --pose TOPIC=marker_name")
+            raise InputError("nothing to import: give an image topic and/or marker pose topics")
+        t0 = int(reader.start_time)
+        duration_s = (int(reader.end_time) - t0) / 1e9
+        for span in trials:
+            if span.start_s > duration_s:
+                raise InputError(
+                    f"trials: trial {span.trial} ({span.start_s:g}..{span.end_s:g} s) starts after "
+                    f"the bag ends ({duration_s:.3f} s after its first message; times are seconds "
+                    "from the bag's start)"
+                )
         session = SessionInfo(
             source="real",
+            created_ns=t0,  # the session record and calibration at the bag's start, not now
             camera=result.camera,
             notes=f"imported from ROS bag {bag_path.name}",
             extra={
@@ -212,7 +236,6 @@ def import_rosbag(
                 "pose_topics": dict(pose_topics),
             },
         )
-        t0 = int(reader.start_time)
         spans = [(t0 + round(s.start_s * 1e9), t0 + round(s.end_s * 1e9), s) for s in trials]
         with Recorder(output, session) as rec:
             k = 0
@@ -275,6 +298,19 @@ def import_rosbag(
                         )
                     close(spans[k][2], spans[k][1])
                     k += 1
+                empty = [
+                    s.trial
+                    for s in trials
+                    if not result.images.get(s.trial) and not result.poses.get(s.trial)
+                ]
+                if empty:
+                    result.warnings.append(
+                        f"trials {', '.join(map(str, empty))}: no image or marker pose in their "
+                        "window (recorded empty)"
+                        if len(empty) > 1
+                        else f"trial {empty[0]}: no image or marker pose in its window "
+                        "(recorded empty)"
+                    )
             finally:
                 if trial is not None:
                     trial.close()
