@@ -37,7 +37,12 @@ def command(
         ),
     ],
     camera_name: Annotated[
-        str, typer.Option("--camera-name", help="camera_name in the YAML.")
+        str,
+        typer.Option(
+            "--camera-name",
+            help="camera_name in the YAML (a label: recordings always call the camera's frame "
+            "'camera').",
+        ),
     ] = "camera",
 ) -> None:
     """Calibrate the camera from board images; writes the ROS camera_info YAML that

@@ -473,3 +473,30 @@ def test_unreachable_live_view_is_one_warning(inputs, tmp_path, run_cli):
         "(Connection refused): recording without the live view"
     ], r.stderr
     assert open_dataset([out]).trials().height == 3
+
+
+def test_one_camera_frame_id_whatever_the_calibration_calls_the_camera(inputs, tmp_path, run_cli):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    write_ros_yaml(K, tmp_path / "named.yaml", camera_name="sim_camera")
+    out = tmp_path / "frames.mcap"
+    args = replace_arg(base_args(inputs, out), str(inputs / "camera.yaml"),
+                       str(tmp_path / "named.yaml"))  # fmt: skip
+    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "2", "--fast")
+    assert r.returncode == 0, r.stderr
+    frames: dict[str, set[str]] = {}
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(
+            topics=["/camera/calibration", "/camera/image", "/markers/poses"]
+        ):
+            ids = (
+                {tf.parent_frame_id for tf in msg.transforms}
+                if channel.topic == "/markers/poses"
+                else {msg.frame_id}
+            )
+            frames.setdefault(channel.topic, set()).update(ids)
+    assert frames == {
+        t: {"camera"} for t in ("/camera/calibration", "/camera/image", "/markers/poses")
+    }

@@ -31,6 +31,7 @@ from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.recording.labels import Label
 from piflog.sessions.csvfiles import read_csv_rows
+from piflog.vision.calibration import CAMERA_FRAME
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import Frame, FrameSource
 
@@ -250,7 +251,7 @@ def log_frame(
     if detections:
         trial.log_transforms(
             poses,
-            parent="camera",
+            parent=CAMERA_FRAME,
             channel=ch.MARKER_POSES,
             time_ns=frame.time_ns,
         )

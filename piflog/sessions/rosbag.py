@@ -25,6 +25,7 @@ from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.scene import role_problem
 from piflog.sessions.csvfiles import read_csv_rows
+from piflog.vision.calibration import CAMERA_FRAME
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
@@ -128,7 +129,7 @@ def _intrinsics(msg: Any) -> CameraIntrinsics:
         k=tuple(float(v) for v in _field(msg, "k", "K")),
         d=tuple(float(v) for v in _field(msg, "d", "D")) or (0.0,) * 5,
         distortion_model=str(msg.distortion_model or "plumb_bob"),
-        frame_id="camera",
+        frame_id=CAMERA_FRAME,
     )
 
 
@@ -286,7 +287,7 @@ def import_rosbag(
                         pose = Pose((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
                         trial.log_transforms(
                             {pose_conns[conn.id]: pose},
-                            parent="camera",
+                            parent=CAMERA_FRAME,
                             channel=ch.MARKER_POSES,
                             time_ns=t,
                         )

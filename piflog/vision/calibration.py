@@ -11,6 +11,10 @@ The ROS YAML is what ``camera_calibration`` (ROS) writes::
     distortion_coefficients: {rows: 1, cols: 5, data: [k1, k2, p1, p2, k3]}
     rectification_matrix: {rows: 3, cols: 3, data: [1, 0, 0, 0, 1, 0, 0, 0, 1]}
     projection_matrix: {rows: 3, cols: 4, data: [...]}
+
+``camera_name`` is the calibration's own label. Recordings use one frame id for the camera,
+``camera`` (:data:`CAMERA_FRAME`): the images, the marker poses' parent and the calibration, so
+that Foxglove and Rerun tie them together whatever the YAML calls the camera.
 """
 
 from __future__ import annotations
@@ -27,6 +31,10 @@ import yaml
 
 from piflog.errors import InputError
 from piflog.model import CameraIntrinsics
+
+#: The camera's frame id in every recording (``CompressedImage.frame_id``, the parent of
+#: ``/markers/poses``, ``CameraCalibration.frame_id``).
+CAMERA_FRAME = "camera"
 
 # --------------------------------------------------------------------------- reading
 
@@ -84,7 +92,8 @@ def _from_ros(data: dict[str, Any], *, where: str) -> CameraIntrinsics:
         k=k,
         d=d or (0.0,) * 5,
         distortion_model=str(data.get("distortion_model", "plumb_bob")),
-        frame_id=str(data.get("camera_name") or "camera"),
+        # not camera_name: images, /markers/poses and the calibration share one frame id
+        frame_id=CAMERA_FRAME,
     )
 
 
