@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import err_console, progress, warn
+from cli.common import err_console, plural, progress, warn
 from piflog.errors import InputError
 from piflog.vision.calibration import Board, calibrate, write_ros_yaml
 
@@ -55,12 +55,16 @@ def command(
         result = calibrate(images, spec, on_image=lambda: bar.advance(task))
     if result.skipped:
         warn(
-            [f"board not found in {len(result.skipped)} image(s): {', '.join(result.skipped[:5])}"]
+            [
+                f"board not found in {plural(len(result.skipped), 'image')}: "
+                f"{', '.join(result.skipped[:5])}"
+            ]
         )
     write_ros_yaml(result.intrinsics, output, camera_name=camera_name)
     k = result.intrinsics.k
     err_console.print(
-        f"{output}: {len(result.used)} images used, RMS reprojection error {result.rms_px:.3f} px; "
+        f"{output}: {plural(len(result.used), 'image')} used, RMS reprojection error "
+        f"{result.rms_px:.3f} px; "
         f"fx {k[0]:.1f} fy {k[4]:.1f} cx {k[2]:.1f} cy {k[5]:.1f}",
         markup=False,
         highlight=False,

@@ -54,7 +54,7 @@ def test_image_folder_sorted_by_name(tmp_path):
     empty.mkdir()
     with pytest.raises(InputError, match="no images"):
         open_source(str(empty))
-    with pytest.raises(InputError, match="absent.avi: no such file or folder"):
+    with pytest.raises(InputError, match=r"absent\.avi: no such file or folder"):
         open_source(str(tmp_path / "absent.avi"))
     with pytest.raises(InputError, match="camera index"):  # neither a number nor a path
         open_source("webcam")

@@ -332,7 +332,9 @@ def record_real(
         by_trial = {label.trial: label for label in labels or ()}
         beyond = sorted(t for t in by_trial if t > len(cuts))
         if beyond:
-            raise InputError(f"labels: trial {beyond[0]} is past the {len(cuts)} trials to record")
+            raise InputError(
+                f"labels: trial {beyond[0]} is past the trials to record (1..{len(cuts)})"
+            )
     elif not source.realtime:
         raise InputError(
             "a source read without pacing (as fast as possible) cannot be followed by an "
