@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -194,9 +195,12 @@ def _serve_web(out: Path, *, web_port: int, grpc_port: int) -> None:
     # CI: no telemetry from the server either; RUST_LOG: only its warnings reach the terminal
     env = {**os.environ, "CI": os.environ.get("CI", "1"), "RUST_LOG": "warn"}
     server = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL)
-    console.print(f"serving {out}: open {url}  (Ctrl-C to stop)", soft_wrap=True)
-    try:
-        code = server.wait()
+    try:  # from here on, Ctrl-C is how serving ends
+        console.print(f"serving {out}: open {url}  (Ctrl-C to stop)", soft_wrap=True)
+        # polled, not one blocking wait: the signal may reach one of Rerun's threads, and a
+        # blocking waitpid in this one would then never see it
+        while (code := server.poll()) is None:
+            time.sleep(0.2)
     except KeyboardInterrupt:
         server.terminate()
         server.wait(timeout=10)
