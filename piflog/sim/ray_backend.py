@@ -11,13 +11,16 @@ per worker (and stops it afterwards).
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable, Sequence
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from piflog.errors import InputError
-from piflog.sim.pool import IN_FLIGHT, StopFlag
+from piflog.sim.pool import IN_FLIGHT, STOP_SIGNALS, StopFlag
 from piflog.sim.trial import TrialSpec
 
 
@@ -46,18 +49,28 @@ def run_on_ray(
     ray = _import_ray()
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     started = False
+    ours = {s: signal.getsignal(s) for s in STOP_SIGNALS}  # catch_stop_signals' handlers
     if not ray.is_initialized():
         address = os.environ.get("RAY_ADDRESS")
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
-            ray.init(
-                num_cpus=workers,
-                include_dashboard=False,
-                log_to_driver=False,
-                _node_ip_address="127.0.0.1",
-            )
+            # Ray's own processes join our process group, and a SIGTERM to the group (a service
+            # manager stopping the command) ended them under the actors: started with SIGTERM
+            # blocked (a mask is inherited), they outlive the stop until ray.shutdown()
+            # (which then kills them: SIGTERM, then SIGKILL after 1 s). SIGINT Ray blocks itself.
+            with _blocked(signal.SIGTERM):
+                ray.init(
+                    num_cpus=workers,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    _node_ip_address="127.0.0.1",
+                )
             started = True
+    if threading.current_thread() is threading.main_thread():
+        for s, handler in ours.items():  # ray.init puts its own in place (SIGTERM: exit 1)
+            if handler is not None:
+                signal.signal(s, handler)
     try:
         actor_cls = ray.remote(num_cpus=1)(_Actor)
         out = None if folder is None or not config.record else str(folder)
@@ -89,10 +102,28 @@ def run_on_ray(
             ray.shutdown()
 
 
+@contextlib.contextmanager
+def _blocked(signum: int) -> Iterator[None]:
+    """``signum`` blocked in this thread (and in the processes it starts) while inside."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signum})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 class _Actor:
+    """A sweep worker in a Ray worker process. A SIGTERM to the whole process group (a service
+    manager stopping the command) reaches the actors too: until its shard is closed, an actor
+    leaves it to the driver, which stops handing out work and closes every actor."""
+
     def __init__(self, config: Any, out_dir: str | None) -> None:
         from piflog.sim.sweep import SweepWorker
 
+        self._default_term = signal.signal(signal.SIGTERM, signal.SIG_IGN)
         self.worker = SweepWorker(config, Path(out_dir) if out_dir else None)
 
     def handle(self, task: Any) -> list[dict[str, Any]]:
@@ -100,3 +131,4 @@ class _Actor:
 
     def close(self) -> None:
         self.worker.close()
+        signal.signal(signal.SIGTERM, self._default_term)  # Ray ends its workers with it
