@@ -415,22 +415,31 @@ def test_interactive_warns_before_asking_d_when_no_marker_was_seen(inputs, tmp_p
     assert term.finish() == 0, term.seen
 
 
-def test_a_refused_source_leaves_no_recording(inputs, tmp_path, run_cli):
+def piflog_here(capsys, *args: str) -> tuple[int, str]:
+    """The CLI's own entry point in this process (refusals need no interpreter of their own)."""
+    from cli.main import main
+
+    capsys.readouterr()
+    code = main(list(args))
+    return code, capsys.readouterr().err
+
+
+def test_a_refused_source_leaves_no_recording(inputs, tmp_path, capsys):
     small = write_video(
         tmp_path / "small.avi", [np.full((240, 320), 90, np.uint8)] * 10, size=(320, 240)
     )
     out = tmp_path / "r.mcap"
     args = base_args(inputs, out)
-    r = run_cli(*replace_arg(args, str(inputs / "video.avi"), str(small)), "--no-prompt",
-                "--frames-per-trial", "5", "--fast")  # fmt: skip
-    assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert r.stderr.strip() == (
+    code, err = piflog_here(capsys, *replace_arg(args, str(inputs / "video.avi"), str(small)),
+                            "--no-prompt", "--frames-per-trial", "5", "--fast")  # fmt: skip
+    assert code == 2 and err.strip() == (
         f"piflog: error: source {small}: frames are 320x240, the calibration is for 640x480: "
         "calibrate at the camera's resolution"
     )
     assert not out.exists()
-    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "30", "--fast")  # same -o, right video
-    assert r.returncode == 0, r.stderr
+    code, err = piflog_here(capsys, *args, "--no-prompt", "--frames-per-trial", "10", "--fast")
+    assert code == 0, err  # the same -o, the right video
+    assert open_dataset([out]).trials().height == 3
 
 
 @pytest.mark.parametrize(
@@ -441,23 +450,23 @@ def test_a_refused_source_leaves_no_recording(inputs, tmp_path, run_cli):
         ("size_m: 0.05\nsizes_m: {m3: 60}\n", "sizes_m.m3: 60 m"),
     ],
 )
-def test_marker_file_mistakes_are_one_line_errors(inputs, tmp_path, run_cli, markers, needle):
+def test_marker_file_mistakes_are_one_line_errors(inputs, tmp_path, capsys, markers, needle):
     (tmp_path / "markers.yaml").write_text(markers)
     out = tmp_path / "m.mcap"
     args = replace_arg(base_args(inputs, out), str(inputs / "markers.yaml"),
                        str(tmp_path / "markers.yaml"))  # fmt: skip
-    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "10", "--fast")
-    assert r.returncode == 2, r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, r.stderr
-    assert str(tmp_path / "markers.yaml") in r.stderr and not out.exists()
+    code, err = piflog_here(capsys, *args, "--no-prompt", "--frames-per-trial", "10", "--fast")
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and needle in err, err
+    assert str(tmp_path / "markers.yaml") in err and not out.exists()
 
 
-def test_missing_video_says_no_such_file(inputs, tmp_path, run_cli):
+def test_missing_video_says_no_such_file(inputs, tmp_path, capsys):
     out, gone = tmp_path / "x.mcap", tmp_path / "gone.avi"
     args = replace_arg(base_args(inputs, out), str(inputs / "video.avi"), str(gone))
-    r = run_cli(*args, "--no-prompt", "--frames-per-trial", "10")
-    assert r.returncode == 2
-    assert r.stderr.strip() == (
+    code, err = piflog_here(capsys, *args, "--no-prompt", "--frames-per-trial", "10")
+    assert code == 2
+    assert err.strip() == (
         f"piflog: error: source {gone}: no such file or folder (expected a video or images)"
     )
 

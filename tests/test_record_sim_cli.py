@@ -59,7 +59,9 @@ def test_counts_of_one_are_singular(tmp_path: Path) -> None:
     assert ("1 success (" in line) or ("0 successes (" in line)
 
 
-def test_options_that_do_not_fit_are_one_line_errors(tmp_path: Path) -> None:
+def test_options_that_do_not_fit_are_one_line_errors(tmp_path: Path, capsys) -> None:
+    from cli.main import main
+
     existing = tmp_path / "existing.mcap"
     existing.write_bytes(b"keep")
     folder = tmp_path / "sweep"
@@ -69,11 +71,12 @@ def test_options_that_do_not_fit_are_one_line_errors(tmp_path: Path) -> None:
         (["-o", str(folder)], "--resume finishes it, or another -o", None),
         (["--fps", "5", "-o", str(tmp_path / "new")], "--fps 5 needs --images", None),
     ]
-    for args, needle, absent in cases:
-        r = piflog("record", "sim", "--grid", "x=0,phi=4", *args)
-        assert r.returncode == 2, r.stderr
-        assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, r.stderr
-        assert absent is None or absent not in r.stderr, r.stderr
+    for args, needle, absent in cases:  # the CLI's entry point, in this process
+        capsys.readouterr()
+        assert main(["record", "sim", "--grid", "x=0,phi=4", *args]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and needle in err, err
+        assert absent is None or absent not in err, err
     assert existing.read_bytes() == b"keep" and not (tmp_path / "new").exists()
 
 
