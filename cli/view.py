@@ -44,8 +44,8 @@ def command(
             "-t",
             metavar="N|KEY",
             help="One trial: N, its 1-based number in a file (numbers count per file, so N "
-            "needs one file, e.g. DIR/shard-000.mcap), or its key, unique in the recordings "
-            "(x=MM,phi=DEG,rep=R, as `piflog info` lists).",
+            "needs one file, e.g. DIR/shard-000.mcap), or its key, unique in the recordings: "
+            "x=MM,phi=DEG,rep=R (a sweep's trials are keyed so).",
             show_default=False,
         ),
     ] = None,
