@@ -87,6 +87,7 @@ def command(
     start = time.perf_counter()
     dataset = open_dataset(paths)
     warn(dataset.warnings)
+    printed = len(dataset.warnings)
     target = outdir if outdir is not None else default_outdir(list(paths))
     check_outdir(target)  # before the work: refuse a folder that is not an earlier analysis
     table = dataset.trials()
@@ -111,6 +112,7 @@ def command(
             table=table,
             on_file=on_file,
         )
+    warn(dataset.warnings[printed:])  # damage met while reading the marker poses
     warn(result.fallbacks)
     warn(result.warnings)
     files = write_outputs(result, target)

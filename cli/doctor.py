@@ -38,9 +38,10 @@ def command(
     Exit code 0: clean. 1: damage found (each finding is listed).
     2: bad input (a missing file, not an MCAP file, OUT already exists).
 
-    A recording whose writer was killed has no summary: that is damage;
-    --recover OUT writes every intact chunk (every ended trial) into a new,
-    fully indexed file. The input is never modified.
+    Each problem is listed with its byte offset and what it costs (the
+    trials lost). A recording whose writer was killed has no summary: that
+    is damage too. --recover OUT writes every intact chunk and message (every
+    ended trial) into a new, fully indexed file. The input is never modified.
     """
     check_magic(path)  # bad input fails before anything is shown or written
     if recover is not None and recover.exists():
@@ -79,5 +80,6 @@ def _print_report(report: DoctorReport) -> None:
         console.print(f"  note: {note}", markup=False, soft_wrap=True)
     for finding in report.findings:
         console.print(f"  DAMAGE {finding}", markup=False, soft_wrap=True)
-    verdict = f"{len(report.findings)} problem(s) found" if report.damaged else "clean"
+    n = len(report.findings)
+    verdict = f"{n} problem{'s' * (n != 1)} found" if report.damaged else "clean"
     console.print(f"{report.path}: {verdict}", markup=False, soft_wrap=True)

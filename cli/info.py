@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from cli.common import console, warn
-from piflog.recording.info import ChannelInfo, recording_info
+from piflog.recording.info import ChannelInfo, LabelsInfo, recording_info
 
 
 def command(
@@ -31,13 +31,19 @@ def command(
     the number of chunks and the size. --json prints it all for scripts.
 
     A file whose writer was killed (no summary) is read by a linear scan;
-    a warning on stderr says what was lost, and the exit code stays 0.
+    a warning on stderr says what was lost, and the exit code stays 0. So
+    does damage: a damaged chunk is skipped with one warning naming the
+    trials it held. The labels sidecar of a recording is shown with it;
+    NAME.labels.mcap given by itself shows the labels of NAME.mcap.
     """
     info = recording_info(paths)
     warn(info.warnings)
     if as_json:
         console.print_json(json.dumps(info.to_dict()))
         return
+    for s in info.sidecars:
+        _line(f"{s.sidecar}: labels of {s.recording}")
+        _print_labels(s)
     for f in info.files:
         state = "indexed" if f.indexed else "NOT CLOSED (no summary)"
         _line(f"{f.path}  {_size(f.bytes)}, {state}, {f.chunks} chunks")
@@ -47,16 +53,34 @@ def command(
             f" {f.messages} messages; {_span(f.start_ns, f.end_ns)}"
         )
         _print_channels(f.channels)
+        if f.labels is not None:
+            _line(f"  labels in {f.labels.sidecar}:")
+            _print_labels(f.labels)
     if len(info.files) > 1:
+        # a trial of a resumed sweep is in two files and once in the table
+        once = ", a resumed trial once" * (info.trials_in_table != info.trials_complete)
         _line(
             f"total: {len(info.files)} files, {_size(info.bytes)}, "
             f"{len(info.sessions)} session(s), trials {info.trials_complete} complete / "
-            f"{info.trials_incomplete} incomplete ({info.trials_in_table} in the trial table, "
-            f"a resumed trial once); {_span(info.start_ns, info.end_ns)}"
+            f"{info.trials_incomplete} incomplete ({info.trials_in_table} in the trial table"
+            f"{once}); {_span(info.start_ns, info.end_ns)}"
         )
         _print_channels(info.channels())
     elif info.files:
         _line(f"trial table: {info.trials_in_table} trials")
+
+
+def _print_labels(labels: LabelsInfo, shown: int = 10) -> None:
+    """How many labels, of how many trials, and the latest of the history (oldest first)."""
+    n, trials = labels.labels, labels.trials
+    _line(f"  {n} label{'s' * (n != 1)} of {trials} trial{'s' * (trials != 1)} (the latest wins)")
+    history = labels.history[-shown:]
+    if len(labels.history) > shown:
+        _line(f"  ... {len(labels.history) - shown} earlier labels")
+    for h in history:
+        note = f"  {h['note']}" if h.get("note") else ""
+        stamp = _stamp(int(h["labelled_ns"]))
+        _line(f"    {stamp} UTC  trial {h['trial']}  d={h['d']}{note}")
 
 
 def _line(text: str) -> None:
@@ -90,7 +114,9 @@ def _span(start_ns: int | None, end_ns: int | None) -> str:
     if start_ns is None or end_ns is None:
         return "no messages"
 
-    def stamp(ns: int) -> str:
-        return datetime.fromtimestamp(ns / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    span = (end_ns - start_ns) / 1e9
+    return f"{_stamp(start_ns)} .. {_stamp(end_ns)} UTC ({span:.3f} s)"
 
-    return f"{stamp(start_ns)} .. {stamp(end_ns)} UTC ({(end_ns - start_ns) / 1e9:.3f} s)"
+
+def _stamp(ns: int) -> str:
+    return datetime.fromtimestamp(ns / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]

@@ -7,11 +7,10 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console
+from cli.common import console, warn
 from piflog.errors import InputError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, label_trials, read_labels_csv
-from piflog.recording.labels import read_labels
 
 
 def command(
@@ -50,7 +49,10 @@ def command(
     the trial table). Labels go to a sidecar NAME.labels.mcap beside the
     recording, which is never rewritten. Labelling a trial again adds a
     label: the latest wins in the trial table, and the history is kept.
-    Every label is checked before anything is written.
+    Every label is checked before anything is written. A damaged sidecar
+    is never silently replaced: it is kept beside the new one as
+    NAME.labels.mcap.damaged-<UTC>, and the labels still readable in it
+    are carried over.
     """
     if from_csv is not None:
         if trial is not None or d is not None or note:
@@ -60,8 +62,9 @@ def command(
         if trial is None or d is None:
             raise InputError("label: expected --trial N --d D (or --from labels.csv)")
         labels = [Label(trial, OutcomeLabel.parse(d, what="--d"), note)]
-    sidecar = label_trials(recording, labels)
-    history = len(read_labels(sidecar))
+    written = label_trials(recording, labels)
+    if written.damage is not None:
+        warn([f"{written.damage}; kept it as {written.damaged_copy}"])
     for label in labels:
         console.print(
             f"{recording}: trial {label.trial} labelled d={int(label.d)} ({label.d.meaning})",
@@ -69,5 +72,7 @@ def command(
             soft_wrap=True,
         )
     console.print(
-        f"labels kept in {sidecar} ({history} in its history)", markup=False, soft_wrap=True
+        f"labels kept in {written.sidecar} ({written.history} in its history)",
+        markup=False,
+        soft_wrap=True,
     )

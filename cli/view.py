@@ -94,6 +94,7 @@ def command(
         raise InputError("choose one of --spawn and --serve-web")
     ds = open_dataset(paths)
     warn(ds.warnings)
+    printed = len(ds.warnings)
     selected = select_trials(ds, trial=trial, params=params, failed=failed, all_trials=all_trials)
     out = output if output is not None else default_output(ds)
     if out.suffix == ".mcap":
@@ -110,6 +111,7 @@ def command(
             layout=chosen_layout,
             on_trial=lambda sel, _summary: bar.advance(task),
         )
+    warn(ds.warnings[printed:])  # damage met while reading the trials
     shown = chosen_layout or default_layout(len(selected))
     console.print(
         f"wrote {out} ({len(selected)} trial{'s' if len(selected) != 1 else ''}, {shown} layout)"

@@ -80,7 +80,7 @@ def test_label_by_option_and_by_csv(capsys, rec, tmp_path):
     code, out, _ = piflog(capsys, "label", str(rec), "--from", str(csv))
     assert code == 0 and "3 in its history" in out
     table = open_dataset(rec).trials()
-    assert table["d"].to_list() == [1, 0, 5]
+    assert table["label_d"].to_list() == [None, 0, 5]  # a sim trial keeps its own d
     assert table["label_note"].to_list() == ["", "fell after all", ""]
     assert digest(rec) == before
 

@@ -8,18 +8,20 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from recording_samples import write_recording
+from recording_samples import SECOND, log_trial, write_recording
 
 from piflog.errors import InputError
-from piflog.model import OutcomeLabel
+from piflog.model import Grid, OutcomeLabel
 from piflog.recording import (
     Label,
+    Recorder,
+    SessionInfo,
     label_trials,
     open_dataset,
     read_labels_csv,
     sidecar_path,
 )
-from piflog.recording.labels import read_labels
+from piflog.recording.labels import read_sidecar
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,20 +37,35 @@ def recording(tmp_path):
     return path
 
 
-def test_relabel_twice_latest_wins_history_kept(recording):
+@pytest.fixture
+def real_recording(tmp_path):
+    """Three real trials (the operator's d recorded as 1, 2, 3)."""
+    path = tmp_path / "r.mcap"
+    info = SessionInfo(source="real", session_id="real-session")
+    with Recorder(path, info) as rec:
+        for number, cell in enumerate(Grid.coarse().cells()[:3], start=1):
+            with rec.trial(cell, time_ns=number * SECOND) as t:
+                log_trial(t, number, images=1)
+    return path
+
+
+def test_relabel_twice_latest_wins_history_kept(real_recording):
+    recording = real_recording
     before = digest(recording)
     assert open_dataset(recording).trials()["d"].to_list() == [1, 2, 3]
-    sidecar = label_trials(recording, [Label(2, OutcomeLabel.SUCCESS_SMALL_FORCE, "first look")])
-    assert sidecar == sidecar_path(recording) == recording.with_name("s.labels.mcap")
+    written = label_trials(recording, [Label(2, OutcomeLabel.SUCCESS_SMALL_FORCE, "first look")])
+    assert written.sidecar == sidecar_path(recording) == recording.with_name("r.labels.mcap")
+    assert written.history == 1 and written.damaged_copy is None
     label_trials(recording, [Label(2, OutcomeLabel.FELL, "video shows it fell")])
     assert digest(recording) == before  # the recording is never rewritten
 
     ds = open_dataset(recording)
     row = ds.trials().row(1, named=True)
     assert (row["d"], row["d_recorded"], row["success"]) == (0, 2, False)
-    assert (row["labels"], row["label_note"]) == (2, "video shows it fell")
+    assert (row["label_d"], row["labels"], row["label_note"]) == (0, 2, "video shows it fell")
     others = ds.trials().filter(ds.trials()["trial"] != 2)
     assert others["labels"].to_list() == [0, 0] and others["d"].to_list() == [1, 3]
+    assert others["label_d"].to_list() == [None, None]
 
     history = ds.labels()
     assert history["trial"].to_list() == [2, 2]
@@ -63,10 +80,23 @@ def test_relabel_twice_latest_wins_history_kept(recording):
     assert digest(recording) == before
 
 
+def test_a_label_on_a_simulated_trial_keeps_the_simulators_verdict(recording):
+    """Issue 13.13: the label is recorded and shown beside the verdict, which stays the sim's
+    (and so the analysis, which reads success, uses the simulator's verdict)."""
+    label_trials(recording, [Label(1, OutcomeLabel.SUCCESS_NO_FORCE, "looks fine")])
+    label_trials(recording, [Label(2, OutcomeLabel.FELL)])
+    table = open_dataset(recording).trials()
+    assert table["d"].to_list() == [1, 2, 3] == table["d_recorded"].to_list()
+    assert table["success"].to_list() == [False, True, True]  # the simulator's
+    assert table["label_d"].to_list() == [5, 0, None]
+    assert table["labels"].to_list() == [1, 1, 0]
+    assert table["label_note"].to_list() == ["looks fine", "", ""]
+
+
 def test_sidecar_labels_validate_against_the_label_schema(recording):
     label_trials(recording, [Label(1, OutcomeLabel(3), "ok"), Label(3, OutcomeLabel(0))])
     schema = json.loads((ROOT / "schemas" / "Label.json").read_text())
-    labels = read_labels(sidecar_path(recording))
+    labels = read_sidecar(sidecar_path(recording)).labels
     assert len(labels) == 2
     for label in labels:
         jsonschema.validate(label, schema)
@@ -116,4 +146,4 @@ def test_sidecars_are_not_taken_for_recordings(recording):
     for given in (recording.parent, str(recording.parent / "*.mcap")):
         ds = open_dataset([given])
         assert [p.name for p in ds.files] == ["s.mcap"]
-        assert ds.trials()["d"].to_list() == [4, 2, 3]
+        assert ds.trials()["label_d"].to_list() == [4, None, None]

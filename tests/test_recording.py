@@ -29,7 +29,7 @@ from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams, Grid, NoiseModel, OutcomeLabel, TrialOutcome, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import ScanReport, chunk_topics, iter_linear, read_summary
+from piflog.recording.mcapio import chunk_topics, open_reader, read_summary
 from piflog.recording.reader import TRIAL_SCHEMA, iter_file
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,7 +192,7 @@ def test_trial_table_reads_only_the_table_chunks(tmp_path):
 
 
 def test_a_dataset_reads_each_file_summary_once(tmp_path, monkeypatch):
-    import piflog.recording.reader as reader
+    import piflog.recording.mcapio as mcapio
 
     path = tmp_path / "s.mcap"
     write_recording(path, trials=3, images=1)
@@ -203,7 +203,7 @@ def test_a_dataset_reads_each_file_summary_once(tmp_path, monkeypatch):
     def no_second_read(*args, **kwargs):
         raise AssertionError("the summary was read again")
 
-    monkeypatch.setattr(reader, "read_summary", no_second_read)
+    monkeypatch.setattr(mcapio, "_read_summary", no_second_read)
     got = [list(ds.messages(path, n)) for n in (1, 2, 3)]
     assert [[(m.topic, m.log_time_ns) for m in t] for t in got] == [
         [(m.topic, m.log_time_ns) for m in t] for t in expected
@@ -216,8 +216,9 @@ def test_messages_carry_trial_sequence_and_times_within_the_trial(tmp_path):
     write_recording(path, trials=3, images=2)
     ds = open_dataset(path)
     spans = {r["trial"]: (r["start_ns"], r["end_ns"]) for r in ds.trials().iter_rows(named=True)}
-    with open(path, "rb") as f:
-        for raw in iter_linear(f, ScanReport()):
+    with open_reader(path) as rec:
+        rec.summary = None  # the linear scan
+        for raw in rec.messages():
             if raw.topic in (ch.SESSION.topic, ch.CAMERA_CALIBRATION.topic):
                 assert raw.sequence == 0
                 continue

@@ -141,7 +141,7 @@ def test_view_shows_label_history(recording: Path, tmp_path: Path) -> None:
     write_view(ds, select_trials(ds, trial=2), out)
     text = column(rrd_chunks(out), "/trials/trial_0002/outcome", "TextDocument:text")[0][0]
     assert text.index("crate slid") < text.index("re-checked video")
-    assert "success: d = 2" in text  # the latest label wins
+    assert "success: d = 4" in text  # a simulated trial keeps its verdict (issue 13.13)
 
 
 @pytest.mark.parametrize(

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import struct
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,10 +31,10 @@ from typing import Any
 import numpy as np
 import polars as pl
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from google.protobuf.message import DecodeError
 
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import RawMessage, check_magic, iter_indexed, read_summary
-from piflog.recording.reader import Dataset, iter_file
+from piflog.recording.reader import Dataset, open_dataset
 
 MARKER = "marker_m3"
 DETECTIONS = "detections"
@@ -153,7 +153,7 @@ def read_series(
     out: list[DisplacementSeries] = []
     for file, trials in table.group_by("file", maintain_order=True).agg(pl.col("trial")).rows():
         wanted = set(trials)
-        found = _read_file_poses(Path(file), wanted)
+        found = _read_file_poses(Path(file), wanted, dataset)
         for trial in trials:
             per_source = found.get(trial)
             if not per_source:
@@ -171,20 +171,6 @@ def read_series(
         if on_file is not None:
             on_file(file, len(trials))
     return out
-
-
-def _raw_pose_messages(path: Path) -> Iterator[RawMessage]:
-    """The two pose channels of a file: through the indexes in file order when it has a
-    summary (half the cost of a log-time-ordered read; each trial's poses are sorted by time
-    afterwards), else by the reader's linear scan."""
-    topics = list(_TOPIC_SOURCE)
-    check_magic(path)
-    with open(path, "rb") as stream:
-        summary = read_summary(path, stream)
-        if summary is not None and summary.chunk_indexes:
-            yield from iter_indexed(stream, summary, topics, log_time_order=False)
-            return
-    yield from iter_file(path, topics)
 
 
 # The M3 transform as piflog's writer lays it out in wire format (child_frame_id, then the
@@ -206,13 +192,23 @@ def _m3_fast(data: bytes) -> tuple[float, ...] | None:
     return (v[1], v[3], v[5], v[7], v[9], v[11], v[13])
 
 
-def _read_file_poses(path: Path, wanted: set[int]) -> dict[int, dict[str, list[tuple[float, ...]]]]:
+def _read_file_poses(
+    path: Path, wanted: set[int], dataset: Dataset | None = None
+) -> dict[int, dict[str, list[tuple[float, ...]]]]:
     """trial -> source -> [(t_ns, x, y, z, qx, qy, qz, qw)] of marker M3. A sample's time is
     its transform's stamp (piflog writes it equal to the message's log time, which the fast
-    path takes)."""
+    path takes).
+
+    The two pose channels in file order (half the cost of a log-time-ordered read; each
+    trial's poses are sorted by time afterwards), through the dataset's one read path:
+    indexed when the file has a summary, else linear; damaged chunks skipped with a warning.
+    ``dataset``: the one ``path`` belongs to (else it is opened here).
+    """
+    if dataset is None:
+        dataset = open_dataset(path)
     found: dict[int, dict[str, list[tuple[float, ...]]]] = defaultdict(lambda: defaultdict(list))
     msg = FrameTransforms()  # one message object, parsed into again and again: no allocations
-    for raw in _raw_pose_messages(path):
+    for raw in dataset.raw_messages(path, list(_TOPIC_SOURCE), log_time_order=False):
         if raw.sequence not in wanted:
             continue
         fast = _m3_fast(raw.data)
@@ -221,7 +217,11 @@ def _read_file_poses(path: Path, wanted: set[int]) -> dict[int, dict[str, list[t
             continue
         if _M3_CHILD not in raw.data:
             continue
-        msg.ParseFromString(raw.data)
+        try:
+            msg.ParseFromString(raw.data)
+        except DecodeError:
+            continue  # undecodable: the reader's warning names its chunk
+
         for tf in msg.transforms:
             if tf.child_frame_id != MARKER:
                 continue

@@ -15,16 +15,13 @@ from __future__ import annotations
 
 import json
 import os
-import struct
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import jsonschema
 from google.protobuf.message import DecodeError
-from mcap.exceptions import McapError
-from mcap.records import Channel, ChunkIndex, McapRecord, Message, Schema
+from mcap.records import Channel, McapRecord, Message, Schema
 from mcap.writer import CompressionType, Writer
 
 import piflog
@@ -32,21 +29,18 @@ from piflog.errors import InputError, RecordingExistsError
 from piflog.recording import channels as ch
 from piflog.recording.channels import ChunkClass
 from piflog.recording.mcapio import (
-    ScanReport,
+    SESSION_METADATA,
+    ChunkRead,
+    Damage,
     check_magic,
-    has_footer,
-    iter_linear_records,
-    read_chunk,
-    read_summary,
-    set_compression,
+    open_reader,
 )
-from piflog.recording.reader import _protobuf_class
+from piflog.recording.mcapwrite import set_compression
+from piflog.recording.reader import TrialLayout, _protobuf_class
 from piflog.recording.writer import CHUNK_COMPRESSION
 
 #: At most this many schema findings per channel are listed; the rest are counted.
 MAX_FINDINGS_PER_CHANNEL = 5
-
-_DAMAGE = (McapError, struct.error, ValueError, EOFError, OSError, KeyError)
 
 Progress = Callable[[int], None]  # called with the bytes done so far
 
@@ -55,9 +49,12 @@ Progress = Callable[[int], None]  # called with the bytes done so far
 class Finding:
     where: str  # "file", "summary", "chunk at byte N", "/topic trial N"
     problem: str
+    #: what it costs: the trials lost (for damaged bytes), else empty
+    cost: str = ""
+    offset: int | None = None  # byte offset, when the problem has one
 
     def __str__(self) -> str:
-        return f"{self.where}: {self.problem}"
+        return f"{self.where}: {self.problem}" + (f"; cost: {self.cost}" if self.cost else "")
 
 
 @dataclass
@@ -76,13 +73,6 @@ class DoctorReport:
         return bool(self.findings)
 
 
-@dataclass
-class _Chunk:
-    """An intact chunk (or a lone record) and what it holds, as found by the check."""
-
-    records: list[McapRecord]
-
-
 class _MessageChecker:
     """Validates messages against their schemas; one compiled validator per schema."""
 
@@ -94,6 +84,10 @@ class _MessageChecker:
         self._per_channel: dict[int, int] = {}
         self.starts: set[int] = set()
         self.outcomes: set[int] = set()
+        self.layout = TrialLayout()
+        self.offset = 0  # of the chunk being checked
+        self.session: Message | None = None  # the first session record met
+        self._unknown_channel = 0  # messages on channels no intact record describes
 
     def learn(self, record: McapRecord) -> None:
         if isinstance(record, Schema):
@@ -129,46 +123,73 @@ class _MessageChecker:
             where = channel.topic if sequence is None else f"{channel.topic} trial {sequence}"
             self.report.findings.append(Finding(where, problem))
 
-    def check(self, message: Message) -> None:
+    def check(self, message: Message) -> bool:
+        """Check one message; True when it is intact (it goes into a recovered file)."""
         channel = self.channels.get(message.channel_id)
         self.report.messages_checked += 1
         if channel is None:
-            self.report.findings.append(
-                Finding("file", f"message on unknown channel id {message.channel_id}")
-            )
-            return
+            self._unknown_channel += 1
+            return False
         if channel.message_encoding == "json":
             try:
                 data = json.loads(message.data)
-            except ValueError as exc:
+            except (ValueError, RecursionError) as exc:
                 self._find(channel, f"not JSON: {exc}", message.sequence)
-                return
+                return False
             validator = self._validator(channel)
             if validator is not None:
-                error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+                try:
+                    error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+                except RecursionError:
+                    self._find(channel, "JSON nested too deep to check", message.sequence)
+                    return False
                 if error is not None:
                     at = "/".join(str(p) for p in error.absolute_path) or "message"
                     self._find(channel, f"{at}: {error.message}", message.sequence)
+                    return False
             if isinstance(data, dict) and isinstance(data.get("trial"), int):
                 if data["trial"] != message.sequence and channel.topic != ch.LABEL.topic:
                     problem = f"trial field {data['trial']} but MCAP sequence {message.sequence}"
                     self._find(channel, problem, message.sequence)
-                if channel.topic == ch.TRIAL_START.topic:
-                    self.starts.add(data["trial"])
-                elif channel.topic == ch.OUTCOME.topic:
-                    self.outcomes.add(data["trial"])
+                    return False
+                self._learn_trial(channel.topic, data)
+            if channel.topic == ch.SESSION.topic and self.session is None:
+                self.session = message
         elif channel.message_encoding == "protobuf":
             schema = self.schemas.get(channel.schema_id)
             try:
                 cls = _protobuf_class(schema.name if schema else "")
             except InputError:
-                return  # not one of piflog's: nothing to check it against
+                return True  # not one of piflog's: nothing to check it against
             try:
                 cls().ParseFromString(message.data)
-            except DecodeError as exc:
+            except (DecodeError, ValueError, RuntimeError) as exc:
                 self._find(channel, f"protobuf {cls.__name__} does not parse: {exc}")
+                return False
+        return True
+
+    def _learn_trial(self, topic: str, data: dict[str, object]) -> None:
+        """Where the trials lie (for what damage costs) and which are complete."""
+        trial = data["trial"]
+        assert isinstance(trial, int)
+        start_ns, end_ns = data.get("start_ns"), data.get("end_ns")
+        span = self.layout.spans.get(trial, (0, None))
+        if topic == ch.TRIAL_START.topic:
+            self.starts.add(trial)
+            self.layout.offsets[trial] = self.offset
+            if isinstance(start_ns, int):
+                self.layout.spans[trial] = (start_ns, span[1])
+        elif topic == ch.OUTCOME.topic:
+            self.outcomes.add(trial)
+            self.layout.complete.add(trial)
+            if isinstance(end_ns, int):
+                self.layout.spans[trial] = (span[0], end_ns)
 
     def finish(self) -> None:
+        if self._unknown_channel:
+            n = self._unknown_channel
+            problem = f"{n} message{'s' * (n != 1)} on channels no intact record describes"
+            self.report.findings.append(Finding("file", problem))
         for cid, n in self._per_channel.items():
             if n > MAX_FINDINGS_PER_CHANNEL:
                 topic = self.channels[cid].topic if cid in self.channels else str(cid)
@@ -177,89 +198,78 @@ class _MessageChecker:
                 )
 
 
-def _iter_chunks(
-    path: Path, report: DoctorReport, checker: _MessageChecker, progress: Progress | None
-) -> Iterator[_Chunk]:
-    """The intact chunks of ``path`` in file order, recording damage in ``report``."""
-    with open(path, "rb") as stream:
-        summary = read_summary(path, stream)
-        if not has_footer(path):
-            report.findings.append(
-                Finding("file", "no footer: the writer did not close it (killed?)")
-            )
-        elif summary is None:
-            report.findings.append(Finding("summary", "footer present but summary unreadable"))
-        elif not summary.chunk_indexes and summary.statistics and summary.statistics.chunk_count:
-            report.findings.append(Finding("summary", "no chunk indexes"))
-        if summary is not None and summary.chunk_indexes:
-            report.indexed = True
-            for record in (*summary.schemas.values(), *summary.channels.values()):
-                checker.learn(record)
-            yield from _indexed_chunks(stream, summary.chunk_indexes, report, checker, progress)
-            return
-        scan = ScanReport()
-        for group in iter_linear_records(stream, scan, validate_crcs=True):
-            for record in group:
-                checker.learn(record)
-            report.chunks_checked = scan.chunks
-            if progress is not None:
-                progress(scan.end_of_complete)
-            yield _Chunk(group)
-        if scan.error is not None or scan.torn_bytes:
-            why = f" ({scan.error})" if scan.error else ""
-            report.findings.append(
-                Finding(
-                    f"byte {scan.end_of_complete}",
-                    f"{scan.torn_bytes} bytes torn or damaged at the tail{why}; "
-                    "everything before it is intact",
-                )
-            )
-
-
-def _indexed_chunks(
-    stream: Any,
-    chunk_indexes: list[ChunkIndex],
-    report: DoctorReport,
-    checker: _MessageChecker,
-    progress: Progress | None,
-) -> Iterator[_Chunk]:
-    for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
-        report.chunks_checked += 1
-        try:
-            records = read_chunk(stream, ci, validate_crc=True)
-        except _DAMAGE as exc:
-            problem = f"{type(exc).__name__}: {exc}".rstrip(": ")
-            report.findings.append(
-                Finding(f"chunk at byte {ci.chunk_start_offset}", f"damaged ({problem})")
-            )
-            continue
-        for record in records:
-            checker.learn(record)
-        if progress is not None:
-            progress(ci.chunk_start_offset + ci.chunk_length)
-        yield _Chunk(records)
+def _problem_findings(damage: list[Damage], layout: TrialLayout) -> list[Finding]:
+    """One finding per damaged byte range, with what it cost."""
+    out = []
+    for d in damage:
+        if d.kind == "magic":
+            out.append(Finding("byte 0", d.problem, offset=0))
+        elif d.kind == "summary":
+            out.append(Finding(f"summary at byte {d.offset}", d.problem, offset=d.offset))
+        elif d.kind == "chunk":
+            where = f"chunk at byte {d.offset}"
+            out.append(Finding(where, f"damaged ({d.problem})", layout.cost(d), d.offset))
+        else:
+            where = f"bytes {d.offset}..{d.offset + d.length}"
+            out.append(Finding(where, f"damaged ({d.problem})", layout.cost(d), d.offset))
+    return out
 
 
 class _Walk:
-    """Runs the check once, handing each intact chunk to ``on_chunk`` (for recovery)."""
+    """Runs the check once, handing each intact chunk to ``on_chunk`` (for recovery) with the
+    messages in it that are intact."""
 
     def __init__(
         self, path: Path, report: DoctorReport, checker: _MessageChecker, progress: Progress | None
     ) -> None:
         self.path, self.report, self.checker, self.progress = path, report, checker, progress
+        #: the session record's copy from the Metadata record (None: none readable)
+        self.session_copy: dict[str, str] | None = None
 
-    def run(self, on_chunk: Callable[[_Chunk, _MessageChecker], None] | None = None) -> None:
-        for chunk in _iter_chunks(self.path, self.report, self.checker, self.progress):
-            for record in chunk.records:
-                if isinstance(record, Message):
-                    self.checker.check(record)
-            if on_chunk is not None:
-                on_chunk(chunk, self.checker)
-        self.checker.finish()
-        unfinished = sorted(self.checker.starts - self.checker.outcomes)
+    def run(self, on_chunk: Callable[[ChunkRead, list[Message]], None] | None = None) -> None:
+        report, checker = self.report, self.checker
+        with open_reader(self.path) as rec:
+            report.indexed = rec.indexed
+            if not rec.footer:
+                report.findings.append(
+                    Finding("file", "no footer: the writer did not close it (killed?)")
+                )
+            if rec.summary is not None:
+                for record in (*rec.summary.schemas.values(), *rec.summary.channels.values()):
+                    checker.learn(record)
+            for chunk in rec.chunks():
+                report.chunks_checked += chunk.chunk
+                checker.offset = chunk.offset
+                for record in chunk.records:
+                    checker.learn(record)
+                intact = [r for r in chunk.records if isinstance(r, Message) and checker.check(r)]
+                if on_chunk is not None:
+                    on_chunk(chunk, intact)
+                if self.progress is not None:
+                    self.progress(chunk.offset + chunk.length)
+            report.findings += _problem_findings(rec.damage, checker.layout)
+            scan = rec.scan
+            if scan is not None and not scan.footer and scan.torn_bytes:
+                why = f" ({scan.error})" if scan.error else ""
+                report.findings.append(
+                    Finding(
+                        f"byte {scan.end_of_complete}",
+                        f"{scan.torn_bytes} bytes torn at the tail{why}; "
+                        "everything before it is intact",
+                        checker.layout.cost(Damage(scan.end_of_complete, scan.torn_bytes, "")),
+                        scan.end_of_complete,
+                    )
+                )
+            self.session_copy = rec.metadata(SESSION_METADATA)
+        if checker.session is None and self.session_copy is not None:
+            report.findings.append(
+                Finding("file", "the session record is damaged; its copy in the summary is intact")
+            )
+        checker.finish()
+        unfinished = sorted(checker.starts - checker.outcomes)
         if unfinished:
             shown = ", ".join(map(str, unfinished[:10])) + (", ..." * (len(unfinished) > 10))
-            self.report.notes.append(
+            report.notes.append(
                 f"{len(unfinished)} trial(s) began and have no outcome (incomplete): {shown}"
             )
 
@@ -304,8 +314,9 @@ def recover_recording(
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}
 
-            def copy(chunk: _Chunk, checker: _MessageChecker) -> None:
-                messages = [r for r in chunk.records if isinstance(r, Message)]
+            checker = walk.checker
+
+            def copy(chunk: ChunkRead, messages: list[Message]) -> None:
                 if not messages:
                     return
                 set_compression(writer, _compression(checker, messages))
@@ -319,6 +330,11 @@ def recover_recording(
                 counts["chunks"] += 1
 
             walk.run(copy)
+            session = _session_record(checker, walk.session_copy)
+            if session is not None and checker.session is None:  # restored from its copy
+                copy(ChunkRead(0, 0, [session]), [session])
+            if session is not None:  # the copy in a recovered file too, as the recorder keeps
+                writer.add_metadata(SESSION_METADATA, {"json": session.data.decode()})
             writer.finish()
             stream.flush()
             os.fsync(stream.fileno())
@@ -326,6 +342,27 @@ def recover_recording(
         out.unlink(missing_ok=True)
         raise
     return report, Recovery(out, counts["chunks"], counts["messages"])
+
+
+def _session_record(checker: _MessageChecker, copy: dict[str, str] | None) -> Message | None:
+    """The session record to keep in a recovered file: the one in the file, else its copy."""
+    if checker.session is not None:
+        return checker.session
+    channel = next((c for c in checker.channels.values() if c.topic == ch.SESSION.topic), None)
+    try:
+        text = copy["json"] if copy is not None else ""
+        created = json.loads(text).get("created_ns")
+    except (KeyError, ValueError, AttributeError):
+        return None
+    if channel is None or not isinstance(created, int) or created < 0:
+        return None
+    return Message(
+        channel_id=channel.id,
+        sequence=0,
+        log_time=created,
+        publish_time=created,
+        data=text.encode(),
+    )
 
 
 def _compression(checker: _MessageChecker, messages: list[Message]) -> CompressionType:

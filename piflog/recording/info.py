@@ -1,8 +1,10 @@
 """What recordings hold, at a glance: the data behind ``piflog info``.
 
 A closed file is summed up from its summary (channel counts, time span, chunks) and its table
-chunks (session, trials); no other chunk is read. A file whose writer was killed has no
-summary: its messages are counted by a linear scan, and the reader's warning says what was lost.
+chunks (session, trials); no other chunk is read. A file whose writer was killed (or whose
+summary is damaged) is read by a linear scan that counts its messages, and the reader's
+warnings say what was lost. A recording's labels sidecar is summed up with it; a sidecar given
+by itself is shown as the labels of its recording.
 """
 
 from __future__ import annotations
@@ -12,8 +14,36 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from piflog.recording.mcapio import ScanReport, iter_linear, read_summary
-from piflog.recording.reader import Dataset, open_dataset, torn_warning
+from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar
+from piflog.recording.mcapio import open_reader
+from piflog.recording.reader import Dataset, expand_paths, open_dataset, torn_warning
+
+
+@dataclass(frozen=True)
+class LabelsInfo:
+    """A labels sidecar: how many labels (the history), of how many trials, and the history."""
+
+    sidecar: str
+    recording: str
+    labels: int
+    trials: int
+    history: tuple[dict[str, Any], ...]
+    damage: str | None = None
+
+    @staticmethod
+    def of(sidecar: Sidecar, recording: Path) -> LabelsInfo:
+        history = tuple(
+            {k: label.get(k) for k in ("trial", "d", "note", "labelled_ns")}
+            for label in sidecar.labels
+        )
+        return LabelsInfo(
+            sidecar=str(sidecar.path),
+            recording=str(recording),
+            labels=len(history),
+            trials=len({h["trial"] for h in history}),
+            history=history,
+            damage=sidecar.damage,
+        )
 
 
 @dataclass(frozen=True)
@@ -39,6 +69,7 @@ class FileInfo:
     end_ns: int | None
     chunks: int
     warning: str | None = None
+    labels: LabelsInfo | None = None  # its sidecar, when there is one
 
     @property
     def messages(self) -> int:
@@ -58,6 +89,8 @@ class Info:
     #: rows of the trial table: complete trials, a resumed trial counted once
     trials_in_table: int
     warnings: tuple[str, ...] = field(default_factory=tuple)
+    #: label sidecars given by themselves (``piflog info NAME.labels.mcap``)
+    sidecars: tuple[LabelsInfo, ...] = field(default_factory=tuple)
 
     @property
     def bytes(self) -> int:
@@ -101,6 +134,7 @@ class Info:
 
         return {
             "files": [file_dict(f) for f in self.files],
+            "sidecars": [asdict(s) for s in self.sidecars],
             "total": {
                 "files": len(self.files),
                 "bytes": self.bytes,
@@ -108,6 +142,7 @@ class Info:
                 "trials_complete": self.trials_complete,
                 "trials_incomplete": self.trials_incomplete,
                 "trials_in_table": self.trials_in_table,
+                "labels": sum(f.labels.labels for f in self.files if f.labels is not None),
                 "messages": sum(f.messages for f in self.files),
                 "start_ns": self.start_ns,
                 "end_ns": self.end_ns,
@@ -124,9 +159,8 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
     channels: list[ChannelInfo] = []
     start: int | None = None
     end: int | None = None
-    chunks = 0
-    with open(index.path, "rb") as stream:
-        summary = read_summary(index.path, stream)
+    with open_reader(index.path, summary=index.summary) as rec:
+        summary = rec.summary
         if summary is not None:
             stats = summary.statistics
             counts = stats.channel_message_counts if stats else {}
@@ -148,14 +182,14 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
             chunks = len(summary.chunk_indexes)
         else:
             found: dict[tuple[str, str, str, str], int] = {}
-            scan = ScanReport()
-            for raw in iter_linear(stream, scan):
+            for raw in rec.messages():
                 k = (raw.topic, raw.schema_name, raw.schema_encoding, raw.message_encoding)
                 found[k] = found.get(k, 0) + 1
                 start = raw.log_time if start is None else min(start, raw.log_time)
                 end = raw.log_time if end is None else max(end, raw.log_time)
             channels = [ChannelInfo(*k, messages=n) for k, n in found.items()]
-            chunks = scan.chunks
+            chunks = rec.scan.chunks if rec.scan is not None else 0
+    sidecar = dataset.sidecar(index.path)
     return FileInfo(
         path=str(path),
         bytes=index.path.stat().st_size,
@@ -169,16 +203,38 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
         end_ns=end,
         chunks=chunks,
         warning=torn_warning(index),
+        labels=LabelsInfo.of(sidecar, index.path) if sidecar.path.exists() else None,
     )
 
 
+def _is_sidecar(item: str | Path) -> bool:
+    """A labels sidecar named by itself (not through a folder or glob)."""
+    path = Path(item)
+    return path.name.endswith(SIDECAR_SUFFIX) and path.is_file()
+
+
 def recording_info(paths: Iterable[str | Path] | str | Path) -> Info:
-    """Sum up recordings given as files, folders or globs (see :func:`open_dataset`)."""
-    dataset = open_dataset(paths)
+    """Sum up recordings given as files, folders or globs (see :func:`open_dataset`); a labels
+    sidecar given by itself is summed up as the labels of its recording."""
+    items = [paths] if isinstance(paths, str | Path) else list(paths)
+    sidecars = []
+    for item in (i for i in items if _is_sidecar(i)):
+        sidecar = read_sidecar(Path(item))
+        recording = Path(item).with_name(Path(item).name.removesuffix(SIDECAR_SUFFIX) + ".mcap")
+        sidecars.append(LabelsInfo.of(sidecar, recording))
+    rest = [i for i in items if not _is_sidecar(i)]
+    warnings = tuple(s.damage for s in sidecars if s.damage is not None)
+    if not rest:
+        expand_paths(items)  # the same errors for what does not exist
+        return Info(files=(), sessions=(), trials_in_table=0, warnings=warnings,
+                    sidecars=tuple(sidecars))  # fmt: skip
+    dataset = open_dataset(rest)
     files = tuple(file_info(dataset, f) for f in dataset.files)
+    table = dataset.trials()
     return Info(
         files=files,
         sessions=tuple(s["session_id"] for s in dataset.sessions()),
-        trials_in_table=dataset.trials().height,
-        warnings=tuple(dataset.warnings),
+        trials_in_table=table.height,
+        warnings=(*warnings, *dataset.warnings),
+        sidecars=tuple(sidecars),
     )

@@ -2,7 +2,9 @@
 
 The recording itself is never rewritten. Each labelling replaces the sidecar as a whole (a new
 file holding every earlier label plus the new ones, moved into place atomically), so the history
-is kept and a crash mid-way leaves the previous sidecar intact. The latest label wins.
+is kept and a crash mid-way leaves the previous sidecar intact. The latest label wins. A damaged
+sidecar reads as far as it can (with a warning), and labelling never silently replaces it: the
+damaged file is kept beside the new one.
 """
 
 from __future__ import annotations
@@ -10,9 +12,11 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +25,7 @@ from mcap.writer import CompressionType, Writer
 from piflog.errors import InputError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import ScanReport, check_magic, iter_linear
+from piflog.recording.mcapio import open_reader
 
 SIDECAR_SUFFIX = ".labels.mcap"
 
@@ -38,26 +42,84 @@ def sidecar_path(recording: str | os.PathLike[str]) -> Path:
     return p.with_name(p.name.removesuffix(".mcap") + SIDECAR_SUFFIX)
 
 
-def read_labels(sidecar: Path) -> list[dict[str, Any]]:
-    """Every label in a sidecar, oldest first; an absent sidecar has none."""
+@dataclass(frozen=True)
+class Sidecar:
+    """A labels sidecar as read: its labels (oldest first) and, when it is damaged, one line
+    saying so (the labels are then those that could still be read)."""
+
+    path: Path
+    labels: list[dict[str, Any]]
+    damage: str | None = None
+
+
+def _label(data: Any) -> dict[str, Any] | None:
+    """A label message's content, or None when it is not a well-formed label."""
+    if not isinstance(data, dict):
+        return None
+    for name in ("trial", "d", "labelled_ns"):
+        if not isinstance(data.get(name), int) or isinstance(data.get(name), bool):
+            return None
+    if not 0 <= data["d"] <= 5 or not isinstance(data.get("note", ""), str):
+        return None
+    return data
+
+
+def read_sidecar(sidecar: Path) -> Sidecar:
+    """Every label in a sidecar, oldest first; an absent sidecar has none. A damaged sidecar
+    gives the labels that can still be read and a ``damage`` line; it never raises."""
     if not sidecar.exists():
-        return []
-    check_magic(sidecar)
-    with open(sidecar, "rb") as stream:
-        labels = [
-            json.loads(raw.data) for raw in iter_linear(stream, ScanReport(), [ch.LABEL.topic])
-        ]
-    return sorted(labels, key=lambda label: int(label["labelled_ns"]))
+        return Sidecar(sidecar, [])
+    labels: list[dict[str, Any]] = []
+    problems: list[str] = []
+    try:
+        with open_reader(sidecar) as rec:
+            for raw in rec.messages([ch.LABEL.topic]):
+                try:
+                    label = _label(json.loads(raw.data))
+                except (ValueError, RecursionError):
+                    label = None
+                if label is None:
+                    problems.append(f"a label at byte {raw.chunk_offset} does not decode")
+                else:
+                    labels.append(label)
+            problems += [f"{d.problem} at byte {d.offset}" for d in rec.damage]
+            if rec.scan is not None and rec.scan.torn_bytes and not rec.scan.footer:
+                problems.append(f"{rec.scan.torn_bytes} bytes torn at its tail")
+    except InputError as exc:  # not MCAP at all
+        problems.append(str(exc).removeprefix(f"{sidecar}: "))
+    labels.sort(key=lambda label: int(label["labelled_ns"]))
+    damage = None
+    if problems:
+        damage = (
+            f"{sidecar}: labels sidecar damaged ({problems[0]}"
+            + (f"; {len(problems) - 1} more problems" if len(problems) > 1 else "")
+            + f"): {len(labels)} label{'s' * (len(labels) != 1)} read from it"
+        )
+    return Sidecar(sidecar, labels, damage)
 
 
-def add_labels(recording: str | os.PathLike[str], labels: Iterable[Label]) -> Path:
-    """Append ``labels`` to the recording's sidecar; returns the sidecar's path.
+@dataclass(frozen=True)
+class LabelsWritten:
+    """What :func:`add_labels` did: the sidecar written, the labels in its history, and where
+    a damaged earlier sidecar was kept (with the line saying what was wrong with it)."""
 
-    The caller checks that the trials exist (:func:`label_trials` does).
+    sidecar: Path
+    history: int
+    damaged_copy: Path | None = None
+    damage: str | None = None
+
+
+def add_labels(recording: str | os.PathLike[str], labels: Iterable[Label]) -> LabelsWritten:
+    """Append ``labels`` to the recording's sidecar.
+
+    The caller checks that the trials exist (:func:`label_trials` does). A damaged sidecar is
+    never silently replaced: it is kept beside it as ``NAME.labels.mcap.damaged-<UTC>``, and
+    the new sidecar holds the labels that could be read from it plus the new ones.
     """
     recording = Path(recording)
     sidecar = sidecar_path(recording)
-    history = read_labels(sidecar)
+    earlier = read_sidecar(sidecar)
+    history = earlier.labels
     now = time.time_ns()
     new = [
         {
@@ -86,8 +148,25 @@ def add_labels(recording: str | os.PathLike[str], labels: Iterable[Label]) -> Pa
         writer.finish()
         stream.flush()
         os.fsync(stream.fileno())
+    copy = _keep_damaged(sidecar) if earlier.damage is not None else None
     os.replace(tmp, sidecar)
-    return sidecar
+    return LabelsWritten(sidecar, len(history) + len(new), copy, earlier.damage)
+
+
+def _keep_damaged(sidecar: Path) -> Path:
+    """Copy a damaged sidecar to ``NAME.labels.mcap.damaged-<UTC>`` (never over a file)."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    for n in range(1000):
+        target = sidecar.with_name(f"{sidecar.name}.damaged-{stamp}" + (f"-{n}" if n else ""))
+        try:
+            with open(sidecar, "rb") as src, open(target, "xb") as dst:
+                shutil.copyfileobj(src, dst)
+                dst.flush()
+                os.fsync(dst.fileno())
+            return target
+        except FileExistsError:
+            continue
+    raise InputError(f"{sidecar}: cannot keep the damaged sidecar (too many earlier copies)")
 
 
 def read_labels_csv(path: str | os.PathLike[str]) -> list[Label]:
@@ -120,16 +199,16 @@ def read_labels_csv(path: str | os.PathLike[str]) -> list[Label]:
     return labels
 
 
-def label_trials(recording: str | os.PathLike[str], labels: Sequence[Label]) -> Path:
+def label_trials(recording: str | os.PathLike[str], labels: Sequence[Label]) -> LabelsWritten:
     """Check that ``recording`` is a piflog recording holding every labelled trial, then append
-    the labels to its sidecar; returns the sidecar's path. Nothing is written if one is wrong."""
+    the labels to its sidecar (:func:`add_labels`). Nothing is written if one is wrong."""
     from piflog.recording.reader import read_index  # the reader imports this module
 
     recording = Path(recording)
     known = set(read_index(recording).starts)
     for label in labels:
         if label.trial not in known:
-            span = f"1..{max(known)}" if known else "none"
+            span = f"1..{max(known)}" if known else "none readable"
             raise InputError(
                 f"{recording}: no trial {label.trial} (the recording has trials {span})"
             )

@@ -1,8 +1,24 @@
-"""Low-level MCAP reading shared by the reader, ``info`` and ``doctor``.
+"""Reading MCAP files: the one entry point :func:`open_reader`, indexed or linear.
 
-A closed recording is read through its summary and indexes. A recording whose writer was killed
-has no summary: it is read by a linear scan of its complete records, and what was lost at the
-torn tail is reported, not raised.
+::
+
+    with open_reader(path) as rec:
+        for raw in rec.messages(["/piflog/trial/outcome"]):
+            ...
+        rec.damage  # every byte range that was skipped, and why
+
+A closed file is read through its summary (checked against the footer's CRC) and its chunk
+indexes: chunks that hold none of the topics asked for are never read. A file without a usable
+summary (its writer was killed, or the summary is damaged) is read by a linear scan, which
+skips a damaged record and resynchronises on the next chunk whose framing and CRC check out.
+Damage never raises: every chunk or byte range skipped becomes a :class:`Damage` in
+``rec.damage``, and the reader above says what it cost. The work is bounded: no length field
+is trusted beyond the file's size, no chunk is decompressed beyond :data:`MAX_CHUNK_BYTES`,
+and the resynchronising scan checks at most a few times the file's bytes.
+
+The summary and chunk records are parsed with ``struct`` (several times faster than the mcap
+package on the thousands of chunk indexes of a sweep; tests hold them equal); the other
+records with the mcap package's own record classes.
 """
 
 from __future__ import annotations
@@ -10,39 +26,82 @@ from __future__ import annotations
 import heapq
 import io
 import os
+import re
 import struct
 import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from types import TracebackType
 from typing import IO, Any
 
 import lz4.frame
-import numpy as np
 import zstandard
 from isal.isal_zlib import crc32
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import (
+    Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
+    DataEnd,
     Footer,
+    Header,
     McapRecord,
     Message,
+    Metadata,
     MetadataIndex,
     Schema,
     Statistics,
 )
-from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.summary import Summary
-from mcap.writer import CompressionType, Writer
 
-from piflog.errors import NotARecordingError, RecordingError
+from piflog.errors import NotARecordingError, PiflogError
 
 MAGIC = b"\x89MCAP0\r\n"
+#: A chunk claiming more uncompressed bytes than this is damage (piflog's chunks hold ~4 MiB).
+MAX_CHUNK_BYTES = 512 * 1024 * 1024
+#: The name of the Metadata record that keeps a copy of the session record (written at close,
+#: found through the summary's metadata index when the first chunk is damaged).
+SESSION_METADATA = "piflog.session"
+
+
+class DamageError(PiflogError):
+    """Bytes of a recording that cannot be read: a CRC mismatch, a record cut short or running
+    past its chunk, a decompression error. The reader turns it into a :class:`Damage`."""
+
+
+#: What mcap's record classes and the codecs raise on damaged bytes.
+_DAMAGE: tuple[type[Exception], ...] = (
+    DamageError,
+    McapError,
+    struct.error,
+    ValueError,  # also UnicodeDecodeError
+    EOFError,
+    KeyError,
+    IndexError,
+    OverflowError,
+    zstandard.ZstdError,
+    RuntimeError,  # lz4.frame on corrupt data
+)
+
+
+@dataclass(frozen=True)
+class Damage:
+    """A byte range of a file that was skipped."""
+
+    offset: int
+    length: int
+    problem: str
+    #: "chunk" (through its index), "bytes" (found by the linear scan), "summary", "magic"
+    kind: str = "chunk"
+    #: the topics the chunk held, from its index (empty when not known)
+    topics: frozenset[str] = frozenset()
+    #: the chunk's time span, from its index (None when not known)
+    start_ns: int | None = None
+    end_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -54,26 +113,43 @@ class RawMessage:
     log_time: int
     sequence: int
     data: bytes
+    #: byte offset of the chunk (or record) that held it
+    chunk_offset: int = 0
 
 
 @dataclass
 class ScanReport:
-    """What a linear scan found: where the last complete record ends, and what came after."""
+    """What a linear scan found: where the complete part ends, and what was torn off after it."""
 
     size: int = 0
     end_of_complete: int = 0
     footer: bool = False
     error: str | None = None
-    chunks: int = 0  # complete chunks read
+    chunks: int = 0  # intact chunks read
+    torn_bytes: int = 0  # bytes at the tail that hold no complete record
 
-    @property
-    def torn_bytes(self) -> int:
-        return self.size - self.end_of_complete
+
+@dataclass
+class ReadStats:
+    """What an indexed read fetched from the file: the proof that a read skipped chunks."""
+
+    chunks: int = 0
+    bytes: int = 0  # chunk records read, as stored (compressed)
+
+
+@dataclass(frozen=True)
+class ChunkRead:
+    """An intact chunk (its records) or a lone record outside chunks, at ``offset``."""
+
+    offset: int
+    length: int
+    records: list[McapRecord]
+    chunk: bool = True
 
 
 def check_magic(path: Path) -> None:
-    """Raise :class:`NotARecordingError` unless ``path`` is a readable file starting with MCAP's
-    magic."""
+    """Raise :class:`NotARecordingError` unless ``path`` is a readable MCAP file: its leading
+    magic, or (when that is damaged) its closing magic."""
     if not path.exists():
         raise NotARecordingError(f"{path}: no such file")
     if not path.is_file():
@@ -83,8 +159,15 @@ def check_magic(path: Path) -> None:
             head = f.read(len(MAGIC))
     except OSError as exc:
         raise NotARecordingError(f"{path}: cannot read: {exc.strerror}") from None
-    if head != MAGIC:
+    if head != MAGIC and not (_magic_like(head) and has_footer(path)):
         raise NotARecordingError(f"{path}: not an MCAP file (expected an .mcap recording)")
+
+
+def _magic_like(head: bytes) -> bool:
+    """The leading magic with a few bits flipped, not another kind of file."""
+    if len(head) != len(MAGIC):
+        return False
+    return sum(bin(a ^ b).count("1") for a, b in zip(head, MAGIC, strict=True)) <= 8
 
 
 def has_footer(path: Path) -> bool:
@@ -95,25 +178,6 @@ def has_footer(path: Path) -> bool:
     with open(path, "rb") as f:
         f.seek(-len(MAGIC), os.SEEK_END)
         return f.read() == MAGIC
-
-
-def read_summary(path: Path, stream: IO[bytes]) -> Summary | None:
-    """The summary of a finished file, or None if there is none (or it cannot be read)."""
-    if not has_footer(path):
-        return None
-    try:
-        size = stream.seek(0, os.SEEK_END)
-        footer_at = size - len(MAGIC) - _FOOTER.size
-        stream.seek(footer_at)
-        opcode, length, summary_start, _offsets, _crc = _FOOTER.unpack(stream.read(_FOOTER.size))
-        if opcode != Opcode.FOOTER or length != _FOOTER.size - 9 or summary_start == 0:
-            return None
-        if not len(MAGIC) <= summary_start <= footer_at:
-            return None
-        stream.seek(summary_start)
-        return parse_summary(stream.read(footer_at - summary_start))
-    except (McapError, struct.error, ValueError, EOFError, OSError, KeyError):
-        return None
 
 
 # Record framing: opcode (u8) and length (u64); MCAP is little-endian throughout.
@@ -130,15 +194,45 @@ _SUMMARY_RECORDS: dict[int, Any] = {
     Opcode.ATTACHMENT_INDEX: AttachmentIndex,
     Opcode.METADATA_INDEX: MetadataIndex,
 }
+#: Records outside chunks that the linear scan parses with the mcap package.
+_LONE_RECORDS: dict[int, Any] = {
+    Opcode.HEADER: Header,
+    Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel,
+    Opcode.METADATA: Metadata,
+    Opcode.ATTACHMENT: Attachment,
+    Opcode.DATA_END: DataEnd,
+    Opcode.FOOTER: Footer,
+}
+#: Records the linear scan steps over without parsing (indexes: the scan does not need them).
+_SKIPPED = frozenset(
+    {
+        Opcode.MESSAGE_INDEX,
+        Opcode.CHUNK_INDEX,
+        Opcode.ATTACHMENT_INDEX,
+        Opcode.METADATA_INDEX,
+        Opcode.STATISTICS,
+        Opcode.SUMMARY_OFFSET,
+    }
+)
+_COMPRESSIONS = ("", "zstd", "lz4")
 
 
-def _mcap_record(cls: Any, data: bytes, start: int, end: int) -> Any:
-    """A record parsed by the mcap package (for the few records that are not hot)."""
+def _mcap_record(cls: Any, data: bytes | memoryview, start: int, end: int) -> Any:
+    """A record parsed by the mcap package (for the records that are not hot)."""
     return cls.read(ReadDataStream(io.BytesIO(data[start:end])))
 
 
+def _problem(exc: BaseException) -> str:
+    """One line for what went wrong in a damaged record."""
+    if isinstance(exc, DamageError):
+        return str(exc)
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{type(exc).__name__}: {text}".rstrip(": ")
+
+
 def parse_summary(data: bytes) -> Summary:
-    """The records of a summary section.
+    """The records of a summary section (raises on a damaged one).
 
     Same result as the mcap package's reader, ~10x faster on chunk indexes: a recording has
     two or three chunks a trial, and the trial table of a 2925-trial sweep begins by reading
@@ -151,9 +245,9 @@ def parse_summary(data: bytes) -> Summary:
         start = pos + _RECORD.size
         end = start + length
         if end > size:
-            raise McapError(f"summary record at {pos} runs past the summary")
+            raise DamageError(f"summary record at {pos} runs past the summary")
         if opcode == Opcode.CHUNK_INDEX:
-            summary.chunk_indexes.append(_chunk_index(data, start))
+            summary.chunk_indexes.append(_chunk_index(data, start, end))
         elif opcode in _SUMMARY_RECORDS:
             record = _mcap_record(_SUMMARY_RECORDS[opcode], data, start, end)
             if isinstance(record, Schema):
@@ -170,14 +264,18 @@ def parse_summary(data: bytes) -> Summary:
     return summary
 
 
-def _chunk_index(data: bytes, pos: int) -> ChunkIndex:
+def _chunk_index(data: bytes, pos: int, end: int) -> ChunkIndex:
     start_time, end_time, offset, length, map_bytes = _CHUNK_INDEX_HEAD.unpack_from(data, pos)
     pos += _CHUNK_INDEX_HEAD.size
+    if pos + map_bytes + 12 > end:
+        raise DamageError("chunk index runs past its record")
     offsets = dict(struct.iter_unpack("<HQ", data[pos : pos + map_bytes]))
     pos += map_bytes
     (index_length,) = _U64.unpack_from(data, pos)
     (name_length,) = struct.unpack_from("<I", data, pos + 8)
     pos += 12
+    if pos + name_length + 16 > end:
+        raise DamageError("chunk index runs past its record")
     compression = data[pos : pos + name_length].decode()
     compressed, uncompressed = struct.unpack_from("<QQ", data, pos + name_length)
     return ChunkIndex(
@@ -194,60 +292,57 @@ def _chunk_index(data: bytes, pos: int) -> ChunkIndex:
 
 
 @dataclass
-class ReadStats:
-    """What an indexed read fetched from the file: the proof that a read skipped chunks."""
+class _SummaryRead:
+    summary: Summary | None = None  # intact (its CRC checks out, every record parses)
+    damaged: Summary | None = None  # parsed, but its CRC does not check out
+    problem: str | None = None
+    offset: int = 0
+    length: int = 0
 
-    chunks: int = 0
-    bytes: int = 0  # chunk records read, as stored (compressed)
 
-
-def read_chunk(
-    stream: IO[bytes], chunk_index: ChunkIndex, *, validate_crc: bool = False
-) -> list[McapRecord]:
-    """The records of the chunk that ``chunk_index`` points at (raises on a damaged chunk).
-
-    Parses the chunk's messages directly (the hot path of every indexed read); schema and
-    channel records in it are left to the mcap package.
-    """
-    stream.seek(chunk_index.chunk_start_offset)
-    raw = stream.read(chunk_index.chunk_length)
-    opcode, length = _RECORD.unpack_from(raw, 0)
-    if opcode != Opcode.CHUNK or _RECORD.size + length > len(raw):
-        raise McapError(f"no chunk at byte {chunk_index.chunk_start_offset}")
-    pos = _RECORD.size
-    _start, _end, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(raw, pos)
-    pos += _CHUNK_HEAD.size
-    compression = raw[pos : pos + name_length].decode()
-    pos += name_length
-    (records_length,) = _U64.unpack_from(raw, pos)
-    pos += _U64.size
-    records = raw[pos : pos + records_length]
-    if len(records) != records_length:
-        raise McapError(f"chunk at byte {chunk_index.chunk_start_offset} is cut short")
-    if compression == "zstd":
-        records = _zstd().decompress(records, max_output_size=uncompressed_size)
-    elif compression == "lz4":
-        records = lz4.frame.decompress(records)
-    elif compression:
-        raise McapError(f"unknown chunk compression {compression!r}")
-    if validate_crc and crc != 0 and crc32(records) != crc:
-        raise McapError(
-            f"chunk CRC mismatch: recorded {crc:#010x}, computed {crc32(records):#010x}"
+def _read_summary(stream: IO[bytes], size: int) -> _SummaryRead:
+    """The summary of a finished file, checked against the footer's CRC."""
+    footer_at = size - len(MAGIC) - _FOOTER.size
+    if footer_at < len(MAGIC):
+        return _SummaryRead()
+    stream.seek(footer_at)
+    tail = stream.read(_FOOTER.size + len(MAGIC))
+    if tail[-len(MAGIC) :] != MAGIC:
+        return _SummaryRead()  # not closed: no summary, and nothing damaged about that
+    footer = tail[: _FOOTER.size]
+    opcode, length, summary_start, _offsets, crc = _FOOTER.unpack(footer)
+    if opcode != Opcode.FOOTER or length != _FOOTER.size - 9:
+        return _SummaryRead(problem="footer damaged", offset=footer_at, length=_FOOTER.size)
+    if summary_start == 0:
+        return _SummaryRead()  # a writer may leave the summary out
+    if not len(MAGIC) <= summary_start <= footer_at:
+        return _SummaryRead(
+            problem=f"footer points at a summary at byte {summary_start}, outside the file",
+            offset=footer_at,
+            length=_FOOTER.size,
         )
-    return parse_chunk_records(records)
+    stream.seek(summary_start)
+    data = stream.read(footer_at - summary_start)
+    at, length = summary_start, footer_at - summary_start + _FOOTER.size
+    intact = crc == 0 or crc32(footer[:-4], crc32(data)) == crc
+    try:
+        summary = parse_summary(data)
+    except _DAMAGE as exc:
+        return _SummaryRead(problem=f"summary damaged ({_problem(exc)})", offset=at, length=length)
+    if not intact:
+        return _SummaryRead(
+            damaged=summary, problem="summary CRC mismatch", offset=at, length=length
+        )
+    return _SummaryRead(summary=summary)
+
+
+def read_summary(path: Path, stream: IO[bytes]) -> Summary | None:
+    """The intact summary of a finished file, or None (none, or damaged)."""
+    size = stream.seek(0, os.SEEK_END)
+    return _read_summary(stream, size).summary
 
 
 _local = threading.local()
-
-
-def _zstd_compressor() -> zstandard.ZstdCompressor:
-    """This thread's zstd compressor, made once (making one per chunk cost a third of
-    compressing a simulated trial's chunk). Level 1: on a simulated trial's bulk chunk, between
-    physics steps, zstd's default level 3 took 2.4x the time for a 4 % smaller chunk."""
-    compressor: zstandard.ZstdCompressor | None = getattr(_local, "zstd_compressor", None)
-    if compressor is None:
-        compressor = _local.zstd_compressor = zstandard.ZstdCompressor(level=1)
-    return compressor
 
 
 def _zstd() -> zstandard.ZstdDecompressor:
@@ -258,8 +353,91 @@ def _zstd() -> zstandard.ZstdDecompressor:
     return decompressor
 
 
+def _chunk_data(
+    body: bytes | memoryview, *, validate_crc: bool, require_crc: bool = False
+) -> tuple[bytes, int, int]:
+    """The uncompressed records of a chunk record's body (after the opcode and length), and
+    its message start and end time; raises :class:`DamageError` on damage."""
+    if len(body) < _CHUNK_HEAD.size + 8:
+        raise DamageError("chunk record cut short")
+    start_time, end_time, size, crc, name_length = _CHUNK_HEAD.unpack_from(body, 0)
+    pos = _CHUNK_HEAD.size
+    if name_length > 8 or pos + name_length + 8 > len(body):
+        raise DamageError("chunk head damaged (compression name)")
+    compression = bytes(body[pos : pos + name_length]).decode("ascii", "replace")
+    pos += name_length
+    (records_length,) = _U64.unpack_from(body, pos)
+    pos += _U64.size
+    if records_length != len(body) - pos:
+        raise DamageError(
+            f"chunk records of {records_length} bytes do not fit its record of {len(body)} bytes"
+        )
+    if size > MAX_CHUNK_BYTES:
+        raise DamageError(
+            f"chunk claims {size} bytes uncompressed, more than piflog reads ({MAX_CHUNK_BYTES})"
+        )
+    if require_crc and crc == 0:
+        raise DamageError("chunk without CRC")
+    stored = body[pos:]
+    if compression == "":
+        data = bytes(stored)
+    elif compression == "zstd":
+        claimed = zstandard.frame_content_size(stored)
+        if claimed not in (-1, zstandard.CONTENTSIZE_UNKNOWN, size):
+            raise DamageError(f"zstd frame of {claimed} bytes in a chunk of {size} bytes")
+        data = _zstd().decompress(stored, max_output_size=size)
+    elif compression == "lz4":
+        decompressor = lz4.frame.LZ4FrameDecompressor()
+        data = decompressor.decompress(bytes(stored), max_length=size)
+        if not decompressor.eof:
+            raise DamageError(f"lz4 frame longer than the chunk's {size} bytes")
+    else:
+        raise DamageError(f"unknown chunk compression {compression!r}")
+    if len(data) != size:
+        raise DamageError(f"chunk decompressed to {len(data)} bytes, its head says {size}")
+    if validate_crc and crc != 0:
+        computed = crc32(data)
+        if computed != crc:
+            raise DamageError(
+                f"chunk CRC mismatch: recorded {crc:#010x}, computed {computed:#010x}"
+            )
+    return data, start_time, end_time
+
+
+def read_chunk(
+    stream: IO[bytes],
+    chunk_index: ChunkIndex,
+    *,
+    validate_crc: bool = True,
+    size: int | None = None,
+) -> list[McapRecord]:
+    """The records of the chunk that ``chunk_index`` points at; raises :class:`DamageError` on
+    a damaged chunk. ``size``: the file's size (read here when not given).
+
+    Parses the chunk's messages directly (the hot path of every indexed read); schema and
+    channel records in it are left to the mcap package.
+    """
+    offset, length = chunk_index.chunk_start_offset, chunk_index.chunk_length
+    if size is None:
+        size = stream.seek(0, os.SEEK_END)
+    if length < _RECORD.size or offset + length > size:
+        raise DamageError(f"the chunk index points past the end of the file ({offset}+{length})")
+    stream.seek(offset)
+    raw = stream.read(length)
+    opcode, body_length = _RECORD.unpack_from(raw, 0)
+    if opcode != Opcode.CHUNK or _RECORD.size + body_length != len(raw):
+        raise DamageError(f"no chunk at byte {offset}")
+    try:
+        data, _, _ = _chunk_data(memoryview(raw)[_RECORD.size :], validate_crc=validate_crc)
+        return parse_chunk_records(data)
+    except DamageError:
+        raise
+    except _DAMAGE as exc:
+        raise DamageError(_problem(exc)) from None
+
+
 def parse_chunk_records(data: bytes) -> list[McapRecord]:
-    """The records of a chunk's (uncompressed) content."""
+    """The records of a chunk's (uncompressed) content; raises on a record running past it."""
     out: list[McapRecord] = []
     pos, size = 0, len(data)
     while pos < size:
@@ -267,8 +445,10 @@ def parse_chunk_records(data: bytes) -> list[McapRecord]:
         start = pos + _RECORD.size
         end = start + length
         if end > size:
-            raise McapError(f"chunk record at {pos} runs past the chunk")
+            raise DamageError(f"chunk record at {pos} runs past the chunk")
         if opcode == Opcode.MESSAGE:
+            if length < _MESSAGE_HEAD.size:
+                raise DamageError(f"message record at {pos} of the chunk is cut short")
             channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
             out.append(
                 Message(
@@ -299,6 +479,372 @@ def chunk_topics(summary: Summary, chunk_index: ChunkIndex) -> set[str]:
 # Ties in log time: a trial's start comes before anything else logged at the same instant.
 _FIRST_AT_TIE = frozenset({"/piflog/session", "/piflog/trial/start"})
 
+# A chunk record's start as the resynchronising scan looks for it: the chunk opcode and a
+# length below 2^40 (a damaged byte run rarely has the three high bytes zero).
+_CHUNK_START = re.compile(rb"\x06(?=[\x00-\xff]{5}\x00\x00\x00)", re.DOTALL)
+_RESYNC_BLOCK = 1 << 20
+
+
+class RecordingReader:
+    """An open MCAP file, read through its summary and indexes when they are intact, else by a
+    linear scan. Made by :func:`open_reader`; a context manager."""
+
+    def __init__(
+        self,
+        stream: IO[bytes],
+        path: Path,
+        *,
+        summary: Summary | None = None,
+        close_stream: bool = True,
+    ) -> None:
+        self.path = path
+        self._stream = stream
+        self._close_stream = close_stream
+        self.size = stream.seek(0, os.SEEK_END)
+        #: every byte range skipped so far, in the order found
+        self.damage: list[Damage] = []
+        self._seen: set[tuple[int, str]] = set()
+        #: what the linear scan found (None: the file was read through its indexes)
+        self.scan: ScanReport | None = None
+        self._fallback: Summary | None = None
+        self._metadata: dict[str, dict[str, str]] = {}
+        self._stream.seek(0)
+        if self._stream.read(len(MAGIC)) != MAGIC:
+            self._note(Damage(0, len(MAGIC), "leading magic damaged", "magic"))
+        if summary is not None:
+            self.summary: Summary | None = summary
+        else:
+            read = _read_summary(self._stream, self.size)
+            self.summary = read.summary
+            self._fallback = read.damaged
+            if read.problem is not None:
+                problem = f"{read.problem}: read by linear scan instead"
+                self._note(Damage(read.offset, read.length, problem, "summary"))
+            elif self.summary is not None and not self.summary.chunk_indexes:
+                stats = self.summary.statistics
+                if stats is not None and stats.chunk_count:
+                    self._note(Damage(self.size, 0, "summary without chunk indexes: read linearly"))
+                    self._fallback, self.summary = self.summary, None
+
+    # -- life cycle
+
+    def close(self) -> None:
+        if self._close_stream:
+            self._stream.close()
+
+    def __enter__(self) -> RecordingReader:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # -- what the file is
+
+    @property
+    def indexed(self) -> bool:
+        """True when the file is read through an intact summary."""
+        return self.summary is not None
+
+    @property
+    def footer(self) -> bool:
+        return self.size >= 2 * len(MAGIC) and self._read_at(self.size - len(MAGIC), 8) == MAGIC
+
+    def _note(self, damage: Damage) -> None:
+        key = (damage.offset, damage.kind)
+        if key not in self._seen:
+            self._seen.add(key)
+            self.damage.append(damage)
+
+    def _read_at(self, offset: int, length: int) -> bytes:
+        self._stream.seek(offset)
+        return self._stream.read(length)
+
+    # -- reading
+
+    def messages(
+        self,
+        topics: Iterable[str] | None = None,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        log_time_order: bool = False,
+        stats: ReadStats | None = None,
+    ) -> Iterator[RawMessage]:
+        """Messages on ``topics`` (all when None) logged in ``[start_ns, end_ns)``.
+
+        Indexed: only the chunks that hold one of the topics within the window are read; in
+        log time order (``log_time_order``) lazily, a chunk only once no message still to be
+        yielded can come after one of its messages; else in file order. Linear: in file order.
+        A damaged chunk is skipped and noted in :attr:`damage`.
+        """
+        if self.summary is None:
+            yield from self._linear_messages(topics, start_ns, end_ns)
+            return
+        summary = self.summary
+        wanted = None if topics is None else set(topics)
+        ids = {cid for cid, c in summary.channels.items() if wanted is None or c.topic in wanted}
+        selected = [
+            ci
+            for ci in summary.chunk_indexes
+            if (start_ns is None or ci.message_end_time >= start_ns)
+            and (end_ns is None or ci.message_start_time < end_ns)
+            and (wanted is None or not ids.isdisjoint(ci.message_index_offsets))
+        ]
+
+        def messages(ci: ChunkIndex) -> list[RawMessage]:
+            if stats is not None:
+                stats.chunks += 1
+                stats.bytes += ci.chunk_length
+            records = self._indexed_chunk(ci)
+            out = []
+            for record in records:
+                if not isinstance(record, Message) or record.channel_id not in ids:
+                    continue
+                if start_ns is not None and record.log_time < start_ns:
+                    continue
+                if end_ns is not None and record.log_time >= end_ns:
+                    continue
+                channel = summary.channels[record.channel_id]
+                schema = summary.schemas.get(channel.schema_id)
+                out.append(_raw(schema, channel, record, ci.chunk_start_offset))
+            return out
+
+        if not log_time_order:
+            for ci in sorted(selected, key=lambda ci: ci.chunk_start_offset):
+                yield from messages(ci)
+            return
+        selected.sort(key=lambda ci: (ci.message_start_time, ci.chunk_start_offset))
+        heap: list[tuple[int, int, int, int, RawMessage]] = []
+        next_chunk = 0
+        while next_chunk < len(selected) or heap:
+            while next_chunk < len(selected) and (
+                not heap or selected[next_chunk].message_start_time <= heap[0][0]
+            ):
+                for j, raw in enumerate(messages(selected[next_chunk])):
+                    rank = 0 if raw.topic in _FIRST_AT_TIE else 1
+                    heapq.heappush(heap, (raw.log_time, rank, next_chunk, j, raw))
+                next_chunk += 1
+            if heap:
+                yield heapq.heappop(heap)[-1]
+
+    def _indexed_chunk(self, ci: ChunkIndex) -> list[McapRecord]:
+        """The records of an indexed chunk; none (and a note) when it is damaged."""
+        try:
+            return read_chunk(self._stream, ci, validate_crc=True, size=self.size)
+        except DamageError as exc:
+            assert self.summary is not None
+            self._note(
+                Damage(
+                    ci.chunk_start_offset,
+                    ci.chunk_length,
+                    str(exc),
+                    "chunk",
+                    frozenset(chunk_topics(self.summary, ci)),
+                    ci.message_start_time,
+                    ci.message_end_time,
+                )
+            )
+            return []
+
+    def chunks(self, *, linear: bool = False) -> Iterator[ChunkRead]:
+        """Every intact chunk in file order, with its records (CRCs checked), through the
+        indexes or (``linear``, or without an intact summary) by the linear scan, which also
+        gives the records outside chunks."""
+        if self.summary is None or linear:
+            yield from self._scan()
+            return
+        for ci in sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            records = self._indexed_chunk(ci)
+            if records or not any(d.offset == ci.chunk_start_offset for d in self.damage):
+                yield ChunkRead(ci.chunk_start_offset, ci.chunk_length, records)
+
+    def metadata(self, name: str) -> dict[str, str] | None:
+        """The Metadata record called ``name``: through the summary's metadata index, else as
+        found by a linear scan (None: no such record, or it is damaged)."""
+        if name in self._metadata:
+            return self._metadata[name]
+        summaries = [s for s in (self.summary, self._fallback) if s is not None]
+        for summary in summaries:
+            for index in summary.metadata_indexes:
+                if index.name != name or index.offset + index.length > self.size:
+                    continue
+                raw = self._read_at(index.offset, index.length)
+                try:
+                    opcode, length = _RECORD.unpack_from(raw, 0)
+                    if opcode == Opcode.METADATA and _RECORD.size + length == len(raw):
+                        record = _mcap_record(Metadata, raw, _RECORD.size, len(raw))
+                        if record.name == name:
+                            return dict(record.metadata)
+                except _DAMAGE:
+                    continue
+        return None
+
+    @property
+    def schemas(self) -> dict[int, Schema]:
+        return self.summary.schemas if self.summary is not None else {}
+
+    @property
+    def channels(self) -> dict[int, Channel]:
+        return self.summary.channels if self.summary is not None else {}
+
+    # -- the linear scan
+
+    def _linear_messages(
+        self, topics: Iterable[str] | None, start_ns: int | None, end_ns: int | None
+    ) -> Iterator[RawMessage]:
+        wanted = None if topics is None else set(topics)
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        fallback = self._fallback
+        for group in self._scan():
+            for item in group.records:
+                if isinstance(item, Schema):
+                    schemas[item.id] = item
+                elif isinstance(item, Channel):
+                    channels[item.id] = item
+                elif isinstance(item, Message):
+                    if start_ns is not None and item.log_time < start_ns:
+                        continue
+                    if end_ns is not None and item.log_time >= end_ns:
+                        continue
+                    channel = channels.get(item.channel_id)
+                    schema_table = schemas
+                    if channel is None and fallback is not None:  # first chunk damaged
+                        channel, schema_table = (
+                            fallback.channels.get(item.channel_id),
+                            {
+                                **fallback.schemas,
+                                **schemas,
+                            },
+                        )
+                    if channel is None or (wanted is not None and channel.topic not in wanted):
+                        continue
+                    schema = schema_table.get(channel.schema_id)
+                    yield _raw(schema, channel, item, group.offset)
+
+    def _scan(self) -> Iterator[ChunkRead]:
+        """Every intact record in file order (a chunk as its records), up to the end of the
+        data section; a damaged record is noted and the scan goes on at the next chunk whose
+        framing and CRC check out, or ends at a torn tail."""
+        report = self.scan = ScanReport(size=self.size, footer=self.footer)
+        budget = [2 * self.size + (64 << 20)]  # bytes the resynchronising scan may check
+        pos = len(MAGIC)
+        while pos < self.size:
+            problem: str | None = None
+            head = self._read_at(pos, _RECORD.size)
+            length = 0
+            if len(head) < _RECORD.size:
+                problem = f"record at byte {pos} cut short"
+            else:
+                opcode, length = _RECORD.unpack(head)
+                if length > self.size - pos - _RECORD.size:
+                    problem = f"record at byte {pos} claims {length} bytes, past the end"
+                elif not (Opcode.HEADER <= opcode <= Opcode.DATA_END or opcode >= 0x80):
+                    problem = f"no record at byte {pos} (opcode {opcode:#04x})"
+            records: list[McapRecord] = []
+            if problem is None:
+                try:
+                    records = self._lone_record(opcode, pos, length)
+                except _DAMAGE as exc:
+                    problem = f"record at byte {pos}: {_problem(exc)}"
+            if problem is None:
+                end = pos + _RECORD.size + length
+                report.end_of_complete = end
+                report.chunks += opcode == Opcode.CHUNK
+                for record in records:
+                    if isinstance(record, Metadata):
+                        self._metadata.setdefault(record.name, dict(record.metadata))
+                if records:
+                    yield ChunkRead(pos, end - pos, records, opcode == Opcode.CHUNK)
+                if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                    return  # the summary follows: the linear scan does not need it
+                pos = end
+                continue
+            found = self._resync(pos + 1, budget)
+            if found is None:
+                report.error = problem
+                report.end_of_complete = pos
+                report.torn_bytes = self.size - pos
+                if report.footer:  # a closed file: damage, not a torn tail
+                    self._note(Damage(pos, self.size - pos, problem, "bytes"))
+                return
+            self._note(Damage(pos, found - pos, problem, "bytes"))
+            pos = found
+
+    def _lone_record(self, opcode: int, pos: int, length: int) -> list[McapRecord]:
+        """The records of the record at ``pos``: a chunk's, or the record itself."""
+        if opcode in _SKIPPED or opcode >= 0x80:
+            return []
+        body = self._read_at(pos + _RECORD.size, length)
+        if opcode == Opcode.CHUNK:
+            data, _, _ = _chunk_data(body, validate_crc=True)
+            return parse_chunk_records(data)
+        if opcode == Opcode.MESSAGE:
+            return [Message.read(ReadDataStream(io.BytesIO(body)), length)]
+        return [_mcap_record(_LONE_RECORDS[opcode], body, 0, len(body))]
+
+    def _resync(self, start: int, budget: list[int]) -> int | None:
+        """The offset of the next intact chunk record at or after ``start`` (its framing fits,
+        its CRC checks out), or None. Checks at most ``budget[0]`` bytes in all."""
+        pos = start
+        while pos < self.size and budget[0] > 0:
+            block = self._read_at(pos, _RESYNC_BLOCK + _RECORD.size)
+            budget[0] -= len(block)
+            for match in _CHUNK_START.finditer(block, 0, _RESYNC_BLOCK):
+                at = pos + match.start()
+                (length,) = _U64.unpack_from(block, match.start() + 1)
+                if length > self.size - at - _RECORD.size or length < _CHUNK_HEAD.size + 8:
+                    continue
+                head = self._read_at(at + _RECORD.size, _CHUNK_HEAD.size + 8 + 8)
+                _s, _e, size, crc, name_length = _CHUNK_HEAD.unpack_from(head, 0)
+                if crc == 0 or name_length > 4 or size > MAX_CHUNK_BYTES:
+                    continue
+                (records_length,) = _U64.unpack_from(head, _CHUNK_HEAD.size + name_length)
+                if _CHUNK_HEAD.size + name_length + 8 + records_length != length:
+                    continue
+                budget[0] -= length
+                if budget[0] < 0:
+                    return None
+                try:
+                    body = self._read_at(at + _RECORD.size, length)
+                    _chunk_data(body, validate_crc=True, require_crc=True)
+                except _DAMAGE:
+                    continue
+                return at
+            pos += _RESYNC_BLOCK
+        return None
+
+
+def open_reader(path: str | os.PathLike[str], *, summary: Summary | None = None) -> RecordingReader:
+    """Open an MCAP file for reading (the one way piflog reads one). ``summary``: the file's
+    intact summary read before (spares reading it again), else it is read and checked here.
+    Raises :class:`NotARecordingError` for a missing file or one that is not MCAP."""
+    path = Path(path)
+    check_magic(path)
+    try:
+        stream = open(path, "rb")  # noqa: SIM115 (the reader closes it)
+    except OSError as exc:
+        raise NotARecordingError(f"{path}: cannot read: {exc.strerror}") from None
+    return RecordingReader(stream, path, summary=summary)
+
+
+def _raw(schema: Schema | None, channel: Channel, message: Message, offset: int) -> RawMessage:
+    return RawMessage(
+        topic=channel.topic,
+        schema_name=schema.name if schema else "",
+        schema_encoding=schema.encoding if schema else "",
+        message_encoding=channel.message_encoding,
+        log_time=message.log_time,
+        sequence=message.sequence,
+        data=message.data,
+        chunk_offset=offset,
+    )
+
 
 def iter_indexed(
     stream: IO[bytes],
@@ -310,291 +856,12 @@ def iter_indexed(
     log_time_order: bool = False,
     stats: ReadStats | None = None,
 ) -> Iterator[RawMessage]:
-    """Messages of a finished file through its chunk indexes: chunks that hold none of
-    ``topics`` (or lie outside the time window ``[start_ns, end_ns)``) are never read.
-
-    In log time order, chunks are read lazily: a chunk is read only once no message still
-    to be yielded can come after one of its messages.
-    """
-    wanted = None if topics is None else set(topics)
-    ids = {cid for cid, c in summary.channels.items() if wanted is None or c.topic in wanted}
-    selected = [
-        ci
-        for ci in summary.chunk_indexes
-        if (start_ns is None or ci.message_end_time >= start_ns)
-        and (end_ns is None or ci.message_start_time < end_ns)
-        and (wanted is None or not ids.isdisjoint(ci.message_index_offsets))
-    ]
-
-    def messages(ci: ChunkIndex) -> list[RawMessage]:
-        if stats is not None:
-            stats.chunks += 1
-            stats.bytes += ci.chunk_length
-        out = []
-        for record in read_chunk(stream, ci):
-            if not isinstance(record, Message) or record.channel_id not in ids:
-                continue
-            if start_ns is not None and record.log_time < start_ns:
-                continue
-            if end_ns is not None and record.log_time >= end_ns:
-                continue
-            channel = summary.channels[record.channel_id]
-            out.append(_raw(summary.schemas.get(channel.schema_id), channel, record))
-        return out
-
-    if not log_time_order:
-        for ci in sorted(selected, key=lambda ci: ci.chunk_start_offset):
-            yield from messages(ci)
-        return
-    selected.sort(key=lambda ci: (ci.message_start_time, ci.chunk_start_offset))
-    heap: list[tuple[int, int, int, int, RawMessage]] = []
-    next_chunk = 0
-    while next_chunk < len(selected) or heap:
-        while next_chunk < len(selected) and (
-            not heap or selected[next_chunk].message_start_time <= heap[0][0]
-        ):
-            for j, raw in enumerate(messages(selected[next_chunk])):
-                rank = 0 if raw.topic in _FIRST_AT_TIE else 1
-                heapq.heappush(heap, (raw.log_time, rank, next_chunk, j, raw))
-            next_chunk += 1
-        if heap:
-            yield heapq.heappop(heap)[-1]
-
-
-def _raw(schema: Schema | None, channel: Channel, message: Message) -> RawMessage:
-    return RawMessage(
-        topic=channel.topic,
-        schema_name=schema.name if schema else "",
-        schema_encoding=schema.encoding if schema else "",
-        message_encoding=channel.message_encoding,
-        log_time=message.log_time,
-        sequence=message.sequence,
-        data=message.data,
+    """:meth:`RecordingReader.messages` of an open finished file and its summary; raises
+    :class:`DamageError` after a damaged chunk (for code that wants no partial reads)."""
+    rec = RecordingReader(stream, Path(getattr(stream, "name", "")), summary=summary,
+                          close_stream=False)  # fmt: skip
+    yield from rec.messages(
+        topics, start_ns=start_ns, end_ns=end_ns, log_time_order=log_time_order, stats=stats
     )
-
-
-class _Tell:
-    """A read-only file wrapper that counts what was read (not a RawIOBase on purpose: the
-    stream reader would wrap that in a read-ahead buffer and the count would run ahead)."""
-
-    def __init__(self, raw: IO[bytes]) -> None:
-        self._raw = raw
-        self.pos = 0
-
-    def read(self, n: int = -1) -> bytes:
-        data = self._raw.read(n)
-        self.pos += len(data)
-        return data
-
-
-def iter_linear_records(
-    stream: IO[bytes], report: ScanReport, *, validate_crcs: bool = False
-) -> Iterator[list[McapRecord]]:
-    """The complete records of a file in file order, by a linear scan: a chunk comes as the
-    list of the records it holds, any other record as a list of one. Stops quietly at a torn
-    or damaged record and says in ``report`` where the complete part ended and why."""
-    stream.seek(0, os.SEEK_END)
-    report.size = stream.tell()
-    stream.seek(0)
-    tell = _Tell(stream)
-    reader = StreamReader(tell, emit_chunks=True, validate_crcs=validate_crcs)  # type: ignore[arg-type]
-    records = reader.records
-    while True:
-        try:
-            record = next(records)
-            group: list[McapRecord] = (
-                breakup_chunk(record, validate_crc=validate_crcs)
-                if isinstance(record, Chunk)
-                else [record]
-            )
-        except StopIteration:
-            break
-        except (McapError, struct.error, ValueError, EOFError, OSError, KeyError) as exc:
-            report.error = f"{type(exc).__name__}: {exc}".rstrip(": ")
-            break
-        report.end_of_complete = tell.pos
-        report.chunks += isinstance(record, Chunk)
-        if isinstance(record, Footer):
-            report.footer = True
-        yield group
-
-
-def iter_linear(
-    stream: IO[bytes],
-    report: ScanReport,
-    topics: Iterable[str] | None = None,
-    *,
-    validate_crcs: bool = False,
-) -> Iterator[RawMessage]:
-    """Every message of every complete chunk, in file order, by a linear scan (see
-    :func:`iter_linear_records`)."""
-    wanted = None if topics is None else set(topics)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    for group in iter_linear_records(stream, report, validate_crcs=validate_crcs):
-        for item in group:
-            if isinstance(item, Schema):
-                schemas[item.id] = item
-            elif isinstance(item, Channel):
-                channels[item.id] = item
-            elif isinstance(item, Message):
-                channel = channels.get(item.channel_id)
-                if channel is None or (wanted is not None and channel.topic not in wanted):
-                    continue
-                yield _raw(schemas.get(channel.schema_id), channel, item)
-
-
-# A message record's head (opcode, length, channel id, sequence, log and publish time) and a
-# message index entry (log time, offset in the chunk), packed, as numpy records: a chunk's heads
-# and indexes are laid out by one array fill each, not packed message by message.
-_MESSAGE_RECORD = np.dtype(
-    [("opcode", "u1"), ("length", "<u8"), ("channel_id", "<u2"), ("sequence", "<u4"),
-     ("log_time", "<u8"), ("publish_time", "<u8")]
-)  # fmt: skip
-_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
-
-
-def write_chunk(
-    writer: Writer,
-    stream: IO[bytes],
-    messages: list[tuple[int, int, tuple[bytes, ...], int]],
-    compression: CompressionType,
-) -> None:
-    """Write ``messages`` (channel id, log time, payload in parts, sequence) as one chunk with
-    its message indexes straight to ``stream``, and enter it in ``writer``'s chunk indexes and
-    statistics as the writer itself would.
-
-    Two reasons not to go through the writer: the camera frames' path (the mcap writer copies
-    each payload three times on its way to the file, which halved the image write throughput;
-    here an uncompressed chunk goes to the file with one gathering write, ``os.writev``, of the
-    payloads as they are), and a simulated trial's ~60 messages (the writer's per-message
-    Python was most of its recording time). The channels must already be registered (and
-    their records written) with ``writer``.
-    """
-    if not messages:
-        return
-    stats = getattr(writer, "_Writer__statistics", None)
-    chunk_indexes = getattr(writer, "_Writer__chunk_indices", None)
-    if stats is None or chunk_indexes is None:
-        raise RecordingError("unsupported mcap version: cannot write a chunk")
-    n = len(messages)
-    ids, times, payloads, sequences = zip(*messages, strict=True)
-    channel_ids = np.array(ids, dtype=np.uint16)
-    log_times = np.array(times, dtype=np.uint64)
-    sizes = np.array([sum(map(len, payload)) for payload in payloads], dtype=np.uint64)
-    heads = np.empty(n, dtype=_MESSAGE_RECORD)
-    heads["opcode"] = Opcode.MESSAGE
-    heads["length"] = sizes + _MESSAGE_HEAD.size
-    heads["channel_id"] = channel_ids
-    heads["sequence"] = sequences
-    heads["log_time"] = heads["publish_time"] = log_times
-    record_sizes = sizes + _MESSAGE_RECORD.itemsize
-    offsets = np.cumsum(record_sizes) - record_sizes
-    offset = int(record_sizes.sum())
-    head_bytes, h = heads.tobytes(), _MESSAGE_RECORD.itemsize
-    parts: list[bytes] = []
-    for i, payload in enumerate(payloads):
-        parts.append(head_bytes[i * h : (i + 1) * h])
-        parts.extend(payload)
-    index: dict[int, bytes] = {}
-    counts: dict[int, int] = {}
-    for channel_id in dict.fromkeys(channel_ids.tolist()):
-        mine = channel_ids == channel_id
-        table = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
-        table["log_time"], table["offset"] = log_times[mine], offsets[mine]
-        index[channel_id], counts[channel_id] = table.tobytes(), len(table)
-    if compression == CompressionType.NONE:
-        name, stored, stored_size = "", parts, offset
-        crc = 0
-        for part in parts:
-            crc = crc32(part, crc)
-    else:
-        records = b"".join(parts)
-        crc = crc32(records)
-        if compression == CompressionType.ZSTD:
-            name, packed = "zstd", _zstd_compressor().compress(records)
-        else:
-            name, packed = "lz4", lz4.frame.compress(records)
-        stored, stored_size = [packed], len(packed)
-    start_time, end_time = int(log_times.min()), int(log_times.max())
-    body_length = _CHUNK_HEAD.size + len(name) + _U64.size + stored_size
-    chunk_head = (
-        _RECORD.pack(Opcode.CHUNK, body_length)
-        + _CHUNK_HEAD.pack(start_time, end_time, offset, crc, len(name))
-        + name.encode()
-        + _U64.pack(stored_size)
-    )
-    writer.flush()  # nothing of the writer's own may be pending in its buffers
-    chunk_start = stream.tell()
-    index_start = position = chunk_start + len(chunk_head) + stored_size
-    index_records: list[bytes] = []
-    index_offsets: dict[int, int] = {}
-    for channel_id, entries in index.items():
-        body = struct.pack("<HI", channel_id, len(entries)) + entries
-        record = _RECORD.pack(Opcode.MESSAGE_INDEX, len(body)) + body
-        index_offsets[channel_id] = position
-        position += len(record)
-        index_records.append(record)
-    _write_all(stream, [chunk_head, *stored, *index_records])
-    chunk_indexes.append(
-        ChunkIndex(
-            message_start_time=start_time,
-            message_end_time=end_time,
-            chunk_start_offset=chunk_start,
-            chunk_length=_RECORD.size + body_length,
-            message_index_offsets=index_offsets,
-            message_index_length=position - index_start,
-            compression=name,
-            compressed_size=stored_size,
-            uncompressed_size=offset,
-        )
-    )
-    stats.message_start_time = (
-        min(start_time, stats.message_start_time) if stats.message_count else start_time
-    )
-    stats.message_end_time = max(end_time, stats.message_end_time)
-    stats.message_count += n
-    stats.chunk_count += 1
-    for channel_id, count in counts.items():
-        stats.channel_message_counts[channel_id] += count
-
-
-_IOV_MAX = 1024  # POSIX guarantees at least 16; Linux allows 1024 buffers per writev
-
-
-def _write_all(stream: IO[bytes], parts: list[bytes]) -> None:
-    """Append ``parts`` to ``stream``: one gathering write to its file, or plain writes."""
-    try:
-        fd = stream.fileno()
-    except (AttributeError, OSError, io.UnsupportedOperation):
-        for part in parts:
-            stream.write(part)
-        return
-    stream.flush()
-    views = [memoryview(part) for part in parts if part]
-    i = 0
-    while i < len(views):
-        batch = views[i : i + _IOV_MAX]
-        written = os.writev(fd, batch)
-        if written == sum(map(len, batch)):  # the usual case: all of it
-            i += len(batch)
-            continue
-        while written and i < len(views):  # a short write: go on where it stopped
-            if written >= len(views[i]):
-                written -= len(views[i])
-                i += 1
-            else:
-                views[i] = views[i][written:]
-                written = 0
-    stream.seek(0, os.SEEK_END)  # the buffered stream's position follows the file's end
-
-
-def set_compression(writer: Writer, compression: CompressionType) -> None:
-    """Set the compression of the writer's next chunks.
-
-    The mcap writer compresses with one setting for the whole file; piflog picks one per chunk
-    class, so it sets the writer's (name-mangled) attribute between chunks.
-    """
-    if not hasattr(writer, "_Writer__compression"):
-        raise RecordingError("unsupported mcap version: cannot set chunk compression")
-    setattr(writer, "_Writer__compression", compression)  # noqa: B010 (name-mangled)
+    if rec.damage:
+        raise DamageError(f"{rec.path}: {rec.damage[0].problem}")

@@ -9,7 +9,9 @@
 
 The trial table is built from the small ``table`` chunks only, through the MCAP indexes: image
 and bulk chunks are never read. A file without a summary (its writer was killed) is read by a
-linear scan; what was lost at its tail is reported in :attr:`Dataset.warnings`.
+linear scan; what was lost at its tail is reported in :attr:`Dataset.warnings`. So is damage:
+a damaged chunk (or message) is skipped with one warning naming the file, the byte offset and
+the trials it held; every other trial reads as usual.
 """
 
 from __future__ import annotations
@@ -22,21 +24,21 @@ from pathlib import Path
 from typing import Any
 
 import polars as pl
+from google.protobuf.message import DecodeError
 from google.protobuf.message import Message as ProtobufMessage
 from mcap.summary import Summary
 
-from piflog.errors import InputError, NotARecordingError
+from piflog.errors import InputError, NotARecordingError, PiflogError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
-from piflog.recording.labels import SIDECAR_SUFFIX, read_labels, sidecar_path
+from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
 from piflog.recording.mcapio import (
+    SESSION_METADATA,
+    Damage,
     RawMessage,
     ReadStats,
     ScanReport,
-    check_magic,
-    iter_indexed,
-    iter_linear,
-    read_summary,
+    open_reader,
 )
 
 _NOISE_BODIES = ("crate", "bottle")
@@ -63,6 +65,7 @@ TRIAL_SCHEMA: dict[str, pl.DataType | type[pl.DataType]] = {
     "success": pl.Boolean,
     "d": pl.Int64,
     "d_recorded": pl.Int64,
+    "label_d": pl.Int64,
     "labels": pl.Int64,
     "label_note": pl.Utf8,
     "max_hole_force_n": pl.Float64,
@@ -97,6 +100,83 @@ class DecodedMessage:
     data: Any
 
 
+class UnreadableRecordingError(NotARecordingError):
+    """A file so damaged that nothing of it can be read as a piflog recording."""
+
+
+class Undecodable(PiflogError):
+    """A message whose payload does not decode (or lacks what its channel promises)."""
+
+
+def _trials_text(numbers: list[int]) -> str:
+    """ "trial 5", "trials 5-7", "trials 2, 5, 9"."""
+    if len(numbers) == 1:
+        return f"trial {numbers[0]}"
+    if numbers == list(range(numbers[0], numbers[-1] + 1)):
+        return f"trials {numbers[0]}-{numbers[-1]}"
+    return "trials " + ", ".join(map(str, numbers))
+
+
+@dataclass
+class TrialLayout:
+    """Where a file's known trials lie: the byte offset of the chunk holding each trial's start
+    (its table chunk, written when the trial ended, after all its other chunks) and each
+    trial's time span. What a damaged byte range cost is read off it."""
+
+    offsets: dict[int, int] = field(default_factory=dict)
+    spans: dict[int, tuple[int, int | None]] = field(default_factory=dict)
+    complete: set[int] = field(default_factory=set)
+
+    def held(self, damage: Damage) -> tuple[list[int], bool]:
+        """The trials whose messages ``damage`` held, and whether trials after them (not
+        known to exist) may have been lost too (damage after the last known trial).
+
+        By position: every chunk of trial N lies after trial N-1's table chunk and up to
+        its own. Through an index the chunk's time span narrows it down to the trials it
+        overlaps, or, when it overlaps none, to the trials not otherwise known (a lost table
+        chunk)."""
+        end = damage.offset + max(damage.length, 1)
+        before = [t for t, off in self.offsets.items() if off < damage.offset]
+        after = [t for t, off in self.offsets.items() if off >= end]
+        first = max(before, default=0) + 1
+        open_ended = not after
+        candidates = list(range(first, min(after) + 1)) if after else [first]
+        first_ns, last_ns = damage.start_ns, damage.end_ns
+        if first_ns is None or last_ns is None:
+            return candidates, open_ended
+        overlapping = []
+        for t in candidates:
+            start_ns, end_ns = self.spans.get(t, (None, None))
+            if (
+                start_ns is not None
+                and start_ns <= last_ns
+                and (end_ns is None or first_ns <= end_ns)
+            ):
+                overlapping.append(t)
+        if overlapping:
+            return overlapping, False
+        unknown = [t for t in candidates if t not in self.offsets]
+        return unknown, open_ended and bool(unknown)
+
+    def cost(self, damage: Damage) -> str:
+        """What the damaged bytes cost, in words: the trials lost, and those kept in the trial
+        table that lost some of their messages."""
+        held, open_ended = self.held(damage)
+        exact = damage.start_ns is not None
+        lost = [t for t in held if t not in self.complete]
+        kept = [t for t in held if t in self.complete]
+        parts = []
+        if ch.SESSION.topic in damage.topics:
+            parts.append("the session record")
+        if lost:
+            parts.append(_trials_text(lost) + " and any after" * open_ended + " lost")
+        if kept:
+            whose = "its" if len(kept) == 1 else "their"
+            miss = f"some of {whose} messages lost" if exact else f"may miss some of {whose} data"
+            parts.append(f"{_trials_text(kept)} kept in the trial table, {miss}")
+        return "; ".join(parts) if parts else "no trial's messages"
+
+
 @dataclass
 class RecordingIndex:
     """What the table channels of one file say: its session and its trials."""
@@ -107,9 +187,16 @@ class RecordingIndex:
     starts: dict[int, dict[str, Any]] = field(default_factory=dict)
     outcomes: dict[int, dict[str, Any]] = field(default_factory=dict)
     scan: ScanReport | None = None
-    #: the file's summary (None: read linearly), kept for later reads of its trials: parsing
-    #: it again was most of the time of reading one trial of a 2925-trial shard
+    #: the file's intact summary (None: read linearly), kept for later reads of its trials:
+    #: parsing it again was most of the time of reading one trial of a 2925-trial shard
     summary: Summary | None = field(default=None, repr=False)
+    layout: TrialLayout = field(default_factory=TrialLayout, repr=False)
+    #: the byte ranges skipped while reading the table channels
+    damage: list[Damage] = field(default_factory=list)
+    #: the session record came from its copy in the summary (the first chunk is damaged)
+    session_from_copy: bool = False
+    #: table messages that did not decode: (chunk offset, trial, problem)
+    undecodable: list[tuple[int, int, str]] = field(default_factory=list)
 
     @property
     def complete_trials(self) -> int:
@@ -119,15 +206,39 @@ class RecordingIndex:
     def incomplete_trials(self) -> int:
         return len(self.starts) - self.complete_trials
 
+    def damage_warning(self, damage: Damage) -> str:
+        """The one-line warning for a skipped byte range of this file."""
+        if damage.kind == "magic":
+            return f"{self.path}: leading MCAP magic damaged; read on"
+        if damage.kind == "summary":
+            return f"{self.path}: {damage.problem}"
+        what = (
+            f"damaged chunk at byte {damage.offset}"
+            if damage.kind == "chunk"
+            else f"{damage.length} damaged bytes at byte {damage.offset}"
+        )
+        return f"{self.path}: {what} skipped ({damage.problem}): {self.layout.cost(damage)}"
+
 
 def decode(raw: RawMessage) -> Any:
-    """Decode a message's payload: JSON to a dict, protobuf to its Foxglove message class."""
+    """Decode a message's payload: JSON to a dict, protobuf to its Foxglove message class.
+    Raises :class:`Undecodable` when the payload does not decode."""
     if raw.message_encoding == "json":
-        return json.loads(raw.data)
+        try:
+            return json.loads(raw.data)
+        except (ValueError, RecursionError) as exc:
+            raise Undecodable(f"{raw.topic} message is not JSON ({exc})") from None
     if raw.message_encoding == "protobuf":
-        cls = _protobuf_class(raw.schema_name)
+        try:
+            cls = _protobuf_class(raw.schema_name)
+        except NotARecordingError as exc:
+            raise Undecodable(str(exc)) from None
         msg = cls()
-        msg.ParseFromString(raw.data)
+        try:
+            msg.ParseFromString(raw.data)
+        except (DecodeError, ValueError, RuntimeError) as exc:
+            problem = f"{raw.topic} message does not parse as {raw.schema_name} ({exc})"
+            raise Undecodable(problem) from None
         return msg
     return raw.data
 
@@ -150,59 +261,108 @@ def iter_file(
     report: ScanReport | None = None,
     summary: Summary | None = None,
 ) -> Iterator[RawMessage]:
-    """Raw messages of one file: through the indexes when it has a summary (``summary``: the
-    one read before, else it is read here), else linearly (then ``report`` says what was lost
-    at the tail)."""
-    check_magic(path)
-    with open(path, "rb") as stream:
-        if summary is None:
-            summary = read_summary(path, stream)
-        if summary is not None and summary.chunk_indexes:
-            yield from iter_indexed(
-                stream, summary, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
-            )
-            return
-        scan = report if report is not None else ScanReport()
-        for raw in iter_linear(stream, scan, topics):
-            if start_ns is not None and raw.log_time < start_ns:
-                continue
-            if end_ns is not None and raw.log_time >= end_ns:
-                continue
-            yield raw
+    """Raw messages of one file in log time order through the indexes when it has an intact
+    summary (``summary``: the one read before, else it is read here), else linearly in file
+    order (then ``report`` says what was lost at the tail). Damaged chunks are skipped."""
+    with open_reader(path, summary=summary) as rec:
+        yield from rec.messages(topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True)
+        if report is not None and rec.scan is not None:
+            report.__dict__.update(rec.scan.__dict__)
+
+
+_TABLE_FIELDS: dict[str, tuple[tuple[str, type | tuple[type, ...]], ...]] = {
+    ch.TRIAL_START.topic: (
+        ("trial", int),
+        ("key", str),
+        ("x_mm", (int, float)),
+        ("phi_deg", (int, float)),
+        ("rep", int),
+        ("start_ns", int),
+    ),
+    ch.OUTCOME.topic: (("trial", int),),
+    ch.SESSION.topic: (("session_id", str),),
+}
+
+
+def _table_record(raw: RawMessage) -> dict[str, Any]:
+    """A table channel's message, decoded and checked for the fields the trial table needs."""
+    data = decode(raw)
+    if not isinstance(data, dict):
+        raise Undecodable(f"{raw.topic} message is not a JSON object")
+    for name, kind in _TABLE_FIELDS.get(raw.topic, ()):
+        value = data.get(name)
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise Undecodable(f"{raw.topic} message without a valid {name!r}")
+    end_ns = data.get("end_ns")
+    if raw.topic == ch.OUTCOME.topic and not (end_ns is None or isinstance(end_ns, int)):
+        raise Undecodable(f"{raw.topic} message with end_ns {end_ns!r}")
+    return data
 
 
 def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
     """Read a file's table channels (session, trial starts, outcomes); ``stats`` counts the
-    chunks an indexed read fetched."""
-    check_magic(path)
-    with open(path, "rb") as stream:
-        summary = read_summary(path, stream)
-        index = RecordingIndex(path=path, indexed=summary is not None, summary=summary)
-        if summary is not None and summary.chunk_indexes:
-            raws: Iterable[RawMessage] = iter_indexed(stream, summary, ch.TABLE_TOPICS, stats=stats)
-        elif summary is not None:
-            raws = ()
-        else:
-            index.scan = ScanReport()
-            raws = iter_linear(stream, index.scan, ch.TABLE_TOPICS)
-        for raw in raws:
-            data = json.loads(raw.data)
+    chunks an indexed read fetched. Damaged chunks are skipped (see ``damage``); raises
+    :class:`NotARecordingError` when no piflog session record can be read."""
+    with open_reader(path) as rec:
+        index = RecordingIndex(path=path, indexed=rec.indexed, summary=rec.summary)
+        layout = index.layout
+        for raw in rec.messages(ch.TABLE_TOPICS, stats=stats):
+            try:
+                data = _table_record(raw)
+            except Undecodable as exc:
+                index.undecodable.append((raw.chunk_offset, raw.sequence, str(exc)))
+                continue
             if raw.topic == ch.SESSION.topic:
                 if index.session is None:
                     index.session = data
             elif raw.topic == ch.TRIAL_START.topic:
-                index.starts[int(data["trial"])] = data
+                number = int(data["trial"])
+                index.starts[number] = data
+                layout.offsets[number] = raw.chunk_offset
             elif raw.topic == ch.OUTCOME.topic:
                 index.outcomes[int(data["trial"])] = data
+        for number, start in index.starts.items():
+            end_ns = index.outcomes.get(number, {}).get("end_ns")
+            layout.spans[number] = (int(start["start_ns"]), end_ns)
+        layout.complete = {n for n in index.starts if n in index.outcomes}
+        if index.session is None:
+            copy = rec.metadata(SESSION_METADATA)
+            try:
+                session = json.loads(copy["json"]) if copy is not None else None
+            except (KeyError, ValueError):
+                session = None
+            if isinstance(session, dict) and isinstance(session.get("session_id"), str):
+                index.session, index.session_from_copy = session, True
+        index.damage = list(rec.damage)
+        index.scan = rec.scan
     if index.session is None:
-        raise NotARecordingError(f"{path}: MCAP file without a piflog session record")
+        raise _no_session(path, index)
     return index
 
 
+def _no_session(path: Path, index: RecordingIndex) -> NotARecordingError:
+    """The error for a file without a readable session record: a labels sidecar, a damaged
+    recording, or an MCAP file of some other program."""
+    if path.name.endswith(SIDECAR_SUFFIX):
+        recording = path.name.removesuffix(SIDECAR_SUFFIX) + ".mcap"
+        return NotARecordingError(
+            f"{path}: the labels of {recording} (a labels sidecar), not a recording; "
+            f"give {path.with_name(recording)}"
+        )
+    damage = [d for d in index.damage if d.kind != "summary"]
+    if damage or index.undecodable:
+        at = f"at byte {damage[0].offset}: {damage[0].problem}" if damage else "undecodable"
+        return UnreadableRecordingError(
+            f"{path}: damaged beyond reading: no piflog session record can be read ({at})"
+        )
+    return NotARecordingError(f"{path}: MCAP file without a piflog session record")
+
+
 def torn_warning(index: RecordingIndex) -> str | None:
-    """The one-line warning for a file read by linear scan, or None for a closed file."""
+    """The one-line warning for a file whose writer was killed (read by linear scan, its torn
+    tail dropped), or None for a closed file."""
     scan = index.scan
-    if scan is None:
+    if scan is None or scan.footer:
         return None
     lost = (
         f"{scan.torn_bytes} bytes at the torn tail dropped" if scan.torn_bytes else "no tail lost"
@@ -211,11 +371,33 @@ def torn_warning(index: RecordingIndex) -> str | None:
     unfinished = f", {incomplete} unfinished trial{'s' * (incomplete != 1)} left out" * bool(
         incomplete
     )
+    complete = index.complete_trials
     return (
         f"{index.path}: recording was not closed (no summary; writer killed?): read by linear "
-        f"scan, {index.complete_trials} complete trials kept{unfinished}, {lost}"
+        f"scan, {complete} complete trial{'s' * (complete != 1)} kept{unfinished}, {lost}"
         f" (piflog doctor --recover repairs it)"
     )
+
+
+def file_warnings(index: RecordingIndex) -> list[str]:
+    """Every warning about one file's table read: torn tail, damage, undecodable messages."""
+    out = [index.damage_warning(d) for d in index.damage]
+    if index.session_from_copy:
+        out.append(
+            f"{index.path}: the session record in the file is damaged; read its copy "
+            "from the summary"
+        )
+    for offset, trial, problem in index.undecodable:
+        damage = Damage(offset, 1, problem)
+        what = "no trial's messages" if trial == 0 else index.layout.cost(damage)
+        out.append(
+            f"{index.path}: undecodable message in the chunk at byte {offset} skipped "
+            f"({problem}): {what}"
+        )
+    torn = torn_warning(index)
+    if torn:
+        out.append(torn)
+    return out
 
 
 def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
@@ -250,19 +432,27 @@ class Dataset:
 
     def __init__(self, files: list[Path]) -> None:
         self.files = tuple(files)
+        #: one line each: torn tails, damaged chunks skipped (with the trials they held),
+        #: damaged label sidecars; reads of trials add to it as they meet damage
         self.warnings: list[str] = []
         #: chunks and bytes the indexed reads of the trial table fetched (images: none)
         self.read_stats = ReadStats()
         self._indexes: dict[Path, RecordingIndex] = {}
+        self._warned: set[str] = set()
+        self._sidecars: dict[Path, Sidecar] = {}
+
+    def _warn(self, message: str) -> None:
+        if message not in self._warned:
+            self._warned.add(message)
+            self.warnings.append(message)
 
     def index(self, file: str | Path) -> RecordingIndex:
         """What the table channels of ``file`` (one of :attr:`files`) say; read once."""
         path = Path(file).resolve()
         if path not in self._indexes:
             idx = read_index(path, self.read_stats)
-            warning = torn_warning(idx)
-            if warning:
-                self.warnings.append(warning)
+            for warning in file_warnings(idx):
+                self._warn(warning)
             self._indexes[path] = idx
         return self._indexes[path]
 
@@ -275,11 +465,21 @@ class Dataset:
             seen.setdefault(session["session_id"], session)
         return list(seen.values())
 
+    def sidecar(self, file: str | Path) -> Sidecar:
+        """The labels sidecar of ``file`` as read (once); a damaged one adds a warning."""
+        path = Path(file).resolve()
+        if path not in self._sidecars:
+            sidecar = read_sidecar(sidecar_path(path))
+            if sidecar.damage is not None:
+                self._warn(sidecar.damage)
+            self._sidecars[path] = sidecar
+        return self._sidecars[path]
+
     def labels(self) -> pl.DataFrame:
         """Every label ever given (the history), oldest first, from the sidecar files."""
         rows: list[dict[str, Any]] = []
         for f in self.files:
-            for label in read_labels(sidecar_path(f)):
+            for label in self.sidecar(f).labels:
                 rows.append(
                     {
                         "file": str(f),
@@ -294,10 +494,12 @@ class Dataset:
     def trials(self, *, include_incomplete: bool = False) -> pl.DataFrame:
         """One row per complete trial (see :data:`TRIAL_SCHEMA`).
 
-        ``d`` is the latest label if there is one, else the recorded d; ``success`` follows it.
-        A trial of a session that appears in several files (a resumed sweep) appears once: the
-        first complete copy in file order. With ``include_incomplete``, trials that never
-        completed anywhere are added with ``complete`` false.
+        A label shows in ``label_d`` (the latest), ``label_note`` and ``labels`` (how many).
+        For a real trial the latest label also decides ``d`` and ``success``; a simulated
+        trial keeps the simulator's verdict there (``d_recorded`` is the recorded d either
+        way). A trial of a session that appears in several files (a resumed sweep) appears
+        once: the first complete copy in file order. With ``include_incomplete``, trials that
+        never completed anywhere are added with ``complete`` false.
         """
         latest = _latest_labels(self.labels())
         complete: dict[tuple[str, str], dict[str, Any]] = {}
@@ -306,11 +508,18 @@ class Dataset:
             idx = self.index(f)
             assert idx.session is not None
             for number, start in sorted(idx.starts.items()):
-                row = _trial_row(idx, number, start, idx.outcomes.get(number))
+                try:
+                    row = _trial_row(idx, number, start, idx.outcomes.get(number))
+                except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a damaged record
+                    self._warn(f"{idx.path}: trial {number} left out: its records are damaged "
+                               f"({type(exc).__name__}: {exc})")  # fmt: skip
+                    continue
                 label = latest.get((str(idx.path), number))
                 if label is not None:
-                    row["d"], row["label_note"], row["labels"] = label
-                    row["success"] = OutcomeLabel(label[0]).is_success
+                    row["label_d"], row["label_note"], row["labels"] = label
+                    if row["source"] != "sim":  # the simulator's verdict stays its own
+                        row["d"] = label[0]
+                        row["success"] = OutcomeLabel(label[0]).is_success
                 identity = (row["session"], row["key"])
                 if row["complete"]:
                     complete.setdefault(identity, row)
@@ -327,31 +536,64 @@ class Dataset:
         """The start and outcome records of trial ``trial`` (1-based) of ``file``."""
         idx = self.index(file)
         if trial not in idx.starts:
-            raise InputError(
-                f"{file}: no trial {trial} (the recording has trials 1..{len(idx.starts)})"
-            )
+            known = sorted(idx.starts)
+            span = f"1..{known[-1]}" if known else "none"
+            raise InputError(f"{file}: no trial {trial} (the recording has trials {span})")
         return idx.starts[trial], idx.outcomes.get(trial)
+
+    def raw_messages(
+        self,
+        file: str | Path,
+        topics: Iterable[str] | None = None,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        log_time_order: bool = False,
+    ) -> Iterator[RawMessage]:
+        """The raw messages of ``file`` on ``topics`` in ``[start_ns, end_ns)``, undecoded:
+        through the indexes (only the chunks holding them), else by the linear scan. A
+        damaged chunk is skipped with a warning naming the trials it held."""
+        idx = self.index(file)
+        with open_reader(idx.path, summary=idx.summary) as rec:
+            try:
+                yield from rec.messages(
+                    topics, start_ns=start_ns, end_ns=end_ns, log_time_order=log_time_order
+                )
+            finally:
+                for damage in rec.damage:
+                    self._warn(idx.damage_warning(damage))
 
     def messages(
         self, file: str | Path, trial: int, topics: Iterable[str] | None = None
     ) -> Iterator[DecodedMessage]:
         """One trial's messages in time order, decoded. Reads only the chunks that overlap the
         trial's time span and hold the topics asked for. Trial 0 gives the messages logged
-        outside any trial (the session record, the camera calibration)."""
+        outside any trial (the session record, the camera calibration). A damaged chunk or
+        an undecodable message is skipped with a warning (:attr:`warnings`)."""
         if trial == 0:
             start_ns, end_ns = None, None
         else:
             start, outcome = self.trial_index(file, trial)
             start_ns = int(start["start_ns"])
-            end_ns = None if outcome is None else int(outcome["end_ns"]) + 1
+            end_ns = None if outcome is None or outcome.get("end_ns") is None else (
+                int(outcome["end_ns"]) + 1
+            )  # fmt: skip
         idx = self.index(file)
-        raws = iter_file(idx.path, topics, start_ns=start_ns, end_ns=end_ns, summary=idx.summary)
+        raws = self.raw_messages(idx.path, topics, start_ns=start_ns, end_ns=end_ns,
+                                 log_time_order=True)  # fmt: skip
         for raw in raws:
             if raw.sequence != trial:
                 continue
-            yield DecodedMessage(
-                raw.topic, raw.schema_name, raw.log_time, raw.sequence, decode(raw)
-            )
+            try:
+                data = decode(raw)
+            except Undecodable as exc:
+                what = f"trial {trial}" if trial else "outside any trial"
+                self._warn(
+                    f"{idx.path}: undecodable message(s) in the chunk at byte {raw.chunk_offset} "
+                    f"skipped ({exc}): {what}"
+                )
+                continue
+            yield DecodedMessage(raw.topic, raw.schema_name, raw.log_time, raw.sequence, data)
 
 
 def _latest_labels(labels: pl.DataFrame) -> dict[tuple[str, int], tuple[int, str, int]]:
@@ -385,6 +627,7 @@ def _trial_row(
         "success": o.get("success"),
         "d": o.get("d"),
         "d_recorded": o.get("d"),
+        "label_d": None,
         "labels": 0,
         "label_note": "",
         "max_hole_force_n": o.get("max_hole_force_n"),
@@ -408,14 +651,28 @@ def open_dataset(paths: Iterable[str | Path] | str | Path) -> Dataset:
     """Open recordings: files, folders (every ``*.mcap`` below, label sidecars aside) and globs.
 
     Raises :class:`InputError` when nothing matches, and :class:`NotARecordingError` (an
-    ``InputError``) when a file is not a piflog MCAP recording.
+    ``InputError``) when a file is not a piflog MCAP recording. A file damaged beyond reading
+    is left out with a warning when others can be read; when none can, that is the error.
     """
     if isinstance(paths, str | Path):
         paths = [paths]
     files = expand_paths(paths)
     if not files:
         raise InputError("no recordings given")
-    dataset = Dataset(files)
+    probe = Dataset(files)
+    unreadable: list[UnreadableRecordingError] = []
     for f in files:
-        dataset.index(f)  # fail early on a bad file, collect warnings
+        try:
+            probe.index(f)  # fail early on a bad file, collect warnings
+        except UnreadableRecordingError as exc:
+            unreadable.append(exc)
+    if not unreadable:
+        return probe
+    if len(unreadable) == len(files):
+        raise unreadable[0]
+    dataset = Dataset([f for f in files if f in probe._indexes])
+    dataset._indexes = probe._indexes
+    dataset.read_stats = probe.read_stats
+    for warning in [*probe.warnings, *(f"{exc}; left out" for exc in unreadable)]:
+        dataset._warn(warning)
     return dataset

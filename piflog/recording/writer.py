@@ -54,7 +54,8 @@ from piflog.model import (
 )
 from piflog.recording import channels as ch
 from piflog.recording.channels import Channel, ChunkClass
-from piflog.recording.mcapio import set_compression, write_chunk
+from piflog.recording.mcapio import SESSION_METADATA
+from piflog.recording.mcapwrite import set_compression, write_chunk
 
 _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.CameraCalibration": CameraCalibration,
@@ -62,7 +63,7 @@ _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.FrameTransforms": FrameTransforms,
 }
 
-#: Compression per chunk class (zstd at level 1, see mcapio._zstd_compressor). A simulated
+#: Compression per chunk class (zstd at level 1, see mcapwrite._zstd_compressor). A simulated
 #: trial's bulk chunk (JSON forces, protobuf transforms) shrinks 2.9x (lz4: 2.2x); JPEG frames
 #: do not shrink at all and zstd on them made the image write 1.5-3x slower (measured in
 #: tests/bench/bench_recording.py, see schemas/README.md).
@@ -354,6 +355,7 @@ class _FileWriter:
             if channel is not ch.LABEL:
                 self._channel_id(channel)
         self._records_written = False  # see _write_held
+        self._session_copy: bytes | None = None  # see finish
 
     def _channel_id(self, channel: Channel) -> int:
         cid = self._channel_ids.get(channel.topic)
@@ -386,6 +388,8 @@ class _FileWriter:
                 self._write_images()
 
     def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
+        if channel is ch.SESSION:
+            self._session_copy = payload
         if channel.chunk == "image":
             self.images([(channel, log_time, (payload,), sequence)])
             return
@@ -437,6 +441,11 @@ class _FileWriter:
 
     def finish(self) -> None:
         self.end_trial()
+        if self._session_copy is not None:
+            # a copy of the session record in a Metadata record, indexed in the summary: the
+            # reader finds it there when the first chunk (which holds the record) is damaged
+            copy = {"json": self._session_copy.decode()}
+            self._writer.add_metadata(SESSION_METADATA, copy)
         self._writer.finish()
         self._stream.flush()
         os.fsync(self._stream.fileno())
