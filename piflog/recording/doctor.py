@@ -13,6 +13,7 @@ never touches the input.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Callable
@@ -23,6 +24,7 @@ import jsonschema
 from google.protobuf.message import DecodeError
 from mcap.records import Channel, McapRecord, Message, Schema
 from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
 
 import piflog
 from piflog.errors import InputError, RecordingExistsError
@@ -34,6 +36,8 @@ from piflog.recording.mcapio import (
     Damage,
     check_magic,
     open_reader,
+    session_copy,
+    session_from_copy,
 )
 from piflog.recording.mcapwrite import set_compression
 from piflog.recording.reader import TrialLayout, _protobuf_class
@@ -73,6 +77,16 @@ class DoctorReport:
         return bool(self.findings)
 
 
+@functools.lru_cache(maxsize=64)
+def _compiled(document: bytes) -> jsonschema.protocols.Validator:
+    """A checked, compiled validator for a JSON Schema document (made once per document:
+    checking a schema against its metaschema cost more than validating a file's messages)."""
+    schema = json.loads(document)
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)
+    return cls(schema)
+
+
 class _MessageChecker:
     """Validates messages against their schemas; one compiled validator per schema."""
 
@@ -88,10 +102,15 @@ class _MessageChecker:
         self.offset = 0  # of the chunk being checked
         self.session: Message | None = None  # the first session record met
         self._unknown_channel = 0  # messages on channels no intact record describes
+        #: schema ids known only from a damaged summary, or not valid JSON Schemas
+        self.untrusted: set[int] = set()
 
-    def learn(self, record: McapRecord) -> None:
+    def learn(self, record: McapRecord, *, trusted: bool = True) -> None:
+        """Know a schema or channel record; ``trusted`` False: from a summary that fails its
+        CRC (a recovered file gets piflog's own schema for a piflog channel instead)."""
         if isinstance(record, Schema):
             self.schemas[record.id] = record
+            (self.untrusted.discard if trusted else self.untrusted.add)(record.id)
         elif isinstance(record, Channel):
             self.channels[record.id] = record
 
@@ -99,20 +118,18 @@ class _MessageChecker:
         if channel.schema_id in self._validators:
             return self._validators[channel.schema_id]
         schema = self.schemas.get(channel.schema_id)
+        known = ch.BY_TOPIC.get(channel.topic)
+        own = known is not None and known.is_json
         validator: jsonschema.protocols.Validator | None = None
         try:
-            if schema is not None and schema.encoding == "jsonschema" and schema.data:
-                document = json.loads(schema.data)
-            elif channel.topic in ch.BY_TOPIC and ch.BY_TOPIC[channel.topic].is_json:
-                document = ch.json_schema(ch.BY_TOPIC[channel.topic].schema)
-            else:
-                document = None
-            if document is not None:
-                cls = jsonschema.validators.validator_for(document)
-                cls.check_schema(document)
-                validator = cls(document)
-        except (ValueError, jsonschema.SchemaError) as exc:
+            if own and (schema is None or channel.schema_id in self.untrusted):
+                assert known is not None  # a damaged summary's copy: piflog's own instead
+                validator = _compiled(ch.json_schema_bytes(known.schema))
+            elif schema is not None and schema.encoding == "jsonschema" and schema.data:
+                validator = _compiled(bytes(schema.data))
+        except (ValueError, RecursionError, jsonschema.SchemaError) as exc:
             self._find(channel, f"schema {schema.name if schema else '?'} is not valid: {exc}")
+            self.untrusted.add(channel.schema_id)
         self._validators[channel.schema_id] = validator
         return validator
 
@@ -234,9 +251,10 @@ class _Walk:
                 report.findings.append(
                     Finding("file", "no footer: the writer did not close it (killed?)")
                 )
-            if rec.summary is not None:
-                for record in (*rec.summary.schemas.values(), *rec.summary.channels.values()):
-                    checker.learn(record)
+            summary = rec.summary or rec.fallback  # a linear scan: its records come first
+            if summary is not None:
+                for record in (*summary.schemas.values(), *summary.channels.values()):
+                    checker.learn(record, trusted=summary is rec.summary)
             for chunk in rec.chunks():
                 report.chunks_checked += chunk.chunk
                 checker.offset = chunk.offset
@@ -261,7 +279,7 @@ class _Walk:
                     )
                 )
             self.session_copy = rec.metadata(SESSION_METADATA)
-        if checker.session is None and self.session_copy is not None:
+        if checker.session is None and session_from_copy(self.session_copy) is not None:
             report.findings.append(
                 Finding("file", "the session record is damaged; its copy in the summary is intact")
             )
@@ -334,7 +352,7 @@ def recover_recording(
             if session is not None and checker.session is None:  # restored from its copy
                 copy(ChunkRead(0, 0, [session]), [session])
             if session is not None:  # the copy in a recovered file too, as the recorder keeps
-                writer.add_metadata(SESSION_METADATA, {"json": session.data.decode()})
+                writer.add_metadata(SESSION_METADATA, session_copy(session.data))
             writer.finish()
             stream.flush()
             os.fsync(stream.fileno())
@@ -348,14 +366,21 @@ def _session_record(checker: _MessageChecker, copy: dict[str, str] | None) -> Me
     """The session record to keep in a recovered file: the one in the file, else its copy."""
     if checker.session is not None:
         return checker.session
-    channel = next((c for c in checker.channels.values() if c.topic == ch.SESSION.topic), None)
+    payload = session_from_copy(copy)
     try:
-        text = copy["json"] if copy is not None else ""
+        text = payload.decode() if payload is not None else ""
         created = json.loads(text).get("created_ns")
-    except (KeyError, ValueError, AttributeError):
+    except (ValueError, AttributeError, RecursionError):
         return None
-    if channel is None or not isinstance(created, int) or created < 0:
+    if not isinstance(created, int) or created < 0:
         return None
+    channel = next((c for c in checker.channels.values() if c.topic == ch.SESSION.topic), None)
+    if channel is None:  # its channel record is lost with the first chunk: piflog's own
+        free = max(checker.channels, default=0) + 1
+        channel = Channel(id=free, topic=ch.SESSION.topic, message_encoding="json",
+                          schema_id=free, metadata={})  # fmt: skip
+        checker.channels[free] = channel
+        checker.untrusted.add(free)
     return Message(
         channel_id=channel.id,
         sequence=0,
@@ -378,6 +403,21 @@ def _compression(checker: _MessageChecker, messages: list[Message]) -> Compressi
     return CHUNK_COMPRESSION[chunk_class]
 
 
+def _own_schema(channel: ch.Channel) -> Schema:
+    """piflog's own schema record for one of its channels."""
+    if channel.is_json:
+        return Schema(
+            id=0,
+            name=channel.schema,
+            encoding="jsonschema",
+            data=ch.json_schema_bytes(channel.schema),
+        )
+    descriptors = build_file_descriptor_set(_protobuf_class(channel.schema))
+    return Schema(
+        id=0, name=channel.schema, encoding="protobuf", data=descriptors.SerializeToString()
+    )
+
+
 def _channel_id(
     writer: Writer,
     checker: _MessageChecker,
@@ -395,6 +435,9 @@ def _channel_id(
     if channel.schema_id:
         if channel.schema_id not in schema_ids:
             schema = checker.schemas.get(channel.schema_id)
+            known = ch.BY_TOPIC.get(channel.topic)
+            if channel.schema_id in checker.untrusted and known is not None:
+                schema = _own_schema(known)  # the damaged summary's copy may be damaged too
             if schema is None:
                 return None
             schema_ids[channel.schema_id] = writer.register_schema(

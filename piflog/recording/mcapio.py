@@ -59,6 +59,7 @@ from mcap.records import (
 from mcap.summary import Summary
 
 from piflog.errors import NotARecordingError, PiflogError
+from piflog.recording import channels as ch
 
 MAGIC = b"\x89MCAP0\r\n"
 #: A chunk claiming more uncompressed bytes than this is damage (piflog's chunks hold ~4 MiB).
@@ -66,6 +67,20 @@ MAX_CHUNK_BYTES = 512 * 1024 * 1024
 #: The name of the Metadata record that keeps a copy of the session record (written at close,
 #: found through the summary's metadata index when the first chunk is damaged).
 SESSION_METADATA = "piflog.session"
+
+
+def session_copy(payload: bytes) -> dict[str, str]:
+    """The Metadata record's content that keeps a copy of the session record: the JSON and
+    its CRC32 (Metadata records have none of their own)."""
+    return {"json": payload.decode(), "crc32": f"{crc32(payload):08x}"}
+
+
+def session_from_copy(copy: dict[str, str] | None) -> bytes | None:
+    """The session record's JSON from its copy, or None when the copy is damaged."""
+    if copy is None or "json" not in copy or "crc32" not in copy:
+        return None
+    payload = copy["json"].encode()
+    return payload if f"{crc32(payload):08x}" == copy["crc32"] else None
 
 
 class DamageError(PiflogError):
@@ -215,7 +230,7 @@ _SKIPPED = frozenset(
         Opcode.SUMMARY_OFFSET,
     }
 )
-_COMPRESSIONS = ("", "zstd", "lz4")
+_FIXED_LENGTH: dict[int, int] = {Opcode.DATA_END: 4, Opcode.FOOTER: _FOOTER.size - 9}
 
 
 def _mcap_record(cls: Any, data: bytes | memoryview, start: int, end: int) -> Any:
@@ -330,10 +345,37 @@ def _read_summary(stream: IO[bytes], size: int) -> _SummaryRead:
     except _DAMAGE as exc:
         return _SummaryRead(problem=f"summary damaged ({_problem(exc)})", offset=at, length=length)
     if not intact:
+        damaged = _piflog_channels(summary)
         return _SummaryRead(
-            damaged=summary, problem="summary CRC mismatch", offset=at, length=length
+            damaged=damaged, problem="summary CRC mismatch", offset=at, length=length
         )
     return _SummaryRead(summary=summary)
+
+
+def _piflog_channels(summary: Summary) -> Summary:
+    """What can stand in for a damaged first chunk of a summary that fails its CRC: the
+    channels that are piflog's own (topic and encoding as in its channel table; a damaged byte
+    could have renamed one), each with piflog's schema name and encoding, and the metadata
+    indexes (the session copy carries its own CRC)."""
+    out = Summary()
+    out.metadata_indexes = summary.metadata_indexes
+    for cid, channel in summary.channels.items():
+        known = ch.BY_TOPIC.get(channel.topic)
+        encoding = "json" if known is not None and known.is_json else "protobuf"
+        if known is None or channel.message_encoding != encoding:
+            continue
+        out.channels[cid] = channel
+        schema = summary.schemas.get(channel.schema_id)
+        data = (
+            ch.json_schema_bytes(known.schema) if known.is_json else schema.data if schema else b""
+        )
+        out.schemas[channel.schema_id] = Schema(
+            id=channel.schema_id,
+            name=known.schema,
+            encoding="jsonschema" if known.is_json else "protobuf",
+            data=data,
+        )
+    return out
 
 
 def read_summary(path: Path, stream: IO[bytes]) -> Summary | None:
@@ -506,7 +548,9 @@ class RecordingReader:
         self._seen: set[tuple[int, str]] = set()
         #: what the linear scan found (None: the file was read through its indexes)
         self.scan: ScanReport | None = None
-        self._fallback: Summary | None = None
+        #: a summary that parses but fails its CRC: its schemas and channels stand in for
+        #: those of a damaged first chunk in a linear scan
+        self.fallback: Summary | None = None
         self._metadata: dict[str, dict[str, str]] = {}
         self._stream.seek(0)
         if self._stream.read(len(MAGIC)) != MAGIC:
@@ -516,7 +560,7 @@ class RecordingReader:
         else:
             read = _read_summary(self._stream, self.size)
             self.summary = read.summary
-            self._fallback = read.damaged
+            self.fallback = read.damaged
             if read.problem is not None:
                 problem = f"{read.problem}: read by linear scan instead"
                 self._note(Damage(read.offset, read.length, problem, "summary"))
@@ -524,7 +568,7 @@ class RecordingReader:
                 stats = self.summary.statistics
                 if stats is not None and stats.chunk_count:
                     self._note(Damage(self.size, 0, "summary without chunk indexes: read linearly"))
-                    self._fallback, self.summary = self.summary, None
+                    self.fallback, self.summary = self.summary, None
 
     # -- life cycle
 
@@ -668,7 +712,7 @@ class RecordingReader:
         found by a linear scan (None: no such record, or it is damaged)."""
         if name in self._metadata:
             return self._metadata[name]
-        summaries = [s for s in (self.summary, self._fallback) if s is not None]
+        summaries = [s for s in (self.summary, self.fallback) if s is not None]
         for summary in summaries:
             for index in summary.metadata_indexes:
                 if index.name != name or index.offset + index.length > self.size:
@@ -700,7 +744,7 @@ class RecordingReader:
         wanted = None if topics is None else set(topics)
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        fallback = self._fallback
+        fallback = self.fallback
         for group in self._scan():
             for item in group.records:
                 if isinstance(item, Schema):
@@ -759,7 +803,7 @@ class RecordingReader:
                 for record in records:
                     if isinstance(record, Metadata):
                         self._metadata.setdefault(record.name, dict(record.metadata))
-                if records:
+                if records or opcode == Opcode.CHUNK:
                     yield ChunkRead(pos, end - pos, records, opcode == Opcode.CHUNK)
                 if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                     return  # the summary follows: the linear scan does not need it
@@ -777,16 +821,40 @@ class RecordingReader:
             pos = found
 
     def _lone_record(self, opcode: int, pos: int, length: int) -> list[McapRecord]:
-        """The records of the record at ``pos``: a chunk's, or the record itself."""
+        """The records of the record at ``pos``: a chunk's, or the record itself.
+
+        A chunk is checked by its CRC. Other records have none, so a damaged length field
+        would send the scan past intact chunks: such a record must fill its length exactly
+        with its fields and be followed by a plausible record head (or the end of the file).
+        """
+        if opcode == Opcode.CHUNK:
+            data, _, _ = _chunk_data(self._read_at(pos + _RECORD.size, length), validate_crc=True)
+            return parse_chunk_records(data)
+        end = pos + _RECORD.size + length
+        if end + _RECORD.size <= self.size:
+            next_opcode, next_length = _RECORD.unpack(self._read_at(end, _RECORD.size))
+            valid = Opcode.HEADER <= next_opcode <= Opcode.DATA_END or next_opcode >= 0x80
+            if not valid or next_length > self.size - end - _RECORD.size:
+                raise DamageError(f"no record follows it at byte {end}")
+        if opcode in (Opcode.DATA_END, Opcode.FOOTER) and length != _FIXED_LENGTH[opcode]:
+            raise DamageError(f"{Opcode(opcode).name} record of {length} bytes")
+        if opcode == Opcode.MESSAGE_INDEX:
+            head = self._read_at(pos + _RECORD.size, 6)
+            entries = struct.unpack_from("<I", head, 2)[0] if len(head) == 6 else -1
+            if entries != length - 6 or entries % 16:
+                raise DamageError("message index damaged")
+            return []
         if opcode in _SKIPPED or opcode >= 0x80:
             return []
         body = self._read_at(pos + _RECORD.size, length)
-        if opcode == Opcode.CHUNK:
-            data, _, _ = _chunk_data(body, validate_crc=True)
-            return parse_chunk_records(data)
+        stream = ReadDataStream(io.BytesIO(body))
         if opcode == Opcode.MESSAGE:
-            return [Message.read(ReadDataStream(io.BytesIO(body)), length)]
-        return [_mcap_record(_LONE_RECORDS[opcode], body, 0, len(body))]
+            record = Message.read(stream, length)
+        else:
+            record = _LONE_RECORDS[opcode].read(stream)
+        if stream.count != length:
+            raise DamageError(f"{type(record).__name__} record does not fill its length")
+        return [record]
 
     def _resync(self, start: int, budget: list[int]) -> int | None:
         """The offset of the next intact chunk record at or after ``start`` (its framing fits,

@@ -33,12 +33,14 @@ from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
 from piflog.recording.mcapio import (
+    _FIRST_AT_TIE,
     SESSION_METADATA,
     Damage,
     RawMessage,
     ReadStats,
     ScanReport,
     open_reader,
+    session_from_copy,
 )
 
 _NOISE_BODIES = ("crate", "bottle")
@@ -326,10 +328,10 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
             layout.spans[number] = (int(start["start_ns"]), end_ns)
         layout.complete = {n for n in index.starts if n in index.outcomes}
         if index.session is None:
-            copy = rec.metadata(SESSION_METADATA)
+            copy = session_from_copy(rec.metadata(SESSION_METADATA))
             try:
-                session = json.loads(copy["json"]) if copy is not None else None
-            except (KeyError, ValueError):
+                session = json.loads(copy) if copy is not None else None
+            except (ValueError, RecursionError):
                 session = None
             if isinstance(session, dict) and isinstance(session.get("session_id"), str):
                 index.session, index.session_from_copy = session, True
@@ -579,8 +581,14 @@ class Dataset:
                 int(outcome["end_ns"]) + 1
             )  # fmt: skip
         idx = self.index(file)
-        raws = self.raw_messages(idx.path, topics, start_ns=start_ns, end_ns=end_ns,
-                                 log_time_order=True)  # fmt: skip
+        raws: Iterable[RawMessage] = self.raw_messages(
+            idx.path, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
+        )
+        if idx.summary is None:  # a linear scan reads in file order: put the trial in time order
+            raws = sorted(
+                (r for r in raws if r.sequence == trial),
+                key=lambda r: (r.log_time, r.topic not in _FIRST_AT_TIE),
+            )
         for raw in raws:
             if raw.sequence != trial:
                 continue

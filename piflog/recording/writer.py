@@ -54,7 +54,7 @@ from piflog.model import (
 )
 from piflog.recording import channels as ch
 from piflog.recording.channels import Channel, ChunkClass
-from piflog.recording.mcapio import SESSION_METADATA
+from piflog.recording.mcapio import SESSION_METADATA, session_copy
 from piflog.recording.mcapwrite import set_compression, write_chunk
 
 _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
@@ -444,8 +444,7 @@ class _FileWriter:
         if self._session_copy is not None:
             # a copy of the session record in a Metadata record, indexed in the summary: the
             # reader finds it there when the first chunk (which holds the record) is damaged
-            copy = {"json": self._session_copy.decode()}
-            self._writer.add_metadata(SESSION_METADATA, copy)
+            self._writer.add_metadata(SESSION_METADATA, session_copy(self._session_copy))
         self._writer.finish()
         self._stream.flush()
         os.fsync(self._stream.fileno())
