@@ -23,12 +23,14 @@ from piflog.recording.mcapio import SESSION_METADATA, open_reader, read_chunk
 KINDS = ("truncate", "flip", "zero", "random_head")
 
 
-def write_pristine(path: Path, trials: int = 3, images: int = 2) -> None:
+def write_pristine(
+    path: Path, trials: int = 3, images: int = 2, session_id: str = "test-session-1"
+) -> None:
     """A closed recording of ``trials`` trials on every channel, the same bytes every time
     (a fixed session creation time), so that a seeded mutation hits the same bytes."""
     import numpy as np
 
-    info = dataclasses.replace(session(), created_ns=1_765_000_000 * SECOND)
+    info = dataclasses.replace(session(session_id=session_id), created_ns=1_765_000_000 * SECOND)
     with Recorder(path, info) as rec:
         for i, cell in enumerate(Grid.coarse().cells()[:trials]):
             seed = trial_seed(1, cell, 1)

@@ -339,6 +339,12 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
         index.scan = rec.scan
     if index.session is None:
         raise _no_session(path, index)
+    damaged = [d for d in index.damage if d.kind not in ("summary", "magic")]
+    if damaged and not index.starts:
+        raise UnreadableRecordingError(
+            f"{path}: damaged beyond reading: no trial can be read (at byte "
+            f"{damaged[0].offset}: {damaged[0].problem})"
+        )
     return index
 
 
