@@ -343,3 +343,27 @@ def test_reading_while_a_sweep_records(tmp_path, capsys):
     assert len([n for n in seen if 0 < n < 130]) >= 2, seen  # read mid-sweep, more than once
     assert seen == sorted(seen)
     assert open_dataset(out).trials().height == 130 and open_dataset(out).warnings == []
+
+
+def test_two_files_records_in_one_reuse_channel_ids(tmp_path):
+    """Found by tests/bench/fuzz_reader.py: a labels sidecar's chunk spliced in front of a
+    recording whose summary is gone. Both define channel id 1 (label, then session): the
+    recovery must map each definition, and validate each against its own schema."""
+    rec = tmp_path / "s.mcap"
+    write_pristine(rec, trials=2, images=0)
+    add_labels(rec, [Label(1, OutcomeLabel(4))])
+    sidecar = sidecar_path(rec).read_bytes()
+    lay = layout(rec)
+    with open_reader(sidecar_path(rec)) as side:
+        assert side.summary is not None
+        (ci,) = side.summary.chunk_indexes
+        label_chunk = sidecar[ci.chunk_start_offset : ci.chunk_start_offset + ci.chunk_length]
+    data = rec.read_bytes()
+    spliced = tmp_path / "spliced.mcap"
+    spliced.write_bytes(data[:8] + label_chunk + data[8 : lay.summary_start])
+    assert open_dataset(spliced).trials().height == 2
+    out = tmp_path / "fixed.mcap"
+    recover_recording(spliced, out)
+    assert not check_recording(out).damaged
+    sidecar_path(rec).unlink()  # compare the recordings' own tables
+    assert table_without_file(out).equals(table_without_file(rec))

@@ -94,7 +94,8 @@ class _MessageChecker:
         self.report = report
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
-        self._validators: dict[int, jsonschema.protocols.Validator | None] = {}
+        #: (topic, schema id, schema name) -> validator: a damaged file may reuse an id
+        self._validators: dict[tuple[str, int, str], jsonschema.protocols.Validator | None] = {}
         self._per_channel: dict[int, int] = {}
         self.starts: set[int] = set()
         self.outcomes: set[int] = set()
@@ -115,11 +116,14 @@ class _MessageChecker:
             self.channels[record.id] = record
 
     def _validator(self, channel: Channel) -> jsonschema.protocols.Validator | None:
-        if channel.schema_id in self._validators:
-            return self._validators[channel.schema_id]
         schema = self.schemas.get(channel.schema_id)
+        key = (channel.topic, channel.schema_id, schema.name if schema else "")
+        if key in self._validators:
+            return self._validators[key]
         known = ch.BY_TOPIC.get(channel.topic)
         own = known is not None and known.is_json
+        if own and schema is not None and known is not None and schema.name != known.schema:
+            self.untrusted.add(channel.schema_id)  # a piflog channel with another's schema
         validator: jsonschema.protocols.Validator | None = None
         try:
             if own and (schema is None or channel.schema_id in self.untrusted):
@@ -130,7 +134,7 @@ class _MessageChecker:
         except (ValueError, RecursionError, jsonschema.SchemaError) as exc:
             self._find(channel, f"schema {schema.name if schema else '?'} is not valid: {exc}")
             self.untrusted.add(channel.schema_id)
-        self._validators[channel.schema_id] = validator
+        self._validators[key] = validator
         return validator
 
     def _find(self, channel: Channel, problem: str, sequence: int | None = None) -> None:
@@ -329,8 +333,8 @@ def recover_recording(
         with open(out, "xb") as stream:
             writer = Writer(stream, compression=CompressionType.ZSTD)
             writer.start(profile="", library=f"piflog {piflog.__version__} (doctor --recover)")
-            schema_ids: dict[int, int] = {}
-            channel_ids: dict[int, int] = {}
+            schema_ids: dict[tuple[str, str, bytes], int] = {}
+            channel_ids: dict[int, tuple[Channel, int]] = {}
 
             checker = walk.checker
 
@@ -422,29 +426,31 @@ def _channel_id(
     writer: Writer,
     checker: _MessageChecker,
     old_id: int,
-    schema_ids: dict[int, int],
-    channel_ids: dict[int, int],
+    schema_ids: dict[tuple[str, str, bytes], int],
+    channel_ids: dict[int, tuple[Channel, int]],
 ) -> int | None:
-    """The recovered file's id for an input channel, registering it (and its schema) once."""
-    if old_id in channel_ids:
-        return channel_ids[old_id]
+    """The recovered file's id for an input channel, registering it (and its schema) once;
+    again when the input defines the id anew (a damaged file may hold two files' records)."""
     channel = checker.channels.get(old_id)
     if channel is None:
         return None
+    cached = channel_ids.get(old_id)
+    if cached is not None and cached[0] == channel:
+        return cached[1]
     sid = 0
     if channel.schema_id:
-        if channel.schema_id not in schema_ids:
-            schema = checker.schemas.get(channel.schema_id)
-            known = ch.BY_TOPIC.get(channel.topic)
-            if channel.schema_id in checker.untrusted and known is not None:
-                schema = _own_schema(known)  # the damaged summary's copy may be damaged too
-            if schema is None:
-                return None
-            schema_ids[channel.schema_id] = writer.register_schema(
-                schema.name, schema.encoding, schema.data
-            )
-        sid = schema_ids[channel.schema_id]
-    channel_ids[old_id] = writer.register_channel(
+        schema = checker.schemas.get(channel.schema_id)
+        known = ch.BY_TOPIC.get(channel.topic)
+        if channel.schema_id in checker.untrusted and known is not None:
+            schema = _own_schema(known)  # the damaged summary's copy may be damaged too
+        if schema is None:
+            return None
+        key = (schema.name, schema.encoding, bytes(schema.data))
+        if key not in schema_ids:
+            schema_ids[key] = writer.register_schema(schema.name, schema.encoding, schema.data)
+        sid = schema_ids[key]
+    new_id = writer.register_channel(
         channel.topic, channel.message_encoding, sid, dict(channel.metadata)
     )
-    return channel_ids[old_id]
+    channel_ids[old_id] = (channel, new_id)
+    return new_id

@@ -395,24 +395,32 @@ def _zstd() -> zstandard.ZstdDecompressor:
     return decompressor
 
 
+_ZSTD, _LZ4 = b"zstd", b"lz4"
+_UNKNOWN_SIZE = (-1, zstandard.CONTENTSIZE_UNKNOWN)
+
+
 def _chunk_data(
-    body: bytes | memoryview, *, validate_crc: bool, require_crc: bool = False
+    record: bytes, *, validate_crc: bool, require_crc: bool = False
 ) -> tuple[bytes, int, int]:
-    """The uncompressed records of a chunk record's body (after the opcode and length), and
-    its message start and end time; raises :class:`DamageError` on damage."""
-    if len(body) < _CHUNK_HEAD.size + 8:
+    """The uncompressed records of a chunk record (opcode and length first, checked by the
+    caller), and its message start and end time; raises :class:`DamageError` on damage.
+
+    The hot path of every indexed read (a table chunk a trial): offsets into the record, no
+    copies but the records themselves."""
+    end = len(record)
+    pos = _RECORD.size + _CHUNK_HEAD.size
+    if end < pos + 8:
         raise DamageError("chunk record cut short")
-    start_time, end_time, size, crc, name_length = _CHUNK_HEAD.unpack_from(body, 0)
-    pos = _CHUNK_HEAD.size
-    if name_length > 8 or pos + name_length + 8 > len(body):
+    start_time, end_time, size, crc, name_length = _CHUNK_HEAD.unpack_from(record, _RECORD.size)
+    if name_length > 8 or pos + name_length + 8 > end:
         raise DamageError("chunk head damaged (compression name)")
-    compression = bytes(body[pos : pos + name_length]).decode("ascii", "replace")
+    compression = record[pos : pos + name_length]
     pos += name_length
-    (records_length,) = _U64.unpack_from(body, pos)
+    (records_length,) = _U64.unpack_from(record, pos)
     pos += _U64.size
-    if records_length != len(body) - pos:
+    if records_length != end - pos:
         raise DamageError(
-            f"chunk records of {records_length} bytes do not fit its record of {len(body)} bytes"
+            f"chunk records of {records_length} bytes do not fit its record of {end} bytes"
         )
     if size > MAX_CHUNK_BYTES:
         raise DamageError(
@@ -420,29 +428,26 @@ def _chunk_data(
         )
     if require_crc and crc == 0:
         raise DamageError("chunk without CRC")
-    stored = body[pos:]
-    if compression == "":
-        data = bytes(stored)
-    elif compression == "zstd":
+    if compression == _ZSTD:
+        stored = memoryview(record)[pos:]
         claimed = zstandard.frame_content_size(stored)
-        if claimed not in (-1, zstandard.CONTENTSIZE_UNKNOWN, size):
+        if claimed != size and claimed not in _UNKNOWN_SIZE:
             raise DamageError(f"zstd frame of {claimed} bytes in a chunk of {size} bytes")
         data = _zstd().decompress(stored, max_output_size=size)
-    elif compression == "lz4":
+    elif not compression:
+        data = record[pos:]
+    elif compression == _LZ4:
         decompressor = lz4.frame.LZ4FrameDecompressor()
-        data = decompressor.decompress(bytes(stored), max_length=size)
+        data = decompressor.decompress(record[pos:], max_length=size)
         if not decompressor.eof:
             raise DamageError(f"lz4 frame longer than the chunk's {size} bytes")
     else:
-        raise DamageError(f"unknown chunk compression {compression!r}")
+        name = compression.decode("ascii", "replace")
+        raise DamageError(f"unknown chunk compression {name!r}")
     if len(data) != size:
         raise DamageError(f"chunk decompressed to {len(data)} bytes, its head says {size}")
-    if validate_crc and crc != 0:
-        computed = crc32(data)
-        if computed != crc:
-            raise DamageError(
-                f"chunk CRC mismatch: recorded {crc:#010x}, computed {computed:#010x}"
-            )
+    if validate_crc and crc and crc32(data) != crc:
+        raise DamageError(f"chunk CRC mismatch: recorded {crc:#010x}, computed {crc32(data):#010x}")
     return data, start_time, end_time
 
 
@@ -470,8 +475,7 @@ def read_chunk(
     if opcode != Opcode.CHUNK or _RECORD.size + body_length != len(raw):
         raise DamageError(f"no chunk at byte {offset}")
     try:
-        data, _, _ = _chunk_data(memoryview(raw)[_RECORD.size :], validate_crc=validate_crc)
-        return parse_chunk_records(data)
+        return parse_chunk_records(_chunk_data(raw, validate_crc=validate_crc)[0])
     except DamageError:
         raise
     except _DAMAGE as exc:
@@ -828,7 +832,7 @@ class RecordingReader:
         with its fields and be followed by a plausible record head (or the end of the file).
         """
         if opcode == Opcode.CHUNK:
-            data, _, _ = _chunk_data(self._read_at(pos + _RECORD.size, length), validate_crc=True)
+            data, _, _ = _chunk_data(self._read_at(pos, _RECORD.size + length), validate_crc=True)
             return parse_chunk_records(data)
         end = pos + _RECORD.size + length
         if end + _RECORD.size <= self.size:
@@ -879,8 +883,8 @@ class RecordingReader:
                 if budget[0] < 0:
                     return None
                 try:
-                    body = self._read_at(at + _RECORD.size, length)
-                    _chunk_data(body, validate_crc=True, require_crc=True)
+                    record = self._read_at(at, _RECORD.size + length)
+                    _chunk_data(record, validate_crc=True, require_crc=True)
                 except _DAMAGE:
                     continue
                 return at

@@ -272,32 +272,27 @@ def iter_file(
             report.__dict__.update(rec.scan.__dict__)
 
 
-_TABLE_FIELDS: dict[str, tuple[tuple[str, type | tuple[type, ...]], ...]] = {
-    ch.TRIAL_START.topic: (
-        ("trial", int),
-        ("key", str),
-        ("x_mm", (int, float)),
-        ("phi_deg", (int, float)),
-        ("rep", int),
-        ("start_ns", int),
-    ),
-    ch.OUTCOME.topic: (("trial", int),),
-    ch.SESSION.topic: (("session_id", str),),
-}
-
-
 def _table_record(raw: RawMessage) -> dict[str, Any]:
-    """A table channel's message, decoded and checked for the fields the trial table needs."""
-    data = decode(raw)
-    if not isinstance(data, dict):
+    """A table channel's message, decoded and checked for the fields the reader itself uses
+    (the rest of a trial's row is checked when the trial table is built)."""
+    try:
+        data = json.loads(raw.data)
+    except (ValueError, RecursionError) as exc:
+        raise Undecodable(f"{raw.topic} message is not JSON ({exc})") from None
+    if type(data) is not dict:
         raise Undecodable(f"{raw.topic} message is not a JSON object")
-    for name, kind in _TABLE_FIELDS.get(raw.topic, ()):
-        value = data.get(name)
-        if not isinstance(value, kind) or isinstance(value, bool):
-            raise Undecodable(f"{raw.topic} message without a valid {name!r}")
-    end_ns = data.get("end_ns")
-    if raw.topic == ch.OUTCOME.topic and not (end_ns is None or isinstance(end_ns, int)):
-        raise Undecodable(f"{raw.topic} message with end_ns {end_ns!r}")
+    topic = raw.topic
+    if topic == ch.SESSION.topic:
+        if type(data.get("session_id")) is not str:
+            raise Undecodable(f"{topic} message without a session_id")
+        return data
+    if type(data.get("trial")) is not int:
+        raise Undecodable(f"{topic} message without a valid trial number")
+    if topic == ch.TRIAL_START.topic:
+        if type(data.get("start_ns")) is not int or type(data.get("key")) is not str:
+            raise Undecodable(f"{topic} message without a valid start_ns and key")
+    elif topic == ch.OUTCOME.topic and type(data.get("end_ns")) not in (int, type(None)):
+        raise Undecodable(f"{topic} message with end_ns {data.get('end_ns')!r}")
     return data
 
 
@@ -536,7 +531,25 @@ class Dataset:
         rows = list(complete.values())
         if include_incomplete:
             rows += [r for r in incomplete if (r["session"], r["key"]) not in complete]
-        return pl.DataFrame(rows, schema=TRIAL_SCHEMA).sort(["file", "trial"])
+        try:
+            table = pl.DataFrame(rows, schema=TRIAL_SCHEMA)
+        except (pl.exceptions.PolarsError, TypeError, ValueError, OverflowError):
+            table = pl.DataFrame(self._rows_that_fit(rows), schema=TRIAL_SCHEMA)
+        return table.sort(["file", "trial"])
+
+    def _rows_that_fit(self, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """The rows whose values fit the trial table's types; a warning for each other one (a
+        record that decodes as JSON but holds values of the wrong type)."""
+        out = []
+        for row in rows:
+            try:
+                pl.DataFrame([row], schema=TRIAL_SCHEMA)
+            except (pl.exceptions.PolarsError, TypeError, ValueError, OverflowError):
+                self._warn(f"{row['file']}: trial {row['trial']} left out: its records hold "
+                           "values of the wrong type (damaged?)")  # fmt: skip
+                continue
+            out.append(row)
+        return out
 
     def trial_index(
         self, file: str | Path, trial: int

@@ -8,7 +8,8 @@ Each input is written as a recording (and, from a flag byte, as its labels sidec
 the ways the commands read it: the trial table and every trial's messages (``info``,
 ``analyze``, ``view``), ``doctor`` and ``doctor --recover``, and the sidecar. piflog's own
 errors (:class:`piflog.errors.PiflogError`) are expected; any other exception is a crash and
-libFuzzer keeps the input (``crash-*``). ``-timeout`` (default here 10 s) and
+libFuzzer keeps the input (``crash-*``), and so is a recovery that keeps fewer trials than
+the reader reads, or one that doctor does not pass. ``-timeout`` (default here 10 s) and
 ``-rss_limit_mb`` (2048) turn a hang or an unbounded allocation into a crash too. The seeds
 are real recordings (with and without camera frames, a killed writer's, a sidecar) in a
 corpus folder that libFuzzer grows with every input that reaches new code.
@@ -32,8 +33,8 @@ with atheris.instrument_imports(include=["piflog", "mcap"]):
     from piflog.recording.doctor import check_recording, recover_recording
     from piflog.recording.labels import read_sidecar
 
-from damage_samples import write_pristine  # noqa: E402
-from recording_samples import killed_recording  # noqa: E402
+from damage_samples import write_pristine
+from recording_samples import killed_recording
 
 WORK = Path(
     tempfile.mkdtemp(prefix="piflog-fuzz-", dir="/dev/shm" if Path("/dev/shm").is_dir() else None)
@@ -74,6 +75,7 @@ def read_everything(data: bytes) -> None:
         read_sidecar(SIDECAR)
     else:
         RECORDING.write_bytes(body)
+    read = 0
     try:
         ds = open_dataset(RECORDING)
         table = ds.trials()
@@ -81,13 +83,22 @@ def read_everything(data: bytes) -> None:
         for trial in table["trial"].to_list():
             for _ in ds.messages(RECORDING, trial):
                 pass
+        read = table.height
     except PiflogError:
         pass
     try:
         check_recording(RECORDING)
         recover_recording(RECORDING, RECOVERED)
     except PiflogError:
-        pass
+        return
+    # the oracle beyond "no exception": recovery keeps at least what the reader reads, and
+    # what it writes is clean
+    if read:
+        recovered = open_dataset(RECOVERED).trials().height
+        if recovered < read:
+            raise AssertionError(f"recovered {recovered} trials, the reader read {read}")
+        if check_recording(RECOVERED).damaged:
+            raise AssertionError("the recovered file is not clean")
 
 
 def main() -> None:
