@@ -98,7 +98,7 @@ def test_a_damaged_image_chunk_costs_some_messages_of_its_trial(rec, tmp_path):
     assert warning.endswith("trial 2 kept in the trial table, some of its messages lost")
     assert len([m for m in ds.messages(rec, 3) if m.topic == ch.CAMERA_IMAGE.topic]) == 2
     out = tmp_path / "fixed.mcap"
-    report, recovery = recover_recording(rec, out)
+    report, _ = recover_recording(rec, out)
     assert [f.cost for f in report.findings] == [
         "trial 2 kept in the trial table, some of its messages lost"
     ]

@@ -3,11 +3,11 @@
 Damaged copies of real recordings of a few trials, of the four kinds (truncations, 1-19
 flipped bits, a zeroed run of up to 4 KiB, random bytes over bytes 8-72), and damaged label
 sidecars, go through the library (trial table, every trial's messages, doctor and
-``--recover``) and through the command line in this process (``info`` and ``doctor`` on each,
-``analyze`` and ``view`` on every twentieth). Asserted: no exception but piflog's own errors; exit codes
-0, 1 or 2; every trial the damage did not touch (worked out from the pristine file's chunk
-byte ranges) reads as in the pristine file and is recovered; the recovered file passes
-doctor and mcap's own reader reads it.
+``--recover``) and through the command line in this process (``info`` and ``doctor`` on
+each, ``analyze`` and ``view`` on every twentieth). Asserted: no exception but piflog's own
+errors; exit codes 0, 1 or 2; every trial the damage did not touch (worked out from the
+pristine file's chunk byte ranges) reads as in the pristine file and is recovered; the
+recovered file passes doctor and mcap's own reader reads it.
 """
 
 from __future__ import annotations
