@@ -33,7 +33,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, NamedTuple
 
 import lz4.frame
 import zstandard
@@ -119,8 +119,10 @@ class Damage:
     end_ns: int | None = None
 
 
-@dataclass(frozen=True)
-class RawMessage:
+class RawMessage(NamedTuple):
+    """One message as stored (a named tuple: a sweep's reads make hundreds of thousands, and a
+    tuple is made several times faster than a frozen dataclass)."""
+
     topic: str
     schema_name: str
     schema_encoding: str
@@ -897,7 +899,8 @@ def open_reader(path: str | os.PathLike[str], *, summary: Summary | None = None)
     intact summary read before (spares reading it again), else it is read and checked here.
     Raises :class:`NotARecordingError` for a missing file or one that is not MCAP."""
     path = Path(path)
-    check_magic(path)
+    if summary is None:  # else the file was opened and checked before
+        check_magic(path)
     try:
         stream = open(path, "rb")  # noqa: SIM115 (the reader closes it)
     except OSError as exc:
@@ -906,15 +909,16 @@ def open_reader(path: str | os.PathLike[str], *, summary: Summary | None = None)
 
 
 def _raw(schema: Schema | None, channel: Channel, message: Message, offset: int) -> RawMessage:
+    # positional: a named tuple made with keywords costs twice as much
     return RawMessage(
-        topic=channel.topic,
-        schema_name=schema.name if schema else "",
-        schema_encoding=schema.encoding if schema else "",
-        message_encoding=channel.message_encoding,
-        log_time=message.log_time,
-        sequence=message.sequence,
-        data=message.data,
-        chunk_offset=offset,
+        channel.topic,
+        schema.name if schema else "",
+        schema.encoding if schema else "",
+        channel.message_encoding,
+        message.log_time,
+        message.sequence,
+        message.data,
+        offset,
     )
 
 

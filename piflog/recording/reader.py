@@ -16,6 +16,7 @@ the trials it held; every other trial reads as usual.
 
 from __future__ import annotations
 
+import functools
 import glob
 import json
 from collections.abc import Iterable, Iterator
@@ -192,13 +193,24 @@ class RecordingIndex:
     #: the file's intact summary (None: read linearly), kept for later reads of its trials:
     #: parsing it again was most of the time of reading one trial of a 2925-trial shard
     summary: Summary | None = field(default=None, repr=False)
-    layout: TrialLayout = field(default_factory=TrialLayout, repr=False)
+    #: trial -> byte offset of the chunk holding its start record
+    start_offsets: dict[int, int] = field(default_factory=dict, repr=False)
     #: the byte ranges skipped while reading the table channels
     damage: list[Damage] = field(default_factory=list)
     #: the session record came from its copy in the summary (the first chunk is damaged)
     session_from_copy: bool = False
     #: table messages that did not decode: (chunk offset, trial, problem)
     undecodable: list[tuple[int, int, str]] = field(default_factory=list)
+
+    @functools.cached_property
+    def layout(self) -> TrialLayout:
+        """Where the trials lie, for what damage costs (made when damage is met)."""
+        spans = {
+            n: (int(start["start_ns"]), self.outcomes.get(n, {}).get("end_ns"))
+            for n, start in self.starts.items()
+        }
+        complete = {n for n in self.starts if n in self.outcomes}
+        return TrialLayout(dict(self.start_offsets), spans, complete)
 
     @property
     def complete_trials(self) -> int:
@@ -300,28 +312,28 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
     """Read a file's table channels (session, trial starts, outcomes); ``stats`` counts the
     chunks an indexed read fetched. Damaged chunks are skipped (see ``damage``); raises
     :class:`NotARecordingError` when no piflog session record can be read."""
+    session_topic, start_topic, outcome_topic = (
+        ch.SESSION.topic,
+        ch.TRIAL_START.topic,
+        ch.OUTCOME.topic,
+    )
     with open_reader(path) as rec:
         index = RecordingIndex(path=path, indexed=rec.indexed, summary=rec.summary)
-        layout = index.layout
+        starts, outcomes, offsets = index.starts, index.outcomes, index.start_offsets
         for raw in rec.messages(ch.TABLE_TOPICS, stats=stats):
             try:
                 data = _table_record(raw)
             except Undecodable as exc:
                 index.undecodable.append((raw.chunk_offset, raw.sequence, str(exc)))
                 continue
-            if raw.topic == ch.SESSION.topic:
-                if index.session is None:
-                    index.session = data
-            elif raw.topic == ch.TRIAL_START.topic:
-                number = int(data["trial"])
-                index.starts[number] = data
-                layout.offsets[number] = raw.chunk_offset
-            elif raw.topic == ch.OUTCOME.topic:
-                index.outcomes[int(data["trial"])] = data
-        for number, start in index.starts.items():
-            end_ns = index.outcomes.get(number, {}).get("end_ns")
-            layout.spans[number] = (int(start["start_ns"]), end_ns)
-        layout.complete = {n for n in index.starts if n in index.outcomes}
+            topic = raw.topic
+            if topic == start_topic:
+                starts[data["trial"]] = data
+                offsets[data["trial"]] = raw.chunk_offset
+            elif topic == outcome_topic:
+                outcomes[data["trial"]] = data
+            elif topic == session_topic and index.session is None:
+                index.session = data
         if index.session is None:
             copy = session_from_copy(rec.metadata(SESSION_METADATA))
             try:
@@ -451,6 +463,9 @@ class Dataset:
 
     def index(self, file: str | Path) -> RecordingIndex:
         """What the table channels of ``file`` (one of :attr:`files`) say; read once."""
+        known = self._indexes.get(file) if isinstance(file, Path) else None
+        if known is not None:
+            return known
         path = Path(file).resolve()
         if path not in self._indexes:
             idx = read_index(path, self.read_stats)
