@@ -23,6 +23,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "doctor": "cli.doctor",
     "label": "cli.label",
     "path": "cli.path",
+    "scene": "cli.scene",
     "calibrate": "cli.calibrate",
     "import": {"rosbag": "cli.import_rosbag"},
 }

@@ -12,6 +12,7 @@ import typer
 from cli.common import ConnectOption, RerunOption, console, progress
 from piflog.errors import InputError
 from piflog.model import ActionParams, Grid, TrialOutcome
+from piflog.scene import SceneConfig
 
 
 def command(
@@ -22,6 +23,16 @@ def command(
             "--out",
             help="Output folder (one MCAP shard per worker). Default: "
             "recordings/sweep-<UTC timestamp>/. An existing folder is refused unless --resume.",
+            show_default=False,
+        ),
+    ] = None,
+    scene: Annotated[
+        Path | None,
+        typer.Option(
+            "--scene",
+            help="A scene file (YAML; `piflog scene -o FILE` writes the defaults): crate, "
+            "bottle, drive, noise, markers, camera. Default: the built-in scene. Recorded "
+            "with the session; a --resume runs the recorded scene.",
             show_default=False,
         ),
     ] = None,
@@ -127,11 +138,13 @@ def command(
     if blind and not servo:
         raise InputError("--blind needs --servo (it skips the servo's final crate update)")
     parsed_grid = Grid.parse(grid) if grid is not None else None
+    scene_config = SceneConfig.load(scene) if scene is not None else None
     if resume:
         if out is None:
             raise InputError("--resume needs -o DIR: the sweep folder to finish")
         config = resume_config(
             out,
+            scene=scene_config,
             grid=parsed_grid,
             reps=reps,
             seed=seed,
@@ -142,6 +155,7 @@ def command(
             parsed_grid or Grid.paper(),
             reps=5 if reps is None else reps,
             seed=secrets.randbelow(2**31) if seed is None else seed,
+            scene=scene_config or SceneConfig(),
             image_rate_hz=fps if images else 0.0,
             servo=servo,
             blind=blind,

@@ -32,7 +32,7 @@ import math
 import os
 import types
 import typing
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
@@ -136,6 +136,14 @@ class SceneGeometry:
                     "(expected a radial clearance > 0 mm)",
                 )
             )
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name.endswith("_kg") and value <= 0:
+                out.append((f.name, f"{value:g} kg: a mass must be > 0"))
+            elif f.name.endswith("_mm") and f.name != "hole_clearance_mm" and value <= 0:
+                out.append((f.name, f"{value:g} mm: expected a length > 0"))
+            elif f.name.endswith("_friction") and value < 0:
+                out.append((f.name, f"{value:g}: a friction coefficient must be >= 0"))
         if self.hole_segments < 8 or self.hole_segments % 4:
             out.append(("hole_segments", f"{self.hole_segments}: expected a multiple of 4, >= 8"))
         if self.hole_pitch_mm <= 2 * self.hole_radius_mm:
@@ -154,7 +162,7 @@ class SceneGeometry:
                 out.append((key, f"{index}: the target hole is outside the crate (0..{count - 1})"))
         if self.hole_rows < 1 or self.hole_cols < 1:
             out.append(("hole_rows", "the crate needs at least one row and one column of holes"))
-        if self.hole_link_mass_kg >= self.crate_mass_kg:
+        if 0 < self.crate_mass_kg <= self.hole_link_mass_kg:
             out.append(("hole_link_mass_kg", "must be a part of crate_mass_kg (smaller than it)"))
         if not self.top_thickness_mm <= self.guide_depth_mm <= self.crate_height_mm - 20:
             out.append(
@@ -173,8 +181,6 @@ class SceneGeometry:
             out.append(("grip_height_mm", "expected a height on the bottle (0 < h < its height)"))
         if self.bottle_neck_radius_mm >= self.bottle_radius_mm:
             out.append(("bottle_neck_radius_mm", "expected a neck narrower than the body"))
-        if self.crate_ledge_mm <= 0 or self.crate_wall_mm <= 0 or self.top_thickness_mm <= 0:
-            out.append(("crate_ledge_mm", "ledges, walls and deck need a thickness > 0"))
         return out
 
 
@@ -211,7 +217,11 @@ class DriveConfig:
     force_filter_ms: float = _p(20.0, "causal moving average over this window")
 
     def problems(self) -> list[tuple[str, str]]:
-        out: list[tuple[str, str]] = []
+        out = [
+            (f.name, f"{getattr(self, f.name):g}: expected >= 0")
+            for f in fields(self)
+            if getattr(self, f.name) < 0
+        ]
         if not 0 < self.timestep_s <= 0.01:
             out.append(("timestep_s", f"{self.timestep_s:g}: expected 0 < step <= 0.01 s"))
         if self.solver_iterations < 1:
@@ -328,8 +338,8 @@ class MarkerConfig:
             out.append(("ids", f"{self.ids}: each id may name one marker only"))
         for role, size in [("", self.size_m), *self.sizes_m.items()]:
             key = f"sizes_m.{role}" if role else "size_m"
-            if role and role not in self.ids:
-                out.append((key, f"{role!r} is not one of ids {list(self.ids)}"))
+            if role and role not in MARKER_ROLES:
+                out.append((key, _unknown_role(role)))
             elif not lo <= size <= hi:
                 out.append(
                     (
@@ -371,7 +381,7 @@ class MarkerConfig:
     def from_dict(cls, data: Any, *, where: str = "markers") -> MarkerConfig:
         """Markers from a mapping (a markers file, or a scene file's ``markers``); anything
         wrong is an :class:`InputError` naming ``where`` and the key."""
-        return _build(cls, data, where)
+        return _build(cls(), data, where)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> MarkerConfig:
@@ -449,8 +459,9 @@ class SceneConfig:
         if not isinstance(data, dict):
             raise InputError(f"{where}: expected a mapping with {_names(cls)}")
         _check_keys(data, [f.name for f in fields(cls)], where, "")
+        defaults = cls()
         parts = {
-            f.name: _build(_PART_TYPES[f.name], data.get(f.name, {}), where, f"{f.name}.")
+            f.name: _build(getattr(defaults, f.name), data.get(f.name), where, f"{f.name}.")
             for f in fields(cls)
         }
         return cls(**parts)
@@ -486,14 +497,15 @@ class SceneConfig:
         """Write the scene file; an existing file is never overwritten."""
         return _write_new(Path(path), self.to_yaml())
 
-
-_PART_TYPES: dict[str, type] = {
-    "geometry": SceneGeometry,
-    "drive": DriveConfig,
-    "noise": NoiseModel,
-    "markers": MarkerConfig,
-    "camera": CameraConfig,
-}
+    def differences(self, other: SceneConfig) -> list[str]:
+        """``part.key: mine -> theirs`` for every value that differs, in file order."""
+        mine, theirs = self.to_dict(), other.to_dict()
+        return [
+            f"{part}.{key}: {mine[part][key]!r} -> {theirs[part][key]!r}"
+            for part in mine
+            for key in mine[part]
+            if mine[part][key] != theirs[part][key]
+        ]
 
 
 # --------------------------------------------------------------------------- validation
@@ -523,9 +535,10 @@ def _check_keys(data: dict[Any, Any], valid: list[str], where: str, prefix: str)
             )
 
 
-def _build(cls: type, data: Any, where: str, prefix: str = "") -> Any:
-    """An instance of the dataclass ``cls`` from a mapping, checking keys, types and
-    ``problems()``; defaults fill in what is left out."""
+def _build(base: Any, data: Any, where: str, prefix: str = "") -> Any:
+    """``base`` (a dataclass instance: the defaults) with the values of a mapping, checking
+    keys, types and ``problems()``."""
+    cls = type(base)
     label = prefix.rstrip(".") or "the file"
     if data is None:
         data = {}
@@ -539,7 +552,7 @@ def _build(cls: type, data: Any, where: str, prefix: str = "") -> Any:
         key: _typed(value, hints[key], where, f"{prefix}{key}") for key, value in data.items()
     }
     try:
-        built = cls(**values)
+        built = replace(base, **values)
     except (TypeError, ValueError) as exc:  # a dataclass's own check
         raise InputError(f"{where}: {label}: {exc}") from None
     check = getattr(built, "problems", None)

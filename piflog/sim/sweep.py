@@ -276,9 +276,12 @@ def existing_shards(out_dir: Path) -> list[int]:
     return sorted(int(m.group(1)) for f in out_dir.iterdir() if (m := SHARD_PATTERN.match(f.name)))
 
 
-def resume_config(out_dir: str | Path, **requested: Any) -> SweepConfig:
+def resume_config(
+    out_dir: str | Path, *, scene: SceneConfig | None = None, **requested: Any
+) -> SweepConfig:
     """The config stored in a sweep folder. ``requested`` options that are not None must agree
-    with it (grid as a Grid, reps, seed, image_rate_hz); a conflict is an InputError."""
+    with it (grid as a Grid, reps, seed, image_rate_hz), and so must ``scene`` (a resume runs
+    the recorded scene); a conflict is an InputError."""
     folder = Path(out_dir)
     if not folder.is_dir():
         raise InputError(f"{folder}: no such sweep folder to resume")
@@ -300,6 +303,15 @@ def resume_config(out_dir: str | Path, **requested: Any) -> SweepConfig:
                 f"--{name.replace('_', '-')} conflicts with {folder} (recorded with {shown}); "
                 "leave it out to resume"
             )
+    if scene is not None and scene != config.scene:
+        changed = config.scene.differences(scene)
+        shown = "; ".join(changed[:3]) + (
+            f"; and {len(changed) - 3} more" if len(changed) > 3 else ""
+        )
+        raise InputError(
+            f"the scene given differs from the one {folder} was recorded with ({shown}: "
+            "recorded -> given); a resume runs the recorded scene, so leave the scene out"
+        )
     return config
 
 

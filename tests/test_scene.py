@@ -1,0 +1,161 @@
+"""The scene description and its file: defaults with sources, strict validation, recording."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from piflog import transforms as tf
+from piflog.errors import InputError
+from piflog.model import BodyPerturbation, Pose
+from piflog.scene import MarkerConfig, NoiseModel, SceneConfig, SceneGeometry
+from piflog.sim.trial import believed_crate_pose
+
+
+def piflog(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "cli.main", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={"CI": "true", "PATH": "/usr/bin:/bin", "PYTHONPATH": str(Path.cwd())},
+        timeout=300,
+    )
+
+
+def test_default_scene_file_round_trips_with_a_source_for_every_number(tmp_path: Path) -> None:
+    path = SceneConfig().write(tmp_path / "scene.yaml")
+    text = path.read_text()
+    assert SceneConfig.load(path) == SceneConfig()
+    assert set(yaml.safe_load(text)) == {"geometry", "drive", "noise", "markers", "camera"}
+    value_lines = [line for line in text.splitlines() if line.startswith("  ")]
+    assert len(value_lines) == sum(len(part) for part in SceneConfig().to_dict().values())
+    assert all("  # " in line for line in value_lines)  # each value has its source
+    assert "crate_pivot: hole" in text
+
+
+def test_scene_file_is_never_overwritten(tmp_path: Path) -> None:
+    path = tmp_path / "scene.yaml"
+    path.write_text("mine\n")
+    r = piflog("scene", "-o", str(path))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "already exists" in r.stderr
+    assert path.read_text() == "mine\n"
+
+
+def test_keys_left_out_keep_their_defaults(tmp_path: Path) -> None:
+    path = tmp_path / "wide.yaml"
+    path.write_text("geometry:\n  hole_clearance_mm: 4\nnoise: {crate_pivot: crate}\n")
+    scene = SceneConfig.load(path)
+    assert scene.geometry.hole_clearance_mm == 4.0 and scene.noise.crate_pivot == "crate"
+    assert scene.drive == SceneConfig().drive and scene.markers == SceneConfig().markers
+    assert SceneConfig().differences(scene) == [
+        "geometry.hole_clearance_mm: 1.8 -> 4.0",
+        "noise.crate_pivot: 'hole' -> 'crate'",
+    ]
+
+
+BAD_SCENES = [
+    ("geometry: {hole_clerance_mm: 2}", "geometry.hole_clerance_mm: unknown key (did you mean "
+     "geometry.hole_clearance_mm?)"),
+    ("noize: {}", "noize: unknown key (did you mean noise?)"),
+    ("geometry: {hole_rows: 4.5}", "geometry.hole_rows: 4.5 is not an integer"),
+    ("drive: {stiffness_n_per_m: stiff}", "drive.stiffness_n_per_m: 'stiff' is not a number"),
+    ("camera: {eye_mm: [1, 2]}", "camera.eye_mm: [1, 2] is not a list of 3 numbers"),
+    ("noise: {crate_pivot: centre}", "noise.crate_pivot: 'centre' is not 'hole' or 'crate'"),
+    ("geometry: {hole_clearance_mm: -1}", "geometry.hole_clearance_mm: -1: the hole must be "
+     "wider than the bottle"),
+    ("geometry: {hole_pitch_mm: 60}", "geometry.hole_pitch_mm: 60 mm is not above the hole "
+     "diameter 68.6 mm"),
+    ("geometry: {target_col: 5}", "geometry.target_col: 5: the target hole is outside the crate"),
+    ("geometry: {crate_mass_kg: -2}", "geometry.crate_mass_kg: -2 kg: a mass must be > 0"),
+    ("noise: {crate_rot_sigma_deg: -3}", "noise.crate_rot_sigma_deg: -3: a standard deviation "
+     "must be >= 0"),
+    ("markers: {ids: {m1: 1, m_3: 3}}", "markers.ids.m_3: unknown marker role (did you mean"),
+    ("markers: {size_m: 5}", "markers.size_m: 5 m: expected the black square's side in metres"),
+    ("- a\n- list", "expected a mapping with geometry, drive, noise, markers, camera"),
+    ("geometry: [1", "not valid YAML at line"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("text", "message"), BAD_SCENES)
+def test_scene_mistakes_name_the_key(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text + "\n")
+    with pytest.raises(InputError) as err:
+        SceneConfig.load(path)
+    assert message in str(err.value) and str(path) in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_a_bad_scene_file_stops_record_sim_before_anything_is_written(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("geometry: {hole_pitch_mm: 60}\n")
+    out = tmp_path / "sweep"
+    r = piflog("record", "sim", "--scene", str(bad), "--grid", "x=0,phi=0", "-o", str(out))
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith("piflog: error: ") and r.stderr.count("\n") == 1
+    assert "hole_pitch_mm" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_markers_file_refuses_unknown_roles_and_sizes_in_centimetres(tmp_path: Path) -> None:
+    path = tmp_path / "markers.yaml"
+    path.write_text("dictionary: DICT_4X4_50\nsize_m: 0.05\nids: {m1: 1, m2: 2, m4: 3}\n")
+    with pytest.raises(InputError, match=r"ids\.m4: unknown marker role"):
+        MarkerConfig.load(path)
+    path.write_text("dictionary: DICT_4X4_51\nids: {m1: 1}\n")
+    with pytest.raises(InputError, match="did you mean DICT_4X4_50"):
+        MarkerConfig.load(path)
+    assert MarkerConfig(sizes_m={"m3": 0.04}).size_of(3) == 0.04
+
+
+@pytest.mark.parametrize("pivot", ["hole", "crate"])
+def test_crate_noise_turns_about_the_chosen_pivot(pivot: str) -> None:
+    """A 3 deg yaw error: about the hole the believed hole stays put (only turned); about the
+    crate origin, 187.5 mm away, the corner hole moves ~9.8 mm."""
+    geom = SceneGeometry()
+    crate = Pose((0.1, 0.2, 0.15))
+    hole_in_crate = Pose(tuple(v * 1e-3 for v in geom.target_hole_mm))
+    noise = BodyPerturbation(rot_axis="z", rot_deg=3.0)
+    believed = believed_crate_pose(crate, hole_in_crate, noise, pivot)  # type: ignore[arg-type]
+    true_hole = tf.compose(crate, hole_in_crate).position_m
+    believed_hole = tf.compose(believed, hole_in_crate).position_m
+    moved_mm = math.dist(true_hole, believed_hole) * 1e3
+    if pivot == "hole":
+        assert moved_mm < 1e-9
+    else:
+        assert moved_mm == pytest.approx(187.5 * math.radians(3.0), rel=1e-3)
+    turned = tf.compose(tf.inverse(crate), believed).quaternion_xyzw
+    assert math.degrees(2 * math.acos(min(1.0, abs(turned[3])))) == pytest.approx(3.0)
+
+
+def test_noise_default_is_the_papers_hole_frame() -> None:
+    assert NoiseModel().crate_pivot == "hole"
+    assert NoiseModel().to_dict()["crate_pivot"] == "hole"
+
+
+def test_record_sim_runs_and_records_the_scene_file_and_resume_keeps_it(tmp_path: Path) -> None:
+    from piflog.recording import open_dataset
+
+    wide = tmp_path / "wide.yaml"
+    wide.write_text("geometry:\n  hole_clearance_mm: 4.0\nnoise: {crate_pivot: crate}\n")
+    out = tmp_path / "sweep"
+    common = ["--grid", "x=5,phi=0|4", "--reps", "2", "--seed", "3", "--workers", "1"]
+    r = piflog("record", "sim", "--scene", str(wide), *common, "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    (session,) = open_dataset(out).sessions()
+    assert SceneConfig.from_dict(session["scene"]) == SceneConfig.load(wide)  # write-read-record
+    assert session["noise"]["crate_pivot"] == "crate"
+
+    other = tmp_path / "other.yaml"
+    SceneConfig().write(other)
+    r = piflog("record", "sim", "--resume", "--scene", str(other), "-o", str(out))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "geometry.hole_clearance_mm: 4.0 -> 1.8" in r.stderr
+    r = piflog("record", "sim", "--resume", "--scene", str(wide), "-o", str(out))
+    assert r.returncode == 0 and "0 run now" in r.stdout, r.stderr
