@@ -162,7 +162,7 @@ def command(
                 "clahe": settings.clahe,
                 "clahe_clip_limit": settings.clahe_clip_limit,
                 "clahe_tile_grid": list(settings.clahe_tile_grid),
-                "corner_refinement": "subpix" if settings.subpix else "none",
+                "corner_refinement": settings.corner_refinement,
             },
         },
     )

@@ -58,8 +58,8 @@ def test_pose_accuracy_on_antialiased_renders(rendered):
         f"position error median {median:.2f} mm, p90 {p90:.2f} mm; normal median "
         f"{np.median(normal_deg):.2f} deg over {len(pos_mm)} markers"
     )
-    assert median <= 1.5
-    assert p90 <= 4.0
+    assert median <= 0.5
+    assert p90 <= 1.0
     assert float(np.median(normal_deg)) <= 1.0
 
 
@@ -76,11 +76,16 @@ def test_detections_carry_both_solutions_and_ambiguity(rendered):
         assert j["size_m"] == 0.05
 
 
-def test_subpix_refinement_is_what_makes_it_accurate(rendered):
+def test_corner_refinement_is_what_makes_it_accurate(rendered):
+    """AprilTag refinement (the default) beats SUBPIX, which beats none (measured 0.16, 1.23
+    and ~4.8 mm median on these frames)."""
     scenes, frames = rendered
-    sub, _, _ = errors(scenes, frames, MarkerDetector(CONFIG, K))
-    raw, _, _ = errors(scenes, frames, MarkerDetector(CONFIG, K, DetectorSettings(subpix=False)))
-    assert np.median(sub) < np.median(raw)
+
+    def median_mm(method: str) -> float:
+        settings = DetectorSettings(corner_refinement=method)  # type: ignore[arg-type]
+        return float(np.median(errors(scenes, frames, MarkerDetector(CONFIG, K, settings))[0]))
+
+    assert median_mm("apriltag") < median_mm("subpix") < median_mm("none")
 
 
 def test_unlisted_id_is_kept_and_per_marker_size_is_used():

@@ -112,21 +112,18 @@ def test_pose_accuracy_on_pybullet_renders(client, tmp_path):
 
 
 def test_sim_scene_camera_markers_detected(tmp_path):
-    """The simulation's scene camera: every marker found, poses near the scene's ground truth.
-
-    Looser than above: the scene's marker quads carry their white border inside the texture,
-    so the black corners are interpolated by the tiny renderer (affine per triangle), ~1 % of
-    the distance in depth; and the scene's marker frames are turned 180 deg about their normal
-    relative to ArUco's (reported to the simulation part), so only the normal is compared.
-    """
+    """The simulation's scene camera: every marker found, and its pose where the scene's
+    ground truth has it: within 2 mm (median) and 1 deg of full rotation, per marker
+    (measured 0.4-1.3 mm, 0.4-0.5 deg; docs/parts/vision.md)."""
     SceneConfig().markers.write(tmp_path / "markers.yaml")
     config = MarkerConfig.load(tmp_path / "markers.yaml")
+    errors: dict[str, list[tuple[float, float]]] = {}
     with Scene() as scene:
         detector = MarkerDetector(config, scene.intrinsics)
         camera_inv = tf.inverse(scene.camera_pose())
         hole = scene.hole_pose()
         rng = np.random.default_rng(0)
-        for _ in range(3):
+        for _ in range(6):
             offset = (
                 rng.uniform(-0.04, 0.04),
                 rng.uniform(-0.02, 0.02),
@@ -140,7 +137,10 @@ def test_sim_scene_camera_markers_detected(tmp_path):
             assert found["marker_m3"].size_m == 0.06
             for name, d in found.items():
                 t = tf.compose(camera_inv, truth[name])
-                assert np.linalg.norm(np.subtract(d.pose.position_m, t.position_m)) < 0.010, name
-                n_true = tf.matrix_from_quat(t.quaternion_xyzw)[:, 2]
-                n_det = tf.matrix_from_quat(d.pose.quaternion_xyzw)[:, 2]
-                assert np.degrees(np.arccos(np.clip(n_true @ n_det, -1, 1))) < 3.0, name
+                off_mm = 1000 * np.linalg.norm(np.subtract(d.pose.position_m, t.position_m))
+                turn = tf.compose(tf.inverse(t), d.pose).quaternion_xyzw
+                turn_deg = np.degrees(2 * np.arccos(min(1.0, abs(turn[3]))))
+                errors.setdefault(name, []).append((off_mm, turn_deg))
+    for name, values in errors.items():
+        off_mm, turn_deg = np.median(np.array(values), axis=0)
+        assert off_mm <= 2.0 and turn_deg <= 1.0, (name, off_mm, turn_deg)

@@ -328,7 +328,13 @@ class Scene:
 
     def _build_visual_bodies(self) -> None:
         """Marker quads and the gripper: visual only (no collision, no mass), placed when a
-        frame is rendered."""
+        frame is rendered.
+
+        Each marker is two quads: the ArUco pattern textured on a quad exactly the size of its
+        black square, and a white quiet zone (one module wide) behind it. With the border
+        inside the texture the tiny renderer's texture sampling shrank the black square by
+        ~1 % (1 % too far in depth); as polygon edges the square's corners are where the
+        geometry says."""
         import cv2
 
         cid = self.cid
@@ -336,30 +342,36 @@ class Scene:
         self.marker_bodies: dict[str, int] = {}
         for name in self.markers.ids:
             marker_id = self.markers.ids[name]
-            cells = 200
-            img = cv2.aruco.generateImageMarker(dictionary, marker_id, cells)
-            quiet = cells // 6  # one module of white border all round
-            img = cv2.copyMakeBorder(
-                img, quiet, quiet, quiet, quiet, cv2.BORDER_CONSTANT, value=255
-            )
+            img = cv2.aruco.generateImageMarker(dictionary, marker_id, 240)
             png = self._tmp / f"marker_{name}.png"
             cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
-            half = self.markers.role_size(name) / 2 * (img.shape[0] / cells)  # with the border
-            verts = [[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]]
-            uvs = [[1, 0], [0, 0], [0, 1], [1, 1]]  # the tiny renderer mirrors u
-            vis = p.createVisualShape(
-                p.GEOM_MESH,
-                vertices=verts,
-                indices=[0, 2, 1, 0, 3, 2],
-                uvs=uvs,
-                normals=[[0, 0, 1]] * 4,
+            half = self.markers.role_size(name) / 2
+            modules = dictionary.markerSize + 2  # the pattern and its black border
+            quiet = half * (1 + 2 / modules)  # one module of white all round
+            face = self._quad(half, uvs=True)
+            white = self._quad(quiet, uvs=False, z=-0.0002)
+            body = p.createMultiBody(
+                0,
+                -1,
+                face,
+                (0, 0, -5),
+                linkMasses=[0],
+                linkCollisionShapeIndices=[-1],
+                linkVisualShapeIndices=[white],
+                linkPositions=[(0, 0, 0)],
+                linkOrientations=[(0, 0, 0, 1)],
+                linkInertialFramePositions=[(0, 0, 0)],
+                linkInertialFrameOrientations=[(0, 0, 0, 1)],
+                linkParentIndices=[0],
+                linkJointTypes=[p.JOINT_FIXED],
+                linkJointAxis=[(0, 0, 1)],
                 physicsClientId=cid,
             )
-            body = p.createMultiBody(0, -1, vis, (0, 0, -5), physicsClientId=cid)
             tex = p.loadTexture(str(png), physicsClientId=cid)
             p.changeVisualShape(
                 body, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1), physicsClientId=cid
             )
+            p.changeVisualShape(body, 0, rgbaColor=(1, 1, 1, 1), physicsClientId=cid)
             self.marker_bodies[name] = body
         hand = p.createVisualShape(
             p.GEOM_BOX,
@@ -368,6 +380,22 @@ class Scene:
             physicsClientId=cid,
         )
         self.gripper_body = p.createMultiBody(0, -1, hand, (0, 0, -5), physicsClientId=cid)
+
+    def _quad(self, half: float, *, uvs: bool, z: float = 0.0) -> int:
+        """A square visual of side 2 * ``half`` (m) in the marker plane, facing +z. With
+        ``uvs`` it carries the texture upright as ArUco draws it: image x to the marker's +x,
+        image rows down its -y (u and v run against pybullet's tiny renderer's own axes)."""
+        verts = [[-half, half, z], [half, half, z], [half, -half, z], [-half, -half, z]]
+        return int(
+            p.createVisualShape(
+                p.GEOM_MESH,
+                vertices=verts,
+                indices=[0, 2, 1, 0, 3, 2],
+                uvs=[[0, 1], [1, 1], [1, 0], [0, 0]] if uvs else [[0, 0]] * 4,
+                normals=[[0, 0, 1]] * 4,
+                physicsClientId=self.cid,
+            )
+        )
 
     # ------------------------------------------------------------------ state
 
@@ -489,10 +517,15 @@ class Scene:
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
-        """The camera's pinhole model (OpenCV convention: pixel centres at integers)."""
+        """The camera's pinhole model (OpenCV convention: pixel centres at integers).
+
+        The tiny renderer samples pixel (i, j) at the screen point (i, j), screen x = (NDC x
+        + 1) * width / 2, and pybullet flips the rows: the optical axis is at (w / 2,
+        h / 2 - 1), not at the image centre ((w - 1) / 2, (h - 1) / 2). Measured: detected
+        corners sat +0.45, -0.55 px off the projected truth with the centre."""
         c = self.camera
         f = c.focal_px
-        k = (f, 0.0, (c.width_px - 1) / 2, 0.0, f, (c.height_px - 1) / 2, 0.0, 0.0, 1.0)
+        k = (f, 0.0, c.width_px / 2, 0.0, f, c.height_px / 2 - 1, 0.0, 0.0, 1.0)
         return CameraIntrinsics(width=c.width_px, height=c.height_px, k=k, frame_id="camera")
 
     def camera_pose(self) -> Pose:

@@ -10,7 +10,7 @@ possible, near 0 the pose is unambiguous.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -21,15 +21,23 @@ from piflog.model import CameraIntrinsics, Pose
 from piflog.scene import MarkerConfig
 from piflog.vision.markers import aruco_dictionary
 
+CornerRefinement = Literal["apriltag", "subpix", "contour", "none"]
+
 
 @dataclass(frozen=True)
 class DetectorSettings:
-    """CLAHE on by default, as in the paper (section 3.1)."""
+    """CLAHE on by default, as in the paper (section 3.1).
+
+    ``corner_refinement``: OpenCV's AprilTag refinement by default. Measured on the same
+    frames (docs/parts/vision.md): anti-aliased 5 cm markers at 0.3-0.6 m, median position
+    error 0.50 mm against 1.23 mm with SUBPIX (p90 0.72 / 2.51 mm); the simulator's camera
+    (hard-edged 30-50 px markers at 0.5-0.7 m) 0.9-1.8 mm against 2.2-6.8 mm; ~1.4x the
+    detection time."""
 
     clahe: bool = True
     clahe_clip_limit: float = 2.0
     clahe_tile_grid: tuple[int, int] = (8, 8)
-    subpix: bool = True
+    corner_refinement: CornerRefinement = "apriltag"
 
 
 @dataclass(frozen=True)
@@ -94,8 +102,9 @@ class MarkerDetector:
         self.intrinsics = intrinsics
         self.settings = settings or DetectorSettings()
         params = cv2.aruco.DetectorParameters()
-        if self.settings.subpix:
-            params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.cornerRefinementMethod = getattr(
+            cv2.aruco, f"CORNER_REFINE_{self.settings.corner_refinement.upper()}"
+        )
         # The default (3 px) lost 2-3 % of fully visible markers on rendered frames (OpenCV 5.1,
         # tests/test_vision_detect.py); 0 found every one, with no duplicate.
         params.minDistanceToBorder = 0
@@ -129,7 +138,10 @@ class MarkerDetector:
             return []
         out = []
         for c, marker_id in zip(corners, ids.ravel(), strict=True):
-            detection = self._pose(int(marker_id), np.asarray(c, np.float64).reshape(4, 2))
+            # AprilTag's refinement puts pixel centres at +0.5 (apriltag issue #121), OpenCV
+            # and the intrinsics at integers: measured +0.45 px on both axes here without this
+            shift = 0.5 if self.settings.corner_refinement == "apriltag" else 0.0
+            detection = self._pose(int(marker_id), np.asarray(c, np.float64).reshape(4, 2) - shift)
             if detection is not None:
                 out.append(detection)
         out.sort(key=lambda d: d.id)

@@ -64,11 +64,12 @@ def fps(
 def bench_detection() -> None:
     frames = cluttered_frames(60)
     on = MarkerDetector(CONFIG, K)
-    off = MarkerDetector(CONFIG, K, DetectorSettings(clahe=False, subpix=False))
+    off = MarkerDetector(CONFIG, K, DetectorSettings(clahe=False, corner_refinement="none"))
     f_on, w_on, n_on = fps(on, frames)
     f_off, w_off, n_off = fps(off, frames)
     print(
-        f"detection+pose, cluttered 640x480, 3 markers, 1 core: CLAHE+subpix {f_on:.0f} fps "
+        f"detection+pose, cluttered 640x480, 3 markers, 1 core: CLAHE+AprilTag corners "
+        f"{f_on:.0f} fps "
         f"(wall {w_on:.0f}; {n_on:.2f} markers/frame); both off {f_off:.0f} fps (wall "
         f"{w_off:.0f}; {n_off:.2f}); ratio {f_on / f_off:.2f}"
     )
