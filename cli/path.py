@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from cli.common import console
 from piflog.model import ActionParams
-from piflog.scene import SceneGeometry
+from piflog.scene import SceneConfig
 from piflog.sim.path import plan
 
 
@@ -34,6 +35,15 @@ def command(
         bool,
         typer.Option("--json", help="Print JSON (waypoints, pivot, frames) instead of a table."),
     ] = False,
+    scene: Annotated[
+        Path | None,
+        typer.Option(
+            "--scene",
+            help="A scene file (`piflog scene -o FILE`): its bottle, hole and distances. "
+            "Default: the built-in scene.",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """Print the four-step Peg-in-Hole path (paper 3.2) for one (x, phi) in the hole frame.
 
@@ -42,7 +52,7 @@ def command(
     phase: approach (start, 50 mm above the rim), first_linear (touch), circular (upright),
     second_linear (inside). Signs and a drawing: docs/parts/sim.md.
     """
-    geom = SceneGeometry()
+    geom = (SceneConfig.load(scene) if scene is not None else SceneConfig()).geometry
     path = plan(ActionParams(x, phi), geom)
     waypoints = path.to_dicts()
     if as_json:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -159,3 +160,22 @@ def test_record_sim_runs_and_records_the_scene_file_and_resume_keeps_it(tmp_path
     assert "geometry.hole_clearance_mm: 4.0 -> 1.8" in r.stderr
     r = piflog("record", "sim", "--resume", "--scene", str(wide), "-o", str(out))
     assert r.returncode == 0 and "0 run now" in r.stdout, r.stderr
+
+
+def test_a_wider_hole_succeeds_more_often_where_the_default_jams() -> None:
+    """Issue 10's target: hole_clearance_mm 4.0 succeeds >= 0.15 more often than the default
+    at x = 5, phi = 0 and 4 (60 trials each; measured +0.28 and +0.23)."""
+    from piflog.model import Grid
+    from piflog.sim.sweep import SweepConfig, run_sweep
+
+    def rates(scene: SceneConfig) -> dict[float, float]:
+        rows: list[dict] = []
+        config = SweepConfig.new(Grid.parse("x=5,phi=0|4"), reps=60, seed=4004, scene=scene)
+        run_sweep(replace(config, record=False), None, workers=2, on_result=rows.append)
+        return {
+            phi: sum(r["success"] for r in rows if r["phi_deg"] == phi) / 60 for phi in (0.0, 4.0)
+        }
+
+    wide = rates(SceneConfig(geometry=replace(SceneGeometry(), hole_clearance_mm=4.0)))
+    default = rates(SceneConfig())
+    assert all(wide[phi] >= default[phi] + 0.15 for phi in (0.0, 4.0)), (wide, default)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,18 +83,28 @@ def _ray_to_square(angle: float, half: float) -> tuple[float, float]:
     return (t * c, t * s)
 
 
-def _write_prism_obj(
-    path: Path, polygon: Sequence[tuple[float, float]], z0: float, z1: float
-) -> None:
-    """An OBJ prism (metres) from a convex polygon (mm) between heights z0 and z1 (mm)."""
-    n = len(polygon)
-    lines = [f"v {x * MM:.7f} {y * MM:.7f} {z * MM:.7f}" for z in (z0, z1) for x, y in polygon]
-    lines += ["f " + " ".join(str(i + 1) for i in reversed(range(n)))]
-    lines += ["f " + " ".join(str(n + i + 1) for i in range(n))]
-    for i in range(n):
-        j = (i + 1) % n
-        lines.append(f"f {i + 1} {j + 1} {n + j + 1} {n + i + 1}")
-    path.write_text("\n".join(lines) + "\n")
+#: One prism of a mesh: a convex polygon (mm) extruded from z0 to z1 (mm), shifted by (dx, dy).
+Prism = tuple[Sequence[tuple[float, float]], float, float, tuple[float, float]]
+
+
+def write_obj(path: Path, prisms: Iterable[Prism]) -> None:
+    """An OBJ mesh (metres) of prisms: the one mesh writer of the scene's collision pieces
+    and visuals."""
+    verts: list[str] = []
+    faces: list[str] = []
+    for polygon, z0, z1, (dx, dy) in prisms:
+        base = len(verts)
+        n = len(polygon)
+        for z in (z0, z1):
+            verts.extend(
+                f"v {(x + dx) * MM:.7f} {(y + dy) * MM:.7f} {z * MM:.7f}" for x, y in polygon
+            )
+        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
+        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
+        for i in range(n):
+            j = (i + 1) % n
+            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
+    path.write_text("\n".join(verts + faces) + "\n")
 
 
 class Scene:
@@ -174,8 +184,11 @@ class Scene:
         m = HULL_MARGIN_MM
         r_hole = g.hole_radius_mm
         full = self._prisms("deck", tile_pieces(g, r_hole + m), -t_top + m, -m)
+        # the hole's wall ring reaches guide_depth_mm down: the deck, and below it the
+        # compartment's dividers (their thickness is the wall's)
+        guide = max(t_top, g.guide_depth_mm)
         ring = self._prisms(
-            "ring", tile_pieces(g, r_hole + m, r_hole + g.hole_wall_mm), -t_top + m, -m
+            "ring", tile_pieces(g, r_hole + m, r_hole + g.hole_wall_mm), -guide + m, -m
         )
         rest = self._prisms("rest", tile_pieces(g, r_hole + g.hole_wall_mm), -t_top + m, -m)
         types, halves, files, positions = [], [], [], []
@@ -255,7 +268,7 @@ class Scene:
         files = []
         for k, polygon in enumerate(polygons):
             f = self._tmp / f"{name}_{k:02d}.obj"
-            _write_prism_obj(f, polygon, z0, z1)
+            write_obj(f, [(polygon, z0, z1, (0.0, 0.0))])
             files.append(str(f))
         return files
 
@@ -757,29 +770,10 @@ def _write_crate_visual(
 ) -> None:
     """One OBJ (metres, crate frame) with the walls, floor, ledges and every deck tile but the
     target's, for rendering."""
-    verts: list[str] = []
-    faces: list[str] = []
-
-    def add_prism(
-        polygon: Sequence[tuple[float, float]], z0: float, z1: float, off: tuple[float, float]
-    ) -> None:
-        base = len(verts)
-        n = len(polygon)
-        for z in (z0, z1):
-            verts.extend(
-                f"v {(x + off[0]) * MM:.7f} {(y + off[1]) * MM:.7f} {z * MM:.7f}"
-                for x, y in polygon
-            )
-        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
-        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
-        for i in range(n):
-            j = (i + 1) % n
-            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
-
-    for half, pos in boxes:
-        hx, hy, hz = half
+    prisms: list[Prism] = []
+    for (hx, hy, hz), (x, y, z) in boxes:
         square = [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)]
-        add_prism(square, pos[2] - hz, pos[2] + hz, (pos[0], pos[1]))
+        prisms.append((square, z - hz, z + hz, (x, y)))
     top = geom.crate_height_mm / 2
     for row in range(geom.hole_rows):
         for col in range(geom.hole_cols):
@@ -787,21 +781,19 @@ def _write_crate_visual(
                 continue
             cx, cy, _ = geom.hole_center_mm(row, col)
             for piece in tile_pieces(geom, geom.hole_radius_mm):
-                add_prism(piece, top - geom.top_thickness_mm, top, (cx, cy))
-    path.write_text("\n".join(verts + faces) + "\n")
+                prisms.append((piece, top - geom.top_thickness_mm, top, (cx, cy)))
+    write_obj(path, prisms)
 
 
 def _write_hole_visual(path: Path, geom: SceneGeometry) -> None:
-    verts: list[str] = []
-    faces: list[str] = []
-    for piece in tile_pieces(geom, geom.hole_radius_mm):
-        base = len(verts)
-        n = len(piece)
-        for z in (-geom.top_thickness_mm, 0.0):
-            verts.extend(f"v {x * MM:.7f} {y * MM:.7f} {z * MM:.7f}" for x, y in piece)
-        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
-        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
-        for i in range(n):
-            j = (i + 1) % n
-            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
-    path.write_text("\n".join(verts + faces) + "\n")
+    """The target hole's tile (hole frame), and its guide walls below the deck."""
+    r = geom.hole_radius_mm
+    prisms: list[Prism] = [
+        (piece, -geom.top_thickness_mm, 0.0, (0.0, 0.0)) for piece in tile_pieces(geom, r)
+    ]
+    if geom.guide_depth_mm > geom.top_thickness_mm:
+        prisms += [
+            (piece, -geom.guide_depth_mm, -geom.top_thickness_mm, (0.0, 0.0))
+            for piece in tile_pieces(geom, r, r + geom.hole_wall_mm)
+        ]
+    write_obj(path, prisms)

@@ -1,0 +1,232 @@
+"""The default simulator's ground truth: per-cell success and force, measured and cached.
+
+    python tests/bench/sim_truth.py                # measure (or show) the cached truth
+    python tests/bench/sim_truth.py --refresh      # measure again
+
+A cell of a 5-rep sweep has a standard error of ~0.2, a 40-rep cell ~0.04: too coarse to
+score regrets of 0.03. So: >= 40 reps on every paper-grid cell (session seed 1001), then
+>= 400 fresh reps (seed 2002) on the ~20 best cells; :func:`retest` adds any other point
+(a method's pick) with 400 fresh reps (seed 3003) to the cache. The cache
+(tests/bench/data/sim_truth.json) records the command, the git commit, the scene and the
+seeds; it is refused when the default scene changed since.
+
+The benchmarks (tests/bench/fidelity.py, tests/bench/bench_learn.py) read it through
+:func:`load`, :func:`truth_at` and :func:`retest`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from piflog.model import ActionParams, Grid
+from piflog.scene import SceneConfig
+from piflog.sim.sweep import SweepConfig
+
+CACHE = Path(__file__).parent / "data" / "sim_truth.json"
+GRID_REPS = 40
+REFINE_REPS = 400
+REFINE_CELLS = 20
+SEEDS = {"grid": 1001, "refine": 2002, "retest": 3003}
+
+
+@dataclass(frozen=True)
+class CellTruth:
+    x_mm: float
+    phi_deg: float
+    trials: int
+    successes: int
+    mean_force_n: float
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.trials if self.trials else float("nan")
+
+
+def run_rows(
+    points: Iterable[tuple[float, float]],
+    reps: int,
+    seed: int,
+    scene: SceneConfig | None = None,
+    workers: int = 2,
+    **options: Any,
+) -> list[dict[str, Any]]:
+    """``reps`` fresh simulated trials at each (x, phi), physics only (nothing recorded): the
+    trial-table rows. ``options``: SweepConfig fields such as ``servo`` and ``blind``."""
+    pts = sorted(set(points))
+    spec = "x=" + "|".join(repr(x) for x in sorted({p[0] for p in pts}))
+    spec += ",phi=" + "|".join(repr(p) for p in sorted({p[1] for p in pts}))
+    grid = Grid.parse(spec)
+    wanted = set(pts)
+    rows: list[dict[str, Any]] = []
+    config = SweepConfig.new(
+        grid, reps=reps, seed=seed, record=False, scene=scene or SceneConfig(), **options
+    )
+    # a grid spans every x-phi combination: run only the points asked for
+    from piflog.sim import sweep as sw
+
+    plan = [s for s in sw.plan_trials(config) if (s.params.x_mm, s.params.phi_deg) in wanted]
+    sw._run_local(config, plan, None, workers, 0, rows.append)
+    return rows
+
+
+def run_points(
+    points: Iterable[tuple[float, float]],
+    reps: int,
+    seed: int,
+    scene: SceneConfig | None = None,
+    workers: int = 2,
+) -> dict[tuple[float, float], CellTruth]:
+    """``reps`` fresh simulated trials at each (x, phi): success and mean force per point."""
+    rows = run_rows(points, reps, seed, scene, workers)
+    out: dict[tuple[float, float], list[dict[str, Any]]] = {}
+    for r in rows:
+        out.setdefault((float(r["x_mm"]), float(r["phi_deg"])), []).append(r)
+    return {
+        key: CellTruth(
+            key[0],
+            key[1],
+            len(rs),
+            sum(bool(r["success"]) for r in rs),
+            float(np.mean([r["max_contact_force_n"] for r in rs])),
+        )
+        for key, rs in out.items()
+    }
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _to_json(cells: dict[tuple[float, float], CellTruth]) -> list[dict[str, Any]]:
+    return [
+        {
+            "x_mm": c.x_mm,
+            "phi_deg": c.phi_deg,
+            "trials": c.trials,
+            "successes": c.successes,
+            "mean_force_n": round(c.mean_force_n, 3),
+        }
+        for c in sorted(cells.values(), key=lambda c: (c.x_mm, c.phi_deg))
+    ]
+
+
+def _from_json(rows: list[dict[str, Any]]) -> dict[tuple[float, float], CellTruth]:
+    return {(r["x_mm"], r["phi_deg"]): CellTruth(**r) for r in rows}
+
+
+@dataclass
+class Truth:
+    grid: dict[tuple[float, float], CellTruth]  # 40 reps, every paper cell
+    refined: dict[tuple[float, float], CellTruth]  # 400 fresh reps: the best cells, the picks
+    meta: dict[str, Any]
+
+    def best(self) -> CellTruth:
+        """The best cell by its 400-rep success (the refined set holds the 40-rep top 20)."""
+        return max(self.refined.values(), key=lambda c: (c.rate, -c.mean_force_n))
+
+    def success_grid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """x values, phi values, 40-rep success rate [x, phi], mean force [x, phi]."""
+        xs = np.array(sorted({k[0] for k in self.grid}))
+        ps = np.array(sorted({k[1] for k in self.grid}))
+        rate = np.full((xs.size, ps.size), np.nan)
+        force = np.full((xs.size, ps.size), np.nan)
+        for (x, p), c in self.grid.items():
+            i, j = int(np.searchsorted(xs, x)), int(np.searchsorted(ps, p))
+            rate[i, j], force[i, j] = c.rate, c.mean_force_n
+        return xs, ps, rate, force
+
+    def save(self) -> None:
+        CACHE.parent.mkdir(exist_ok=True)
+        data = {**self.meta, "grid": _to_json(self.grid), "refined": _to_json(self.refined)}
+        CACHE.write_text(json.dumps(data, indent=1) + "\n")
+
+
+def measure(workers: int = 2) -> Truth:
+    t0 = time.perf_counter()
+    scene = SceneConfig()
+    cells = [(c.x_mm, c.phi_deg) for c in Grid.paper().cells()]
+    grid = run_points(cells, GRID_REPS, SEEDS["grid"], scene, workers)
+    ranked = sorted(grid.values(), key=lambda c: (-c.rate, c.mean_force_n))[:REFINE_CELLS]
+    refined = run_points([(c.x_mm, c.phi_deg) for c in ranked], REFINE_REPS, SEEDS["refine"])
+    meta = {
+        "command": "python tests/bench/sim_truth.py --refresh",
+        "git_commit": _git_commit(),
+        "made": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "seconds": round(time.perf_counter() - t0, 1),
+        "scene": scene.to_dict(),
+        "seeds": SEEDS,
+        "grid_reps": GRID_REPS,
+        "refine_reps": REFINE_REPS,
+    }
+    truth = Truth(grid, refined, meta)
+    truth.save()
+    return truth
+
+
+def load(*, measure_if_missing: bool = True) -> Truth:
+    if not CACHE.exists():
+        if not measure_if_missing:
+            raise SystemExit(f"{CACHE}: no cached truth; run python tests/bench/sim_truth.py")
+        return measure()
+    data = json.loads(CACHE.read_text())
+    if SceneConfig.from_dict(data["scene"]) != SceneConfig():
+        raise SystemExit(
+            f"{CACHE}: measured on another scene than today's default "
+            f"({'; '.join(SceneConfig.from_dict(data['scene']).differences(SceneConfig()))}); "
+            "run python tests/bench/sim_truth.py --refresh"
+        )
+    meta = {k: v for k, v in data.items() if k not in ("grid", "refined")}
+    return Truth(_from_json(data["grid"]), _from_json(data["refined"]), meta)
+
+
+def retest(truth: Truth, points: Iterable[tuple[float, float]], workers: int = 2) -> None:
+    """Add 400 fresh reps at each point not yet refined (a method's pick) to the cache."""
+    todo = [(round(x, 3), round(p, 3)) for x, p in points]
+    todo = [pt for pt in dict.fromkeys(todo) if pt not in truth.refined]
+    if not todo:
+        return
+    truth.refined.update(run_points(todo, REFINE_REPS, SEEDS["retest"], workers=workers))
+    truth.save()
+
+
+def truth_at(truth: Truth, x_mm: float, phi_deg: float) -> CellTruth:
+    """The 400-rep truth at a point (:func:`retest` it first)."""
+    return truth.refined[(round(x_mm, 3), round(phi_deg, 3))]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--refresh", action="store_true", help="measure again")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    truth = measure(args.workers) if args.refresh or not CACHE.exists() else load()
+    best = truth.best()
+    print(f"cache {CACHE} ({truth.meta['made']}, commit {truth.meta['git_commit']}, "
+          f"{truth.meta['seconds']} s)")  # fmt: skip
+    print(f"best cell {ActionParams(best.x_mm, best.phi_deg)}: {best.successes}/{best.trials} "
+          f"= {best.rate:.3f}, mean force {best.mean_force_n:.1f} N")  # fmt: skip
+    print("the 400-rep cells, best first:")
+    for c in sorted(truth.refined.values(), key=lambda c: -c.rate):
+        g = truth.grid.get((c.x_mm, c.phi_deg))
+        coarse = f"{g.rate:.3f} of 40" if g else "-"
+        print(f"  x={c.x_mm:g} phi={c.phi_deg:g}: {c.rate:.3f} ({coarse}), {c.mean_force_n:.1f} N")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
