@@ -18,7 +18,8 @@ How each row is measured:
 - blind mode: servoing before each action (render, detect M1/M2, PBVS) with the crate update
   from M2, and blind (without it), at the best set and the second peak, --servo-trials each;
 - displacement: the crate's ground-truth displacement peak per trial (|p| change, mm, and
-  rotation, deg) at the best set and at the paper's bad set [10 mm, -30 deg], median (p90);
+  rotation, deg) at the best set and at a bad set, the sweep's cell of the highest mean contact
+  force (the paper's bad set [10 mm, -30 deg] is not one here), median (p90);
 - targets: the best set >= 0.90; a scene with hole_clearance_mm 4.0 succeeds >= 0.15 more often
   than the default at x = 5, phi = 0 and 4 (60 trials each); guide depth 120 mm vs the deck.
 """
@@ -49,7 +50,6 @@ from piflog.sim.sweep import SweepConfig, run_sweep
 from piflog.sim.trial import TrialSpec, run_trial
 
 PIVOTS = ("hole", "crate")
-BAD_SET = (10.0, -30.0)  # the paper's bad set (section 4.2)
 
 
 def scene_for(pivot: str, **geometry: Any) -> SceneConfig:
@@ -205,11 +205,16 @@ def main(argv: list[str] | None = None) -> int:
                 b = np.mean([r["success"] for r in blind])
                 blind_text.append(f"{name} {s:.0%} → {b:.0%}")
             put("blind", pivot, ", ".join(blind_text) + f" (servo → blind, {servo_reps} each)")
-            bad_rows = retest(BAD_SET, pivot, retest_reps // 4, args.workers)
+            assert result.sim is not None
+            force = np.nan_to_num(result.sim.cells.mean_force_n, nan=-1.0)
+            a, b = np.unravel_index(int(force.argmax()), force.shape)
+            bad = (float(result.box.x_cells[a]), float(result.box.phi_cells[b]))
+            bad_rows = retest(bad, pivot, retest_reps // 4, args.workers)
             put(
                 "displacement",
                 pivot,
-                f"best {displacement(best_rows)}; bad [10, -30] {displacement(bad_rows)}",
+                f"best {displacement(best_rows)}; highest-force cell [{bad[0]:g}, {bad[1]:g}] "
+                f"{displacement(bad_rows)}",
             )
     # the scene targets (default pivot)
     wide = [
