@@ -13,9 +13,9 @@ from piflog.errors import InputError
 from piflog.model import Grid
 from piflog.recording import SessionInfo
 from piflog.recording.labels import Label, read_labels_csv
+from piflog.scene import MarkerConfig
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
-from piflog.vision.markers import MarkerConfig
 from piflog.vision.real import (
     LiveObserver,
     PlannedTrial,
@@ -162,7 +162,7 @@ def command(
                 "clahe": settings.clahe,
                 "clahe_clip_limit": settings.clahe_clip_limit,
                 "clahe_tile_grid": list(settings.clahe_tile_grid),
-                "corner_refinement": "subpix" if settings.subpix else "none",
+                "corner_refinement": settings.corner_refinement,
             },
         },
     )

@@ -15,10 +15,11 @@ from pathlib import Path
 
 from recording_samples import SECOND, log_trial, session
 
-from piflog.model import Grid, NoiseModel, trial_seed
+from piflog.model import Grid, trial_seed
 from piflog.recording import Recorder
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import SESSION_METADATA, open_reader, read_chunk
+from piflog.scene import NoiseModel
 
 KINDS = ("truncate", "flip", "zero", "random_head")
 

@@ -47,7 +47,6 @@ from piflog.model import (
     ActionParams,
     CameraIntrinsics,
     Grid,
-    NoiseModel,
     Perturbation,
     Pose,
     TrialOutcome,
@@ -56,6 +55,7 @@ from piflog.recording import channels as ch
 from piflog.recording.channels import Channel, ChunkClass
 from piflog.recording.mcapio import SESSION_METADATA, session_copy
 from piflog.recording.mcapwrite import set_compression, write_chunk
+from piflog.scene import NoiseModel
 
 _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.CameraCalibration": CameraCalibration,
