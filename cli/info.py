@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from datetime import UTC, datetime
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -44,6 +44,8 @@ def command(
     for s in info.sidecars:
         _line(f"{s.sidecar}: labels of {s.recording}")
         _print_labels(s)
+    for record in info.session_records:
+        _line(_session_line(record))
     for f in info.files:
         state = "indexed" if f.indexed else "NOT CLOSED (no summary)"
         _line(f"{f.path}  {_size(f.bytes)}, {state}, {f.chunks} chunks")
@@ -81,6 +83,27 @@ def _print_labels(labels: LabelsInfo, shown: int = 10) -> None:
         note = f"  {h['note']}" if h.get("note") else ""
         stamp = _stamp(int(h["labelled_ns"]))
         _line(f"    {stamp} UTC  trial {h['trial']}  d={h['d']}{note}")
+
+
+def _session_line(session: dict[str, Any]) -> str:
+    """One line per session: what it is, its grid and its noise (a sim session's scene)."""
+    parts = [f"session {session.get('session_id', '')} ({session.get('source', '')})"]
+    grid, reps = session.get("grid"), session.get("reps")
+    if grid:
+        parts.append(f"grid {len(grid['x_mm'])} x {len(grid['phi_deg'])} cells, {reps} reps")
+    if session.get("seed") is not None:
+        parts.append(f"seed {session['seed']}")
+    noise = session.get("noise")
+    if noise:
+        pivot = noise.get("crate_pivot", "crate")  # recorded before the pivot existed: crate
+        parts.append(
+            f"noise crate {noise['crate_pos_sigma_mm']:g} mm / {noise['crate_rot_sigma_deg']:g}° "
+            f"about the {pivot}, bottle {noise['bottle_pos_sigma_mm']:g} mm / "
+            f"{noise['bottle_rot_sigma_deg']:g}°"
+        )
+    if session.get("scene"):
+        parts.append("scene recorded (--json shows it)")
+    return ": ".join(parts[:1]) + (": " + "; ".join(parts[1:]) if len(parts) > 1 else "")
 
 
 def _line(text: str) -> None:

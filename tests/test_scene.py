@@ -179,3 +179,21 @@ def test_a_wider_hole_succeeds_more_often_where_the_default_jams() -> None:
     wide = rates(SceneConfig(geometry=replace(SceneGeometry(), hole_clearance_mm=4.0)))
     default = rates(SceneConfig())
     assert all(wide[phi] >= default[phi] + 0.15 for phi in (0.0, 4.0)), (wide, default)
+
+
+def test_info_shows_each_sessions_scene(tmp_path: Path) -> None:
+    import json
+
+    scene = tmp_path / "crate.yaml"
+    scene.write_text("noise: {crate_pivot: crate}\n")
+    out = tmp_path / "sweep"
+    r = piflog("record", "sim", "--scene", str(scene), "--grid", "x=0,phi=0", "--reps", "1",
+               "--workers", "1", "-o", str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    r = piflog("info", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    (session,) = json.loads(r.stdout)["sessions"]
+    assert session["scene"]["noise"]["crate_pivot"] == "crate"
+    assert SceneConfig.from_dict(session["scene"]) == SceneConfig.load(scene)
+    r = piflog("info", str(out))
+    assert "noise crate 3.5 mm / 3° about the crate" in r.stdout, r.stdout

@@ -91,6 +91,8 @@ class Info:
     warnings: tuple[str, ...] = field(default_factory=tuple)
     #: label sidecars given by themselves (``piflog info NAME.labels.mcap``)
     sidecars: tuple[LabelsInfo, ...] = field(default_factory=tuple)
+    #: each session's record (source, seed, grid, noise, the whole scene of a sim session, ...)
+    session_records: tuple[dict[str, Any], ...] = field(default_factory=tuple)
 
     @property
     def bytes(self) -> int:
@@ -134,6 +136,7 @@ class Info:
 
         return {
             "files": [file_dict(f) for f in self.files],
+            "sessions": [dict(s) for s in self.session_records],
             "sidecars": [asdict(s) for s in self.sidecars],
             "total": {
                 "files": len(self.files),
@@ -231,9 +234,11 @@ def recording_info(paths: Iterable[str | Path] | str | Path) -> Info:
     dataset = open_dataset(rest)
     files = tuple(file_info(dataset, f) for f in dataset.files)
     table = dataset.trials()
+    sessions = dataset.sessions()
     return Info(
         files=files,
-        sessions=tuple(s["session_id"] for s in dataset.sessions()),
+        sessions=tuple(s["session_id"] for s in sessions),
+        session_records=tuple(sessions),
         trials_in_table=table.height,
         warnings=(*warnings, *dataset.warnings),
         sidecars=tuple(sidecars),
