@@ -121,6 +121,7 @@ def command(
     )
     ds = open_dataset(paths)
     warn(ds.warnings)
+    printed = len(ds.warnings)
     try:
         selected = select_trials(
             ds, trial=number, key=key, params=params, failed=failed, all_trials=all_trials
@@ -146,6 +147,7 @@ def command(
             )
         except ViewExistsError as exc:
             raise ViewExistsError(f"{exc} (give another --output, or remove it)") from None
+    warn(ds.warnings[printed:])  # damage met while reading the trials
     shown = chosen_layout or default_layout(len(selected))
     console.print(
         f"wrote {out} ({plural(len(selected), 'trial')}, {shown} layout)",

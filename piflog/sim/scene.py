@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,18 +83,28 @@ def _ray_to_square(angle: float, half: float) -> tuple[float, float]:
     return (t * c, t * s)
 
 
-def _write_prism_obj(
-    path: Path, polygon: Sequence[tuple[float, float]], z0: float, z1: float
-) -> None:
-    """An OBJ prism (metres) from a convex polygon (mm) between heights z0 and z1 (mm)."""
-    n = len(polygon)
-    lines = [f"v {x * MM:.7f} {y * MM:.7f} {z * MM:.7f}" for z in (z0, z1) for x, y in polygon]
-    lines += ["f " + " ".join(str(i + 1) for i in reversed(range(n)))]
-    lines += ["f " + " ".join(str(n + i + 1) for i in range(n))]
-    for i in range(n):
-        j = (i + 1) % n
-        lines.append(f"f {i + 1} {j + 1} {n + j + 1} {n + i + 1}")
-    path.write_text("\n".join(lines) + "\n")
+#: One prism of a mesh: a convex polygon (mm) extruded from z0 to z1 (mm), shifted by (dx, dy).
+Prism = tuple[Sequence[tuple[float, float]], float, float, tuple[float, float]]
+
+
+def write_obj(path: Path, prisms: Iterable[Prism]) -> None:
+    """An OBJ mesh (metres) of prisms: the one mesh writer of the scene's collision pieces
+    and visuals."""
+    verts: list[str] = []
+    faces: list[str] = []
+    for polygon, z0, z1, (dx, dy) in prisms:
+        base = len(verts)
+        n = len(polygon)
+        for z in (z0, z1):
+            verts.extend(
+                f"v {(x + dx) * MM:.7f} {(y + dy) * MM:.7f} {z * MM:.7f}" for x, y in polygon
+            )
+        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
+        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
+        for i in range(n):
+            j = (i + 1) % n
+            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
+    path.write_text("\n".join(verts + faces) + "\n")
 
 
 class Scene:
@@ -174,8 +184,11 @@ class Scene:
         m = HULL_MARGIN_MM
         r_hole = g.hole_radius_mm
         full = self._prisms("deck", tile_pieces(g, r_hole + m), -t_top + m, -m)
+        # the hole's wall ring reaches guide_depth_mm down: the deck, and below it the
+        # compartment's dividers (their thickness is the wall's)
+        guide = max(t_top, g.guide_depth_mm)
         ring = self._prisms(
-            "ring", tile_pieces(g, r_hole + m, r_hole + g.hole_wall_mm), -t_top + m, -m
+            "ring", tile_pieces(g, r_hole + m, r_hole + g.hole_wall_mm), -guide + m, -m
         )
         rest = self._prisms("rest", tile_pieces(g, r_hole + g.hole_wall_mm), -t_top + m, -m)
         types, halves, files, positions = [], [], [], []
@@ -255,7 +268,7 @@ class Scene:
         files = []
         for k, polygon in enumerate(polygons):
             f = self._tmp / f"{name}_{k:02d}.obj"
-            _write_prism_obj(f, polygon, z0, z1)
+            write_obj(f, [(polygon, z0, z1, (0.0, 0.0))])
             files.append(str(f))
         return files
 
@@ -328,7 +341,13 @@ class Scene:
 
     def _build_visual_bodies(self) -> None:
         """Marker quads and the gripper: visual only (no collision, no mass), placed when a
-        frame is rendered."""
+        frame is rendered.
+
+        Each marker is two quads: the ArUco pattern textured on a quad exactly the size of its
+        black square, and a white quiet zone (one module wide) behind it. With the border
+        inside the texture the tiny renderer's texture sampling shrank the black square by
+        ~1 % (1 % too far in depth); as polygon edges the square's corners are where the
+        geometry says."""
         import cv2
 
         cid = self.cid
@@ -336,30 +355,36 @@ class Scene:
         self.marker_bodies: dict[str, int] = {}
         for name in self.markers.ids:
             marker_id = self.markers.ids[name]
-            cells = 200
-            img = cv2.aruco.generateImageMarker(dictionary, marker_id, cells)
-            quiet = cells // 6  # one module of white border all round
-            img = cv2.copyMakeBorder(
-                img, quiet, quiet, quiet, quiet, cv2.BORDER_CONSTANT, value=255
-            )
+            img = cv2.aruco.generateImageMarker(dictionary, marker_id, 240)
             png = self._tmp / f"marker_{name}.png"
             cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
-            half = self.markers.role_size(name) / 2 * (img.shape[0] / cells)  # with the border
-            verts = [[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]]
-            uvs = [[1, 0], [0, 0], [0, 1], [1, 1]]  # the tiny renderer mirrors u
-            vis = p.createVisualShape(
-                p.GEOM_MESH,
-                vertices=verts,
-                indices=[0, 2, 1, 0, 3, 2],
-                uvs=uvs,
-                normals=[[0, 0, 1]] * 4,
+            half = self.markers.role_size(name) / 2
+            modules = dictionary.markerSize + 2  # the pattern and its black border
+            quiet = half * (1 + 2 / modules)  # one module of white all round
+            face = self._quad(half, uvs=True)
+            white = self._quad(quiet, uvs=False, z=-0.0002)
+            body = p.createMultiBody(
+                0,
+                -1,
+                face,
+                (0, 0, -5),
+                linkMasses=[0],
+                linkCollisionShapeIndices=[-1],
+                linkVisualShapeIndices=[white],
+                linkPositions=[(0, 0, 0)],
+                linkOrientations=[(0, 0, 0, 1)],
+                linkInertialFramePositions=[(0, 0, 0)],
+                linkInertialFrameOrientations=[(0, 0, 0, 1)],
+                linkParentIndices=[0],
+                linkJointTypes=[p.JOINT_FIXED],
+                linkJointAxis=[(0, 0, 1)],
                 physicsClientId=cid,
             )
-            body = p.createMultiBody(0, -1, vis, (0, 0, -5), physicsClientId=cid)
             tex = p.loadTexture(str(png), physicsClientId=cid)
             p.changeVisualShape(
                 body, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1), physicsClientId=cid
             )
+            p.changeVisualShape(body, 0, rgbaColor=(1, 1, 1, 1), physicsClientId=cid)
             self.marker_bodies[name] = body
         hand = p.createVisualShape(
             p.GEOM_BOX,
@@ -368,6 +393,22 @@ class Scene:
             physicsClientId=cid,
         )
         self.gripper_body = p.createMultiBody(0, -1, hand, (0, 0, -5), physicsClientId=cid)
+
+    def _quad(self, half: float, *, uvs: bool, z: float = 0.0) -> int:
+        """A square visual of side 2 * ``half`` (m) in the marker plane, facing +z. With
+        ``uvs`` it carries the texture upright as ArUco draws it: image x to the marker's +x,
+        image rows down its -y (u and v run against pybullet's tiny renderer's own axes)."""
+        verts = [[-half, half, z], [half, half, z], [half, -half, z], [-half, -half, z]]
+        return int(
+            p.createVisualShape(
+                p.GEOM_MESH,
+                vertices=verts,
+                indices=[0, 2, 1, 0, 3, 2],
+                uvs=[[0, 1], [1, 1], [1, 0], [0, 0]] if uvs else [[0, 0]] * 4,
+                normals=[[0, 0, 1]] * 4,
+                physicsClientId=self.cid,
+            )
+        )
 
     # ------------------------------------------------------------------ state
 
@@ -489,10 +530,15 @@ class Scene:
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
-        """The camera's pinhole model (OpenCV convention: pixel centres at integers)."""
+        """The camera's pinhole model (OpenCV convention: pixel centres at integers).
+
+        The tiny renderer samples pixel (i, j) at the screen point (i, j), screen x = (NDC x
+        + 1) * width / 2, and pybullet flips the rows: the optical axis is at (w / 2,
+        h / 2 - 1), not at the image centre ((w - 1) / 2, (h - 1) / 2). Measured: detected
+        corners sat +0.45, -0.55 px off the projected truth with the centre."""
         c = self.camera
         f = c.focal_px
-        k = (f, 0.0, (c.width_px - 1) / 2, 0.0, f, (c.height_px - 1) / 2, 0.0, 0.0, 1.0)
+        k = (f, 0.0, c.width_px / 2, 0.0, f, c.height_px / 2 - 1, 0.0, 0.0, 1.0)
         return CameraIntrinsics(width=c.width_px, height=c.height_px, k=k, frame_id="camera")
 
     def camera_pose(self) -> Pose:
@@ -724,29 +770,10 @@ def _write_crate_visual(
 ) -> None:
     """One OBJ (metres, crate frame) with the walls, floor, ledges and every deck tile but the
     target's, for rendering."""
-    verts: list[str] = []
-    faces: list[str] = []
-
-    def add_prism(
-        polygon: Sequence[tuple[float, float]], z0: float, z1: float, off: tuple[float, float]
-    ) -> None:
-        base = len(verts)
-        n = len(polygon)
-        for z in (z0, z1):
-            verts.extend(
-                f"v {(x + off[0]) * MM:.7f} {(y + off[1]) * MM:.7f} {z * MM:.7f}"
-                for x, y in polygon
-            )
-        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
-        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
-        for i in range(n):
-            j = (i + 1) % n
-            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
-
-    for half, pos in boxes:
-        hx, hy, hz = half
+    prisms: list[Prism] = []
+    for (hx, hy, hz), (x, y, z) in boxes:
         square = [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)]
-        add_prism(square, pos[2] - hz, pos[2] + hz, (pos[0], pos[1]))
+        prisms.append((square, z - hz, z + hz, (x, y)))
     top = geom.crate_height_mm / 2
     for row in range(geom.hole_rows):
         for col in range(geom.hole_cols):
@@ -754,21 +781,19 @@ def _write_crate_visual(
                 continue
             cx, cy, _ = geom.hole_center_mm(row, col)
             for piece in tile_pieces(geom, geom.hole_radius_mm):
-                add_prism(piece, top - geom.top_thickness_mm, top, (cx, cy))
-    path.write_text("\n".join(verts + faces) + "\n")
+                prisms.append((piece, top - geom.top_thickness_mm, top, (cx, cy)))
+    write_obj(path, prisms)
 
 
 def _write_hole_visual(path: Path, geom: SceneGeometry) -> None:
-    verts: list[str] = []
-    faces: list[str] = []
-    for piece in tile_pieces(geom, geom.hole_radius_mm):
-        base = len(verts)
-        n = len(piece)
-        for z in (-geom.top_thickness_mm, 0.0):
-            verts.extend(f"v {x * MM:.7f} {y * MM:.7f} {z * MM:.7f}" for x, y in piece)
-        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
-        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
-        for i in range(n):
-            j = (i + 1) % n
-            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
-    path.write_text("\n".join(verts + faces) + "\n")
+    """The target hole's tile (hole frame), and its guide walls below the deck."""
+    r = geom.hole_radius_mm
+    prisms: list[Prism] = [
+        (piece, -geom.top_thickness_mm, 0.0, (0.0, 0.0)) for piece in tile_pieces(geom, r)
+    ]
+    if geom.guide_depth_mm > geom.top_thickness_mm:
+        prisms += [
+            (piece, -geom.guide_depth_mm, -geom.top_thickness_mm, (0.0, 0.0))
+            for piece in tile_pieces(geom, r, r + geom.hole_wall_mm)
+        ]
+    write_obj(path, prisms)
