@@ -10,7 +10,6 @@ Trials and labels come from a CSV ``trial,start_s,end_s[,d]`` in seconds from th
 
 from __future__ import annotations
 
-import csv
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,10 +23,14 @@ from piflog.errors import InputError
 from piflog.model import ActionParams, CameraIntrinsics, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
+from piflog.scene import role_problem
+from piflog.sessions.csvfiles import read_csv_rows
+from piflog.vision.calibration import CAMERA_FRAME
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+TRIALS_OPTIONAL = ("d", "x_mm", "phi_deg", "note")
 
 
 @dataclass(frozen=True)
@@ -54,28 +57,15 @@ class ImportResult:
 def read_trials_csv(path: str | os.PathLike[str]) -> tuple[list[TrialSpan], bool]:
     """The trials CSV; returns the spans and whether it gave parameter sets."""
     p = Path(path)
-    expected = "trial,start_s,end_s[,d][,x_mm,phi_deg][,note]"
-    if not p.is_file():
-        raise InputError(f"trials {p}: no such file (expected a CSV with header {expected})")
-    try:
-        with open(p, newline="", encoding="utf-8-sig") as f:
-            rows = [r for r in csv.reader(f) if any(c.strip() for c in r)]
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(f"trials {p}: cannot read as CSV ({exc})") from None
-    header = [h.strip().lower() for h in rows[0]] if rows else []
-    known = {"trial", "start_s", "end_s", "d", "x_mm", "phi_deg", "note"}
-    if (
-        header[:3] != ["trial", "start_s", "end_s"]
-        or not set(header) <= known
-        or (("x_mm" in header) != ("phi_deg" in header))
-    ):
-        raise InputError(f"trials {p}: header {','.join(header)!r}, expected {expected}")
+    header, rows = read_csv_rows(
+        p, what="trials", required=("trial", "start_s", "end_s"), optional=TRIALS_OPTIONAL
+    )
+    if ("x_mm" in header) != ("phi_deg" in header):
+        raise InputError(f"trials {p}: x_mm and phi_deg come together (one is missing)")
     has_params = "x_mm" in header
     spans: list[TrialSpan] = []
-    for line, row in enumerate(rows[1:], start=2):
-        if len(row) != len(header):
-            raise InputError(f"trials {p}:{line}: {len(row)} fields, expected {len(header)}")
-        cell = dict(zip(header, (c.strip() for c in row), strict=True))
+    for row in rows:
+        cell, line = row.cells, row.line
         try:
             trial, start, end = int(cell["trial"]), float(cell["start_s"]), float(cell["end_s"])
             params = (
@@ -96,19 +86,30 @@ def read_trials_csv(path: str | os.PathLike[str]) -> tuple[list[TrialSpan], bool
             )
         d = OutcomeLabel.parse(cell["d"], what=f"trials {p}:{line}: d") if cell.get("d") else None
         spans.append(TrialSpan(trial, start, end, d, params, cell.get("note", "")))
-    if not spans:
-        raise InputError(f"trials {p}: no rows below the header")
     return spans, has_params
 
 
+class TopicError(InputError):
+    """A topic given for ``what`` (``image``, ``pose``, ``camera_info``) cannot be used."""
+
+    def __init__(self, what: str, detail: str) -> None:
+        self.what, self.detail = what, detail
+        super().__init__(f"{what.replace('_', ' ')} {detail}")
+
+
 def parse_pose_topics(specs: Sequence[str]) -> dict[str, str]:
-    """``TOPIC=marker_name`` options -> {topic: frame name}."""
+    """``TOPIC=ROLE`` (``/aruco/m1/pose=m1``; roles m1, m2, m3) -> {topic: frame name}."""
     out: dict[str, str] = {}
     for spec in specs:
         topic, sep, name = spec.partition("=")
         name = name.strip().removeprefix("marker_")
         if not sep or not topic.strip() or not name:
-            raise InputError(f"--pose {spec!r}: expected TOPIC=marker_name, e.g. /aruco/pose=m1")
+            raise TopicError("pose", f"{spec!r}: expected TOPIC=ROLE, e.g. /aruco/m1/pose=m1")
+        problem = role_problem(name)
+        if problem is not None:
+            raise TopicError("pose", f"{spec!r}: {name!r}: {problem}")
+        if topic.strip() in out:
+            raise TopicError("pose", f"{spec!r}: topic {topic.strip()} is given twice")
         out[topic.strip()] = f"marker_{name}"
     return out
 
@@ -128,7 +129,7 @@ def _intrinsics(msg: Any) -> CameraIntrinsics:
         k=tuple(float(v) for v in _field(msg, "k", "K")),
         d=tuple(float(v) for v in _field(msg, "d", "D")) or (0.0,) * 5,
         distortion_model=str(msg.distortion_model or "plumb_bob"),
-        frame_id="camera",
+        frame_id=CAMERA_FRAME,
     )
 
 
@@ -186,24 +187,24 @@ def import_rosbag(
     try:
         by_topic = {c.topic: c for c in reader.connections}
 
-        def connection(topic: str, types: Sequence[str], option: str) -> Any:
+        def connection(topic: str, types: Sequence[str], what: str) -> Any:
             conn = by_topic.get(topic)
             if conn is None:
-                raise InputError(
-                    f"{option} {topic}: not in the bag (topics: {', '.join(sorted(by_topic))})"
+                raise TopicError(
+                    what, f"{topic}: not in the bag (topics: {', '.join(sorted(by_topic))})"
                 )
             if conn.msgtype not in types:
-                raise InputError(
-                    f"{option} {topic}: type {conn.msgtype}, expected {' or '.join(types)}"
+                raise TopicError(
+                    what, f"{topic}: type {conn.msgtype}, expected {' or '.join(types)}"
                 )
             return conn
 
-        image_conn = connection(image_topic, IMAGE_TYPES, "--image") if image_topic else None
+        image_conn = connection(image_topic, IMAGE_TYPES, "image") if image_topic else None
         pose_conns = {
-            connection(t, (POSE_TYPE,), "--pose").id: name for t, name in pose_topics.items()
+            connection(t, (POSE_TYPE,), "pose").id: name for t, name in pose_topics.items()
         }
         if camera_info_topic:
-            info_conns = [connection(camera_info_topic, (CAMERA_INFO_TYPE,), "--camera-info")]
+            info_conns = [connection(camera_info_topic, (CAMERA_INFO_TYPE,), "camera_info")]
         else:
             info_conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE][:1]
         for _, _, raw in reader.messages(connections=info_conns):
@@ -215,9 +216,19 @@ def import_rosbag(
             c for c in reader.connections if c.id in pose_conns
         ]
         if not wanted:
-            raise InputError("import rosbag: give --image TOPIC and/or --pose TOPIC=marker_name")
+            raise InputError("nothing to import: give an image topic and/or marker pose topics")
+        t0 = int(reader.start_time)
+        duration_s = (int(reader.end_time) - t0) / 1e9
+        for span in trials:
+            if span.start_s > duration_s:
+                raise InputError(
+                    f"trials: trial {span.trial} ({span.start_s:g}..{span.end_s:g} s) starts after "
+                    f"the bag ends ({duration_s:.3f} s after its first message; times are seconds "
+                    "from the bag's start)"
+                )
         session = SessionInfo(
             source="real",
+            created_ns=t0,  # the session record and calibration at the bag's start, not now
             camera=result.camera,
             notes=f"imported from ROS bag {bag_path.name}",
             extra={
@@ -226,7 +237,6 @@ def import_rosbag(
                 "pose_topics": dict(pose_topics),
             },
         )
-        t0 = int(reader.start_time)
         spans = [(t0 + round(s.start_s * 1e9), t0 + round(s.end_s * 1e9), s) for s in trials]
         with Recorder(output, session) as rec:
             k = 0
@@ -277,7 +287,7 @@ def import_rosbag(
                         pose = Pose((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
                         trial.log_transforms(
                             {pose_conns[conn.id]: pose},
-                            parent="camera",
+                            parent=CAMERA_FRAME,
                             channel=ch.MARKER_POSES,
                             time_ns=t,
                         )
@@ -289,6 +299,19 @@ def import_rosbag(
                         )
                     close(spans[k][2], spans[k][1])
                     k += 1
+                empty = [
+                    s.trial
+                    for s in trials
+                    if not result.images.get(s.trial) and not result.poses.get(s.trial)
+                ]
+                if empty:
+                    result.warnings.append(
+                        f"trials {', '.join(map(str, empty))}: no image or marker pose in their "
+                        "window (recorded empty)"
+                        if len(empty) > 1
+                        else f"trial {empty[0]}: no image or marker pose in its window "
+                        "(recorded empty)"
+                    )
             finally:
                 if trial is not None:
                     trial.close()
