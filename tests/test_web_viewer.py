@@ -40,7 +40,7 @@ def test_serve_web_screenshot_shows_the_trial(tmp_path: Path) -> None:
         out,
         ready=lambda png: _near(cv2.imread(str(png)), FRAME_BGR) > 20_000,  # else wait longer
     )
-    assert f"serving {tmp_path / 'sweep.view.rrd'}" in log
+    assert f"{tmp_path / 'sweep.trial2.view.rrd'}: open http://127.0.0.1:{web}/" in log
     img = cv2.imread(str(out))
     assert img is not None and img.shape == (1000, 1600, 3)
     # not a blank or loading page: real contrast and many distinct colours (measured: the empty
