@@ -19,10 +19,13 @@ for many diffusion times at once) and extended with weights:
 - **Roots**: the fixed-point equation ``t = xi*gamma(t)`` may have several roots on (0, 0.1]
   (points repeated on a lattice, the paper's sweep, typically give three) or none. The
   function is scanned on :data:`SCAN_TIMES` for every sign change and the LARGEST root is
-  refined with Brent's method: the smoothest estimate the data support, and what the reference
-  returns on such a lattice (a solver stopping at the first sign change can return a tiny root
-  that puts a spike on every grid cell). Roots closer together than one scan step can be
-  missed; only the largest matters.
+  refined by a few vectorised interpolation rounds (:func:`_refine_root`): the smoothest
+  estimate the data support, and what the reference returns on such a lattice (a solver
+  stopping at the first sign change can return a tiny root that puts a spike on every grid
+  cell). Roots closer together than one scan step can be missed; only the largest matters.
+- **Speed**: the functional is evaluated for many times at once, one matrix product per level
+  of its recursion, the cosine series cut where its terms fall under exp(-60) (:data:`CUTOFF`);
+  with the vectorised root refinement this is ~2x the reference's speed (tests/bench).
 - **Fallback** when there is no root: the normal-reference (Scott) rule per axis,
   ``h = sigma * N^(-1/(d+4))`` from the weighted spread of the binned data (at least one bin
   width). The result then has ``converged = False`` and a line in ``warnings``; nothing is
@@ -72,15 +75,24 @@ Limits2D = tuple[tuple[float, float], tuple[float, float]]
 #: spiky estimates, wanted only when nothing larger exists), ratio 1.155 above; local dips of
 #: |f| between scan points are searched as well, so close root pairs are not missed.
 SCAN_TIMES = np.concatenate([np.geomspace(1e-9, 1e-4, 13)[:-1], np.geomspace(1e-4, 0.1, 49)])
-SCAN_BLOCKS = [12, 28]  # split points of SCAN_TIMES: below 1e-4, 1e-4..1e-3, above
+#: Split points of SCAN_TIMES into blocks evaluated together (below 1e-4, then half decades
+#: to 1e-2, then above): each block cuts the cosine series at its own smallest time.
+SCAN_BLOCKS = [12, 20, 28, 44]
 T_MAX = 0.1
+
+#: How a bandwidth was chosen (``KDE2D.rule``).
+FIXED_POINT = "fixed point"
+NORMAL_REFERENCE = "normal reference (Scott)"
+GIVEN = "given"
 
 
 @dataclass(frozen=True)
 class KDE2D:
     """A 2D density on a G x G grid: ``density[i, j]`` is the value at ``(x[i], y[j])``
     (bin centres). ``bandwidth`` holds the kernel standard deviations along x and y, in data
-    units. ``t_star`` is the diffusion time of the fixed point (unit box)."""
+    units. ``t_star`` is the diffusion time of the fixed point (unit box). ``rule`` says how
+    the bandwidth was chosen: :data:`FIXED_POINT`, :data:`NORMAL_REFERENCE` (no usable root)
+    or :data:`GIVEN` (the caller's ``bandwidth``)."""
 
     density: np.ndarray
     x: np.ndarray
@@ -93,6 +105,7 @@ class KDE2D:
     roots: int
     clipped: float = 0.0
     warnings: tuple[str, ...] = field(default=())
+    rule: str = "fixed point"
 
     @property
     def cell_area(self) -> float:
@@ -179,20 +192,26 @@ def _check_limits(lo: float, hi: float, axis: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _largest_root(h: np.ndarray, f_scalar: Callable[[float], float]) -> tuple[float | None, int]:
-    """The largest root of the function scanned at SCAN_TIMES (values ``h``), refined with
-    Brent's method, and the number of roots seen.
+def _largest_root(
+    h: np.ndarray, f_vec: Callable[[np.ndarray], np.ndarray]
+) -> tuple[float | None, int]:
+    """The largest root of the function scanned at SCAN_TIMES (values ``h``), refined by
+    :func:`_refine_root`, and the number of roots seen. ``f_vec`` evaluates the function at an
+    array of times.
 
     Between scan points the function may dip through zero and back (two close roots); every
     local minimum of |h| above the largest bracket is searched for such a dip."""
     times = SCAN_TIMES
     finite = np.isfinite(h)
     brackets: list[tuple[float, float]] = []
+    values: list[tuple[float, float]] = []  # the function at each bracket's ends
     for i in range(len(h) - 1):
         if finite[i] and finite[i + 1] and h[i] * h[i + 1] <= 0 and h[i + 1] != 0:
             brackets.append((times[i], times[i + 1]))
+            values.append((h[i], h[i + 1]))
     if finite[-1] and h[-1] == 0:
         brackets.append((times[-1], times[-1]))
+        values.append((0.0, 0.0))
     count = len(brackets)
     low = brackets[-1][1] if brackets else 0.0
     for i in range(len(h) - 2, 0, -1):  # from the top: the first dip found is the largest
@@ -204,23 +223,92 @@ def _largest_root(h: np.ndarray, f_scalar: Callable[[float], float]) -> tuple[fl
             continue
         sign = float(np.sign(h[i]))
         res = minimize_scalar(
-            lambda t, s=sign: s * f_scalar(t),
+            lambda t, s=sign: s * float(f_vec(np.array([t]))[0]),
             bounds=(times[i - 1], times[i + 1]),
             method="bounded",
             options={"xatol": times[i] * 1e-4},
         )
         if res.fun < 0:  # the dip crosses zero: two roots around res.x
             brackets.append((float(res.x), float(times[i + 1])))
+            values.append((sign * float(res.fun), h[i + 1]))
             count += 2
             break
     if not brackets:
         return None, 0
-    lo, hi = max(brackets, key=lambda br: br[1])
+    top = max(range(len(brackets)), key=lambda k: brackets[k][1])
+    (lo, hi), (f_lo, f_hi) = brackets[top], values[top]
     if lo == hi:
         return float(lo), count
+    return _refine_root(f_vec, lo, hi, float(f_lo), float(f_hi)), count
+
+
+def _inverse_interpolation(xs: np.ndarray, fs: np.ndarray) -> float:
+    """x at f = 0 of the polynomial x(f) through the points (Lagrange form)."""
+    total = 0.0
+    for i in range(len(xs)):
+        term = float(xs[i])
+        for j in range(len(xs)):
+            if j != i:
+                term *= float(fs[j]) / float(fs[j] - fs[i])
+        total += term
+    return total
+
+
+def _refine_root(
+    f_vec: Callable[[np.ndarray], np.ndarray],
+    lo: float,
+    hi: float,
+    f_lo: float | None = None,
+    f_hi: float | None = None,
+) -> float:
+    """The root of a smooth function with a sign change on [lo, hi], to ~1e-14 relative.
+
+    A few vectorised evaluations instead of Brent's many scalar ones (the cost of one call is
+    mostly its overhead): five Chebyshev points inside the bracket, then rounds of three points
+    around the inverse-interpolation estimate, spread by four times its estimated error (the
+    cubic against the quadratic estimate), until the narrowest bracket is under 1e-11 of the
+    root; false position on it is then exact to ~1e-20. Brent's method finishes the job if the
+    rounds do not get there."""
+    xs = np.array([lo, hi])
+    fs = f_vec(xs) if f_lo is None or f_hi is None else np.array([f_lo, f_hi])
+    pts = lo + (hi - lo) * (1 - np.cos(np.pi * np.arange(1, 6) / 6)) / 2
+    for _ in range(6):
+        xs = np.concatenate([xs, pts])
+        fs = np.concatenate([fs, f_vec(pts)])
+        order = np.argsort(xs)
+        xs, fs = xs[order], fs[order]
+        if not np.isfinite(fs).all():
+            break
+        zero = np.nonzero(fs == 0)[0]
+        if zero.size:
+            return float(xs[zero[0]])
+        change = np.nonzero(np.sign(fs[:-1]) != np.sign(fs[1:]))[0]
+        if not change.size:
+            break
+        k = int(change[np.argmin(xs[change + 1] - xs[change])])
+        a, b, fa, fb = xs[k], xs[k + 1], fs[k], fs[k + 1]
+        if b - a <= 1e-11 * b:
+            return float((a * fb - b * fa) / (fb - fa))
+        near = slice(max(k - 1, 0), min(k + 3, len(xs)))
+        nx, nf = xs[near], fs[near]
+        if len(nx) >= 3 and np.all(np.diff(nf) * (fb - fa) > 0):  # monotone: x(f) exists
+            est = _inverse_interpolation(nx, nf)
+            # one point fewer (the one farthest from the bracket): the error estimate
+            drop = 0 if abs(nx[0] - a) > abs(nx[-1] - b) else len(nx) - 1
+            keep = np.arange(len(nx)) != drop
+            spread = 4 * abs(est - _inverse_interpolation(nx[keep], nf[keep]))
+        else:
+            est = float((a * fb - b * fa) / (fb - fa))
+            spread = (b - a) / 8
+        if not a < est < b:
+            est, spread = (a + b) / 2, (b - a) / 4
+        spread = max(spread, 1e-12 * b)
+        pts = np.clip(est + spread * np.array([-1.0, 0.0, 1.0]), a, b)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return float(brentq(f_scalar, lo, hi, xtol=1e-18, rtol=1e-15)), count
+        return float(
+            brentq(lambda t: float(f_vec(np.array([t]))[0]), lo, hi, xtol=1e-18, rtol=1e-15)
+        )
 
 
 def _finish(raw: np.ndarray) -> tuple[np.ndarray, float]:
@@ -241,69 +329,78 @@ def _finish(raw: np.ndarray) -> tuple[np.ndarray, float]:
 # --------------------------------------------------------------------------- 2D
 
 
+#: Terms of the cosine series with exp(-pi^2 k^2 tau) < exp(-CUTOFF) are left out of the
+#: fixed point's quadratic forms: even with the k^10 factor of the highest derivative they stay
+#: under 1e-18 of the sum (the peak of k^10 exp(-pi^2 k^2 tau) is at pi^2 k^2 tau = 5).
+CUTOFF = 60.0
+
+
 class _Functional2D:
-    """Botev's 2D fixed-point functional for one binned sample, vectorised over times."""
+    """Botev's 2D fixed-point functional for one binned sample, vectorised over times.
+
+    psi(i, j, tau) = (-1)^s pi^(2s) sum_kl a2[k, l] w_k k^2j w_l l^2i, s = i + j, with
+    w = [1, .5, .5, ...] exp(-pi^2 k^2 tau): level s = 5 at the time t itself, each lower level
+    s = 4, 3, 2 at its own times from the level above (the reference's recursion). A level is
+    one matrix product for every time and pair at once, cut at the largest k that matters."""
 
     def __init__(self, a2: np.ndarray, n_samples: float) -> None:
         n = a2.shape[0]
-        self.a2 = a2
+        self.a2 = np.ascontiguousarray(a2)
         self.N = n_samples
-        k2 = np.arange(n, dtype=float) ** 2
-        self.k2 = k2
-        self.half = np.full(n, 0.5)
-        self.half[0] = 1.0
-        self.k2pow = np.stack([k2**p for p in range(6)])  # (6, n)
-
-    def _w(self, t: np.ndarray, k_max: int) -> np.ndarray:
-        """w(t) = [1, .5, .5, ...] * exp(-pi^2 k^2 t) for k < k_max, times of any shape."""
-        return self.half[:k_max] * np.exp(-(np.pi**2) * self.k2[:k_max] * t[..., None])
-
-    def _psi_at(self, pairs: list[tuple[int, int]], tau: np.ndarray) -> np.ndarray:
-        """psi(i, j, tau) for each pair (its own times tau[:, m]) -> (T, M)."""
-        # exp(-pi^2 k^2 tau) < e^-120 beyond k_max: those terms cannot reach 1e-25 of the sum
-        # even with the k^10 factor, so the quadratic form is cut there (a smaller matmul)
-        tau_min = float(np.nanmin(tau)) if np.isfinite(tau).any() else 0.0
-        n = self.a2.shape[0]
-        k_max = n if tau_min <= 0 else min(n, math.ceil(math.sqrt(120 / (np.pi**2 * tau_min))))
-        w = self._w(tau, k_max)  # (T, M, k_max)
-        i_idx = np.array([p[0] for p in pairs])
-        j_idx = np.array([p[1] for p in pairs])
-        wy = w * self.k2pow[j_idx, :k_max]  # first axis of a2
-        wx = w * self.k2pow[i_idx, :k_max]
-        t_count, m = tau.shape
-        a2 = self.a2[:k_max, :k_max]
-        wya = (wy.reshape(t_count * m, -1) @ a2).reshape(t_count, m, -1)
-        quad = np.einsum("tmn,tmn->tm", wya, wx)
-        s = i_idx + j_idx
-        return (-1.0) ** s * np.pi ** (2.0 * s) * quad
-
-    def psis(self, t: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
-        """The recursive psi of every node with i + j = 2..5 at times t (shape (T,))."""
-        values: dict[tuple[int, int], np.ndarray] = {}
-        level5 = [(i, 5 - i) for i in range(6)]
-        values.update(zip(level5, self._psi_at(level5, np.repeat(t[:, None], 6, 1)).T, strict=True))
+        self.k2 = np.arange(n, dtype=float) ** 2
+        half = np.full(n, 0.5)
+        half[0] = 1.0
+        self.hk = np.stack([half * self.k2**p for p in range(6)])  # (6, n): w's factor * k^2p
+        # per level s: the pairs (i, s - i), i = 0..s, and the constant of their times
+        self.levels = []
         for s in (4, 3, 2):
-            pairs = [(i, s - i) for i in range(s + 1)]
-            taus = []
-            for i, j in pairs:
-                total = np.abs(values[(i + 1, j)] + values[(i, j + 1)])
-                c = (1 + 1 / 2 ** (i + j + 1)) / 3
-                pi_i = float(np.prod(np.arange(1, 2 * i, 2)))
-                pi_j = float(np.prod(np.arange(1, 2 * j, 2)))
-                taus.append((c * pi_i * pi_j / (np.pi * self.N * total)) ** (1 / (2 + i + j)))
-            tau = np.stack(taus, axis=1)  # (T, s + 1)
-            values.update(zip(pairs, self._psi_at(pairs, tau).T, strict=True))
+            i_idx = np.arange(s + 1)
+            const = np.array(
+                [
+                    (1 + 1 / 2 ** (s + 1))
+                    / 3
+                    * float(np.prod(np.arange(1, 2 * i, 2)))
+                    * float(np.prod(np.arange(1, 2 * (s - i), 2)))
+                    / np.pi
+                    for i in i_idx
+                ]
+            )
+            self.levels.append((s, i_idx, s - i_idx, const))
+
+    def _k_max(self, tau_min: float) -> int:
+        n = self.a2.shape[0]
+        if not tau_min > 0:
+            return n
+        return min(n, math.ceil(math.sqrt(CUTOFF / (np.pi**2 * tau_min))))
+
+    def _level(self, s: int, i_idx: np.ndarray, j_idx: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """psi(i, s - i, tau[:, m]) for the pairs of one level -> (T, M)."""
+        finite = tau[np.isfinite(tau)]
+        k = self._k_max(float(finite.min()) if finite.size else 0.0)
+        e = np.exp(-(np.pi**2) * self.k2[:k] * tau[..., None])  # (T, M, k)
+        wy = e * self.hk[j_idx, :k]  # along the first axis of a2
+        wx = e * self.hk[i_idx, :k]
+        t_count, m = tau.shape
+        wya = (wy.reshape(t_count * m, k) @ self.a2[:k, :k]).reshape(t_count, m, k)
+        return np.asarray((-1.0) ** s * np.pi ** (2.0 * s) * np.einsum("tmk,tmk->tm", wya, wx))
+
+    def psi2(self, t: np.ndarray) -> np.ndarray:
+        """(psi(0, 2), psi(1, 1), psi(2, 0)) at times t (shape (T,)) -> (T, 3)."""
+        i5 = np.arange(6)
+        values = self._level(5, i5, 5 - i5, np.repeat(t[:, None], 6, 1))
+        for s, i_idx, j_idx, const in self.levels:
+            total = np.abs(values[:, 1:] + values[:, :-1])  # psi(i + 1, j) + psi(i, j + 1)
+            tau = (const / (self.N * total)) ** (1 / (2 + s))
+            values = self._level(s, i_idx, j_idx, tau)
         return values
 
-    def fixed_point(self, t: np.ndarray) -> np.ndarray:
-        """t - evolve(t) of the reference (``evolve`` returns (t - time) / time)."""
-        p = self.psis(t)
-        total = p[(0, 2)] + p[(2, 0)] + 2 * p[(1, 1)]
+    def fixed_point(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """t - evolve(t) of the reference (``evolve`` returns (t - time) / time), and the
+        level-2 psi at t (for the bandwidths at the root)."""
+        p = self.psi2(t)
+        total = p[:, 0] + p[:, 2] + 2 * p[:, 1]
         time = (2 * np.pi * self.N * total) ** (-1 / 3)
-        return np.asarray(t - (t - time) / time)
-
-    def scalar(self, t: float) -> float:
-        return float(self.fixed_point(np.array([t]))[0])
+        return np.asarray(t - (t - time) / time), p
 
 
 def kde2d(
@@ -313,9 +410,12 @@ def kde2d(
     grid_size: int = 256,
     limits: Limits2D | None = None,
     sample_size: float | None = None,
+    bandwidth: tuple[float, float] | None = None,
 ) -> KDE2D:
     """Diffusion KDE of (N, 2) ``points`` on a ``grid_size`` x ``grid_size`` grid (rounded up to
-    a power of two). See the module docstring for weights, roots, fallback and clipping."""
+    a power of two). See the module docstring for weights, roots, fallback and clipping.
+    ``bandwidth`` (kernel stds in data units) skips the bandwidth choice: the same kernel for
+    several weightings of one sample, e.g. the two sides of a kernel regression."""
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] == 0:
         raise ValueError(f"points: expected an (N, 2) array with N >= 1, got shape {pts.shape}")
@@ -343,31 +443,28 @@ def kde2d(
     transformed = dctn(binned / binned.sum())
     transformed[0, :] /= 2
     transformed[:, 0] /= 2
-    functional = _Functional2D(transformed**2, n_eff)
 
-    with np.errstate(all="ignore"), one_blas_thread():
-        # in blocks of like magnitude: the larger times then cut more of the cosine series
-        h = np.concatenate([functional.fixed_point(b) for b in np.split(SCAN_TIMES, SCAN_BLOCKS)])
-        t_star, roots = _largest_root(h, functional.scalar)
-        found: tuple[float, ...] | None = None
-        if t_star is not None:
-            p = functional.psis(np.array([t_star]))
-            p02, p20, p11 = (float(p[k][0]) for k in ((0, 2), (2, 0), (1, 1)))
-            p02, p20 = (v if v > 0 else float("nan") for v in (p02, p20))  # no complex powers
-            denom = 4 * np.pi * n_eff * (p11 + np.sqrt(p02 * p20))
-            tx1 = (p02**0.75 / (denom * p20**0.75)) ** (1 / 3)
-            tx2 = (p20**0.75 / (denom * p02**0.75)) ** (1 / 3)
-            if math.isfinite(tx1) and math.isfinite(tx2) and tx1 > 0 and tx2 > 0:
-                found = (tx2, tx1)
     notes: list[str] = []
-    if found is None:
-        found = _scott_times(binned, n_eff, dims=2)
-        reason = "no root" if t_star is None else "a root with a non-positive curvature term"
-        notes.append(
-            f"kde2d: fixed-point equation has {reason} on (0, {T_MAX}] (N = {n_eff:g}); "
-            f"used the normal-reference (Scott) bandwidth instead"
-        )
-    t_x, t_y = found
+    t_star: float | None = None
+    roots = 0
+    if bandwidth is not None:
+        hx, hy = (float(v) for v in bandwidth)
+        if not (math.isfinite(hx) and math.isfinite(hy) and hx > 0 and hy > 0):
+            raise ValueError(f"bandwidth {bandwidth}: expected two finite values > 0")
+        t_x, t_y, rule = (hx / dx) ** 2, (hy / dy) ** 2, GIVEN
+    else:
+        t_star, roots, found = _diffusion_times(transformed, n_eff)
+        rule = FIXED_POINT
+        if found is None:
+            scott_x, scott_y = _scott_times(binned, n_eff, dims=2)
+            found = (scott_x, scott_y)
+            rule = NORMAL_REFERENCE
+            reason = "no root" if t_star is None else "a root with a non-positive curvature term"
+            notes.append(
+                f"kde2d: fixed-point equation has {reason} on (0, {T_MAX}] (N = {n_eff:g}); "
+                f"used the normal-reference (Scott) bandwidth instead"
+            )
+        t_x, t_y = found
     k2 = np.arange(n, dtype=float) ** 2
     smoothed = transformed * np.outer(
         np.exp(-(np.pi**2) * k2 * t_x / 2), np.exp(-(np.pi**2) * k2 * t_y / 2)
@@ -389,7 +486,32 @@ def kde2d(
         roots=roots,
         clipped=clipped,
         warnings=tuple(notes),
+        rule=rule,
     )
+
+
+def _diffusion_times(
+    transformed: np.ndarray, n_eff: float
+) -> tuple[float | None, int, tuple[float, float] | None]:
+    """The fixed point's root t*, the number of roots seen, and the diffusion times per axis
+    (unit box) at t* (None when there is no root or the curvature terms are not positive)."""
+    functional = _Functional2D(transformed**2, n_eff)
+    with np.errstate(all="ignore"), one_blas_thread():
+        # in blocks of like magnitude: the larger times then cut more of the cosine series
+        h = np.concatenate(
+            [functional.fixed_point(b)[0] for b in np.split(SCAN_TIMES, SCAN_BLOCKS)]
+        )
+        t_star, roots = _largest_root(h, lambda t: functional.fixed_point(t)[0])
+        if t_star is None:
+            return None, roots, None
+        p02, p11, p20 = (float(v) for v in functional.psi2(np.array([t_star]))[0])
+    p02, p20 = (v if v > 0 else float("nan") for v in (p02, p20))  # no complex powers
+    denom = 4 * np.pi * n_eff * (p11 + np.sqrt(p02 * p20))
+    tx1 = (p02**0.75 / (denom * p20**0.75)) ** (1 / 3)
+    tx2 = (p20**0.75 / (denom * p02**0.75)) ** (1 / 3)
+    if math.isfinite(tx1) and math.isfinite(tx2) and tx1 > 0 and tx2 > 0:
+        return t_star, roots, (tx2, tx1)
+    return t_star, roots, None
 
 
 def _histogram2d(
@@ -477,7 +599,7 @@ def kde1d(
 
     with np.errstate(all="ignore"):
         h = fixed_point(SCAN_TIMES)
-        t_star, roots = _largest_root(h, lambda t: float(fixed_point(np.array([t]))[0]))
+        t_star, roots = _largest_root(h, fixed_point)
     notes: list[str] = []
     if t_star is None:
         (t_use,) = _scott_times(binned, n_eff, dims=1)

@@ -1,42 +1,49 @@
-"""kde2d at N = 2925 on a 256 x 256 grid against scipy.stats.gaussian_kde evaluated on the same
-grid (the baseline), measured in one run. Targets: <= 20 ms, >= 10x faster.
+"""kde2d at N = 2925 on a 256 x 256 grid, side by side with the reference it reproduces
+(kde-diffusion 1.0.5, Botev's method as scipy brentq + one psi recursion per call) and with
+scipy.stats.gaussian_kde evaluated on the same grid, all measured in one run.
 
-    python tests/bench/bench_kde.py
+Targets: kde2d >= 1.5x faster than kde-diffusion on the same points; <= 20 ms.
+
+    python tests/bench/bench_kde.py [--repeat 40]
+
+The two estimators run interleaved (ABAB...), so that the load of a shared machine falls on
+both alike; the medians of wall and CPU time and their ratio are printed per case.
 """
 
 from __future__ import annotations
 
 import os
 import statistics
+import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
+from kde_diffusion import kde2d as reference_kde2d
 from scipy.stats import gaussian_kde
 
 from piflog.analysis.kde import kde2d
 
 
-def timed(fn, repeat: int) -> float:
-    """Median wall time of ``fn()`` in seconds."""
-    times = []
+def interleaved(
+    fns: dict[str, Callable[[], object]], repeat: int
+) -> dict[str, tuple[float, float]]:
+    """Median (wall, CPU) seconds of each function, run in turn ``repeat`` times."""
+    wall: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
+    for fn in fns.values():
+        fn()  # warm-up
     for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
-
-
-def cpu_timed(fn, repeat: int) -> float:
-    """Median CPU time of this process for ``fn()`` (what it costs, whatever else runs)."""
-    times = []
-    for _ in range(repeat):
-        t = time.process_time()
-        fn()
-        times.append(time.process_time() - t)
-    return statistics.median(times)
+        for name, fn in fns.items():
+            t, c = time.perf_counter(), time.process_time()
+            fn()
+            wall[name].append(time.perf_counter() - t)
+            cpu[name].append(time.process_time() - c)
+    return {k: (statistics.median(wall[k]), statistics.median(cpu[k])) for k in fns}
 
 
 def main() -> None:
+    repeat = int(sys.argv[sys.argv.index("--repeat") + 1]) if "--repeat" in sys.argv else 40
     rng = np.random.default_rng(0)
     n = 2925
     mixture = np.r_[
@@ -47,36 +54,41 @@ def main() -> None:
     lattice = np.repeat(np.c_[x.ravel(), phi.ravel()], 5, axis=0)
     weights = (rng.random(n) < 0.4).astype(float)  # a success map's 1/0 weights
 
-    cases = {
-        "mixture, unweighted": (mixture, None),
-        "paper lattice (13x45x5), unweighted": (lattice, None),
-        "paper lattice, weights 1/0": (lattice, weights),
-    }
-    print(f"kde2d, N = {n}, grid 256 x 256 (median of 30 runs)")
-    for name, (pts, w) in cases.items():
-        kde2d(pts, w)  # warm-up
-        t = timed(lambda pts=pts, w=w: kde2d(pts, w), 30)
-        est = kde2d(pts, w)
-        print(f"  {name:40s} {t * 1e3:7.2f} ms  (roots {est.roots}, converged {est.converged})")
+    print(f"N = {n}, grid 256 x 256, median of {repeat} interleaved runs")
+    print(f"load average: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    print(f"{'case':38s} {'kde2d wall / CPU':>18s} {'reference wall / CPU':>22s} {'ratio':>12s}")
+    ratios = []
+    for name, pts in (("mixture", mixture), ("paper lattice (13 x 45 x 5)", lattice)):
+        got = interleaved(
+            {
+                "ours": lambda pts=pts: kde2d(pts),
+                "ref": lambda pts=pts: reference_kde2d(pts[:, 0], pts[:, 1], 256),
+            },
+            repeat,
+        )
+        (ow, oc), (rw, rc) = got["ours"], got["ref"]
+        ratios.append(rw / ow)
+        print(
+            f"{name:38s} {ow * 1e3:7.2f} / {oc * 1e3:5.2f} ms {rw * 1e3:9.2f} / {rc * 1e3:5.2f} ms"
+            f"   {rw / ow:4.2f}x / {rc / oc:4.2f}x"
+        )
+    (ww, wc) = interleaved({"w": lambda: kde2d(lattice, weights)}, repeat)["w"]
+    print(f"{'paper lattice, weights 1/0 (kde2d only)':38s} {ww * 1e3:7.2f} / {wc * 1e3:5.2f} ms")
+    print(f"ratio reference / kde2d (wall): {min(ratios):.2f}x at worst   (target >= 1.5x)")
 
     est = kde2d(mixture)
     gx, gy = np.meshgrid(est.x, est.y, indexing="ij")
     grid = np.vstack([gx.ravel(), gy.ravel()])
-
-    def scipy_on_grid() -> np.ndarray:
-        return gaussian_kde(mixture.T)(grid).reshape(gx.shape)
-
-    t_ours = timed(lambda: kde2d(mixture), 30)
-    t_scipy = timed(scipy_on_grid, 3)
-    c_ours = cpu_timed(lambda: kde2d(mixture), 30)
-    c_scipy = cpu_timed(scipy_on_grid, 3)
-    print(f"load average: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    print("                                        wall        CPU")
-    print(f"scipy.stats.gaussian_kde on the grid: {t_scipy * 1e3:8.1f} ms {c_scipy * 1e3:8.1f} ms")
-    print(f"kde2d:                                {t_ours * 1e3:8.2f} ms {c_ours * 1e3:8.2f} ms")
+    got = interleaved(
+        {
+            "ours": lambda: kde2d(mixture),
+            "scipy": lambda: gaussian_kde(mixture.T)(grid).reshape(gx.shape),
+        },
+        3,
+    )
     print(
-        f"ratio (scipy / kde2d): wall {t_scipy / t_ours:.0f}x, CPU {c_scipy / c_ours:.0f}x"
-        "   (targets: kde2d <= 20 ms, >= 10x)"
+        f"scipy.stats.gaussian_kde on the grid: {got['scipy'][0] * 1e3:.0f} ms, "
+        f"{got['scipy'][0] / got['ours'][0]:.0f}x kde2d's time"
     )
 
 
