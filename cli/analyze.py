@@ -63,25 +63,27 @@ def command(
 ) -> None:
     """Rebuild the paper's maps from logs and show them in Rerun.
 
-    From the simulated trials: success rate and mean max bottle-crate force per
-    cell (150 N limit flagged), the diffusion KDEs of success (weights 1/0)
-    and of the force score q = clip(1 - F/150 N, 0, 1), their product (the
-    decision) and normalised sum, the best set (the product's maximum on the
-    fine grid) and further peaks. From labelled real trials: the KDE of the
+    From the simulated trials: successes per cell with a 95 % Clopper-Pearson
+    interval, mean max bottle-crate force per cell (150 N limit flagged), the
+    success map and the force-score map (q = clip(1 - F/150 N, 0, 1)) as
+    kernel regressions (smoothed values over smoothed trials, diffusion
+    bandwidths: right for any design, the paper's KDEs up to a constant on
+    its uniform one), their product (the decision) and normalised sum, the
+    best set (the product's maximum on the fine grid, inside the tested range)
+    and further peaks. From labelled real trials: the KDE of the
     labels d, per-set statistics and the Spearman agreement with the
     simulated product (all, blind, not blind). From marker M3: crate
     translation and rotation per trial, peaks and contact spikes.
 
     Writes analysis.rrd (with its layout), summary.json, trials.parquet,
-    displacement.parquet (per trial), displacement_sets.parquet (per set)
-    and PNG images of the maps into OUTDIR.
+    cells.parquet (per cell), displacement.parquet (per trial),
+    displacement_sets.parquet (per set) and PNG images of the maps into OUTDIR.
     """
     # imported here, not at start-up: every other piflog command loads this module too
     import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
 
-    import piflog.analysis.figures
-    import piflog.viz.analysis  # noqa: F401
-    from piflog.analysis.run import analyze, check_outdir, default_outdir, write_outputs
+    from piflog.analysis.run import analyze
+    from piflog.outputs.analysis import check_outdir, default_outdir, write_outputs
     from piflog.recording.reader import open_dataset
 
     start = time.perf_counter()
@@ -113,6 +115,9 @@ def command(
         )
     warn(result.fallbacks)
     warn(result.warnings)
+    hint = widen_hint(result)
+    if hint:
+        warn([hint])
     files = write_outputs(result, target)
     _print_peaks(result)
     console.print(
@@ -125,27 +130,60 @@ def command(
         _spawn(files["rrd"])
 
 
+def widen_hint(result: Analysis) -> str | None:
+    """How to test beyond the edge the best set lies on: a --grid spec that extends that side
+    by a quarter of the tested span (at least 4 steps), None when the best is inside."""
+    best = result.best
+    if best is None or not best.on_boundary or result.tested is None:
+        return None
+    axes = []
+    for name, (lo, hi), value, step in zip(
+        ("x", "phi"), result.tested, (best.x_mm, best.phi_deg), result.box.steps, strict=True
+    ):
+        step = step if step != float("inf") else 1.0
+        grow = max(4, round((hi - lo) / 4 / step)) * step
+        edge = step / 2
+        lo2 = lo - grow if value - lo < edge else lo
+        hi2 = hi + grow if hi - value < edge else hi
+        axes.append(f"{name}={lo2:g}:{hi2:g}:{step:g}")
+    return (
+        "to test beyond that edge, widen the grid (--grid x=START:STOP:STEP,phi=START:STOP:STEP), "
+        f"e.g. piflog record sim --grid {','.join(axes)}"
+    )
+
+
 def _print_peaks(result: Analysis) -> None:
+    from piflog.analysis.maps import counts_text
+
     if not result.peaks:
         console.print("no best set: no simulated trial succeeded (or none was given)")
         return
     table = Table(title="best set and peaks of the combined (product) map")
-    for name in ("rank", "x [mm]", "phi [deg]", "value", "nearest cell", "success", "force [N]"):
-        table.add_column(escape(name), justify="right")
+    columns = ("rank", "x [mm]", "phi [°]", "value", "cell", "wins", "95 % CI", "F [N]")
+    for name in columns:
+        table.add_column(escape(name), justify="right", no_wrap=True)
     for p in result.peaks:
         cell = p.cell
-        rate = cell["success_rate"]
         force = cell["mean_force_n"]
         table.add_row(
-            str(p.rank),
+            str(p.rank) + (" (edge)" if p.on_boundary else ""),
             f"{p.x_mm:.2f}",
             f"{p.phi_deg:.2f}",
             f"{p.value:.3f}",
-            escape(f"[{cell['x_mm']:g}, {cell['phi_deg']:g}] ({cell['trials']})"),
-            "-" if rate is None else f"{rate:.0%}",
+            escape(f"[{cell['x_mm']:g}, {cell['phi_deg']:g}]"),
+            f"{cell['successes']}/{cell['trials']}",
+            f"{cell['lower_bound']:.2f}-{cell['upper_bound']:.2f}",
             "-" if force is None else f"{force:.0f}",
         )
     console.print(table)
+    best = result.peaks[0].cell
+    console.print(
+        f"best set's nearest cell [{best['x_mm']:g}, {best['phi_deg']:g}]: {counts_text(best)}"
+        " (exact binomial, the cell's own trials; F: mean max contact force; every cell in "
+        "cells.parquet)",
+        markup=False,
+        soft_wrap=True,
+    )
     if result.real is not None and result.real.agreement:
         entry = result.real.agreement["all"]
         rho = "n/a" if entry["rho"] is None else f"{entry['rho']:.3f}"

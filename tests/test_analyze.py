@@ -60,8 +60,9 @@ def test_analyze_mixed_sim_and_real(recordings: Path, run_cli) -> None:
     r = run_cli("analyze", str(recordings))
     assert r.returncode == 0, r.stderr
     out = recordings / "analysis"
-    # the table of the best set and the peaks
+    # the table of the best set and the peaks, with counts and intervals, not bare rates
     assert "best set and peaks" in r.stdout and "Spearman" in r.stdout
+    assert "3/3, 95 % CI 0.29-1.00 (Clopper-Pearson)" in r.stdout.replace("\n", " ")
 
     summary = json.loads((out / "summary.json").read_text())
     jsonschema.validate(summary, SCHEMA)
@@ -71,6 +72,20 @@ def test_analyze_mixed_sim_and_real(recordings: Path, run_cli) -> None:
     assert abs(best["x_mm"] - BEST[0]) <= 5 and abs(best["phi_deg"] - BEST[1]) <= 4
     assert abs(second["x_mm"] - SECOND[0]) <= 5 and abs(second["phi_deg"] - SECOND[1]) <= 4
     assert best["cell"]["trials"] == 3 and best["cell"]["success_rate"] == 1.0
+    assert best["cell"]["successes"] == 3 and best["cell"]["upper_bound"] == 1.0
+    assert best["cell"]["lower_bound"] == pytest.approx(0.025 ** (1 / 3))
+    assert best["on_boundary"] is False
+    assert summary["method"]["success"] == summary["method"]["force_score"] == "kernel_regression"
+    assert summary["method"]["real_labels"] == "kde"
+    assert summary["intervals"]["kind"] == "clopper_pearson"
+    assert summary["tested_range"] == {"x_mm": [-20, 15], "phi_deg": [-44, 24]}
+    cells = pl.read_parquet(out / "cells.parquet")
+    assert cells.height == len(GRID) and cells["trials"].to_list() == [3] * len(GRID)
+    row = cells.filter(
+        (pl.col("x_mm") == best["cell"]["x_mm"]) & (pl.col("phi_deg") == best["cell"]["phi_deg"])
+    ).row(0, named=True)
+    assert row["successes"] == 3 and row["lower_bound"] == best["cell"]["lower_bound"]
+    assert 0 < row["success_map"] <= 1 and row["product"] > 0.5
     counts = summary["counts"]
     assert counts["sim_trials"] == len(GRID) * 3 and counts["real_trials"] == 2 * 4 * 3
     assert counts["cells"] == len(GRID) and counts["real_sets"] == 4
@@ -202,3 +217,43 @@ def test_real_only_input_has_no_best_and_no_agreement(recordings: Path, tmp_path
     assert summary["counts"]["real_sets"] == 4 and summary["kde"]["real_labels"] is not None
     assert (out / "kde_real_labels.png").exists() and not (out / "combined_product.png").exists()
     assert pl.read_parquet(out / "trials.parquet").height == 12
+
+
+def test_a_best_set_on_the_edge_of_the_grid_warns_and_says_how_to_widen_it(
+    run_cli, tmp_path: Path
+) -> None:
+    path = tmp_path / "edge.mcap"
+    # the optimum (3.5 mm, 5 deg) lies beyond the tested x range -20..0
+    write_sim_sweep(path, Grid.parse("x=-20:0:5,phi=-20:24:4"), reps=3, poses_per_trial=0)
+    r = run_cli("analyze", str(path), "--no-displacement")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "edge.analysis" / "summary.json").read_text())
+    best = summary["best"]
+    assert best["on_boundary"] and -0.5 < best["x_mm"] <= 0.0
+    lines = r.stderr.splitlines()
+    assert any("is on the edge of the tested range (x -20..0 mm" in w for w in lines)
+    (hint,) = [w for w in lines if "widen the grid" in w]
+    assert "--grid x=START:STOP:STEP,phi=START:STOP:STEP" in hint
+    assert hint.endswith("piflog record sim --grid x=-20:20:5,phi=-20:24:4")
+
+
+def test_analysis_imports_neither_viz_nor_outputs() -> None:
+    """Layers: analysis computes, the outputs layer above viz writes and draws (no import of
+    piflog.viz or piflog.outputs anywhere in piflog/analysis, lazy ones included)."""
+    import ast
+
+    folder = Path(__file__).parents[1] / "piflog" / "analysis"
+    found = []
+    for source in sorted(folder.glob("*.py")):
+        for node in ast.walk(ast.parse(source.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            found += [
+                f"{source.name}: {n}"
+                for n in names
+                if n.startswith(("piflog.viz", "piflog.outputs", "cv2", "rerun"))
+            ]
+    assert found == []

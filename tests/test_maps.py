@@ -76,8 +76,8 @@ def test_best_set_and_second_peak_within_a_grid_step() -> None:
     table = synthetic_table()
     box = SearchBox.from_values(table["x_mm"], table["phi_deg"])
     maps = sim_maps(table, box, grid_size=256)
-    assert maps.success_kde is not None and maps.force_kde is not None
-    assert maps.success_kde.limits == box.limits == maps.force_kde.limits
+    assert maps.success.numerator is not None and maps.force.numerator is not None
+    assert maps.success.numerator.limits == box.limits == maps.force.numerator.limits
     assert maps.product.max() == pytest.approx(maps.product.max())
     peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
     assert len(peaks) >= 2
@@ -100,8 +100,8 @@ def test_no_success_gives_a_zero_map_and_a_note() -> None:
     table = synthetic_table().with_columns(pl.lit(False).alias("success"))
     box = SearchBox.from_values(table["x_mm"], table["phi_deg"])
     maps = sim_maps(table, box, grid_size=64)
-    assert maps.success_kde is None and float(maps.product.max()) == 0.0
-    assert any("success KDE" in n for n in maps.fallbacks)
+    assert maps.success.values is None and float(maps.product.max()) == 0.0
+    assert any(n.startswith("success map: no sample") for n in maps.fallbacks)
     assert not maps.warnings  # the force-score KDE is smooth
     assert find_peaks(maps.product, maps.x, maps.y, maps.cells) == []
 
@@ -126,18 +126,25 @@ def test_few_successes_on_a_lattice_fall_back_to_distinct_sets() -> None:
     table = table.with_columns((pl.col("success") & near).alias("success"))
     box = SearchBox.from_values(table["x_mm"], table["phi_deg"])
     raw = sim_maps(table, box, grid_size=128, lattice_fallback=False)
-    assert raw.success_kde is not None
+    raw_kde = raw.success.bandwidth.kde
+    assert raw_kde is not None
     # the fixed point's only root is the small one: a spike on each set, and a warning
-    assert raw.success_kde.roots == 1 and raw.success_kde.bandwidth[0] < 1.0
-    assert any(w.startswith("success KDE") and "single cells" in w for w in raw.warnings)
+    assert raw_kde.roots == 1 and raw_kde.bandwidth[0] < 1.0
+    assert any(w.startswith("success map") and "spike on each" in w for w in raw.warnings)
     maps = sim_maps(table, box, grid_size=128)
-    assert maps.success_kde is not None
+    kde = maps.success.bandwidth.kde
+    assert kde is not None
     sets = table.filter(pl.col("success")).select("x_mm", "phi_deg").unique().height
     assert sets == 8
-    assert maps.success_kde.sample_size == sets  # N = the distinct sets with a success
-    assert maps.success_kde.bandwidth[0] > 2.5 and maps.success_kde.bandwidth[1] > 1.0
-    assert any("re-estimated with N = 8 distinct sets" in f for f in maps.fallbacks)
-    assert not any(w.startswith("success KDE") for w in maps.warnings)
+    assert kde.sample_size == sets  # N = the distinct sets with a success
+    assert kde.bandwidth[0] > 2.5 and kde.bandwidth[1] > 1.0
+    assert maps.success.numerator is not None
+    assert maps.success.numerator.bandwidth == kde.bandwidth  # the map uses that bandwidth
+    (message,) = [f for f in maps.fallbacks if f.startswith("success map")]
+    wins = int(table["success"].sum())
+    assert f"with N = {wins} samples the diffusion fixed point gave" in message
+    assert "chosen again with N = 8 distinct sets" in message
+    assert not any(w.startswith("success map") for w in maps.warnings)
 
 
 def test_real_sets_and_agreement() -> None:

@@ -7,6 +7,11 @@ over the tested sets, between the simulated combined value (the product map, bil
 set) and the real mean d; the same over the blind and the not-blind trials alone. A
 correlation needs at least 3 sets with varying values on both sides, else it is null with the
 reason.
+
+The label KDE's bandwidth is chosen from the real trials alone, over the real sets' own box
+(their values padded by half a step), and the density is then drawn over the analysis box with
+that bandwidth: the same real data gives the same kernel whether simulated trials came along
+(which widen the box) or not.
 """
 
 from __future__ import annotations
@@ -18,8 +23,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from piflog.analysis.kde import KDE2D
-from piflog.analysis.maps import SearchBox, weighted_kde
+from piflog.analysis.kde import KDE2D, kde2d
+from piflog.analysis.maps import Bandwidth, SearchBox, choose_bandwidth
 
 LABELS = tuple(range(6))
 
@@ -68,6 +73,14 @@ class RealAnalysis:
     notes: tuple[str, ...]
 
 
+def label_bandwidth(
+    points: np.ndarray, d: np.ndarray, grid_size: int, what: str, lattice_fallback: bool
+) -> Bandwidth:
+    """The bandwidth of the labels' KDE from the real trials alone (module docstring)."""
+    own = SearchBox.from_values(points[:, 0], points[:, 1])
+    return choose_bandwidth(points, d, own, grid_size, what, lattice_fallback=lattice_fallback)
+
+
 def analyze_real(
     real: pl.DataFrame,
     box: SearchBox,
@@ -89,18 +102,21 @@ def analyze_real(
         subsets["real_labels_blind"] = labelled.filter(blind)
     for name, part in subsets.items():
         points = part.select("x_mm", "phi_deg").to_numpy().astype(float)
-        made = weighted_kde(
-            points,
-            part["d"].to_numpy().astype(float),
-            box,
-            grid_size,
-            f"{name} KDE",
-            lattice_fallback=lattice_fallback,
+        d = part["d"].to_numpy().astype(float)
+        chosen = label_bandwidth(
+            points, d, grid_size, f"{name.replace('_', ' ')} KDE", lattice_fallback
         )
-        if made.kde is not None:
-            kdes[name] = made.kde
-        fallbacks.extend(made.fallbacks)
-        notes.extend(made.warnings)
+        if chosen.kde is not None:
+            kdes[name] = kde2d(
+                points,
+                d,
+                grid_size=grid_size,
+                limits=box.limits,
+                bandwidth=chosen.kde.bandwidth,
+                exact=True,
+            )
+        fallbacks.extend(chosen.fallbacks)
+        notes.extend(chosen.warnings)
 
     sets = real_sets(labelled, by_blind=True)
     agreement: dict[str, Any] | None = None

@@ -411,11 +411,14 @@ def kde2d(
     limits: Limits2D | None = None,
     sample_size: float | None = None,
     bandwidth: tuple[float, float] | None = None,
+    exact: bool = False,
 ) -> KDE2D:
     """Diffusion KDE of (N, 2) ``points`` on a ``grid_size`` x ``grid_size`` grid (rounded up to
     a power of two). See the module docstring for weights, roots, fallback and clipping.
     ``bandwidth`` (kernel stds in data units) skips the bandwidth choice: the same kernel for
-    several weightings of one sample, e.g. the two sides of a kernel regression."""
+    several weightings of one sample, e.g. the two sides of a kernel regression. ``exact``:
+    the cosine transform of the points themselves instead of their histogram
+    (:func:`_exact_transform`)."""
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] == 0:
         raise ValueError(f"points: expected an (N, 2) array with N >= 1, got shape {pts.shape}")
@@ -440,7 +443,10 @@ def kde2d(
     binned = _histogram2d(pts, w, n, lim_x, lim_y)
     if binned.sum() <= 0:
         raise ValueError("points: no weighted point inside the limits")
-    transformed = dctn(binned / binned.sum())
+    if exact:
+        transformed = _exact_transform(pts, w, n, lim_x, lim_y)
+    else:
+        transformed = dctn(binned / binned.sum())
     transformed[0, :] /= 2
     transformed[:, 0] /= 2
 
@@ -512,6 +518,43 @@ def _diffusion_times(
     if math.isfinite(tx1) and math.isfinite(tx2) and tx1 > 0 and tx2 > 0:
         return t_star, roots, (tx2, tx1)
     return t_star, roots, None
+
+
+#: Above this many distinct (x, y) value pairs the exact transform weighs each point on its own
+#: (one product of N columns) instead of a table of the distinct values.
+EXACT_TABLE_MAX = 1 << 16
+
+
+def _exact_transform(
+    pts: np.ndarray, w: np.ndarray, n: int, lim_x: tuple[float, float], lim_y: tuple[float, float]
+) -> np.ndarray:
+    """The 2D DCT-II of the weighted points at their own positions, normalised as the binned
+    histogram's: ``4 sum_i w_i cos(pi k u_i) cos(pi l v_i) / sum_i w_i`` with (u, v) the points
+    as fractions of the box (points outside it dropped).
+
+    The histogram moves every point to its bin's centre, up to half a bin: on a lattice of
+    tested cells that shifts cells by different amounts, and a smoothed lattice then varies by
+    ~2 % where it should be flat (the paper grid on 256 bins). Without binning the only
+    variation left is the kernel's own lattice ripple. Points on few distinct values per axis,
+    as every sweep's are, make it cheap: one product through the table of distinct values."""
+    inside = (
+        (pts[:, 0] >= lim_x[0])
+        & (pts[:, 0] <= lim_x[1])
+        & (pts[:, 1] >= lim_y[0])
+        & (pts[:, 1] <= lim_y[1])
+    )
+    p, wi = pts[inside], w[inside]
+    k = np.arange(n, dtype=float)
+    ux, ix = np.unique(p[:, 0], return_inverse=True)
+    uy, iy = np.unique(p[:, 1], return_inverse=True)
+    cx = np.cos(np.pi * np.outer(k, (ux - lim_x[0]) / (lim_x[1] - lim_x[0])))  # (n, nx)
+    cy = np.cos(np.pi * np.outer(k, (uy - lim_y[0]) / (lim_y[1] - lim_y[0])))  # (n, ny)
+    if ux.size * uy.size <= EXACT_TABLE_MAX:
+        table = np.bincount(ix * uy.size + iy, weights=wi, minlength=ux.size * uy.size)
+        out = cx @ table.reshape(ux.size, uy.size) @ cy.T
+    else:
+        out = (cx[:, ix] * wi) @ cy[:, iy].T
+    return np.asarray(4 * out / wi.sum())
 
 
 def _histogram2d(

@@ -1,20 +1,41 @@
-"""The maps of the paper's section 3.4: cell success rate and force, their KDEs, the combined map.
+"""The maps of the paper's section 3.4, for any design: per-cell counts with intervals, the
+success and force-score maps by kernel regression, the combined map.
 
 Conventions: a map over the fine grid is an array ``m[i, j]`` at ``(x[i], phi[j])`` (the
 :class:`~piflog.analysis.kde.KDE2D` convention); a cell map is ``c[a, b]`` at
 ``(box.x_cells[a], box.phi_cells[b])``.
 
-The search box. Both KDEs (and the real-label KDE) share the fine grid and the limits of the
-:class:`SearchBox`: the tested cell values padded by half a cell step on each side, so every
-cell owns an equal rectangle of the box and its samples sit inside it, not on an edge (for the
-paper's grid this gives x in [-32.5, 32.5] mm and phi in [-45, 45] deg, the paper's stated phi
-range). The diffusion estimator's cosine basis makes these limits reflecting boundaries: no
-density leaks out of the physically searched box, and cells on the edge are not estimated low
-as they would be with the reference's default quarter-range margin.
+The search box. Every map shares the fine grid and the limits of the :class:`SearchBox`: the
+tested cell values padded by half a cell step on each side, so every cell owns an equal
+rectangle of the box and its samples sit inside it, not on an edge (for the paper's grid
+x in [-32.5, 32.5] mm and phi in [-45, 45] deg, the paper's stated phi range). The diffusion
+estimator's cosine basis makes these limits reflecting boundaries: nothing leaks out of the
+searched box, and edge cells are not estimated low. The *tested range* is narrower: min..max
+of the tested values per axis; the best set is searched only there (:mod:`piflog.analysis.peaks`).
 
-The combined map: with S and Q the success and force-score densities each divided by its own
+The estimator (``METHOD``). The paper's success map is the diffusion KDE of the trials
+weighted by success. That counts successes: a set tried 150 times shows 150 trials' worth of
+mass, so with cells holding different numbers of trials more trials read as more success.
+The maps here are kernel (Nadaraya-Watson) regressions instead::
+
+    m(z) = sum_i K(z - z_i) y_i / sum_i K(z - z_i)     (smoothed successes / smoothed trials)
+
+with one Gaussian kernel K for both sides, applied by :func:`~piflog.analysis.kde.kde2d` on the
+fine grid. Its bandwidth comes from the same diffusion rules as the paper's KDE (the fixed
+point, the normal-reference fallback, the lattice fallback), run on the *design-corrected*
+sample: each trial weighted y_i * n_mean / n_cell (n_cell its cell's trials, n_mean their
+mean over tested cells), i.e. the successes a uniform design with the same per-cell rates
+would have had. On a uniform design those weights are y_i, so the bandwidth is the paper's and
+the numerator is the paper's success KDE exactly; the denominator is then flat up to the
+lattice's ripple (under 0.3 % for the paper sweep's kernels), so the map is the paper's KDE
+times a constant. The map's values are success probabilities (force scores), in [0, 1].
+
+The combined map: with S and Q the success and force-score maps each divided by its own
 maximum, ``product = S * Q`` (the decision, in [0, 1]) and ``sum = (S + Q) / 2`` (shown beside
 it; the paper's text and its figure 7 caption disagree on which one it drew).
+
+Intervals: per cell the exact (Clopper-Pearson) two-sided 95 % interval of the success rate
+from the cell's own counts (:data:`INTERVAL`).
 """
 
 from __future__ import annotations
@@ -24,13 +45,28 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import polars as pl
+from scipy.special import betaincinv
 
-from piflog.analysis.kde import KDE2D, Limits2D, kde2d
+from piflog.analysis.kde import KDE2D, NORMAL_REFERENCE, Limits2D, kde2d
 from piflog.model import FORCE_LIMIT_N
 
 #: The trial-table column the force maps use: each trial's highest filtered total contact
 #: force between the bottle and the crate (the paper's force, section 3.4). Chosen here only.
 FORCE_COLUMN = "max_contact_force_n"
+
+#: What the sim maps are (``summary.json`` ``method``).
+METHOD = "kernel_regression"
+METHOD_TEXT = (
+    "kernel (Nadaraya-Watson) regression: smoothed successes (force scores) over smoothed "
+    "trials, one Gaussian kernel whose bandwidth the diffusion rules choose on the "
+    "design-corrected sample (each trial weighted by its cell's mean trials / its cell's "
+    "trials); on a uniform design it is the paper's KDE up to a constant"
+)
+
+#: The per-cell interval of the success rate.
+CONFIDENCE = 0.95
+INTERVAL = "clopper_pearson"
+INTERVAL_TEXT = "Clopper-Pearson"
 
 
 @dataclass(frozen=True)
@@ -52,6 +88,14 @@ class SearchBox:
     @property
     def shape(self) -> tuple[int, int]:
         return (len(self.x_cells), len(self.phi_cells))
+
+    @property
+    def steps(self) -> tuple[float, float]:
+        """The smallest cell step per axis (inf for one value)."""
+        return tuple(  # type: ignore[return-value]
+            float(np.diff(c).min()) if len(c) > 1 else float("inf")
+            for c in (self.x_cells, self.phi_cells)
+        )
 
     def nearest_cell(self, x_mm: float, phi_deg: float) -> tuple[int, int]:
         """Indices of the cell nearest to a point (per axis: the nearest value)."""
@@ -82,9 +126,35 @@ def _padded(values: np.ndarray) -> tuple[float, float]:
     return float(values[0] - step / 2), float(values[-1] + step / 2)
 
 
+def clopper_pearson(
+    successes: np.ndarray, trials: np.ndarray, confidence: float = CONFIDENCE
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact two-sided binomial interval per cell: (lower, upper); [0, 1] without trials."""
+    s = np.asarray(successes, dtype=float)
+    n = np.asarray(trials, dtype=float)
+    alpha = 1 - confidence
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lower = np.where(s > 0, betaincinv(np.maximum(s, 1), n - s + 1, alpha / 2), 0.0)
+        upper = np.where(s < n, betaincinv(s + 1, np.maximum(n - s, 1), 1 - alpha / 2), 1.0)
+    return np.nan_to_num(lower, nan=0.0), np.nan_to_num(upper, nan=1.0)
+
+
+def counts_text(cell: dict[str, float | int | None]) -> str:
+    """A cell's counts and interval in words, e.g. ``5/5, 95 % CI 0.48-1.00 (Clopper-Pearson)``
+    (``cell`` as :meth:`CellMaps.at_cell` gives it)."""
+    if not cell["trials"]:
+        return "no trial"
+    return (
+        f"{cell['successes']}/{cell['trials']}, {CONFIDENCE:.0%} CI "
+        f"{cell['lower_bound']:.2f}-{cell['upper_bound']:.2f} ({INTERVAL_TEXT})"
+    ).replace("%", " %", 1)
+
+
 @dataclass(frozen=True)
 class CellMaps:
-    """Raw per-cell statistics of the simulated trials (NaN where a cell has no trial)."""
+    """Raw per-cell statistics of the simulated trials (NaN where a cell has no trial);
+    ``lower_bound`` / ``upper_bound``: the 95 % Clopper-Pearson interval of the success rate
+    ([0, 1] without trials)."""
 
     box: SearchBox
     trials: np.ndarray
@@ -93,6 +163,8 @@ class CellMaps:
     mean_force_n: np.ndarray
     over_limit: np.ndarray
     force_trials: np.ndarray
+    lower_bound: np.ndarray
+    upper_bound: np.ndarray
 
     def at_cell(self, a: int, b: int) -> dict[str, float | int | None]:
         def num(v: float) -> float | None:
@@ -102,7 +174,10 @@ class CellMaps:
             "x_mm": float(self.box.x_cells[a]),
             "phi_deg": float(self.box.phi_cells[b]),
             "trials": int(self.trials[a, b]),
+            "successes": int(self.successes[a, b]),
             "success_rate": num(self.success_rate[a, b]),
+            "lower_bound": float(self.lower_bound[a, b]),
+            "upper_bound": float(self.upper_bound[a, b]),
             "mean_force_n": num(self.mean_force_n[a, b]),
         }
 
@@ -122,6 +197,11 @@ class CellMaps:
         ib = self.box.cell_index(y, 1)
         return np.asarray(values[np.ix_(ia, ib)])
 
+    @property
+    def uniform(self) -> bool:
+        """Every cell of the box holds the same number of trials."""
+        return bool(self.trials.min() == self.trials.max())
+
 
 def force_score(force_n: np.ndarray) -> np.ndarray:
     """q = clip(1 - F / 150 N, 0, 1): 1 without contact force, 0 at or above the limit."""
@@ -129,13 +209,11 @@ def force_score(force_n: np.ndarray) -> np.ndarray:
 
 
 def cell_maps(sim: pl.DataFrame, box: SearchBox) -> CellMaps:
-    """Success rate and mean force (the mean over repetitions of each trial's highest
-    bottle-crate force, :data:`FORCE_COLUMN`) per cell; cells whose mean force exceeds the
-    150 N limit are flagged."""
+    """Success rate, its interval, and mean force (the mean over repetitions of each trial's
+    highest bottle-crate force, :data:`FORCE_COLUMN`) per cell; cells whose mean force exceeds
+    the 150 N limit are flagged."""
     shape = box.shape
-    a = box.cell_index(sim["x_mm"].to_numpy(), 0)
-    b = box.cell_index(sim["phi_deg"].to_numpy(), 1)
-    flat = a * shape[1] + b
+    flat = _cell_of(sim.select("x_mm", "phi_deg").to_numpy().astype(float), box)
     size = shape[0] * shape[1]
     success = sim["success"].fill_null(False).to_numpy().astype(float)
     trials = np.bincount(flat, minlength=size).reshape(shape)
@@ -147,6 +225,7 @@ def cell_maps(sim: pl.DataFrame, box: SearchBox) -> CellMaps:
     with np.errstate(invalid="ignore", divide="ignore"):
         rate = np.where(trials > 0, successes / trials, np.nan)
         mean_force = np.where(force_trials > 0, force_sum.reshape(shape) / force_trials, np.nan)
+    lower, upper = clopper_pearson(successes, trials)
     return CellMaps(
         box=box,
         trials=trials,
@@ -155,22 +234,16 @@ def cell_maps(sim: pl.DataFrame, box: SearchBox) -> CellMaps:
         mean_force_n=mean_force,
         over_limit=np.nan_to_num(mean_force, nan=0.0) > FORCE_LIMIT_N,
         force_trials=force_trials,
+        lower_bound=lower,
+        upper_bound=upper,
     )
 
 
-@dataclass(frozen=True)
-class SimMaps:
-    """Everything drawn from the simulated trials."""
-
-    cells: CellMaps
-    success_kde: KDE2D | None
-    force_kde: KDE2D | None
-    x: np.ndarray
-    y: np.ndarray
-    product: np.ndarray
-    sum: np.ndarray
-    fallbacks: tuple[str, ...] = field(default=())  # a rule replaced the estimator's result
-    warnings: tuple[str, ...] = field(default=())  # what a reader of the maps should know
+def _cell_of(points: np.ndarray, box: SearchBox) -> np.ndarray:
+    """The flat cell index (x-major) of each point's nearest cell."""
+    a = box.cell_index(points[:, 0], 0)
+    b = box.cell_index(points[:, 1], 1)
+    return np.asarray(a * box.shape[1] + b)
 
 
 def fine_axes(box: SearchBox, grid_size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -180,16 +253,37 @@ def fine_axes(box: SearchBox, grid_size: int) -> tuple[np.ndarray, np.ndarray]:
     return x0 + (np.arange(g) + 0.5) * (x1 - x0) / g, y0 + (np.arange(g) + 0.5) * (y1 - y0) / g
 
 
+# --------------------------------------------------------------------------- bandwidths
+
+
+def _describe(k: KDE2D) -> str:
+    """How a bandwidth came about, in words."""
+    bw = f"{k.bandwidth[0]:.3g} mm x {k.bandwidth[1]:.3g} deg"
+    if k.rule == NORMAL_REFERENCE:
+        return (
+            f"the diffusion fixed point had no solution, so the normal-reference (Scott) rule "
+            f"gave {bw}"
+        )
+    return f"the diffusion fixed point gave {bw}"
+
+
+def resolves_single_cells(k: KDE2D, box: SearchBox) -> bool:
+    """The bandwidth is under half a cell step on some axis: the estimate then resolves the
+    lattice of tested cells (a spike on each) rather than a map between them."""
+    return any(h < s / 2 for h, s in zip(k.bandwidth, box.steps, strict=True))
+
+
 @dataclass(frozen=True)
-class MapKDE:
-    """A KDE made for a map, with what the map's reader should know about it."""
+class Bandwidth:
+    """The KDE whose bandwidth a map uses, with what its reader should know about the choice:
+    ``fallbacks`` (a documented rule replaced the fixed point's answer) and ``warnings``."""
 
     kde: KDE2D | None
     fallbacks: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
 
 
-def weighted_kde(
+def choose_bandwidth(
     points: np.ndarray,
     weights: np.ndarray,
     box: SearchBox,
@@ -197,90 +291,185 @@ def weighted_kde(
     what: str,
     *,
     lattice_fallback: bool = True,
-) -> MapKDE:
-    """The KDE of weighted samples over the box (None when no weight is positive).
+) -> Bandwidth:
+    """The diffusion bandwidth of weighted samples over the box (no KDE when no weight is
+    positive), with one plain message per rule that replaced the fixed point's answer.
 
     Lattice fallback: samples repeated on a lattice of tested sets can make the fixed point's
     only root the small one, and the estimate then resolves single cells (a bandwidth under
     half a cell step: a spike on each set). Repeated trials at one set say nothing about the
-    density between sets, so the estimate is then redone with the number of distinct sets of
-    positive weight as the sample size N (``sample_size``); that is recorded as a fallback.
-    With ``lattice_fallback=False``, or when the redone estimate still resolves single cells,
-    the estimate is kept with a warning."""
+    density between sets, so the bandwidth is then chosen again with the number of distinct
+    sets of positive weight as the sample size N (``sample_size``). With
+    ``lattice_fallback=False``, or when the second choice still resolves single cells, the
+    first is kept with a warning."""
     positive = weights > 0
     if points.shape[0] == 0 or not positive.any():
-        return MapKDE(None, (f"{what}: no sample with a positive weight; its map is zero",))
-    k = kde2d(points, weights, grid_size=grid_size, limits=box.limits)
-    fallbacks = [f"{what}: {w}" for w in k.warnings]
-    spiky = lattice_warning(what, k, box)
+        return Bandwidth(None, (f"{what}: no sample with a positive weight; the map is zero",))
+    k = kde2d(points, weights, grid_size=grid_size, limits=box.limits, exact=True)
+    spiky = resolves_single_cells(k, box)
     locations = len(np.unique(points[positive], axis=0))
+    steps = f"half a cell step ({box.steps[0]:g} mm, {box.steps[1]:g} deg)"
     if spiky and lattice_fallback and locations < k.sample_size:
         redone = kde2d(
-            points, weights, grid_size=grid_size, limits=box.limits, sample_size=locations
+            points,
+            weights,
+            grid_size=grid_size,
+            limits=box.limits,
+            sample_size=locations,
+            exact=True,
         )
-        fallbacks = [f"{what}: {w}" for w in redone.warnings]
-        fallbacks.append(
-            f"{what}: the fixed point ({k.roots} root(s)) resolved single cells (bandwidth "
-            f"{k.bandwidth[0]:.3g} mm x {k.bandwidth[1]:.3g} deg); re-estimated with N = "
-            f"{locations} distinct sets as the sample size: bandwidth "
-            f"{redone.bandwidth[0]:.3g} mm x {redone.bandwidth[1]:.3g} deg"
+        message = (
+            f"{what}: with N = {k.sample_size:g} samples {_describe(k)}, under {steps}, which "
+            f"would put a spike on each tested set; chosen again with N = {locations} distinct "
+            f"set{'' if locations == 1 else 's'} as the sample size: {_describe(redone)}"
         )
-        k, spiky = redone, lattice_warning(what, redone, box)
-    return MapKDE(k, tuple(fallbacks), tuple(spiky))
+        if not resolves_single_cells(redone, box):
+            return Bandwidth(redone, (message,))
+        return Bandwidth(
+            redone,
+            (message,),
+            (
+                f"{what}: the bandwidth is still under {steps}: the map has a spike on each tested "
+                f"set; read the cell maps beside it",
+            ),
+        )
+    fallbacks = (
+        (f"{what}: with N = {k.sample_size:g} samples {_describe(k)}",)
+        if k.rule == NORMAL_REFERENCE
+        else ()
+    )
+    notes = (
+        (
+            f"{what}: {_describe(k)} (N = {k.sample_size:g}), under {steps}: the map has a spike "
+            f"on each tested set; read the cell maps beside it",
+        )
+        if spiky
+        else ()
+    )
+    return Bandwidth(k, fallbacks, notes)
+
+
+# --------------------------------------------------------------------------- kernel regression
+
+
+@dataclass(frozen=True)
+class Regression:
+    """A kernel regression on the fine grid: ``values[i, j]`` at ``(x[i], y[j])``, the
+    smoothed values over the smoothed trials (0 where no trial is within reach of the kernel).
+    ``numerator`` and ``denominator`` are the two KDEs (weights y and 1, one bandwidth);
+    ``bandwidth`` is how that bandwidth was chosen (its ``kde``: the design-corrected
+    sample's KDE). ``values`` is None when no value is positive (the map is zero)."""
+
+    values: np.ndarray | None
+    numerator: KDE2D | None
+    denominator: KDE2D | None
+    bandwidth: Bandwidth
+
+    def unit(self, g: int) -> np.ndarray:
+        """The map divided by its maximum (zeros when there is none)."""
+        if self.values is None or float(self.values.max()) <= 0:
+            return np.zeros((g, g))
+        return np.asarray(self.values / self.values.max())
+
+
+#: Below this share of its maximum the smoothed trial density counts as no data: the ratio
+#: there would be noise of the kernels' far tails.
+MIN_DENSITY_SHARE = 1e-9
+
+
+def design_weights(points: np.ndarray, box: SearchBox) -> np.ndarray:
+    """Per sample: its cell's mean trials over tested cells / its cell's trials (1 on a
+    uniform design): what makes a sample's KDE the one of a uniform design with the same
+    per-cell means."""
+    flat = _cell_of(points, box)
+    counts = np.bincount(flat, minlength=box.shape[0] * box.shape[1]).astype(float)
+    tested = counts[counts > 0]
+    return np.asarray(tested.mean() / counts[flat])
+
+
+def kernel_regression(
+    points: np.ndarray,
+    values: np.ndarray,
+    box: SearchBox,
+    grid_size: int,
+    what: str,
+    *,
+    lattice_fallback: bool = True,
+) -> Regression:
+    """The kernel regression of ``values`` (>= 0) at ``points`` over the box (module
+    docstring): bandwidth from the design-corrected sample, then the two KDEs with it."""
+    v = np.asarray(values, dtype=float)
+    chosen = choose_bandwidth(
+        points,
+        v * design_weights(points, box) if len(v) else v,
+        box,
+        grid_size,
+        what,
+        lattice_fallback=lattice_fallback,
+    )
+    if chosen.kde is None:
+        return Regression(None, None, None, chosen)
+    h = chosen.kde.bandwidth
+    num = kde2d(points, v, grid_size=grid_size, limits=box.limits, bandwidth=h, exact=True)
+    den = kde2d(points, None, grid_size=grid_size, limits=box.limits, bandwidth=h, exact=True)
+    scale = float(v.sum()) / len(v)
+    reach = den.density > MIN_DENSITY_SHARE * float(den.density.max())
+    ratio = np.zeros_like(den.density)
+    np.divide(num.density * scale, den.density, out=ratio, where=reach)
+    return Regression(np.clip(ratio, 0.0, float(v.max())), num, den, chosen)
+
+
+# --------------------------------------------------------------------------- sim maps
+
+
+@dataclass(frozen=True)
+class SimMaps:
+    """Everything drawn from the simulated trials."""
+
+    cells: CellMaps
+    success: Regression
+    force: Regression
+    x: np.ndarray
+    y: np.ndarray
+    product: np.ndarray
+    sum: np.ndarray
+    fallbacks: tuple[str, ...] = field(default=())  # a rule replaced the estimator's result
+    warnings: tuple[str, ...] = field(default=())  # what a reader of the maps should know
+
+    @property
+    def method(self) -> str:
+        return METHOD
 
 
 def sim_maps(
     sim: pl.DataFrame, box: SearchBox, *, grid_size: int = 256, lattice_fallback: bool = True
 ) -> SimMaps:
-    """Cell maps, the success KDE (weights 1/0), the force-score KDE (weights q), and the
-    combined product and sum (module docstring); ``lattice_fallback``: :func:`weighted_kde`."""
+    """Cell maps, the success map (kernel regression of 1/0), the force-score map (of q), and
+    the combined product and sum (module docstring); ``lattice_fallback``:
+    :func:`choose_bandwidth`."""
     cells = cell_maps(sim, box)
     points = sim.select("x_mm", "phi_deg").to_numpy().astype(float)
     success = sim["success"].fill_null(False).to_numpy().astype(float)
     force = sim[FORCE_COLUMN].to_numpy().astype(float)
     has_force = np.isfinite(force)
-    s_map = weighted_kde(
-        points, success, box, grid_size, "success KDE", lattice_fallback=lattice_fallback
+    s_map = kernel_regression(
+        points, success, box, grid_size, "success map", lattice_fallback=lattice_fallback
     )
-    q_map = weighted_kde(
+    q_map = kernel_regression(
         points[has_force],
         force_score(force[has_force]),
         box,
         grid_size,
-        "force-score KDE",
+        "force-score map",
         lattice_fallback=lattice_fallback,
     )
-    s_kde, q_kde = s_map.kde, q_map.kde
-    fallbacks = [*s_map.fallbacks, *q_map.fallbacks]
-    notes = [*s_map.warnings, *q_map.warnings]
+    fallbacks = [*s_map.bandwidth.fallbacks, *q_map.bandwidth.fallbacks]
+    notes = [*s_map.bandwidth.warnings, *q_map.bandwidth.warnings]
     if (~has_force).any():
         notes.append(
-            f"force-score KDE: {int((~has_force).sum())} trials without a recorded force left out"
+            f"force-score map: {int((~has_force).sum())} trials without a recorded force left out"
         )
     x, y = fine_axes(box, grid_size)
-    s = _unit(s_kde, x.size)
-    q = _unit(q_kde, x.size)
-    return SimMaps(cells, s_kde, q_kde, x, y, s * q, (s + q) / 2, tuple(fallbacks), tuple(notes))
-
-
-def lattice_warning(name: str, k: KDE2D, box: SearchBox) -> list[str]:
-    """A note when the bandwidth is under half a cell step: the estimate then resolves the
-    lattice of tested cells (a spike on each) rather than a map between them. It happens when
-    the fixed point's only root is the small one (few positive samples on a lattice)."""
-    steps = [
-        float(np.diff(c).min()) if len(c) > 1 else np.inf for c in (box.x_cells, box.phi_cells)
-    ]
-    if all(h >= s / 2 for h, s in zip(k.bandwidth, steps, strict=True)):
-        return []
-    return [
-        f"{name}: bandwidth {k.bandwidth[0]:.3g} mm x {k.bandwidth[1]:.3g} deg is under half a "
-        f"cell step ({steps[0]:g} mm, {steps[1]:g} deg): the estimate resolves single cells, "
-        f"so the map has a spike on each tested set; read the cell maps beside it"
-    ]
-
-
-def _unit(k: KDE2D | None, g: int) -> np.ndarray:
-    """A density divided by its maximum (zeros when there is none)."""
-    if k is None or float(k.density.max()) <= 0:
-        return np.zeros((g, g))
-    return np.asarray(k.density / k.density.max())
+    s = s_map.unit(x.size)
+    q = q_map.unit(x.size)
+    return SimMaps(cells, s_map, q_map, x, y, s * q, (s + q) / 2, tuple(fallbacks), tuple(notes))

@@ -6,6 +6,12 @@ value and kept greedily when they lie at least ``min_separation`` from every kep
 fractions (x and phi scaled by the box's width and height, so that 5 mm and 2 deg steps weigh
 alike), and reach ``min_relative_height`` of the best. The best set is rank 1: the map's
 maximum on the fine grid, which may lie between cells (the paper's [3.5 mm, 5 deg]).
+
+Peaks are searched only inside the *tested range*, min..max of the tested values per axis (the
+map itself spans the box, half a cell wider): a maximum in the padding would name a set no
+trial came near. A peak in the outermost fine bin of that range on either axis is
+``on_boundary``: the map still rises towards the edge of what was tested, and the best set may
+lie beyond it.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ class Peak:
     phi_deg: float
     value: float
     cell: dict[str, Any]
+    on_boundary: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -40,7 +47,27 @@ class Peak:
             "phi_deg": self.phi_deg,
             "value": self.value,
             "cell": self.cell,
+            "on_boundary": self.on_boundary,
         }
+
+
+Range = tuple[tuple[float, float], tuple[float, float]]
+
+
+def range_of_tested_values(cells: CellMaps) -> Range:
+    """min..max of the tested values per axis (x, phi)."""
+    a, b = np.nonzero(cells.trials > 0)
+    if a.size == 0:
+        a, b = np.arange(cells.box.shape[0]), np.arange(cells.box.shape[1])
+    xs, ps = cells.box.x_cells[a], cells.box.phi_cells[b]
+    return (float(xs.min()), float(xs.max())), (float(ps.min()), float(ps.max()))
+
+
+def _inside(axis: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Fine bins whose centre lies in [lo, hi], or within half a bin of it (so that a single
+    tested value still has its bin)."""
+    half = float(axis[1] - axis[0]) / 2 if len(axis) > 1 else 0.0
+    return np.asarray((axis >= lo - half) & (axis <= hi + half))
 
 
 def local_maxima(
@@ -84,14 +111,20 @@ def find_peaks(
     y: np.ndarray,
     cells: CellMaps,
     *,
+    within: Range | None = None,
     min_separation: float = MIN_SEPARATION,
     min_relative_height: float = MIN_RELATIVE_HEIGHT,
     max_peaks: int = MAX_PEAKS,
 ) -> list[Peak]:
-    """Ranked peaks, each with its nearest cell's raw success rate and mean force."""
+    """Ranked peaks inside the tested range (``within``; default
+    :func:`range_of_tested_values`), each with its nearest cell's raw numbers and whether it
+    lies on the range's edge. Coordinates are fine-bin centres, clamped into the range."""
+    (x_lo, x_hi), (p_lo, p_hi) = within if within is not None else range_of_tested_values(cells)
+    in_x, in_y = _inside(x, x_lo, x_hi), _inside(y, p_lo, p_hi)
+    masked = np.where(np.outer(in_x, in_y), values, 0.0)
     (x0, x1), (y0, y1) = cells.box.limits
     found = local_maxima(
-        values,
+        masked,
         x,
         y,
         scale=(x1 - x0, y1 - y0),
@@ -99,8 +132,13 @@ def find_peaks(
         min_relative_height=min_relative_height,
         max_peaks=max_peaks,
     )
+    ix, iy = np.nonzero(in_x)[0], np.nonzero(in_y)[0]
+    edges_x, edges_y = {int(ix[0]), int(ix[-1])}, {int(iy[0]), int(iy[-1])}
     peaks = []
     for rank, (i, j, v) in enumerate(found, start=1):
-        a, b = cells.nearest_tested(float(x[i]), float(y[j]))
-        peaks.append(Peak(rank, float(x[i]), float(y[j]), v, cells.at_cell(a, b)))
+        px = float(np.clip(x[i], x_lo, x_hi))
+        py = float(np.clip(y[j], p_lo, p_hi))
+        a, b = cells.nearest_tested(px, py)
+        edge = i in edges_x or j in edges_y
+        peaks.append(Peak(rank, px, py, v, cells.at_cell(a, b), edge))
     return peaks

@@ -2,26 +2,24 @@
 
 ::
 
-    from piflog.analysis.run import analyze, write_outputs
+    from piflog.analysis.run import analyze, summary
     result = analyze(open_dataset(["recordings/"]))
-    write_outputs(result, Path("recordings/analysis"))   # replaced as a whole, after success
+    data = summary(result)                     # the numbers of summary.json
+    # writing them (summary.json, parquet, .rrd, PNGs): piflog.outputs.analysis.write_outputs
 
-Data flow: the trial table (``Dataset.trials()``) splits into simulated trials (cell maps,
-success and force-score KDEs, combined product and sum, peaks) and labelled real trials (label
-KDEs, per-set table, Spearman agreement with the simulated product); the marker-M3 poses of
-every trial give the displacement series. :func:`summary` gathers the numbers as JSON (schema
-``schemas/AnalysisSummary.json``).
+Data flow: the trial table (``Dataset.trials()``) splits into simulated trials (cell maps with
+intervals, success and force-score maps by kernel regression, combined product and sum, peaks
+inside the tested range) and labelled real trials (label KDEs, per-set table, Spearman
+agreement with the simulated product); the marker-M3 poses of every trial give the
+displacement series. :func:`summary` gathers the numbers as JSON (schema
+``schemas/AnalysisSummary.json``), :func:`cells_table` the per-cell table. Nothing here draws
+or writes files.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,11 +37,20 @@ from piflog.analysis.displacement import (
     set_distribution,
 )
 from piflog.analysis.kde import KDE2D, bilinear
-from piflog.analysis.maps import FORCE_COLUMN, SearchBox, SimMaps, sim_maps
-from piflog.analysis.peaks import Peak, find_peaks
+from piflog.analysis.maps import (
+    CONFIDENCE,
+    FORCE_COLUMN,
+    INTERVAL,
+    METHOD,
+    METHOD_TEXT,
+    SearchBox,
+    SimMaps,
+    sim_maps,
+)
+from piflog.analysis.peaks import Peak, Range, find_peaks, range_of_tested_values
 from piflog.errors import InputError
 from piflog.model import FORCE_LIMIT_N
-from piflog.recording.reader import TRIAL_SCHEMA, Dataset
+from piflog.recording.reader import Dataset
 
 SUMMARY_SCHEMA = "AnalysisSummary"
 LIMITS_RULE = (
@@ -58,7 +65,8 @@ TRACKING_NOTE = (
 
 @dataclass
 class Analysis:
-    """Everything `piflog analyze` computes; :func:`write_outputs` writes it."""
+    """Everything `piflog analyze` computes (``piflog.outputs.analysis`` writes it).
+    ``tested``: min..max of the tested values per axis, where the best set is searched."""
 
     inputs: list[str]
     table: pl.DataFrame
@@ -72,6 +80,7 @@ class Analysis:
     displacement_sets: pl.DataFrame
     warnings: list[str] = field(default_factory=list)
     fallbacks: list[str] = field(default_factory=list)
+    tested: Range | None = None
 
     @property
     def best(self) -> Peak | None:
@@ -144,10 +153,14 @@ def analyze(
         else None
     )
     peaks: list[Peak] = []
+    tested: Range | None = None
     if maps is not None:
         fallbacks.extend(maps.fallbacks)
         warnings.extend(maps.warnings)
-        peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
+        tested = range_of_tested_values(maps.cells)
+        peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells, within=tested)
+        if peaks and peaks[0].on_boundary:
+            warnings.append(boundary_warning(peaks[0], tested))
 
     real_result = None
     if real.filter(pl.col("d").is_not_null()).height:
@@ -179,6 +192,16 @@ def analyze(
         displacement_sets=set_distribution(disp),
         warnings=warnings,
         fallbacks=fallbacks,
+        tested=tested,
+    )
+
+
+def boundary_warning(best: Peak, tested: Range) -> str:
+    (x0, x1), (p0, p1) = tested
+    return (
+        f"the best set [{best.x_mm:.2f} mm, {best.phi_deg:.2f} deg] is on the edge of the "
+        f"tested range (x {x0:g}..{x1:g} mm, phi {p0:g}..{p1:g} deg): the combined map still "
+        f"rises towards that edge, so a better set may lie outside what was tested"
     )
 
 
@@ -224,6 +247,7 @@ def _kde_entry(k: KDE2D | None) -> dict[str, Any] | None:
         return None
     return {
         "bandwidth": {"x_mm": k.bandwidth[0], "phi_deg": k.bandwidth[1]},
+        "rule": k.rule,
         "t_star": _num(k.t_star),
         "roots": k.roots,
         "converged": k.converged,
@@ -233,14 +257,67 @@ def _kde_entry(k: KDE2D | None) -> dict[str, Any] | None:
 
 
 def kdes(result: Analysis) -> dict[str, KDE2D | None]:
-    """Every KDE of the analysis by name (None where it could not be made)."""
+    """The KDE that chose each map's bandwidth, by map name (None where there is no map):
+    for the sim maps the design-corrected sample's KDE, for the real labels the labels' own."""
     out: dict[str, KDE2D | None] = {}
     if result.sim is not None:
-        out["success"] = result.sim.success_kde
-        out["force_score"] = result.sim.force_kde
+        out["success"] = result.sim.success.bandwidth.kde
+        out["force_score"] = result.sim.force.bandwidth.kde
     if result.real is not None:
         out.update(result.real.kdes)
     return out
+
+
+def drawn_maps(result: Analysis) -> dict[str, np.ndarray | None]:
+    """Each smoothed map on the fine grid as it is drawn, by name: ``success`` and
+    ``force_score`` are the kernel regressions (probability, mean score), the real labels
+    their KDE densities."""
+    out: dict[str, np.ndarray | None] = {}
+    if result.sim is not None:
+        out["success"] = result.sim.success.values
+        out["force_score"] = result.sim.force.values
+    if result.real is not None:
+        out.update({name: k.density for name, k in result.real.kdes.items()})
+    return out
+
+
+def cells_table(result: Analysis) -> pl.DataFrame:
+    """One row per cell of the search box (x-major): the raw counts, the 95 % Clopper-Pearson
+    interval of the success rate, mean force, and the smoothed maps at the cell's centre
+    (bilinear on the fine grid). Empty without simulated trials."""
+    if result.sim is None:
+        return pl.DataFrame()
+    m = result.sim
+    c = m.cells
+    xs = np.repeat(c.box.x_cells, c.box.shape[1])
+    ps = np.tile(c.box.phi_cells, c.box.shape[0])
+
+    def at(values: np.ndarray | None) -> np.ndarray:
+        if values is None:
+            return np.zeros(xs.size)
+        return bilinear(values, m.x, m.y, xs, ps)
+
+    def finite_or_null(values: np.ndarray) -> pl.Series:
+        return pl.Series([float(v) if np.isfinite(v) else None for v in values.ravel()])
+
+    return pl.DataFrame(
+        {
+            "x_mm": xs,
+            "phi_deg": ps,
+            "trials": c.trials.ravel(),
+            "successes": c.successes.ravel(),
+            "success_rate": finite_or_null(c.success_rate),
+            "lower_bound": c.lower_bound.ravel(),
+            "upper_bound": c.upper_bound.ravel(),
+            "force_trials": c.force_trials.ravel(),
+            "mean_force_n": finite_or_null(c.mean_force_n),
+            "over_limit": c.over_limit.ravel(),
+            "success_map": at(m.success.values),
+            "force_score_map": at(m.force.values),
+            "product": at(m.product),
+        },
+        schema_overrides={"success_rate": pl.Float64, "mean_force_n": pl.Float64},
+    )
 
 
 def summary(result: Analysis) -> dict[str, Any]:
@@ -287,11 +364,29 @@ def summary(result: Analysis) -> dict[str, Any]:
             "sets": result.displacement_sets.height,
         }
     (x0, x1), (p0, p1) = result.box.limits
+    real_kdes = result.real.kdes if result.real is not None else {}
     return {
         "piflog_version": piflog.__version__,
         "inputs": result.inputs,
+        "method": {
+            "success": METHOD if result.sim is not None else None,
+            "force_score": METHOD if result.sim is not None else None,
+            "real_labels": "kde" if real_kdes else None,
+            "description": METHOD_TEXT,
+        },
+        "intervals": {
+            "kind": INTERVAL,
+            "confidence": CONFIDENCE,
+            "description": (
+                "exact binomial (Clopper-Pearson) two-sided interval of each cell's success "
+                "rate from its own trials; not adjusted for picking the best among many cells"
+            ),
+        },
         "best": None if best is None else _peak_dict(best),
         "peaks": [_peak_dict(p) for p in result.peaks],
+        "tested_range": None
+        if result.tested is None
+        else {"x_mm": list(result.tested[0]), "phi_deg": list(result.tested[1])},
         "bandwidth": {
             name: None if k is None else {"x_mm": k.bandwidth[0], "phi_deg": k.bandwidth[1]}
             for name, k in every.items()
@@ -336,98 +431,5 @@ def _peak_dict(p: Peak) -> dict[str, Any]:
         "value": p.value,
         "rank": p.rank,
         "cell": p.cell,
+        "on_boundary": p.on_boundary,
     }
-
-
-# --------------------------------------------------------------------------- outputs
-
-
-def default_outdir(paths: list[str | Path]) -> Path:
-    """``DIR/analysis/`` for a folder, ``NAME.analysis/`` beside a file (the first input)."""
-    first = Path(paths[0])
-    if first.is_dir():
-        return first / "analysis"
-    return first.with_name(first.stem + ".analysis")
-
-
-def check_outdir(outdir: Path) -> None:
-    """An existing OUTDIR may only be an earlier analysis (or empty): never a user's folder."""
-    if not outdir.exists():
-        if not outdir.parent.is_dir():
-            raise InputError(f"{outdir}: folder {outdir.parent} does not exist")
-        return
-    if not outdir.is_dir():
-        raise InputError(f"{outdir}: exists and is not a folder; choose another -o OUTDIR")
-    entries = list(outdir.iterdir())
-    if not entries:
-        return
-    marker = outdir / "summary.json"
-    try:
-        is_ours = "piflog_version" in json.loads(marker.read_text("utf-8"))
-    except (OSError, ValueError):
-        is_ours = False
-    if not is_ours:
-        raise InputError(
-            f"{outdir}: exists and is not a piflog analysis folder (no summary.json of "
-            f"piflog); choose another -o OUTDIR"
-        )
-
-
-def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:
-    """Write analysis.rrd, summary.json, trials.parquet, displacement.parquet (one row per
-    trial with M3 poses) and displacement_sets.parquet (per set) and the PNG maps
-    into a temporary folder beside ``outdir``, then put it in place of ``outdir`` as a whole.
-    On any failure nothing is left behind and an earlier ``outdir`` is untouched."""
-    from piflog.analysis.figures import write_images
-    from piflog.viz.analysis import write_rrd
-
-    outdir = Path(outdir)
-    check_outdir(outdir)
-    parent = outdir.parent
-    if not parent.is_dir():
-        raise InputError(f"{outdir}: folder {parent} does not exist")
-    tmp = parent / f".{outdir.name}.tmp-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
-        data = summary(result)
-        validate_summary(data)
-        files = {
-            "summary": tmp / "summary.json",
-            "trials": tmp / "trials.parquet",
-            "rrd": tmp / "analysis.rrd",
-        }
-        files["summary"].write_text(
-            json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8"
-        )
-        result.table.select(list(TRIAL_SCHEMA)).write_parquet(files["trials"])
-        if result.displacement.height:
-            files["displacement"] = tmp / "displacement.parquet"
-            result.displacement.write_parquet(files["displacement"])
-            files["displacement_sets"] = tmp / "displacement_sets.parquet"
-            result.displacement_sets.write_parquet(files["displacement_sets"])
-        write_rrd(result, files["rrd"], summary=data)
-        for name, path in write_images(result, tmp).items():
-            files[name] = path
-        old = None
-        if outdir.exists():
-            old = parent / f".{outdir.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(outdir, old)
-        os.replace(tmp, outdir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return {name: outdir / path.name for name, path in files.items()}
-
-
-def validate_summary(data: dict[str, Any]) -> None:
-    """Check the summary against its JSON Schema when ``jsonschema`` is installed (a test
-    dependency); a summary that breaks the schema is a bug, not bad input."""
-    try:
-        import jsonschema
-    except ImportError:  # pragma: no cover - the test environment has it
-        return
-    from piflog.recording.channels import json_schema
-
-    jsonschema.validate(data, json_schema(SUMMARY_SCHEMA))

@@ -98,11 +98,11 @@ def _log_map(rec: rr.RecordingStream, path: str, values: np.ndarray) -> None:
 
 def log_analysis(rec: rr.RecordingStream, result: Analysis, summary: dict[str, Any]) -> None:
     """Log everything of ``result`` into ``rec``."""
-    from piflog.analysis.run import kdes
+    from piflog.analysis.run import drawn_maps  # not at import: the blueprints import this module
 
     limits = result.box.limits
     g = result.grid_size
-    every = kdes(result)
+    smoothed = drawn_maps(result)
     sim = result.sim_trials
     if result.sim is not None:
         m = result.sim
@@ -124,8 +124,8 @@ def log_analysis(rec: rr.RecordingStream, result: Analysis, summary: dict[str, A
         ok = sim["success"].fill_null(False).to_numpy()
         colors = np.where(ok[:, None], [SUCCESS_COLOR], [FAILURE_COLOR]).astype(np.uint8)
         for path, key in ((PATHS.kde_success, "success"), (PATHS.kde_force_score, "force_score")):
-            k = every.get(key)
-            _log_map(rec, path, k.density if k is not None else np.zeros((g, g)))
+            values = smoothed.get(key)
+            _log_map(rec, path, values if values is not None else np.zeros((g, g)))
             rec.log(f"{path}/samples", rr.Points2D(samples, colors=colors, radii=1.0), static=True)
         for path, values in ((PATHS.product, m.product), (PATHS.sum, m.sum)):
             _log_map(rec, path, values)
@@ -256,6 +256,8 @@ def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
 
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The summary as a short Markdown page."""
+    from piflog.analysis.maps import counts_text
+
     lines = ["# piflog analysis", ""]
     c = summary["counts"]
     lines.append(
@@ -270,19 +272,25 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines.append(
             f"**Best set** (max of the product map): x = {best['x_mm']:.2f} mm, "
             f"phi = {best['phi_deg']:.2f} deg, value {best['value']:.3f}"
+            + (" — on the edge of the tested range" if best["on_boundary"] else "")
+        )
+        lines.append("")
+        lines.append(
+            f"Nearest cell [{best['cell']['x_mm']:g}, {best['cell']['phi_deg']:g}]: "
+            f"{counts_text(best['cell'])}"
         )
     else:
         lines.append("**Best set**: none (no simulated trial with a success)")
+    lines += ["", f"Maps: {summary['method']['description']}."]
     if summary["peaks"]:
-        lines += ["", "| rank | x [mm] | phi [deg] | value | cell | success | mean force [N] |"]
+        lines += ["", "| rank | x [mm] | phi [deg] | value | cell | successes | mean force [N] |"]
         lines.append("|---|---|---|---|---|---|---|")
         for p in summary["peaks"]:
             cell = p["cell"]
-            rate = "-" if cell["success_rate"] is None else f"{cell['success_rate']:.0%}"
             force = "-" if cell["mean_force_n"] is None else f"{cell['mean_force_n']:.0f}"
             lines.append(
                 f"| {p['rank']} | {p['x_mm']:.2f} | {p['phi_deg']:.2f} | {p['value']:.3f} | "
-                f"[{cell['x_mm']:g}, {cell['phi_deg']:g}] | {rate} | {force} |"
+                f"[{cell['x_mm']:g}, {cell['phi_deg']:g}] | {counts_text(cell)} | {force} |"
             )
     lines += ["", "## Bandwidths (kernel std)", ""]
     for name, k in summary["kde"].items():
@@ -291,8 +299,8 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         else:
             bw = k["bandwidth"]
             lines.append(
-                f"- {name}: {bw['x_mm']:.3g} mm x {bw['phi_deg']:.3g} deg "
-                f"({k['roots']} root(s){'' if k['converged'] else ', fallback'})"
+                f"- {name}: {bw['x_mm']:.3g} mm x {bw['phi_deg']:.3g} deg ({k['rule']}, "
+                f"N = {k['sample_size']:g})"
             )
     agreement = summary["agreement"]
     if agreement:

@@ -24,8 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import scipy.stats  # noqa: F401 - start-up imports, as `piflog analyze` does them
 from synthetic_sweep import PAPER_REAL_SETS, write_real_session, write_sim_sweep
 
-import piflog.analysis.figures
-import piflog.viz.analysis  # noqa: F401
+import piflog.outputs.analysis as outputs
 from piflog.analysis import run
 from piflog.model import Grid
 from piflog.recording.reader import open_dataset
@@ -54,7 +53,7 @@ def main() -> None:
         t1 = time.perf_counter()
         result = run.analyze(dataset, table=table)
         t2 = time.perf_counter()
-        run.write_outputs(result, out)
+        outputs.write_outputs(result, out)
         t3 = time.perf_counter()
         cpu = time.process_time() - c0
         print(

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from piflog.analysis.kde import Limits2D
+from piflog.analysis.run import drawn_maps
 
 if TYPE_CHECKING:
     from piflog.analysis.run import Analysis
@@ -139,8 +140,6 @@ def render_map(
 
 def write_images(result: Analysis, folder: Path) -> dict[str, Path]:
     """One PNG per map of ``result`` into ``folder``; returns name -> path."""
-    from piflog.analysis.run import kdes
-
     out: dict[str, Path] = {}
     limits = result.box.limits
     peak_marks = [
@@ -192,16 +191,20 @@ def write_images(result: Analysis, folder: Path) -> dict[str, Path]:
                 marks=flagged,
             ),
         )
-        for name, title in (("success", "success KDE"), ("force_score", "force-score KDE")):
-            k = kdes(result).get(name)
-            if k is not None:
+        smoothed = drawn_maps(result)
+        for name, title, unit in (
+            ("success", "success map (kernel regression)", "P(success)"),
+            ("force_score", "force-score map (kernel regression)", "mean q"),
+        ):
+            values = smoothed.get(name)
+            if values is not None:
                 save(
                     f"kde_{name}",
                     render_map(
-                        k.density,
+                        values,
                         limits,
                         title=title,
-                        unit="density",
+                        unit=unit,
                         samples=samples,
                         sample_colors=colors,
                     ),

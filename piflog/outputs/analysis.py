@@ -1,0 +1,114 @@
+"""The analysis folder: what `piflog analyze` writes from an :class:`~piflog.analysis.run.Analysis`.
+
+::
+
+    from piflog.outputs.analysis import write_outputs
+    write_outputs(result, Path("recordings/analysis"))   # replaced as a whole, after success
+
+Files: ``summary.json`` (validated against ``schemas/AnalysisSummary.json`` on every write),
+``trials.parquet`` (the trial table's columns), ``cells.parquet`` (one row per cell),
+``displacement.parquet`` / ``displacement_sets.parquet``, ``analysis.rrd`` and PNG maps. They
+are written into ``.OUTDIR.tmp-*`` beside OUTDIR and moved into place only after everything
+succeeded; an existing OUTDIR is replaced only if it is an earlier analysis or empty.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any
+
+from piflog.analysis.run import SUMMARY_SCHEMA, Analysis, cells_table, summary
+from piflog.errors import InputError
+from piflog.outputs.figures import write_images
+from piflog.recording.channels import json_schema
+from piflog.recording.reader import TRIAL_SCHEMA
+from piflog.viz.analysis import write_rrd
+
+
+def default_outdir(paths: list[str | Path]) -> Path:
+    """``DIR/analysis/`` for a folder, ``NAME.analysis/`` beside a file (the first input)."""
+    first = Path(paths[0])
+    if first.is_dir():
+        return first / "analysis"
+    return first.with_name(first.stem + ".analysis")
+
+
+def check_outdir(outdir: Path) -> None:
+    """An existing OUTDIR may only be an earlier analysis (or empty): never a user's folder."""
+    if not outdir.exists():
+        if not outdir.parent.is_dir():
+            raise InputError(f"{outdir}: folder {outdir.parent} does not exist")
+        return
+    if not outdir.is_dir():
+        raise InputError(f"{outdir}: exists and is not a folder; choose another -o OUTDIR")
+    entries = list(outdir.iterdir())
+    if not entries:
+        return
+    marker = outdir / "summary.json"
+    try:
+        is_ours = "piflog_version" in json.loads(marker.read_text("utf-8"))
+    except (OSError, ValueError):
+        is_ours = False
+    if not is_ours:
+        raise InputError(
+            f"{outdir}: exists and is not a piflog analysis folder (no summary.json of "
+            f"piflog); choose another -o OUTDIR"
+        )
+
+
+def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:
+    """Write every file of the analysis folder into a temporary folder beside ``outdir``, then
+    put it in place of ``outdir`` as a whole. On any failure nothing is left behind and an
+    earlier ``outdir`` is untouched. Returns file name -> path."""
+    outdir = Path(outdir)
+    check_outdir(outdir)
+    parent = outdir.parent
+    tmp = parent / f".{outdir.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        data = summary(result)
+        validate_summary(data)
+        files = {
+            "summary": tmp / "summary.json",
+            "trials": tmp / "trials.parquet",
+            "rrd": tmp / "analysis.rrd",
+        }
+        files["summary"].write_text(
+            json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8"
+        )
+        result.table.select(list(TRIAL_SCHEMA)).write_parquet(files["trials"])
+        cells = cells_table(result)
+        if cells.height:
+            files["cells"] = tmp / "cells.parquet"
+            cells.write_parquet(files["cells"])
+        if result.displacement.height:
+            files["displacement"] = tmp / "displacement.parquet"
+            result.displacement.write_parquet(files["displacement"])
+            files["displacement_sets"] = tmp / "displacement_sets.parquet"
+            result.displacement_sets.write_parquet(files["displacement_sets"])
+        write_rrd(result, files["rrd"], summary=data)
+        for name, path in write_images(result, tmp).items():
+            files[name] = path
+        old = None
+        if outdir.exists():
+            old = parent / f".{outdir.name}.old-{uuid.uuid4().hex[:8]}"
+            os.replace(outdir, old)
+        os.replace(tmp, outdir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {name: outdir / path.name for name, path in files.items()}
+
+
+def validate_summary(data: dict[str, Any]) -> None:
+    """Check the summary against its JSON Schema (``jsonschema`` is a dependency); a summary
+    that breaks the schema is a bug, not bad input."""
+    import jsonschema
+
+    jsonschema.validate(data, json_schema(SUMMARY_SCHEMA))
