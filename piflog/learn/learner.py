@@ -1,0 +1,645 @@
+"""The incremental learner: which trials to run next, when to stop, and the certified answer.
+
+::
+
+    learner = Learner(Grid.paper(), seed=1)
+    while (plan := learner.propose()).requests:       # one round: a batch of trial requests
+        learner.update(run(plan.requests))            # any order, in one call or several
+        write_round(plan.record)                      # the round's decision, a plain dict
+    write_json(learner.result())                      # learn.json
+
+``run`` is any callable that runs trials and returns :class:`TrialObservation` rows (the
+simulator's process pool, or a synthetic landscape in tests). A round's decision depends only
+on (seed, round number) and the outcomes of the earlier rounds, never on the order results
+come back in or on how many workers ran them, so a run can be rebuilt from its recorded trials:
+:meth:`Learner.replay` re-derives every round from (grid, seed, config) and the recorded
+outcomes and stops at the first round with trials still missing (a run killed mid-round);
+:meth:`Learner.missing` lists them.
+
+Rounds. Round 0 is the initial design: one trial on each cell of a sub-grid of about
+``initial_share`` of the budget (every 2nd x and 3rd phi on the paper grid: 105 cells). Every
+later round draws ``round_size`` trials from the kernel-pooled posterior
+(:mod:`piflog.learn.posterior`) by the acquisition rule, top-two Thompson sampling by default
+(chosen by measuring against LUCB and elimination: docs/parts/learn.md). Per trial k of a
+round: draw every cell's success probability from the posterior, and the draw's best cell is
+the "leader of a posterior sample"; with probability 1/2 that cell is tried, else the
+"top-two challenger": the best cell of the round's next draw (cyclically) whose best cell
+differs. It spends trials where the decision is still open: on the cells that may be best and
+on their strongest rivals. Cells with under :data:`PRUNE` posterior probability of beating the
+leader's 1 % quantile are left out of the draws (they would almost never win one).
+
+The decision rule, everywhere (the leader, each posterior draw): the highest success
+probability (for the leader: the posterior mean, among cells with trials of their own); cells
+within ``tie_margin`` (default 0.02) of it are tied, and among tied cells the one with the
+lowest pooled mean force wins (the paper's second criterion); equal forces fall to the first
+cell in x-major order.
+
+Stopping, checked before each round after the initial design:
+
+- ``target``: the leader's certified lower bound reaches ``target``;
+- ``separated``: no rival's upper bound exceeds the leader's certified lower bound by more
+  than ``epsilon`` (default 0.02). The rivals' upper bounds are model-based, not certified:
+  the (1 - (1 - confidence) / K) quantile of each cell's kernel-pooled posterior (K cells);
+  certified ones from raw counts are 1 for every untried cell and would never separate. The
+  record counts the rivals above the line (``separation.rivals_above``);
+- ``budget``: ``budget`` trials were run (default 731, a quarter of the paper's 2925).
+
+The certificate (:mod:`piflog.learn.bounds`): the leader's own raw counts in Robbins'
+beta-binomial mixture confidence sequence at level (1 - confidence) / K: valid at any stopping
+time, with trials chosen adaptively, and for a leader selected among all K cells.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from scipy.special import betainc, betaincinv
+
+from piflog.analysis.kde import one_blas_thread
+from piflog.errors import InputError
+from piflog.learn.bounds import BOUND, certified_bounds
+from piflog.learn.posterior import BANDWIDTH, PRIOR_WIDTH, Pooling, Posterior, posterior
+from piflog.model import ActionParams, Grid
+
+StopReason = Literal["target", "separated", "budget"]
+ACQUISITIONS = ("ttts", "lucb", "elimination")
+
+#: A quarter of the paper's 13 x 45 x 5 = 2925 trials.
+DEFAULT_BUDGET = 731
+
+#: Posterior draws of a Thompson round, per trial: the trial's own draw picks that sample's
+#: leader; the challenger is the best cell of the next draw (in a cycle over all of the
+#: round's draws) whose best cell differs.
+THOMPSON_DRAWS = 3
+
+#: A cell whose posterior probability of exceeding the leader's 1 % quantile (less the tie
+#: margin) is under PRUNE is not drawn in a Thompson round: it would be a draw's best in fewer
+#: than ~PRUNE of the draws (a speed-up: drawing all 585 cells cost more than the rest).
+PRUNE = 1e-3
+
+
+@dataclass(frozen=True)
+class TrialRequest:
+    """Run set ``params`` once more: ``rep`` = the set's trials so far + 1 (so the noise seed
+    ``trial_seed(session seed, params, rep)`` is a sweep's), chosen in ``round`` for ``reason``."""
+
+    params: ActionParams
+    rep: int
+    round: int
+    reason: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "x_mm": self.params.x_mm,
+            "phi_deg": self.params.phi_deg,
+            "rep": self.rep,
+            "reason": self.reason,
+        }
+
+
+@dataclass(frozen=True)
+class TrialObservation:
+    """What came back from one trial: its set, repetition, verdict and highest bottle-crate
+    contact force (the trial table's ``max_contact_force_n``; None when not recorded)."""
+
+    params: ActionParams
+    rep: int
+    success: bool
+    contact_force_n: float | None = None
+
+
+@dataclass(frozen=True)
+class LearnConfig:
+    """Settings of a learning run (all but ``target`` have defaults the acceptance run uses).
+
+    ``budget``: trials at most; ``target``: stop once the leader's certified lower bound
+    reaches it (None: never); ``confidence``: of the certificate; ``epsilon``: the separation
+    rule's slack; ``round_size``: trials per round after the initial design (fixed, so that the
+    decisions do not depend on the number of workers); ``initial_share``: of the budget spent on
+    the initial sub-grid; ``bandwidth``: the posterior's kernel (mm, deg);
+    ``tie_margin``: success probabilities this close are tied (then force decides);
+    ``acquisition``: ``ttts`` (top-two Thompson sampling), ``lucb`` or ``elimination``;
+    ``rivals``: how many rivals a round record lists."""
+
+    budget: int = DEFAULT_BUDGET
+    target: float | None = None
+    confidence: float = 0.95
+    epsilon: float = 0.02
+    round_size: int = 16
+    initial_share: float = 0.15
+    bandwidth: tuple[float, float] = BANDWIDTH
+    tie_margin: float = 0.02
+    acquisition: str = "ttts"
+    rivals: int = 5
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.budget, int) or self.budget < 1:
+            raise InputError(f"budget {self.budget}: expected a whole number of trials >= 1")
+        if self.target is not None and not 0 < self.target < 1:
+            raise InputError(
+                f"target {self.target}: expected a success probability strictly between 0 and 1"
+            )
+        if not 0 < self.confidence < 1:
+            raise InputError(
+                f"confidence {self.confidence}: expected a probability strictly between 0 and 1"
+            )
+        if not 0 <= self.epsilon < 1:
+            raise InputError(f"epsilon {self.epsilon}: expected 0 <= epsilon < 1")
+        if not isinstance(self.round_size, int) or self.round_size < 1:
+            raise InputError(f"round size {self.round_size}: expected a whole number >= 1")
+        if not 0 < self.initial_share <= 1:
+            raise InputError(f"initial share {self.initial_share}: expected 0 < share <= 1")
+        if len(self.bandwidth) != 2 or min(self.bandwidth) <= 0:
+            raise InputError(f"bandwidth {self.bandwidth}: expected (mm, deg), both > 0")
+        if self.acquisition not in ACQUISITIONS:
+            raise InputError(
+                f"acquisition {self.acquisition!r}: expected one of {', '.join(ACQUISITIONS)}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "budget": self.budget,
+            "target": self.target,
+            "confidence": self.confidence,
+            "epsilon": self.epsilon,
+            "round_size": self.round_size,
+            "initial_share": self.initial_share,
+            "bandwidth": list(self.bandwidth),
+            "tie_margin": self.tie_margin,
+            "acquisition": self.acquisition,
+        }
+
+
+@dataclass(frozen=True)
+class Round:
+    """One round's decision: its number (0 = the initial design), the trials to run (empty
+    once the learner stops), the plain record of the decision (schema
+    ``schemas/LearnRound.json``), and the stop reason when it stopped."""
+
+    number: int
+    requests: tuple[TrialRequest, ...]
+    record: dict[str, Any]
+    stop: StopReason | None = None
+
+
+def initial_design(grid: Grid, cells: int) -> list[tuple[int, int]]:
+    """(x index, phi index) of a centred sub-grid of at most ``cells`` cells (at least one):
+    every s_x-th x and s_p-th phi, the largest such sub-grid, ties broken towards equal spacing
+    in box fractions, then towards the lower stride in x."""
+    nx, npf = grid.shape
+    best: tuple[int, float, int, int] | None = None
+    for sx in range(1, nx + 1):
+        for sp in range(1, npf + 1):
+            count = math.ceil(nx / sx) * math.ceil(npf / sp)
+            if count > max(cells, 1):
+                continue
+            balance = abs(math.log((sx / max(nx - 1, 1) + 1e-9) / (sp / max(npf - 1, 1) + 1e-9)))
+            key = (count, -balance, -sx, -sp)
+            if best is None or key > best:
+                best = key
+                stride = (sx, sp)
+    sx, sp = stride
+    xs = range(((nx - 1) % sx) // 2, nx, sx)
+    ps = range(((npf - 1) % sp) // 2, npf, sp)
+    return [(a, b) for a in xs for b in ps]
+
+
+@dataclass
+class _Counts:
+    trials: np.ndarray
+    successes: np.ndarray
+    force_sum: np.ndarray
+    force_trials: np.ndarray
+
+
+class Learner:
+    """The learner for one grid, seed and config (module docstring). Not thread-safe."""
+
+    def __init__(self, grid: Grid, *, seed: int, config: LearnConfig | None = None) -> None:
+        if len(grid) < 1:
+            raise InputError("grid: expected at least one cell")
+        self.grid = grid
+        self.seed = int(seed)
+        self.config = config if config is not None else LearnConfig()
+        self.shape = grid.shape
+        self.size = len(grid)
+        self._x = np.asarray(grid.x_mm, dtype=float)
+        self._phi = np.asarray(grid.phi_deg, dtype=float)
+        self._index = {self._key(p): i for i, p in enumerate(grid.cells())}
+        self._pooling = Pooling.for_axes(self._x, self._phi, self.config.bandwidth)
+        wide = tuple(PRIOR_WIDTH * h for h in self.config.bandwidth)
+        self._prior_pooling = Pooling.for_axes(self._x, self._phi, (wide[0], wide[1]))
+        z = np.zeros(self.shape)
+        self._counts = _Counts(z.astype(int), z.astype(int), z.copy(), z.astype(int))
+        self.records: list[dict[str, Any]] = []
+        self._pending: Round | None = None
+        self._received: dict[tuple[int, int], TrialObservation] = {}
+        self._final: Round | None = None
+        self.rounds = 0  # rounds whose trials are all in
+
+    # ----------------------------------------------------------------- bookkeeping
+
+    @staticmethod
+    def _key(p: ActionParams) -> tuple[int, int]:
+        return (round(p.x_mm * 1000), round(p.phi_deg * 1000))
+
+    def cell_of(self, params: ActionParams) -> int:
+        """The flat (x-major) index of a set of the grid."""
+        try:
+            return self._index[self._key(params)]
+        except KeyError:
+            raise InputError(f"trial {params}: not a cell of the learner's grid") from None
+
+    def params(self, flat: int) -> ActionParams:
+        a, b = divmod(int(flat), self.shape[1])
+        return ActionParams(float(self._x[a]), float(self._phi[b]))
+
+    @property
+    def trials_used(self) -> int:
+        return int(self._counts.trials.sum())
+
+    @property
+    def stopped(self) -> StopReason | None:
+        return None if self._final is None else self._final.stop
+
+    @property
+    def done(self) -> bool:
+        return self._final is not None
+
+    @property
+    def pending(self) -> Round | None:
+        """The round whose trials are not all in yet (None between rounds)."""
+        return self._pending
+
+    def missing(self) -> list[TrialRequest]:
+        """The pending round's requests without a result yet."""
+        if self._pending is None:
+            return []
+        return [
+            r
+            for r in self._pending.requests
+            if (self.cell_of(r.params), r.rep) not in self._received
+        ]
+
+    # ----------------------------------------------------------------- the decision
+
+    def _posterior(self) -> Posterior:
+        c = self._counts
+        return posterior(
+            self._pooling, c.trials, c.successes, c.force_sum, c.force_trials, self._prior_pooling
+        )
+
+    def _force_rank(self, post: Posterior) -> np.ndarray:
+        """Each cell's rank by pooled mean force (no force: last), ties by cell index."""
+        force = np.nan_to_num(post.mean_force_n.ravel(), nan=np.inf)
+        order = np.lexsort((np.arange(self.size), force))
+        rank = np.empty(self.size, dtype=int)
+        rank[order] = np.arange(self.size)
+        return rank
+
+    def _decide(self, values: np.ndarray, rank: np.ndarray) -> np.ndarray:
+        """The decision rule on rows of per-cell success values (-inf: not eligible): the
+        lowest force rank among the cells within ``tie_margin`` of the row's best."""
+        top = values.max(axis=-1, keepdims=True)
+        tied = values >= top - self.config.tie_margin
+        return np.asarray(np.where(tied, rank, self.size).argmin(axis=-1))
+
+    def propose(self) -> Round:
+        """The current round: the pending one if its trials are not all in, else the next
+        decision (the final, empty round once stopped). Idempotent between updates."""
+        if self._pending is not None:
+            return self._pending
+        if self._final is not None:
+            return self._final
+        with one_blas_thread():  # the pooling's small products: threads only contend
+            plan = self._decide_round()
+        self.records.append(plan.record)
+        if plan.stop is None:
+            self._pending = plan
+        else:
+            self._final = plan
+        return plan
+
+    def _decide_round(self) -> Round:
+        number = self.rounds
+        cfg = self.config
+        post = self._posterior()
+        rank = self._force_rank(post)
+        mean = post.mean.ravel()
+        counts = self._counts
+        own = counts.trials.ravel()
+        tested = own > 0
+        alpha_k = (1 - cfg.confidence) / self.size
+
+        leader: int | None = None
+        if tested.any():
+            leader = int(self._decide(np.where(tested, mean, -np.inf)[None, :], rank)[0])
+        others = np.delete(np.arange(self.size), leader) if leader is not None else np.arange(0)
+        rivals = others[np.argsort(-mean[others], kind="stable")[: cfg.rivals]]
+        shown = np.concatenate([[leader], rivals]).astype(int) if leader is not None else rivals
+        lows, ups = certified_bounds(
+            counts.successes.ravel()[shown], own[shown], cfg.confidence, self.size
+        )
+        a, b = post.alpha.ravel(), post.beta.ravel()
+        upper_q = betaincinv(a[shown], b[shown], 1 - alpha_k)  # posterior upper, model-based
+        bounds = {
+            int(c): (float(lo), float(up), float(q))
+            for c, lo, up, q in zip(shown, lows, ups, upper_q, strict=True)
+        }
+        separation: dict[str, Any] | None = None
+        lower: float | None = None
+        if leader is not None:
+            lower = bounds[leader][0]
+            line = lower + cfg.epsilon
+            # a rival's posterior upper bound exceeds the line <=> P(p > line) > alpha / K
+            tail = 1 - betainc(a[others], b[others], min(line, 1.0)) if line < 1 else 0 * others
+            separation = {"line": line, "rivals_above": int((tail > alpha_k).sum())}
+
+        stop: StopReason | None = None
+        used = self.trials_used
+        if number > 0 and separation is not None and lower is not None:
+            if cfg.target is not None and lower >= cfg.target:
+                stop = "target"
+            elif separation["rivals_above"] == 0:
+                stop = "separated"
+        if stop is None and used >= cfg.budget:
+            stop = "budget"
+
+        requests: list[TrialRequest] = []
+        if stop is None:
+            room = cfg.budget - used
+            if number == 0:
+                wanted = initial_design(self.grid, max(1, round(cfg.initial_share * cfg.budget)))
+                chosen = [(a * self.shape[1] + b, "initial design") for a, b in wanted]
+            else:
+                rng = np.random.default_rng([self.seed, number])
+                chosen = self._acquire(post, rank, leader, rng, min(cfg.round_size, room))
+            seen: dict[int, int] = {}
+            for flat, reason in chosen[:room]:
+                seen[flat] = seen.get(flat, 0) + 1
+                requests.append(
+                    TrialRequest(self.params(flat), int(own[flat]) + seen[flat], number, reason)
+                )
+        record = self._record(number, post, leader, rivals, bounds, separation, requests, stop)
+        return Round(number, tuple(requests), record, stop)
+
+    def _acquire(
+        self,
+        post: Posterior,
+        rank: np.ndarray,
+        leader: int | None,
+        rng: np.random.Generator,
+        slots: int,
+    ) -> list[tuple[int, str]]:
+        """(cell, reason) for each trial of a round, by the configured acquisition rule."""
+        cfg = self.config
+        if cfg.acquisition == "ttts":
+            a, b = post.alpha.ravel(), post.beta.ravel()
+            candidates = np.arange(self.size)
+            if leader is not None:
+                floor = float(betaincinv(a[leader], b[leader], 0.01)) - cfg.tie_margin
+                above = 1 - betainc(a, b, max(floor, 0.0))
+                candidates = np.nonzero((above >= PRUNE) | (candidates == leader))[0]
+            draws = np.full((slots * THOMPSON_DRAWS, self.size), -np.inf)
+            draws[:, candidates] = rng.beta(
+                a[candidates], b[candidates], size=(slots * THOMPSON_DRAWS, candidates.size)
+            )
+            best = self._decide(draws, rank)  # each draw's best cell
+            keep = rng.random(slots) < 0.5
+            count = best.size
+            # slot k: its own draw k; the challenger is the first draw after k (cyclically)
+            # whose best differs
+            later = best[(np.arange(slots)[:, None] + 1 + np.arange(count - 1)) % count]
+            differs = later != best[:slots, None]
+            has = differs.any(axis=1)
+            challenger = later[np.arange(slots), differs.argmax(axis=1)]
+            out = []
+            for k in range(slots):
+                if keep[k] or not has[k]:
+                    out.append((int(best[k]), "leader of a posterior sample"))
+                else:
+                    out.append((int(challenger[k]), "top-two challenger"))
+            return out
+        q = 1 - (1 - cfg.confidence)  # a per-cell 95 % posterior bound
+        ucb = post.quantile(q).ravel()
+        if cfg.acquisition == "lucb":
+            lead = leader if leader is not None else int(np.argmax(ucb))
+            others = np.delete(np.arange(self.size), lead)
+            challengers = others[np.argsort(-ucb[others], kind="stable")]
+            out = []
+            for k in range(slots):
+                if k % 2 == 0:
+                    out.append((lead, "leader"))
+                else:
+                    out.append(
+                        (int(challengers[(k // 2) % len(challengers)]), "highest upper bound")
+                    )
+            return out
+        # elimination: keep every cell whose upper bound reaches the best lower bound; try the
+        # least-tried of them (Sorensen et al. 2016's action elimination, kernel-pooled)
+        lcb = post.quantile(1 - q).ravel()
+        active = np.nonzero(ucb >= lcb.max())[0]
+        own = self._counts.trials.ravel()
+        order = active[np.lexsort((active, own[active]))]
+        return [(int(order[k % len(order)]), "not eliminated, least tried") for k in range(slots)]
+
+    def _cell_entry(
+        self, flat: int, post: Posterior, lower: float, upper: float, extra: dict[str, Any]
+    ) -> dict[str, Any]:
+        c = self._counts
+        n = int(c.trials.ravel()[flat])
+        s = int(c.successes.ravel()[flat])
+        nf = int(c.force_trials.ravel()[flat])
+        p = self.params(flat)
+        force = float(c.force_sum.ravel()[flat]) / nf if nf else None
+        return {
+            "x_mm": p.x_mm,
+            "phi_deg": p.phi_deg,
+            "trials": n,
+            "successes": s,
+            "estimate": float(post.mean.ravel()[flat]),
+            "lower_bound": lower,
+            "upper_bound": upper,
+            "mean_force_n": force,
+            "pooled_force_n": _finite(post.mean_force_n.ravel()[flat]),
+            **extra,
+        }
+
+    def _record(
+        self,
+        number: int,
+        post: Posterior,
+        leader: int | None,
+        rivals: np.ndarray,
+        bounds: dict[int, tuple[float, float, float]],
+        separation: dict[str, Any] | None,
+        requests: list[TrialRequest],
+        stop: StopReason | None,
+    ) -> dict[str, Any]:
+        """The round's decision as a plain dict (``schemas/LearnRound.json``)."""
+        cfg = self.config
+
+        def entry(flat: int) -> dict[str, Any]:
+            lo, up, q = bounds[flat]
+            return self._cell_entry(flat, post, lo, up, {"posterior_upper": q})
+
+        return {
+            "round": number,
+            "trials": self.trials_used,
+            "budget": cfg.budget,
+            "leader": None if leader is None else entry(leader),
+            "rivals": [entry(int(flat)) for flat in rivals],
+            "separation": separation,
+            "chosen": [r.to_dict() for r in requests],
+            "stop": stop,
+            "acquisition": cfg.acquisition,
+            "bound": BOUND,
+            "confidence": cfg.confidence,
+            "epsilon": cfg.epsilon,
+            "target": cfg.target,
+            "seed": self.seed,
+        }
+
+    # ----------------------------------------------------------------- results in
+
+    def update(self, observations: Iterable[TrialObservation]) -> int:
+        """Take results of the pending round (any subset, any order); when the last one is in
+        the round is complete. Returns how many of its trials are still missing. Raises
+        :class:`InputError` for a trial the round did not request, or one given twice."""
+        plan = self._pending
+        if plan is None:
+            raise InputError("update: no round is waiting for results (call propose() first)")
+        wanted = {(self.cell_of(r.params), r.rep) for r in plan.requests}
+        for obs in observations:
+            key = (self.cell_of(obs.params), int(obs.rep))
+            if key not in wanted:
+                raise InputError(
+                    f"trial {obs.params},rep={obs.rep}: not requested in round {plan.number}"
+                )
+            if key in self._received:
+                raise InputError(f"trial {obs.params},rep={obs.rep}: given twice")
+            self._received[key] = obs
+        left = len(wanted) - len(self._received)
+        if left == 0:  # in (cell, rep) order: float sums must not depend on arrival order
+            self._apply(obs for _, obs in sorted(self._received.items()))
+            self._received = {}
+            self._pending = None
+            self.rounds += 1
+        return left
+
+    def _apply(self, observations: Iterable[TrialObservation]) -> None:
+        c = self._counts
+        for obs in observations:
+            a, b = divmod(self.cell_of(obs.params), self.shape[1])
+            c.trials[a, b] += 1
+            c.successes[a, b] += int(bool(obs.success))
+            f = obs.contact_force_n
+            if f is not None and math.isfinite(f):
+                c.force_sum[a, b] += float(f)
+                c.force_trials[a, b] += 1
+
+    # ----------------------------------------------------------------- replay, result
+
+    @classmethod
+    def replay(
+        cls,
+        grid: Grid,
+        observations: Iterable[TrialObservation],
+        *,
+        seed: int,
+        config: LearnConfig | None = None,
+    ) -> Learner:
+        """The learner an uninterrupted run would be after the recorded trials: every round
+        re-derived from (grid, seed, config) and fed its recorded results; stops at the first
+        round with trials missing (``missing()`` lists them) or at the stop. Raises
+        :class:`InputError` if a recorded trial is one this learner would never have chosen
+        (another seed, grid or config)."""
+        learner = cls(grid, seed=seed, config=config)
+        recorded: dict[tuple[int, int], TrialObservation] = {}
+        for obs in observations:
+            recorded.setdefault((learner.cell_of(obs.params), int(obs.rep)), obs)
+        while not learner.done:
+            plan = learner.propose()
+            if not plan.requests:
+                break
+            found = [
+                recorded.pop(k)
+                for r in plan.requests
+                if (k := (learner.cell_of(r.params), r.rep)) in recorded
+            ]
+            learner.update(found)
+            if learner.pending is not None:
+                break
+        if recorded:
+            (flat, rep), *_ = sorted(recorded)
+            raise InputError(
+                f"{len(recorded)} recorded trial(s), e.g. {learner.params(flat)},rep={rep}, "
+                f"were not chosen by a learner with seed {seed} and these settings: the "
+                f"recording is from another run"
+            )
+        return learner
+
+    def result(self) -> dict[str, Any]:
+        """``learn.json``: the leader (the best set) with its own counts and certified bounds,
+        trials used, rounds, why it stopped (None while running), confidence, bound, seed."""
+        record = self.records[-1] if self.records else None
+        lead = record["leader"] if record is not None else None
+        best = None
+        if lead is not None:
+            best = {
+                "x_mm": lead["x_mm"],
+                "phi_deg": lead["phi_deg"],
+                "trials": lead["trials"],
+                "successes": lead["successes"],
+                "success_rate": lead["successes"] / lead["trials"],
+                "lower_bound": lead["lower_bound"],
+                "upper_bound": lead["upper_bound"],
+                "mean_force_n": lead["mean_force_n"],
+            }
+        return {
+            "best": best,
+            "trials_used": self.trials_used,
+            "rounds": self.rounds,
+            "stopped": self.stopped,
+            "confidence": self.config.confidence,
+            "bound": BOUND,
+            "seed": self.seed,
+            "config": self.config.to_dict(),
+        }
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(float(v)) else None
+
+
+def learn(
+    grid: Grid,
+    run: Callable[[Sequence[TrialRequest]], Iterable[TrialObservation]],
+    *,
+    seed: int,
+    config: LearnConfig | None = None,
+    recorded: Iterable[TrialObservation] = (),
+    on_round: Callable[[Round], None] | None = None,
+) -> Learner:
+    """Run the learner to its stop: ``run(requests)`` runs a batch and returns its
+    observations; ``recorded``: trials of an earlier, interrupted run of the same (grid, seed,
+    config) to continue from; ``on_round(round)`` is called once each round is complete (its
+    trials all in) and for the final, empty round."""
+    learner = Learner.replay(grid, recorded, seed=seed, config=config)
+    while True:
+        plan = learner.propose()
+        if not plan.requests:
+            if on_round is not None:
+                on_round(plan)
+            return learner
+        learner.update(run(learner.missing()))
+        if learner.pending is not None:
+            raise InputError(
+                f"run: round {plan.number} still misses {len(learner.missing())} of its trials"
+            )
+        if on_round is not None:
+            on_round(plan)

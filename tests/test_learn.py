@@ -1,0 +1,287 @@
+"""The incremental learner on synthetic landscapes: regret and certificate coverage over 100
+seeds, the anytime validity of its bound, replay after an interruption, order independence,
+the round records' schema, stopping rules, and bad input."""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+
+from piflog.errors import InputError
+from piflog.learn import LearnConfig, Learner, TrialObservation, learn
+from piflog.learn.bounds import certified_bounds, confidence_sequence, log_mixture
+from piflog.learn.landscape import Landscape, bernoulli_runner, synthetic
+from piflog.learn.learner import initial_design
+from piflog.model import ActionParams, Grid
+
+SCHEMAS = Path(__file__).parents[1] / "schemas"
+ROUND_SCHEMA = json.loads((SCHEMAS / "LearnRound.json").read_text())
+
+#: The tests' grid: the paper's x values and every other phi value (13 x 23 cells), with a
+#: quarter of its 5-repetition sweep as the budget, as the default is for the paper grid (the
+#: benchmark runs the paper grid itself: 40 rounds a run there, too slow for 300 runs here).
+GRID = Grid.parse("x=-30:30:5,phi=-44:44:4")
+BUDGET = len(GRID) * 5 // 4
+
+
+def run_to_stop(learner: Learner, landscape: Landscape, seed: int) -> Learner:
+    run = bernoulli_runner(landscape, seed)
+    while (plan := learner.propose()).requests:
+        learner.update(run(plan.requests))
+    return learner
+
+
+# --------------------------------------------------------------------------- the bound
+
+
+def test_the_confidence_sequence_solves_its_defining_equation() -> None:
+    s, n, alpha = np.array([0, 3, 7, 10, 150]), np.array([10, 10, 10, 10, 160]), 0.01
+    lower, upper = confidence_sequence(s, n, alpha)
+    rate = s / n
+    assert (lower <= rate).all() and (rate <= upper).all()
+    assert lower[0] == 0.0 and upper[3] == 1.0  # 0/10 and 10/10 reach the ends
+    for k in range(len(s)):  # log M_n = log(1/alpha) exactly at the inner ends
+        for end in (lower[k], upper[k]):
+            if 0 < end < 1:
+                assert log_mixture(end, s[k], n[k]) == pytest.approx(math.log(1 / alpha), 1e-9)
+    # no trials: nothing known; more trials at the same rate: narrower
+    assert confidence_sequence(0, 0, 0.05) == (0.0, 1.0)
+    lo_small, _ = confidence_sequence(9, 10, alpha)
+    lo_big, _ = confidence_sequence(90, 100, alpha)
+    assert lo_big[0] > lo_small[0]
+    # the union bound over the grid: a 5/5 set, 95 % over 585 sets (the issue's 0.15 is the
+    # fixed-n bound; the anytime-valid one pays a little more)
+    lo, up = certified_bounds(np.array([5]), np.array([5]), 0.95, 585)
+    assert 0.09 < lo[0] < 0.15 and up[0] == 1.0
+
+
+def test_the_confidence_sequence_holds_at_every_n_at_once() -> None:
+    """Ville: over 2000 sequences of 300 Bernoulli(0.9) trials, the truth leaves the 90 %
+    sequence at some n in at most 10 % of them; a fixed-n interval read at every n does not."""
+    rng = np.random.default_rng(1)
+    p, alpha = 0.9, 0.1
+    wins = np.cumsum(rng.random((2000, 300)) < p, axis=1)
+    n = np.broadcast_to(np.arange(1, 301), wins.shape)
+    lower, upper = confidence_sequence(wins.ravel(), n.ravel(), alpha)
+    left = ((lower > p) | (upper < p)).reshape(wins.shape).any(axis=1)
+    assert left.mean() <= alpha
+    # the same check has power: the normal-approximation interval at each n leaves far more often
+    rate = wins / n
+    half = 1.645 * np.sqrt(np.maximum(rate * (1 - rate), 1e-12) / n)
+    assert (np.abs(rate - p) > half).any(axis=1).mean() > 3 * alpha
+
+
+# --------------------------------------------------------------------------- the learner
+
+
+@pytest.mark.parametrize("name", ["logistic bump", "two peaks", "near tie"])
+def test_regret_and_certificate_coverage_over_100_seeds(name: str) -> None:
+    landscape = synthetic(name, GRID)
+    regrets, covered = [], []
+    for seed in range(100):
+        learner = run_to_stop(
+            Learner(GRID, seed=seed, config=LearnConfig(budget=BUDGET)), landscape, seed
+        )
+        best = learner.result()["best"]
+        pick = ActionParams(best["x_mm"], best["phi_deg"])
+        assert learner.trials_used <= BUDGET
+        regrets.append(landscape.regret(pick))
+        covered.append(landscape.truth(pick) >= best["lower_bound"])
+    regret = np.array(regrets)
+    # on this coarser grid with half the paper grid's budget: median within 0.03 of the best
+    # cell and 95 % of the seeds within 0.05 (the benchmark holds the paper grid to the issue's
+    # 0.03 median / 0.05 worst); the certificate covers the truth in >= 95 % of the seeds
+    assert np.median(regret) <= 0.03
+    assert np.quantile(regret, 0.95) <= 0.05
+    assert np.mean(covered) >= 0.95
+
+
+def test_the_paper_grid_at_the_defaults() -> None:
+    landscape = synthetic("sim-like")
+    for seed in range(3):
+        learner = run_to_stop(Learner(Grid.paper(), seed=seed), landscape, seed)
+        result = learner.result()
+        pick = ActionParams(result["best"]["x_mm"], result["best"]["phi_deg"])
+        assert result["trials_used"] == 731 and result["stopped"] == "budget"
+        assert landscape.regret(pick) <= 0.03
+        best = result["best"]
+        assert landscape.truth(pick) >= best["lower_bound"]
+        # the certificate is the pick's own raw counts in the confidence sequence, at 5 % / 585
+        lower, upper = certified_bounds(
+            np.array([best["successes"]]), np.array([best["trials"]]), 0.95, len(Grid.paper())
+        )
+        assert (best["lower_bound"], best["upper_bound"]) == (lower[0], upper[0])
+        assert learner.records[0]["chosen"][0]["reason"] == "initial design"
+        assert len(learner.records[0]["chosen"]) == 105  # every 2nd x, every 3rd phi
+
+
+def test_the_initial_design_is_a_centred_sub_grid() -> None:
+    cells = initial_design(Grid.paper(), 110)
+    xs = sorted({a for a, _ in cells})
+    ps = sorted({b for _, b in cells})
+    assert len(cells) == 105 and xs == list(range(0, 13, 2)) and ps == list(range(1, 45, 3))
+    assert initial_design(Grid.paper(), 0) == [(6, 22)]  # at least one: the centre
+
+
+def test_replay_after_an_interruption_continues_as_the_uninterrupted_run() -> None:
+    landscape = synthetic("two peaks", GRID)
+    config = LearnConfig(budget=BUDGET)
+    whole = run_to_stop(Learner(GRID, seed=7, config=config), landscape, 7)
+    run = bernoulli_runner(landscape, 7)
+    # the trials recorded before a kill -9 in the middle of round 6: rounds 0-5 and 5 of its 16
+    partial = Learner(GRID, seed=7, config=config)
+    recorded: list[TrialObservation] = []
+    for _ in range(6):
+        results = run(partial.propose().requests)
+        partial.update(results)
+        recorded += results
+    recorded += run(partial.propose().requests[:5])
+    resumed = Learner.replay(GRID, recorded[::-1], seed=7, config=config)  # any order
+    assert resumed.pending is not None and resumed.pending.number == 6
+    assert len(resumed.missing()) == 11
+    resumed.update(run(resumed.missing()))
+    run_to_stop(resumed, landscape, 7)
+    assert resumed.records == whole.records
+    assert resumed.result() == whole.result()
+    # learn() does the same from the recorded trials
+    again = learn(GRID, run, seed=7, config=config, recorded=recorded)
+    assert again.result() == whole.result()
+
+
+def test_the_order_of_results_does_not_change_a_decision() -> None:
+    landscape = synthetic("near tie", GRID)
+    config = LearnConfig(budget=200)
+    a = run_to_stop(Learner(GRID, seed=3, config=config), landscape, 3)
+    b = Learner(GRID, seed=3, config=config)
+    run = bernoulli_runner(landscape, 3)
+    rng = np.random.default_rng(0)
+    while (plan := b.propose()).requests:
+        results = run(plan.requests)
+        order = rng.permutation(len(results))
+        half = len(order) // 2
+        assert b.update([results[i] for i in order[:half]]) == len(results) - half
+        assert b.update([results[i] for i in order[half:]]) == 0
+    assert a.records == b.records
+    other = run_to_stop(Learner(GRID, seed=4, config=config), landscape, 4)
+    assert other.records[1]["chosen"] != a.records[1]["chosen"]  # the seed does matter
+
+
+def test_reps_count_each_sets_trials_and_records_follow_the_schema() -> None:
+    landscape = synthetic("logistic bump", GRID)
+    learner = run_to_stop(
+        Learner(GRID, seed=1, config=LearnConfig(budget=160, target=0.99)), landscape, 1
+    )
+    seen: dict[tuple[float, float], list[int]] = {}
+    for record in learner.records:
+        jsonschema.validate(record, ROUND_SCHEMA)
+        for trial in record["chosen"]:
+            seen.setdefault((trial["x_mm"], trial["phi_deg"]), []).append(trial["rep"])
+    # every set's reps are 1, 2, 3, ... in the order they were asked for
+    assert all(reps == list(range(1, len(reps) + 1)) for reps in seen.values())
+    assert sum(len(r) for r in seen.values()) == learner.trials_used == 160
+    final = learner.records[-1]
+    assert final["stop"] == "budget" and final["chosen"] == []
+    assert final["leader"]["trials"] > 0 and len(final["rivals"]) == 5
+    result = learner.result()
+    keys = {"best", "trials_used", "rounds", "stopped", "confidence", "bound", "seed"}
+    assert keys <= set(result) and result["bound"] == "robbins-beta-binomial-mixture"
+    assert result["rounds"] == len(learner.records) - 1
+    best = result["best"]
+    assert best["success_rate"] == best["successes"] / best["trials"]
+    assert best["lower_bound"] <= best["success_rate"] <= best["upper_bound"]
+
+
+def plateau(grid: Grid, height: float) -> Landscape:
+    """``height`` on a 3 x 3 plateau at the grid's centre, 0.05 elsewhere."""
+    x, phi = np.meshgrid(np.asarray(grid.x_mm), np.asarray(grid.phi_deg), indexing="ij")
+    p = np.where((np.abs(x) <= 5) & (np.abs(phi) <= 4), height, 0.05)
+    return Landscape(grid, p, 150 * (1 - p), "plateau")
+
+
+def test_the_target_stop_keeps_its_coverage() -> None:
+    """Stopping as soon as the bound reaches the target is optional stopping: only an
+    anytime-valid bound keeps its coverage then. A 0.85 plateau, target 0.7, 100 seeds."""
+    grid = Grid.parse("x=-20:20:5,phi=-20:20:4")
+    landscape = plateau(grid, 0.85)
+    stops, covered = [], []
+    for seed in range(100):
+        config = LearnConfig(budget=2000, target=0.7, round_size=32)
+        learner = run_to_stop(Learner(grid, seed=seed, config=config), landscape, seed)
+        best = learner.result()["best"]
+        stops.append(learner.stopped)
+        covered.append(landscape.truth(ActionParams(best["x_mm"], best["phi_deg"])) >= 0.7)
+        assert learner.stopped != "target" or best["lower_bound"] >= 0.7
+    assert stops.count("target") >= 90 and all(covered)
+
+
+def test_the_separation_stop() -> None:
+    grid = Grid.parse("x=0|5,phi=0|2")
+    landscape = Landscape(grid, np.array([[0.97, 0.05], [0.05, 0.05]]), np.full((2, 2), 10.0))
+    learner = run_to_stop(
+        Learner(grid, seed=2, config=LearnConfig(budget=2000, epsilon=0.3)), landscape, 2
+    )
+    final = learner.records[-1]
+    assert learner.stopped == "separated" and learner.trials_used < 2000
+    assert final["leader"]["x_mm"] == 0 and final["leader"]["phi_deg"] == 0
+    assert final["separation"]["rivals_above"] == 0
+    assert all(r["posterior_upper"] <= final["separation"]["line"] for r in final["rivals"])
+
+
+def test_force_breaks_ties_in_success() -> None:
+    grid = Grid.parse("x=0|5|10,phi=0")
+    force = np.array([[90.0], [20.0], [60.0]])
+    landscape = Landscape(grid, np.full((3, 1), 0.9), force)
+    learner = run_to_stop(Learner(grid, seed=5, config=LearnConfig(budget=300)), landscape, 5)
+    assert learner.result()["best"]["x_mm"] == 5.0  # all tied at 0.9: the lowest force
+
+
+@pytest.mark.parametrize(
+    ("settings", "words"),
+    [
+        ({"budget": 0}, "budget 0: expected a whole number of trials >= 1"),
+        ({"target": 1.5}, "target 1.5: expected a success probability strictly between 0 and 1"),
+        ({"target": 0.0}, "target 0.0: expected"),
+        ({"confidence": 1.0}, "confidence 1.0: expected a probability strictly between 0 and 1"),
+        ({"confidence": 0}, "confidence 0: expected"),
+        ({"acquisition": "random"}, "acquisition 'random': expected one of ttts, lucb"),
+    ],
+)
+def test_bad_settings_are_one_line_input_errors(settings: dict, words: str) -> None:
+    with pytest.raises(InputError) as err:
+        LearnConfig(**settings)
+    assert str(err.value).startswith(words) and "\n" not in str(err.value)
+
+
+def test_results_it_did_not_ask_for_are_refused() -> None:
+    learner = Learner(GRID, seed=1, config=LearnConfig(budget=50))
+    plan = learner.propose()
+    stray = TrialObservation(ActionParams(0.0, 0.0), 9, True, 10.0)
+    with pytest.raises(InputError, match="not requested in round 0"):
+        learner.update([stray])
+    first = TrialObservation(plan.requests[0].params, 1, True, 10.0)
+    learner.update([first])
+    with pytest.raises(InputError, match="given twice"):
+        learner.update([first])
+    with pytest.raises(InputError, match="not a cell of the learner's grid"):
+        learner.update([TrialObservation(ActionParams(1.0, 0.0), 1, True)])
+    with pytest.raises(InputError, match="not chosen by a learner with seed 2"):
+        Learner.replay(GRID, [first, stray], seed=2, config=LearnConfig(budget=50))
+
+
+def test_learn_imports_only_core_and_analysis() -> None:
+    folder = Path(__file__).parents[1] / "piflog" / "learn"
+    allowed = ("piflog.learn", "piflog.model", "piflog.errors", "piflog.analysis")
+    for source in folder.glob("*.py"):
+        for node in ast.walk(ast.parse(source.read_text())):
+            module = node.module if isinstance(node, ast.ImportFrom) else None
+            if module and module.startswith("piflog"):
+                assert module.startswith(allowed), f"{source.name}: {module}"
+            if isinstance(node, ast.Import):
+                for alias in node.names:
+                    assert not alias.name.startswith("piflog") or alias.name.startswith(allowed)
