@@ -234,11 +234,16 @@ def test_the_separation_stop() -> None:
 
 
 def test_force_breaks_ties_in_success() -> None:
-    grid = Grid.parse("x=0|5|10,phi=0")
+    """Three sets of equal success, 20 N at the middle one: with the estimates within the tie
+    margin (0.05 here: ~500 trials a set have a standard error of 0.013), the lowest force
+    wins. (The sets lie 20 mm apart: the pooled force smooths over the 5 mm kernel.)"""
+    grid = Grid.parse("x=0|20|40,phi=0")
     force = np.array([[90.0], [20.0], [60.0]])
     landscape = Landscape(grid, np.full((3, 1), 0.9), force)
-    learner = run_to_stop(Learner(grid, seed=5, config=LearnConfig(budget=300)), landscape, 5)
-    assert learner.result()["best"]["x_mm"] == 5.0  # all tied at 0.9: the lowest force
+    for seed in range(3):
+        config = LearnConfig(budget=1500, round_size=64, tie_margin=0.05)
+        learner = run_to_stop(Learner(grid, seed=seed, config=config), landscape, seed)
+        assert learner.result()["best"]["x_mm"] == 20.0
 
 
 @pytest.mark.parametrize(

@@ -374,7 +374,7 @@ class Learner:
             room = cfg.budget - used
             if number == 0:
                 wanted = initial_design(self.grid, max(1, round(cfg.initial_share * cfg.budget)))
-                chosen = [(a * self.shape[1] + b, "initial design") for a, b in wanted]
+                chosen = [(ix * self.shape[1] + ip, "initial design") for ix, ip in wanted]
             else:
                 rng = np.random.default_rng([self.seed, number])
                 chosen = self._acquire(post, rank, leader, rng, min(cfg.round_size, room))

@@ -7,12 +7,16 @@ kernel over the parameters (pseudo-counts, as in kernel regression):
     K(c, c') = exp(-((x - x') / h_x)^2 / 2 - ((phi - phi') / h_phi)^2 / 2)
 
 and the posterior of the cell's success probability is Beta(a0 + s~_c, b0 + n~_c - s~_c).
+Capping the neighbours' share (at 5 or 20 trials, so that a well-tried cell is judged by its
+own) raised the pick's certified bound from ~0.70 to ~0.75 but let lucky streaks win: a 12/12
+cell of true 0.82 became the pick (worst regret 0.11-0.14 of 100 seeds instead of <= 0.03);
+so it is not capped.
 
 The bandwidth rule: h = :data:`BANDWIDTH` = (5 mm, 2 deg), fixed, the paper grid's steps: a
 trial says most about its own set and something about the next one (weight 0.61 one paper
 step away, 0.14 two steps away); on coarser grids the pooling thins out by itself instead of
-smearing a narrow plateau into its empty neighbours (a kernel of one coarse step, 10 mm, lost
-the best set on the coarse grid in 5 % of the seeds).
+smearing a narrow plateau into its failing neighbours (with a kernel of one grid step, 10 mm
+on a grid of 10 mm x steps, the worst of 100 seeds settled on the second peak: regret 0.11).
 
 The prior Beta(a0, b0) is local: :data:`PRIOR_TRIALS` trials' weight at the rate a kernel
 :data:`PRIOR_WIDTH` times as wide sees (with the overall rate of all trials as one more

@@ -21,6 +21,10 @@ The certificate is computed afterwards the same way for every method, from the p
 counts: Robbins' mixture confidence sequence at level (1 - 0.95) / 585 (valid for any method's
 adaptive choices and selection). For ``learn`` it is the bound the learner itself claims.
 
+``--truth FILE`` adds one more landscape shaped like the simulator: the per-cell rates of a
+cached simulator truth (tests/bench/sim_truth.py's JSON: 400-repetition rates where measured,
+else 40-repetition ones) as the true success, with trials still drawn by the synthetic runner.
+
 Part 2 (the simulator's ground truth) plugs in through :func:`evaluate`: give it a
 :class:`~piflog.learn.landscape.Landscape` measured on the simulator (true success and mean
 force per cell) and a ``runner_for(seed)`` that runs trial requests on the simulator.
@@ -29,6 +33,7 @@ force per cell) and a ``runner_for(seed)`` that runs trial requests on the simul
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import statistics
 import sys
@@ -47,7 +52,7 @@ from piflog.analysis.peaks import find_peaks
 from piflog.learn import LearnConfig, Learner, TrialObservation, TrialRequest
 from piflog.learn.bounds import certified_bounds
 from piflog.learn.landscape import SYNTHETIC, Landscape, Runner, bernoulli_runner, synthetic
-from piflog.model import ActionParams
+from piflog.model import ActionParams, Grid
 
 CONFIDENCE = 0.95
 SWEEP_REPS = 5
@@ -98,6 +103,10 @@ def paper_sweep(landscape: Landscape, run: Runner, seed: int) -> Picked:
 
 def learner(acquisition: str) -> Method:
     def method(landscape: Landscape, run: Runner, seed: int) -> Picked:
+        # the benchmark's own results pile up on the heap: keep the collector off them, or
+        # its full passes land in the decision times (a `piflog learn` process holds little)
+        gc.collect()
+        gc.freeze()
         lr = Learner(landscape.grid, seed=seed, config=LearnConfig(acquisition=acquisition))
         observations: list[TrialObservation] = []
         times = []
@@ -211,11 +220,32 @@ def report(landscape: Landscape, rows: list[dict[str, object]]) -> None:
         )
 
 
+def cached_truth(path: Path) -> Landscape:
+    """A landscape from a cached simulator truth: 400-rep rates where measured, else 40-rep."""
+    import json
+
+    data = json.loads(path.read_text())
+    rows = {(r["x_mm"], r["phi_deg"]): r for r in data["grid"]}
+    rows.update(
+        {(r["x_mm"], r["phi_deg"]): r for r in data["refined"] if (r["x_mm"], r["phi_deg"]) in rows}
+    )
+    grid = Grid.paper()
+    success = np.zeros(grid.shape)
+    force = np.zeros(grid.shape)
+    for a, x in enumerate(grid.x_mm):
+        for b, phi in enumerate(grid.phi_deg):
+            r = rows[(x, phi)]
+            success[a, b] = r["successes"] / r["trials"]
+            force[a, b] = r["mean_force_n"]
+    return Landscape(grid, success, force, f"simulator-shaped ({path.name})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument("--landscapes", default=",".join(SYNTHETIC))
     parser.add_argument("--methods", default=",".join(METHODS))
+    parser.add_argument("--truth", type=Path, help="a cached simulator truth (JSON)")
     args = parser.parse_args()
     methods = {m: METHODS[m] for m in args.methods.split(",")}
     start = time.perf_counter()
@@ -224,8 +254,10 @@ def main() -> None:
         f"on {os.cpu_count()} CPUs"
     )
     decision: list[tuple[float, float]] = []
-    for name in args.landscapes.split(","):
-        landscape = synthetic(name)
+    landscapes = [synthetic(name) for name in args.landscapes.split(",") if name]
+    if args.truth is not None:
+        landscapes.append(cached_truth(args.truth))
+    for landscape in landscapes:
         rows = evaluate(
             landscape,
             lambda seed, ls=landscape: bernoulli_runner(ls, seed),
