@@ -11,8 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, err_console, progress, warn
-from piflog.errors import InputError
+from cli.common import console, err_console, progress, spawn_viewer, warn
 
 if TYPE_CHECKING:
     from piflog.analysis.run import Analysis
@@ -89,6 +88,7 @@ def command(
     start = time.perf_counter()
     dataset = open_dataset(paths)
     warn(dataset.warnings)
+    printed = len(dataset.warnings)
     target = outdir if outdir is not None else default_outdir(list(paths))
     check_outdir(target)  # before the work: refuse a folder that is not an earlier analysis
     table = dataset.trials()
@@ -113,6 +113,7 @@ def command(
             table=table,
             on_file=on_file,
         )
+    warn(dataset.warnings[printed:])  # damage met while reading the marker poses
     warn(result.fallbacks)
     warn(result.warnings)
     hint = widen_hint(result)
@@ -127,7 +128,7 @@ def command(
         soft_wrap=True,
     )
     if spawn:
-        _spawn(files["rrd"])
+        spawn_viewer(files["rrd"])
 
 
 def widen_hint(result: Analysis) -> str | None:
@@ -188,18 +189,3 @@ def _print_peaks(result: Analysis) -> None:
         entry = result.real.agreement["all"]
         rho = "n/a" if entry["rho"] is None else f"{entry['rho']:.3f}"
         console.print(f"sim vs real: Spearman rho = {rho} over {entry['n_sets']} sets")
-
-
-def _spawn(rrd: Path) -> None:
-    """Open the viewer on the file (a desktop is needed)."""
-    import subprocess
-    import sys
-
-    try:
-        subprocess.Popen(  # our own interpreter, our own file
-            [sys.executable, "-m", "rerun", str(rrd)],
-            start_new_session=True,
-        )
-    except OSError as exc:
-        raise InputError(f"--spawn: cannot start the Rerun viewer ({exc})") from None
-    err_console.print(f"opened the Rerun viewer on {rrd}")

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 from datetime import UTC, datetime
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from cli.common import console, warn
-from piflog.recording.info import ChannelInfo, recording_info
+from piflog.recording.info import ChannelInfo, LabelsInfo, recording_info
 
 
 def command(
@@ -31,13 +31,21 @@ def command(
     the number of chunks and the size. --json prints it all for scripts.
 
     A file whose writer was killed (no summary) is read by a linear scan;
-    a warning on stderr says what was lost, and the exit code stays 0.
+    a warning on stderr says what was lost, and the exit code stays 0. So
+    does damage: a damaged chunk is skipped with one warning naming the
+    trials it held. The labels sidecar of a recording is shown with it;
+    NAME.labels.mcap given by itself shows the labels of NAME.mcap.
     """
     info = recording_info(paths)
     warn(info.warnings)
     if as_json:
         console.print_json(json.dumps(info.to_dict()))
         return
+    for s in info.sidecars:
+        _line(f"{s.sidecar}: labels of {s.recording}")
+        _print_labels(s)
+    for record in info.session_records:
+        _line(_session_line(record))
     for f in info.files:
         state = "indexed" if f.indexed else "NOT CLOSED (no summary)"
         _line(f"{f.path}  {_size(f.bytes)}, {state}, {f.chunks} chunks")
@@ -47,16 +55,55 @@ def command(
             f" {f.messages} messages; {_span(f.start_ns, f.end_ns)}"
         )
         _print_channels(f.channels)
+        if f.labels is not None:
+            _line(f"  labels in {f.labels.sidecar}:")
+            _print_labels(f.labels)
     if len(info.files) > 1:
+        # a trial of a resumed sweep is in two files and once in the table
+        once = ", a resumed trial once" * (info.trials_in_table != info.trials_complete)
         _line(
             f"total: {len(info.files)} files, {_size(info.bytes)}, "
             f"{len(info.sessions)} session(s), trials {info.trials_complete} complete / "
-            f"{info.trials_incomplete} incomplete ({info.trials_in_table} in the trial table, "
-            f"a resumed trial once); {_span(info.start_ns, info.end_ns)}"
+            f"{info.trials_incomplete} incomplete ({info.trials_in_table} in the trial table"
+            f"{once}); {_span(info.start_ns, info.end_ns)}"
         )
         _print_channels(info.channels())
     elif info.files:
         _line(f"trial table: {info.trials_in_table} trials")
+
+
+def _print_labels(labels: LabelsInfo, shown: int = 10) -> None:
+    """How many labels, of how many trials, and the latest of the history (oldest first)."""
+    n, trials = labels.labels, labels.trials
+    _line(f"  {n} label{'s' * (n != 1)} of {trials} trial{'s' * (trials != 1)} (the latest wins)")
+    history = labels.history[-shown:]
+    if len(labels.history) > shown:
+        _line(f"  ... {len(labels.history) - shown} earlier labels")
+    for h in history:
+        note = f"  {h['note']}" if h.get("note") else ""
+        stamp = _stamp(int(h["labelled_ns"]))
+        _line(f"    {stamp} UTC  trial {h['trial']}  d={h['d']}{note}")
+
+
+def _session_line(session: dict[str, Any]) -> str:
+    """One line per session: what it is, its grid and its noise (a sim session's scene)."""
+    parts = [f"session {session.get('session_id', '')} ({session.get('source', '')})"]
+    grid, reps = session.get("grid"), session.get("reps")
+    if grid:
+        parts.append(f"grid {len(grid['x_mm'])} x {len(grid['phi_deg'])} cells, {reps} reps")
+    if session.get("seed") is not None:
+        parts.append(f"seed {session['seed']}")
+    noise = session.get("noise")
+    if noise:
+        pivot = noise.get("crate_pivot", "crate")  # recorded before the pivot existed: crate
+        parts.append(
+            f"noise crate {noise['crate_pos_sigma_mm']:g} mm / {noise['crate_rot_sigma_deg']:g}° "
+            f"about the {pivot}, bottle {noise['bottle_pos_sigma_mm']:g} mm / "
+            f"{noise['bottle_rot_sigma_deg']:g}°"
+        )
+    if session.get("scene"):
+        parts.append("scene recorded (--json shows it)")
+    return ": ".join(parts[:1]) + (": " + "; ".join(parts[1:]) if len(parts) > 1 else "")
 
 
 def _line(text: str) -> None:
@@ -90,7 +137,9 @@ def _span(start_ns: int | None, end_ns: int | None) -> str:
     if start_ns is None or end_ns is None:
         return "no messages"
 
-    def stamp(ns: int) -> str:
-        return datetime.fromtimestamp(ns / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    span = (end_ns - start_ns) / 1e9
+    return f"{_stamp(start_ns)} .. {_stamp(end_ns)} UTC ({span:.3f} s)"
 
-    return f"{stamp(start_ns)} .. {stamp(end_ns)} UTC ({(end_ns - start_ns) / 1e9:.3f} s)"
+
+def _stamp(ns: int) -> str:
+    return datetime.fromtimestamp(ns / 1e9, UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]

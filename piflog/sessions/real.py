@@ -13,7 +13,6 @@ a trial, seen between trials, or dropped; for a file, the source's frame count i
 
 from __future__ import annotations
 
-import csv
 import os
 import queue
 import signal
@@ -31,6 +30,8 @@ from piflog.model import ActionParams, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.recording.labels import Label
+from piflog.sessions.csvfiles import read_csv_rows
+from piflog.vision.calibration import CAMERA_FRAME
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import Frame, FrameSource
 
@@ -54,25 +55,6 @@ class PlannedTrial:
     rep: int
 
 
-def _read_csv(path: str | os.PathLike[str], header: Sequence[str], what: str) -> list[list[str]]:
-    p = Path(path)
-    expected = ",".join(header)
-    if not p.is_file():
-        raise InputError(f"{what} {p}: no such file (expected a CSV with header {expected})")
-    try:
-        with open(p, newline="", encoding="utf-8-sig") as f:
-            rows = [r for r in csv.reader(f) if any(c.strip() for c in r)]
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(f"{what} {p}: cannot read as CSV ({exc})") from None
-    got = [h.strip().lower() for h in rows[0]] if rows else []
-    if got != list(header):
-        raise InputError(f"{what} {p}: header {','.join(got)!r}, expected {expected}")
-    for line, row in enumerate(rows[1:], start=2):
-        if len(row) != len(header):
-            raise InputError(f"{what} {p}:{line}: {len(row)} fields, expected {len(header)}")
-    return [[c.strip() for c in r] for r in rows[1:]]
-
-
 def read_plan(
     path: str | os.PathLike[str], *, shuffle_seed: int | None = None
 ) -> list[PlannedTrial]:
@@ -80,21 +62,22 @@ def read_plan(
     paper: 10 sets x 10 trials), or shuffled by ``shuffle_seed``."""
     trials: list[PlannedTrial] = []
     reps: dict[ActionParams, int] = {}
-    for line, row in enumerate(_read_csv(path, ("x_mm", "phi_deg", "trials"), "plan"), start=2):
+    _, rows = read_csv_rows(path, what="plan", required=("x_mm", "phi_deg", "trials"))
+    for row in rows:
         try:
-            params = ActionParams(float(row[0]), float(row[1]))
-            count = int(row[2])
+            params = ActionParams(float(row.cells["x_mm"]), float(row.cells["phi_deg"]))
+            count = int(row.cells["trials"])
         except ValueError:
             raise InputError(
-                f"plan {path}:{line}: expected numbers x_mm, phi_deg and an integer trials"
+                f"plan {path}:{row.line}: expected numbers x_mm, phi_deg and an integer trials"
             ) from None
         if not (np.isfinite(params.x_mm) and np.isfinite(params.phi_deg)) or count < 1:
-            raise InputError(f"plan {path}:{line}: finite x_mm, phi_deg and trials >= 1 expected")
+            raise InputError(
+                f"plan {path}:{row.line}: finite x_mm, phi_deg and trials >= 1 expected"
+            )
         for _ in range(count):
             reps[params] = reps.get(params, 0) + 1
             trials.append(PlannedTrial(params, reps[params]))
-    if not trials:
-        raise InputError(f"plan {path}: no rows below the header x_mm,phi_deg,trials")
     if shuffle_seed is not None:
         order = np.random.default_rng(shuffle_seed).permutation(len(trials))
         trials = [trials[i] for i in order]
@@ -105,11 +88,11 @@ def read_segments(path: str | os.PathLike[str]) -> list[tuple[int, int]]:
     """The segments CSV ``trial,start_frame,end_frame`` (0-based, inclusive), trials 1, 2, ...
     in order, not overlapping."""
     out: list[tuple[int, int]] = []
-    for line, row in enumerate(
-        _read_csv(path, ("trial", "start_frame", "end_frame"), "segments"), start=2
-    ):
+    _, rows = read_csv_rows(path, what="segments", required=("trial", "start_frame", "end_frame"))
+    for row in rows:
+        line = row.line
         try:
-            trial, start, end = (int(v) for v in row)
+            trial, start, end = (int(row.cells[k]) for k in ("trial", "start_frame", "end_frame"))
         except ValueError:
             raise InputError(f"segments {path}:{line}: expected three integers") from None
         if trial != len(out) + 1:
@@ -120,8 +103,6 @@ def read_segments(path: str | os.PathLike[str]) -> list[tuple[int, int]]:
                 "overlap the trial before"
             )
         out.append((start, end))
-    if not out:
-        raise InputError(f"segments {path}: no rows below the header trial,start_frame,end_frame")
     return out
 
 
@@ -155,10 +136,17 @@ class RealSessionResult:
     source_ended: bool = False
     warnings: list[str] = field(default_factory=list)
     detect_s: float = 0.0  # time spent detecting and logging frames
+    planned: int = 0  # trials in the plan
+    not_recorded: list[int] = field(default_factory=list)  # plan positions (1-based) never begun
+    labels_not_recorded: list[int] = field(default_factory=list)  # their labels, given but unused
 
     @property
     def complete_trials(self) -> int:
         return sum(t.complete for t in self.trials)
+
+    @property
+    def frames_with_markers(self) -> int:
+        return sum(t.frames_with_markers for t in self.trials)
 
 
 Ask = Callable[[str], str]
@@ -263,7 +251,7 @@ def log_frame(
     if detections:
         trial.log_transforms(
             poses,
-            parent="camera",
+            parent=CAMERA_FRAME,
             channel=ch.MARKER_POSES,
             time_ns=frame.time_ns,
         )
@@ -338,19 +326,23 @@ def record_real(
     shown every frame and every finished trial.
     """
     tell = tell or (lambda _text: None)
+    by_trial: dict[int, Label] = {}
     if ask is None:
         cuts = _cuts(plan, frames_per_trial, segments)
         by_trial = {label.trial: label for label in labels or ()}
         beyond = sorted(t for t in by_trial if t > len(cuts))
         if beyond:
-            raise InputError(f"labels: trial {beyond[0]} is past the {len(cuts)} trials to record")
+            raise InputError(
+                f"labels: trial {beyond[0]} is past the trials to record (1..{len(cuts)})"
+            )
     elif not source.realtime:
         raise InputError(
-            "--fast replays without pacing, which an operator cannot follow: use it with "
-            "--no-prompt or --labels"
+            "a source read without pacing (as fast as possible) cannot be followed by an "
+            "operator: cut and label its trials without prompts"
         )
+    check_source(source, detector)  # before the output exists: a refused source leaves nothing
     depth = queue_depth or max(8, round(source.fps))  # ~1 s of frames
-    result = RealSessionResult(Path(path), source_frame_count=source.frame_count)
+    result = RealSessionResult(Path(path), source_frame_count=source.frame_count, planned=len(plan))
     with Recorder(path, session) as rec:
         pump = _Pump(source, depth)
         pump.start()
@@ -368,7 +360,70 @@ def record_real(
             result.frames_dropped = pump.dropped
             result.frames_discarded = pump.discarded
     _check_counts(result)
+    _check_plan(result, plan, by_trial)
+    _check_markers(result)
     return result
+
+
+def check_source(source: FrameSource, detector: MarkerDetector) -> None:
+    """Refuse a source whose frames do not have the calibration's size (when the source knows
+    its size before the first frame)."""
+    k = detector.intrinsics
+    if source.frame_size is not None and source.frame_size != (k.width, k.height):
+        w, h = source.frame_size
+        raise InputError(
+            f"source {source.name}: frames are {w}x{h}, the calibration is for "
+            f"{k.width}x{k.height}: calibrate at the camera's resolution"
+        )
+
+
+def numbers(values: Sequence[int]) -> str:
+    """``1-3, 5, 7-8``: sorted integers with their runs joined."""
+    runs: list[list[int]] = []
+    for v in sorted(values):
+        if runs and v == runs[-1][-1] + 1:
+            runs[-1].append(v)
+        else:
+            runs.append([v])
+    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else f"{r[0]}" for r in runs)
+
+
+def _check_plan(
+    result: RealSessionResult, plan: Sequence[PlannedTrial], labels: Mapping[int, Label]
+) -> None:
+    """Name the planned trials that were never begun (and the labels given for them), unless
+    the operator stopped the session."""
+    missing = list(range(len(result.trials) + 1, len(plan) + 1))
+    result.not_recorded = missing
+    result.labels_not_recorded = sorted(t for t in labels if t in missing)
+    if not missing or result.interrupted:
+        return
+    why = "the source ended" if result.source_ended else "the cuts end"
+    sets = sorted({str(plan[i - 1].params) for i in missing})
+    shown = "; ".join(sets[:4]) + ("; ..." if len(sets) > 4 else "")
+    label_note = (
+        f"; their labels (trials {numbers(result.labels_not_recorded)}) are not recorded either"
+        if result.labels_not_recorded
+        else ""
+    )
+    result.warnings.append(
+        f"{why} after {len(result.trials)} of the plan's {len(plan)} trials: trials "
+        f"{numbers(missing)} ({shown}) were not recorded{label_note}"
+    )
+
+
+def _check_markers(result: RealSessionResult) -> None:
+    """Warn about trials in which no marker was seen (a wrong markers file, dictionary or
+    size, a covered camera): one line for the session when none was seen at all."""
+    if result.frames_logged and not result.frames_with_markers:
+        result.warnings.append(
+            f"no marker seen in any of the {result.frames_logged} frames logged: check the "
+            "markers file (dictionary, ids) against the printed markers, and the camera's view"
+        )
+        return
+    blind = [t for t in result.trials if t.frames and not t.frames_with_markers]
+    for t in blind:
+        result.warnings.append(f"trial {t.trial}: no marker seen in its {t.frames} frames")
 
 
 def _cuts(
@@ -378,7 +433,7 @@ def _cuts(
 ) -> list[tuple[int, int]]:
     if (frames_per_trial is None) == (segments is None):
         raise InputError(
-            "without a prompt, trials are cut by --frames-per-trial N or by --segments CSV "
+            "without prompts, trials are cut by a number of frames per trial or by segments "
             "(one of them)"
         )
     if segments is not None:
@@ -387,7 +442,7 @@ def _cuts(
         return list(segments)
     assert frames_per_trial is not None
     if frames_per_trial < 1:
-        raise InputError(f"--frames-per-trial {frames_per_trial}: expected an integer >= 1")
+        raise InputError(f"frames per trial {frames_per_trial}: expected an integer >= 1")
     n = frames_per_trial
     return [(i * n, i * n + n - 1) for i in range(len(plan))]
 
@@ -579,6 +634,11 @@ def _interactive(
                 f"Trial {trial.number}: {report.frames} frames "
                 f"({report.frames_with_markers} with markers), {report.dropped} dropped"
             )
+            if not report.frames_with_markers:
+                tell(
+                    f"Warning: no marker was seen in this trial's {report.frames} frames "
+                    "(check the camera's view and the markers file before labelling it)."
+                )
             if live.ended.is_set():
                 result.source_ended = True
             report.d = ask_label(ask, tell)
