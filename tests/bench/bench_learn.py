@@ -6,6 +6,7 @@ at or above the claimed lower bound), plus the learner's decision time per round
 
     python tests/bench/bench_learn.py [--seeds 100] [--landscapes sim-like,two peaks]
                                       [--methods paper,learn,learn-lucb,learn-elimination,optuna]
+                                      [--truth tests/bench/data/sim_truth.json]
 
 Methods, all at the paper grid (13 x 45 cells) and driven by the same trial runner:
 
