@@ -276,7 +276,9 @@ def test_doctor_lists_no_empty_torn_tail(tmp_path):
 GRID = "x=-10:10:10,phi=-20:20:20"  # 3 x 3 cells
 
 
-def sweep(out: Path, *extra: str, limit: int | None = None) -> subprocess.CompletedProcess[str]:
+def sweep(
+    out: Path, *extra: str, limit: int | None = None, timeout: float = 600
+) -> subprocess.CompletedProcess[str]:
     def file_size_limit() -> None:  # as a full disk: every write past it fails (EFBIG)
         if limit is not None:
             resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
@@ -284,7 +286,7 @@ def sweep(out: Path, *extra: str, limit: int | None = None) -> subprocess.Comple
     return subprocess.run(
         [sys.executable, "-m", "cli.main", "record", "sim", "--grid", GRID, "--reps", "3",
          "--seed", "4", "--workers", "1", "-o", str(out), *extra],
-        capture_output=True, text=True, cwd=ROOT, timeout=600, preexec_fn=file_size_limit,
+        capture_output=True, text=True, cwd=ROOT, timeout=timeout, preexec_fn=file_size_limit,
     )  # fmt: skip
 
 
@@ -298,7 +300,9 @@ def test_a_full_disk_keeps_every_ended_trial_and_resume_completes(tmp_path):
     """A file-size limit stands in for a full disk: one clear line, every ended trial
     readable, and --resume gives the uninterrupted run's table."""
     full = tmp_path / "full"
-    r = sweep(full, limit=200_000)
+    # a hang guard, not a speed target: a write failing on a closing trial's thread once left
+    # the writer thread waiting forever, and the worker was killed after 120 s
+    r = sweep(full, limit=200_000, timeout=90)
     assert r.returncode == 1, r.stderr
     lines = [line for line in r.stderr.splitlines() if line.startswith("piflog:")]
     assert lines == [

@@ -324,7 +324,7 @@ class _Images:
 
 @dataclass(frozen=True)
 class _Marker:
-    kind: str  # "trial_end" | "close" | "sync"
+    kind: str  # "trial_end" | "close" | "sync" | "abort"
     done: threading.Event | None = None
 
 
@@ -532,6 +532,8 @@ class Recorder:
                 item = self._queue.get()
                 with self._io_lock:
                     if isinstance(item, _Marker):
+                        if item.kind == "abort":  # writing failed elsewhere: just stop
+                            return
                         if item.kind == "close":
                             file_writer.finish()
                             return
@@ -609,6 +611,10 @@ class Recorder:
         if self._error is None:
             self._flush_images()
             self._queue.put(_Marker("close"))
+        elif self._thread.is_alive():
+            # a write failed on a closing trial's thread (:meth:`_write_now`): the writer
+            # thread still waits for work; without this it waited forever
+            self._queue.put(_Marker("abort"))
         self._thread.join()
         self._closed = True
         if self._error is not None:
