@@ -17,6 +17,7 @@ from piflog.errors import InputError, PiflogError
 #: module a command line needs is imported: `piflog info` need not load Rerun or OpenCV.
 COMMANDS: dict[str, str | dict[str, str]] = {
     "record": {"sim": "cli.record_sim", "real": "cli.record_real"},
+    "learn": "cli.learn",
     "analyze": "cli.analyze",
     "view": "cli.view",
     "info": "cli.info",

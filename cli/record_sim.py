@@ -140,6 +140,7 @@ def command(
     """
     # imported here: pybullet (which prints a banner) loads only for this command
     from piflog.sim.sweep import (
+        NotASweepError,
         ResumeConflictError,
         SweepConfig,
         check_new_out_dir,
@@ -180,6 +181,12 @@ def command(
             raise InputError(
                 f"{flag} conflicts with {out} (recorded with {exc.recorded}); leave it out "
                 "to resume"
+            ) from None
+        except NotASweepError as exc:
+            if not exc.learn:
+                raise
+            raise InputError(
+                f"{out}: {exc}; resume it with piflog learn --resume -o {out}"
             ) from None
     else:
         config = SweepConfig.new(

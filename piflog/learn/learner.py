@@ -171,7 +171,16 @@ class LearnConfig:
             "bandwidth": list(self.bandwidth),
             "tie_margin": self.tie_margin,
             "acquisition": self.acquisition,
+            "rivals": self.rivals,
         }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LearnConfig:
+        """The settings :meth:`to_dict` wrote (a learning session's record)."""
+        values = dict(data)
+        if "bandwidth" in values:
+            values["bandwidth"] = tuple(values["bandwidth"])
+        return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -287,7 +296,9 @@ class Learner:
 
     # ----------------------------------------------------------------- the decision
 
-    def _posterior(self) -> Posterior:
+    def posterior(self) -> Posterior:
+        """The posterior over the grid from every trial so far (model-based: the learner's
+        view, not a certificate)."""
         c = self._counts
         return posterior(
             self._pooling, c.trials, c.successes, c.force_sum, c.force_trials, self._prior_pooling
@@ -327,7 +338,7 @@ class Learner:
     def _decide_round(self) -> Round:
         number = self.rounds
         cfg = self.config
-        post = self._posterior()
+        post = self.posterior()
         rank = self._force_rank(post)
         mean = post.mean.ravel()
         counts = self._counts

@@ -44,6 +44,7 @@ CAMERA_CALIBRATION = Channel("/camera/calibration", "foxglove.CameraCalibration"
 CAMERA_IMAGE = Channel("/camera/image", "foxglove.CompressedImage", "image")
 MARKER_POSES = Channel("/markers/poses", "foxglove.FrameTransforms", "bulk")
 WORLD_TF = Channel("/world/tf", "foxglove.FrameTransforms", "bulk")
+LEARN_ROUND = Channel("/piflog/learn/round", "piflog.LearnRound", "table")
 
 ALL: tuple[Channel, ...] = (
     SESSION,
@@ -58,6 +59,7 @@ ALL: tuple[Channel, ...] = (
     CAMERA_IMAGE,
     MARKER_POSES,
     WORLD_TF,
+    LEARN_ROUND,
 )
 BY_TOPIC: dict[str, Channel] = {c.topic: c for c in ALL}
 

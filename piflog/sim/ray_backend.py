@@ -41,11 +41,31 @@ def run_on_ray(
     collect: Callable[[dict[str, Any]], None],
     stop: StopFlag,
 ) -> None:
-    """The local backend's scheduling (:class:`~piflog.sim.sweep.ShardScheduler`) on actors:
-    each actor holds up to two tasks; once ``stop`` is set no task is sent, the ones out are
-    awaited and every actor closes its shard."""
+    """The local backend's scheduling (:class:`~piflog.sim.sweep.ShardScheduler`) on actors."""
     from piflog.sim.sweep import ShardScheduler, batch_size
 
+    scheduler = ShardScheduler(todo, workers, batch_size(config, len(todo), workers), first_shard)
+
+    def on_rows(_worker: int, rows: list[dict[str, Any]]) -> None:
+        for row in rows:
+            collect(row)
+
+    serve_on_ray(config, folder, workers, scheduler.next_task, on_rows, stop)
+
+
+def serve_on_ray(
+    config: Any,
+    folder: Path | None,
+    workers: int,
+    next_task: Callable[[int], Any | None],
+    on_result: Callable[[int, Any], None],
+    stop: StopFlag,
+) -> None:
+    """:meth:`piflog.sim.pool.WorkerPool.run` on Ray actors: ``next_task(actor)`` (None:
+    nothing for it now) is handed out, each actor holding up to two tasks, and
+    ``on_result(actor, rows)`` called here, until no actor holds a task and none gets one
+    (a result may bring new tasks: every idle actor is asked again after each). Once ``stop``
+    is set no task is sent, the ones out are awaited and every actor closes its shard."""
     ray = _import_ray()
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     started = False
@@ -75,14 +95,11 @@ def run_on_ray(
         actor_cls = ray.remote(num_cpus=1)(_Actor)
         out = None if folder is None or not config.record else str(folder)
         actors = [actor_cls.remote(config, out) for _ in range(workers)]
-        scheduler = ShardScheduler(
-            todo, workers, batch_size(config, len(todo), workers), first_shard
-        )
         pending: dict[Any, int] = {}  # task ref -> actor
 
         def feed(k: int) -> None:
             while not stop.is_set() and sum(1 for a in pending.values() if a == k) < IN_FLIGHT:
-                task = scheduler.next_task(k)
+                task = next_task(k)
                 if task is None:
                     return
                 pending[actors[k].handle.remote(task)] = k
@@ -92,9 +109,8 @@ def run_on_ray(
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.25)
             for ref in ready:
-                k = pending.pop(ref)
-                for row in ray.get(ref):
-                    collect(row)
+                on_result(pending.pop(ref), ray.get(ref))
+            for k in range(workers):
                 feed(k)
         ray.get([a.close.remote() for a in actors])
     finally:

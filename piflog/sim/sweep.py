@@ -52,6 +52,8 @@ from piflog.sim.trial import TRIAL_SLOT_NS, TrialResult, TrialSpec, record_trial
 
 SHARD_PATTERN = re.compile(r"^shard-(\d+)\.mcap$")
 SWEEP_FORMAT = "piflog.sim.sweep/1"
+#: A learning session's shards (``piflog learn``): the same trials, chosen round by round.
+LEARN_FORMAT = "piflog.learn/1"
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,9 @@ class SweepConfig:
     record: bool = True  # False: run the physics only (benchmark baseline), write nothing
     servo: bool = False  # visual servoing (piflog.sim.servo) before each action
     blind: bool = False  # servo without the final crate update from M2
+    #: a learning session's own settings (``piflog learn``): its trials are chosen round by
+    #: round, not ``reps`` on every cell; the session record then says so
+    learn: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.reps < 1:
@@ -83,33 +88,38 @@ class SweepConfig:
     def session_info(self, shard: int, intrinsics: Any = None) -> SessionInfo:
         """The session record: the whole scene under ``scene`` (and its noise and markers at
         the top, where every session keeps them), the sweep's own options under ``extra``."""
+        extra: dict[str, Any] = {
+            "format": SWEEP_FORMAT if self.learn is None else LEARN_FORMAT,
+            "base_ns": self.base_ns,
+            "image_rate_hz": self.image_rate_hz,
+            "servo": self.servo,
+        }
+        if self.learn is not None:
+            extra["learn"] = self.learn
         return SessionInfo(
             source="sim",
             session_id=self.session_id,
             seed=self.seed,
             grid=self.grid,
-            reps=self.reps,
+            reps=self.reps if self.learn is None else None,
             noise=self.scene.noise,
             scene=self.scene.to_dict(),
             markers=self.scene.markers.to_dict(),
             camera=intrinsics,
             blind=self.blind,
             shard=shard,
-            notes="piflog record sim",
-            extra={
-                "format": SWEEP_FORMAT,
-                "base_ns": self.base_ns,
-                "image_rate_hz": self.image_rate_hz,
-                "servo": self.servo,
-            },
+            notes="piflog record sim" if self.learn is None else "piflog learn",
+            extra=extra,
         )
 
     @classmethod
     def from_session(cls, session: dict[str, Any]) -> SweepConfig:
         """The config a session record describes (for ``--resume``)."""
         extra = session.get("extra") or {}
+        if extra.get("format") == LEARN_FORMAT:
+            raise NotASweepError("recording is a learning session, not a sweep", learn=True)
         if extra.get("format") != SWEEP_FORMAT or session.get("source") != "sim":
-            raise InputError("recording is not a piflog sim sweep (no sweep record to resume)")
+            raise NotASweepError("recording is not a piflog sim sweep (no sweep record to resume)")
         return cls(
             grid=Grid.from_dict(session["grid"]),
             reps=int(session["reps"]),
@@ -123,17 +133,27 @@ class SweepConfig:
         )
 
 
+class NotASweepError(InputError):
+    """A folder to resume holds no sweep (``learn``: it holds a learning session)."""
+
+    def __init__(self, message: str, *, learn: bool = False) -> None:
+        super().__init__(message)
+        self.learn = learn
+
+
+def trial_spec(config: SweepConfig, params: ActionParams, rep: int, index: int) -> TrialSpec:
+    """Trial ``rep`` of set ``params``: its seed ``trial_seed(seed, params, rep)`` and the
+    perturbation drawn from it; ``index`` is its slot on the virtual clock."""
+    seed = trial_seed(config.seed, params, rep)
+    pert = config.scene.noise.sample(np.random.default_rng(seed))
+    return TrialSpec(params=params, rep=rep, seed=seed, index=index, perturbation=pert)
+
+
 def plan_trials(config: SweepConfig) -> list[TrialSpec]:
     """Every trial of the sweep, in the fixed order (cells x-major, repetitions 1..reps), each
     with its seed and perturbation drawn from it."""
-    specs = []
-    for i, (params, rep) in enumerate(
-        (params, rep) for params in config.grid.cells() for rep in range(1, config.reps + 1)
-    ):
-        seed = trial_seed(config.seed, params, rep)
-        pert = config.scene.noise.sample(np.random.default_rng(seed))
-        specs.append(TrialSpec(params=params, rep=rep, seed=seed, index=i, perturbation=pert))
-    return specs
+    order = ((params, rep) for params in config.grid.cells() for rep in range(1, config.reps + 1))
+    return [trial_spec(config, params, rep, i) for i, (params, rep) in enumerate(order)]
 
 
 def clock_origin(trials: int, now_ns: int | None = None) -> int:
@@ -370,13 +390,15 @@ class SweepSummary:
 
 
 def check_new_out_dir(folder: Path) -> None:
-    """A new sweep's folder must not exist (piflog never overwrites) and needs its parent."""
+    """A new sweep's (or learning run's) folder must not exist (piflog never overwrites) and
+    needs its parent."""
     if folder.is_dir():
-        raise RecordingExistsError(f"{folder}: already exists; piflog never overwrites a sweep")
+        raise RecordingExistsError(
+            f"{folder}: already exists; piflog never overwrites a recording folder"
+        )
     if folder.exists():
         raise RecordingExistsError(
-            f"{folder}: is a file; a sweep writes a new folder of shards, and piflog never "
-            "overwrites"
+            f"{folder}: is a file; a run writes a new folder of shards, and piflog never overwrites"
         )
     if not folder.parent.is_dir():
         raise InputError(f"{folder}: folder {folder.parent} does not exist")

@@ -192,6 +192,19 @@ def live_camera_layout(root: str) -> rrb.Horizontal:
     )
 
 
+def live_learn_layout(root: str) -> rrb.Horizontal:
+    """A learning run: the posterior map with each round's chosen sets, the leader's bound."""
+    return rrb.Horizontal(
+        rrb.Spatial2DView(origin=f"{root}/posterior", name="posterior success (x →, φ ↓)"),
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"{root}/leader", name="leader: estimate and bound"),
+            rrb.TextLogView(origin=f"{root}/log", name="rounds"),
+        ),
+        column_shares=[3, 2],
+        name="learn",
+    )
+
+
 def _live(root: rrb.Container, timeline: str) -> rrb.Blueprint:
     return rrb.Blueprint(
         root,
@@ -204,6 +217,11 @@ def _live(root: rrb.Container, timeline: str) -> rrb.Blueprint:
 def live_sweep_blueprint(root: str) -> rrb.Blueprint:
     """A sweep while it runs: the success and force maps fill in, the counts climb."""
     return _live(live_sweep_layout(root), "trials_done")
+
+
+def live_learn_blueprint(root: str) -> rrb.Blueprint:
+    """A learning run while it runs: round by round."""
+    return _live(live_learn_layout(root), "learn_round")
 
 
 def live_camera_blueprint(root: str, sweep_root: str | None = None) -> rrb.Blueprint:

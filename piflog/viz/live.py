@@ -278,6 +278,95 @@ class LiveSweep:
             self.warnings.extend(close_stream(self.stream))
 
 
+class LiveLearn:
+    """A learning run round by round (``piflog learn --rerun``): the posterior success map
+    filling in (rows phi, columns x, as :class:`LiveSweep`), each round's chosen sets drawn
+    over it (the leader in blue), and the leader's estimate and certified lower bound over the
+    rounds."""
+
+    def __init__(
+        self,
+        grid: Grid,
+        *,
+        spawn: bool = True,
+        connect: str | None = None,
+        save: str | Path | None = None,
+        root: str = f"{LIVE_ROOT}/learn",
+    ) -> None:
+        self.grid = grid
+        self.root = root
+        self.warnings: list[str] = []
+        self.stream = live_stream(
+            "piflog_learn",
+            spawn=spawn,
+            connect=connect,
+            save=save,
+            blueprint=blueprints.live_learn_blueprint(root),
+        )
+        self._x = {round(x, 6): i for i, x in enumerate(grid.x_mm)}
+        self._phi = {round(p, 6): i for i, p in enumerate(grid.phi_deg)}
+        for name, color in (("estimate", (30, 120, 220)), ("lower_bound", (30, 170, 60))):
+            self.stream.log(
+                f"{root}/leader/{name}",
+                rr.SeriesLines(names=[name.replace("_", " ")], colors=[color]),
+                static=True,
+            )
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _centre(self, cell: Mapping[str, Any]) -> tuple[float, float] | None:
+        col = self._x.get(round(float(cell["x_mm"]), 6))
+        row = self._phi.get(round(float(cell["phi_deg"]), 6))
+        if col is None or row is None:
+            return None
+        return ((col + 0.5) * CELL_PX, (row + 0.5) * CELL_PX)
+
+    def round_done(self, record: Mapping[str, Any], posterior_mean: np.ndarray) -> None:
+        """Draw one round: ``record`` is its decision (schema LearnRound), ``posterior_mean``
+        the posterior success per cell after it (shape: the grid's, x by phi)."""
+        rec = self.stream
+        rec.set_time("learn_round", sequence=int(record["round"]))
+        image = _blocks(_colorize(np.asarray(posterior_mean).T, 0.0, 1.0, _SUCCESS_STOPS))
+        rec.log(f"{self.root}/posterior", rr.Image(image))
+        chosen = [c for c in (self._centre(c) for c in record.get("chosen", ())) if c]
+        rec.log(
+            f"{self.root}/posterior/chosen",
+            rr.Points2D(chosen, radii=CELL_PX / 4, colors=[(255, 255, 255)]),
+        )
+        leader = record.get("leader")
+        at = self._centre(leader) if leader else None
+        if leader and at:
+            rec.log(
+                f"{self.root}/posterior/leader",
+                rr.Points2D([at], radii=CELL_PX / 2.5, colors=[(30, 120, 220)]),
+            )
+            rec.log(f"{self.root}/leader/estimate", rr.Scalars(float(leader["estimate"])))
+            rec.log(f"{self.root}/leader/lower_bound", rr.Scalars(float(leader["lower_bound"])))
+            text = (
+                f"round {record['round']}: {record['trials']} trials; leader "
+                f"x={leader['x_mm']:g},phi={leader['phi_deg']:g} {leader['successes']}/"
+                f"{leader['trials']}, certified >= {leader['lower_bound']:.2f}; "
+                f"{len(record.get('chosen', ()))} trials chosen"
+            )
+        else:
+            text = f"round {record['round']}: the initial design"
+        if record.get("stop"):
+            text += f"; stopped: {record['stop']}"
+        rec.log(f"{self.root}/log", rr.TextLog(text))
+
+    def close(self) -> None:
+        self.warnings.extend(close_stream(self.stream))
+
+
 class LiveCamera:
     """The camera at the robot: frames (as recorded, no re-encoding), detections drawn over
     them, detected marker frames, visual-servoing error."""

@@ -1,0 +1,269 @@
+"""`piflog learn`: the paper's incremental learning on the simulator, with a certified answer."""
+
+from __future__ import annotations
+
+import contextlib
+import secrets
+import shlex
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+from rich.markup import escape
+from rich.table import Table
+
+from cli.common import ConnectOption, RerunOption, console, interrupted, plural, progress, warn
+from piflog.errors import InputError, RecordingExistsError
+from piflog.model import Grid
+from piflog.scene import SceneConfig
+
+if TYPE_CHECKING:
+    from piflog.learn.learner import Learner, Round
+
+
+def command(
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "-o",
+            "--out",
+            help="Output folder: the trials' shards, the round records, learn.json. Default: "
+            "recordings/learn-<UTC timestamp>/. An existing folder is refused unless --resume.",
+            show_default=False,
+        ),
+    ] = None,
+    grid: Annotated[
+        str | None,
+        typer.Option(
+            "--grid",
+            help="paper (13 x 45 cells), coarse (7 x 12) or a SPEC like "
+            "'x=-30:30:5,phi=-44:44:2' (mm, deg): the sets to choose among. Default: paper.",
+            show_default=False,
+        ),
+    ] = None,
+    budget: Annotated[
+        int | None,
+        typer.Option(
+            "--budget",
+            help="Trials at most. Default: 731, a quarter of the paper's 2925.",
+            show_default=False,
+        ),
+    ] = None,
+    target: Annotated[
+        float | None,
+        typer.Option(
+            "--target",
+            help="Stop once the leader's certified lower bound reaches this success "
+            "probability (0 < P < 1). Default: none (stop on separation or budget).",
+            show_default=False,
+        ),
+    ] = None,
+    confidence: Annotated[
+        float | None,
+        typer.Option(
+            "--confidence",
+            help="Confidence of the certified bounds. Default: 0.95.",
+            show_default=False,
+        ),
+    ] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            "--seed",
+            help="Session seed: every decision and each trial's noise derive from it. "
+            "Default: a random one (printed and recorded).",
+            show_default=False,
+        ),
+    ] = None,
+    scene: Annotated[
+        Path | None,
+        typer.Option(
+            "--scene",
+            help="A scene file (`piflog scene -o FILE`). Default: the built-in scene.",
+            show_default=False,
+        ),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            "--workers",
+            help="Worker processes (Ray actors with --backend ray). Default: every core. The "
+            "decisions do not depend on it.",
+            show_default=False,
+        ),
+    ] = None,
+    backend: Annotated[
+        str,
+        typer.Option(
+            "--backend",
+            help="local (worker processes) or ray (extra piflog\\[ray]; RAY_ADDRESS selects "
+            "a cluster).",
+        ),
+    ] = "local",
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume",
+            help="Continue the run in -o DIR (after a crash or Ctrl-C) with the decisions an "
+            "uninterrupted run would have made; its settings come from DIR.",
+        ),
+    ] = False,
+    rerun: RerunOption = False,
+    connect: ConnectOption = None,
+) -> None:
+    """Find the best parameter set with a fraction of the grid's trials, and say how sure.
+
+    The paper's "incremental statistical learning": a first round tries a sub-grid once each,
+    then each round of 16 trials goes where the decision is made (top-two Thompson sampling on
+    a kernel-pooled posterior: the cells that may be best, and their strongest rivals). Among
+    sets tied in success (within 0.02) the lower contact force wins. It stops when the
+    leader's certified lower bound reaches --target, when no rival's upper bound exceeds the
+    leader's lower bound by more than epsilon = 0.02, or when --budget is spent.
+
+    The certificate: the leader's own raw counts in Robbins' beta-binomial mixture confidence
+    sequence at level (1 - confidence) / cells, valid although trials were chosen adaptively
+    and the leader picked among every set. Every trial is recorded as a sweep's (analyze and
+    view read DIR as usual), each round's decision on /piflog/learn/round, the result in
+    DIR/learn.json. Ctrl-C stops cleanly; --resume continues.
+    """
+    from piflog.learn.learner import LearnConfig
+    from piflog.learn.run import LearnSession, ResumeMismatchError, resume_session, run_learning
+    from piflog.sim.sweep import check_new_out_dir
+
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers {workers}: expected an integer >= 1")
+    if backend not in ("local", "ray"):
+        raise InputError(f"--backend {backend!r}: expected local or ray")
+    if budget is not None and budget < 1:
+        raise InputError(f"--budget {budget}: expected a whole number of trials >= 1")
+    if target is not None and not 0 < target < 1:
+        raise InputError(f"--target {target:g}: expected a success probability, 0 < P < 1")
+    if confidence is not None and not 0 < confidence < 1:
+        raise InputError(f"--confidence {confidence:g}: expected a probability, 0 < C < 1")
+    parsed_grid = Grid.parse(grid) if grid is not None else None
+    scene_config = SceneConfig.load(scene) if scene is not None else None
+    if resume:
+        if out is None:
+            raise InputError("--resume needs -o DIR: the learning folder to continue")
+        try:
+            session = resume_session(
+                out,
+                grid=parsed_grid,
+                seed=seed,
+                scene=scene_config,
+                budget=budget,
+                target=target,
+                confidence=confidence,
+            )
+        except ResumeMismatchError as exc:
+            raise InputError(f"--{exc.name} {exc}; leave it out to resume") from None
+    else:
+        defaults = LearnConfig()
+        session = LearnSession.new(
+            parsed_grid or Grid.paper(),
+            seed=secrets.randbelow(2**31) if seed is None else seed,
+            config=LearnConfig(
+                budget=defaults.budget if budget is None else budget,
+                target=target,
+                confidence=defaults.confidence if confidence is None else confidence,
+            ),
+            scene=scene_config or SceneConfig(),
+        )
+        if out is None:
+            out = Path("recordings") / time.strftime("learn-%Y%m%dT%H%M%SZ", time.gmtime())
+            out.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            check_new_out_dir(out)
+        except RecordingExistsError as exc:
+            hint = "--resume continues it, or" if out.is_dir() else "give"
+            raise RecordingExistsError(f"{exc} ({hint} another -o)") from None
+    live: Any = None
+    if rerun or connect:
+        from piflog.viz.live import LiveLearn, LiveViewUnavailable
+
+        try:
+            live = LiveLearn(session.grid, spawn=rerun, connect=connect)
+        except LiveViewUnavailable as exc:
+            warn([f"{exc}: learning without the live view"])
+    bar = progress()
+    task = bar.add_task("learn", total=session.config.budget, rate="")
+
+    def leader_text(learner: Learner) -> str:
+        lead = learner.records[-1]["leader"] if learner.records else None
+        if lead is None:
+            return "initial design"
+        return (
+            f"leader x={lead['x_mm']:g},phi={lead['phi_deg']:g} "
+            f"{lead['successes']}/{lead['trials']}, certified >= {lead['lower_bound']:.2f}"
+        )
+
+    def on_start(learner: Learner) -> None:
+        bar.update(task, completed=learner.trials_used, rate=leader_text(learner))
+        if learner.trials_used:
+            console.print(
+                f"resuming {out}: {plural(learner.trials_used, 'trial')} recorded, "
+                f"{plural(learner.rounds, 'round')} complete",
+                markup=False,
+            )
+
+    def on_trial(_row: dict[str, Any]) -> None:
+        bar.advance(task)
+
+    def on_round(plan: Round, learner: Learner) -> None:
+        bar.update(task, rate=leader_text(learner))
+        if live is not None:
+            live.round_done(learner.records[-1], learner.posterior().mean)
+
+    assert out is not None
+    with contextlib.ExitStack() as stack:
+        if live is not None:
+            stack.callback(live.close)
+        with bar:
+            summary = run_learning(
+                session,
+                out,
+                workers=workers,
+                resume=resume,
+                backend=backend,
+                on_start=on_start,
+                on_trial=on_trial,
+                on_round=on_round,
+            )
+    if live is not None:
+        warn(live.warnings)
+    if summary.stopped_by is not None:
+        command_line = f"piflog learn --resume -o {shlex.quote(str(out))}"
+        raise interrupted(
+            summary.stopped_by,
+            f"{plural(summary.result['trials_used'], 'trial')} kept, every shard closed; "
+            f"resume with: {command_line}",
+        )
+    _print_result(summary.result, out, summary.elapsed_s, summary.ran)
+
+
+def _print_result(result: dict[str, Any], out: Path, elapsed_s: float, ran: int) -> None:
+    best = result["best"]
+    table = Table(title=f"learn: the best set ({result['stopped']})")
+    for name in ("x [mm]", "phi [deg]", "trials", "successes", "rate", "certified", "force [N]"):
+        table.add_column(escape(name), justify="right")
+    if best is not None:
+        force = best["mean_force_n"]
+        table.add_row(
+            f"{best['x_mm']:g}",
+            f"{best['phi_deg']:g}",
+            str(best["trials"]),
+            str(best["successes"]),
+            f"{best['success_rate']:.2f}",
+            escape(f"[{best['lower_bound']:.2f}, {best['upper_bound']:.2f}]"),
+            "-" if force is None else f"{force:.0f}",
+        )
+    console.print(table)
+    console.print(
+        f"{plural(result['trials_used'], 'trial')} in {plural(result['rounds'], 'round')} "
+        f"({ran} run now, {elapsed_s:.1f} s), stopped: {result['stopped']}; the bound: "
+        f"{result['bound']} at {result['confidence']:g} confidence over every set; seed "
+        f"{result['seed']} -> {out / 'learn.json'}",
+        markup=False,
+        soft_wrap=True,
+    )

@@ -1,0 +1,163 @@
+"""`piflog learn` end to end on real pybullet: recording, determinism, kill -9 and resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jsonschema
+import polars as pl
+import pytest
+
+from piflog.learn.run import read_rounds
+from piflog.recording import open_dataset
+from piflog.recording.channels import json_schema
+
+ROOT = Path(__file__).resolve().parent.parent
+GRID = "x=-5:5:5,phi=-40:-28:4"  # 3 x 4 cells around the best region
+COLUMNS = ["key", "x_mm", "phi_deg", "rep", "seed", "success", "d", "max_contact_force_n",
+           "start_ns"]  # fmt: skip
+
+
+def piflog(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "cli.main", *args],
+        capture_output=True, text=True, cwd=ROOT, timeout=timeout,
+        env={**os.environ, "CI": "true"},
+    )  # fmt: skip
+
+
+def learn(out: Path, *extra: str, workers: int = 2) -> subprocess.CompletedProcess[str]:
+    return piflog("learn", "--grid", GRID, "--budget", "40", "--seed", "3",
+                  "--workers", str(workers), "-o", str(out), *extra)  # fmt: skip
+
+
+def table(out: Path) -> pl.DataFrame:
+    """The trial table, start times as clock slots (a run's clock starts when it does)."""
+    ds = open_dataset(out)
+    (session,) = ds.sessions()
+    slot = (pl.col("start_ns") - session["extra"]["base_ns"]) // 10_000_000_000
+    return ds.trials().select(COLUMNS).with_columns(slot.alias("start_ns")).sort("key")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("learn") / "run"
+    r = learn(out)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_learn_records_every_trial_round_and_its_result(reference: Path) -> None:
+    result = json.loads((reference / "learn.json").read_text())
+    assert result["trials_used"] == 40 and result["stopped"] in ("budget", "separated", "target")
+    assert result["bound"] == "robbins-beta-binomial-mixture" and result["seed"] == 3
+    best = result["best"]
+    assert 0 <= best["lower_bound"] <= best["success_rate"] <= best["upper_bound"] <= 1
+    ds = open_dataset(reference)
+    (session,) = ds.sessions()
+    assert session["extra"]["format"] == "piflog.learn/1"
+    assert session["extra"]["learn"]["config"]["budget"] == 40
+    trials = ds.trials()
+    assert trials.height == 40 and trials["key"].n_unique() == 40
+    # the leader's counts in learn.json are its raw counts in the trial table
+    cell = trials.filter((pl.col("x_mm") == best["x_mm"]) & (pl.col("phi_deg") == best["phi_deg"]))
+    assert (cell.height, int(cell["success"].sum())) == (best["trials"], best["successes"])
+    rounds = read_rounds(reference)
+    assert [r["round"] for r in rounds] == list(range(len(rounds)))
+    schema = json_schema("LearnRound")
+    for record in rounds:
+        jsonschema.validate(record, schema)
+    assert sum(len(r["chosen"]) for r in rounds) == 40 and rounds[-1]["chosen"] == []
+    assert rounds[-1]["stop"] == result["stopped"]
+    assert rounds[-1]["leader"]["x_mm"] == best["x_mm"]
+
+
+def test_analyze_and_view_read_a_learning_folder(reference: Path, tmp_path: Path) -> None:
+    r = piflog("analyze", str(reference), "-o", str(tmp_path / "analysis"), "--no-displacement")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "analysis" / "summary.json").read_text())
+    assert summary["counts"]["sim_trials"] == 40
+    key = open_dataset(reference).trials()["key"][0]
+    r = piflog("view", str(reference), "--trial", key, "-o", str(tmp_path / "one.rrd"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "one.rrd").stat().st_size > 0
+
+
+def test_same_seed_same_trial_table_whatever_the_workers(reference: Path, tmp_path: Path) -> None:
+    one = tmp_path / "one-worker"
+    r = learn(one, workers=1)
+    assert r.returncode == 0, r.stderr
+    assert table(one).equals(table(reference))
+    assert read_rounds(one) == read_rounds(reference)
+
+
+def test_kill_9_then_resume_makes_the_uninterrupted_decisions(
+    reference: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli.main", "learn", "--grid", GRID, "--budget", "40", "--seed",
+         "3", "--workers", "2", "-o", str(out)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+        env={**os.environ, "CI": "true"},
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            shards = list(out.glob("shard-*.mcap")) if out.is_dir() else []
+            if shards and sum(f.stat().st_size for f in shards) > 150_000:  # ~10 trials in
+                break
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    kept = open_dataset(out).trials().height
+    assert 0 < kept < 40, kept  # killed mid-run
+    r = learn(out, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert "resuming" in r.stdout
+    assert table(out).equals(table(reference))
+    assert read_rounds(out) == read_rounds(reference)
+    for name in ("best", "trials_used", "rounds", "stopped"):
+        assert (
+            json.loads((out / "learn.json").read_text())[name]
+            == json.loads((reference / "learn.json").read_text())[name]
+        )
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--budget", "0"), "--budget 0: expected a whole number of trials >= 1"),
+        (("--target", "1.2"), "--target 1.2: expected a success probability, 0 < P < 1"),
+        (("--target", "0"), "--target 0: expected a success probability"),
+        (("--confidence", "1"), "--confidence 1: expected a probability"),
+        (("--grid", "x=1,phi"), "grid spec"),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_nothing(
+    tmp_path: Path, args: tuple[str, ...], message: str
+) -> None:
+    out = tmp_path / "run"
+    r = piflog("learn", *args, "-o", str(out))
+    assert r.returncode == 2 and message in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    assert not out.exists()
+
+
+def test_an_existing_folder_needs_resume_and_resume_keeps_its_settings(
+    reference: Path, tmp_path: Path
+) -> None:
+    before = sorted(p.name for p in reference.iterdir())
+    r = learn(reference)
+    assert r.returncode == 2 and "already exists" in r.stderr and "--resume" in r.stderr
+    r = learn(reference, "--resume", "--budget", "50")
+    assert r.returncode == 2 and "--budget" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    r = piflog("record", "sim", "--resume", "-o", str(reference))
+    assert r.returncode == 2 and "piflog learn --resume" in r.stderr, r.stderr
+    assert sorted(p.name for p in reference.iterdir()) == before
