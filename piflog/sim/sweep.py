@@ -519,7 +519,7 @@ def run_sweep(
 
                 run_on_ray(config, todo, folder, n_workers, first_shard, collect, flag)
             else:
-                _run_local(config, todo, folder, n_workers, first_shard, collect, flag)
+                run_local(config, todo, folder, n_workers, first_shard, collect, flag)
         elapsed = time.perf_counter() - t0
     if created and folder is not None and not existing_shards(folder):
         # stopped before a worker opened its shard: nothing was recorded, leave nothing behind
@@ -548,7 +548,7 @@ def run_sweep(
     )
 
 
-def _run_local(
+def run_local(
     config: SweepConfig,
     todo: Sequence[TrialSpec],
     folder: Path | None,
@@ -557,6 +557,10 @@ def _run_local(
     collect: Callable[[dict[str, Any]], None],
     stop: StopFlag,
 ) -> None:
+    """Run the trials ``todo`` on ``workers`` worker processes, into shards numbered from
+    ``first_shard`` in ``folder`` (None, or ``config.record`` False: nothing is written);
+    ``collect(row)`` here after each. Any list of trials will do (a benchmark's points), not
+    only a sweep's plan."""
     scheduler = ShardScheduler(todo, workers, batch_size(config, len(todo), workers), first_shard)
     out = folder if config.record else None
 

@@ -30,7 +30,8 @@ import numpy as np
 
 from piflog.model import ActionParams, Grid
 from piflog.scene import SceneConfig
-from piflog.sim.sweep import SweepConfig
+from piflog.sim.pool import StopFlag
+from piflog.sim.sweep import SweepConfig, plan_trials, run_local
 
 CACHE = Path(__file__).parent / "data" / "sim_truth.json"
 GRID_REPS = 40
@@ -72,10 +73,8 @@ def run_rows(
         grid, reps=reps, seed=seed, record=False, scene=scene or SceneConfig(), **options
     )
     # a grid spans every x-phi combination: run only the points asked for
-    from piflog.sim import sweep as sw
-
-    plan = [s for s in sw.plan_trials(config) if (s.params.x_mm, s.params.phi_deg) in wanted]
-    sw._run_local(config, plan, None, workers, 0, rows.append)
+    plan = [s for s in plan_trials(config) if (s.params.x_mm, s.params.phi_deg) in wanted]
+    run_local(config, plan, None, workers, 0, rows.append, StopFlag())
     return rows
 
 

@@ -1,0 +1,197 @@
+"""The learner against the paper's sweep and Optuna, part 2: on the simulator itself.
+
+    python tests/bench/bench_learn_sim.py                 # 10 seeds, every method (~20 min)
+    python tests/bench/bench_learn_sim.py --seeds 3 --methods learn
+
+Ground truth: tests/bench/sim_truth.py's cache (40 reps on every paper cell, 400 fresh reps on
+the ~20 best cells); every method's pick is re-tested with 400 fresh trials (added to the
+cache), so regrets of 0.03 are resolved (a 400-rep rate has a standard error of ~0.011).
+
+Per seed (session seed 100 + k), each method runs on the default simulator as a user would:
+
+- ``paper``: ``piflog record sim`` of the paper grid x 5 reps (2925 trials, recorded, 2
+  workers; its wall time is printed, target <= 120 s), then ``piflog analyze``'s best set (a
+  point of the fine grid, re-tested where it lies);
+- ``learn``: ``piflog learn`` at its defaults (731 trials, recorded, 2 workers): its pick and
+  the bound it claims;
+- ``optuna``: Optuna's TPE sampler (what a user would reach for) over the paper grid's cells,
+  each of its 146 trials 5 simulated repetitions of one set scored by their success rate
+  (730 trials, one worker in this process): ``study.best_params``.
+
+The certificate of the paper's and Optuna's picks is computed afterwards from the pick's own
+raw counts (the nearest tested cell's for the paper's point), exactly as the learner computes
+its own: Robbins' mixture confidence sequence at level (1 - 0.95) / 585. Printed per method:
+trials used, the 400-rep truth at the pick (median, worst), regret against the best cell
+(median, worst), certificate coverage (share of seeds with truth >= the claimed bound) and the
+median claimed bound.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from sim_truth import Truth, load, retest, truth_at
+
+from piflog.analysis.run import analyze
+from piflog.learn.bounds import certified_bounds
+from piflog.learn.learner import LearnConfig
+from piflog.learn.run import LearnSession, run_learning
+from piflog.model import ActionParams, Grid
+from piflog.recording import open_dataset
+from piflog.sim.sweep import SweepConfig, SweepWorker, run_sweep, trial_spec
+
+CONFIDENCE = 0.95
+CELLS = len(Grid.paper())
+
+
+def certificate(successes: int, trials: int) -> float:
+    low, _ = certified_bounds(np.array([successes]), np.array([trials]), CONFIDENCE, CELLS)
+    return float(low[0])
+
+
+def paper(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
+    folder = tmp / f"sweep-{seed}"
+    config = SweepConfig.new(Grid.paper(), reps=5, seed=seed)
+    t0 = time.perf_counter()
+    run_sweep(config, folder, workers=workers)
+    sweep_s = time.perf_counter() - t0
+    result = analyze(open_dataset(folder), displacement=False)
+    best = result.best
+    assert best is not None
+    cell = best.cell
+    return {
+        "pick": (round(best.x_mm, 3), round(best.phi_deg, 3)),
+        "trials": result.table.height,
+        "lower": certificate(int(cell["successes"]), int(cell["trials"])),
+        "sweep_s": sweep_s,
+    }
+
+
+def learn(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
+    session = LearnSession.new(Grid.paper(), seed=seed)
+    summary = run_learning(session, tmp / f"learn-{seed}", workers=workers)
+    best = summary.result["best"]
+    return {
+        "pick": (best["x_mm"], best["phi_deg"]),
+        "trials": summary.result["trials_used"],
+        "lower": best["lower_bound"],
+        "stop": summary.result["stopped"],
+    }
+
+
+def optuna_tpe(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    grid = Grid.paper()
+    config = SweepConfig.new(grid, reps=5, seed=seed, record=False)
+    worker = SweepWorker(config, None)
+    done: dict[ActionParams, list[bool]] = {}
+    trials = 0
+
+    def objective(trial: optuna.Trial) -> float:
+        nonlocal trials
+        cell = ActionParams(
+            grid.x_mm[trial.suggest_int("x", 0, len(grid.x_mm) - 1)],
+            grid.phi_deg[trial.suggest_int("phi", 0, len(grid.phi_deg) - 1)],
+        )
+        have = done.setdefault(cell, [])
+        specs = [trial_spec(config, cell, len(have) + k, 0) for k in range(1, 6)]
+        rows = worker.run_batch(specs)
+        trials += len(rows)
+        outcomes = [bool(r["success"]) for r in rows]
+        have += outcomes
+        return sum(outcomes) / len(outcomes)
+
+    try:
+        study = optuna.create_study(
+            direction="maximize", sampler=optuna.samplers.TPESampler(seed=seed)
+        )
+        study.optimize(objective, n_trials=LearnConfig().budget // 5)
+    finally:
+        worker.close()
+    best = study.best_params
+    pick = ActionParams(grid.x_mm[best["x"]], grid.phi_deg[best["phi"]])
+    outcomes = done[pick]
+    return {
+        "pick": (pick.x_mm, pick.phi_deg),
+        "trials": trials,
+        "lower": certificate(sum(outcomes), len(outcomes)),
+    }
+
+
+METHODS = {"paper": paper, "learn": learn, "optuna": optuna_tpe}
+
+
+def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
+    best = truth.best()
+    print(
+        f"\nthe best cell: x={best.x_mm:g}, phi={best.phi_deg:g}, {best.rate:.3f} "
+        f"({best.successes}/{best.trials}); every pick re-tested with 400 fresh trials"
+    )
+    print(
+        f"  {'method':8s} {'seeds':>5s} {'trials':>7s} {'truth med':>9s} {'truth min':>9s} "
+        f"{'regret med':>10s} {'regret max':>10s} {'coverage':>8s} {'bound med':>9s}"
+    )
+    for name in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in rows if r["method"] == name]
+        t = np.array([r["truth"] for r in mine])
+        regret = best.rate - t
+        print(
+            f"  {name:8s} {len(mine):5d} {np.mean([r['trials'] for r in mine]):7.0f} "
+            f"{np.median(t):9.3f} {t.min():9.3f} {np.median(regret):10.3f} {regret.max():10.3f} "
+            f"{np.mean([r['truth'] >= r['lower'] for r in mine]):8.0%} "
+            f"{np.median([r['lower'] for r in mine]):9.3f}"
+        )
+    sweeps = [r["sweep_s"] for r in rows if "sweep_s" in r]
+    if sweeps:
+        print(
+            f"  the paper sweep (2925 trials, recorded, 2 workers): median {np.median(sweeps):.0f} "
+            f"s, fastest {min(sweeps):.0f} s   (target <= 120 s)"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", type=Path, help="also write the rows here")
+    args = ap.parse_args(argv)
+    truth = load()
+    t0 = time.perf_counter()
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs", flush=True)
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="piflog-bench-learn-") as tmp:
+        for k in range(args.seeds):
+            seed = 100 + k
+            for name in args.methods.split(","):
+                got = METHODS[name](seed, Path(tmp), args.workers)
+                retest(truth, [got["pick"]], workers=args.workers)
+                cell = truth_at(truth, *got["pick"])
+                rows.append({"method": name, "seed": seed, "truth": cell.rate, **got})
+                print(
+                    f"[{time.perf_counter() - t0:6.0f} s] seed {seed} {name}: pick "
+                    f"{got['pick']}, truth {cell.rate:.3f}, bound {got['lower']:.3f}, "
+                    f"{got['trials']} trials",
+                    flush=True,
+                )
+    report(truth, rows)
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=1, default=str) + "\n")
+    print(f"\n{time.perf_counter() - t0:.0f} s in all")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
