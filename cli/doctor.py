@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, err_console, progress
+from cli.common import console, err_console, plural, progress
 from piflog.errors import RecordingExistsError
 from piflog.recording.doctor import DoctorReport, check_recording, recover_recording
 from piflog.recording.mcapio import check_magic
@@ -62,8 +62,8 @@ def command(
     _print_report(report)
     if recovery is not None:
         console.print(
-            f"recovered: {recovery.out} ({recovery.messages} messages in {recovery.chunks} "
-            "chunks, indexed)",
+            f"recovered: {recovery.out} ({plural(recovery.messages, 'message')} in "
+            f"{plural(recovery.chunks, 'chunk')}, indexed)",
             markup=False,
             soft_wrap=True,
         )
@@ -73,13 +73,14 @@ def command(
 
 def _print_report(report: DoctorReport) -> None:
     kind = "indexed" if report.indexed else "no summary, scanned linearly"
-    line = f"{report.path}: {report.size} bytes, {kind}; {report.chunks_checked} chunks and "
-    line += f"{report.messages_checked} messages checked"
+    line = f"{report.path}: {plural(report.size, 'byte')}, {kind}; "
+    line += f"{plural(report.chunks_checked, 'chunk')} and "
+    line += f"{plural(report.messages_checked, 'message')} checked"
     console.print(line, markup=False, soft_wrap=True)
     for note in report.notes:
         console.print(f"  note: {note}", markup=False, soft_wrap=True)
     for finding in report.findings:
         console.print(f"  DAMAGE {finding}", markup=False, soft_wrap=True)
     n = len(report.findings)
-    verdict = f"{n} problem{'s' * (n != 1)} found" if report.damaged else "clean"
+    verdict = f"{plural(n, 'problem')} found" if report.damaged else "clean"
     console.print(f"{report.path}: {verdict}", markup=False, soft_wrap=True)

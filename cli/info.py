@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.common import console, warn
+from cli.common import console, plural, warn
 from piflog.recording.info import ChannelInfo, LabelsInfo, recording_info
 
 
@@ -48,11 +48,11 @@ def command(
         _line(_session_line(record))
     for f in info.files:
         state = "indexed" if f.indexed else "NOT CLOSED (no summary)"
-        _line(f"{f.path}  {_size(f.bytes)}, {state}, {f.chunks} chunks")
+        _line(f"{f.path}  {_size(f.bytes)}, {state}, {plural(f.chunks, 'chunk')}")
         _line(f"  session {f.session} ({f.source})")
         _line(
             f"  trials: {f.trials_complete} complete, {f.trials_incomplete} incomplete;"
-            f" {f.messages} messages; {_span(f.start_ns, f.end_ns)}"
+            f" {plural(f.messages, 'message')}; {_span(f.start_ns, f.end_ns)}"
         )
         _print_channels(f.channels)
         if f.labels is not None:
@@ -62,20 +62,20 @@ def command(
         # a trial of a resumed sweep is in two files and once in the table
         once = ", a resumed trial once" * (info.trials_in_table != info.trials_complete)
         _line(
-            f"total: {len(info.files)} files, {_size(info.bytes)}, "
-            f"{len(info.sessions)} session(s), trials {info.trials_complete} complete / "
+            f"total: {plural(len(info.files), 'file')}, {_size(info.bytes)}, "
+            f"{plural(len(info.sessions), 'session')}, trials {info.trials_complete} complete / "
             f"{info.trials_incomplete} incomplete ({info.trials_in_table} in the trial table"
             f"{once}); {_span(info.start_ns, info.end_ns)}"
         )
         _print_channels(info.channels())
     elif info.files:
-        _line(f"trial table: {info.trials_in_table} trials")
+        _line(f"trial table: {plural(info.trials_in_table, 'trial')}")
 
 
 def _print_labels(labels: LabelsInfo, shown: int = 10) -> None:
     """How many labels, of how many trials, and the latest of the history (oldest first)."""
     n, trials = labels.labels, labels.trials
-    _line(f"  {n} label{'s' * (n != 1)} of {trials} trial{'s' * (trials != 1)} (the latest wins)")
+    _line(f"  {plural(n, 'label')} of {plural(trials, 'trial')} (the latest wins)")
     history = labels.history[-shown:]
     if len(labels.history) > shown:
         _line(f"  ... {len(labels.history) - shown} earlier labels")

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console
+from cli.common import console, plural
 from piflog.errors import InputError
 from piflog.scene import SceneConfig
 
@@ -53,7 +53,7 @@ def command(
     what = (
         "the defaults"
         if not changed
-        else f"{len(changed)} value{'s' * (len(changed) != 1)} changed from the defaults"
+        else f"{plural(len(changed), 'value')} changed from the defaults"
     )
     console.print(f"{check}: a valid scene, {what}", markup=False)
     for line in changed:
