@@ -2,6 +2,7 @@
 
     python tests/bench/fidelity.py             # every row, both pivots (~15 min on 2 cores)
     python tests/bench/fidelity.py --quick     # fewer trials per row: a look, not the figures
+    python tests/bench/fidelity.py --map docs/img/fidelity-success-map.png   # the map only
 
 Prints a markdown table (docs/parts/fidelity.md shows it): one row per finding of the paper,
 each measured with ``noise.crate_pivot: hole`` (the default: the paper's "hole frame") and
@@ -39,7 +40,7 @@ import numpy as np
 from scipy import ndimage
 
 sys.path.insert(0, str(Path(__file__).parent))
-from sim_truth import run_rows
+from sim_truth import load, run_rows
 
 from piflog.analysis.run import Analysis, analyze
 from piflog.model import ActionParams, BodyPerturbation, Grid, Perturbation
@@ -158,6 +159,32 @@ def displacement(rows: list[dict[str, Any]]) -> str:
     )
 
 
+def success_map_png(path: Path) -> None:
+    """The default scene's success rate per cell (40 reps each, tests/bench/sim_truth.py) with
+    the paper's two sets and the simulator's best cell marked."""
+    import cv2
+
+    from piflog.outputs.figures import Mark, render_map
+
+    truth = load(measure_if_missing=False)
+    xs, ps, rate, _ = truth.success_grid()
+    best = truth.best()
+    step_x, step_p = float(np.diff(xs).min()), float(np.diff(ps).min())
+    limits = ((xs[0] - step_x / 2, xs[-1] + step_x / 2), (ps[0] - step_p / 2, ps[-1] + step_p / 2))
+    marks = [
+        Mark(3.5, 5.0, "paper best [3.5, 5]", (255, 255, 255)),
+        Mark(-10.0, -30.0, "paper 2nd [-10, -30]", (255, 255, 255)),
+        Mark(best.x_mm, best.phi_deg, f"sim best {best.rate:.2f}", (40, 40, 255)),
+    ]
+    image = render_map(
+        rate, limits, title="default scene: success rate per cell (40 trials each)", unit="rate",
+        marks=marks,
+    )  # fmt: skip
+    if not cv2.imwrite(str(path), image):
+        raise SystemExit(f"{path}: writing the PNG failed")
+    print(f"wrote {path}")
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -166,7 +193,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer trials per row")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--servo-trials", type=int, default=40)
+    ap.add_argument("--map", type=Path, help="only write the success map PNG here")
     args = ap.parse_args(argv)
+    if args.map is not None:
+        success_map_png(args.map)
+        return 0
     retest_reps = 100 if args.quick else 400
     servo_reps = 10 if args.quick else args.servo_trials
     t0 = time.perf_counter()
