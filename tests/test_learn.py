@@ -279,10 +279,12 @@ def test_results_it_did_not_ask_for_are_refused() -> None:
         Learner.replay(GRID, [first, stray], seed=2, config=LearnConfig(budget=50))
 
 
-def test_learn_imports_only_core_and_analysis() -> None:
+def test_the_learner_imports_only_core_and_analysis() -> None:
+    """The learner's modules are numbers only; run.py, which drives them on the simulator's
+    workers, sits above sim (tests/test_layers.py holds the layers of the whole package)."""
     folder = Path(__file__).parents[1] / "piflog" / "learn"
     allowed = ("piflog.learn", "piflog.model", "piflog.errors", "piflog.analysis")
-    for source in folder.glob("*.py"):
+    for source in (f for f in folder.glob("*.py") if f.name != "run.py"):
         for node in ast.walk(ast.parse(source.read_text())):
             module = node.module if isinstance(node, ast.ImportFrom) else None
             if module and module.startswith("piflog"):

@@ -143,7 +143,10 @@ def test_every_json_message_validates_against_its_schema_file(tmp_path):
             validators[name] = jsonschema.Draft202012Validator(schema)
         validators[name].validate(json.loads(raw.data))
         seen.add(raw.topic)
-    assert seen == {c.topic for c in ch.ALL if c.is_json and c is not ch.LABEL}
+    # labels and learning rounds have files of their own (the sidecar, a learning run's
+    # rounds-NNN.mcap): tests/test_labels.py and tests/test_learn_cli.py validate those
+    own_files = (ch.LABEL, ch.LEARN_ROUND)
+    assert seen == {c.topic for c in ch.ALL if c.is_json and c not in own_files}
 
 
 def test_schemas_registered_in_the_file_are_the_schema_files(tmp_path):

@@ -77,8 +77,12 @@ def paper(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
     }
 
 
+LEARN_OVERRIDES: dict[str, Any] = {}  # --learn-config: LearnConfig fields to try
+
+
 def learn(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
-    session = LearnSession.new(Grid.paper(), seed=seed)
+    config = LearnConfig.from_dict({**LearnConfig().to_dict(), **LEARN_OVERRIDES})
+    session = LearnSession.new(Grid.paper(), seed=seed, config=config)
     summary = run_learning(session, tmp / f"learn-{seed}", workers=workers)
     best = summary.result["best"]
     return {
@@ -167,7 +171,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write the rows here")
+    ap.add_argument(
+        "--learn-config",
+        default="{}",
+        help="LearnConfig fields for learn, as JSON, e.g. '{\"tie_margin\": 0.01}'",
+    )
     args = ap.parse_args(argv)
+    LEARN_OVERRIDES.update(json.loads(args.learn_config))
     truth = load()
     t0 = time.perf_counter()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs", flush=True)
