@@ -285,7 +285,10 @@ class TrialOutcome:
     and the crate, the paper's force (section 3.4): the vector sum of the forces on the target
     hole's walls and on the rest of the crate, so a bottle pressing on the deck beside the hole
     counts. ``max_hole_force_n`` and ``max_crate_force_n`` are the two parts' own peaks. Crate
-    displacement peaks are filled in when they are known (sim ground truth or marker M3).
+    displacement peaks are filled in when they are known (sim ground truth or marker M3). A
+    real trial with a measured wrench fills ``max_contact_force_n`` with its filtered |F| peak
+    and ``d_suggested`` with the d :func:`label_for` gives that peak if the trial succeeded
+    (what the operator was offered; ``d`` is what they chose).
     """
 
     success: bool | None
@@ -296,10 +299,15 @@ class TrialOutcome:
     crate_disp_mm: float | None = None
     crate_rot_deg: float | None = None
     reason: str = ""
+    d_suggested: OutcomeLabel | None = None
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["d"] = None if self.d is None else int(self.d)
+        if self.d_suggested is None:  # only real trials with a wrench have one
+            del out["d_suggested"]
+        else:
+            out["d_suggested"] = int(self.d_suggested)
         return out
 
     @classmethod
@@ -313,6 +321,9 @@ class TrialOutcome:
             crate_disp_mm=data.get("crate_disp_mm"),
             crate_rot_deg=data.get("crate_rot_deg"),
             reason=data.get("reason", ""),
+            d_suggested=(
+                None if data.get("d_suggested") is None else OutcomeLabel(int(data["d_suggested"]))
+            ),
         )
 
 

@@ -72,6 +72,18 @@ def log_trial(
         contact_n=force * 4 / 3,
         contact_filtered_n=force * 1.2,
     )
+    wrench = np.stack([force / 2, -force / 3, force], axis=1)
+    t.log_wrench(
+        tt,
+        force_n=wrench,
+        torque_nm=wrench / 100,
+        contact_filtered_n=np.linalg.norm(wrench, axis=1) * 0.9,
+        frame_id="base",
+        filter="moving_average_20ms_causal",
+        joint_positions_rad=np.tile(np.linspace(-1, 1, 6), (forces, 1)),
+    )
+    t.log_transforms({"tcp": Pose((0.3, 0.1, 0.4))}, parent="base", channel=ch.TCP_POSES,
+                     time_ns=t0 + 2500)  # fmt: skip
     for k in range(3):
         t.log_transforms(
             {

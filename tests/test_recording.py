@@ -38,6 +38,8 @@ TRIAL_TOPICS = {
     ch.TRIAL_START.topic,
     ch.CAMERA_IMAGE.topic,
     ch.CONTACT_FORCE.topic,
+    ch.WRENCH.topic,
+    ch.TCP_POSES.topic,
     ch.WORLD_TF.topic,
     ch.MARKER_POSES.topic,
     ch.MARKER_DETECTIONS.topic,

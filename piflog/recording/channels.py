@@ -44,6 +44,8 @@ CAMERA_CALIBRATION = Channel("/camera/calibration", "foxglove.CameraCalibration"
 CAMERA_IMAGE = Channel("/camera/image", "foxglove.CompressedImage", "image")
 MARKER_POSES = Channel("/markers/poses", "foxglove.FrameTransforms", "bulk")
 WORLD_TF = Channel("/world/tf", "foxglove.FrameTransforms", "bulk")
+WRENCH = Channel("/piflog/trial/wrench", "piflog.Wrench", "bulk")
+TCP_POSES = Channel("/robot/tcp", "foxglove.FrameTransforms", "bulk")
 
 ALL: tuple[Channel, ...] = (
     SESSION,
@@ -58,6 +60,8 @@ ALL: tuple[Channel, ...] = (
     CAMERA_IMAGE,
     MARKER_POSES,
     WORLD_TF,
+    WRENCH,
+    TCP_POSES,
 )
 BY_TOPIC: dict[str, Channel] = {c.topic: c for c in ALL}
 
@@ -75,6 +79,8 @@ FRAMES = (
     "marker_m1",
     "marker_m2",
     "marker_m3",
+    "base",
+    "tcp",
 )
 
 

@@ -883,6 +883,58 @@ class TrialLog:
         data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
         return self._log(ch.CONTACT_FORCE, data, int(times[0]) if len(times) else None)
 
+    def log_wrench(
+        self,
+        t_ns: Sequence[int] | np.ndarray,
+        *,
+        force_n: np.ndarray,
+        torque_nm: np.ndarray,
+        contact_filtered_n: Sequence[float] | np.ndarray,
+        frame_id: str,
+        filter: str,
+        joint_positions_rad: np.ndarray | None = None,
+    ) -> int:
+        """Log a batch of measured wrench samples (``/piflog/trial/wrench``): ``force_n`` and
+        ``torque_nm`` (N, 3) in ``frame_id``, the filtered force magnitude beside the raw one
+        (``contact_n`` = |F|, computed here); values kept to 0.1 mN (mN·m). Encoded by orjson
+        straight from the arrays, as :meth:`log_contact_forces`."""
+        times = np.asarray(t_ns, dtype=np.int64)
+        force = np.asarray(force_n, dtype=float)
+        torque = np.asarray(torque_nm, dtype=float)
+        filtered = np.asarray(contact_filtered_n, dtype=float)
+        n = len(times)
+        if (
+            times.ndim != 1
+            or force.shape != (n, 3)
+            or torque.shape != (n, 3)
+            or (filtered.shape != (n,))
+        ):
+            raise InputError("wrench: t_ns (N,), force and torque (N, 3), filtered (N,) expected")
+        joints = None if joint_positions_rad is None else np.asarray(joint_positions_rad, float)
+        if joints is not None and (joints.ndim != 2 or len(joints) != n):
+            raise InputError("wrench: joint positions must be (N, joints)")
+        arrays = [force, torque, filtered, *([] if joints is None else [joints])]
+        if not all(np.isfinite(a).all() for a in arrays):
+            raise InputError("wrench: values must be finite")
+        payload: dict[str, Any] = {
+            "trial": self.number,
+            "t_ns": times,
+            "fx_n": np.round(force[:, 0], 4),
+            "fy_n": np.round(force[:, 1], 4),
+            "fz_n": np.round(force[:, 2], 4),
+            "tx_nm": np.round(torque[:, 0], 4),
+            "ty_nm": np.round(torque[:, 1], 4),
+            "tz_nm": np.round(torque[:, 2], 4),
+            "contact_n": np.round(np.linalg.norm(force, axis=1), 4),
+            "contact_filtered_n": np.round(filtered, 4),
+            "frame_id": str(frame_id),
+            "filter": str(filter),
+        }
+        if joints is not None:
+            payload["joint_positions_rad"] = np.round(joints, 6)
+        data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
+        return self._log(ch.WRENCH, data, int(times[0]) if n else None)
+
     def log_phase(self, phase: str, *, index: int, start_ns: int, end_ns: int) -> int:
         payload = {"phase": phase, "index": index, "start_ns": start_ns, "end_ns": end_ns}
         return self._json(ch.PHASE, payload, start_ns)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from piflog import transforms as tf
+from piflog.forces import filter_name, filter_window, moving_average
 from piflog.model import (
     ActionParams,
     BodyPerturbation,
@@ -114,16 +115,6 @@ def believed_crate_pose(
     return tf.compose(
         tf.compose(tf.compose(crate_rest, hole_in_crate), error), tf.inverse(hole_in_crate)
     )
-
-
-def moving_average(values: np.ndarray, window: int) -> np.ndarray:
-    """Causal moving average over the last ``window`` samples (fewer at the start)."""
-    if window <= 1 or len(values) == 0:
-        return values.copy()
-    c = np.cumsum(np.concatenate([[0.0], values]))
-    n = np.arange(1, len(values) + 1)
-    lo = np.maximum(n - window, 0)
-    return (c[n] - c[lo]) / (n - lo)
 
 
 def run_trial(
@@ -229,7 +220,7 @@ def run_trial(
             p_gripper[idx],
             q_path[idx],
         )
-    window = max(1, round(d.force_filter_ms * 1e-3 / traj.dt_s))
+    window = filter_window(d.force_filter_ms, traj.dt_s)
     hole_f = moving_average(hole_n, window)
     crate_f = moving_average(crate_n, window)
     contact_f = moving_average(contact_n, window)
@@ -282,7 +273,7 @@ def run_trial(
         hole_filtered_n=hole_f,
         crate_filtered_n=crate_f,
         contact_filtered_n=contact_f,
-        filter=f"moving_average_{d.force_filter_ms:g}ms_causal",
+        filter=filter_name(d.force_filter_ms),
         tf_t_ns=t_ns[idx] if ground_truth else np.zeros(0, dtype=np.int64),
         tf_frames=frames,
         images=images,
