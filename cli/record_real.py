@@ -33,9 +33,20 @@ from piflog.sessions.real import (
     read_segments,
     record_real,
 )
+from piflog.sessions.wrench import FILTER_MS, WrenchSource, open_wrench
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
-from piflog.vision.sources import FrameSource, open_source
+from piflog.vision.sources import CameraSource, FrameSource, open_source
+
+WRENCH_HELP = (
+    "Force/torque stream recorded into each trial: rtde:HOST[:FREQ] (a UR controller over RTDE, "
+    "FREQ Hz, default 500; needs pip install 'piflog[ur]') or csv:FILE (columns "
+    "t_s,fx,fy,fz,tx,ty,tz in N and N·m, optionally x_m,y_m,z_m,qx,qy,qz,qw: the TCP pose). "
+    "With a video or an image folder, t_s counts seconds from the first frame on the frames' "
+    "own clock; with a live camera, t_s is UNIX time in seconds. Each trial's peak force "
+    f"(|F| after a {FILTER_MS:g} ms causal moving average, as in the simulator) fills "
+    "max_contact_force_n and suggests d."
+)
 
 
 def command(
@@ -129,6 +140,9 @@ def command(
     clahe_clip: Annotated[float, typer.Option("--clahe-clip", help="CLAHE clip limit.")] = 2.0,
     clahe_tiles: Annotated[int, typer.Option("--clahe-tiles", help="CLAHE tile grid (N x N).")] = 8,
     notes: Annotated[str, typer.Option("--notes", help="Free text stored with the session.")] = "",
+    wrench: Annotated[
+        str | None, typer.Option("--wrench", help=WRENCH_HELP, show_default=False)
+    ] = None,
     rerun: RerunOption = False,
     connect: ConnectOption = None,
 ) -> None:
@@ -169,7 +183,21 @@ def command(
     settings = DetectorSettings(
         clahe=clahe, clahe_clip_limit=clahe_clip, clahe_tile_grid=(clahe_tiles, clahe_tiles)
     )
+    if wrench is not None and wrench.strip().startswith("rtde:") and not realtime:
+        raise InputError(
+            "--fast reads frames as fast as possible, a robot's live wrench cannot follow: "
+            "use --realtime with --wrench rtde:..."
+        )
     frames = open_source(source, realtime=realtime, fps=fps)
+    forces: WrenchSource | None = None
+    if wrench is not None:
+        try:
+            forces = open_wrench(
+                wrench, clock="unix" if isinstance(frames, CameraSource) else "frames"
+            )
+        except InputError as exc:
+            frames.close()
+            raise InputError(f"--{exc}") from None
     session = SessionInfo(
         source="real",
         seed=shuffle,
@@ -187,6 +215,19 @@ def command(
                 "clahe_tile_grid": list(settings.clahe_tile_grid),
                 "corner_refinement": settings.corner_refinement,
             },
+            **(
+                {}
+                if forces is None
+                else {
+                    "wrench": {
+                        "source": forces.name,
+                        "frame_id": forces.frame_id,
+                        "rate_hz": forces.rate_hz,
+                        "clock": forces.clock,
+                        "filter_ms": FILTER_MS,
+                    }
+                }
+            ),
         },
     )
     detector = MarkerDetector(marker_config, intrinsics, settings)
@@ -216,6 +257,7 @@ def command(
             frames_per_trial,
             cut,
             live,
+            forces,
         )
     if result.interrupted and prompt:
         err_console.print()  # end the prompt line that Ctrl-C cut
@@ -246,6 +288,20 @@ def summary_lines(output: Path, result: RealSessionResult) -> list[str]:
             f"{t.trial}: {t.frames_with_markers}/{t.frames}" for t in result.trials
         )
         lines.append(f"frames with markers per trial: {per_trial}")
+    w = result.wrench
+    if w is not None:
+        lines.append(
+            f"wrench: {plural(w['logged'], 'sample')} recorded in trials, {w['between_trials']} "
+            f"between trials, {w['dropped']} dropped, {w['late']} late (source delivered "
+            f"{w['delivered']})"
+        )
+        peaks = ", ".join(
+            f"{t.trial}: {'-' if t.peak_force_n is None else f'{t.peak_force_n:.1f}'}"
+            + ("" if t.d_suggested is None else f" (d {int(t.d_suggested)})")
+            for t in result.trials
+        )
+        if peaks:
+            lines.append(f"peak force per trial [N] (suggested d): {peaks}")
     return lines
 
 
@@ -260,6 +316,7 @@ def _record(
     frames_per_trial: int | None,
     cut: list[tuple[int, int]] | None,
     live: LiveObserver | None,
+    forces: WrenchSource | None,
 ) -> RealSessionResult:
     if prompt:
         return record_real(
@@ -271,6 +328,7 @@ def _record(
             ask=input,
             tell=lambda text: console.print(text, markup=False, highlight=False),
             live=live,
+            wrench=forces,
         )
     with progress(transient=True) as bar:
         task = bar.add_task("recording", total=None, rate="")
@@ -285,4 +343,5 @@ def _record(
             segments=cut,
             on_progress=lambda done, last: bar.update(task, completed=done, total=last),
             live=live,
+            wrench=forces,
         )

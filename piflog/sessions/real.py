@@ -9,6 +9,10 @@ the open trial; the Recorder's own thread writes the file. The main thread only 
 
 Frame accounting, checked at the end: every frame the source delivered is either logged into
 a trial, seen between trials, or dropped; for a file, the source's frame count is compared too.
+
+With a wrench source, a :class:`~piflog.sessions.wrench.WrenchStream` thread reads it beside
+the frames; when a trial ends, its samples are taken (once the stream covers the trial's span),
+recorded, and their filtered peak fills the outcome's ``max_contact_force_n`` and suggests d.
 """
 
 from __future__ import annotations
@@ -31,6 +35,13 @@ from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.recording.labels import Label
 from piflog.sessions.csvfiles import read_csv_rows
+from piflog.sessions.wrench import (
+    STALL_S,
+    WrenchSource,
+    WrenchStream,
+    record_wrench,
+    suggest_label,
+)
 from piflog.vision.calibration import CAMERA_FRAME
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import Frame, FrameSource
@@ -120,6 +131,9 @@ class TrialReport:
     dropped: int = 0
     d: OutcomeLabel | None = None
     complete: bool = False
+    wrench_samples: int = 0
+    peak_force_n: float | None = None  # the filtered |F| peak (max_contact_force_n)
+    d_suggested: OutcomeLabel | None = None
 
 
 @dataclass
@@ -139,6 +153,8 @@ class RealSessionResult:
     planned: int = 0  # trials in the plan
     not_recorded: list[int] = field(default_factory=list)  # plan positions (1-based) never begun
     labels_not_recorded: list[int] = field(default_factory=list)  # their labels, given but unused
+    #: the wrench stream's counts (WrenchStream.counts) when the session had one
+    wrench: dict[str, Any] | None = None
 
     @property
     def complete_trials(self) -> int:
@@ -162,9 +178,12 @@ class _Pump(threading.Thread):
 
     END = None
 
-    def __init__(self, source: FrameSource, depth: int) -> None:
+    def __init__(
+        self, source: FrameSource, depth: int, on_first: Callable[[int], None] | None = None
+    ) -> None:
         super().__init__(name="piflog-frames", daemon=True)
         self.source = source
+        self.on_first = on_first  # called with the first frame's time, before it is queued
         self.queue: queue.Queue[Frame | None] = queue.Queue(maxsize=depth)
         self.read = 0
         self.dropped = 0
@@ -180,6 +199,8 @@ class _Pump(threading.Thread):
                 if self._halt.is_set():
                     break
                 self.read += 1
+                if self.read == 1 and self.on_first is not None:
+                    self.on_first(frame.time_ns)
                 if self.source.realtime:
                     try:
                         self.queue.put_nowait(frame)
@@ -274,10 +295,42 @@ def _restore_sigint() -> None:
             signal.signal(signal.SIGINT, handler)
 
 
-def _outcome(d: OutcomeLabel | None, note: str = "") -> TrialOutcome:
-    if d is None:
-        return TrialOutcome(success=None, d=None)
-    return TrialOutcome(success=d.is_success, d=d, reason=note)
+def _outcome(
+    d: OutcomeLabel | None, note: str = "", report: TrialReport | None = None
+) -> TrialOutcome:
+    force = None if report is None else report.peak_force_n
+    suggested = None if report is None else report.d_suggested
+    return TrialOutcome(
+        success=None if d is None else d.is_success,
+        d=d,
+        max_contact_force_n=force,
+        reason=note,
+        d_suggested=suggested,
+    )
+
+
+def _trial_wrench(
+    stream: WrenchStream | None, trial: TrialLog, report: TrialReport, end_ns: int
+) -> list[str]:
+    """Take the trial's samples from the stream (waiting until it covers the trial's end),
+    record them, fill the report's peak and suggested d; returns warnings about the trial."""
+    if stream is None:
+        return []
+    taken = stream.take(trial.start_ns, end_ns)
+    source = stream.source
+    summary = record_wrench(trial, taken.series, frame_id=source.frame_id, rate_hz=source.rate_hz)
+    report.wrench_samples = summary.samples
+    report.peak_force_n = summary.peak_n
+    report.d_suggested = suggest_label(summary.peak_n)
+    if not summary.samples:
+        return [f"trial {trial.number}: no wrench sample in its span: no force recorded"]
+    if not taken.covered and taken.until_ns is not None:
+        short = (end_ns - taken.until_ns) / 1e9
+        return [
+            f"trial {trial.number}: the wrench samples end {short:.2f} s before the trial does: "
+            "its peak force is from those before"
+        ]
+    return []
 
 
 # --------------------------------------------------------------------------- the session
@@ -288,11 +341,30 @@ def label_prompt() -> str:
     return "Outcome d of this trial:\n" + "\n".join(lines)
 
 
-def ask_label(ask: Ask, tell: Tell) -> OutcomeLabel:
-    """Ask for d until the answer is an integer 0..5."""
+def suggestion_text(peak_n: float, suggested: OutcomeLabel) -> str:
+    return (
+        f"Suggested from the peak force {peak_n:.1f} N, if the bottle went in: d = "
+        f"{int(suggested)} ({suggested.meaning}); 0 or 1 if it did not"
+    )
+
+
+def ask_label(
+    ask: Ask,
+    tell: Tell,
+    suggested: OutcomeLabel | None = None,
+    peak_n: float | None = None,
+) -> OutcomeLabel:
+    """Ask for d until the answer is an integer 0..5; with a ``suggested`` d (from the peak
+    force ``peak_n``), an empty answer takes it."""
     tell(label_prompt())
+    prompt = "d [0-5]: "
+    if suggested is not None and peak_n is not None:
+        tell(suggestion_text(peak_n, suggested))
+        prompt = f"d [0-5, Enter = {int(suggested)}]: "
     while True:
-        answer = ask("d [0-5]: ")
+        answer = ask(prompt)
+        if suggested is not None and not answer.strip():
+            return suggested
         try:
             return OutcomeLabel.parse(answer)
         except InputError:
@@ -314,6 +386,8 @@ def record_real(
     queue_depth: int | None = None,
     on_progress: Callable[[int, int], None] | None = None,
     live: LiveObserver | None = None,
+    wrench: WrenchSource | None = None,
+    wrench_stall_s: float = STALL_S,
 ) -> RealSessionResult:
     """Record ``plan`` from ``source`` into ``path``.
 
@@ -323,7 +397,9 @@ def record_real(
     Ctrl-C (KeyboardInterrupt) ends the session cleanly: every finished trial is kept and the
     file is closed with its summary; the trial in progress stays incomplete.
     ``on_progress(frame, last)`` follows a scripted session through the source; ``live`` is
-    shown every frame and every finished trial.
+    shown every frame and every finished trial. ``wrench``: a force/torque source read beside
+    the frames (its ``frames`` clock starts at the first frame); each trial records its samples
+    and its peak force, and an operator is offered the d that peak suggests.
     """
     tell = tell or (lambda _text: None)
     by_trial: dict[int, Label] = {}
@@ -340,25 +416,44 @@ def record_real(
             "a source read without pacing (as fast as possible) cannot be followed by an "
             "operator: cut and label its trials without prompts"
         )
+    if wrench is not None and wrench.live and not source.realtime:
+        raise InputError(
+            f"wrench {wrench.name}: a live source's samples cannot be aligned with frames read "
+            "as fast as possible: replay the frames at their own rate"
+        )
     check_source(source, detector)  # before the output exists: a refused source leaves nothing
     depth = queue_depth or max(8, round(source.fps))  # ~1 s of frames
     result = RealSessionResult(Path(path), source_frame_count=source.frame_count, planned=len(plan))
+    stream = (
+        None
+        if wrench is None
+        else WrenchStream(wrench, realtime=source.realtime, stall_s=wrench_stall_s)
+    )
     with Recorder(path, session) as rec:
-        pump = _Pump(source, depth)
+        pump = _Pump(source, depth, None if stream is None else stream.set_origin)
+        if stream is not None:
+            stream.start()
         pump.start()
         try:
             if ask is None:
-                _scripted(rec, pump, detector, plan, cuts, by_trial, result, on_progress, live)
+                _scripted(
+                    rec, pump, detector, plan, cuts, by_trial, result, on_progress, live, stream
+                )
             else:
-                _interactive(rec, pump, detector, plan, ask, tell, result, live)
+                _interactive(rec, pump, detector, plan, ask, tell, result, live, stream)
         except KeyboardInterrupt:
             result.interrupted = True
         finally:
             pump.finish()
             source.close()
+            if stream is not None:
+                stream.finish()
+                result.wrench = stream.counts()
             result.frames_read = pump.read
             result.frames_dropped = pump.dropped
             result.frames_discarded = pump.discarded
+    if stream is not None:
+        result.warnings.extend(_wrench_warnings(stream, result))
     _check_counts(result)
     _check_plan(result, plan, by_trial)
     _check_markers(result)
@@ -386,6 +481,26 @@ def numbers(values: Sequence[int]) -> str:
         else:
             runs.append([v])
     return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else f"{r[0]}" for r in runs)
+
+
+def _wrench_warnings(stream: WrenchStream, result: RealSessionResult) -> list[str]:
+    """What the stream itself said (stopped, resumed), then its dropped and late samples."""
+    out = list(stream.warnings)
+    c = stream.counts()
+    accounted = c["logged"] + c["between_trials"] + c["late"]
+    if not result.interrupted and accounted != c["delivered"]:
+        out.append(
+            f"wrench sample count: the source delivered {c['delivered']}, {accounted} are "
+            "accounted for"
+        )
+    if c["dropped"]:
+        out.append(f"wrench: the source missed {c['dropped']} samples (gaps in its timestamps)")
+    if c["late"]:
+        out.append(
+            f"wrench: {c['late']} samples came after their trial had been closed (or out of "
+            "time order) and are not recorded"
+        )
+    return out
 
 
 def _check_plan(
@@ -457,6 +572,7 @@ def _scripted(
     result: RealSessionResult,
     on_progress: Callable[[int, int], None] | None,
     live: LiveObserver | None,
+    stream: WrenchStream | None = None,
 ) -> None:
     k = 0  # the cut being recorded
     last_frame = cuts[-1][1] + 1
@@ -470,8 +586,9 @@ def _scripted(
         label = labels.get(trial.number)
         report.d = None if label is None else label.d
         report.dropped = sum(1 for i in pump.dropped_indices if cuts[k][0] <= i <= cuts[k][1])
+        result.warnings.extend(_trial_wrench(stream, trial, report, end_ns))
         if report.frames == report.expected_frames:
-            outcome = _outcome(report.d, "" if label is None else label.note)
+            outcome = _outcome(report.d, "" if label is None else label.note, report)
             trial.set_outcome(outcome, end_ns=end_ns)
             report.complete = True
             if live is not None:
@@ -504,6 +621,8 @@ def _scripted(
             start, end = cuts[k]
             if frame.index < start:
                 result.frames_idle += 1
+                if stream is not None:
+                    stream.discard_before(frame.time_ns)
                 continue
             if trial is None:
                 planned = plan[k]
@@ -539,8 +658,10 @@ class _Live:
         detector: MarkerDetector,
         result: RealSessionResult,
         live: LiveObserver | None,
+        stream: WrenchStream | None = None,
     ) -> None:
         self.pump = pump
+        self.stream = stream
         self.live = live
         self.detector = detector
         self.result = result
@@ -562,6 +683,8 @@ class _Live:
                     trial, report = self._trial, self._report
                     if trial is None or report is None or frame.time_ns < trial.start_ns:
                         self.result.frames_idle += 1
+                        if trial is None and self.stream is not None:
+                            self.stream.discard_before(frame.time_ns)
                         continue
                     t0 = time.perf_counter()
                     found = log_frame(trial, frame, self.detector, self.live)
@@ -604,8 +727,9 @@ def _interactive(
     tell: Tell,
     result: RealSessionResult,
     observer: LiveObserver | None,
+    stream: WrenchStream | None = None,
 ) -> None:
-    live = _Live(pump, detector, result, observer)
+    live = _Live(pump, detector, result, observer, stream)
     trial: TrialLog | None = None
     try:
         for i, planned in enumerate(plan, start=1):
@@ -630,9 +754,26 @@ def _interactive(
             end_ns = time.time_ns()
             report.dropped = live.stop_trial() - dropped0
             live.check()
+            told = len(stream.warnings) if stream is not None else 0
+            for warning in _trial_wrench(stream, trial, report, end_ns):
+                result.warnings.append(warning)
+                tell(f"Warning: {warning}")
+            if stream is not None:  # a source that stopped: said at once, and at the end
+                for warning in stream.warnings[told:]:
+                    tell(f"Warning: {warning}")
+            force = (
+                ""
+                if stream is None
+                else f"; {report.wrench_samples} wrench samples"
+                + (
+                    ""
+                    if report.peak_force_n is None
+                    else f", peak force {report.peak_force_n:.1f} N"
+                )
+            )
             tell(
                 f"Trial {trial.number}: {report.frames} frames "
-                f"({report.frames_with_markers} with markers), {report.dropped} dropped"
+                f"({report.frames_with_markers} with markers), {report.dropped} dropped{force}"
             )
             if not report.frames_with_markers:
                 tell(
@@ -641,8 +782,8 @@ def _interactive(
                 )
             if live.ended.is_set():
                 result.source_ended = True
-            report.d = ask_label(ask, tell)
-            outcome = _outcome(report.d)
+            report.d = ask_label(ask, tell, report.d_suggested, report.peak_force_n)
+            outcome = _outcome(report.d, report=report)
             trial.set_outcome(outcome, end_ns=end_ns)
             report.complete = True
             if observer is not None:

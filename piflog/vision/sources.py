@@ -51,7 +51,10 @@ def _is_full_jpeg(data: bytes) -> bool:
 
 
 class _Pacer:
-    """Sleeps until frame i is due at t0 + i / fps (real-time replay of a file)."""
+    """Sleeps until frame i is due at t0 + i / fps (real-time replay of a file). A frame is
+    stamped with its due time, the file's own clock from its first frame, whether or not it
+    is paced: what a CSV wrench stream beside the file counts its t_s on (a late wake-up would
+    otherwise shift a frame against the samples that belong to it)."""
 
     def __init__(self, fps: float, realtime: bool) -> None:
         self.period_ns = round(1e9 / fps)
@@ -61,12 +64,11 @@ class _Pacer:
 
     def stamp(self, index: int) -> int:
         due = index * self.period_ns
-        if not self.realtime:
-            return self.t0 + due
-        wait = (self._mono0 + due - time.monotonic_ns()) / 1e9
-        if wait > 0:
-            time.sleep(wait)
-        return time.time_ns()
+        if self.realtime:
+            wait = (self._mono0 + due - time.monotonic_ns()) / 1e9
+            if wait > 0:
+                time.sleep(wait)
+        return self.t0 + due
 
 
 def _capture_size(cap: cv2.VideoCapture) -> tuple[int, int] | None:
