@@ -186,12 +186,11 @@ def test_csv_errors_name_the_file_and_line(tmp_path):
 def test_record_real_with_a_csv_wrench_aligned_to_the_frames(inputs, tmp_path, run_cli):
     out = tmp_path / "w.mcap"
     (tmp_path / "labels.csv").write_text("trial,d\n1,3\n2,5\n3,1\n")
-    r = run_cli(*args(inputs, out, "--wrench", f"csv:{inputs / 'wrench.csv'}", "--labels",
-                      str(tmp_path / "labels.csv"), "--frames-per-trial", "30", "--fast"))  # fmt: skip
+    wrench, labels = f"csv:{inputs / 'wrench.csv'}", str(tmp_path / "labels.csv")
+    r = run_cli(*args(inputs, out, "--wrench", wrench, "--labels", labels,
+                      "--frames-per-trial", "30", "--fast"))  # fmt: skip
     assert r.returncode == 0, r.stderr
-    assert "wrench: 1,452 samples recorded in trials" in r.stderr or (
-        "wrench: 1452 samples recorded in trials" in r.stderr
-    ), r.stderr
+    assert "wrench: 1452 samples recorded in trials" in r.stderr, r.stderr
     assert "0 dropped, 0 late" in r.stderr
     ds = open_dataset(out)
     table = ds.trials()
@@ -266,7 +265,7 @@ def test_realtime_replay_aligns_samples_with_frames(inputs, tmp_path):
     batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
     t = np.concatenate([b["t_ns"] for b in batches])
     raw = np.concatenate([b["contact_n"] for b in batches])
-    assert len(t) == result.wrench["logged"] == int(round(89 / FPS * RATE)) + 1
+    assert len(t) == result.wrench["logged"] == round(89 / FPS * RATE) + 1
     assert abs(int(t[np.argmax(raw)]) - images[75]) <= 1e9 / RATE
 
 
