@@ -10,7 +10,13 @@ import typer
 
 from cli.common import err_console, plural, progress, warn
 from piflog.errors import InputError
-from piflog.sessions.rosbag import TopicError, import_rosbag, parse_pose_topics, read_trials_csv
+from piflog.sessions.rosbag import (
+    TopicError,
+    import_rosbag,
+    parse_pose_topics,
+    parse_tcp_topic,
+    read_trials_csv,
+)
 
 
 def command(
@@ -51,16 +57,36 @@ def command(
         str | None,
         typer.Option("--camera-info", help="CameraInfo topic (default: the first in the bag)."),
     ] = None,
+    wrench: Annotated[
+        str | None,
+        typer.Option(
+            "--wrench",
+            help="Force/torque topic (geometry_msgs/WrenchStamped), recorded into each trial; "
+            "its filtered peak fills max_contact_force_n and suggests d.",
+        ),
+    ] = None,
+    tcp: Annotated[
+        str | None,
+        typer.Option(
+            "--tcp",
+            help="The robot's TCP pose: a geometry_msgs/PoseStamped topic, or TOPIC=CHILD for "
+            "the transform to frame CHILD on a tf2_msgs/TFMessage topic (e.g. /tf=tool0); "
+            "recorded as base -> tcp on /robot/tcp.",
+        ),
+    ] = None,
 ) -> None:
     """Import a ROS bag (no ROS install needed) as a piflog recording: frames, the camera
     calibration, and marker poses on /markers/poses (camera -> marker_NAME), in trials."""
     if output.exists():
         raise InputError(f"{output}: already exists; piflog never overwrites a recording")
-    if not image and not pose:
-        raise InputError("nothing to import: give --image TOPIC and/or --pose TOPIC=ROLE")
+    if not image and not pose and not wrench:
+        raise InputError(
+            "nothing to import: give --image TOPIC, --pose TOPIC=ROLE and/or --wrench TOPIC"
+        )
     spans, has_params = read_trials_csv(trials)
     try:
         topics = parse_pose_topics(pose or [])
+        tcp_topic, tcp_child = parse_tcp_topic(tcp) if tcp else (None, None)
         with progress(transient=True) as bar:
             task = bar.add_task("importing", total=None, rate="")
             result = import_rosbag(
@@ -72,15 +98,23 @@ def command(
                 camera_info_topic=camera_info,
                 has_params=has_params,
                 on_progress=lambda done, total: bar.update(task, completed=done, total=total),
+                wrench_topic=wrench,
+                tcp_topic=tcp_topic,
+                tcp_child=tcp_child,
             )
     except TopicError as exc:  # the library names the topic's kind; the option is ours
         raise InputError(f"--{exc.what.replace('_', '-')} {exc.detail}") from None
     warn(result.warnings)
     images, poses = sum(result.images.values()), sum(result.poses.values())
+    forces = ""
+    if wrench:
+        forces = f", {plural(sum(result.wrench.values()), 'wrench sample')}"
+    if tcp:
+        forces += f", {plural(sum(result.tcp.values()), 'TCP pose')}"
     err_console.print(
         f"{output}: {plural(result.trials, 'trial')}, {plural(images, 'image')}, "
-        f"{plural(poses, 'marker pose')} ({plural(result.outside, 'message')} outside the "
-        "trials left out)",
+        f"{plural(poses, 'marker pose')}{forces} ({plural(result.outside, 'message')} outside "
+        "the trials left out)",
         markup=False,
         highlight=False,
         soft_wrap=True,

@@ -153,7 +153,7 @@ def test_import_errors_are_one_line(bag, tmp_path, run_cli):
         (["--pose", "m1"], "--pose 'm1': expected TOPIC=ROLE"),
         (["--pose", "/aruco/m2/pose=m4"], "--pose '/aruco/m2/pose=m4': 'm4': unknown marker role"),
         (["--pose", "/aruco/m2/pose=m_2"], "'m_2': unknown marker role (did you mean m2?)"),
-        ([], "nothing to import: give --image TOPIC and/or --pose TOPIC=ROLE"),
+        ([], "nothing to import: give --image TOPIC, --pose TOPIC=ROLE and/or --wrench TOPIC"),
     ):
         r = run_cli("import", "rosbag", str(path), "-o", str(out), "--trials", str(trials), *args)
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr

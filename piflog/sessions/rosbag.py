@@ -6,6 +6,11 @@ and aruco_ros ``geometry_msgs/PoseStamped`` marker poses, each topic named as a 
 (``/aruco/m1/pose=m1`` -> child frame ``marker_m1`` of ``camera`` on ``/markers/poses``).
 Trials and labels come from a CSV ``trial,start_s,end_s[,d]`` in seconds from the bag's start
 (optional columns ``x_mm``, ``phi_deg`` give each trial's parameter set; ``note`` a note).
+
+Forces: a ``geometry_msgs/WrenchStamped`` topic (a wrist F/T sensor) is recorded into each
+trial as ``record real --wrench`` does (``/piflog/trial/wrench``, the filtered peak in the
+outcome, the suggested d), and the robot's TCP pose from a ``PoseStamped`` topic or a TF child
+frame (``tf2_msgs/TFMessage``) on ``/robot/tcp`` (``base -> tcp``).
 """
 
 from __future__ import annotations
@@ -25,11 +30,14 @@ from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.scene import role_problem
 from piflog.sessions.csvfiles import read_csv_rows
+from piflog.sessions.wrench import WrenchSeries, log_tcp_poses, record_wrench, suggest_label
 from piflog.vision.calibration import CAMERA_FRAME
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
 TRIALS_OPTIONAL = ("d", "x_mm", "phi_deg", "note")
 
 
@@ -50,6 +58,9 @@ class ImportResult:
     images: dict[int, int] = field(default_factory=dict)  # per trial
     poses: dict[int, int] = field(default_factory=dict)
     outside: int = 0  # messages outside every trial, not imported
+    wrench: dict[int, int] = field(default_factory=dict)  # wrench samples per trial
+    tcp: dict[int, int] = field(default_factory=dict)  # TCP poses per trial
+    peak_force_n: dict[int, float] = field(default_factory=dict)
     camera: CameraIntrinsics | None = None
     warnings: list[str] = field(default_factory=list)
 
@@ -114,6 +125,34 @@ def parse_pose_topics(specs: Sequence[str]) -> dict[str, str]:
     return out
 
 
+def parse_tcp_topic(spec: str) -> tuple[str, str | None]:
+    """``TOPIC`` (a PoseStamped topic) or ``TOPIC=CHILD`` (the child frame ``CHILD`` on a TF
+    topic, e.g. ``/tf=tool0``) -> (topic, child or None)."""
+    topic, sep, child = spec.partition("=")
+    topic, child = topic.strip(), child.strip()
+    if not topic or (sep and not child):
+        raise TopicError("tcp", f"{spec!r}: expected TOPIC (PoseStamped) or TOPIC=CHILD (TF)")
+    return topic, child or None
+
+
+@dataclass
+class _TrialForces:
+    """What one trial gathers of the wrench and TCP topics until it is closed."""
+
+    wrench: list[tuple[int, tuple[float, float, float], tuple[float, float, float]]] = field(
+        default_factory=list
+    )
+    tcp: list[tuple[int, tuple[float, ...]]] = field(default_factory=list)
+
+    def series(self) -> WrenchSeries:
+        n = len(self.wrench)
+        return WrenchSeries(
+            np.array([w[0] for w in self.wrench], dtype=np.int64),
+            np.array([w[1] for w in self.wrench], dtype=float).reshape(n, 3),
+            np.array([w[2] for w in self.wrench], dtype=float).reshape(n, 3),
+        )
+
+
 def _field(msg: Any, *names: str) -> Any:
     """A field by its ROS 2 or ROS 1 name (CameraInfo's ``k`` is ``K`` in ROS 1)."""
     for name in names:
@@ -167,8 +206,13 @@ def import_rosbag(
     camera_info_topic: str | None = None,
     has_params: bool = True,
     on_progress: Callable[[int, int], None] | None = None,
+    wrench_topic: str | None = None,
+    tcp_topic: str | None = None,
+    tcp_child: str | None = None,
 ) -> ImportResult:
-    """Write the bag's trials into ``output``; ``on_progress(done, total)`` counts messages."""
+    """Write the bag's trials into ``output``; ``on_progress(done, total)`` counts messages.
+    ``wrench_topic``: WrenchStamped samples; ``tcp_topic``: the TCP pose (PoseStamped, or the
+    transform to ``tcp_child`` on a TFMessage topic)."""
     from rosbags.highlevel import AnyReader, AnyReaderError
 
     bag_path = Path(bag)
@@ -203,20 +247,37 @@ def import_rosbag(
         pose_conns = {
             connection(t, (POSE_TYPE,), "pose").id: name for t, name in pose_topics.items()
         }
+        wrench_conn = connection(wrench_topic, (WRENCH_TYPE,), "wrench") if wrench_topic else None
+        tcp_conn = None
+        if tcp_topic:
+            tcp_conn = connection(tcp_topic, (POSE_TYPE, TF_TYPE), "tcp")
+            if tcp_conn.msgtype == TF_TYPE and not tcp_child:
+                raise TopicError(
+                    "tcp", f"{tcp_topic}: a TF topic: name the TCP's child frame, {tcp_topic}=tool0"
+                )
+            if tcp_conn.msgtype == POSE_TYPE and tcp_child:
+                raise TopicError(
+                    "tcp", f"{tcp_topic}={tcp_child}: a PoseStamped topic has no child frames"
+                )
         if camera_info_topic:
             info_conns = [connection(camera_info_topic, (CAMERA_INFO_TYPE,), "camera_info")]
         else:
             info_conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE][:1]
-        for _, _, raw in reader.messages(connections=info_conns):
+        # (rosbags reads every connection when given none: a bag without CameraInfo)
+        for _, _, raw in reader.messages(connections=info_conns) if info_conns else ():
             result.camera = _intrinsics(reader.deserialize(raw, info_conns[0].msgtype))
             break
         if result.camera is None:
             result.warnings.append("the bag has no sensor_msgs/CameraInfo: no calibration recorded")
-        wanted = ([image_conn] if image_conn is not None else []) + [
-            c for c in reader.connections if c.id in pose_conns
-        ]
+        wanted = (
+            ([image_conn] if image_conn is not None else [])
+            + [c for c in reader.connections if c.id in pose_conns]
+            + [c for c in (wrench_conn, tcp_conn) if c is not None]
+        )
         if not wanted:
-            raise InputError("nothing to import: give an image topic and/or marker pose topics")
+            raise InputError(
+                "nothing to import: give an image topic, marker pose topics or a wrench topic"
+            )
         t0 = int(reader.start_time)
         duration_s = (int(reader.end_time) - t0) / 1e9
         for span in trials:
@@ -235,20 +296,41 @@ def import_rosbag(
                 "imported_from": str(bag_path),
                 "image_topic": image_topic,
                 "pose_topics": dict(pose_topics),
+                **({} if wrench_conn is None else {"wrench_topic": wrench_topic}),
+                **({} if tcp_conn is None else {"tcp_topic": tcp_topic, "tcp_child": tcp_child}),
             },
         )
         spans = [(t0 + round(s.start_s * 1e9), t0 + round(s.end_s * 1e9), s) for s in trials]
         with Recorder(output, session) as rec:
             k = 0
             trial: TrialLog | None = None
+            forces = _TrialForces()
+            wrench_frame = "sensor"
 
             def close(span: TrialSpan, end_ns: int) -> None:
-                nonlocal trial
+                nonlocal trial, forces
                 assert trial is not None
                 d = span.d
+                peak, suggested = None, None
+                if wrench_conn is not None:
+                    summary = record_wrench(trial, forces.series(), frame_id=wrench_frame)
+                    peak, suggested = summary.peak_n, suggest_label(summary.peak_n)
+                    result.wrench[span.trial] = summary.samples
+                    if peak is not None:
+                        result.peak_force_n[span.trial] = peak
+                if forces.tcp:
+                    poses = np.array([p for _, p in forces.tcp], dtype=float)
+                    times = np.array([t for t, _ in forces.tcp], dtype=np.int64)
+                    log_tcp_poses(trial, times, poses[:, :3], poses[:, 3:])
+                    result.tcp[span.trial] = len(times)
+                forces = _TrialForces()
                 trial.set_outcome(
                     TrialOutcome(
-                        success=None if d is None else d.is_success, d=d, reason=span.note
+                        success=None if d is None else d.is_success,
+                        d=d,
+                        max_contact_force_n=peak,
+                        reason=span.note,
+                        d_suggested=suggested,
                     ),
                     end_ns=end_ns,
                 )
@@ -282,6 +364,12 @@ def import_rosbag(
                     if image_conn is not None and conn.id == image_conn.id:
                         _log_image(trial, msg, conn.msgtype, t)
                         result.images[span.trial] = result.images.get(span.trial, 0) + 1
+                    elif wrench_conn is not None and conn.id == wrench_conn.id:
+                        f, tau = msg.wrench.force, msg.wrench.torque
+                        forces.wrench.append((t, (f.x, f.y, f.z), (tau.x, tau.y, tau.z)))
+                        wrench_frame = str(msg.header.frame_id) or wrench_frame
+                    elif tcp_conn is not None and conn.id == tcp_conn.id:
+                        forces.tcp.extend(_tcp_poses(msg, t, tcp_child))
                     else:
                         p, q = msg.pose.position, msg.pose.orientation
                         pose = Pose((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
@@ -299,10 +387,25 @@ def import_rosbag(
                         )
                     close(spans[k][2], spans[k][1])
                     k += 1
+                if wrench_conn is not None:
+                    no_force = [s.trial for s in trials if not result.wrench.get(s.trial)]
+                    if no_force:
+                        result.warnings.append(
+                            f"{wrench_topic}: no wrench sample in the window of "
+                            f"{'trial' if len(no_force) == 1 else 'trials'} "
+                            f"{', '.join(map(str, no_force))}: no force recorded"
+                        )
+                if tcp_conn is not None and not result.tcp:
+                    what = f"a transform to {tcp_child}" if tcp_child else "a pose"
+                    result.warnings.append(
+                        f"{tcp_topic}: no trial window holds {what}: no TCP pose recorded"
+                    )
                 empty = [
                     s.trial
                     for s in trials
-                    if not result.images.get(s.trial) and not result.poses.get(s.trial)
+                    if not result.images.get(s.trial)
+                    and not result.poses.get(s.trial)
+                    and not result.wrench.get(s.trial)
                 ]
                 if empty:
                     result.warnings.append(
@@ -318,6 +421,20 @@ def import_rosbag(
     finally:
         reader.close()
     return result
+
+
+def _tcp_poses(msg: Any, t: int, child: str | None) -> list[tuple[int, tuple[float, ...]]]:
+    """(time, (x, y, z, qx, qy, qz, qw)) of a PoseStamped, or of each transform to ``child``
+    in a TFMessage (its parent taken as the robot's base)."""
+    if child is None:
+        p, q = msg.pose.position, msg.pose.orientation
+        return [(t, (p.x, p.y, p.z, q.x, q.y, q.z, q.w))]
+    out: list[tuple[int, tuple[float, ...]]] = []
+    for tf in msg.transforms:
+        if tf.child_frame_id == child:
+            p, q = tf.transform.translation, tf.transform.rotation
+            out.append((t, (p.x, p.y, p.z, q.x, q.y, q.z, q.w)))
+    return out
 
 
 def _rep(trials: Sequence[TrialSpan], span: TrialSpan) -> int:
