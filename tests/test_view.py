@@ -143,6 +143,8 @@ def test_view_shows_label_history(recording: Path, tmp_path: Path) -> None:
     text = column(rrd_chunks(out), "/trials/trial_0002/outcome", "TextDocument:text")[0][0]
     assert text.index("crate slid") < text.index("re-checked video")
     assert "success: d = 4" in text  # a simulated trial keeps its verdict (issue 13.13)
+    assert "the simulator's verdict stays the trial's d" in text
+    assert "latest label wins" not in text
 
 
 @pytest.mark.parametrize(
@@ -405,3 +407,51 @@ def test_spawn_reports_a_viewer_that_cannot_start(
     with pytest.raises(InputError, match="the Rerun viewer could not start") as err:
         spawn_viewer(out)
     assert str(out) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_view_real_trial_shows_its_measured_wrench_with_the_limit(tmp_path: Path) -> None:
+    """A real trial recorded with a wrench (as record real writes it): |F| raw and filtered
+    and the force's components beside the 150 N line; the card gives the suggested d."""
+    from synthetic_trials import CAMERA
+
+    from piflog.model import ActionParams, TrialOutcome
+    from piflog.recording.writer import Recorder, SessionInfo
+    from piflog.sessions.wrench import WrenchSeries, record_wrench, suggest_label
+
+    path = tmp_path / "real.mcap"
+    n = 400  # 0.8 s at 500 Hz, a 40 N press in the middle
+    t = BASE_NS + 1000 + np.arange(n) * 2_000_000
+    fz = np.where((np.arange(n) > 150) & (np.arange(n) < 250), 40.0, 0.3)
+    series = WrenchSeries(t, np.stack([0 * fz, 0 * fz, fz], 1), np.zeros((n, 3)))
+    with (
+        Recorder(path, SessionInfo(source="real", camera=CAMERA)) as rec,
+        rec.trial(ActionParams(3.5, 5.0), time_ns=BASE_NS) as trial,
+    ):
+        trial.log_image(frame_jpeg(), time_ns=BASE_NS + 10)
+        summary = record_wrench(trial, series, frame_id="base", rate_hz=500)
+        trial.set_outcome(
+            TrialOutcome(
+                success=None,
+                d=None,
+                max_contact_force_n=summary.peak_n,
+                d_suggested=suggest_label(summary.peak_n),
+            ),
+            end_ns=int(t[-1]) + 1000,
+        )
+    ds = open_dataset(path)
+    out = tmp_path / "real.rrd"
+    write_view(ds, select_trials(ds), out)
+    verify(out)
+    chunks = rrd_chunks(out)
+    force = "/trials/trial_0001/force"
+    filtered = [v[0] for v in column(chunks, f"{force}/measured_filtered", "Scalars:scalars")]
+    raw = [v[0] for v in column(chunks, f"{force}/measured_raw", "Scalars:scalars")]
+    assert len(filtered) == len(raw) == n and max(filtered) == pytest.approx(40.0)
+    assert max(v[0] for v in column(chunks, f"{force}/fz", "Scalars:scalars")) == 40.0
+    assert times_ns(chunks, f"{force}/fz", "log_time") == t.tolist()
+    assert column(chunks, f"{force}/limit", "Scalars:scalars") == [[150.0], [150.0]]
+    names = column(chunks, f"{force}/fz", "SeriesLines:names")
+    assert names == [["Fz (base)"]]
+    text = column(chunks, "/trials/trial_0001/outcome", "TextDocument:text")[0][0]
+    assert "| suggested d (from the peak force) | 2 |" in text
+    assert "| max contact force | 40.0 N" in text

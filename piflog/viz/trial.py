@@ -20,7 +20,8 @@ What is drawn, from which channel:
 - the planned path (``TrialStart.path``, in the hole frame), one strip per phase in the phase's
   colour, and the executed one (the bottle's positions over time);
 - contact forces (``/piflog/trial/contact_force``): hole and rest of crate, raw and filtered,
-  with the 150 N limit;
+  with the 150 N limit; a real trial's measured wrench (``/piflog/trial/wrench``) the same way:
+  |F| raw and filtered (the force the maps use) and its components, with the 150 N limit;
 - phases (``/piflog/trial/phase``) as labelled spans (``StateChange``);
 - crate displacement from marker M3, as the analysis computes it: the change of the length of
   its position vector (mm) and its rotation (deg) against the trial's quiet start; detected,
@@ -122,6 +123,14 @@ FORCE_COLORS = {
     "crate_raw": (150, 190, 255),
     "crate_filtered": (30, 90, 220),
     "contact_filtered": (200, 20, 20),
+}
+#: A real trial's measured wrench: |F| raw and filtered, and the force's components.
+WRENCH_COLORS = {
+    "measured_raw": (255, 160, 160),
+    "measured_filtered": (200, 20, 20),
+    "fx": (230, 126, 34),
+    "fy": (39, 174, 96),
+    "fz": (41, 128, 185),
 }
 
 #: Filtered-force colours of the 2nd, 3rd, ... trial shown (the 1st uses FORCE_COLORS).
@@ -256,6 +265,7 @@ class TrialData:
     world: dict[str, _Poses] = field(default_factory=dict)
     markers: dict[str, _Poses] = field(default_factory=dict)
     forces: list[dict[str, Any]] = field(default_factory=list)
+    wrench: list[dict[str, Any]] = field(default_factory=list)
     phases: list[dict[str, Any]] = field(default_factory=list)
     calibration: CameraIntrinsics | None = None
     messages: int = 0
@@ -269,6 +279,7 @@ REPLAY_TOPICS: tuple[str, ...] = (
     ch.OUTCOME.topic,
     ch.PHASE.topic,
     ch.CONTACT_FORCE.topic,
+    ch.WRENCH.topic,
     ch.MARKER_DETECTIONS.topic,
     ch.CAMERA_IMAGE.topic,
     ch.CAMERA_CALIBRATION.topic,
@@ -308,6 +319,8 @@ def read_trial(ds: Dataset, file: str, trial: int) -> TrialData:
             _add_transforms(data.markers, msg.data, msg.log_time_ns)
         elif msg.topic == ch.CONTACT_FORCE.topic:
             data.forces.append(msg.data)
+        elif msg.topic == ch.WRENCH.topic:
+            data.wrench.append(msg.data)
         elif msg.topic == ch.MARKER_DETECTIONS.topic:
             data.detections.append(msg.data)
         elif msg.topic == ch.PHASE.topic:
@@ -504,8 +517,9 @@ def _log_forces(
                 indexes=_time_columns(t[order], start_ns),
                 columns=rr.Scalars.columns(scalars=np.concatenate(parts)[order]),
             )
-    if not times:
-        return  # no force measurement (a real trial): no curves, no limit line
+    measured = _log_wrench(rec, paths, data, index, prefix)
+    if not times and not measured:
+        return  # no force at all (a real trial without a wrench): no curves, no limit line
     end_ns = _end_ns(data)
     rec.log(
         f"{paths.force}/limit",
@@ -517,6 +531,49 @@ def _log_forces(
         indexes=_time_columns([start_ns, end_ns], start_ns),
         columns=rr.Scalars.columns(scalars=[FORCE_LIMIT_N, FORCE_LIMIT_N]),
     )
+
+
+def _log_wrench(
+    rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, index: int, prefix: str
+) -> bool:
+    """A real trial's measured wrench as the simulator's forces are drawn: |F| raw (thin) and
+    filtered (thick: what the peak and the maps use), and Fx, Fy, Fz in the wrench's frame.
+    Returns whether there was any."""
+    if not data.wrench:
+        return False
+    start_ns = int(data.start["start_ns"])
+    t = np.concatenate([np.asarray(b["t_ns"], dtype=np.int64) for b in data.wrench])
+    order = np.argsort(t, kind="stable")
+    frame = data.wrench[0].get("frame_id", "")
+    columns = {
+        "measured_raw": ("contact_n", "measured |F| (raw)"),
+        "measured_filtered": ("contact_filtered_n", "measured |F| (filtered)"),
+        "fx": ("fx_n", f"Fx ({frame})"),
+        "fy": ("fy_n", f"Fy ({frame})"),
+        "fz": ("fz_n", f"Fz ({frame})"),
+    }
+    for name, (key, label) in columns.items():
+        values = np.concatenate([np.asarray(b[key], dtype=np.float64) for b in data.wrench])
+        color = WRENCH_COLORS[name]
+        if name == "measured_filtered" and index > 0:
+            tints = _TRIAL_TINTS["contact_filtered"]
+            color = tints[(index - 1) % len(tints)]
+        entity = f"{paths.force}/{name}"
+        rec.log(
+            entity,
+            rr.SeriesLines(
+                colors=[color],
+                names=[prefix + label],
+                widths=[2.5 if name == "measured_filtered" else 1.0],
+            ),
+            static=True,
+        )
+        rec.send_columns(
+            entity,
+            indexes=_time_columns(t[order], start_ns),
+            columns=rr.Scalars.columns(scalars=values[order]),
+        )
+    return True
 
 
 def _end_ns(data: TrialData) -> int:
@@ -633,6 +690,11 @@ def outcome_markdown(
         f"| seed | {_fmt(s.get('seed'))} |",
         f"| blind | {s.get('blind', False)} |",
         f"| recorded d | {_fmt(o.get('d'))} |",
+        *(
+            [f"| suggested d (from the peak force) | {o['d_suggested']} |"]
+            if o.get("d_suggested") is not None
+            else []
+        ),
         f"| max contact force | {_fmt(o.get('max_contact_force_n'), ' N')} "
         f"(limit {FORCE_LIMIT_N:g} N) |",
         f"| max hole force | {_fmt(o.get('max_hole_force_n'), ' N')} |",
@@ -661,7 +723,13 @@ def outcome_markdown(
             when = np.datetime64(int(lab["labelled_ns"]), "ns").astype("datetime64[s]")
             lines.append(f"| {when} | {lab['d']} | {lab['note'] or ''} |")
         lines.append("")
-        lines.append("the latest label wins")
+        if row.get("source") == "sim":
+            lines.append(
+                "the simulator's verdict stays the trial's d and success; the latest label is "
+                "shown beside it (label_d)"
+            )
+        else:
+            lines.append("the latest label decides the trial's d and success")
     return "\n".join(lines)
 
 
@@ -673,6 +741,7 @@ class TrialSummary:
     frames: int
     force_samples: int
     shapes_from_record: bool
+    wrench_samples: int = 0
 
 
 def log_trial(
@@ -715,5 +784,6 @@ def log_trial(
         messages=data.messages,
         frames=len(data.image_blobs),
         force_samples=sum(len(b["t_ns"]) for b in data.forces),
+        wrench_samples=sum(len(b["t_ns"]) for b in data.wrench),
         shapes_from_record=from_record,
     )
