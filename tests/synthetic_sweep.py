@@ -113,9 +113,12 @@ def write_real_session(
     poses_per_trial: int = 41,
     seed: int = 3,
     start_ns: int = 1_800_000_000_000_000_000,
+    wrench: bool = False,
 ) -> int:
     """A real session: ``reps`` trials per (x_mm, phi_deg, d) set, labelled d (or not), with
-    noisy M3 detections on /markers/poses (0.2 mm tracking noise)."""
+    noisy M3 detections on /markers/poses (0.2 mm tracking noise). With ``wrench``, each trial
+    also records a 500 Hz measured wrench as ``record real --wrench`` does: a press of
+    :func:`measured_force` N (the simulator's force landscape, with noise) in its middle."""
     rng = np.random.default_rng(seed)
     count = 0
     with Recorder(path, SessionInfo(source="real", blind=blind)) as rec:
@@ -133,12 +136,32 @@ def write_real_session(
                             time_ns=t,
                         )
                     label = OutcomeLabel(d) if labelled else None
+                    peak = None
+                    if wrench:
+                        from piflog.sessions.wrench import WrenchSeries, record_wrench
+
+                        n = 500  # 1 s at 500 Hz, a 0.2 s press in the middle
+                        f = np.full(n, 0.3)
+                        f[200:300] = measured_force(x, phi, rng)
+                        t = t0 + 1000 + np.arange(n) * 2_000_000
+                        series = WrenchSeries(t, np.stack([0 * f, 0 * f, f], 1), np.zeros((n, 3)))
+                        peak = record_wrench(trial, series, frame_id="base", rate_hz=500).peak_n
                     trial.set_outcome(
-                        TrialOutcome(success=None if label is None else label.is_success, d=label),
+                        TrialOutcome(
+                            success=None if label is None else label.is_success,
+                            d=label,
+                            max_contact_force_n=peak,
+                        ),
                         end_ns=t0 + TRIAL_NS - 1,
                     )
                 count += 1
     return count
+
+
+def measured_force(x: float, phi: float, rng: np.random.Generator) -> float:
+    """A real trial's peak force (N): the simulated sweep's landscape (180 (1 - p)) scaled by
+    0.9, plus 3 N of noise."""
+    return float(max(0.0, 162.0 * (1 - success_probability(x, phi)) + rng.normal(0, 3)))
 
 
 #: The paper's ten verification sets (section 4.2), with plausible labels.

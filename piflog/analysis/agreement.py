@@ -47,12 +47,16 @@ def real_sets(real: pl.DataFrame, *, by_blind: bool = False) -> pl.DataFrame:
     )
 
 
-def spearman(sim_values: np.ndarray, real_values: np.ndarray) -> dict[str, Any]:
-    """{n_sets, rho, p_value, reason}: rho and p null when it cannot be computed."""
+def spearman(
+    sim_values: np.ndarray, real_values: np.ndarray, *, unit: str = "sets"
+) -> dict[str, Any]:
+    """{n_<unit>, rho, p_value, reason}: rho and p null when it cannot be computed (``unit``:
+    what the pairs are, ``sets`` or ``trials``)."""
     n = len(sim_values)
-    out: dict[str, Any] = {"n_sets": n, "rho": None, "p_value": None, "reason": None}
+    out: dict[str, Any] = {f"n_{unit}": n, "rho": None, "p_value": None, "reason": None}
     if n < 3:
-        out["reason"] = f"{n} tested sets; a rank correlation needs at least 3"
+        what = "tested sets" if unit == "sets" else unit
+        out["reason"] = f"{n} {what}; a rank correlation needs at least 3"
     elif np.ptp(sim_values) == 0 or np.ptp(real_values) == 0:
         out["reason"] = "constant values on one side; no ranking to compare"
     else:

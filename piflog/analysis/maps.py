@@ -409,14 +409,28 @@ def kernel_regression(
     )
     if chosen.kde is None:
         return Regression(None, None, None, chosen)
-    h = chosen.kde.bandwidth
+    values_map, num, den = regression_with(points, v, box, grid_size, chosen.kde.bandwidth)
+    return Regression(values_map, num, den, chosen)
+
+
+def regression_with(
+    points: np.ndarray,
+    values: np.ndarray,
+    box: SearchBox,
+    grid_size: int,
+    bandwidth: tuple[float, float],
+) -> tuple[np.ndarray, KDE2D, KDE2D]:
+    """The kernel regression of ``values`` with a given kernel ``bandwidth`` (stds): the map
+    (0 where no trial is within the kernel's reach), and its numerator and denominator KDEs."""
+    v = np.asarray(values, dtype=float)
+    h = bandwidth
     num = kde2d(points, v, grid_size=grid_size, limits=box.limits, bandwidth=h, exact=True)
     den = kde2d(points, None, grid_size=grid_size, limits=box.limits, bandwidth=h, exact=True)
     scale = float(v.sum()) / len(v)
     reach = den.density > MIN_DENSITY_SHARE * float(den.density.max())
     ratio = np.zeros_like(den.density)
     np.divide(num.density * scale, den.density, out=ratio, where=reach)
-    return Regression(np.clip(ratio, 0.0, float(v.max())), num, den, chosen)
+    return np.clip(ratio, 0.0, float(v.max())), num, den
 
 
 # --------------------------------------------------------------------------- sim maps

@@ -36,6 +36,7 @@ from piflog.analysis.displacement import (
     read_series,
     set_distribution,
 )
+from piflog.analysis.forces import ForceAnalysis, analyze_forces
 from piflog.analysis.kde import KDE2D, bilinear
 from piflog.analysis.maps import (
     CONFIDENCE,
@@ -81,6 +82,7 @@ class Analysis:
     warnings: list[str] = field(default_factory=list)
     fallbacks: list[str] = field(default_factory=list)
     tested: Range | None = None
+    forces: ForceAnalysis | None = None  # real trials with a measured force
 
     @property
     def best(self) -> Peak | None:
@@ -179,6 +181,19 @@ def analyze(
 
     series = read_series(dataset, table, on_file=on_file) if displacement else []
     disp = peaks_table(series, table)
+    forces = analyze_forces(
+        real,
+        sim,
+        maps,
+        box,
+        grid_size=grid_size,
+        displacement=disp,
+        lattice_fallback=lattice_fallback,
+    )
+    if forces is not None:
+        warnings.extend(forces.notes)
+        if forces.real_bandwidth is not None:
+            fallbacks.extend(forces.real_bandwidth.fallbacks)
     return Analysis(
         inputs=[str(f) for f in dataset.files],
         table=table,
@@ -193,6 +208,7 @@ def analyze(
         warnings=warnings,
         fallbacks=fallbacks,
         tested=tested,
+        forces=forces,
     )
 
 
@@ -419,8 +435,48 @@ def summary(result: Analysis) -> dict[str, Any]:
         "agreement": None if result.real is None else result.real.agreement,
         "real_sets": real_sets,
         "displacement": displacement,
+        "forces": forces_summary(result.forces),
         "fallbacks": list(result.fallbacks),
         "warnings": list(result.warnings),
+    }
+
+
+def forces_summary(forces: ForceAnalysis | None) -> dict[str, Any] | None:
+    """The ``forces`` part of summary.json: the real trials' measured peak forces."""
+    if forces is None:
+        return None
+    real_kde = None if forces.real_bandwidth is None else forces.real_bandwidth.kde
+
+    def bandwidth(h: tuple[float, float] | None) -> dict[str, float] | None:
+        return None if h is None else {"x_mm": float(h[0]), "phi_deg": float(h[1])}
+
+    return {
+        "column": FORCE_COLUMN,
+        "trials": forces.trials.height,
+        "sets": [
+            {
+                "x_mm": row["x_mm"],
+                "phi_deg": row["phi_deg"],
+                "blind": bool(row["blind"]),
+                "trials": row["trials"],
+                **{k: _num(row[k]) for k in ("mean_n", "median_n", "p90_n", "max_n", "std_n")},
+                "over_limit": row["over_limit"],
+                "sim_n": _num(row["sim_n"]),
+            }
+            for row in forces.sets.iter_rows(named=True)
+        ],
+        "agreement": forces.agreement,
+        "displacement_vs_force": forces.displacement,
+        "maps": {
+            "real": {
+                "method": METHOD,
+                "bandwidth": bandwidth(None if real_kde is None else real_kde.bandwidth),
+                "rule": None if real_kde is None else real_kde.rule,
+            },
+            "sim": None
+            if forces.sim_map is None
+            else {"method": METHOD, "bandwidth": bandwidth(forces.sim_bandwidth)},
+        },
     }
 
 

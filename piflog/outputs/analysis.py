@@ -7,7 +7,8 @@
 
 Files: ``summary.json`` (validated against ``schemas/AnalysisSummary.json`` on every write),
 ``trials.parquet`` (the trial table's columns), ``cells.parquet`` (one row per cell),
-``displacement.parquet`` / ``displacement_sets.parquet``, ``analysis.rrd`` and PNG maps. They
+``displacement.parquet`` / ``displacement_sets.parquet``, with measured forces
+``forces_sets.parquet`` / ``forces_trials.parquet``, ``analysis.rrd`` and PNG maps. They
 are written into ``.OUTDIR.tmp-*`` beside OUTDIR and moved into place only after everything
 succeeded; an existing OUTDIR is replaced only if it is an earlier analysis or empty.
 """
@@ -90,6 +91,11 @@ def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:
             result.displacement.write_parquet(files["displacement"])
             files["displacement_sets"] = tmp / "displacement_sets.parquet"
             result.displacement_sets.write_parquet(files["displacement_sets"])
+        if result.forces is not None:
+            files["forces_sets"] = tmp / "forces_sets.parquet"
+            result.forces.sets.write_parquet(files["forces_sets"])
+            files["forces_trials"] = tmp / "forces_trials.parquet"
+            result.forces.trials.write_parquet(files["forces_trials"])
         write_rrd(result, files["rrd"], summary=data)
         for name, path in write_images(result, tmp).items():
             files[name] = path

@@ -225,6 +225,18 @@ def write_images(result: Analysis, folder: Path) -> dict[str, Path]:
                 m.sum, limits, title="combined: normalised sum", unit="(S+Q)/2", marks=peak_marks
             ),
         )
+    forces = result.forces
+    if forces is not None:
+        force_marks = [
+            Mark(x, p, f"{n:.0f} N", (40, 40, 255))
+            for x, p, n in forces.sets.select("x_mm", "phi_deg", "mean_n").rows()
+        ]
+        for name, values, title in (
+            ("map_force_real", forces.real_map, "measured peak force (kernel regression)"),
+            ("map_force_sim", forces.sim_map, "simulated peak force (kernel regression)"),
+        ):
+            if values is not None:
+                save(name, render_map(values, limits, title=title, unit="N", marks=force_marks))
     if result.real is not None:
         sets = result.real.sets
         real_marks = [

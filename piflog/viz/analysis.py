@@ -53,6 +53,9 @@ class AnalysisPaths:
     peak_map_mm_p90: str = "/displacement/peak_mm_p90_per_cell"
     peak_map_deg_p90: str = "/displacement/peak_deg_p90_per_cell"
     summary: str = "/summary"
+    force_real: str = "/forces/real_map_n"
+    force_sim: str = "/forces/sim_map_n"
+    force_vs_displacement: str = "/forces/displacement_vs_force"
 
     def real_kde(self, name: str) -> str:
         return f"{self.real}/{name}"
@@ -162,12 +165,62 @@ def log_analysis(rec: rr.RecordingStream, result: Analysis, summary: dict[str, A
                 rr.Points2D(set_px, colors=REAL_COLOR, radii=2.5, labels=labels),
                 static=True,
             )
+    _log_forces(rec, result)
     _log_displacement(rec, result)
     rec.log(
         PATHS.summary,
         rr.TextDocument(summary_markdown(summary), media_type="text/markdown"),
         static=True,
     )
+
+
+def _log_forces(rec: rr.RecordingStream, result: Analysis) -> None:
+    """The measured and simulated force maps on one colour range (N), the real sets with their
+    mean peak force, and the per-trial M3 displacement against the measured force."""
+    forces = result.forces
+    if forces is None:
+        return
+    limits, g = result.box.limits, result.grid_size
+    drawn = ((PATHS.force_real, forces.real_map), (PATHS.force_sim, forces.sim_map))
+    maps = [(path, values) for path, values in drawn if values is not None]
+    hi = max((float(np.nanmax(v)) for _, v in maps), default=1.0)
+    sets = forces.sets
+    set_px = to_pixels(limits, g, sets["x_mm"].to_numpy(), sets["phi_deg"].to_numpy())
+    labels = [
+        f"[{x:g}, {p:g}]{' blind' if bl else ''} F̄={f:.1f} N ({n})"
+        for x, p, bl, f, n in sets.select("x_mm", "phi_deg", "blind", "mean_n", "trials").rows()
+    ]
+    for path, values in maps:
+        rec.log(
+            path,
+            rr.DepthImage(
+                _image(values), meter=1.0, colormap="viridis", depth_range=(0.0, max(hi, 1e-9))
+            ),
+            static=True,
+        )
+        rec.log(
+            f"{path}/sets",
+            rr.Points2D(set_px, colors=REAL_COLOR, radii=2.5, labels=labels),
+            static=True,
+        )
+    both = forces.trials.filter(forces.trials["peak_mm"].is_not_null())
+    if both.height:
+        # a scatter in data units: x = the measured peak force (N), y = the M3 peak (mm)
+        rec.log(
+            PATHS.force_vs_displacement,
+            rr.Points2D(
+                np.stack(
+                    [both["max_contact_force_n"].to_numpy(), -both["peak_mm"].to_numpy()], axis=1
+                ),
+                colors=REAL_COLOR,
+                radii=0.5,
+                labels=[
+                    f"trial {t}: {f:.1f} N, {m:.2f} mm"
+                    for t, f, m in both.select("trial", "max_contact_force_n", "peak_mm").rows()
+                ],
+            ),
+            static=True,
+        )
 
 
 #: Above this many simulated trials, only the trials of the sets with a tab of their own get a
@@ -358,6 +411,7 @@ def write_rrd(result: Analysis, path: Path, *, summary: dict[str, Any]) -> None:
     blueprint = analysis_blueprint(
         PATHS,
         has_sim=result.sim is not None,
+        forces=result.forces is not None,
         real_kdes=list(result.real.kdes) if result.real is not None else [],
         displacement_sets=displacement_tabs(result),
     )

@@ -228,10 +228,13 @@ def analysis_blueprint(
     has_sim: bool,
     real_kdes: Sequence[str] = (),
     displacement_sets: Sequence[str] = (),
+    forces: bool = False,
 ) -> rrb.Blueprint:
     """The blueprint `piflog analyze` writes: tabs for the simulated maps (cell maps, KDEs,
-    product and sum with the peaks), the real-label KDEs, the crate displacement (every trial,
-    then one tab per listed set, the per-set peak histograms and per-cell peaks), the summary."""
+    product and sum with the peaks), the real-label KDEs, the measured forces (real and
+    simulated force maps, M3 displacement against the measured force), the crate displacement
+    (every trial, then one tab per listed set, the per-set peak histograms and per-cell
+    peaks), the summary."""
     tabs: list[rrb.Container | rrb.View] = []
     if has_sim:
         tabs.append(
@@ -256,6 +259,18 @@ def analysis_blueprint(
                 *[analysis_map_view(paths.real_kde(k), k.replace("_", " ")) for k in real_kdes],
                 *([analysis_map_view(paths.product, "simulated product")] if has_sim else []),
                 name="real",
+            )
+        )
+    if forces:
+        tabs.append(
+            rrb.Horizontal(
+                analysis_map_view(paths.force_real, "measured peak force [N]"),
+                analysis_map_view(paths.force_sim, "simulated peak force [N]"),
+                rrb.Spatial2DView(
+                    origin=paths.force_vs_displacement,
+                    name="M3 peak |p| change [mm, down] vs measured force [N, right]",
+                ),
+                name="forces",
             )
         )
     if displacement_sets:
