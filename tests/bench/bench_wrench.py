@@ -1,0 +1,158 @@
+"""`record real --wrench` at real-time pace (run by hand: `python tests/bench/bench_wrench.py
+[--seconds S] [--rate HZ] [--one-core]`).
+
+A 30 fps MJPG video of cluttered marker frames and a CSV wrench stream at 500 Hz with the TCP
+pose (x_m..qw), both replayed at their own pace for 120 s by default: frames through the
+pump, samples through the wrench thread, trials of 10 s. Printed: frames logged and dropped,
+samples recorded, between trials, dropped and late; the check that every CSV row inside a
+trial's span was recorded (and none outside); how far each trial's probe sample (a 90 N spike
+placed at the time of the trial's middle frame) lies from that frame's image; the writer's
+and the wrench thread's CPU share, against the same session without a wrench (the baseline,
+measured in the same run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_vision import CONFIG, K, make_video, thread_cpu_s
+
+from piflog.model import ActionParams
+from piflog.recording import SessionInfo, open_dataset
+from piflog.recording import channels as ch
+from piflog.sessions.real import PlannedTrial, RealSessionResult, record_real
+from piflog.sessions.wrench import CsvWrenchSource
+from piflog.vision.detect import MarkerDetector
+from piflog.vision.sources import VideoSource
+
+FPS = 30
+PER_TRIAL = 300  # frames: 10 s trials
+
+
+def write_csv(path: Path, seconds: float, rate: float) -> np.ndarray:
+    t = np.arange(0, seconds + 0.5, 1 / rate)
+    f = 0.4 + 0.1 * np.sin(t * 7)
+    probes = [
+        (i * PER_TRIAL + PER_TRIAL // 2) / FPS for i in range(int(seconds * FPS) // PER_TRIAL)
+    ]
+    for tp in probes:
+        f[np.argmin(np.abs(t - tp))] = 90.0
+    pose = np.column_stack(
+        [
+            0.4 + 0.01 * np.sin(t),
+            np.full_like(t, 0.1),
+            0.3 + 0.001 * t,
+            np.zeros_like(t),
+            np.zeros_like(t),
+            np.full_like(t, 0.38268343),
+            np.full_like(t, 0.92387953),
+        ]
+    )
+    data = np.column_stack([t, 0.6 * f, 0 * f, 0.8 * f, 0.01 + 0 * f, 0 * f, 0 * f, pose])
+    header = "t_s,fx,fy,fz,tx,ty,tz,x_m,y_m,z_m,qx,qy,qz,qw"
+    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.6f")
+    return data
+
+
+def run(
+    tmp: Path, name: str, seconds: float, wrench: CsvWrenchSource | None
+) -> tuple[RealSessionResult, float, dict[str, float]]:
+    cpu: dict[str, float] = {}
+    stop = threading.Event()
+
+    def sample() -> None:
+        while not stop.is_set():
+            for t in threading.enumerate():
+                if t.name.startswith("piflog-") and t.native_id is not None:
+                    with contextlib.suppress(OSError):
+                        cpu[t.name.split(":")[0]] = thread_cpu_s(t.native_id)
+            time.sleep(0.2)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    n = round(seconds * FPS)
+    plan = [PlannedTrial(ActionParams(3.5, 5.0), rep) for rep in range(1, n // PER_TRIAL + 1)]
+    t0 = time.monotonic()
+    result = record_real(
+        tmp / f"{name}.mcap",
+        SessionInfo(source="real", camera=K, markers=CONFIG.to_dict()),
+        VideoSource(tmp / "video.avi", realtime=True),
+        MarkerDetector(CONFIG, K),
+        plan,
+        frames_per_trial=PER_TRIAL,
+        wrench=wrench,
+    )
+    wall = time.monotonic() - t0
+    stop.set()
+    sampler.join()
+    return result, wall, {k: v / wall for k, v in cpu.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=120.0)
+    parser.add_argument("--rate", type=float, default=500.0, help="wrench samples per second")
+    parser.add_argument("--one-core", action="store_true", help="pin the process to one core")
+    args = parser.parse_args()
+    if args.one_core:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    tmp = Path(tempfile.mkdtemp(prefix="bench-wrench-"))
+    frames = make_video(tmp / "video.avi", args.seconds)
+    rows = write_csv(tmp / "wrench.csv", args.seconds, args.rate)
+    base, base_wall, base_cpu = run(tmp, "baseline", args.seconds, None)
+    result, wall, cpu = run(
+        tmp, "wrench", args.seconds, CsvWrenchSource(tmp / "wrench.csv", clock="frames")
+    )
+    w = result.wrench or {}
+    print(
+        f"record real --wrench, {frames} frames at {FPS} fps + {args.rate:g} Hz wrench with TCP "
+        f"pose, real-time pace ({wall:.1f} s): frames {result.frames_logged} logged, "
+        f"{result.frames_dropped} dropped; samples {w.get('logged')} recorded, "
+        f"{w.get('between_trials')} between trials, {w.get('dropped')} dropped, "
+        f"{w.get('late')} late (delivered {w.get('delivered')})"
+    )
+    path = tmp / "wrench.mcap"
+    ds = open_dataset(path)
+    table = ds.trials()
+    expected, recorded, errors = 0, 0, []
+    for trial in table["trial"].to_list():
+        msgs = list(ds.messages(path, trial, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
+        images = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic]
+        batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
+        t = np.concatenate([b["t_ns"] for b in batches])
+        raw = np.concatenate([b["contact_n"] for b in batches])
+        lo, hi = (trial - 1) * PER_TRIAL / FPS, ((trial - 1) * PER_TRIAL + PER_TRIAL - 1) / FPS
+        expected += int(((rows[:, 0] >= lo - 1e-9) & (rows[:, 0] <= hi + 1e-9)).sum())
+        recorded += len(t)
+        errors.append(abs(int(t[np.argmax(raw)]) - images[PER_TRIAL // 2]) / 1e6)
+    print(
+        f"  CSV rows inside the trials' spans: {expected}, recorded: {recorded}; probe to its "
+        f"frame: max {max(errors):.3f} ms (one sample period {1e3 / args.rate:.1f} ms); "
+        f"{len(table)} complete trials, peaks {table['max_contact_force_n'].min():.1f}.."
+        f"{table['max_contact_force_n'].max():.1f} N"
+    )
+    print(
+        f"  CPU share of the wall time: wrench thread {cpu.get('piflog-wrench', 0):.3f}, writer "
+        f"{cpu.get('piflog-writer', 0):.3f} (without a wrench "
+        f"{base_cpu.get('piflog-writer', 0):.3f}), "
+        f"frames {cpu.get('piflog-frames', 0):.3f}; detection+logging {result.detect_s / wall:.3f} "
+        f"(without {base.detect_s / base_wall:.3f}); baseline frames dropped {base.frames_dropped}"
+    )
+    size, base_size = (p.stat().st_size / 2**20 for p in (path, tmp / "baseline.mcap"))
+    print(f"  file {size:.0f} MiB (without a wrench {base_size:.0f} MiB)")
+    for warning in result.warnings:
+        print("  warning:", warning)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
