@@ -44,6 +44,7 @@ CAMERA_CALIBRATION = Channel("/camera/calibration", "foxglove.CameraCalibration"
 CAMERA_IMAGE = Channel("/camera/image", "foxglove.CompressedImage", "image")
 MARKER_POSES = Channel("/markers/poses", "foxglove.FrameTransforms", "bulk")
 WORLD_TF = Channel("/world/tf", "foxglove.FrameTransforms", "bulk")
+LEARN_ROUND = Channel("/piflog/learn/round", "piflog.LearnRound", "table")
 WRENCH = Channel("/piflog/trial/wrench", "piflog.Wrench", "bulk")
 TCP_POSES = Channel("/robot/tcp", "foxglove.FrameTransforms", "bulk")
 
@@ -60,6 +61,7 @@ ALL: tuple[Channel, ...] = (
     CAMERA_IMAGE,
     MARKER_POSES,
     WORLD_TF,
+    LEARN_ROUND,
     WRENCH,
     TCP_POSES,
 )
