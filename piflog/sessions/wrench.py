@@ -56,6 +56,10 @@ FILTER_MS = DriveConfig().force_filter_ms
 #: Samples per ``/piflog/trial/wrench`` message (0.2 s at 500 Hz).
 BATCH_SAMPLES = 100
 
+#: A file replayed at its own pace hands its samples over at most this often (they keep
+#: their own times; a trial waits at most this long more for its last ones).
+PACE_S = 0.01
+
 #: A live source that delivers nothing for this long while a trial waits for it has stopped.
 STALL_S = 1.0
 
@@ -226,7 +230,7 @@ class RtdeSource:
             if last is not None and ts <= last:  # no new packet yet
                 if not r.isConnected():
                     raise WrenchSourceError("connection to the controller lost")
-                time.sleep(period / 4)
+                time.sleep(period / 2)
                 continue
             host_ns = time.time_ns()
             if last is not None:
@@ -530,15 +534,25 @@ class WrenchStream(threading.Thread):
                     t = origin + sample.time_ns
                     self._publish(sample, t, t)
                 return
+            # a file: samples due by now go out together, and the thread wakes at most every
+            # PACE_S (500 wake-ups a second cost the frames' threads more than the samples do)
+            batch: list[tuple[WrenchSample, int, int | None]] = []
             current = next(samples, None)
             while current is not None and not self._halt.is_set():
                 upcoming = next(samples, None)
                 t = origin + current.time_ns
-                if self.realtime and not self._sleep_until(t):
-                    break
+                if self.realtime and t > time.time_ns():
+                    self._publish_all(batch)
+                    batch = []
+                    if not self._sleep_until(max(t, time.time_ns() + round(PACE_S * 1e9))):
+                        break
                 covered = None if upcoming is None else origin + upcoming.time_ns - 1
-                self._publish(current, t, covered)
+                batch.append((current, t, covered))
+                if len(batch) >= BATCH_SAMPLES:
+                    self._publish_all(batch)
+                    batch = []
                 current = upcoming
+            self._publish_all(batch)
         except BaseException as exc:
             self.error = exc
             if not self._halt.is_set():
@@ -563,6 +577,12 @@ class WrenchStream(threading.Thread):
     def _warn(self, text: str) -> None:
         with self._cond:
             self.warnings.append(text)
+
+    def _publish_all(self, batch: Sequence[tuple[WrenchSample, int, int | None]]) -> None:
+        if batch:
+            with self._cond:
+                for sample, t_ns, covered in batch:
+                    self._publish(sample, t_ns, covered)
 
     def _publish(self, sample: WrenchSample, t_ns: int, covered: int | None) -> None:
         with self._cond:

@@ -110,6 +110,10 @@ def main() -> None:
     frames = make_video(tmp / "video.avi", args.seconds)
     rows = write_csv(tmp / "wrench.csv", args.seconds, args.rate)
     base, base_wall, base_cpu = run(tmp, "baseline", args.seconds, None)
+    print(
+        f"baseline without a wrench ({base_wall:.1f} s): frames {base.frames_logged} logged, "
+        f"{base.frames_dropped} dropped"
+    )
     result, wall, cpu = run(
         tmp, "wrench", args.seconds, CsvWrenchSource(tmp / "wrench.csv", clock="frames")
     )
@@ -123,7 +127,7 @@ def main() -> None:
     )
     path = tmp / "wrench.mcap"
     ds = open_dataset(path)
-    table = ds.trials()
+    table = ds.trials(include_incomplete=True)
     expected, recorded, errors = 0, 0, []
     for trial in table["trial"].to_list():
         msgs = list(ds.messages(path, trial, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
@@ -134,10 +138,12 @@ def main() -> None:
         lo, hi = (trial - 1) * PER_TRIAL / FPS, ((trial - 1) * PER_TRIAL + PER_TRIAL - 1) / FPS
         expected += int(((rows[:, 0] >= lo - 1e-9) & (rows[:, 0] <= hi + 1e-9)).sum())
         recorded += len(t)
-        errors.append(abs(int(t[np.argmax(raw)]) - images[PER_TRIAL // 2]) / 1e6)
+        if len(images) == PER_TRIAL:  # a trial that lost frames has no fixed middle frame
+            errors.append(abs(int(t[np.argmax(raw)]) - images[PER_TRIAL // 2]) / 1e6)
     print(
         f"  CSV rows inside the trials' spans: {expected}, recorded: {recorded}; probe to its "
-        f"frame: max {max(errors):.3f} ms (one sample period {1e3 / args.rate:.1f} ms); "
+        f"frame: max {max(errors, default=float('nan')):.3f} ms over {len(errors)} "
+        f"trials (one sample period {1e3 / args.rate:.1f} ms); "
         f"{len(table)} complete trials, peaks {table['max_contact_force_n'].min():.1f}.."
         f"{table['max_contact_force_n'].max():.1f} N"
     )
