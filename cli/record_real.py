@@ -43,7 +43,8 @@ WRENCH_HELP = (
     "FREQ Hz, default 500; needs pip install 'piflog[ur]') or csv:FILE (columns "
     "t_s,fx,fy,fz,tx,ty,tz in N and N·m, optionally x_m,y_m,z_m,qx,qy,qz,qw: the TCP pose). "
     "With a video or an image folder, t_s counts seconds from the first frame on the frames' "
-    "own clock; with a live camera, t_s is UNIX time in seconds. Each trial's peak force "
+    "own clock; with a live camera, t_s is UNIX time in seconds and the file is read as it "
+    "grows (a sensor's log being written). Each trial's peak force "
     f"(|F| after a {FILTER_MS:g} ms causal moving average, as in the simulator) fills "
     "max_contact_force_n and suggests d."
 )

@@ -380,3 +380,44 @@ def test_take_waits_until_the_stream_covers_the_trial(tmp_path):
     assert waited >= 0.39
     c = stream.counts()  # the 50 before the trial, and what came after it until finish()
     assert c["between_trials"] >= 50 and c["delivered"] == c["logged"] + c["between_trials"]
+
+
+def test_csv_beside_a_live_camera_is_followed_as_it_grows(tmp_path):
+    """On the UNIX clock a CSV is a sensor's log being written: rows are read as their lines
+    are completed; when it stops growing the stream has stopped (one warning); a bad line
+    stops the stream with its error."""
+    p = tmp_path / "live.csv"
+    p.write_text("t_s,fx,fy,fz,tx,ty,tz\n")
+    source = CsvWrenchSource(p, clock="unix")
+    assert source.live
+    stream = WrenchStream(source, realtime=True, stall_s=0.3)
+    stream.start()
+    t0 = time.time()
+
+    def write() -> None:
+        with open(p, "a") as f:
+            for k in range(150):  # 0.3 s at 500 Hz, each line in two writes as a logger may
+                line = f"{t0 + k / RATE:.6f},0,0,{5.0 if 50 <= k < 100 else 0.5},0,0,0\n"
+                f.write(line[:9])
+                f.flush()
+                f.write(line[9:])
+                f.flush()
+                time.sleep(1 / RATE)
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    taken = stream.take(round((t0 - 0.5 / RATE) * 1e9), round((t0 + 99.5 / RATE) * 1e9))
+    writer.join()
+    later = stream.take(round((t0 + 99.5 / RATE) * 1e9), round((t0 + 10) * 1e9))
+    assert taken.covered and len(taken.series) == 100
+    assert taken.series.force_n[:, 2].max() == 5.0
+    assert not later.covered and len(later.series) == 50
+    assert sum("it has stopped" in w for w in stream.warnings) == 1
+    with open(p, "a") as f:
+        f.write("1,2\n")
+    deadline = time.monotonic() + 5
+    while stream.error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    stream.finish()
+    assert isinstance(stream.error, InputError) and "2 fields, expected 7" in str(stream.error)
+    assert any("stopped: wrench" in w for w in stream.warnings)

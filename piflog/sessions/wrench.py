@@ -45,7 +45,7 @@ from piflog.model import OutcomeLabel, Pose, label_for
 from piflog.recording import TrialLog
 from piflog.recording import channels as ch
 from piflog.scene import DriveConfig
-from piflog.sessions.csvfiles import read_csv_rows
+from piflog.sessions.csvfiles import CsvRow, follow_csv_rows, read_csv_header, read_csv_rows
 
 Clock = Literal["unix", "frames"]
 
@@ -255,68 +255,108 @@ class RtdeSource:
 
 
 class CsvWrenchSource:
-    """A CSV of samples (``t_s,fx,fy,fz,tx,ty,tz[,x_m,y_m,z_m,qx,qy,qz,qw]``), read and checked
-    whole when opened; ``t_s`` in seconds on ``clock`` (see the module docstring)."""
+    """A CSV of samples (``t_s,fx,fy,fz,tx,ty,tz[,x_m,y_m,z_m,qx,qy,qz,qw]``), ``t_s`` in
+    seconds on ``clock`` (see the module docstring).
 
-    live = False
+    On the ``frames`` clock (beside a video or an image folder) the file is a log, read and
+    checked whole when opened. On the ``unix`` clock (beside a live camera) it is a sensor's
+    log being written: only its header is checked when opened, and its rows are read as they
+    are completed (:func:`~piflog.sessions.csvfiles.follow_csv_rows`) until the session ends;
+    the source is then ``live``, and one that stops growing is a source that stopped. A bad
+    row met while following stops the stream with a warning."""
+
     frame_id = "sensor"
 
-    def __init__(self, path: str | os.PathLike[str], *, clock: Clock) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], *, clock: Clock, follow: bool | None = None
+    ) -> None:
         p = Path(path)
+        self.path = p
         self.name = f"csv:{p}"
         self.clock = clock
+        self.live = clock == "unix" if follow is None else follow
         self.dropped = 0
-        header, rows = read_csv_rows(p, what="wrench", required=CSV_FORCE, optional=CSV_POSE)
+        self._closed = threading.Event()
+        if self.live:
+            header = read_csv_header(p, what="wrench", required=CSV_FORCE, optional=CSV_POSE)
+            rows: list[CsvRow] = []
+        else:
+            header, rows = read_csv_rows(p, what="wrench", required=CSV_FORCE, optional=CSV_POSE)
         pose = [c for c in CSV_POSE if c in header]
         if pose and len(pose) != len(CSV_POSE):
             missing = ",".join(c for c in CSV_POSE if c not in header)
             raise InputError(f"wrench {p}: TCP pose columns come together ({missing} missing)")
-        columns = [*CSV_FORCE, *pose]
-        values = np.empty((len(rows), len(columns)))
-        for i, row in enumerate(rows):
-            try:
-                values[i] = [float(row.cells[c]) for c in columns]
-            except ValueError:
-                raise InputError(
-                    f"wrench {p}:{row.line}: expected numbers in {','.join(columns)}"
-                ) from None
-            if not np.isfinite(values[i]).all():
-                raise InputError(f"wrench {p}:{row.line}: values must be finite")
-            if i and values[i, 0] <= values[i - 1, 0]:
-                raise InputError(
-                    f"wrench {p}:{row.line}: t_s {values[i, 0]:g} is not after the row before "
-                    f"({values[i - 1, 0]:g}): samples in time order expected"
-                )
-        if clock == "unix" and values[0, 0] < _UNIX_MIN_S:
-            raise InputError(
-                f"wrench {p}:{rows[0].line}: t_s {values[0, 0]:g} is not a UNIX time: beside a "
-                "live camera t_s is UNIX time in seconds (seconds from the first frame only "
-                "with a video or an image folder)"
-            )
-        if pose:
-            norms = np.linalg.norm(values[:, 10:14], axis=1)
-            bad = np.flatnonzero(norms < 1e-9)
-            if bad.size:
-                raise InputError(
-                    f"wrench {p}:{rows[int(bad[0])].line}: qx,qy,qz,qw is not a rotation (zero)"
-                )
-            values[:, 10:14] /= norms[:, None]
-        self._values = values
+        self._header = header
+        self._columns = [*CSV_FORCE, *pose]
         self._has_pose = bool(pose)
-        self.rate_hz: float | None = (
-            1.0 / float(np.median(np.diff(values[:, 0]))) if len(values) > 1 else None
-        )
+        self._last_t: float | None = None
+        if self.live:  # check the rows written so far now, not once the session runs
+            for row in follow_csv_rows(
+                p, what="wrench", header=header, stop=lambda: False, wait=False
+            ):
+                self._parse(row)
+            self._last_t = None
+        values = [self._parse(row) for row in rows]
+        self._values = np.asarray(values, dtype=float).reshape(len(values), len(self._columns))
+        t = self._values[:, 0]
+        self.rate_hz: float | None = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else None
+
+    def _parse(self, row: CsvRow) -> list[float]:
+        """One row's numbers, checked (numbers, finite, after the row before, a UNIX time on
+        the unix clock, a non-zero quaternion, then normalised)."""
+        p, columns = self.path, self._columns
+        try:
+            v = [float(row.cells[c]) for c in columns]
+        except ValueError:
+            raise InputError(
+                f"wrench {p}:{row.line}: expected numbers in {','.join(columns)}"
+            ) from None
+        if not all(math.isfinite(x) for x in v):
+            raise InputError(f"wrench {p}:{row.line}: values must be finite")
+        if self._last_t is not None and v[0] <= self._last_t:
+            raise InputError(
+                f"wrench {p}:{row.line}: t_s {v[0]:g} is not after the row before "
+                f"({self._last_t:g}): samples in time order expected"
+            )
+        if self._last_t is None and self.clock == "unix" and v[0] < _UNIX_MIN_S:
+            raise InputError(
+                f"wrench {p}:{row.line}: t_s {v[0]:g} is not a UNIX time: beside a live camera "
+                "t_s is UNIX time in seconds (seconds from the first frame only with a video or "
+                "an image folder)"
+            )
+        self._last_t = v[0]
+        if self._has_pose:
+            norm = math.sqrt(sum(q * q for q in v[10:14]))
+            if norm < 1e-9:
+                raise InputError(f"wrench {p}:{row.line}: qx,qy,qz,qw is not a rotation (zero)")
+            v[10:14] = [q / norm for q in v[10:14]]
+        return v
 
     def __len__(self) -> int:
         return len(self._values)
 
+    def _sample(self, row: Sequence[float]) -> WrenchSample:
+        tcp = (
+            Pose((row[7], row[8], row[9]), (row[10], row[11], row[12], row[13]))
+            if self._has_pose
+            else None
+        )
+        return WrenchSample(
+            round(row[0] * 1e9), (row[1], row[2], row[3]), (row[4], row[5], row[6]), tcp
+        )
+
     def samples(self) -> Iterator[WrenchSample]:
-        for row in self._values.tolist():
-            tcp = Pose(tuple(row[7:10]), tuple(row[10:14])) if self._has_pose else None  # type: ignore[arg-type]
-            yield WrenchSample(round(row[0] * 1e9), tuple(row[1:4]), tuple(row[4:7]), tcp)  # type: ignore[arg-type]
+        if not self.live:
+            for row in self._values.tolist():
+                yield self._sample(row)
+            return
+        for appended in follow_csv_rows(
+            self.path, what="wrench", header=self._header, stop=self._closed.is_set
+        ):
+            yield self._sample(self._parse(appended))
 
     def close(self) -> None:
-        pass
+        self._closed.set()
 
 
 def open_wrench(spec: str, *, clock: Clock = "unix") -> RtdeSource | CsvWrenchSource:
