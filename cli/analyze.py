@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -72,11 +72,16 @@ def command(
     and further peaks. From labelled real trials: the KDE of the
     labels d, per-set statistics and the Spearman agreement with the
     simulated product (all, blind, not blind). From marker M3: crate
-    translation and rotation per trial, peaks and contact spikes.
+    translation and rotation per trial, peaks and contact spikes. From real
+    trials with a measured wrench: per-set peak-force statistics, the
+    measured force map beside the simulated one, their Spearman agreement
+    per set, and M3 displacement against the measured force per trial.
 
     Writes analysis.rrd (with its layout), summary.json, trials.parquet,
     cells.parquet (per cell), displacement.parquet (per trial),
-    displacement_sets.parquet (per set) and PNG images of the maps into OUTDIR.
+    displacement_sets.parquet (per set), forces_sets.parquet and
+    forces_trials.parquet (measured forces) and PNG images of the maps into
+    OUTDIR.
     """
     # imported here, not at start-up: every other piflog command loads this module too
     import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
@@ -189,3 +194,28 @@ def _print_peaks(result: Analysis) -> None:
         entry = result.real.agreement["all"]
         rho = "n/a" if entry["rho"] is None else f"{entry['rho']:.3f}"
         console.print(f"sim vs real: Spearman rho = {rho} over {entry['n_sets']} sets")
+    _print_forces(result)
+
+
+def _print_forces(result: Analysis) -> None:
+    """The measured forces in two lines: agreement per set, displacement against force."""
+    forces = result.forces
+    if forces is None:
+        return
+
+    def rho(entry: dict[str, Any] | None, unit: str) -> str:
+        if entry is None:
+            return "n/a"
+        if entry["rho"] is None:
+            return f"n/a ({entry['reason']})"
+        return f"{entry['rho']:.3f} over {entry[f'n_{unit}']} {unit} (p = {entry['p_value']:.2g})"
+
+    agreement = None if forces.agreement is None else forces.agreement["all"]
+    displacement = None if forces.displacement is None else forces.displacement["translation"]
+    console.print(
+        f"measured forces: {forces.trials.height} real trials in {forces.sets.height} sets; "
+        f"measured vs simulated force per set: Spearman rho = {rho(agreement, 'sets')}; M3 "
+        f"displacement vs measured force: rho = {rho(displacement, 'trials')}",
+        markup=False,
+        soft_wrap=True,
+    )

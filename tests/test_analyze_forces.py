@@ -13,6 +13,7 @@ import numpy as np
 import polars as pl
 import pytest
 from rerun.chunk import RrdReader
+from rrd_helpers import column, rrd_chunks
 from synthetic_sweep import write_real_session, write_sim_sweep
 
 from piflog.analysis.run import analyze
@@ -35,6 +36,10 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_measured_forces_against_the_simulation(recordings: Path, run_cli) -> None:
     r = run_cli("analyze", str(recordings))
     assert r.returncode == 0, r.stderr
+    assert (
+        "measured forces: 20 real trials in 5 sets; measured vs simulated force per set: "
+        "Spearman rho = 0.900 over 5 sets" in r.stdout.replace("\n", " ")
+    ), r.stdout
     out = recordings / "analysis"
     summary = json.loads((out / "summary.json").read_text())
     jsonschema.validate(summary, SCHEMA)
@@ -80,6 +85,9 @@ def test_measured_forces_against_the_simulation(recordings: Path, run_cli) -> No
     assert (out / "map_force_sim.png").stat().st_size > 1000
     entities = {str(c.entity_path) for c in RrdReader(out / "analysis.rrd").stream().to_chunks()}
     assert {"/forces/real_map_n", "/forces/sim_map_n", "/forces/displacement_vs_force"} <= entities
+    text = column(rrd_chunks(out / "analysis.rrd"), "/summary", "TextDocument:text")[0][0]
+    assert "## Measured forces" in text
+    assert "measured vs simulated per set: Spearman rho = 0.900 over 5 sets" in text
 
 
 def test_real_force_map_follows_the_measurement_alone(recordings: Path) -> None:

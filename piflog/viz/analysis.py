@@ -364,6 +364,28 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             rho = "null" if entry["rho"] is None else f"{entry['rho']:.3f}"
             why = f" ({entry['reason']})" if entry.get("reason") else ""
             lines.append(f"- {split}: rho = {rho} over {entry['n_sets']} sets{why}")
+    forces = summary.get("forces")
+    if forces:
+        lines += ["", "## Measured forces (real trials with a wrench)", ""]
+        lines += ["| x [mm] | phi [deg] | trials | mean [N] | max [N] | sim [N] |"]
+        lines.append("|---|---|---|---|---|---|")
+        for s in forces["sets"]:
+            sim = "-" if s["sim_n"] is None else f"{s['sim_n']:.1f}"
+            lines.append(
+                f"| {s['x_mm']:g}{' (blind)' if s['blind'] else ''} | {s['phi_deg']:g} | "
+                f"{s['trials']} | {s['mean_n']:.1f} | {s['max_n']:.1f} | {sim} |"
+            )
+        for title, entry, unit in (
+            ("measured vs simulated per set", (forces["agreement"] or {}).get("all"), "sets"),
+            (
+                "M3 displacement vs measured force",
+                (forces["displacement_vs_force"] or {}).get("translation"),
+                "trials",
+            ),
+        ):
+            if entry is not None:
+                rho = "null" if entry["rho"] is None else f"{entry['rho']:.3f}"
+                lines.append(f"- {title}: Spearman rho = {rho} over {entry[f'n_{unit}']} {unit}")
     disp = summary["displacement"]
     if disp:
         lines += ["", "## Crate displacement (marker M3)", ""]

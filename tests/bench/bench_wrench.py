@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+import cv2
 from bench_vision import CONFIG, K, make_video, thread_cpu_s
 
 from piflog.model import ActionParams
@@ -34,6 +35,7 @@ from piflog.sessions.real import PlannedTrial, RealSessionResult, record_real
 from piflog.sessions.wrench import CsvWrenchSource
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource
+from piflog.vision.synthetic import random_scene, render
 
 FPS = 30
 PER_TRIAL = 300  # frames: 10 s trials
@@ -62,6 +64,17 @@ def write_csv(path: Path, seconds: float, rate: float) -> np.ndarray:
     header = "t_s,fx,fy,fz,tx,ty,tz,x_m,y_m,z_m,qx,qy,qz,qw"
     np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.6f")
     return data
+
+
+def plain_video(path: Path, seconds: float) -> int:
+    rng = np.random.default_rng(1)
+    loop = [render(K, random_scene(rng, K, [1, 2, 3]), CONFIG, supersample=2) for _ in range(30)]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), FPS, (640, 480))
+    n = round(FPS * seconds)
+    for i in range(n):
+        writer.write(cv2.cvtColor(loop[i % len(loop)], cv2.COLOR_GRAY2BGR))
+    writer.release()
+    return n
 
 
 def run(
@@ -103,11 +116,21 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=120.0)
     parser.add_argument("--rate", type=float, default=500.0, help="wrench samples per second")
     parser.add_argument("--one-core", action="store_true", help="pin the process to one core")
+    parser.add_argument(
+        "--plain",
+        action="store_true",
+        help="plain marker frames (no clutter, ~4x cheaper to detect): the session's plumbing "
+        "rather than the detector, on a machine too loaded for cluttered frames",
+    )
     args = parser.parse_args()
     if args.one_core:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     tmp = Path(tempfile.mkdtemp(prefix="bench-wrench-"))
-    frames = make_video(tmp / "video.avi", args.seconds)
+    frames = (
+        plain_video(tmp / "video.avi", args.seconds)
+        if args.plain
+        else make_video(tmp / "video.avi", args.seconds)
+    )
     rows = write_csv(tmp / "wrench.csv", args.seconds, args.rate)
     base, base_wall, base_cpu = run(tmp, "baseline", args.seconds, None)
     print(
@@ -119,7 +142,8 @@ def main() -> None:
     )
     w = result.wrench or {}
     print(
-        f"record real --wrench, {frames} frames at {FPS} fps + {args.rate:g} Hz wrench with TCP "
+        f"record real --wrench, {frames} {'plain' if args.plain else 'cluttered'} frames at "
+        f"{FPS} fps + {args.rate:g} Hz wrench with TCP "
         f"pose, real-time pace ({wall:.1f} s): frames {result.frames_logged} logged, "
         f"{result.frames_dropped} dropped; samples {w.get('logged')} recorded, "
         f"{w.get('between_trials')} between trials, {w.get('dropped')} dropped, "
@@ -128,6 +152,9 @@ def main() -> None:
     path = tmp / "wrench.mcap"
     ds = open_dataset(path)
     table = ds.trials(include_incomplete=True)
+    peaks = table["max_contact_force_n"].drop_nulls()
+    if peaks.is_empty():
+        peaks = table["max_contact_force_n"].fill_null(float("nan"))
     expected, recorded, errors = 0, 0, []
     for trial in table["trial"].to_list():
         msgs = list(ds.messages(path, trial, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
@@ -144,8 +171,8 @@ def main() -> None:
         f"  CSV rows inside the trials' spans: {expected}, recorded: {recorded}; probe to its "
         f"frame: max {max(errors, default=float('nan')):.3f} ms over {len(errors)} "
         f"trials (one sample period {1e3 / args.rate:.1f} ms); "
-        f"{len(table)} complete trials, peaks {table['max_contact_force_n'].min():.1f}.."
-        f"{table['max_contact_force_n'].max():.1f} N"
+        f"{int(table['complete'].sum())} of {len(table)} trials complete (a trial that lost a "
+        f"frame stays incomplete), peaks {peaks.min():.1f}..{peaks.max():.1f} N"
     )
     print(
         f"  CPU share of the wall time: wrench thread {cpu.get('piflog-wrench', 0):.3f}, writer "
