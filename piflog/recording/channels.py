@@ -45,6 +45,8 @@ CAMERA_IMAGE = Channel("/camera/image", "foxglove.CompressedImage", "image")
 MARKER_POSES = Channel("/markers/poses", "foxglove.FrameTransforms", "bulk")
 WORLD_TF = Channel("/world/tf", "foxglove.FrameTransforms", "bulk")
 LEARN_ROUND = Channel("/piflog/learn/round", "piflog.LearnRound", "table")
+WRENCH = Channel("/piflog/trial/wrench", "piflog.Wrench", "bulk")
+TCP_POSES = Channel("/robot/tcp", "foxglove.FrameTransforms", "bulk")
 
 ALL: tuple[Channel, ...] = (
     SESSION,
@@ -60,6 +62,8 @@ ALL: tuple[Channel, ...] = (
     MARKER_POSES,
     WORLD_TF,
     LEARN_ROUND,
+    WRENCH,
+    TCP_POSES,
 )
 BY_TOPIC: dict[str, Channel] = {c.topic: c for c in ALL}
 
@@ -77,6 +81,8 @@ FRAMES = (
     "marker_m1",
     "marker_m2",
     "marker_m3",
+    "base",
+    "tcp",
 )
 
 
