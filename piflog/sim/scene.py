@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from piflog import transforms as tf
+from piflog.colors import SCENE_COLORS
 from piflog.model import CameraIntrinsics, Pose
 from piflog.scene import SceneConfig, SceneGeometry
 from piflog.sim._pybullet import p
@@ -142,7 +143,7 @@ class Scene:
         table_half = (0.8, 0.6, 0.02)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=table_half, physicsClientId=cid)
         vis = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=table_half, rgbaColor=(0.62, 0.5, 0.38, 1), physicsClientId=cid
+            p.GEOM_BOX, halfExtents=table_half, rgbaColor=SCENE_COLORS["table"], physicsClientId=cid
         )
         self.table = p.createMultiBody(0, col, vis, (0, 0, -table_half[2]), physicsClientId=cid)
         p.changeDynamics(self.table, -1, lateralFriction=1.0, physicsClientId=cid)
@@ -224,14 +225,14 @@ class Scene:
         crate_obj = self._tmp / "crate_visual.obj"
         _write_crate_visual(crate_obj, g, boxes)
         base_vis = p.createVisualShape(
-            p.GEOM_MESH, fileName=str(crate_obj), rgbaColor=(0.1, 0.45, 0.2, 1), physicsClientId=cid
+            p.GEOM_MESH, fileName=str(crate_obj), rgbaColor=SCENE_COLORS["crate"], physicsClientId=cid
         )
         hole_obj = self._tmp / "hole_visual.obj"
         _write_hole_visual(hole_obj, g)
         hole_vis = p.createVisualShape(
             p.GEOM_MESH,
             fileName=str(hole_obj),
-            rgbaColor=(0.15, 0.55, 0.25, 1),
+            rgbaColor=SCENE_COLORS["hole"],
             physicsClientId=cid,
         )
         hole_pos = [v * MM for v in g.target_hole_mm]
@@ -317,7 +318,7 @@ class Scene:
             radii=radii,
             lengths=lengths,
             visualFramePositions=frames,
-            rgbaColors=[(0.35, 0.2, 0.05, 0.95)] * 3,
+            rgbaColors=[SCENE_COLORS["bottle"]] * 3,
             physicsClientId=cid,
         )
         self.bottle = p.createMultiBody(g.bottle_mass_kg, col, vis, PARK, physicsClientId=cid)
@@ -382,14 +383,14 @@ class Scene:
             )
             tex = p.loadTexture(str(png), physicsClientId=cid)
             p.changeVisualShape(
-                body, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1), physicsClientId=cid
+                body, -1, textureUniqueId=tex, rgbaColor=SCENE_COLORS["marker"], physicsClientId=cid
             )
-            p.changeVisualShape(body, 0, rgbaColor=(1, 1, 1, 1), physicsClientId=cid)
+            p.changeVisualShape(body, 0, rgbaColor=SCENE_COLORS["marker"], physicsClientId=cid)
             self.marker_bodies[name] = body
         hand = p.createVisualShape(
             p.GEOM_BOX,
             halfExtents=(0.02, 0.045, 0.03),
-            rgbaColor=(0.3, 0.3, 0.35, 1),
+            rgbaColor=SCENE_COLORS["gripper"],
             physicsClientId=cid,
         )
         self.gripper_body = p.createMultiBody(0, -1, hand, (0, 0, -5), physicsClientId=cid)

@@ -42,6 +42,7 @@ import polars as pl
 import rerun as rr
 
 from piflog.analysis.displacement import DETECTIONS, GROUND_TRUTH, MARKER, series_from_poses
+from piflog.colors import rgb8
 from piflog.model import FORCE_LIMIT_N, CameraIntrinsics, OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.reader import Dataset
@@ -109,11 +110,11 @@ PHASE_COLORS: dict[str, tuple[int, int, int]] = {
 }
 _EXTRA_COLORS = ((230, 126, 34), (41, 128, 185), (192, 57, 43), (22, 160, 133))
 
-# the simulator's colours (piflog/sim/scene.py), so the 3D scene matches its camera frames
-CRATE_COLOR = (26, 115, 51)
+# the simulator's colours (piflog.colors), so the 3D scene matches its camera frames
+CRATE_COLOR = rgb8("crate")
 HOLE_COLOR = (25, 45, 30)
 TARGET_HOLE_COLOR = (255, 230, 0)
-BOTTLE_COLOR = (89, 51, 13)
+BOTTLE_COLOR = rgb8("bottle")
 EXECUTED_COLOR = (30, 30, 30)
 DETECTION_COLOR = (0, 255, 255)
 LIMIT_COLOR = (220, 20, 60)
