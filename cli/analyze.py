@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.markup import escape
@@ -87,7 +87,7 @@ def command(
     import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
 
     from piflog.analysis.run import analyze
-    from piflog.outputs.analysis import check_outdir, default_outdir, write_outputs
+    from piflog.outputs.analysis import check_outdir, default_outdir, earlier_inputs, write_outputs
     from piflog.recording.reader import open_dataset
 
     start = time.perf_counter()
@@ -124,7 +124,16 @@ def command(
     hint = widen_hint(result)
     if hint:
         warn([hint])
+    replaced = earlier_inputs(target, result.inputs)
     files = write_outputs(result, target)
+    if replaced is not None:
+        warn(
+            [
+                f"{target}: replaced the earlier analysis there, made from other inputs "
+                f"({_files_text(replaced)}; now {_files_text(result.inputs)}); "
+                "give -o OUTDIR to keep both"
+            ]
+        )
     _print_peaks(result)
     console.print(
         f"wrote {target}/ ({', '.join(sorted(p.name for p in files.values()))}) "
@@ -134,6 +143,14 @@ def command(
     )
     if spawn:
         spawn_viewer(files["rrd"])
+
+
+def _files_text(paths: list[str]) -> str:
+    """A list of input files in a few words: all names up to three, else a count."""
+    names = sorted(Path(p).name for p in paths)
+    if len(names) <= 3:
+        return ", ".join(names)
+    return f"{len(names)} files: {', '.join(names[:2])}, ..."
 
 
 def widen_hint(result: Analysis) -> str | None:
@@ -159,6 +176,7 @@ def widen_hint(result: Analysis) -> str | None:
 
 
 def _print_peaks(result: Analysis) -> None:
+    from piflog.analysis.agreement import correlation_text
     from piflog.analysis.maps import counts_text
 
     if not result.peaks:
@@ -192,30 +210,28 @@ def _print_peaks(result: Analysis) -> None:
     )
     if result.real is not None and result.real.agreement:
         entry = result.real.agreement["all"]
-        rho = "n/a" if entry["rho"] is None else f"{entry['rho']:.3f}"
-        console.print(f"sim vs real: Spearman rho = {rho} over {entry['n_sets']} sets")
+        console.print(
+            f"sim vs real (product map vs mean d per set): Spearman {correlation_text(entry)}",
+            markup=False,
+            soft_wrap=True,
+        )
     _print_forces(result)
 
 
 def _print_forces(result: Analysis) -> None:
     """The measured forces in two lines: agreement per set, displacement against force."""
+    from piflog.analysis.agreement import correlation_text
+
     forces = result.forces
     if forces is None:
         return
-
-    def rho(entry: dict[str, Any] | None, unit: str) -> str:
-        if entry is None:
-            return "n/a"
-        if entry["rho"] is None:
-            return f"n/a ({entry['reason']})"
-        return f"{entry['rho']:.3f} over {entry[f'n_{unit}']} {unit} (p = {entry['p_value']:.2g})"
 
     agreement = None if forces.agreement is None else forces.agreement["all"]
     displacement = None if forces.displacement is None else forces.displacement["translation"]
     console.print(
         f"measured forces: {forces.trials.height} real trials in {forces.sets.height} sets; "
-        f"measured vs simulated force per set: Spearman rho = {rho(agreement, 'sets')}; M3 "
-        f"displacement vs measured force: rho = {rho(displacement, 'trials')}",
+        f"measured vs simulated force per set: Spearman {correlation_text(agreement)}; M3 "
+        f"displacement vs measured force: Spearman {correlation_text(displacement, 'trials')}",
         markup=False,
         soft_wrap=True,
     )

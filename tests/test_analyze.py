@@ -95,6 +95,14 @@ def test_analyze_mixed_sim_and_real(recordings: Path, run_cli) -> None:
     agreement = summary["agreement"]
     assert agreement["all"]["n_sets"] == 4 and agreement["all"]["rho"] > 0.5
     assert agreement["blind"]["n_sets"] == 4 and agreement["not_blind"]["n_sets"] == 4
+    # 4 sets: the p-value is exact, and no rho of 4 sets can reach p < 0.05 (a caution says so)
+    assert agreement["all"]["p_method"] == "exact" and agreement["all"]["p_value"] >= 1 / 12
+    assert "fewer than 5" in agreement["all"]["caution"]
+    line = next(s for s in r.stdout.splitlines() if s.startswith("sim vs real"))
+    assert f"over 4 sets (p = {agreement['all']['p_value']:.2g}, exact)" in line
+    assert "caution: only 4 tested sets" in line
+    for real_set in summary["real_sets"]:  # the histogram of d, named as one
+        assert len(real_set["d_counts"]) == 6 and sum(real_set["d_counts"]) == real_set["trials"]
     disp = summary["displacement"]
     assert disp["sources"] == {"ground_truth": len(GRID) * 3, "detections": 24}
     assert "millimetre" in disp["tracking_note"]
@@ -163,6 +171,40 @@ def test_rerun_replaces_an_earlier_analysis_as_a_whole(recordings: Path) -> None
     summary = json.loads((out / "summary.json").read_text())
     assert summary["displacement"] is None and summary["agreement"] is None
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".out-replace")]
+
+
+def test_replacing_an_analysis_made_from_other_inputs_says_so(
+    recordings: Path, run_cli, tmp_path: Path
+) -> None:
+    out = tmp_path / "analysis"
+    sim, real = str(recordings / "sim.mcap"), str(recordings / "real.mcap")
+    assert run_cli("analyze", sim, "-o", str(out)).returncode == 0
+    again = run_cli("analyze", sim, "-o", str(out), "--no-displacement")
+    assert again.returncode == 0 and "replaced" not in again.stderr  # the same inputs
+    mixed = run_cli("analyze", sim, real, "-o", str(out), "--no-displacement")
+    assert mixed.returncode == 0, mixed.stderr
+    assert (
+        f"{out}: replaced the earlier analysis there, made from other inputs (sim.mcap; now "
+        "real.mcap, sim.mcap)" in mixed.stderr.replace("\n", "")
+    )
+    assert json.loads((out / "summary.json").read_text())["inputs"] == [sim, real]
+
+
+def test_spearman_p_is_exact_for_few_sets() -> None:
+    import numpy as np
+
+    from piflog.analysis.agreement import spearman
+
+    ranks = np.arange(1.0, 6.0)
+    # a perfect ranking of n sets has the exact two-sided p = 2 / n!
+    for n, p in ((3, 1 / 3), (4, 1 / 12), (5, 1 / 60)):
+        entry = spearman(ranks[:n], ranks[:n] ** 2)
+        assert entry["rho"] == pytest.approx(1.0) and entry["p_value"] == pytest.approx(p)
+        assert (entry["caution"] is None) == (n >= 5)
+    # one swap in five: rho 0.9; 10 of the 120 pairings are at least as far from 0 (both signs)
+    assert spearman(ranks, ranks[[0, 1, 2, 4, 3]])["p_value"] == pytest.approx(10 / 120)
+    many = spearman(np.arange(12.0), np.arange(12.0) ** 3)
+    assert many["p_method"] == "t approximation" and many["caution"] is None
 
 
 def test_default_outdir_beside_a_file(tmp_path: Path) -> None:

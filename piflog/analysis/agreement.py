@@ -16,6 +16,7 @@ that bandwidth: the same real data gives the same kernel whether simulated trial
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -47,25 +48,77 @@ def real_sets(real: pl.DataFrame, *, by_blind: bool = False) -> pl.DataFrame:
     )
 
 
+#: Up to this many pairs the p-value is exact (every pairing of the ranks); above it, scipy's
+#: t approximation, which is poor for few pairs (it gives p = 0 for any perfect ranking).
+EXACT_MAX_N = 8
+#: Fewer pairs than this cannot reach p < 0.05 whatever they show: a perfect ranking of n pairs
+#: has the exact two-sided p = 2 / n!, 0.083 for 4.
+MIN_SIGNIFICANT_N = 5
+
+
+def _exact_p(ranks_a: np.ndarray, ranks_b: np.ndarray, rho: float) -> float:
+    """Two-sided permutation p of a rank correlation: the share of all pairings of the ranks
+    whose |rho| is at least the observed one."""
+    n = len(ranks_a)
+    a = ranks_a - ranks_a.mean()
+    b = ranks_b - ranks_b.mean()
+    pairings = np.array(list(itertools.permutations(range(n))))
+    rhos = (b[pairings] @ a) / np.sqrt((a @ a) * (b @ b))
+    return float(np.mean(np.abs(rhos) >= abs(rho) - 1e-12))
+
+
 def spearman(
     sim_values: np.ndarray, real_values: np.ndarray, *, unit: str = "sets"
 ) -> dict[str, Any]:
-    """{n_<unit>, rho, p_value, reason}: rho and p null when it cannot be computed (``unit``:
-    what the pairs are, ``sets`` or ``trials``)."""
+    """{n_<unit>, rho, p_value, p_method, caution, reason}: rho and p null when they cannot be
+    computed (``reason`` says why); ``caution`` when too few pairs for any rho to be
+    significant (``unit``: what the pairs are, ``sets`` or ``trials``)."""
     n = len(sim_values)
-    out: dict[str, Any] = {f"n_{unit}": n, "rho": None, "p_value": None, "reason": None}
+    out: dict[str, Any] = {
+        f"n_{unit}": n,
+        "rho": None,
+        "p_value": None,
+        "p_method": None,
+        "caution": None,
+        "reason": None,
+    }
+    what = "tested sets" if unit == "sets" else unit
     if n < 3:
-        what = "tested sets" if unit == "sets" else unit
         out["reason"] = f"{n} {what}; a rank correlation needs at least 3"
     elif np.ptp(sim_values) == 0 or np.ptp(real_values) == 0:
         out["reason"] = "constant values on one side; no ranking to compare"
     else:
-        from scipy.stats import spearmanr  # scipy.stats takes ~1 s to import: only when used
+        from scipy.stats import rankdata, spearmanr  # ~1 s to import: only when used
 
         result = spearmanr(sim_values, real_values)
         out["rho"] = float(result.statistic)
-        out["p_value"] = float(result.pvalue)
+        if n <= EXACT_MAX_N:
+            ranks = rankdata(sim_values), rankdata(real_values)
+            out["p_value"] = _exact_p(*ranks, out["rho"])
+            out["p_method"] = "exact"
+        else:
+            out["p_value"] = float(result.pvalue)
+            out["p_method"] = "t approximation"
+        if n < MIN_SIGNIFICANT_N:
+            out["caution"] = (
+                f"only {n} {what}: with fewer than {MIN_SIGNIFICANT_N}, no rank correlation "
+                f"reaches p < 0.05, whatever its rho"
+            )
     return out
+
+
+def correlation_text(entry: dict[str, Any] | None, unit: str = "sets") -> str:
+    """A :func:`spearman` entry in words: ``rho = 0.800 over 5 sets (p = 0.1, exact)``, the
+    caution after it, or why there is no rho."""
+    if entry is None:
+        return "n/a"
+    if entry["rho"] is None:
+        return f"n/a ({entry['reason']})"
+    text = (
+        f"rho = {entry['rho']:.3f} over {entry[f'n_{unit}']} {unit} "
+        f"(p = {entry['p_value']:.2g}, {entry['p_method']})"
+    )
+    return text if entry["caution"] is None else f"{text}; caution: {entry['caution']}"
 
 
 @dataclass(frozen=True)

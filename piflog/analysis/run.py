@@ -353,7 +353,7 @@ def summary(result: Analysis) -> dict[str, Any]:
                     "trials": row["trials"],
                     "success_rate": _num(row["success_rate"]),
                     "mean_d": _num(row["mean_d"]),
-                    "labels": [row[f"d_{d}"] for d in range(6)],
+                    "d_counts": [row[f"d_{d}"] for d in range(6)],
                     "sim_product": _num(row.get("sim_product")),
                     "sim_sum": _num(row.get("sim_sum")),
                 }

@@ -49,16 +49,34 @@ def check_outdir(outdir: Path) -> None:
     entries = list(outdir.iterdir())
     if not entries:
         return
-    marker = outdir / "summary.json"
-    try:
-        is_ours = "piflog_version" in json.loads(marker.read_text("utf-8"))
-    except (OSError, ValueError):
-        is_ours = False
-    if not is_ours:
+    if _earlier_summary(outdir) is None:
         raise InputError(
             f"{outdir}: exists and is not a piflog analysis folder (no summary.json of "
             f"piflog); choose another -o OUTDIR"
         )
+
+
+def _earlier_summary(outdir: Path) -> dict[str, Any] | None:
+    """The summary.json of an earlier piflog analysis in ``outdir``, else None."""
+    try:
+        data = json.loads((outdir / "summary.json").read_text("utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and "piflog_version" in data else None
+
+
+def earlier_inputs(outdir: Path, inputs: list[str]) -> list[str] | None:
+    """The input files of the earlier analysis in ``outdir`` when they differ from ``inputs``
+    (compared as resolved paths), else None: what a new analysis there would replace."""
+    earlier = _earlier_summary(Path(outdir))
+    if earlier is None or not isinstance(earlier.get("inputs"), list):
+        return None
+
+    def resolved(paths: list[str]) -> set[Path]:
+        return {Path(p).resolve() for p in paths}
+
+    before = [str(p) for p in earlier["inputs"]]
+    return None if resolved(before) == resolved(inputs) else before
 
 
 def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:

@@ -225,7 +225,10 @@ class Scene:
         crate_obj = self._tmp / "crate_visual.obj"
         _write_crate_visual(crate_obj, g, boxes)
         base_vis = p.createVisualShape(
-            p.GEOM_MESH, fileName=str(crate_obj), rgbaColor=SCENE_COLORS["crate"], physicsClientId=cid
+            p.GEOM_MESH,
+            fileName=str(crate_obj),
+            rgbaColor=SCENE_COLORS["crate"],
+            physicsClientId=cid,
         )
         hole_obj = self._tmp / "hole_visual.obj"
         _write_hole_visual(hole_obj, g)

@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import rerun as rr
 
+from piflog.analysis.agreement import correlation_text
+
 if TYPE_CHECKING:
     from piflog.analysis.displacement import DisplacementSeries
     from piflog.analysis.kde import Limits2D
@@ -361,9 +363,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         for split, entry in agreement.items():
             if entry is None:
                 continue
-            rho = "null" if entry["rho"] is None else f"{entry['rho']:.3f}"
-            why = f" ({entry['reason']})" if entry.get("reason") else ""
-            lines.append(f"- {split}: rho = {rho} over {entry['n_sets']} sets{why}")
+            lines.append(f"- {split}: {correlation_text(entry)}")
     forces = summary.get("forces")
     if forces:
         lines += ["", "## Measured forces (real trials with a wrench)", ""]
@@ -384,8 +384,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             ),
         ):
             if entry is not None:
-                rho = "null" if entry["rho"] is None else f"{entry['rho']:.3f}"
-                lines.append(f"- {title}: Spearman rho = {rho} over {entry[f'n_{unit}']} {unit}")
+                lines.append(f"- {title}: Spearman {correlation_text(entry, unit)}")
     disp = summary["displacement"]
     if disp:
         lines += ["", "## Crate displacement (marker M3)", ""]
