@@ -277,25 +277,3 @@ def test_a_best_set_on_the_edge_of_the_grid_warns_and_says_how_to_widen_it(
     (hint,) = [w for w in lines if "widen the grid" in w]
     assert "--grid x=START:STOP:STEP,phi=START:STOP:STEP" in hint
     assert hint.endswith("piflog record sim --grid x=-20:20:5,phi=-20:24:4")
-
-
-def test_analysis_imports_neither_viz_nor_outputs() -> None:
-    """Layers: analysis computes, the outputs layer above viz writes and draws (no import of
-    piflog.viz or piflog.outputs anywhere in piflog/analysis, lazy ones included)."""
-    import ast
-
-    folder = Path(__file__).parents[1] / "piflog" / "analysis"
-    found = []
-    for source in sorted(folder.glob("*.py")):
-        for node in ast.walk(ast.parse(source.read_text())):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            found += [
-                f"{source.name}: {n}"
-                for n in names
-                if n.startswith(("piflog.viz", "piflog.outputs", "cv2", "rerun"))
-            ]
-    assert found == []

@@ -31,6 +31,7 @@ Layer: above sim and analysis (it drives the simulator; its learner is built on 
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import re
@@ -52,6 +53,7 @@ from piflog.recording import channels as ch
 from piflog.recording.writer import encode_json
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag, WorkerPool, catch_stop_signals
+from piflog.sim.ray_backend import serve_on_ray
 from piflog.sim.sweep import (
     LEARN_FORMAT,
     ShardTask,
@@ -347,10 +349,9 @@ def run_learning(
             driver.start()
             if driver.queue and not flag.is_set():
                 if backend == "ray":
-                    from piflog.sim.ray_backend import serve_on_ray
-
-                    serve_on_ray(config, folder, n_workers, driver.next_task,
-                                 driver.on_result, flag)  # fmt: skip
+                    make_worker = functools.partial(SweepWorker, config, folder)
+                    serve_on_ray(make_worker, n_workers, driver.next_task, driver.on_result,
+                                 flag)  # fmt: skip
                 else:
                     pool = WorkerPool(lambda: SweepWorker(config, folder), n_workers, flag)
                     pool.run(driver.next_task, driver.on_result)

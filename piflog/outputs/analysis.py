@@ -22,12 +22,15 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+import rerun as rr
+
 from piflog.analysis.run import SUMMARY_SCHEMA, Analysis, cells_table, summary
 from piflog.errors import InputError
 from piflog.outputs.figures import write_images
 from piflog.recording.channels import json_schema
 from piflog.recording.reader import TRIAL_SCHEMA
-from piflog.viz.analysis import write_rrd
+from piflog.viz.analysis import APPLICATION_ID, PATHS, displacement_tabs, log_analysis
+from piflog.viz.blueprints import analysis_blueprint
 
 
 def default_outdir(paths: list[str | Path]) -> Path:
@@ -128,6 +131,23 @@ def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return {name: outdir / path.name for name, path in files.items()}
+
+
+def write_rrd(result: Analysis, path: Path, *, summary: dict[str, Any]) -> None:
+    """Write the analysis recording (:func:`~piflog.viz.analysis.log_analysis`) with its
+    blueprint to ``path``."""
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+    blueprint = analysis_blueprint(
+        PATHS,
+        has_sim=result.sim is not None,
+        forces=result.forces is not None,
+        real_kdes=list(result.real.kdes) if result.real is not None else [],
+        displacement_sets=displacement_tabs(result),
+    )
+    rec.save(path, default_blueprint=blueprint)
+    log_analysis(rec, result, summary)
+    rec.flush()
+    rec.disconnect()
 
 
 def validate_summary(data: dict[str, Any]) -> None:

@@ -1,10 +1,10 @@
 """piflog's MCAP recording format: writing (:class:`Recorder`), reading (:func:`open_dataset`),
 labels in a sidecar, and the channel table (:mod:`piflog.recording.channels`)."""
 
+from piflog.recording.labelling import label_trials
 from piflog.recording.labels import (
     Label,
     add_labels,
-    label_trials,
     read_labels_csv,
     sidecar_path,
 )

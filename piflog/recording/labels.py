@@ -14,7 +14,7 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -197,19 +197,3 @@ def read_labels_csv(path: str | os.PathLike[str]) -> list[Label]:
     if not labels:
         raise InputError(f"{path}: no label rows below the header trial,d[,note]")
     return labels
-
-
-def label_trials(recording: str | os.PathLike[str], labels: Sequence[Label]) -> LabelsWritten:
-    """Check that ``recording`` is a piflog recording holding every labelled trial, then append
-    the labels to its sidecar (:func:`add_labels`). Nothing is written if one is wrong."""
-    from piflog.recording.reader import read_index  # the reader imports this module
-
-    recording = Path(recording)
-    known = set(read_index(recording).starts)
-    for label in labels:
-        if label.trial not in known:
-            span = f"1..{max(known)}" if known else "none readable"
-            raise InputError(
-                f"{recording}: no trial {label.trial} (the recording has trials {span})"
-            )
-    return add_labels(recording, labels)

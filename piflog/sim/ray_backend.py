@@ -15,13 +15,11 @@ import contextlib
 import os
 import signal
 import threading
-from collections.abc import Callable, Iterator, Sequence
-from pathlib import Path
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from piflog.errors import InputError
 from piflog.sim.pool import IN_FLIGHT, STOP_SIGNALS, StopFlag
-from piflog.sim.trial import TrialSpec
 
 
 def _import_ray() -> Any:
@@ -32,36 +30,16 @@ def _import_ray() -> Any:
     return ray
 
 
-def run_on_ray(
-    config: Any,
-    todo: Sequence[TrialSpec],
-    folder: Path | None,
-    workers: int,
-    first_shard: int,
-    collect: Callable[[dict[str, Any]], None],
-    stop: StopFlag,
-) -> None:
-    """The local backend's scheduling (:class:`~piflog.sim.sweep.ShardScheduler`) on actors."""
-    from piflog.sim.sweep import ShardScheduler, batch_size
-
-    scheduler = ShardScheduler(todo, workers, batch_size(config, len(todo), workers), first_shard)
-
-    def on_rows(_worker: int, rows: list[dict[str, Any]]) -> None:
-        for row in rows:
-            collect(row)
-
-    serve_on_ray(config, folder, workers, scheduler.next_task, on_rows, stop)
-
-
 def serve_on_ray(
-    config: Any,
-    folder: Path | None,
+    make_worker: Callable[[], Any],
     workers: int,
     next_task: Callable[[int], Any | None],
     on_result: Callable[[int, Any], None],
     stop: StopFlag,
 ) -> None:
-    """:meth:`piflog.sim.pool.WorkerPool.run` on Ray actors: ``next_task(actor)`` (None:
+    """:meth:`piflog.sim.pool.WorkerPool.run` on Ray actors, each holding the worker
+    ``make_worker()`` builds (a picklable factory, e.g. a ``functools.partial`` of the worker
+    class; the worker has ``handle(task)`` and ``close()``): ``next_task(actor)`` (None:
     nothing for it now) is handed out, each actor holding up to two tasks, and
     ``on_result(actor, rows)`` called here, until no actor holds a task and none gets one
     (a result may bring new tasks: every idle actor is asked again after each). Once ``stop``
@@ -93,8 +71,7 @@ def serve_on_ray(
                 signal.signal(s, handler)
     try:
         actor_cls = ray.remote(num_cpus=1)(_Actor)
-        out = None if folder is None or not config.record else str(folder)
-        actors = [actor_cls.remote(config, out) for _ in range(workers)]
+        actors = [actor_cls.remote(make_worker) for _ in range(workers)]
         pending: dict[Any, int] = {}  # task ref -> actor
 
         def feed(k: int) -> None:
@@ -136,11 +113,9 @@ class _Actor:
     manager stopping the command) reaches the actors too: until its shard is closed, an actor
     leaves it to the driver, which stops handing out work and closes every actor."""
 
-    def __init__(self, config: Any, out_dir: str | None) -> None:
-        from piflog.sim.sweep import SweepWorker
-
+    def __init__(self, make_worker: Callable[[], Any]) -> None:
         self._default_term = signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        self.worker = SweepWorker(config, Path(out_dir) if out_dir else None)
+        self.worker = make_worker()
 
     def handle(self, task: Any) -> list[dict[str, Any]]:
         return self.worker.handle(task)

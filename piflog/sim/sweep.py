@@ -29,6 +29,7 @@ names the signal, and a resume runs the rest.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import re
 import signal
@@ -47,6 +48,7 @@ from piflog.model import ActionParams, Grid, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag, WorkerPool, catch_stop_signals
+from piflog.sim.ray_backend import serve_on_ray
 from piflog.sim.scene import Scene
 from piflog.sim.trial import TRIAL_SLOT_NS, TrialResult, TrialSpec, record_trial, run_trial
 
@@ -515,8 +517,6 @@ def run_sweep(
         n_workers = max(1, min(n_workers, len(todo))) if todo else n_workers
         if todo and not flag.is_set():
             if backend == "ray":
-                from piflog.sim.ray_backend import run_on_ray
-
                 run_on_ray(config, todo, folder, n_workers, first_shard, collect, flag)
             else:
                 run_local(config, todo, folder, n_workers, first_shard, collect, flag)
@@ -546,6 +546,26 @@ def run_sweep(
         session_id=config.session_id,
         stopped_by=flag.signal,
     )
+
+
+def run_on_ray(
+    config: SweepConfig,
+    todo: Sequence[TrialSpec],
+    folder: Path | None,
+    workers: int,
+    first_shard: int,
+    collect: Callable[[dict[str, Any]], None],
+    stop: StopFlag,
+) -> None:
+    """The local backend's scheduling (:class:`ShardScheduler`) on Ray actors."""
+    scheduler = ShardScheduler(todo, workers, batch_size(config, len(todo), workers), first_shard)
+
+    def on_rows(_worker: int, rows: list[dict[str, Any]]) -> None:
+        for row in rows:
+            collect(row)
+
+    make_worker = functools.partial(SweepWorker, config, folder)
+    serve_on_ray(make_worker, workers, scheduler.next_task, on_rows, stop)
 
 
 def run_local(

@@ -13,9 +13,7 @@ Everything else is static. The layout is :func:`piflog.viz.blueprints.analysis_b
 
 from __future__ import annotations
 
-import uuid
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -422,21 +420,3 @@ def displacement_tabs(result: Analysis) -> list[str]:
         if cell in tested:
             names.append(set_name(cell[0], cell[1], False, "sim"))
     return list(dict.fromkeys(names))[:MAX_SET_TABS]
-
-
-def write_rrd(result: Analysis, path: Path, *, summary: dict[str, Any]) -> None:
-    """Write the analysis recording with its blueprint to ``path``."""
-    from piflog.viz.blueprints import analysis_blueprint
-
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-    blueprint = analysis_blueprint(
-        PATHS,
-        has_sim=result.sim is not None,
-        forces=result.forces is not None,
-        real_kdes=list(result.real.kdes) if result.real is not None else [],
-        displacement_sets=displacement_tabs(result),
-    )
-    rec.save(path, default_blueprint=blueprint)
-    log_analysis(rec, result, summary)
-    rec.flush()
-    rec.disconnect()
