@@ -18,7 +18,8 @@ from recording_samples import SECOND, log_trial, session
 from piflog.model import Grid, trial_seed
 from piflog.recording import Recorder
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import SESSION_METADATA, open_reader, read_chunk
+from piflog.recording.mcapio import open_reader, read_chunk
+from piflog.recording.session import SESSION_METADATA
 from piflog.scene import NoiseModel
 
 KINDS = ("truncate", "flip", "zero", "random_head")

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from piflog.model import ActionParams, Grid, OutcomeLabel, Pose, TrialOutcome
+from piflog.recording import Recorder, SessionInfo
 from piflog.recording import channels as ch
-from piflog.recording.writer import Recorder, SessionInfo
 
 BEST = (3.5, 5.0)
 SECOND = (-10.0, -30.0)

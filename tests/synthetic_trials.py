@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 
 from piflog.model import ActionParams, CameraIntrinsics, Grid, OutcomeLabel, Pose, TrialOutcome
+from piflog.recording import Recorder, SessionInfo
 from piflog.recording import channels as ch
-from piflog.recording.writer import Recorder, SessionInfo
 from piflog.scene import SceneGeometry
 
 BASE_NS = 1_800_000_000_000_000_000

@@ -185,7 +185,7 @@ def test_refuses_a_folder_that_is_not_an_analysis(recordings: Path, capsys, tmp_
 
 def test_no_complete_trial_exits_2_and_writes_nothing(run_cli, tmp_path: Path) -> None:
     from piflog.model import ActionParams
-    from piflog.recording.writer import Recorder, SessionInfo
+    from piflog.recording import Recorder, SessionInfo
 
     path = tmp_path / "empty.mcap"
     with Recorder(path, SessionInfo(source="sim")) as rec, rec.trial(ActionParams(0, 0)):

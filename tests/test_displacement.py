@@ -102,17 +102,16 @@ def test_m3_poses_read_the_same_from_piflog_bytes_and_from_any_protobuf_writer()
     fields left out, another field order) falls back to parsing and gives the same pose."""
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
-    from piflog.analysis.displacement import _m3_fast
     from piflog.model import Pose
-    from piflog.recording.writer import frame_transforms_bytes
+    from piflog.recording.wire import frame_transforms_bytes, written_pose
 
     pose = Pose((0.25, -0.125, 0.0), (0.0, 0.0, 0.6, 0.8))
     ours = frame_transforms_bytes("world", {"crate": pose, "marker_m3": pose}, 10**9)
-    assert _m3_fast(ours) == (0.25, -0.125, 0.0, 0.0, 0.0, 0.6, 0.8)
+    assert written_pose(ours, "marker_m3") == (0.25, -0.125, 0.0, 0.0, 0.0, 0.6, 0.8)
     theirs = FrameTransforms()
     theirs.ParseFromString(ours)
     other = theirs.SerializeToString()  # protobuf leaves the zero z and qx, qy out
-    assert other != ours and _m3_fast(other) is None
+    assert other != ours and written_pose(other, "marker_m3") is None
     # a file holding both layouts reads the same poses from each
     import tempfile
 

@@ -324,7 +324,7 @@ def test_frame_transforms_bytes_parse_to_the_protobuf_message():
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
     from piflog.model import Pose
-    from piflog.recording.writer import frame_transforms_bytes
+    from piflog.recording.wire import frame_transforms_bytes
 
     rng = np.random.default_rng(3)
     for time_ns in (0, 999, SECOND, 1_765_000_000_123_456_789):
@@ -348,7 +348,7 @@ def test_a_transform_series_writes_what_protobuf_writes(tmp_path):
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
     from piflog.model import Pose
-    from piflog.recording.writer import frame_transforms_series_bytes
+    from piflog.recording.wire import frame_transforms_series_bytes
 
     rng = np.random.default_rng(4)
     # stamps whose varints differ in length, out of order (the encoder groups them by layout)

@@ -233,7 +233,7 @@ def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> No
 def test_view_shows_an_incomplete_trial_as_such(tmp_path: Path) -> None:
     """A trial without an outcome (the robot stopped mid-trial) is still replayable."""
     from piflog.model import ActionParams, Pose
-    from piflog.recording.writer import Recorder, SessionInfo
+    from piflog.recording import Recorder, SessionInfo
 
     path = tmp_path / "stopped.mcap"
     with (
@@ -263,8 +263,8 @@ def test_view_real_session_without_ground_truth_is_the_camera_frame(tmp_path: Pa
     from synthetic_trials import CAMERA
 
     from piflog.model import ActionParams, Pose, TrialOutcome
+    from piflog.recording import Recorder, SessionInfo
     from piflog.recording import channels as ch
-    from piflog.recording.writer import Recorder, SessionInfo
 
     path = tmp_path / "real.mcap"
     with (
@@ -415,7 +415,7 @@ def test_view_real_trial_shows_its_measured_wrench_with_the_limit(tmp_path: Path
     from synthetic_trials import CAMERA
 
     from piflog.model import ActionParams, TrialOutcome
-    from piflog.recording.writer import Recorder, SessionInfo
+    from piflog.recording import Recorder, SessionInfo
     from piflog.sessions.wrench import WrenchSeries, record_wrench, suggest_label
 
     path = tmp_path / "real.mcap"

@@ -21,7 +21,6 @@ median exceeds the floor.
 
 from __future__ import annotations
 
-import struct
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ from google.protobuf.message import DecodeError
 
 from piflog.recording import channels as ch
 from piflog.recording.reader import Dataset, open_dataset
+from piflog.recording.wire import written_pose
 
 MARKER = "marker_m3"
 DETECTIONS = "detections"
@@ -173,23 +173,7 @@ def read_series(
     return out
 
 
-# The M3 transform as piflog's writer lays it out in wire format (child_frame_id, then the
-# translation and rotation with every double written): read straight from the bytes, ~10x
-# cheaper than parsing the whole FrameTransforms; anything else falls back to protobuf.
-_M3_CHILD = b"\x1a" + bytes([len(MARKER)]) + MARKER.encode()
-_M3_POSE = struct.Struct("<3sdBdBd3sdBdBdBd")
-_M3_TAGS = (b"\x22\x1b\x09", 0x11, 0x19, b"\x2a\x24\x09", 0x11, 0x19, 0x21)
-
-
-def _m3_fast(data: bytes) -> tuple[float, ...] | None:
-    """(x, y, z, qx, qy, qz, qw) of M3 when it is laid out as piflog writes it, else None."""
-    at = data.find(_M3_CHILD)
-    if at < 0 or at + len(_M3_CHILD) + _M3_POSE.size > len(data):
-        return None
-    v = _M3_POSE.unpack_from(data, at + len(_M3_CHILD))
-    if (v[0], v[2], v[4], v[6], v[8], v[10], v[12]) != _M3_TAGS:
-        return None
-    return (v[1], v[3], v[5], v[7], v[9], v[11], v[13])
+_MARKER_NAME = MARKER.encode()
 
 
 def _read_file_poses(
@@ -211,11 +195,12 @@ def _read_file_poses(
     for raw in dataset.raw_messages(path, list(_TOPIC_SOURCE), log_time_order=False):
         if raw.sequence not in wanted:
             continue
-        fast = _m3_fast(raw.data)
+        # as piflog writes it, read straight from the bytes; anything else parsed by protobuf
+        fast = written_pose(raw.data, MARKER)
         if fast is not None:
             found[raw.sequence][_TOPIC_SOURCE[raw.topic]].append((raw.log_time, *fast))
             continue
-        if _M3_CHILD not in raw.data:
+        if _MARKER_NAME not in raw.data:
             continue
         try:
             msg.ParseFromString(raw.data)

@@ -49,7 +49,7 @@ from piflog.learn.learner import LearnConfig, Learner, Round, TrialObservation, 
 from piflog.model import ActionParams, Grid
 from piflog.recording import Recorder, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.writer import encode_json
+from piflog.recording.session import encode_json
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag, WorkerPool, catch_stop_signals
 from piflog.sim.sweep import (

@@ -9,7 +9,8 @@ from piflog.recording.labels import (
     sidecar_path,
 )
 from piflog.recording.reader import Dataset, DecodedMessage, open_dataset
-from piflog.recording.writer import Recorder, SessionInfo, TrialLog
+from piflog.recording.session import SessionInfo
+from piflog.recording.writer import Recorder, TrialLog
 
 __all__ = [
     "Dataset",

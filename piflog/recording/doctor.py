@@ -30,18 +30,12 @@ import piflog
 from piflog.errors import InputError, RecordingExistsError
 from piflog.recording import channels as ch
 from piflog.recording.channels import ChunkClass
-from piflog.recording.mcapio import (
-    SESSION_METADATA,
-    ChunkRead,
-    Damage,
-    check_magic,
-    open_reader,
-    session_copy,
-    session_from_copy,
-)
+from piflog.recording.filewriter import CHUNK_COMPRESSION
+from piflog.recording.mcapio import ChunkRead, Damage, check_magic, open_reader
 from piflog.recording.mcapwrite import set_compression
-from piflog.recording.reader import TrialLayout, _protobuf_class
-from piflog.recording.writer import CHUNK_COMPRESSION
+from piflog.recording.reader import TrialLayout
+from piflog.recording.session import SESSION_METADATA, session_copy, session_from_copy
+from piflog.recording.wire import protobuf_class
 
 #: At most this many schema findings per channel are listed; the rest are counted.
 MAX_FINDINGS_PER_CHANNEL = 5
@@ -179,7 +173,7 @@ class _MessageChecker:
         elif channel.message_encoding == "protobuf":
             schema = self.schemas.get(channel.schema_id)
             try:
-                cls = _protobuf_class(schema.name if schema else "")
+                cls = protobuf_class(schema.name if schema else "")
             except InputError:
                 return True  # not one of piflog's: nothing to check it against
             try:
@@ -416,7 +410,7 @@ def _own_schema(channel: ch.Channel) -> Schema:
             encoding="jsonschema",
             data=ch.json_schema_bytes(channel.schema),
         )
-    descriptors = build_file_descriptor_set(_protobuf_class(channel.schema))
+    descriptors = build_file_descriptor_set(protobuf_class(channel.schema))
     return Schema(
         id=0, name=channel.schema, encoding="protobuf", data=descriptors.SerializeToString()
     )

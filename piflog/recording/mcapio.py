@@ -64,23 +64,6 @@ from piflog.recording import channels as ch
 MAGIC = b"\x89MCAP0\r\n"
 #: A chunk claiming more uncompressed bytes than this is damage (piflog's chunks hold ~4 MiB).
 MAX_CHUNK_BYTES = 512 * 1024 * 1024
-#: The name of the Metadata record that keeps a copy of the session record (written at close,
-#: found through the summary's metadata index when the first chunk is damaged).
-SESSION_METADATA = "piflog.session"
-
-
-def session_copy(payload: bytes) -> dict[str, str]:
-    """The Metadata record's content that keeps a copy of the session record: the JSON and
-    its CRC32 (Metadata records have none of their own)."""
-    return {"json": payload.decode(), "crc32": f"{crc32(payload):08x}"}
-
-
-def session_from_copy(copy: dict[str, str] | None) -> bytes | None:
-    """The session record's JSON from its copy, or None when the copy is damaged."""
-    if copy is None or "json" not in copy or "crc32" not in copy:
-        return None
-    payload = copy["json"].encode()
-    return payload if f"{crc32(payload):08x}" == copy["crc32"] else None
 
 
 class DamageError(PiflogError):

@@ -26,7 +26,6 @@ from typing import Any
 
 import polars as pl
 from google.protobuf.message import DecodeError
-from google.protobuf.message import Message as ProtobufMessage
 from mcap.summary import Summary
 
 from piflog.errors import InputError, NotARecordingError, PiflogError
@@ -35,14 +34,14 @@ from piflog.recording import channels as ch
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
 from piflog.recording.mcapio import (
     _FIRST_AT_TIE,
-    SESSION_METADATA,
     Damage,
     RawMessage,
     ReadStats,
     ScanReport,
     open_reader,
-    session_from_copy,
 )
+from piflog.recording.session import SESSION_METADATA, session_from_copy
+from piflog.recording.wire import protobuf_class
 
 _NOISE_BODIES = ("crate", "bottle")
 _NOISE_FIELDS = (
@@ -245,7 +244,7 @@ def decode(raw: RawMessage) -> Any:
             raise Undecodable(f"{raw.topic} message is not JSON ({exc})") from None
     if raw.message_encoding == "protobuf":
         try:
-            cls = _protobuf_class(raw.schema_name)
+            cls = protobuf_class(raw.schema_name)
         except NotARecordingError as exc:
             raise Undecodable(str(exc)) from None
         msg = cls()
@@ -256,15 +255,6 @@ def decode(raw: RawMessage) -> Any:
             raise Undecodable(problem) from None
         return msg
     return raw.data
-
-
-def _protobuf_class(schema_name: str) -> type[ProtobufMessage]:
-    from piflog.recording.writer import _PROTOBUF_TYPES
-
-    try:
-        return _PROTOBUF_TYPES[schema_name]
-    except KeyError:
-        raise NotARecordingError(f"unknown protobuf schema {schema_name!r}") from None
 
 
 def iter_file(

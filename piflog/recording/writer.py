@@ -9,445 +9,55 @@
             trial.set_outcome(TrialOutcome(success=True, d=OutcomeLabel.SUCCESS_NO_FORCE))
 
 One writer thread owns the file; every ``log_*`` call only encodes and enqueues, so a camera
-thread and the main thread can log into the same trial at once.
-
-Crash safety: a trial's table and bulk messages are held until it ends and then written in
-chunks of their own, each ended with ``flush()``, so a process killed with SIGKILL keeps every
-trial that had ended. ``fsync`` runs at most once per ``fsync_interval_s`` (and at close), which
-survives a power cut without paying one fsync per trial.
+thread and the main thread can log into the same trial at once. What goes in which chunk, and
+when it reaches the disk: :mod:`piflog.recording.filewriter`.
 """
 
 from __future__ import annotations
 
-import functools
-import json
 import os
 import queue
 import threading
 import time
-import uuid
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
 import numpy as np
 import orjson
-from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-from google.protobuf.message import Message as ProtobufMessage
-from mcap.writer import CompressionType, Writer
-from mcap_protobuf.schema import register_schema
 
-import piflog
 from piflog.errors import InputError, RecordingError, RecordingExistsError
-from piflog.model import (
-    ActionParams,
-    CameraIntrinsics,
-    Grid,
-    Perturbation,
-    Pose,
-    TrialOutcome,
-)
+from piflog.model import ActionParams, CameraIntrinsics, Perturbation, Pose, TrialOutcome
 from piflog.recording import channels as ch
-from piflog.recording.channels import Channel, ChunkClass
-from piflog.recording.mcapio import SESSION_METADATA, session_copy
-from piflog.recording.mcapwrite import set_compression, write_chunk
-from piflog.scene import NoiseModel
-
-_PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
-    "foxglove.CameraCalibration": CameraCalibration,
-    "foxglove.CompressedImage": CompressedImage,
-    "foxglove.FrameTransforms": FrameTransforms,
-}
-
-#: Compression per chunk class (zstd at level 1, see mcapwrite._zstd_compressor). A simulated
-#: trial's bulk chunk (JSON forces, protobuf transforms) shrinks 2.9x (lz4: 2.2x); JPEG frames
-#: do not shrink at all and zstd on them made the image write 1.5-3x slower (measured in
-#: tests/bench/bench_recording.py, see schemas/README.md).
-CHUNK_COMPRESSION: dict[ChunkClass, CompressionType] = {
-    "table": CompressionType.ZSTD,
-    "bulk": CompressionType.ZSTD,
-    "image": CompressionType.NONE,
-}
-
+from piflog.recording.channels import Channel
+from piflog.recording.filewriter import FileWriter, ImageItem, Item
+from piflog.recording.session import SessionInfo, encode_json
+from piflog.recording.wire import (
+    camera_calibration,
+    compressed_image_parts,
+    frame_transforms_bytes,
+    frame_transforms_series_bytes,
+)
 
 #: Camera frames are handed to the writer thread in batches of about this many bytes.
 IMAGE_BATCH_BYTES = 4 * 1024 * 1024
 
 
-@dataclass(frozen=True)
-class SessionInfo:
-    """What the session record carries: all that analysis and replay need besides the trials."""
-
-    source: str  # "sim" or "real"
-    session_id: str = field(default_factory=lambda: uuid.uuid4().hex)
-    seed: int | None = None
-    grid: Grid | None = None
-    reps: int | None = None
-    noise: NoiseModel | None = None
-    scene: Mapping[str, Any] | None = None
-    markers: Mapping[str, Any] | None = None
-    camera: CameraIntrinsics | None = None
-    blind: bool = False
-    notes: str = ""
-    shard: int | None = None
-    extra: Mapping[str, Any] = field(default_factory=dict)
-    created_ns: int = field(default_factory=time.time_ns)
-
-    def __post_init__(self) -> None:
-        if self.source not in ("sim", "real"):
-            raise InputError(f"session source {self.source!r}: expected 'sim' or 'real'")
-
-    def to_message(self) -> dict[str, Any]:
-        return {
-            "session_id": self.session_id,
-            "piflog_version": piflog.__version__,
-            "source": self.source,
-            "created_ns": self.created_ns,
-            "seed": self.seed,
-            "grid": None if self.grid is None else self.grid.to_dict(),
-            "reps": self.reps,
-            "noise": None if self.noise is None else self.noise.to_dict(),
-            "scene": None if self.scene is None else _jsonable(dict(self.scene)),
-            "markers": None if self.markers is None else _jsonable(dict(self.markers)),
-            "camera": None if self.camera is None else self.camera.to_dict(),
-            "blind": self.blind,
-            "notes": self.notes,
-            "shard": self.shard,
-            "extra": _jsonable(dict(self.extra)),
-        }
-
-
-def _jsonable(value: Any) -> Any:
-    """Plain JSON types from numpy values, tuples and dataclasses."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if hasattr(value, "__dataclass_fields__"):
-        return _jsonable(asdict(value))
-    return value
-
-
-def encode_json(payload: Mapping[str, Any]) -> bytes:
-    return json.dumps(_jsonable(dict(payload)), separators=(",", ":"), allow_nan=False).encode()
-
-
-def _timestamp(msg_field: Any, time_ns: int) -> None:
-    msg_field.seconds, msg_field.nanos = divmod(int(time_ns), 1_000_000_000)
-
-
-def frame_transforms(parent: str, poses: Mapping[str, Pose], time_ns: int) -> FrameTransforms:
-    """A ``foxglove.FrameTransforms`` with one transform ``parent -> child`` per pose."""
-    msg = FrameTransforms()
-    msg.ParseFromString(frame_transforms_bytes(parent, poses, time_ns))
-    return msg
-
-
-def _varint(value: int) -> bytes:
-    out = bytearray()
-    while value > 0x7F:
-        out.append((value & 0x7F) | 0x80)
-        value >>= 7
-    out.append(value)
-    return bytes(out)
-
-
-def _field(tag: bytes, payload: bytes) -> bytes:
-    return tag + _varint(len(payload)) + payload
-
-
-# foxglove.FrameTransform: timestamp = 1, parent_frame_id = 2, child_frame_id = 3,
-# translation = 4 (Vector3: x, y, z = 1, 2, 3), rotation = 5 (Quaternion: x, y, z, w = 1..4);
-# doubles are fixed64 fields (wire type 1): tags 0x09, 0x11, 0x19, 0x21.
-
-
-def frame_transforms_bytes(parent: str, poses: Mapping[str, Pose], time_ns: int) -> bytes:
-    """The serialized ``foxglove.FrameTransforms`` of ``poses`` (see :func:`frame_transforms`):
-    :func:`frame_transforms_series_bytes` for one sample."""
-    frames = {
-        child: (np.array([pose.position_m], float), np.array([pose.quaternion_xyzw], float))
-        for child, pose in poses.items()
-    }
-    return frame_transforms_series_bytes(parent, [time_ns], frames)[0]
-
-
-def _timestamp_bytes(time_ns: int) -> bytes:
-    """The fields of a ``google.protobuf.Timestamp`` (zero fields left out, as protobuf does)."""
-    if time_ns < 0:
-        raise InputError(f"time {time_ns} ns: expected >= 0")
-    seconds, nanos = divmod(time_ns, 1_000_000_000)
-    return _seconds_field(seconds) + (b"\x10" + _varint(nanos) if nanos else b"")
-
-
-@functools.lru_cache(maxsize=16)
-def _seconds_field(seconds: int) -> bytes:
-    """A Timestamp's seconds field (cached: a series' samples share their second)."""
-    return b"\x08" + _varint(seconds) if seconds else b""
-
-
-# A transform's translation and rotation (67 bytes): the Vector3 and Quaternion fields, each
-# double after its tag; the template holds the tags, the doubles are filled in.
-_POSE_TEMPLATE = (
-    b"\x22\x1b" + b"\x09" + bytes(8) + b"\x11" + bytes(8) + b"\x19" + bytes(8)  # translation
-    + b"\x2a\x24" + b"\x09" + bytes(8) + b"\x11" + bytes(8) + b"\x19" + bytes(8)  # rotation
-    + b"\x21" + bytes(8)
-)  # fmt: skip
-_POSE_DOUBLES_AT = np.array([3, 12, 21, 32, 41, 50, 59])  # where x, y, z, qx, qy, qz, qw go
-
-
-@functools.lru_cache(maxsize=64)
-def _series_layout(
-    parent: str, names: tuple[str, ...], stamp_size: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The byte layout of a ``FrameTransforms`` of ``names`` whose timestamp fields take
-    ``stamp_size`` bytes: the message with zero stamps and doubles, and the indexes where the
-    stamp (once per transform) and the 7 doubles of each transform go."""
-    parent_field = _field(b"\x12", parent.encode())
-    template, stamp_at, doubles_at = bytearray(), [], []
-    for name in names:
-        # a FrameTransform: 0x0a len, then [0x0a stamp_size stamp][parent][child][pose]
-        child = _field(b"\x1a", name.encode())
-        body_size = 2 + stamp_size + len(parent_field) + len(child) + len(_POSE_TEMPLATE)
-        template += b"\x0a" + _varint(body_size) + b"\x0a" + _varint(stamp_size)
-        stamp_at.append(len(template) + np.arange(stamp_size))
-        template += bytes(stamp_size) + parent_field + child
-        doubles_at.append(len(template) + _POSE_DOUBLES_AT[:, None] + np.arange(8))
-        template += _POSE_TEMPLATE
-    return (
-        np.frombuffer(bytes(template), dtype=np.uint8),
-        np.concatenate(stamp_at),
-        np.concatenate(doubles_at).ravel(),
-    )
-
-
-def frame_transforms_series_bytes(
-    parent: str,
-    t_ns: Sequence[int] | np.ndarray,
-    frames: Mapping[str, tuple[np.ndarray, np.ndarray]],
-) -> list[bytes]:
-    """The serialized ``foxglove.FrameTransforms`` of every sample of a pose series: message i
-    holds, for each child, the pose ``frames[child] = (positions (S, 3), quaternions (S, 4))``
-    at row i, stamped ``t_ns[i]``.
-
-    Written straight in protobuf's wire format, by numpy: messages whose timestamps encode to
-    the same length have the same layout, so each such group is one byte array, a template
-    with the stamps and doubles filled in by two indexed copies (a simulated trial logs ~50 of
-    these messages of 8 transforms; packing them field by field in Python cost more than the
-    rest of its recording). Doubles are written even when zero (a protobuf writer would leave
-    them out); a reader gets the same message.
-    """
-    times = np.asarray(t_ns, dtype=np.int64).reshape(-1)
-    names = tuple(frames)
-    values = np.empty((len(times), len(names), 7), dtype="<f8")
-    for b, name in enumerate(names):
-        positions, quaternions = (np.asarray(a, dtype=float) for a in frames[name])
-        if positions.shape != (len(times), 3) or quaternions.shape != (len(times), 4):
-            raise InputError(f"pose series {name}: expected ({len(times)}, 3) and (.., 4) arrays")
-        values[:, b, :3] = positions
-        values[:, b, 3:] = quaternions
-    value_bytes = values.view(np.uint8).reshape(len(times), -1)
-    stamps = [_timestamp_bytes(t) for t in times.tolist()]
-    groups: dict[int, list[int]] = {}
-    for i, stamp in enumerate(stamps):
-        groups.setdefault(len(stamp), []).append(i)
-    out = [b""] * len(times)
-    for stamp_size, rows in groups.items():
-        template, stamp_at, doubles_at = _series_layout(parent, names, stamp_size)
-        grid = np.empty((len(rows), len(template)), dtype=np.uint8)
-        grid[:] = template
-        stamp_grid = np.frombuffer(b"".join(stamps[i] for i in rows), dtype=np.uint8)
-        grid[:, stamp_at] = np.tile(stamp_grid.reshape(len(rows), stamp_size), len(names))
-        grid[:, doubles_at] = value_bytes if len(rows) == len(times) else value_bytes[rows]
-        flat, size = grid.tobytes(), len(template)
-        for j, i in enumerate(rows):
-            out[i] = flat[j * size : (j + 1) * size]
-    return out
-
-
-def compressed_image_parts(
-    data: bytes, *, format: str, frame_id: str, time_ns: int
-) -> tuple[bytes, bytes]:
-    """A serialized ``foxglove.CompressedImage`` as (head, data): the message is ``head + data``.
-
-    The frame's bytes are never copied here; the writer copies them once, into the file.
-    Fields: timestamp = 1, frame_id = 4, format = 3, data = 2 (data last, any order is valid).
-    """
-    head = b"".join(
-        (
-            _field(b"\x0a", _timestamp_bytes(int(time_ns))),
-            _field(b"\x22", frame_id.encode()) if frame_id else b"",
-            _field(b"\x1a", format.encode()) if format else b"",
-            b"\x12",
-            _varint(len(data)),
-        )
-    )
-    return head, data
-
-
-def camera_calibration(intrinsics: CameraIntrinsics, time_ns: int) -> CameraCalibration:
-    msg = CameraCalibration()
-    _timestamp(msg.timestamp, time_ns)
-    msg.frame_id = intrinsics.frame_id
-    msg.width, msg.height = intrinsics.width, intrinsics.height
-    msg.distortion_model = intrinsics.distortion_model
-    msg.D.extend(intrinsics.d)
-    msg.K.extend(intrinsics.k)
-    msg.R.extend((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
-    k = intrinsics.k
-    msg.P.extend((k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0))
-    return msg
-
-
-# --------------------------------------------------------------------------- the writer thread
-
-# Queue items: (channel, log_time_ns, payload, sequence) for a message, a list of them for a
-# trial's held messages (one queue operation per trial, not per message), a _Marker for control.
-_Item = tuple[Channel, int, bytes, int]
-# A camera frame: its payload in parts (see compressed_image_parts), joined only in the file.
-_ImageItem = tuple[Channel, int, tuple[bytes, ...], int]
-
-
+# Queue items: a message, a list of them for a trial's held messages (one queue operation per
+# trial, not per message), a batch of camera frames, a _Marker for control.
 @dataclass(frozen=True)
 class _Images:
     """A batch of camera frames for the writer thread."""
 
-    items: list[_ImageItem]
+    items: list[ImageItem]
 
 
 @dataclass(frozen=True)
 class _Marker:
     kind: str  # "trial_end" | "close" | "sync" | "abort"
     done: threading.Event | None = None
-
-
-class _FileWriter:
-    """Owns the MCAP ``Writer``; runs only on the writer thread."""
-
-    def __init__(self, stream: IO[bytes], chunk_size: int, fsync_interval_s: float) -> None:
-        self._stream = stream
-        self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.NONE)
-        self._writer.start(profile="", library=f"piflog {piflog.__version__}")
-        self._schema_ids: dict[str, int] = {}
-        self._channel_ids: dict[str, int] = {}
-        self._held: dict[ChunkClass, list[tuple[Channel, int, bytes, int]]] = {
-            "table": [],
-            "bulk": [],
-        }
-        self._held_bytes = 0
-        self._held_limit = chunk_size
-        self._images: list[tuple[int, int, tuple[bytes, ...], int]] = []  # id, time, parts, seq
-        self._images_bytes = 0
-        self._fsync_interval_s = fsync_interval_s
-        self._last_fsync = time.monotonic()
-        # Every channel is registered up front: its schema and channel records then go into
-        # the first chunk (with the session record), before any image chunk, which this
-        # writer writes itself (see write_chunk) and which a linear scan of a torn file can
-        # only read if it knows the channel already.
-        for channel in ch.ALL:
-            if channel is not ch.LABEL:
-                self._channel_id(channel)
-        self._records_written = False  # see _write_held
-        self._session_copy: bytes | None = None  # see finish
-
-    def _channel_id(self, channel: Channel) -> int:
-        cid = self._channel_ids.get(channel.topic)
-        if cid is not None:
-            return cid
-        sid = self._schema_ids.get(channel.schema)
-        if sid is None:
-            if channel.is_json:
-                sid = self._writer.register_schema(
-                    channel.schema, "jsonschema", ch.json_schema_bytes(channel.schema)
-                )
-            else:
-                sid = register_schema(self._writer, _PROTOBUF_TYPES[channel.schema])
-            self._schema_ids[channel.schema] = sid
-        encoding = "json" if channel.is_json else "protobuf"
-        cid = self._writer.register_channel(channel.topic, encoding, sid)
-        self._channel_ids[channel.topic] = cid
-        return cid
-
-    def _add(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
-        self._writer.add_message(
-            self._channel_id(channel), log_time, payload, publish_time=log_time, sequence=sequence
-        )
-
-    def images(self, items: list[_ImageItem]) -> None:
-        for channel, log_time, parts, sequence in items:
-            self._images.append((self._channel_id(channel), log_time, parts, sequence))
-            self._images_bytes += sum(len(part) for part in parts)
-            if self._images_bytes >= self._held_limit:
-                self._write_images()
-
-    def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
-        if channel is ch.SESSION:
-            self._session_copy = payload
-        if channel.chunk == "image":
-            self.images([(channel, log_time, (payload,), sequence)])
-            return
-        self._held[channel.chunk].append((channel, log_time, payload, sequence))
-        self._held_bytes += len(payload)
-        if self._held_bytes > self._held_limit:  # a long trial: bound the memory it holds
-            self._write_held("bulk")
-
-    def _write_held(self, chunk: ChunkClass) -> None:
-        held = self._held[chunk]
-        if not held:
-            return
-        self._write_images()  # end the image chunk in progress
-        if self._records_written:
-            # one chunk straight to the file, as for images: the mcap writer's per-message
-            # Python was most of the recording's time per simulated trial
-            messages: list[tuple[int, int, tuple[bytes, ...], int]] = [
-                (self._channel_id(c), t, (payload,), seq) for c, t, payload, seq in held
-            ]
-            write_chunk(self._writer, self._stream, messages, CHUNK_COMPRESSION[chunk])
-        else:
-            # the first chunk (the session record's) goes through the mcap writer: it also
-            # carries the schema and channel records registered at open, which a linear scan
-            # needs before any message
-            set_compression(self._writer, CHUNK_COMPRESSION[chunk])
-            for item in held:
-                self._add(*item)
-            self._writer.flush()
-            self._records_written = True
-        self._held_bytes -= sum(len(item[2]) for item in held)
-        held.clear()
-
-    def _write_images(self) -> None:
-        write_chunk(self._writer, self._stream, self._images, CHUNK_COMPRESSION["image"])
-        self._images.clear()
-        self._images_bytes = 0
-
-    def end_trial(self, *, force_sync: bool = False) -> None:
-        # images, then bulk, then table: the outcome (in the table chunk) is what marks a
-        # trial complete, so a complete trial has all its data before it in the file
-        self._write_images()
-        self._write_held("bulk")
-        self._write_held("table")
-        now = time.monotonic()
-        if force_sync or now - self._last_fsync >= self._fsync_interval_s:
-            self._writer.flush()
-            os.fsync(self._stream.fileno())
-            self._last_fsync = now
-
-    def finish(self) -> None:
-        self.end_trial()
-        if self._session_copy is not None:
-            # a copy of the session record in a Metadata record, indexed in the summary: the
-            # reader finds it there when the first chunk (which holds the record) is damaged
-            self._writer.add_metadata(SESSION_METADATA, session_copy(self._session_copy))
-        self._writer.finish()
-        self._stream.flush()
-        os.fsync(self._stream.fileno())
 
 
 class Recorder:
@@ -470,7 +80,7 @@ class Recorder:
         self.session = session
         self._chunk_size = chunk_size
         self._fsync_interval_s = fsync_interval_s
-        self._queue: queue.Queue[_Item | list[_Item] | _Images | _Marker] = queue.Queue(
+        self._queue: queue.Queue[Item | list[Item] | _Images | _Marker] = queue.Queue(
             maxsize=queue_size
         )
         self._thread: threading.Thread | None = None
@@ -482,13 +92,13 @@ class Recorder:
         # Camera frames go to the writer thread in batches of about IMAGE_BATCH_BYTES: one
         # queue hand-over per frame made the two threads fight for the GIL and doubled the
         # CPU time of writing images. Frames are not on disk before their chunk ends anyway.
-        self._images: list[_ImageItem] = []
+        self._images: list[ImageItem] = []
         self._images_bytes = 0
         self._images_lock = threading.Lock()
         # held by whoever writes to the file: the writer thread, or a closing trial that finds
         # the writer idle and writes its own chunks (no hand-over between threads)
         self._io_lock = threading.Lock()
-        self._file_writer: _FileWriter | None = None
+        self._file_writer: FileWriter | None = None
 
     # -- life cycle
 
@@ -513,7 +123,7 @@ class Recorder:
             raise RecordingExistsError(
                 f"{self.path}: already exists; piflog never overwrites a recording"
             ) from None
-        file_writer = _FileWriter(stream, self._chunk_size, self._fsync_interval_s)
+        file_writer = FileWriter(stream, self._chunk_size, self._fsync_interval_s)
         self._file_writer = file_writer
         self._thread = threading.Thread(
             target=self._run, args=(file_writer, stream), name=f"piflog-writer:{self.path.name}"
@@ -526,7 +136,7 @@ class Recorder:
             self.log_calibration(self.session.camera, time_ns=now)
         self._put(_Marker("trial_end"))  # the session record reaches the disk at once
 
-    def _run(self, file_writer: _FileWriter, stream: IO[bytes]) -> None:
+    def _run(self, file_writer: FileWriter, stream: IO[bytes]) -> None:
         try:
             while True:
                 item = self._queue.get()
@@ -567,7 +177,7 @@ class Recorder:
         if self._thread is None or self._closed:
             raise RecordingError(f"{self.path}: recorder is not open")
 
-    def _put(self, item: _Item | list[_Item] | _Images | _Marker) -> None:
+    def _put(self, item: Item | list[Item] | _Images | _Marker) -> None:
         self._check()
         while True:
             try:
@@ -576,7 +186,7 @@ class Recorder:
             except queue.Full:
                 self._check()
 
-    def _put_image(self, item: _ImageItem) -> None:
+    def _put_image(self, item: ImageItem) -> None:
         with self._images_lock:
             self._images.append(item)
             self._images_bytes += sum(len(part) for part in item[2])
@@ -685,7 +295,7 @@ class Recorder:
         log._log(ch.TRIAL_START, encode_json(start_msg), start)
         return log
 
-    def _trial_closed(self, log: TrialLog, held: list[_Item]) -> None:
+    def _trial_closed(self, log: TrialLog, held: list[Item]) -> None:
         with self._lock:
             if self._open_trial is log:
                 self._open_trial = None
@@ -702,7 +312,7 @@ class Recorder:
             self._check()
         self._check()
 
-    def _write_now(self, held: list[_Item]) -> bool:
+    def _write_now(self, held: list[Item]) -> bool:
         """Write a closing trial's chunks on the calling thread if the writer thread has
         nothing queued or in hand (the usual case in a sweep): the same writes in the same
         order, without waking another thread and waiting for it. False: queue them instead."""
@@ -740,7 +350,7 @@ class TrialLog:
         self._closed = False
         # Table and bulk messages wait here until the trial ends (list.append is atomic, so a
         # camera thread may log at the same time); images go to the writer at once.
-        self._held: list[_Item] = []
+        self._held: list[Item] = []
 
     def __enter__(self) -> TrialLog:
         return self

@@ -25,7 +25,7 @@ import zstandard
 from mcap.writer import CompressionType
 
 from piflog.model import Grid, OutcomeLabel, TrialOutcome, trial_seed
-from piflog.recording import Recorder, SessionInfo, open_dataset, writer
+from piflog.recording import Recorder, SessionInfo, filewriter, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import chunk_topics, read_chunk, read_summary
 from piflog.scene import NoiseModel
@@ -94,13 +94,13 @@ def bench_images(folder: Path, frames: list[bytes]) -> dict[str, float]:
             runs[name].append(time.perf_counter() - t)
             cpu[name].append(time.process_time() - c)
     t_plain, t_rec = min(runs["plain"]), min(runs["recorded"])
-    saved = writer.CHUNK_COMPRESSION["image"]
-    writer.CHUNK_COMPRESSION["image"] = CompressionType.ZSTD
+    saved = filewriter.CHUNK_COMPRESSION["image"]
+    filewriter.CHUNK_COMPRESSION["image"] = CompressionType.ZSTD
     try:
         t_zstd = best(recorded)
         zstd_size = (folder / "img.mcap").stat().st_size
     finally:
-        writer.CHUNK_COMPRESSION["image"] = saved
+        filewriter.CHUNK_COMPRESSION["image"] = saved
     recorded()
     none_size = (folder / "img.mcap").stat().st_size
     return {

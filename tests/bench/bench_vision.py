@@ -112,15 +112,15 @@ def thread_cpu_s(native_id: int) -> float:
 
 class WriterClock:
     """Wall time the writer thread spends in the file writer (writing, flushing, fsync):
-    wraps the methods of piflog.recording.writer._FileWriter for this benchmark only."""
+    wraps the methods of piflog.recording.filewriter.FileWriter for this benchmark only."""
 
     def __init__(self) -> None:
-        from piflog.recording import writer
+        from piflog.recording.filewriter import FileWriter
 
         self.busy_s = 0.0
         for name in ("message", "end_trial", "finish"):
-            original = getattr(writer._FileWriter, name)
-            setattr(writer._FileWriter, name, self._timed(original))
+            original = getattr(FileWriter, name)
+            setattr(FileWriter, name, self._timed(original))
 
     def _timed(self, fn):  # type: ignore[no-untyped-def]
         def wrapper(*args, **kwargs):  # type: ignore[no-untyped-def]

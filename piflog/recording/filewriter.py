@@ -1,0 +1,159 @@
+"""The MCAP file of a recording as it is written: which chunk each message goes in, how each
+chunk class is compressed, and when the file is flushed and fsynced.
+
+A trial's table and bulk messages are held until it ends and then written in chunks of their
+own, each ended with ``flush()``, so a process killed with SIGKILL keeps every trial that had
+ended. ``fsync`` runs at most once per ``fsync_interval_s`` (and at close), which survives a
+power cut without paying one fsync per trial. Only the first chunk (the session record's) goes
+through the mcap writer; every other chunk is written by :func:`mcapwrite.write_chunk`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import IO
+
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import register_schema
+
+import piflog
+from piflog.recording import channels as ch
+from piflog.recording.channels import Channel, ChunkClass
+from piflog.recording.mcapwrite import set_compression, write_chunk
+from piflog.recording.session import SESSION_METADATA, session_copy
+from piflog.recording.wire import protobuf_class
+
+#: Compression per chunk class (zstd at level 1, see mcapwrite._zstd_compressor). A simulated
+#: trial's bulk chunk (JSON forces, protobuf transforms) shrinks 2.9x (lz4: 2.2x); JPEG frames
+#: do not shrink at all and zstd on them made the image write 1.5-3x slower (measured in
+#: tests/bench/bench_recording.py, see schemas/README.md).
+CHUNK_COMPRESSION: dict[ChunkClass, CompressionType] = {
+    "table": CompressionType.ZSTD,
+    "bulk": CompressionType.ZSTD,
+    "image": CompressionType.NONE,
+}
+
+#: A message: (channel, log time in ns, payload, sequence = its trial, 0 outside any trial).
+Item = tuple[Channel, int, bytes, int]
+#: A camera frame: its payload in parts (see wire.compressed_image_parts), joined only in the file.
+ImageItem = tuple[Channel, int, tuple[bytes, ...], int]
+
+
+class FileWriter:
+    """Owns the MCAP ``Writer`` of one file; one thread at a time uses it."""
+
+    def __init__(self, stream: IO[bytes], chunk_size: int, fsync_interval_s: float) -> None:
+        self._stream = stream
+        self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.NONE)
+        self._writer.start(profile="", library=f"piflog {piflog.__version__}")
+        self._schema_ids: dict[str, int] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._held: dict[ChunkClass, list[Item]] = {"table": [], "bulk": []}
+        self._held_bytes = 0
+        self._held_limit = chunk_size
+        self._images: list[tuple[int, int, tuple[bytes, ...], int]] = []  # id, time, parts, seq
+        self._images_bytes = 0
+        self._fsync_interval_s = fsync_interval_s
+        self._last_fsync = time.monotonic()
+        # Every channel is registered up front: its schema and channel records then go into
+        # the first chunk (with the session record), before any image chunk, which this
+        # writer writes itself (see write_chunk) and which a linear scan of a torn file can
+        # only read if it knows the channel already.
+        for channel in ch.ALL:
+            if channel is not ch.LABEL:
+                self._channel_id(channel)
+        self._records_written = False  # see _write_held
+        self._session_copy: bytes | None = None  # see finish
+
+    def _channel_id(self, channel: Channel) -> int:
+        cid = self._channel_ids.get(channel.topic)
+        if cid is not None:
+            return cid
+        sid = self._schema_ids.get(channel.schema)
+        if sid is None:
+            if channel.is_json:
+                sid = self._writer.register_schema(
+                    channel.schema, "jsonschema", ch.json_schema_bytes(channel.schema)
+                )
+            else:
+                sid = register_schema(self._writer, protobuf_class(channel.schema))
+            self._schema_ids[channel.schema] = sid
+        encoding = "json" if channel.is_json else "protobuf"
+        cid = self._writer.register_channel(channel.topic, encoding, sid)
+        self._channel_ids[channel.topic] = cid
+        return cid
+
+    def _add(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
+        self._writer.add_message(
+            self._channel_id(channel), log_time, payload, publish_time=log_time, sequence=sequence
+        )
+
+    def images(self, items: list[ImageItem]) -> None:
+        for channel, log_time, parts, sequence in items:
+            self._images.append((self._channel_id(channel), log_time, parts, sequence))
+            self._images_bytes += sum(len(part) for part in parts)
+            if self._images_bytes >= self._held_limit:
+                self._write_images()
+
+    def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
+        if channel is ch.SESSION:
+            self._session_copy = payload
+        if channel.chunk == "image":
+            self.images([(channel, log_time, (payload,), sequence)])
+            return
+        self._held[channel.chunk].append((channel, log_time, payload, sequence))
+        self._held_bytes += len(payload)
+        if self._held_bytes > self._held_limit:  # a long trial: bound the memory it holds
+            self._write_held("bulk")
+
+    def _write_held(self, chunk: ChunkClass) -> None:
+        held = self._held[chunk]
+        if not held:
+            return
+        self._write_images()  # end the image chunk in progress
+        if self._records_written:
+            # one chunk straight to the file, as for images: the mcap writer's per-message
+            # Python was most of the recording's time per simulated trial
+            messages: list[tuple[int, int, tuple[bytes, ...], int]] = [
+                (self._channel_id(c), t, (payload,), seq) for c, t, payload, seq in held
+            ]
+            write_chunk(self._writer, self._stream, messages, CHUNK_COMPRESSION[chunk])
+        else:
+            # the first chunk (the session record's) goes through the mcap writer: it also
+            # carries the schema and channel records registered at open, which a linear scan
+            # needs before any message
+            set_compression(self._writer, CHUNK_COMPRESSION[chunk])
+            for item in held:
+                self._add(*item)
+            self._writer.flush()
+            self._records_written = True
+        self._held_bytes -= sum(len(item[2]) for item in held)
+        held.clear()
+
+    def _write_images(self) -> None:
+        write_chunk(self._writer, self._stream, self._images, CHUNK_COMPRESSION["image"])
+        self._images.clear()
+        self._images_bytes = 0
+
+    def end_trial(self, *, force_sync: bool = False) -> None:
+        # images, then bulk, then table: the outcome (in the table chunk) is what marks a
+        # trial complete, so a complete trial has all its data before it in the file
+        self._write_images()
+        self._write_held("bulk")
+        self._write_held("table")
+        now = time.monotonic()
+        if force_sync or now - self._last_fsync >= self._fsync_interval_s:
+            self._writer.flush()
+            os.fsync(self._stream.fileno())
+            self._last_fsync = now
+
+    def finish(self) -> None:
+        self.end_trial()
+        if self._session_copy is not None:
+            # a copy of the session record in a Metadata record, indexed in the summary: the
+            # reader finds it there when the first chunk (which holds the record) is damaged
+            self._writer.add_metadata(SESSION_METADATA, session_copy(self._session_copy))
+        self._writer.finish()
+        self._stream.flush()
+        os.fsync(self._stream.fileno())
