@@ -52,8 +52,6 @@ class FileWriter:
         self._held: dict[ChunkClass, list[Item]] = {"table": [], "bulk": []}
         self._held_bytes = 0
         self._held_limit = chunk_size
-        self._images: list[tuple[int, int, tuple[bytes, ...], int]] = []  # id, time, parts, seq
-        self._images_bytes = 0
         self._fsync_interval_s = fsync_interval_s
         self._last_fsync = time.monotonic()
         # Every channel is registered up front: its schema and channel records then go into
@@ -89,19 +87,15 @@ class FileWriter:
             self._channel_id(channel), log_time, payload, publish_time=log_time, sequence=sequence
         )
 
-    def images(self, items: list[ImageItem]) -> None:
-        for channel, log_time, parts, sequence in items:
-            self._images.append((self._channel_id(channel), log_time, parts, sequence))
-            self._images_bytes += sum(len(part) for part in parts)
-            if self._images_bytes >= self._held_limit:
-                self._write_images()
+    def image_chunk(self, frames: list[ImageItem]) -> None:
+        """Write camera frames as one image chunk, at once (the recorder batches them)."""
+        messages = [(self._channel_id(c), t, parts, seq) for c, t, parts, seq in frames]
+        write_chunk(self._writer, self._stream, messages, CHUNK_COMPRESSION["image"])
 
     def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
+        """Hold a table or bulk message for its trial's chunks."""
         if channel is ch.SESSION:
             self._session_copy = payload
-        if channel.chunk == "image":
-            self.images([(channel, log_time, (payload,), sequence)])
-            return
         self._held[channel.chunk].append((channel, log_time, payload, sequence))
         self._held_bytes += len(payload)
         if self._held_bytes > self._held_limit:  # a long trial: bound the memory it holds
@@ -111,7 +105,6 @@ class FileWriter:
         held = self._held[chunk]
         if not held:
             return
-        self._write_images()  # end the image chunk in progress
         if self._records_written:
             # one chunk straight to the file, as for images: the mcap writer's per-message
             # Python was most of the recording's time per simulated trial
@@ -131,15 +124,9 @@ class FileWriter:
         self._held_bytes -= sum(len(item[2]) for item in held)
         held.clear()
 
-    def _write_images(self) -> None:
-        write_chunk(self._writer, self._stream, self._images, CHUNK_COMPRESSION["image"])
-        self._images.clear()
-        self._images_bytes = 0
-
     def end_trial(self, *, force_sync: bool = False) -> None:
-        # images, then bulk, then table: the outcome (in the table chunk) is what marks a
-        # trial complete, so a complete trial has all its data before it in the file
-        self._write_images()
+        # bulk, then table, after the trial's image chunks: the outcome (in the table chunk)
+        # is what marks a trial complete, so a complete trial has all its data before it
         self._write_held("bulk")
         self._write_held("table")
         now = time.monotonic()

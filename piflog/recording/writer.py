@@ -41,15 +41,12 @@ from piflog.recording.wire import (
     frame_transforms_series_bytes,
 )
 
-#: Camera frames are handed to the writer thread in batches of about this many bytes.
-IMAGE_BATCH_BYTES = 4 * 1024 * 1024
-
 
 # Queue items: a message, a list of them for a trial's held messages (one queue operation per
 # trial, not per message), a batch of camera frames, a _Marker for control.
 @dataclass(frozen=True)
 class _Images:
-    """A batch of camera frames for the writer thread."""
+    """A batch of camera frames for the writer thread: one image chunk."""
 
     items: list[ImageItem]
 
@@ -89,9 +86,10 @@ class Recorder:
         self._open_trial: TrialLog | None = None
         self._lock = threading.Lock()
         self._closed = False
-        # Camera frames go to the writer thread in batches of about IMAGE_BATCH_BYTES: one
-        # queue hand-over per frame made the two threads fight for the GIL and doubled the
-        # CPU time of writing images. Frames are not on disk before their chunk ends anyway.
+        # Camera frames are batched here, one image chunk of about ``chunk_size`` a batch,
+        # and handed to the writer thread a batch at a time: one queue hand-over per frame
+        # made the two threads fight for the GIL and doubled the CPU time of writing images.
+        # Frames are not on disk before their chunk ends anyway.
         self._images: list[ImageItem] = []
         self._images_bytes = 0
         self._images_lock = threading.Lock()
@@ -151,7 +149,7 @@ class Recorder:
                         if item.done is not None:
                             item.done.set()
                     elif isinstance(item, _Images):
-                        file_writer.images(item.items)
+                        file_writer.image_chunk(item.items)
                     elif isinstance(item, list):
                         for message in item:
                             file_writer.message(*message)
@@ -190,11 +188,12 @@ class Recorder:
         with self._images_lock:
             self._images.append(item)
             self._images_bytes += sum(len(part) for part in item[2])
-            if self._images_bytes >= IMAGE_BATCH_BYTES:
+            if self._images_bytes >= self._chunk_size:
                 self._put_images()
 
     def _put_images(self) -> None:
-        """Hand the batched frames to the writer thread (call with ``_images_lock`` held)."""
+        """Hand the batched frames, one image chunk, to the writer thread (call with
+        ``_images_lock`` held)."""
         if self._images:
             batch, self._images, self._images_bytes = self._images, [], 0
             self._put(_Images(batch))
@@ -349,7 +348,7 @@ class TrialLog:
         self._outcome_written = False
         self._closed = False
         # Table and bulk messages wait here until the trial ends (list.append is atomic, so a
-        # camera thread may log at the same time); images go to the writer at once.
+        # camera thread may log at the same time); frames go to the recorder's batch at once.
         self._held: list[Item] = []
 
     def __enter__(self) -> TrialLog:

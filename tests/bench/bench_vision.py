@@ -118,7 +118,7 @@ class WriterClock:
         from piflog.recording.filewriter import FileWriter
 
         self.busy_s = 0.0
-        for name in ("message", "end_trial", "finish"):
+        for name in ("message", "image_chunk", "end_trial", "finish"):
             original = getattr(FileWriter, name)
             setattr(FileWriter, name, self._timed(original))
 
