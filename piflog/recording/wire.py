@@ -51,21 +51,14 @@ def _field(tag: bytes, payload: bytes) -> bytes:
     return tag + _varint(len(payload)) + payload
 
 
-def frame_transforms(parent: str, poses: Mapping[str, Pose], time_ns: int) -> FrameTransforms:
-    """A ``foxglove.FrameTransforms`` with one transform ``parent -> child`` per pose."""
-    msg = FrameTransforms()
-    msg.ParseFromString(frame_transforms_bytes(parent, poses, time_ns))
-    return msg
-
-
 # foxglove.FrameTransform: timestamp = 1, parent_frame_id = 2, child_frame_id = 3,
 # translation = 4 (Vector3: x, y, z = 1, 2, 3), rotation = 5 (Quaternion: x, y, z, w = 1..4);
 # doubles are fixed64 fields (wire type 1): tags 0x09, 0x11, 0x19, 0x21.
 
 
 def frame_transforms_bytes(parent: str, poses: Mapping[str, Pose], time_ns: int) -> bytes:
-    """The serialized ``foxglove.FrameTransforms`` of ``poses`` (see :func:`frame_transforms`):
-    :func:`frame_transforms_series_bytes` for one sample."""
+    """The serialized ``foxglove.FrameTransforms`` with one transform ``parent -> child`` per
+    pose: :func:`frame_transforms_series_bytes` for one sample."""
     frames = {
         child: (np.array([pose.position_m], float), np.array([pose.quaternion_xyzw], float))
         for child, pose in poses.items()

@@ -231,11 +231,6 @@ class Recorder:
 
     # -- logging
 
-    @property
-    def trial_count(self) -> int:
-        """Trials begun in this file so far."""
-        return self._trial_count
-
     def log(self, channel: Channel, payload: bytes, *, time_ns: int, trial: int = 0) -> None:
         """Low-level: enqueue one encoded message (``trial`` 0 = outside any trial)."""
         if channel.chunk == "image":
