@@ -298,7 +298,7 @@ def test_view_real_session_without_ground_truth_is_the_camera_frame(tmp_path: Pa
 def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     """The replay's read of a trial (its time window, REPLAY_TOPICS) fetches a few chunks of a
     file of many (tests/bench/bench_view.py measures it on 2925 trials)."""
-    from piflog.recording.mcapio import ReadStats, iter_indexed, read_summary
+    from piflog.recording.mcapio import ReadStats, open_reader
     from piflog.viz.trial import REPLAY_TOPICS, read_trial
 
     path = write_recording(tmp_path / "many.mcap", Grid.parse("x=-30:30:5,phi=0|4|8"), frames=2)
@@ -306,14 +306,12 @@ def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     data = read_trial(ds, str(path), 20)
     assert data.start["trial"] == 20 and len(data.image_blobs) == 2
     stats = ReadStats()
-    with open(path, "rb") as stream:
-        summary = read_summary(path, stream)
+    with open_reader(path) as rec:
+        summary = rec.summary
         assert summary is not None
         start, end = int(data.start["start_ns"]), int(data.outcome["end_ns"]) + 1
         got = list(
-            iter_indexed(
-                stream,
-                summary,
+            rec.messages(
                 REPLAY_TOPICS,
                 start_ns=start,
                 end_ns=end,

@@ -159,39 +159,8 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
     """The summary of one file of ``dataset``."""
     index = dataset.index(path)
     session = index.session or {}
-    channels: list[ChannelInfo] = []
-    start: int | None = None
-    end: int | None = None
     with open_reader(index.path, summary=index.summary) as rec:
-        summary = rec.summary
-        if summary is not None:
-            stats = summary.statistics
-            counts = stats.channel_message_counts if stats else {}
-            for cid, channel in sorted(summary.channels.items()):
-                if not counts.get(cid):
-                    continue  # the recorder registers every channel up front; list used ones
-                schema = summary.schemas.get(channel.schema_id)
-                channels.append(
-                    ChannelInfo(
-                        channel.topic,
-                        schema.name if schema else "",
-                        schema.encoding if schema else "",
-                        channel.message_encoding,
-                        int(counts.get(cid, 0)),
-                    )
-                )
-            if stats is not None and stats.message_count:
-                start, end = stats.message_start_time, stats.message_end_time
-            chunks = len(summary.chunk_indexes)
-        else:
-            found: dict[tuple[str, str, str, str], int] = {}
-            for raw in rec.messages():
-                k = (raw.topic, raw.schema_name, raw.schema_encoding, raw.message_encoding)
-                found[k] = found.get(k, 0) + 1
-                start = raw.log_time if start is None else min(start, raw.log_time)
-                end = raw.log_time if end is None else max(end, raw.log_time)
-            channels = [ChannelInfo(*k, messages=n) for k, n in found.items()]
-            chunks = rec.scan.chunks if rec.scan is not None else 0
+        contents = rec.contents()
     sidecar = dataset.sidecar(index.path)
     return FileInfo(
         path=str(path),
@@ -201,10 +170,10 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
         source=str(session.get("source", "")),
         trials_complete=index.complete_trials,
         trials_incomplete=index.incomplete_trials,
-        channels=tuple(channels),
-        start_ns=start,
-        end_ns=end,
-        chunks=chunks,
+        channels=tuple(ChannelInfo(*c) for c in contents.channels),
+        start_ns=contents.start_ns,
+        end_ns=contents.end_ns,
+        chunks=contents.chunks,
         warning=torn_warning(index),
         labels=LabelsInfo.of(sidecar, index.path) if sidecar.path.exists() else None,
     )

@@ -117,6 +117,26 @@ class RawMessage(NamedTuple):
     chunk_offset: int = 0
 
 
+class ChannelCount(NamedTuple):
+    """A channel of a file and how many messages it holds."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    message_encoding: str
+    messages: int
+
+
+@dataclass(frozen=True)
+class Contents:
+    """What a file holds: its channels with messages, their time span, its chunks."""
+
+    channels: list[ChannelCount]
+    start_ns: int | None = None
+    end_ns: int | None = None
+    chunks: int = 0
+
+
 @dataclass
 class ScanReport:
     """What a linear scan found: where the complete part ends, and what was torn off after it."""
@@ -520,17 +540,9 @@ class RecordingReader:
     """An open MCAP file, read through its summary and indexes when they are intact, else by a
     linear scan. Made by :func:`open_reader`; a context manager."""
 
-    def __init__(
-        self,
-        stream: IO[bytes],
-        path: Path,
-        *,
-        summary: Summary | None = None,
-        close_stream: bool = True,
-    ) -> None:
+    def __init__(self, stream: IO[bytes], path: Path, *, summary: Summary | None = None) -> None:
         self.path = path
         self._stream = stream
-        self._close_stream = close_stream
         self.size = stream.seek(0, os.SEEK_END)
         #: every byte range skipped so far, in the order found
         self.damage: list[Damage] = []
@@ -562,8 +574,7 @@ class RecordingReader:
     # -- life cycle
 
     def close(self) -> None:
-        if self._close_stream:
-            self._stream.close()
+        self._stream.close()
 
     def __enter__(self) -> RecordingReader:
         return self
@@ -610,13 +621,19 @@ class RecordingReader:
     ) -> Iterator[RawMessage]:
         """Messages on ``topics`` (all when None) logged in ``[start_ns, end_ns)``.
 
-        Indexed: only the chunks that hold one of the topics within the window are read; in
-        log time order (``log_time_order``) lazily, a chunk only once no message still to be
-        yielded can come after one of its messages; else in file order. Linear: in file order.
-        A damaged chunk is skipped and noted in :attr:`damage`.
+        In file order, or in log time order (``log_time_order``; the session record and a
+        trial's start first at a tie). Indexed: only the chunks that hold one of the topics
+        within the window are read; in log time order lazily, a chunk only once no message
+        still to be yielded can come after one of its messages. Linear: the scan reads in file
+        order, so in log time order the window's messages are sorted once it is read. A
+        damaged chunk is skipped and noted in :attr:`damage`.
         """
         if self.summary is None:
-            yield from self._linear_messages(topics, start_ns, end_ns)
+            scanned = self._linear_messages(topics, start_ns, end_ns)
+            if log_time_order:  # stable: file order at a tie in time and rank
+                yield from sorted(scanned, key=lambda r: (r.log_time, r.topic not in _FIRST_AT_TIE))
+            else:
+                yield from scanned
             return
         summary = self.summary
         wanted = None if topics is None else set(topics)
@@ -716,6 +733,46 @@ class RecordingReader:
                 except _DAMAGE:
                     continue
         return None
+
+    def contents(self) -> Contents:
+        """What the file holds: from the summary's statistics when it is read through its
+        indexes (no chunk is read), else by counting the messages the linear scan reads
+        (channels in the order first met)."""
+        if self.summary is None:
+            counts: dict[tuple[str, str, str, str], int] = {}
+            start: int | None = None
+            end: int | None = None
+            for raw in self.messages():
+                key = (raw.topic, raw.schema_name, raw.schema_encoding, raw.message_encoding)
+                counts[key] = counts.get(key, 0) + 1
+                start = raw.log_time if start is None else min(start, raw.log_time)
+                end = raw.log_time if end is None else max(end, raw.log_time)
+            chunks = self.scan.chunks if self.scan is not None else 0
+            return Contents(
+                [ChannelCount(*key, n) for key, n in counts.items()], start, end, chunks
+            )
+        summary = self.summary
+        stats = summary.statistics
+        per_channel = stats.channel_message_counts if stats else {}
+        channels = []
+        for cid, channel in sorted(summary.channels.items()):
+            if not per_channel.get(cid):
+                continue  # the recorder registers every channel up front; list used ones
+            schema = summary.schemas.get(channel.schema_id)
+            channels.append(
+                ChannelCount(
+                    channel.topic,
+                    schema.name if schema else "",
+                    schema.encoding if schema else "",
+                    channel.message_encoding,
+                    int(per_channel[cid]),
+                )
+            )
+        if stats is None or not stats.message_count:
+            return Contents(channels, chunks=len(summary.chunk_indexes))
+        return Contents(
+            channels, stats.message_start_time, stats.message_end_time, len(summary.chunk_indexes)
+        )
 
     @property
     def schemas(self) -> dict[int, Schema]:
@@ -903,24 +960,3 @@ def _raw(schema: Schema | None, channel: Channel, message: Message, offset: int)
         message.data,
         offset,
     )
-
-
-def iter_indexed(
-    stream: IO[bytes],
-    summary: Summary,
-    topics: Iterable[str] | None = None,
-    *,
-    start_ns: int | None = None,
-    end_ns: int | None = None,
-    log_time_order: bool = False,
-    stats: ReadStats | None = None,
-) -> Iterator[RawMessage]:
-    """:meth:`RecordingReader.messages` of an open finished file and its summary; raises
-    :class:`DamageError` after a damaged chunk (for code that wants no partial reads)."""
-    rec = RecordingReader(stream, Path(getattr(stream, "name", "")), summary=summary,
-                          close_stream=False)  # fmt: skip
-    yield from rec.messages(
-        topics, start_ns=start_ns, end_ns=end_ns, log_time_order=log_time_order, stats=stats
-    )
-    if rec.damage:
-        raise DamageError(f"{rec.path}: {rec.damage[0].problem}")

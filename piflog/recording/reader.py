@@ -33,7 +33,6 @@ from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
 from piflog.recording.mcapio import (
-    _FIRST_AT_TIE,
     Damage,
     RawMessage,
     ReadStats,
@@ -266,9 +265,9 @@ def iter_file(
     report: ScanReport | None = None,
     summary: Summary | None = None,
 ) -> Iterator[RawMessage]:
-    """Raw messages of one file in log time order through the indexes when it has an intact
-    summary (``summary``: the one read before, else it is read here), else linearly in file
-    order (then ``report`` says what was lost at the tail). Damaged chunks are skipped."""
+    """Raw messages of one file in log time order (``summary``: its intact summary read
+    before, else it is looked for here); ``report`` says what a linear scan lost at the tail.
+    Damaged chunks are skipped."""
     with open_reader(path, summary=summary) as rec:
         yield from rec.messages(topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True)
         if report is not None and rec.scan is not None:
@@ -606,14 +605,9 @@ class Dataset:
                 int(outcome["end_ns"]) + 1
             )  # fmt: skip
         idx = self.index(file)
-        raws: Iterable[RawMessage] = self.raw_messages(
+        raws = self.raw_messages(
             idx.path, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
         )
-        if idx.summary is None:  # a linear scan reads in file order: put the trial in time order
-            raws = sorted(
-                (r for r in raws if r.sequence == trial),
-                key=lambda r: (r.log_time, r.topic not in _FIRST_AT_TIE),
-            )
         for raw in raws:
             if raw.sequence != trial:
                 continue

@@ -24,7 +24,7 @@ os.environ.setdefault("CI", "1")
 from synthetic_trials import write_recording
 
 from piflog.model import Grid
-from piflog.recording.mcapio import ReadStats, iter_indexed, read_summary
+from piflog.recording.mcapio import ReadStats, open_reader
 from piflog.recording.reader import open_dataset
 from piflog.viz.replay import select_trials, write_view
 from piflog.viz.trial import REPLAY_TOPICS
@@ -35,12 +35,10 @@ FRAMES, STEPS, FORCE_SAMPLES = 4, 30, 300
 def chunks_read(path: Path, start_ns: int, end_ns: int) -> tuple[int, int, int]:
     """(chunks the trial's window + topic read fetches, their bytes, chunks in the file)."""
     stats = ReadStats()
-    with open(path, "rb") as stream:
-        summary = read_summary(path, stream)
+    with open_reader(path) as rec:
+        summary = rec.summary
         assert summary is not None
-        for _ in iter_indexed(
-            stream,
-            summary,
+        for _ in rec.messages(
             REPLAY_TOPICS,
             start_ns=start_ns,
             end_ns=end_ns,
