@@ -28,8 +28,14 @@ err_console = Console(stderr=True, highlight=False)
 
 
 def warn(messages: Iterable[str]) -> None:
-    """Print library warnings on stderr, one line each."""
+    """Print library warnings on stderr, one line each; a recording that was not closed gets
+    the command that repairs it."""
+    # imported here: every command loads this module, and the reader loads polars and mcap
+    from piflog.recording.reader import NotClosed
+
     for message in messages:
+        if isinstance(message, NotClosed):
+            message = f"{message} (piflog doctor --recover repairs it)"
         err_console.print(f"piflog: warning: {message}", markup=False, soft_wrap=True)
 
 

@@ -105,6 +105,7 @@ def test_killed_recording_end_to_end(run_cli, tmp_path):
     assert r.returncode == 0, r.stderr
     (warning,) = r.stderr.strip().splitlines()
     assert warning.startswith(f"piflog: warning: {path}: recording was not closed")
+    assert warning.endswith(" (piflog doctor --recover repairs it)")
     assert f"trials: {ended - 1} complete, 1 incomplete" in r.stdout
     r = run_cli("doctor", str(path))
     assert r.returncode == 1 and "DAMAGE file: no footer" in r.stdout

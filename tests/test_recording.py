@@ -247,6 +247,8 @@ def test_a_killed_writer_keeps_every_ended_trial(tmp_path):
     (warning,) = ds.warnings
     assert "not closed" in warning and f"{ended - 1} complete trials kept" in warning
     assert "1 unfinished trial left out" in warning
+    # the library says what is wrong; the command line adds how to repair it
+    assert "doctor" not in warning and "--recover" not in warning
     # every message of an ended trial is there
     assert {m.topic for m in ds.messages(path, ended)} == TRIAL_TOPICS
     assert len([m for m in ds.messages(path, ended) if m.topic == ch.CAMERA_IMAGE.topic]) == 25

@@ -363,7 +363,12 @@ def _no_session(path: Path, index: RecordingIndex) -> NotARecordingError:
     return NotARecordingError(f"{path}: MCAP file without a piflog session record")
 
 
-def torn_warning(index: RecordingIndex) -> str | None:
+class NotClosed(str):
+    """The warning about a recording that was not closed (see :func:`torn_warning`): a line
+    like every other warning; its type lets the command line add how to repair the file."""
+
+
+def torn_warning(index: RecordingIndex) -> NotClosed | None:
     """The one-line warning for a file whose writer was killed (read by linear scan, its torn
     tail dropped), or None for a closed file."""
     scan = index.scan
@@ -377,10 +382,9 @@ def torn_warning(index: RecordingIndex) -> str | None:
         incomplete
     )
     complete = index.complete_trials
-    return (
+    return NotClosed(
         f"{index.path}: recording was not closed (no summary; writer killed?): read by linear "
         f"scan, {complete} complete trial{'s' * (complete != 1)} kept{unfinished}, {lost}"
-        f" (piflog doctor --recover repairs it)"
     )
 
 
