@@ -247,6 +247,8 @@ def test_a_killed_writer_keeps_every_ended_trial(tmp_path):
     (warning,) = ds.warnings
     assert "not closed" in warning and f"{ended - 1} complete trials kept" in warning
     assert "1 unfinished trial left out" in warning
+    # the library says what is wrong; the command line adds how to repair it
+    assert "doctor" not in warning and "--recover" not in warning
     # every message of an ended trial is there
     assert {m.topic for m in ds.messages(path, ended)} == TRIAL_TOPICS
     assert len([m for m in ds.messages(path, ended) if m.topic == ch.CAMERA_IMAGE.topic]) == 25
@@ -324,7 +326,7 @@ def test_frame_transforms_bytes_parse_to_the_protobuf_message():
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
     from piflog.model import Pose
-    from piflog.recording.writer import frame_transforms_bytes
+    from piflog.recording.wire import frame_transforms_bytes
 
     rng = np.random.default_rng(3)
     for time_ns in (0, 999, SECOND, 1_765_000_000_123_456_789):
@@ -348,7 +350,7 @@ def test_a_transform_series_writes_what_protobuf_writes(tmp_path):
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
     from piflog.model import Pose
-    from piflog.recording.writer import frame_transforms_series_bytes
+    from piflog.recording.wire import frame_transforms_series_bytes
 
     rng = np.random.default_rng(4)
     # stamps whose varints differ in length, out of order (the encoder groups them by layout)

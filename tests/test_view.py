@@ -233,7 +233,7 @@ def test_live_camera_with_grid_streams_to_a_running_server(tmp_path: Path) -> No
 def test_view_shows_an_incomplete_trial_as_such(tmp_path: Path) -> None:
     """A trial without an outcome (the robot stopped mid-trial) is still replayable."""
     from piflog.model import ActionParams, Pose
-    from piflog.recording.writer import Recorder, SessionInfo
+    from piflog.recording import Recorder, SessionInfo
 
     path = tmp_path / "stopped.mcap"
     with (
@@ -263,8 +263,8 @@ def test_view_real_session_without_ground_truth_is_the_camera_frame(tmp_path: Pa
     from synthetic_trials import CAMERA
 
     from piflog.model import ActionParams, Pose, TrialOutcome
+    from piflog.recording import Recorder, SessionInfo
     from piflog.recording import channels as ch
-    from piflog.recording.writer import Recorder, SessionInfo
 
     path = tmp_path / "real.mcap"
     with (
@@ -298,7 +298,7 @@ def test_view_real_session_without_ground_truth_is_the_camera_frame(tmp_path: Pa
 def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     """The replay's read of a trial (its time window, REPLAY_TOPICS) fetches a few chunks of a
     file of many (tests/bench/bench_view.py measures it on 2925 trials)."""
-    from piflog.recording.mcapio import ReadStats, iter_indexed, read_summary
+    from piflog.recording.mcapio import ReadStats, open_reader
     from piflog.viz.trial import REPLAY_TOPICS, read_trial
 
     path = write_recording(tmp_path / "many.mcap", Grid.parse("x=-30:30:5,phi=0|4|8"), frames=2)
@@ -306,14 +306,12 @@ def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     data = read_trial(ds, str(path), 20)
     assert data.start["trial"] == 20 and len(data.image_blobs) == 2
     stats = ReadStats()
-    with open(path, "rb") as stream:
-        summary = read_summary(path, stream)
+    with open_reader(path) as rec:
+        summary = rec.summary
         assert summary is not None
         start, end = int(data.start["start_ns"]), int(data.outcome["end_ns"]) + 1
         got = list(
-            iter_indexed(
-                stream,
-                summary,
+            rec.messages(
                 REPLAY_TOPICS,
                 start_ns=start,
                 end_ns=end,
@@ -415,7 +413,7 @@ def test_view_real_trial_shows_its_measured_wrench_with_the_limit(tmp_path: Path
     from synthetic_trials import CAMERA
 
     from piflog.model import ActionParams, TrialOutcome
-    from piflog.recording.writer import Recorder, SessionInfo
+    from piflog.recording import Recorder, SessionInfo
     from piflog.sessions.wrench import WrenchSeries, record_wrench, suggest_label
 
     path = tmp_path / "real.mcap"

@@ -64,23 +64,6 @@ from piflog.recording import channels as ch
 MAGIC = b"\x89MCAP0\r\n"
 #: A chunk claiming more uncompressed bytes than this is damage (piflog's chunks hold ~4 MiB).
 MAX_CHUNK_BYTES = 512 * 1024 * 1024
-#: The name of the Metadata record that keeps a copy of the session record (written at close,
-#: found through the summary's metadata index when the first chunk is damaged).
-SESSION_METADATA = "piflog.session"
-
-
-def session_copy(payload: bytes) -> dict[str, str]:
-    """The Metadata record's content that keeps a copy of the session record: the JSON and
-    its CRC32 (Metadata records have none of their own)."""
-    return {"json": payload.decode(), "crc32": f"{crc32(payload):08x}"}
-
-
-def session_from_copy(copy: dict[str, str] | None) -> bytes | None:
-    """The session record's JSON from its copy, or None when the copy is damaged."""
-    if copy is None or "json" not in copy or "crc32" not in copy:
-        return None
-    payload = copy["json"].encode()
-    return payload if f"{crc32(payload):08x}" == copy["crc32"] else None
 
 
 class DamageError(PiflogError):
@@ -132,6 +115,26 @@ class RawMessage(NamedTuple):
     data: bytes
     #: byte offset of the chunk (or record) that held it
     chunk_offset: int = 0
+
+
+class ChannelCount(NamedTuple):
+    """A channel of a file and how many messages it holds."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    message_encoding: str
+    messages: int
+
+
+@dataclass(frozen=True)
+class Contents:
+    """What a file holds: its channels with messages, their time span, its chunks."""
+
+    channels: list[ChannelCount]
+    start_ns: int | None = None
+    end_ns: int | None = None
+    chunks: int = 0
 
 
 @dataclass
@@ -537,17 +540,9 @@ class RecordingReader:
     """An open MCAP file, read through its summary and indexes when they are intact, else by a
     linear scan. Made by :func:`open_reader`; a context manager."""
 
-    def __init__(
-        self,
-        stream: IO[bytes],
-        path: Path,
-        *,
-        summary: Summary | None = None,
-        close_stream: bool = True,
-    ) -> None:
+    def __init__(self, stream: IO[bytes], path: Path, *, summary: Summary | None = None) -> None:
         self.path = path
         self._stream = stream
-        self._close_stream = close_stream
         self.size = stream.seek(0, os.SEEK_END)
         #: every byte range skipped so far, in the order found
         self.damage: list[Damage] = []
@@ -579,8 +574,7 @@ class RecordingReader:
     # -- life cycle
 
     def close(self) -> None:
-        if self._close_stream:
-            self._stream.close()
+        self._stream.close()
 
     def __enter__(self) -> RecordingReader:
         return self
@@ -627,13 +621,19 @@ class RecordingReader:
     ) -> Iterator[RawMessage]:
         """Messages on ``topics`` (all when None) logged in ``[start_ns, end_ns)``.
 
-        Indexed: only the chunks that hold one of the topics within the window are read; in
-        log time order (``log_time_order``) lazily, a chunk only once no message still to be
-        yielded can come after one of its messages; else in file order. Linear: in file order.
-        A damaged chunk is skipped and noted in :attr:`damage`.
+        In file order, or in log time order (``log_time_order``; the session record and a
+        trial's start first at a tie). Indexed: only the chunks that hold one of the topics
+        within the window are read; in log time order lazily, a chunk only once no message
+        still to be yielded can come after one of its messages. Linear: the scan reads in file
+        order, so in log time order the window's messages are sorted once it is read. A
+        damaged chunk is skipped and noted in :attr:`damage`.
         """
         if self.summary is None:
-            yield from self._linear_messages(topics, start_ns, end_ns)
+            scanned = self._linear_messages(topics, start_ns, end_ns)
+            if log_time_order:  # stable: file order at a tie in time and rank
+                yield from sorted(scanned, key=lambda r: (r.log_time, r.topic not in _FIRST_AT_TIE))
+            else:
+                yield from scanned
             return
         summary = self.summary
         wanted = None if topics is None else set(topics)
@@ -733,6 +733,46 @@ class RecordingReader:
                 except _DAMAGE:
                     continue
         return None
+
+    def contents(self) -> Contents:
+        """What the file holds: from the summary's statistics when it is read through its
+        indexes (no chunk is read), else by counting the messages the linear scan reads
+        (channels in the order first met)."""
+        if self.summary is None:
+            counts: dict[tuple[str, str, str, str], int] = {}
+            start: int | None = None
+            end: int | None = None
+            for raw in self.messages():
+                key = (raw.topic, raw.schema_name, raw.schema_encoding, raw.message_encoding)
+                counts[key] = counts.get(key, 0) + 1
+                start = raw.log_time if start is None else min(start, raw.log_time)
+                end = raw.log_time if end is None else max(end, raw.log_time)
+            chunks = self.scan.chunks if self.scan is not None else 0
+            return Contents(
+                [ChannelCount(*key, n) for key, n in counts.items()], start, end, chunks
+            )
+        summary = self.summary
+        stats = summary.statistics
+        per_channel = stats.channel_message_counts if stats else {}
+        channels = []
+        for cid, channel in sorted(summary.channels.items()):
+            if not per_channel.get(cid):
+                continue  # the recorder registers every channel up front; list used ones
+            schema = summary.schemas.get(channel.schema_id)
+            channels.append(
+                ChannelCount(
+                    channel.topic,
+                    schema.name if schema else "",
+                    schema.encoding if schema else "",
+                    channel.message_encoding,
+                    int(per_channel[cid]),
+                )
+            )
+        if stats is None or not stats.message_count:
+            return Contents(channels, chunks=len(summary.chunk_indexes))
+        return Contents(
+            channels, stats.message_start_time, stats.message_end_time, len(summary.chunk_indexes)
+        )
 
     @property
     def schemas(self) -> dict[int, Schema]:
@@ -920,24 +960,3 @@ def _raw(schema: Schema | None, channel: Channel, message: Message, offset: int)
         message.data,
         offset,
     )
-
-
-def iter_indexed(
-    stream: IO[bytes],
-    summary: Summary,
-    topics: Iterable[str] | None = None,
-    *,
-    start_ns: int | None = None,
-    end_ns: int | None = None,
-    log_time_order: bool = False,
-    stats: ReadStats | None = None,
-) -> Iterator[RawMessage]:
-    """:meth:`RecordingReader.messages` of an open finished file and its summary; raises
-    :class:`DamageError` after a damaged chunk (for code that wants no partial reads)."""
-    rec = RecordingReader(stream, Path(getattr(stream, "name", "")), summary=summary,
-                          close_stream=False)  # fmt: skip
-    yield from rec.messages(
-        topics, start_ns=start_ns, end_ns=end_ns, log_time_order=log_time_order, stats=stats
-    )
-    if rec.damage:
-        raise DamageError(f"{rec.path}: {rec.damage[0].problem}")

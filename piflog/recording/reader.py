@@ -26,7 +26,6 @@ from typing import Any
 
 import polars as pl
 from google.protobuf.message import DecodeError
-from google.protobuf.message import Message as ProtobufMessage
 from mcap.summary import Summary
 
 from piflog.errors import InputError, NotARecordingError, PiflogError
@@ -34,15 +33,14 @@ from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
 from piflog.recording.mcapio import (
-    _FIRST_AT_TIE,
-    SESSION_METADATA,
     Damage,
     RawMessage,
     ReadStats,
     ScanReport,
     open_reader,
-    session_from_copy,
 )
+from piflog.recording.session import SESSION_METADATA, session_from_copy
+from piflog.recording.wire import protobuf_class
 
 _NOISE_BODIES = ("crate", "bottle")
 _NOISE_FIELDS = (
@@ -245,7 +243,7 @@ def decode(raw: RawMessage) -> Any:
             raise Undecodable(f"{raw.topic} message is not JSON ({exc})") from None
     if raw.message_encoding == "protobuf":
         try:
-            cls = _protobuf_class(raw.schema_name)
+            cls = protobuf_class(raw.schema_name)
         except NotARecordingError as exc:
             raise Undecodable(str(exc)) from None
         msg = cls()
@@ -258,15 +256,6 @@ def decode(raw: RawMessage) -> Any:
     return raw.data
 
 
-def _protobuf_class(schema_name: str) -> type[ProtobufMessage]:
-    from piflog.recording.writer import _PROTOBUF_TYPES
-
-    try:
-        return _PROTOBUF_TYPES[schema_name]
-    except KeyError:
-        raise NotARecordingError(f"unknown protobuf schema {schema_name!r}") from None
-
-
 def iter_file(
     path: Path,
     topics: Iterable[str] | None = None,
@@ -276,9 +265,9 @@ def iter_file(
     report: ScanReport | None = None,
     summary: Summary | None = None,
 ) -> Iterator[RawMessage]:
-    """Raw messages of one file in log time order through the indexes when it has an intact
-    summary (``summary``: the one read before, else it is read here), else linearly in file
-    order (then ``report`` says what was lost at the tail). Damaged chunks are skipped."""
+    """Raw messages of one file in log time order (``summary``: its intact summary read
+    before, else it is looked for here); ``report`` says what a linear scan lost at the tail.
+    Damaged chunks are skipped."""
     with open_reader(path, summary=summary) as rec:
         yield from rec.messages(topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True)
         if report is not None and rec.scan is not None:
@@ -374,7 +363,12 @@ def _no_session(path: Path, index: RecordingIndex) -> NotARecordingError:
     return NotARecordingError(f"{path}: MCAP file without a piflog session record")
 
 
-def torn_warning(index: RecordingIndex) -> str | None:
+class NotClosed(str):
+    """The warning about a recording that was not closed (see :func:`torn_warning`): a line
+    like every other warning; its type lets the command line add how to repair the file."""
+
+
+def torn_warning(index: RecordingIndex) -> NotClosed | None:
     """The one-line warning for a file whose writer was killed (read by linear scan, its torn
     tail dropped), or None for a closed file."""
     scan = index.scan
@@ -388,10 +382,9 @@ def torn_warning(index: RecordingIndex) -> str | None:
         incomplete
     )
     complete = index.complete_trials
-    return (
+    return NotClosed(
         f"{index.path}: recording was not closed (no summary; writer killed?): read by linear "
         f"scan, {complete} complete trial{'s' * (complete != 1)} kept{unfinished}, {lost}"
-        f" (piflog doctor --recover repairs it)"
     )
 
 
@@ -616,14 +609,9 @@ class Dataset:
                 int(outcome["end_ns"]) + 1
             )  # fmt: skip
         idx = self.index(file)
-        raws: Iterable[RawMessage] = self.raw_messages(
+        raws = self.raw_messages(
             idx.path, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
         )
-        if idx.summary is None:  # a linear scan reads in file order: put the trial in time order
-            raws = sorted(
-                (r for r in raws if r.sequence == trial),
-                key=lambda r: (r.log_time, r.topic not in _FIRST_AT_TIE),
-            )
         for raw in raws:
             if raw.sequence != trial:
                 continue
