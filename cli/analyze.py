@@ -11,7 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import console, err_console, progress, spawn_viewer, warn
+from .common import console, err_console, progress, spawn_viewer, warn
 
 if TYPE_CHECKING:
     from piflog.analysis.run import Analysis

@@ -7,9 +7,10 @@ from typing import Annotated
 
 import typer
 
-from cli.common import err_console, plural, progress, warn
 from piflog.errors import InputError
 from piflog.vision.calibration import Board, calibrate, write_ros_yaml
+
+from .common import err_console, plural, progress, warn
 
 
 def command(

@@ -8,10 +8,11 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, err_console, plural, progress
 from piflog.errors import RecordingExistsError
 from piflog.recording.doctor import DoctorReport, check_recording, recover_recording
 from piflog.recording.mcapio import check_magic
+
+from .common import console, err_console, plural, progress
 
 
 def command(

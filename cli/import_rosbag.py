@@ -8,7 +8,6 @@ from typing import Annotated
 
 import typer
 
-from cli.common import err_console, plural, progress, warn
 from piflog.errors import InputError
 from piflog.sessions.rosbag import (
     TopicError,
@@ -17,6 +16,8 @@ from piflog.sessions.rosbag import (
     parse_tcp_topic,
     read_trials_csv,
 )
+
+from .common import err_console, plural, progress, warn
 
 
 def command(

@@ -8,8 +8,9 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.common import console, plural, warn
 from piflog.recording.info import ChannelInfo, LabelsInfo, recording_info
+
+from .common import console, plural, warn
 
 
 def command(

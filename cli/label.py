@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, warn
 from piflog.errors import InputError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, label_trials, read_labels_csv
+
+from .common import console, warn
 
 
 def command(

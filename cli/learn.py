@@ -13,10 +13,11 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from cli.common import ConnectOption, RerunOption, console, interrupted, plural, progress, warn
 from piflog.errors import InputError, RecordingExistsError
 from piflog.model import Grid
 from piflog.scene import SceneConfig
+
+from .common import ConnectOption, RerunOption, console, interrupted, plural, progress, warn
 
 if TYPE_CHECKING:
     from piflog.learn.learner import Learner, Round

@@ -16,17 +16,17 @@ from piflog.errors import InputError, PiflogError
 #: Subcommand -> the module holding its ``command`` (groups map to their subcommands). Only the
 #: module a command line needs is imported: `piflog info` need not load Rerun or OpenCV.
 COMMANDS: dict[str, str | dict[str, str]] = {
-    "record": {"sim": "cli.record_sim", "real": "cli.record_real"},
-    "learn": "cli.learn",
-    "analyze": "cli.analyze",
-    "view": "cli.view",
-    "info": "cli.info",
-    "doctor": "cli.doctor",
-    "label": "cli.label",
-    "path": "cli.path",
-    "scene": "cli.scene",
-    "calibrate": "cli.calibrate",
-    "import": {"rosbag": "cli.import_rosbag"},
+    "record": {"sim": "piflog.cli.record_sim", "real": "piflog.cli.record_real"},
+    "learn": "piflog.cli.learn",
+    "analyze": "piflog.cli.analyze",
+    "view": "piflog.cli.view",
+    "info": "piflog.cli.info",
+    "doctor": "piflog.cli.doctor",
+    "label": "piflog.cli.label",
+    "path": "piflog.cli.path",
+    "scene": "piflog.cli.scene",
+    "calibrate": "piflog.cli.calibrate",
+    "import": {"rosbag": "piflog.cli.import_rosbag"},
 }
 GROUP_HELP = {
     "record": "Record trials: a simulated sweep (sim) or trials at the robot (real).",

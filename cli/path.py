@@ -8,10 +8,11 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console
 from piflog.model import ActionParams
 from piflog.scene import SceneConfig
 from piflog.sim.path import plan
+
+from .common import console
 
 
 def command(

@@ -9,16 +9,6 @@ from typing import Annotated
 
 import typer
 
-from cli.common import (
-    ConnectOption,
-    RerunOption,
-    console,
-    err_console,
-    interrupted,
-    plural,
-    progress,
-    warn,
-)
 from piflog.errors import InputError
 from piflog.model import Grid
 from piflog.recording import SessionInfo
@@ -37,6 +27,17 @@ from piflog.sessions.wrench import FILTER_MS, WrenchSource, open_wrench
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.vision.sources import CameraSource, FrameSource, open_source
+
+from .common import (
+    ConnectOption,
+    RerunOption,
+    console,
+    err_console,
+    interrupted,
+    plural,
+    progress,
+    warn,
+)
 
 WRENCH_HELP = (
     "Force/torque stream recorded into each trial: rtde:HOST[:FREQ] (a UR controller over RTDE, "

@@ -10,7 +10,11 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from cli.common import (
+from piflog.errors import InputError, RecordingExistsError
+from piflog.model import ActionParams, Grid, TrialOutcome
+from piflog.scene import SceneConfig
+
+from .common import (
     ConnectOption,
     RerunOption,
     console,
@@ -19,9 +23,6 @@ from cli.common import (
     progress,
     warn,
 )
-from piflog.errors import InputError, RecordingExistsError
-from piflog.model import ActionParams, Grid, TrialOutcome
-from piflog.scene import SceneConfig
 
 if TYPE_CHECKING:
     from piflog.sim.sweep import SweepSummary

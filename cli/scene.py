@@ -7,9 +7,10 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, plural
 from piflog.errors import InputError
 from piflog.scene import SceneConfig
+
+from .common import console, plural
 
 
 def command(

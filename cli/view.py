@@ -10,7 +10,6 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, err_console, parse_params, plural, progress, spawn_viewer, warn
 from piflog.errors import InputError
 from piflog.model import ActionParams
 from piflog.recording.reader import open_dataset
@@ -26,6 +25,8 @@ from piflog.viz.replay import (
     select_trials,
     write_view,
 )
+
+from .common import console, err_console, parse_params, plural, progress, spawn_viewer, warn
 
 LOOPBACK = "127.0.0.1"
 

@@ -24,7 +24,7 @@ def run_cli():
         *args: str, input: str | None = None, timeout: float = 600
     ) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
-            [sys.executable, "-m", "cli.main", *args],
+            [sys.executable, "-m", "piflog.cli.main", *args],
             capture_output=True,
             text=True,
             input=input,

@@ -13,7 +13,7 @@ import pytest
 from rerun.chunk import RrdReader
 from synthetic_sweep import BEST, SECOND, write_real_session, write_sim_sweep
 
-from cli.main import main
+from piflog.cli.main import main
 from piflog.model import Grid
 from piflog.recording.reader import TRIAL_SCHEMA
 

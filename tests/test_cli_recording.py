@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from recording_samples import killed_recording, write_recording
 
-from cli.main import main
+from piflog.cli.main import main
 from piflog.recording import open_dataset, sidecar_path
 
 

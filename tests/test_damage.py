@@ -16,7 +16,7 @@ import polars as pl
 import pytest
 from damage_samples import layout, write_pristine
 
-from cli.main import main
+from piflog.cli.main import main
 from piflog.errors import NotARecordingError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, add_labels, label_trials, open_dataset, sidecar_path
@@ -284,7 +284,7 @@ def sweep(
             resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
     return subprocess.run(
-        [sys.executable, "-m", "cli.main", "record", "sim", "--grid", GRID, "--reps", "3",
+        [sys.executable, "-m", "piflog.cli.main", "record", "sim", "--grid", GRID, "--reps", "3",
          "--seed", "4", "--workers", "1", "-o", str(out), *extra],
         capture_output=True, text=True, cwd=ROOT, timeout=timeout, preexec_fn=file_size_limit,
     )  # fmt: skip
@@ -325,8 +325,9 @@ def test_reading_while_a_sweep_records(tmp_path, capsys):
     trials already ended, more and more of them."""
     out = tmp_path / "live"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli.main", "record", "sim", "--grid", "x=-30:30:5,phi=-20:20:10",
-         "--reps", "2", "--seed", "5", "--workers", "2", "-o", str(out)],
+        [sys.executable, "-m", "piflog.cli.main", "record", "sim",
+         "--grid", "x=-30:30:5,phi=-20:20:10", "--reps", "2", "--seed", "5", "--workers", "2",
+         "-o", str(out)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     seen: list[int] = []

@@ -19,7 +19,7 @@ import pytest
 from damage_samples import KINDS, layout, mutate, touched_trials, write_pristine
 from mcap.reader import make_reader
 
-from cli.main import main
+from piflog.cli.main import main
 from piflog.errors import PiflogError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, add_labels, open_dataset, sidecar_path

@@ -26,7 +26,7 @@ COLUMNS = ["key", "x_mm", "phi_deg", "rep", "seed", "success", "d", "max_contact
 
 def piflog(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "cli.main", *args],
+        [sys.executable, "-m", "piflog.cli.main", *args],
         capture_output=True, text=True, cwd=ROOT, timeout=timeout,
         env={**os.environ, "CI": "true"},
     )  # fmt: skip
@@ -102,8 +102,8 @@ def test_kill_9_then_resume_makes_the_uninterrupted_decisions(
 ) -> None:
     out = tmp_path / "killed"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli.main", "learn", "--grid", GRID, "--budget", "40", "--seed",
-         "3", "--workers", "2", "-o", str(out)],
+        [sys.executable, "-m", "piflog.cli.main", "learn", "--grid", GRID, "--budget", "40",
+         "--seed", "3", "--workers", "2", "-o", str(out)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         env={**os.environ, "CI": "true"},
     )  # fmt: skip

@@ -46,7 +46,7 @@ def as_run_here(command: str, root: Path) -> list[str]:
     if "--grid" in words:
         words[words.index("--grid") + 1] = SMALL_GRID
         words += ["--seed", "5"]
-    return [sys.executable, "-m", "cli.main", *words]
+    return [sys.executable, "-m", "piflog.cli.main", *words]
 
 
 def run(args: list[str]) -> subprocess.CompletedProcess[str]:
@@ -97,7 +97,7 @@ def test_readme_tour_runs_as_printed(tmp_path: Path) -> None:
         "small.x0_phi4_rep2.view.rrd",
     ], names
     # on the folder, a trial number is ambiguous: the error says to name a file or a key
-    r = run([sys.executable, "-m", "cli.main", "view", str(small), "--trial", "2"])
+    r = run([sys.executable, "-m", "piflog.cli.main", "view", str(small), "--trial", "2"])
     assert r.returncode == 2 and "trial numbers count within one file" in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     path = [c for c in commands if c.startswith("piflog path")]

@@ -171,7 +171,7 @@ class Pty:
     def __init__(self, args: list[str]) -> None:
         master, slave = pty.openpty()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cli.main", *args],
+            [sys.executable, "-m", "piflog.cli.main", *args],
             stdin=slave,
             stdout=slave,
             stderr=slave,
@@ -417,7 +417,7 @@ def test_interactive_warns_before_asking_d_when_no_marker_was_seen(inputs, tmp_p
 
 def piflog_here(capsys, *args: str) -> tuple[int, str]:
     """The CLI's own entry point in this process (refusals need no interpreter of their own)."""
-    from cli.main import main
+    from piflog.cli.main import main
 
     capsys.readouterr()
     code = main(list(args))

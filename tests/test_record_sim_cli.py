@@ -17,7 +17,7 @@ ONE_CELL = ["record", "sim", "--grid", "x=0,phi=4", "--reps", "1", "--seed", "2"
 
 def piflog(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "cli.main", *args],
+        [sys.executable, "-m", "piflog.cli.main", *args],
         capture_output=True, text=True, cwd=ROOT, timeout=300, env=env,
     )  # fmt: skip
 
@@ -60,7 +60,7 @@ def test_counts_of_one_are_singular(tmp_path: Path) -> None:
 
 
 def test_options_that_do_not_fit_are_one_line_errors(tmp_path: Path, capsys) -> None:
-    from cli.main import main
+    from piflog.cli.main import main
 
     existing = tmp_path / "existing.mcap"
     existing.write_bytes(b"keep")

@@ -20,7 +20,7 @@ from piflog.sim.trial import believed_crate_pose
 
 def piflog(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "cli.main", *args],
+        [sys.executable, "-m", "piflog.cli.main", *args],
         capture_output=True,
         text=True,
         cwd=cwd,

@@ -27,8 +27,9 @@ def test_sigterm_stops_a_ray_sweep_cleanly(tmp_path: Path) -> None:
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     env.pop("RAY_ADDRESS", None)  # a private local instance, not a cluster
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli.main", "record", "sim", "--grid", "x=-10:10:5,phi=-20:20:10",
-         "--reps", "2", "--seed", "4", "--backend", "ray", "--workers", "2", "-o", str(out)],
+        [sys.executable, "-m", "piflog.cli.main", "record", "sim",
+         "--grid", "x=-10:10:5,phi=-20:20:10", "--reps", "2", "--seed", "4",
+         "--backend", "ray", "--workers", "2", "-o", str(out)],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,
     )  # fmt: skip

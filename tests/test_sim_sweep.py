@@ -80,7 +80,7 @@ def assert_one_timeline(folder: Path, before_ns: int) -> None:
 def cli(*args: str, **kw) -> subprocess.CompletedProcess[str]:
     """The real command in a subprocess, as a user runs it."""
     return subprocess.run(
-        [sys.executable, "-m", "cli.main", *args],
+        [sys.executable, "-m", "piflog.cli.main", *args],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -91,7 +91,7 @@ def cli(*args: str, **kw) -> subprocess.CompletedProcess[str]:
 
 def cli_here(capsys, *args: str) -> subprocess.CompletedProcess[str]:
     """The same entry point in this process (saves the interpreter start for quick refusals)."""
-    from cli.main import main
+    from piflog.cli.main import main
 
     capsys.readouterr()
     code = main(list(args))
@@ -197,8 +197,8 @@ def interrupt(out: Path, sig: signal.Signals, *, group: bool, after: int = 6):
     (to the process group, as a terminal's Ctrl-C, or to the command alone); returns the
     finished process and its output."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli.main", "record", "sim", "--grid", GRID, "--reps", str(REPS),
-         "--seed", str(SEED), "--workers", "2", "-o", str(out)],
+        [sys.executable, "-m", "piflog.cli.main", "record", "sim", "--grid", GRID,
+         "--reps", str(REPS), "--seed", str(SEED), "--workers", "2", "-o", str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,
         # a shell running the tests in the background may ignore SIGINT; a terminal does not
@@ -282,8 +282,8 @@ def test_shard_scheduler_gives_each_shard_one_run_of_slots() -> None:
 def test_kill_9_and_resume_gives_the_same_table(reference: Path, tmp_path: Path) -> None:
     out = tmp_path / "killed"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli.main", "record", "sim", "--grid", GRID, "--reps", str(REPS),
-         "--seed", str(SEED), "--workers", "2", "-o", str(out)],
+        [sys.executable, "-m", "piflog.cli.main", "record", "sim", "--grid", GRID,
+         "--reps", str(REPS), "--seed", str(SEED), "--workers", "2", "-o", str(out)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     deadline = time.monotonic() + 120

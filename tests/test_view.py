@@ -19,7 +19,7 @@ from synthetic_trials import (
     write_recording,
 )
 
-from cli.main import main
+from piflog.cli.main import main
 from piflog.model import Grid, OutcomeLabel
 from piflog.recording.labels import Label, add_labels
 from piflog.recording.reader import open_dataset
@@ -383,7 +383,8 @@ def test_spawn_without_a_display_says_so_and_writes_nothing(recording: Path, run
 
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     r = subprocess.run(
-        [sys.executable, "-m", "cli.main", "view", str(recording), "--trial", "2", "--spawn"],
+        [sys.executable, "-m", "piflog.cli.main", "view", str(recording), "--trial", "2",
+         "--spawn"],
         capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[1],
     )  # fmt: skip
     assert r.returncode == 2 and "opened" not in r.stdout
@@ -396,7 +397,7 @@ def test_spawn_reports_a_viewer_that_cannot_start(
 ) -> None:
     """A display is named but none answers: the real viewer binary ends at once, and the error
     says so instead of claiming success."""
-    from cli.common import spawn_viewer
+    from piflog.cli.common import spawn_viewer
     from piflog.errors import InputError
 
     out = tmp_path / "s.rrd"

@@ -126,7 +126,7 @@ def view_command(recording: Path, web_port: int, grpc_port: int, *view_args: str
     return [
         sys.executable,
         "-m",
-        "cli.main",
+        "piflog.cli.main",
         "view",
         str(recording),
         *view_args,
