@@ -11,7 +11,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import console, err_console, progress, spawn_viewer, warn
+from .common import console, err_console, progress, spawn_option, spawn_viewer, warn
 
 if TYPE_CHECKING:
     from piflog.analysis.run import Analysis
@@ -36,9 +36,7 @@ def command(
             show_default=False,
         ),
     ] = None,
-    spawn: Annotated[
-        bool, typer.Option("--spawn", help="Open the Rerun viewer on the result.")
-    ] = False,
+    spawn: Annotated[bool, spawn_option("Open the Rerun viewer on the result.")] = False,
     grid_size: Annotated[
         int,
         typer.Option(

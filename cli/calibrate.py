@@ -10,7 +10,7 @@ import typer
 from piflog.errors import InputError
 from piflog.vision.calibration import Board, calibrate, write_ros_yaml
 
-from .common import err_console, plural, progress, warn
+from .common import err_console, output_option, plural, progress, warn
 
 
 def command(
@@ -28,15 +28,7 @@ def command(
             show_default=False,
         ),
     ],
-    output: Annotated[
-        Path,
-        typer.Option(
-            "-o",
-            "--output",
-            help="ROS camera_info YAML to write (never overwritten).",
-            show_default=False,
-        ),
-    ],
+    output: Annotated[Path, output_option("ROS camera_info YAML to write (never overwritten).")],
     camera_name: Annotated[
         str,
         typer.Option(

@@ -1,12 +1,14 @@
-"""What every subcommand shares: consoles, warnings, progress bars, parameter parsing."""
+"""What the subcommands share: consoles, warnings, progress bars, the options and checks that
+several commands have, the live view."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -20,8 +22,11 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from piflog.errors import InputError
+from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams
+
+#: A live view (viz.live's LiveSweep, LiveLearn, LiveCamera): a context that closes it.
+View = TypeVar("View", bound=contextlib.AbstractContextManager[Any])
 
 console = Console(highlight=False)
 err_console = Console(stderr=True, highlight=False)
@@ -75,6 +80,111 @@ ConnectOption = Annotated[
         show_default=False,
     ),
 ]
+
+
+def live_view(
+    stack: contextlib.ExitStack,
+    rerun: bool,
+    connect: str | None,
+    open_view: Callable[[bool, str | None], View],
+    doing: str,
+) -> View | None:
+    """The live view of ``--rerun`` / ``--connect``, ``open_view(spawn, url)``, closed with
+    ``stack``. None when neither is given, or when the view cannot open: then a warning says
+    the command goes on (``doing``) without it."""
+    if not (rerun or connect):
+        return None
+    from piflog.viz.live import LiveViewUnavailable  # Rerun loads only for a live view
+
+    try:
+        return stack.enter_context(open_view(rerun, connect))
+    except LiveViewUnavailable as exc:
+        warn([f"{exc}: {doing} without the live view"])
+        return None
+
+
+# The options that several commands have, each made once here (its flags, whether its default
+# is shown); the help, given by the command, says what the option means there.
+
+
+def out_option(help: str) -> Any:
+    """``-o`` / ``--out``: what a command writes (a new run's folder, a scene file)."""
+    return typer.Option("-o", "--out", help=help, show_default=False)
+
+
+def output_option(help: str) -> Any:
+    """``-o`` / ``--output``: the file a command writes."""
+    return typer.Option("-o", "--output", help=help, show_default=False)
+
+
+#: ``-o FILE`` of the commands that write a recording (record real, import rosbag).
+RecordingOutputOption = Annotated[
+    Path, output_option("The recording to write (.mcap); never overwritten.")
+]
+
+
+def scene_option(help: str) -> Any:
+    """``--scene FILE``: a scene file (`piflog scene -o FILE`) instead of the built-in scene."""
+    return typer.Option("--scene", help=help, show_default=False)
+
+
+def grid_option(help: str) -> Any:
+    """``--grid``: the parameter sets of a simulated run (``Grid.parse``)."""
+    return typer.Option("--grid", help=help, show_default=False)
+
+
+def seed_option(help: str) -> Any:
+    """``--seed``: a simulated run's session seed (default: a random one)."""
+    return typer.Option("--seed", help=help, show_default=False)
+
+
+def workers_option(help: str) -> Any:
+    """``--workers N``: the simulator's worker processes (checked by :func:`check_run_options`)."""
+    return typer.Option("--workers", help=help, show_default=False)
+
+
+def backend_option(local: str) -> Any:
+    """``--backend local|ray`` (default local); ``local`` says what runs the trials locally."""
+    return typer.Option(
+        "--backend",
+        help=f"local ({local}) or ray (extra piflog\\[ray]; RAY_ADDRESS selects a cluster).",
+    )
+
+
+def spawn_option(help: str) -> Any:
+    """``--spawn``: open a written ``.rrd`` in a native Rerun viewer (:func:`spawn_viewer`)."""
+    return typer.Option("--spawn", help=help)
+
+
+def check_run_options(workers: int | None, backend: str) -> None:
+    """``--workers`` and ``--backend`` of a simulated run (record sim, learn)."""
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers {workers}: expected an integer >= 1")
+    if backend not in ("local", "ray"):
+        raise InputError(f"--backend {backend!r}: expected local or ray")
+
+
+def new_run_folder(out: Path | None, default: Path, resume: str) -> Path:
+    """The folder of a new simulated run: ``-o``, else ``default`` (its parent made). One that
+    exists is refused, saying what ``--resume`` does with it (``resume``: finishes,
+    continues)."""
+    from piflog.sim.sweep import check_new_out_dir  # pybullet loads only for the simulator
+
+    if out is None:
+        out = default
+        out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        check_new_out_dir(out)
+    except RecordingExistsError as exc:
+        hint = f"--resume {resume} it, or" if out.is_dir() else "give"
+        raise RecordingExistsError(f"{exc} ({hint} another -o)") from None
+    return out
+
+
+def check_new_recording(output: Path) -> None:
+    """A command writing a recording refuses one that exists before it opens any input."""
+    if output.exists():
+        raise InputError(f"{output}: already exists; piflog never overwrites a recording")
 
 
 def plural(count: int, word: str, many: str | None = None) -> str:

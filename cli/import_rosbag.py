@@ -17,7 +17,14 @@ from piflog.sessions.rosbag import (
     read_trials_csv,
 )
 
-from .common import err_console, plural, progress, warn
+from .common import (
+    RecordingOutputOption,
+    check_new_recording,
+    err_console,
+    plural,
+    progress,
+    warn,
+)
 
 
 def command(
@@ -25,15 +32,7 @@ def command(
         Path,
         typer.Argument(help="A ROS 1 .bag file or a ROS 2 bag folder.", show_default=False),
     ],
-    output: Annotated[
-        Path,
-        typer.Option(
-            "-o",
-            "--output",
-            help="The recording to write (.mcap); never overwritten.",
-            show_default=False,
-        ),
-    ],
+    output: RecordingOutputOption,
     trials: Annotated[
         Path,
         typer.Option(
@@ -78,8 +77,7 @@ def command(
 ) -> None:
     """Import a ROS bag (no ROS install needed) as a piflog recording: frames, the camera
     calibration, and marker poses on /markers/poses (camera -> marker_NAME), in trials."""
-    if output.exists():
-        raise InputError(f"{output}: already exists; piflog never overwrites a recording")
+    check_new_recording(output)
     if not image and not pose and not wrench:
         raise InputError(
             "nothing to import: give --image TOPIC, --pose TOPIC=ROLE and/or --wrench TOPIC"

@@ -13,34 +13,47 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from piflog.errors import InputError, RecordingExistsError
+from piflog.errors import InputError
 from piflog.model import Grid
 from piflog.scene import SceneConfig
 
-from .common import ConnectOption, RerunOption, console, interrupted, plural, progress, warn
+from .common import (
+    ConnectOption,
+    RerunOption,
+    backend_option,
+    check_run_options,
+    console,
+    grid_option,
+    interrupted,
+    live_view,
+    new_run_folder,
+    out_option,
+    plural,
+    progress,
+    scene_option,
+    seed_option,
+    warn,
+    workers_option,
+)
 
 if TYPE_CHECKING:
     from piflog.learn.learner import Learner, Round
+    from piflog.viz.live import LiveLearn
 
 
 def command(
     out: Annotated[
         Path | None,
-        typer.Option(
-            "-o",
-            "--out",
-            help="Output folder: the trials' shards, the round records, learn.json. Default: "
-            "recordings/learn-<UTC timestamp>/. An existing folder is refused unless --resume.",
-            show_default=False,
+        out_option(
+            "Output folder: the trials' shards, the round records, learn.json. Default: "
+            "recordings/learn-<UTC timestamp>/. An existing folder is refused unless --resume."
         ),
     ] = None,
     grid: Annotated[
         str | None,
-        typer.Option(
-            "--grid",
-            help="paper (13 x 45 cells), coarse (7 x 12) or a SPEC like "
-            "'x=-30:30:5,phi=-44:44:2' (mm, deg): the sets to choose among. Default: paper.",
-            show_default=False,
+        grid_option(
+            "paper (13 x 45 cells), coarse (7 x 12) or a SPEC like "
+            "'x=-30:30:5,phi=-44:44:2' (mm, deg): the sets to choose among. Default: paper."
         ),
     ] = None,
     budget: Annotated[
@@ -70,38 +83,23 @@ def command(
     ] = None,
     seed: Annotated[
         int | None,
-        typer.Option(
-            "--seed",
-            help="Session seed: every decision and each trial's noise derive from it. "
-            "Default: a random one (printed and recorded).",
-            show_default=False,
+        seed_option(
+            "Session seed: every decision and each trial's noise derive from it. "
+            "Default: a random one (printed and recorded)."
         ),
     ] = None,
     scene: Annotated[
         Path | None,
-        typer.Option(
-            "--scene",
-            help="A scene file (`piflog scene -o FILE`). Default: the built-in scene.",
-            show_default=False,
-        ),
+        scene_option("A scene file (`piflog scene -o FILE`). Default: the built-in scene."),
     ] = None,
     workers: Annotated[
         int | None,
-        typer.Option(
-            "--workers",
-            help="Worker processes (Ray actors with --backend ray). Default: every core. The "
-            "decisions do not depend on it.",
-            show_default=False,
+        workers_option(
+            "Worker processes (Ray actors with --backend ray). Default: every core. The "
+            "decisions do not depend on it."
         ),
     ] = None,
-    backend: Annotated[
-        str,
-        typer.Option(
-            "--backend",
-            help="local (worker processes) or ray (extra piflog\\[ray]; RAY_ADDRESS selects "
-            "a cluster).",
-        ),
-    ] = "local",
+    backend: Annotated[str, backend_option("worker processes")] = "local",
     resume: Annotated[
         bool,
         typer.Option(
@@ -130,12 +128,8 @@ def command(
     """
     from piflog.learn.learner import LearnConfig
     from piflog.learn.run import LearnSession, ResumeMismatchError, resume_session, run_learning
-    from piflog.sim.sweep import check_new_out_dir
 
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers {workers}: expected an integer >= 1")
-    if backend not in ("local", "ray"):
-        raise InputError(f"--backend {backend!r}: expected local or ray")
+    check_run_options(workers, backend)
     if budget is not None and budget < 1:
         raise InputError(f"--budget {budget}: expected a whole number of trials >= 1")
     if target is not None and not 0 < target < 1:
@@ -171,22 +165,14 @@ def command(
             ),
             scene=scene_config or SceneConfig(),
         )
-        if out is None:
-            out = Path("recordings") / time.strftime("learn-%Y%m%dT%H%M%SZ", time.gmtime())
-            out.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            check_new_out_dir(out)
-        except RecordingExistsError as exc:
-            hint = "--resume continues it, or" if out.is_dir() else "give"
-            raise RecordingExistsError(f"{exc} ({hint} another -o)") from None
-    live: Any = None
-    if rerun or connect:
-        from piflog.viz.live import LiveLearn, LiveViewUnavailable
+        default_out = Path("recordings") / time.strftime("learn-%Y%m%dT%H%M%SZ", time.gmtime())
+        out = new_run_folder(out, default_out, "continues")
 
-        try:
-            live = LiveLearn(session.grid, spawn=rerun, connect=connect)
-        except LiveViewUnavailable as exc:
-            warn([f"{exc}: learning without the live view"])
+    def open_live(spawn: bool, url: str | None) -> LiveLearn:
+        from piflog.viz.live import LiveLearn
+
+        return LiveLearn(session.grid, spawn=spawn, connect=url)
+
     bar = progress()
     task = bar.add_task("learn", total=session.config.budget, rate="")
 
@@ -216,10 +202,8 @@ def command(
         if live is not None:
             live.round_done(learner.records[-1], learner.posterior().mean)
 
-    assert out is not None
     with contextlib.ExitStack() as stack:
-        if live is not None:
-            stack.callback(live.close)
+        live = live_view(stack, rerun, connect, open_live, "learning")
         with bar:
             summary = run_learning(
                 session,

@@ -12,7 +12,7 @@ from piflog.model import ActionParams
 from piflog.scene import SceneConfig
 from piflog.sim.path import plan
 
-from .common import console
+from .common import console, scene_option
 
 
 def command(
@@ -38,11 +38,9 @@ def command(
     ] = False,
     scene: Annotated[
         Path | None,
-        typer.Option(
-            "--scene",
-            help="A scene file (`piflog scene -o FILE`): its bottle, hole and distances. "
-            "Default: the built-in scene.",
-            show_default=False,
+        scene_option(
+            "A scene file (`piflog scene -o FILE`): its bottle, hole and distances. "
+            "Default: the built-in scene."
         ),
     ] = None,
 ) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import signal
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -30,14 +30,20 @@ from piflog.vision.sources import CameraSource, FrameSource, open_source
 
 from .common import (
     ConnectOption,
+    RecordingOutputOption,
     RerunOption,
+    check_new_recording,
     console,
     err_console,
     interrupted,
+    live_view,
     plural,
     progress,
     warn,
 )
+
+if TYPE_CHECKING:
+    from piflog.viz.live import LiveCamera
 
 WRENCH_HELP = (
     "Force/torque stream recorded into each trial: rtde:HOST[:FREQ] (a UR controller over RTDE, "
@@ -84,15 +90,7 @@ def command(
             show_default=False,
         ),
     ],
-    output: Annotated[
-        Path,
-        typer.Option(
-            "-o",
-            "--output",
-            help="The recording to write (.mcap); never overwritten.",
-            show_default=False,
-        ),
-    ],
+    output: RecordingOutputOption,
     shuffle: Annotated[
         int | None,
         typer.Option("--shuffle", help="Run the plan's trials in an order shuffled by this seed."),
@@ -154,8 +152,7 @@ def command(
     Interactive by default: shows the next set, starts on Enter, stops on Enter, asks for d.
     Ctrl-C ends the session cleanly, keeping every finished trial.
     """
-    if output.exists():
-        raise InputError(f"{output}: already exists; piflog never overwrites a recording")
+    check_new_recording(output)
     if not output.parent.is_dir():
         raise InputError(f"{output}: folder {output.parent} does not exist")
     if clahe_tiles < 1 or clahe_clip <= 0:
@@ -233,21 +230,18 @@ def command(
         },
     )
     detector = MarkerDetector(marker_config, intrinsics, settings)
-    with contextlib.ExitStack() as stack:
-        live = None
-        if rerun or connect:
-            from piflog.viz.live import LiveCamera, LiveViewUnavailable
 
-            plan_grid = Grid(
-                x_mm=tuple(sorted({t.params.x_mm for t in trials})),
-                phi_deg=tuple(sorted({t.params.phi_deg for t in trials})),
-            )
-            try:
-                live = stack.enter_context(
-                    LiveCamera(intrinsics, grid=plan_grid, spawn=rerun, connect=connect)
-                )
-            except LiveViewUnavailable as exc:
-                warn([f"{exc}: recording without the live view"])
+    def open_live(spawn: bool, url: str | None) -> LiveCamera:
+        from piflog.viz.live import LiveCamera
+
+        plan_grid = Grid(
+            x_mm=tuple(sorted({t.params.x_mm for t in trials})),
+            phi_deg=tuple(sorted({t.params.phi_deg for t in trials})),
+        )
+        return LiveCamera(intrinsics, grid=plan_grid, spawn=spawn, connect=url)
+
+    with contextlib.ExitStack() as stack:
+        live = live_view(stack, rerun, connect, open_live, "recording")
         result = _record(
             output,
             session,

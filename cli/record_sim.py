@@ -10,53 +10,56 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from piflog.errors import InputError, RecordingExistsError
+from piflog.errors import InputError
 from piflog.model import ActionParams, Grid, TrialOutcome
 from piflog.scene import SceneConfig
 
 from .common import (
     ConnectOption,
     RerunOption,
+    backend_option,
+    check_run_options,
     console,
+    grid_option,
     interrupted,
+    live_view,
+    new_run_folder,
+    out_option,
     plural,
     progress,
+    scene_option,
+    seed_option,
     warn,
+    workers_option,
 )
 
 if TYPE_CHECKING:
     from piflog.sim.sweep import SweepSummary
+    from piflog.viz.live import LiveSweep
 
 
 def command(
     out: Annotated[
         Path | None,
-        typer.Option(
-            "-o",
-            "--out",
-            help="Output folder (one MCAP shard per worker). Default: "
-            "recordings/sweep-<UTC timestamp>/. An existing folder is refused unless --resume.",
-            show_default=False,
+        out_option(
+            "Output folder (one MCAP shard per worker). Default: "
+            "recordings/sweep-<UTC timestamp>/. An existing folder is refused unless --resume."
         ),
     ] = None,
     scene: Annotated[
         Path | None,
-        typer.Option(
-            "--scene",
-            help="A scene file (YAML; `piflog scene -o FILE` writes the defaults): crate, "
+        scene_option(
+            "A scene file (YAML; `piflog scene -o FILE` writes the defaults): crate, "
             "bottle, drive, noise, markers, camera. Default: the built-in scene. Recorded "
-            "with the session; a --resume runs the recorded scene.",
-            show_default=False,
+            "with the session; a --resume runs the recorded scene."
         ),
     ] = None,
     grid: Annotated[
         str | None,
-        typer.Option(
-            "--grid",
-            help="paper (13 x 45 cells), coarse (7 x 12) or a SPEC like "
+        grid_option(
+            "paper (13 x 45 cells), coarse (7 x 12) or a SPEC like "
             "'x=-30:30:5,phi=-44:44:2', 'x=3.5,phi=5', 'x=-10|0|3.5,phi=-30:30:10' (mm, deg). "
-            "Default: paper.",
-            show_default=False,
+            "Default: paper."
         ),
     ] = None,
     reps: Annotated[
@@ -69,20 +72,14 @@ def command(
     ] = None,
     seed: Annotated[
         int | None,
-        typer.Option(
-            "--seed",
-            help="Session seed; each trial's noise seed derives from it, the "
-            "cell and the repetition. Default: a random one (printed and recorded).",
-            show_default=False,
+        seed_option(
+            "Session seed; each trial's noise seed derives from it, the "
+            "cell and the repetition. Default: a random one (printed and recorded)."
         ),
     ] = None,
     workers: Annotated[
         int | None,
-        typer.Option(
-            "--workers",
-            help="Worker processes (with --backend ray: Ray actors). Default: every core.",
-            show_default=False,
-        ),
+        workers_option("Worker processes (with --backend ray: Ray actors). Default: every core."),
     ] = None,
     images: Annotated[
         bool,
@@ -107,14 +104,7 @@ def command(
             "from DIR.",
         ),
     ] = False,
-    backend: Annotated[
-        str,
-        typer.Option(
-            "--backend",
-            help="local (process pool) or ray (extra piflog\\[ray]; RAY_ADDRESS selects a "
-            "cluster).",
-        ),
-    ] = "local",
+    backend: Annotated[str, backend_option("process pool")] = "local",
     servo: Annotated[
         bool,
         typer.Option(
@@ -144,23 +134,19 @@ def command(
         NotASweepError,
         ResumeConflictError,
         SweepConfig,
-        check_new_out_dir,
         default_out_dir,
         resume_config,
         run_sweep,
     )
 
+    check_run_options(workers, backend)
     if reps is not None and reps < 1:
         raise InputError(f"--reps {reps}: expected an integer >= 1")
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers {workers}: expected an integer >= 1")
     if fps is not None and not images:
         raise InputError(f"--fps {fps:g} needs --images (it is the rate of the camera frames)")
     if fps is not None and fps <= 0:
         raise InputError(f"--fps {fps:g}: expected a number of frames per second > 0")
     rate = (10.0 if fps is None else fps) if images else None
-    if backend not in ("local", "ray"):
-        raise InputError(f"--backend {backend!r}: expected local or ray")
     if blind and not servo:
         raise InputError("--blind needs --servo (it skips the servo's final crate update)")
     parsed_grid = Grid.parse(grid) if grid is not None else None
@@ -199,22 +185,13 @@ def command(
             servo=servo,
             blind=blind,
         )
-        if out is None:
-            out = default_out_dir()
-            out.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            check_new_out_dir(out)
-        except RecordingExistsError as exc:
-            hint = "--resume finishes it, or" if out.is_dir() else "give"
-            raise RecordingExistsError(f"{exc} ({hint} another -o)") from None
-    live: Any = None
-    if rerun or connect:
-        from piflog.viz.live import LiveSweep, LiveViewUnavailable
+        out = new_run_folder(out, default_out_dir(), "finishes")
 
-        try:
-            live = LiveSweep(config.grid, spawn=rerun, connect=connect)
-        except LiveViewUnavailable as exc:
-            warn([f"{exc}: recording without the live view"])
+    def open_live(spawn: bool, url: str | None) -> LiveSweep:
+        from piflog.viz.live import LiveSweep
+
+        return LiveSweep(config.grid, spawn=spawn, connect=url)
+
     bar = progress()
     task = bar.add_task("sweep", total=None, rate="")
     state = {"done": 0}
@@ -240,8 +217,7 @@ def command(
             )
 
     with contextlib.ExitStack() as stack:
-        if live is not None:
-            stack.callback(live.close)
+        live = live_view(stack, rerun, connect, open_live, "recording")
         with bar:
             summary = run_sweep(
                 config,

@@ -10,18 +10,15 @@ import typer
 from piflog.errors import InputError
 from piflog.scene import SceneConfig
 
-from .common import console, plural
+from .common import console, out_option, plural
 
 
 def command(
     out: Annotated[
         Path | None,
-        typer.Option(
-            "-o",
-            "--out",
-            help="Write the default scene here as YAML, every number with its unit in its "
-            "name and its source in a comment. An existing file is never overwritten.",
-            show_default=False,
+        out_option(
+            "Write the default scene here as YAML, every number with its unit in its "
+            "name and its source in a comment. An existing file is never overwritten."
         ),
     ] = None,
     check: Annotated[

@@ -26,7 +26,16 @@ from piflog.viz.replay import (
     write_view,
 )
 
-from .common import console, err_console, parse_params, plural, progress, spawn_viewer, warn
+from .common import (
+    console,
+    err_console,
+    parse_params,
+    plural,
+    progress,
+    spawn_option,
+    spawn_viewer,
+    warn,
+)
 
 LOOPBACK = "127.0.0.1"
 
@@ -80,7 +89,7 @@ def command(
         ),
     ] = None,
     spawn: Annotated[
-        bool, typer.Option("--spawn", help="Also open the written .rrd in a native Rerun viewer.")
+        bool, spawn_option("Also open the written .rrd in a native Rerun viewer.")
     ] = False,
     serve_web: Annotated[
         bool,
