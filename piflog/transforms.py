@@ -148,6 +148,12 @@ def rotate_n(q: ArrayLike, v: ArrayLike) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
+def angle_between_n(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """The rotation angles (rad) between each orientation of ``a`` (N, 4) and ``b`` (4,)."""
+    dots = np.clip(np.abs(np.asarray(a, float) @ np.asarray(b, float)), 0.0, 1.0)
+    return 2 * np.arccos(dots)
+
+
 # A unit quaternion q = (x, y, z, w) rotates v by R(q) v, and each entry of R(q) is a quadratic
 # form q^T C q (with x^2 + y^2 + z^2 + w^2 = 1 folded in): _ROTATION_FORMS[i, j] = C for R[i, j].
 _ROTATION_FORMS = np.zeros((3, 3, 4, 4))

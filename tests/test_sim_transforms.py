@@ -38,3 +38,14 @@ def test_compose_n_agrees_with_rotate_n_and_quat_mul_n() -> None:
     [(positions, quaternions)] = tf.compose_n(p, q, [offset])
     np.testing.assert_allclose(positions, p + tf.rotate_n(q, offset.position_m), atol=1e-12)
     np.testing.assert_allclose(quaternions, tf.quat_mul_n(q, offset.quaternion_xyzw), atol=1e-12)
+
+
+def test_angle_between_n_equals_angle_between() -> None:
+    rng = np.random.default_rng(9)
+    q, reference = _unit_quaternions(rng, 50), _unit_quaternions(rng, 1)[0]
+    q[0], q[1] = reference, -reference  # the same orientation, either sign
+    angles = tf.angle_between_n(q, tuple(reference))
+    assert angles.shape == (50,)
+    expected = [tf.angle_between(row, reference) for row in q]
+    np.testing.assert_allclose(angles, expected, atol=1e-12)
+    assert angles[0] == angles[1] and angles[0] < 1e-7

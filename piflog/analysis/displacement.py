@@ -35,6 +35,7 @@ from google.protobuf.message import DecodeError
 
 from piflog.recording import channels as ch
 from piflog.recording.reader import Dataset, open_dataset
+from piflog.transforms import angle_between_n
 
 MARKER = "marker_m3"
 DETECTIONS = "detections"
@@ -82,14 +83,13 @@ def series_from_poses(
     aligned = q[:quiet] * np.sign(q[:quiet] @ q[0] + 1e-300)[:, None]
     q0 = aligned.mean(axis=0)
     q0 /= np.linalg.norm(q0)
-    dot = np.clip(np.abs(q @ q0), 0.0, 1.0)
     return DisplacementSeries(
         file=file,
         trial=trial,
         source=source,
         t_s=(t_ns - t_ns[0]) / 1e9,
         translation_mm=(length - _median(length[:quiet])) * 1000.0,
-        rotation_deg=np.degrees(2 * np.arccos(dot)),
+        rotation_deg=np.degrees(angle_between_n(q, q0)),
     )
 
 

@@ -207,8 +207,7 @@ def run_trial(
     crate_p = np.array([c[0] for c in crate_poses])
     crate_q = np.array([c[1] for c in crate_poses])
     max_disp = float(np.linalg.norm(crate_p - np.array(crate0.position_m), axis=1).max())
-    dots = np.clip(np.abs(crate_q @ np.array(crate0.quaternion_xyzw)), 0.0, 1.0)
-    max_rot = float(2 * np.arccos(dots).max())
+    max_rot = float(tf.angle_between_n(crate_q, crate0.quaternion_xyzw).max())
     idx = np.array(sampled, dtype=np.int64)
     frames: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     if ground_truth:
