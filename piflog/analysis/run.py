@@ -96,12 +96,6 @@ class Analysis:
     def real_trials(self) -> pl.DataFrame:
         return self.table.filter(pl.col("source") == "real")
 
-    def sim_value(self, name: str, x: np.ndarray, phi: np.ndarray) -> np.ndarray:
-        """The simulated ``product`` or ``sum`` map at points (bilinear on the fine grid)."""
-        assert self.sim is not None
-        values = self.sim.product if name == "product" else self.sim.sum
-        return bilinear(values, self.sim.x, self.sim.y, x, phi)
-
 
 def check_inputs(dataset: Dataset, table: pl.DataFrame) -> None:
     """Refuse input that cannot be analysed: no complete trial, a real session without labels."""
