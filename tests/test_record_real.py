@@ -15,12 +15,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from synthetic_markers import default_intrinsics, random_scene, render
 
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig
 from piflog.sessions.real import read_plan
 from piflog.vision.calibration import write_ros_yaml
-from piflog.vision.synthetic import default_intrinsics, random_scene, render
 
 ROOT = Path(__file__).resolve().parents[1]
 K = default_intrinsics()

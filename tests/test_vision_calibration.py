@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import yaml
 from scipy.spatial.transform import Rotation
+from synthetic_markers import render_planes
 
 from piflog.errors import InputError
 from piflog.model import CameraIntrinsics, Pose
 from piflog.vision.calibration import Board, load_intrinsics, ros_yaml, write_ros_yaml
-from piflog.vision.synthetic import render_planes
 
 TRUE = CameraIntrinsics(640, 480, (610.0, 0.0, 322.0, 0.0, 605.0, 236.0, 0.0, 0.0, 1.0))
 

@@ -5,17 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from piflog.errors import InputError
-from piflog.scene import MarkerConfig
-from piflog.vision.detect import DetectorSettings, MarkerDetector
-from piflog.vision.synthetic import (
+from synthetic_markers import (
     PlacedMarker,
     default_intrinsics,
     hard_lighting,
     random_scene,
     render,
 )
+
+from piflog.errors import InputError
+from piflog.scene import MarkerConfig
+from piflog.vision.detect import DetectorSettings, MarkerDetector
 
 CONFIG = MarkerConfig(dictionary="DICT_4X4_50", size_m=0.05, ids={"m1": 1, "m2": 2, "m3": 3})
 K = default_intrinsics(640, 480, 600.0)

@@ -8,6 +8,7 @@ import numpy as np
 import pybullet as p
 import pytest
 from scipy.spatial.transform import Rotation
+from synthetic_markers import default_intrinsics, random_scene
 
 from piflog import transforms as tf
 from piflog.model import Pose
@@ -15,7 +16,6 @@ from piflog.scene import MarkerConfig, SceneConfig
 from piflog.sim.scene import Scene
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.markers import aruco_dictionary
-from piflog.vision.synthetic import default_intrinsics, random_scene
 
 CONFIG = MarkerConfig()
 K = default_intrinsics(640, 480, 600.0)

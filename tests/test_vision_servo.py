@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from synthetic_markers import PlacedMarker, default_intrinsics, render
 
 from piflog import transforms as tf
 from piflog.model import Pose
@@ -18,7 +19,6 @@ from piflog.vision.servo import (
     step_in_frame,
     updated_crate_pose,
 )
-from piflog.vision.synthetic import PlacedMarker, default_intrinsics, render
 
 
 def facing(tilt_xyz_deg=(0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:

@@ -1,16 +1,50 @@
-"""Camera sources: video file, image folder, the simulator's camera; timestamps and pacing."""
+"""Camera sources: video file, image folder, the simulator's camera (a source made here, for
+the tests only); timestamps and pacing."""
 
 from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Callable, Iterator
 
 import cv2
 import numpy as np
 import pytest
 
 from piflog.errors import InputError
-from piflog.vision.sources import ImageFolderSource, SimCameraSource, VideoSource, open_source
+from piflog.vision.sources import Frame, ImageFolderSource, VideoSource, open_source
+
+
+class SimCameraSource:
+    """The simulator's camera as a frame source (the interface any ``render()`` and ``clock()``
+    fit): ``render()`` returns the current frame (BGR or gray), ``clock()`` the simulation
+    time in ns. One frame per call of :meth:`frames`' iterator, never paced."""
+
+    realtime: bool = False
+    frame_count: int | None = None
+    frame_size: tuple[int, int] | None = None
+
+    def __init__(
+        self,
+        render: Callable[[], np.ndarray],
+        clock: Callable[[], int],
+        *,
+        fps: float = 30.0,
+        name: str = "sim camera",
+    ) -> None:
+        self._render = render
+        self._clock = clock
+        self.fps = fps
+        self.name = name
+
+    def frames(self) -> Iterator[Frame]:
+        index = 0
+        while True:
+            yield Frame(index, int(self._clock()), self._render())
+            index += 1
+
+    def close(self) -> None:
+        pass
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ import cv2
 import jsonschema
 import numpy as np
 import pytest
+from synthetic_markers import default_intrinsics, random_scene, render
 
 from piflog.errors import InputError
 from piflog.forces import moving_average
@@ -38,7 +39,6 @@ from piflog.sessions.wrench import (
 from piflog.vision.calibration import write_ros_yaml
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource
-from piflog.vision.synthetic import default_intrinsics, random_scene, render
 
 ROOT = Path(__file__).resolve().parents[1]
 K = default_intrinsics()

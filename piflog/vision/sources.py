@@ -1,6 +1,6 @@
 """Camera sources behind one interface: a camera device index, a video file, a folder of
-images (sorted by name), and the simulator's camera. Each yields :class:`Frame` objects with a
-timestamp; a frame keeps its original JPEG bytes when it came as JPEG, so it is never re-encoded.
+images (sorted by name). Each yields :class:`Frame` objects with a timestamp; a frame keeps its
+original JPEG bytes when it came as JPEG, so it is never re-encoded.
 
 ``realtime`` sources deliver frames at the source rate (a camera always does; a video or folder
 is paced to its own rate when asked); the others as fast as they are read, stamped with a
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -191,37 +191,6 @@ class ImageFolderSource:
                 data if file.suffix.lower() in (".jpg", ".jpeg") and _is_full_jpeg(data) else None
             )
             yield Frame(index, pacer.stamp(index), image, jpeg)
-
-    def close(self) -> None:
-        pass
-
-
-class SimCameraSource:
-    """The simulator's camera: ``render()`` returns the current frame (BGR or gray), ``clock()``
-    the simulation time in ns. One frame per call of :meth:`frames`' iterator, never paced."""
-
-    realtime: bool = False
-    frame_count: int | None = None
-    frame_size: tuple[int, int] | None = None
-
-    def __init__(
-        self,
-        render: Callable[[], np.ndarray],
-        clock: Callable[[], int],
-        *,
-        fps: float = 30.0,
-        name: str = "sim camera",
-    ) -> None:
-        self._render = render
-        self._clock = clock
-        self.fps = fps
-        self.name = name
-
-    def frames(self) -> Iterator[Frame]:
-        index = 0
-        while True:
-            yield Frame(index, int(self._clock()), self._render())
-            index += 1
 
     def close(self) -> None:
         pass

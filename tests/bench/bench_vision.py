@@ -22,13 +22,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: the synthetic markers
+from synthetic_markers import default_intrinsics, random_scene, render
+
 from piflog.model import ActionParams
 from piflog.recording import SessionInfo, open_dataset
 from piflog.scene import MarkerConfig
 from piflog.sessions.real import PlannedTrial, record_real
 from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.vision.sources import VideoSource
-from piflog.vision.synthetic import default_intrinsics, random_scene, render
 
 K = default_intrinsics()
 CONFIG = MarkerConfig()

@@ -25,8 +25,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: the synthetic markers
 import cv2
 from bench_vision import CONFIG, K, make_video, thread_cpu_s
+from synthetic_markers import random_scene, render
 
 from piflog.model import ActionParams
 from piflog.recording import SessionInfo, open_dataset
@@ -35,7 +37,6 @@ from piflog.sessions.real import PlannedTrial, RealSessionResult, record_real
 from piflog.sessions.wrench import CsvWrenchSource
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource
-from piflog.vision.synthetic import random_scene, render
 
 FPS = 30
 PER_TRIAL = 300  # frames: 10 s trials

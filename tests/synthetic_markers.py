@@ -1,4 +1,4 @@
-"""Marker images with known poses: anti-aliased renders for tests and benchmarks.
+"""Marker images with known poses for the tests and benchmarks: anti-aliased renders.
 
 A high-resolution marker image is warped into the frame by the homography of its pose
 (``cv2.warpPerspective``) at ``supersample`` times the resolution, then averaged down
