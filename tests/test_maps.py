@@ -78,7 +78,12 @@ def test_best_set_and_second_peak_within_a_grid_step() -> None:
     maps = sim_maps(table, box, grid_size=256)
     assert maps.success.numerator is not None and maps.force.numerator is not None
     assert maps.success.numerator.limits == box.limits == maps.force.numerator.limits
-    assert maps.product.max() == pytest.approx(maps.product.max())
+    # the decision is the success map times the force-score map, each scaled to its maximum
+    s_values, q_values = maps.success.values, maps.force.values
+    assert s_values is not None and q_values is not None
+    np.testing.assert_allclose(
+        maps.product, (s_values / s_values.max()) * (q_values / q_values.max())
+    )
     peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
     assert len(peaks) >= 2
     best, second = peaks[0], peaks[1]
@@ -86,6 +91,8 @@ def test_best_set_and_second_peak_within_a_grid_step() -> None:
     assert abs(best.x_mm - BEST[0]) <= 5.0 and abs(best.phi_deg - BEST[1]) <= 2.0
     assert abs(second.x_mm - SECOND[0]) <= 5.0 and abs(second.phi_deg - SECOND[1]) <= 2.0
     assert best.value == pytest.approx(float(maps.product.max()))
+    i, j = np.unravel_index(maps.product.argmax(), maps.product.shape)  # the best is the argmax
+    assert (best.x_mm, best.phi_deg) == (float(maps.x[i]), float(maps.y[j]))
     assert best.value > second.value
     # each peak names its nearest tested cell with the cell's raw numbers
     assert best.cell["trials"] == 5 and best.cell["success_rate"] >= 0.8
