@@ -6,7 +6,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -52,6 +52,15 @@ def progress(transient: bool = False) -> Progress:
         console=err_console,
         transient=transient,
     )
+
+
+@contextlib.contextmanager
+def progress_counter(description: str) -> Iterator[Callable[[int, int], None]]:
+    """A transient bar for work that reports ``on_progress(done, total)`` as it goes (a total
+    known only once it starts); yields that callback."""
+    with progress(transient=True) as bar:
+        task = bar.add_task(description, total=None, rate="")
+        yield lambda done, total: bar.update(task, completed=done, total=total)
 
 
 def parse_params(value: str | None) -> ActionParams | None:

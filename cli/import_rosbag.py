@@ -22,7 +22,7 @@ from .common import (
     check_new_recording,
     err_console,
     plural,
-    progress,
+    progress_counter,
     warn,
 )
 
@@ -86,8 +86,7 @@ def command(
     try:
         topics = parse_pose_topics(pose or [])
         tcp_topic, tcp_child = parse_tcp_topic(tcp) if tcp else (None, None)
-        with progress(transient=True) as bar:
-            task = bar.add_task("importing", total=None, rate="")
+        with progress_counter("importing") as on_progress:
             result = import_rosbag(
                 bag,
                 output,
@@ -96,7 +95,7 @@ def command(
                 trials=spans,
                 camera_info_topic=camera_info,
                 has_params=has_params,
-                on_progress=lambda done, total: bar.update(task, completed=done, total=total),
+                on_progress=on_progress,
                 wrench_topic=wrench,
                 tcp_topic=tcp_topic,
                 tcp_child=tcp_child,

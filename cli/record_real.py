@@ -38,7 +38,7 @@ from .common import (
     interrupted,
     live_view,
     plural,
-    progress,
+    progress_counter,
     warn,
 )
 
@@ -326,8 +326,7 @@ def _record(
             live=live,
             wrench=forces,
         )
-    with progress(transient=True) as bar:
-        task = bar.add_task("recording", total=None, rate="")
+    with progress_counter("recording") as on_progress:
         return record_real(
             output,
             session,
@@ -337,7 +336,7 @@ def _record(
             labels=label_rows,
             frames_per_trial=frames_per_trial,
             segments=cut,
-            on_progress=lambda done, last: bar.update(task, completed=done, total=last),
+            on_progress=on_progress,
             live=live,
             wrench=forces,
         )
