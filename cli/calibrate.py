@@ -7,9 +7,10 @@ from typing import Annotated
 
 import typer
 
-from cli.common import err_console, plural, progress, warn
 from piflog.errors import InputError
 from piflog.vision.calibration import Board, calibrate, write_ros_yaml
+
+from .common import err_console, output_option, plural, progress, warn
 
 
 def command(
@@ -27,15 +28,7 @@ def command(
             show_default=False,
         ),
     ],
-    output: Annotated[
-        Path,
-        typer.Option(
-            "-o",
-            "--output",
-            help="ROS camera_info YAML to write (never overwritten).",
-            show_default=False,
-        ),
-    ],
+    output: Annotated[Path, output_option("ROS camera_info YAML to write (never overwritten).")],
     camera_name: Annotated[
         str,
         typer.Option(

@@ -8,7 +8,6 @@ from typing import Annotated
 
 import typer
 
-from cli.common import err_console, plural, progress, warn
 from piflog.errors import InputError
 from piflog.sessions.rosbag import (
     TopicError,
@@ -18,21 +17,22 @@ from piflog.sessions.rosbag import (
     read_trials_csv,
 )
 
+from .common import (
+    RecordingOutputOption,
+    check_new_recording,
+    err_console,
+    plural,
+    progress_counter,
+    warn,
+)
+
 
 def command(
     bag: Annotated[
         Path,
         typer.Argument(help="A ROS 1 .bag file or a ROS 2 bag folder.", show_default=False),
     ],
-    output: Annotated[
-        Path,
-        typer.Option(
-            "-o",
-            "--output",
-            help="The recording to write (.mcap); never overwritten.",
-            show_default=False,
-        ),
-    ],
+    output: RecordingOutputOption,
     trials: Annotated[
         Path,
         typer.Option(
@@ -77,8 +77,7 @@ def command(
 ) -> None:
     """Import a ROS bag (no ROS install needed) as a piflog recording: frames, the camera
     calibration, and marker poses on /markers/poses (camera -> marker_NAME), in trials."""
-    if output.exists():
-        raise InputError(f"{output}: already exists; piflog never overwrites a recording")
+    check_new_recording(output)
     if not image and not pose and not wrench:
         raise InputError(
             "nothing to import: give --image TOPIC, --pose TOPIC=ROLE and/or --wrench TOPIC"
@@ -87,8 +86,7 @@ def command(
     try:
         topics = parse_pose_topics(pose or [])
         tcp_topic, tcp_child = parse_tcp_topic(tcp) if tcp else (None, None)
-        with progress(transient=True) as bar:
-            task = bar.add_task("importing", total=None, rate="")
+        with progress_counter("importing") as on_progress:
             result = import_rosbag(
                 bag,
                 output,
@@ -97,7 +95,7 @@ def command(
                 trials=spans,
                 camera_info_topic=camera_info,
                 has_params=has_params,
-                on_progress=lambda done, total: bar.update(task, completed=done, total=total),
+                on_progress=on_progress,
                 wrench_topic=wrench,
                 tcp_topic=tcp_topic,
                 tcp_child=tcp_child,

@@ -5,20 +5,10 @@ from __future__ import annotations
 import contextlib
 import signal
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from cli.common import (
-    ConnectOption,
-    RerunOption,
-    console,
-    err_console,
-    interrupted,
-    plural,
-    progress,
-    warn,
-)
 from piflog.errors import InputError
 from piflog.model import Grid
 from piflog.recording import SessionInfo
@@ -37,6 +27,23 @@ from piflog.sessions.wrench import FILTER_MS, WrenchSource, open_wrench
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.vision.sources import CameraSource, FrameSource, open_source
+
+from .common import (
+    ConnectOption,
+    RecordingOutputOption,
+    RerunOption,
+    check_new_recording,
+    console,
+    err_console,
+    interrupted,
+    live_view,
+    plural,
+    progress_counter,
+    warn,
+)
+
+if TYPE_CHECKING:
+    from piflog.viz.live import LiveCamera
 
 WRENCH_HELP = (
     "Force/torque stream recorded into each trial: rtde:HOST[:FREQ] (a UR controller over RTDE, "
@@ -83,15 +90,7 @@ def command(
             show_default=False,
         ),
     ],
-    output: Annotated[
-        Path,
-        typer.Option(
-            "-o",
-            "--output",
-            help="The recording to write (.mcap); never overwritten.",
-            show_default=False,
-        ),
-    ],
+    output: RecordingOutputOption,
     shuffle: Annotated[
         int | None,
         typer.Option("--shuffle", help="Run the plan's trials in an order shuffled by this seed."),
@@ -153,8 +152,7 @@ def command(
     Interactive by default: shows the next set, starts on Enter, stops on Enter, asks for d.
     Ctrl-C ends the session cleanly, keeping every finished trial.
     """
-    if output.exists():
-        raise InputError(f"{output}: already exists; piflog never overwrites a recording")
+    check_new_recording(output)
     if not output.parent.is_dir():
         raise InputError(f"{output}: folder {output.parent} does not exist")
     if clahe_tiles < 1 or clahe_clip <= 0:
@@ -232,21 +230,18 @@ def command(
         },
     )
     detector = MarkerDetector(marker_config, intrinsics, settings)
-    with contextlib.ExitStack() as stack:
-        live = None
-        if rerun or connect:
-            from piflog.viz.live import LiveCamera, LiveViewUnavailable
 
-            plan_grid = Grid(
-                x_mm=tuple(sorted({t.params.x_mm for t in trials})),
-                phi_deg=tuple(sorted({t.params.phi_deg for t in trials})),
-            )
-            try:
-                live = stack.enter_context(
-                    LiveCamera(intrinsics, grid=plan_grid, spawn=rerun, connect=connect)
-                )
-            except LiveViewUnavailable as exc:
-                warn([f"{exc}: recording without the live view"])
+    def open_live(spawn: bool, url: str | None) -> LiveCamera:
+        from piflog.viz.live import LiveCamera
+
+        plan_grid = Grid(
+            x_mm=tuple(sorted({t.params.x_mm for t in trials})),
+            phi_deg=tuple(sorted({t.params.phi_deg for t in trials})),
+        )
+        return LiveCamera(intrinsics, grid=plan_grid, spawn=spawn, connect=url)
+
+    with contextlib.ExitStack() as stack:
+        live = live_view(stack, rerun, connect, open_live, "recording")
         result = _record(
             output,
             session,
@@ -331,8 +326,7 @@ def _record(
             live=live,
             wrench=forces,
         )
-    with progress(transient=True) as bar:
-        task = bar.add_task("recording", total=None, rate="")
+    with progress_counter("recording") as on_progress:
         return record_real(
             output,
             session,
@@ -342,7 +336,7 @@ def _record(
             labels=label_rows,
             frames_per_trial=frames_per_trial,
             segments=cut,
-            on_progress=lambda done, last: bar.update(task, completed=done, total=last),
+            on_progress=on_progress,
             live=live,
             wrench=forces,
         )

@@ -10,7 +10,6 @@ from typing import Annotated
 
 import typer
 
-from cli.common import console, err_console, parse_params, plural, progress, spawn_viewer, warn
 from piflog.errors import InputError
 from piflog.model import ActionParams
 from piflog.recording.reader import open_dataset
@@ -25,6 +24,17 @@ from piflog.viz.replay import (
     rerun_binary,
     select_trials,
     write_view,
+)
+
+from .common import (
+    console,
+    err_console,
+    parse_params,
+    plural,
+    progress,
+    spawn_option,
+    spawn_viewer,
+    warn,
 )
 
 LOOPBACK = "127.0.0.1"
@@ -79,7 +89,7 @@ def command(
         ),
     ] = None,
     spawn: Annotated[
-        bool, typer.Option("--spawn", help="Also open the written .rrd in a native Rerun viewer.")
+        bool, spawn_option("Also open the written .rrd in a native Rerun viewer.")
     ] = False,
     serve_web: Annotated[
         bool,

@@ -15,12 +15,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from synthetic_markers import default_intrinsics, random_scene, render
 
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig
 from piflog.sessions.real import read_plan
 from piflog.vision.calibration import write_ros_yaml
-from piflog.vision.synthetic import default_intrinsics, random_scene, render
 
 ROOT = Path(__file__).resolve().parents[1]
 K = default_intrinsics()
@@ -171,7 +171,7 @@ class Pty:
     def __init__(self, args: list[str]) -> None:
         master, slave = pty.openpty()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cli.main", *args],
+            [sys.executable, "-m", "piflog.cli.main", *args],
             stdin=slave,
             stdout=slave,
             stderr=slave,
@@ -417,7 +417,7 @@ def test_interactive_warns_before_asking_d_when_no_marker_was_seen(inputs, tmp_p
 
 def piflog_here(capsys, *args: str) -> tuple[int, str]:
     """The CLI's own entry point in this process (refusals need no interpreter of their own)."""
-    from cli.main import main
+    from piflog.cli.main import main
 
     capsys.readouterr()
     code = main(list(args))
