@@ -1,5 +1,7 @@
-"""The pybullet scene: table, dynamic crate with round holes, bottle, compliant drive, markers,
-camera.
+"""The pybullet world: table, dynamic crate with round holes, bottle, the markers and the
+gripper; each step it applies the compliant drive (:mod:`piflog.sim.drive`) and reads the
+contact forces, and it renders the camera (:mod:`piflog.sim.camera`). The meshes it loads are
+written by :mod:`piflog.sim.meshes`.
 
 One :class:`Scene` per process (build it once per worker). Hooks for the other parts
 (documented in ``docs/parts/sim.md``): :meth:`Scene.render` (a BGR frame and its time),
@@ -13,7 +15,7 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,11 +24,19 @@ import numpy as np
 from piflog import transforms as tf
 from piflog.colors import SCENE_COLORS
 from piflog.model import CameraIntrinsics, Pose
-from piflog.scene import SceneConfig, SceneGeometry
+from piflog.scene import SceneConfig
 from piflog.sim._pybullet import p
+from piflog.sim.camera import camera_intrinsics, camera_pose, render_bgr
+from piflog.sim.drive import GRAVITY, drive_wrench
+from piflog.sim.meshes import (
+    MM,
+    crate_boxes,
+    crate_visual_prisms,
+    hole_visual_prisms,
+    tile_pieces,
+    write_obj,
+)
 
-MM = 1e-3
-GRAVITY = 9.81
 HOLE_LINK = 0  # the crate's link holding the target hole's walls
 #: pybullet gives convex mesh hulls a fixed 1 mm collision margin (measured: the gap seen by
 #: getClosestPoints is 1 mm short of the geometry); the deck pieces are inset by it.
@@ -43,69 +53,6 @@ class ContactSample:
     hole_n: float
     crate_n: float
     total_n: float
-
-
-def tile_pieces(
-    geom: SceneGeometry, inner_mm: float, outer_mm: float | None = None
-) -> list[list[tuple[float, float]]]:
-    """The deck around one hole as convex pieces (mm, hole axis at the origin), one per side of
-    the hole polygon (N flats, one facing +x): the part of its angular sector between the flat
-    at distance ``inner_mm`` from the axis and either the flat at ``outer_mm`` (a ring) or the
-    square tile's boundary. Each piece is convex: a wedge cut by the square and a half-plane."""
-    n = geom.hole_segments
-    sec = 1 / math.cos(math.pi / n)
-    half = geom.hole_pitch_mm / 2
-    pieces = []
-    for k in range(n):
-        a1, a2 = (k - 0.5) * 2 * math.pi / n, (k + 0.5) * 2 * math.pi / n
-        pts = [(inner_mm * sec * math.cos(a1), inner_mm * sec * math.sin(a1))]
-        if outer_mm is not None:
-            pts.append((outer_mm * sec * math.cos(a1), outer_mm * sec * math.sin(a1)))
-            pts.append((outer_mm * sec * math.cos(a2), outer_mm * sec * math.sin(a2)))
-        else:
-            pts.append(_ray_to_square(a1, half))
-            for corner_angle in (math.pi / 4, 3 * math.pi / 4, 5 * math.pi / 4, 7 * math.pi / 4):
-                a = corner_angle
-                while a < a1:
-                    a += 2 * math.pi
-                if a1 < a < a2:
-                    pts.append(
-                        (half * math.copysign(1, math.cos(a)), half * math.copysign(1, math.sin(a)))
-                    )
-            pts.append(_ray_to_square(a2, half))
-        pts.append((inner_mm * sec * math.cos(a2), inner_mm * sec * math.sin(a2)))
-        pieces.append(pts)
-    return pieces
-
-
-def _ray_to_square(angle: float, half: float) -> tuple[float, float]:
-    c, s = math.cos(angle), math.sin(angle)
-    t = half / max(abs(c), abs(s))
-    return (t * c, t * s)
-
-
-#: One prism of a mesh: a convex polygon (mm) extruded from z0 to z1 (mm), shifted by (dx, dy).
-Prism = tuple[Sequence[tuple[float, float]], float, float, tuple[float, float]]
-
-
-def write_obj(path: Path, prisms: Iterable[Prism]) -> None:
-    """An OBJ mesh (metres) of prisms: the one mesh writer of the scene's collision pieces
-    and visuals."""
-    verts: list[str] = []
-    faces: list[str] = []
-    for polygon, z0, z1, (dx, dy) in prisms:
-        base = len(verts)
-        n = len(polygon)
-        for z in (z0, z1):
-            verts.extend(
-                f"v {(x + dx) * MM:.7f} {(y + dy) * MM:.7f} {z * MM:.7f}" for x, y in polygon
-            )
-        faces.append("f " + " ".join(str(base + i + 1) for i in reversed(range(n))))
-        faces.append("f " + " ".join(str(base + n + i + 1) for i in range(n)))
-        for i in range(n):
-            j = (i + 1) % n
-            faces.append(f"f {base + i + 1} {base + j + 1} {base + n + j + 1} {base + n + i + 1}")
-    path.write_text("\n".join(verts + faces) + "\n")
 
 
 class Scene:
@@ -162,23 +109,8 @@ class Scene:
 
     def _build_crate(self, margin: float) -> None:
         g, cid = self.geom, self.cid
-        sx, sy, sz = g.crate_size_mm
-        w, t_top = g.crate_wall_mm, g.top_thickness_mm
-        wall_h = sz - w
-        boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = [
-            ((sx / 2, sy / 2, w / 2), (0, 0, -sz / 2 + w / 2)),  # floor
-            # walls stand on the floor (only the floor touches the table: 4 contact points
-            # instead of 20, which costs the solver ~3x less per step)
-            ((sx / 2, w / 2, wall_h / 2), (0, sy / 2 - w / 2, w / 2)),  # side walls
-            ((sx / 2, w / 2, wall_h / 2), (0, -sy / 2 + w / 2, w / 2)),
-            ((w / 2, sy / 2, wall_h / 2), (sx / 2 - w / 2, 0, w / 2)),  # end walls
-            ((w / 2, sy / 2, wall_h / 2), (-sx / 2 + w / 2, 0, w / 2)),
-        ]
-        ledge_x = g.hole_cols * g.hole_pitch_mm / 2 + g.crate_ledge_mm / 2
-        for sign in (1, -1):  # the handle ends' top decks
-            boxes.append(
-                ((g.crate_ledge_mm / 2, sy / 2, t_top / 2), (sign * ledge_x, 0, sz / 2 - t_top / 2))
-            )
+        sz, t_top = g.crate_size_mm[2], g.top_thickness_mm
+        boxes = crate_boxes(g)
         # convex hulls carry pybullet's fixed 1 mm margin (changeDynamics does not reach a
         # compound's children): inset them by it so that the effective surfaces are the
         # geometry's. Checked by _check_clearance after building.
@@ -223,12 +155,15 @@ class Scene:
             physicsClientId=cid,
         )
         crate_obj = self._tmp / "crate_visual.obj"
-        _write_crate_visual(crate_obj, g, boxes)
+        write_obj(crate_obj, crate_visual_prisms(g, boxes))
         base_vis = p.createVisualShape(
-            p.GEOM_MESH, fileName=str(crate_obj), rgbaColor=SCENE_COLORS["crate"], physicsClientId=cid
+            p.GEOM_MESH,
+            fileName=str(crate_obj),
+            rgbaColor=SCENE_COLORS["crate"],
+            physicsClientId=cid,
         )
         hole_obj = self._tmp / "hole_visual.obj"
-        _write_hole_visual(hole_obj, g)
+        write_obj(hole_obj, hole_visual_prisms(g))
         hole_vis = p.createVisualShape(
             p.GEOM_MESH,
             fileName=str(hole_obj),
@@ -531,43 +466,22 @@ class Scene:
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
-        """The camera's pinhole model (OpenCV convention: pixel centres at integers).
-
-        The tiny renderer samples pixel (i, j) at the screen point (i, j), screen x = (NDC x
-        + 1) * width / 2, and pybullet flips the rows: the optical axis is at (w / 2,
-        h / 2 - 1), not at the image centre ((w - 1) / 2, (h - 1) / 2). Measured: detected
-        corners sat +0.45, -0.55 px off the projected truth with the centre."""
-        c = self.camera
-        f = c.focal_px
-        k = (f, 0.0, c.width_px / 2, 0.0, f, c.height_px / 2 - 1, 0.0, 0.0, 1.0)
-        return CameraIntrinsics(width=c.width_px, height=c.height_px, k=k, frame_id="camera")
+        """The camera's pinhole model (:func:`~piflog.sim.camera.camera_intrinsics`)."""
+        return camera_intrinsics(self.camera)
 
     def camera_pose(self) -> Pose:
         """world <- camera, OpenCV axes (x right, y down, z forward). The camera stands still
         (placed relative to the crate's rest pose)."""
         cached: Pose | None = getattr(self, "_camera_pose", None)
         if cached is None:
-            cached = self._camera_pose = self._compute_camera_pose()
+            cached = self._camera_pose = camera_pose(self.camera, self.crate_rest)
         return cached
-
-    def _compute_camera_pose(self) -> Pose:
-        crate = self.crate_rest
-        eye = np.array(tf.apply(crate, tuple(v * MM for v in self.camera.eye_mm)))
-        target = np.array(tf.apply(crate, tuple(v * MM for v in self.camera.target_mm)))
-        z = target - eye
-        z /= np.linalg.norm(z)
-        x = np.cross(z, (0.0, 0.0, 1.0))
-        x /= np.linalg.norm(x)
-        y = np.cross(z, x)
-        return Pose(tuple(eye), tf.quat_from_matrix(np.column_stack([x, y, z])))
 
     def render(self, gripper: Pose | None = None, *, time_ns: int = 0) -> tuple[np.ndarray, int]:
         """Render the camera (ER_TINY_RENDERER): a BGR uint8 array and the time it stands for.
         The gripper and markers are placed first (the gripper at ``gripper`` or where the
         drive holds it)."""
-        import cv2
-
-        cid, c = self.cid, self.camera
+        cid = self.cid
         grip = gripper if gripper is not None else self.gripper_pose()
         truth = self.ground_truth(grip)
         for name, body in self.marker_bodies.items():
@@ -578,26 +492,7 @@ class Scene:
         p.resetBasePositionAndOrientation(
             self.gripper_body, grip.position_m, grip.quaternion_xyzw, physicsClientId=cid
         )
-        cam = self.camera_pose()
-        eye = np.array(cam.position_m)
-        rot = tf.matrix_from_quat(cam.quaternion_xyzw)
-        view = p.computeViewMatrix(
-            eye.tolist(), (eye + rot[:, 2]).tolist(), (-rot[:, 1]).tolist(), physicsClientId=cid
-        )
-        proj = p.computeProjectionMatrixFOV(
-            c.fov_y_deg, c.width_px / c.height_px, c.near_m, c.far_m, physicsClientId=cid
-        )
-        _, _, rgba, _, _ = p.getCameraImage(
-            c.width_px,
-            c.height_px,
-            view,
-            proj,
-            renderer=p.ER_TINY_RENDERER,
-            flags=p.ER_NO_SEGMENTATION_MASK,
-            physicsClientId=cid,
-        )
-        img = np.asarray(rgba, dtype=np.uint8).reshape(c.height_px, c.width_px, 4)
-        return cv2.cvtColor(img, cv2.COLOR_RGBA2BGR), time_ns
+        return render_bgr(cid, self.camera, self.camera_pose()), time_ns
 
     # ------------------------------------------------------------------ the drive
 
@@ -645,71 +540,30 @@ class Scene:
         than the slip limits): from then on the drive lets go."""
         if not self.gripped:
             return False
-        cid, d, bottle = self.cid, self.drive, self.bottle
+        cid, bottle = self.cid, self.bottle
         pos, q = p.getBasePositionAndOrientation(bottle, physicsClientId=cid)
         lin, ang = p.getBaseVelocity(bottle, physicsClientId=cid)
-        qx, qy, qz, qw = q
-        # the bottle axis and the grip point's offset from the centre of mass
-        ax = 2 * (qx * qz + qw * qy)
-        ay = 2 * (qy * qz - qw * qx)
-        az = 1 - 2 * (qx * qx + qy * qy)
-        h = self.grip_from_com_m
-        rx, ry, rz = ax * h, ay * h, az * h
-        px, py, pz = pos[0] + rx, pos[1] + ry, pos[2] + rz
-        # velocity of the grip point: v + w x r
-        vx = lin[0] + ang[1] * rz - ang[2] * ry
-        vy = lin[1] + ang[2] * rx - ang[0] * rz
-        vz = lin[2] + ang[0] * ry - ang[1] * rx
-        ex, ey, ez = grip_pos[0] - px, grip_pos[1] - py, grip_pos[2] - pz
-        # rotation error: q_target * conj(q) as a rotation vector (world frame)
-        tx, ty, tz, tw = orn
-        cw = tw * qw + tx * qx + ty * qy + tz * qz
-        cx = -tw * qx + tx * qw - ty * qz + tz * qy
-        cy = -tw * qy + ty * qw - tz * qx + tx * qz
-        cz = -tw * qz + tz * qw - tx * qy + ty * qx
-        if cw < 0:
-            cw, cx, cy, cz = -cw, -cx, -cy, -cz
-        vn = math.sqrt(cx * cx + cy * cy + cz * cz)
-        angle = 2 * math.atan2(vn, cw)
-        dist = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if dist > d.slip_distance_mm * MM or angle > math.radians(d.slip_angle_deg):
+        # the bottle's centre of mass now, and the grip point's set point
+        wrench = drive_wrench(
+            self.drive,
+            self.geom.bottle_mass_kg,
+            self.grip_from_com_m,
+            pos,
+            q,
+            lin,
+            ang,
+            grip_pos,
+            orn,
+            grip_vel,
+            omega,
+        )
+        if wrench is None:
             self.gripped = False
             return False
-        k, c = d.stiffness_n_per_m, d.damping_ns_per_m
-        fx = k * ex + c * (grip_vel[0] - vx)
-        fy = k * ey + c * (grip_vel[1] - vy)
-        fz = k * ez + c * (grip_vel[2] - vz)
-        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-        if fn > d.force_limit_n:
-            s = d.force_limit_n / fn
-            fx, fy, fz = fx * s, fy * s, fz * s
-        scale = angle / vn if vn > 1e-12 else 2.0
-        erx, ery, erz = cx * scale, cy * scale, cz * scale
-        wx, wy, wz = omega[0] - ang[0], omega[1] - ang[1], omega[2] - ang[2]
-        # split rotation error and rate into twist (about the bottle axis) and tilt
-        e_ax = erx * ax + ery * ay + erz * az
-        w_ax = wx * ax + wy * ay + wz * az
-        kt, dt_, ka, da = (
-            d.tilt_stiffness_nm_per_rad,
-            d.tilt_damping_nms_per_rad,
-            d.twist_stiffness_nm_per_rad,
-            d.twist_damping_nms_per_rad,
-        )
-        mx = kt * (erx - e_ax * ax) + dt_ * (wx - w_ax * ax) + (ka * e_ax + da * w_ax) * ax
-        my = kt * (ery - e_ax * ay) + dt_ * (wy - w_ax * ay) + (ka * e_ax + da * w_ax) * ay
-        mz = kt * (erz - e_ax * az) + dt_ * (wz - w_ax * az) + (ka * e_ax + da * w_ax) * az
-        mn = math.sqrt(mx * mx + my * my + mz * mz)
-        if mn > d.torque_limit_nm:
-            s = d.torque_limit_nm / mn
-            mx, my, mz = mx * s, my * s, mz * s
-        # the arm carries the bottle's weight: m g up, at the grip point, minus its torque r x mg
-        wgt = self.geom.bottle_mass_kg * GRAVITY
-        mx -= ry * wgt
-        my += rx * wgt
         p.applyExternalForce(
-            bottle, -1, (fx, fy, fz + wgt), (px, py, pz), p.WORLD_FRAME, physicsClientId=cid
+            bottle, -1, wrench.force_n, wrench.point_m, p.WORLD_FRAME, physicsClientId=cid
         )
-        p.applyExternalTorque(bottle, -1, (mx, my, mz), p.WORLD_FRAME, physicsClientId=cid)
+        p.applyExternalTorque(bottle, -1, wrench.torque_nm, p.WORLD_FRAME, physicsClientId=cid)
         return True
 
     def contact_sample(self) -> ContactSample:
@@ -762,39 +616,3 @@ class Scene:
             self.drive_step(pos, orn)
             p.stepSimulation(physicsClientId=self.cid)
         return end
-
-
-def _write_crate_visual(
-    path: Path,
-    geom: SceneGeometry,
-    boxes: Sequence[tuple[tuple[float, float, float], tuple[float, float, float]]],
-) -> None:
-    """One OBJ (metres, crate frame) with the walls, floor, ledges and every deck tile but the
-    target's, for rendering."""
-    prisms: list[Prism] = []
-    for (hx, hy, hz), (x, y, z) in boxes:
-        square = [(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)]
-        prisms.append((square, z - hz, z + hz, (x, y)))
-    top = geom.crate_height_mm / 2
-    for row in range(geom.hole_rows):
-        for col in range(geom.hole_cols):
-            if (row, col) == (geom.target_row, geom.target_col):
-                continue
-            cx, cy, _ = geom.hole_center_mm(row, col)
-            for piece in tile_pieces(geom, geom.hole_radius_mm):
-                prisms.append((piece, top - geom.top_thickness_mm, top, (cx, cy)))
-    write_obj(path, prisms)
-
-
-def _write_hole_visual(path: Path, geom: SceneGeometry) -> None:
-    """The target hole's tile (hole frame), and its guide walls below the deck."""
-    r = geom.hole_radius_mm
-    prisms: list[Prism] = [
-        (piece, -geom.top_thickness_mm, 0.0, (0.0, 0.0)) for piece in tile_pieces(geom, r)
-    ]
-    if geom.guide_depth_mm > geom.top_thickness_mm:
-        prisms += [
-            (piece, -geom.guide_depth_mm, -geom.top_thickness_mm, (0.0, 0.0))
-            for piece in tile_pieces(geom, r, r + geom.hole_wall_mm)
-        ]
-    write_obj(path, prisms)

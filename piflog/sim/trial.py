@@ -28,8 +28,9 @@ from piflog.model import (
 from piflog.recording import Recorder, TrialLog
 from piflog.scene import CratePivot
 from piflog.sim._pybullet import p
+from piflog.sim.meshes import MM
 from piflog.sim.path import PHASES, ActionPath, plan, trajectory
-from piflog.sim.scene import MM, Scene
+from piflog.sim.scene import Scene
 
 #: Virtual clock: trial i of a sweep starts at base + i * TRIAL_SLOT_NS (a trial lasts < 5 s).
 TRIAL_SLOT_NS = 10_000_000_000
