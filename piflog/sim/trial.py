@@ -1,8 +1,10 @@
 """One simulated Peg-in-Hole trial: noise, the path driven through the compliant drive, forces,
 ground truth, the verdict — and writing it into a recording.
 
-:func:`run_trial` is the one trial function every backend (process pool, Ray) calls; it returns
-a :class:`TrialResult` (plain data), which :func:`record_trial` writes through a
+:func:`run_trial` is the one trial function every backend (process pool, Ray) calls, in three
+parts: :func:`commanded_poses` (the noise -> the poses the robot commands), :func:`drive_path`
+(the physics step loop) and :func:`verdict` (the outcome from the final pose and the forces).
+It returns a :class:`TrialResult` (plain data), which :func:`record_trial` writes through a
 :class:`~piflog.recording.TrialLog`.
 """
 
@@ -26,10 +28,10 @@ from piflog.model import (
     label_for,
 )
 from piflog.recording import Recorder, TrialLog
-from piflog.scene import CratePivot
+from piflog.scene import CratePivot, SceneGeometry
 from piflog.sim._pybullet import p
 from piflog.sim.meshes import MM
-from piflog.sim.path import PHASES, ActionPath, plan, trajectory
+from piflog.sim.path import PHASES, ActionPath, Trajectory, plan, trajectory
 from piflog.sim.scene import Scene
 
 #: Virtual clock: trial i of a sweep starts at base + i * TRIAL_SLOT_NS (a trial lasts < 5 s).
@@ -118,32 +120,34 @@ def believed_crate_pose(
     )
 
 
-def run_trial(
-    scene: Scene,
-    spec: TrialSpec,
-    *,
-    start_ns: int,
-    ground_truth: bool = True,
-    image_rate_hz: float = 0.0,
-    believed_crate: Pose | None = None,
-) -> TrialResult:
-    """Run one trial from the saved start state.
+@dataclass(frozen=True)
+class CommandedPoses:
+    """What the robot commands at every physics step (world frame; arrays (N, 3) and (N, 4)):
+    the path planned in the crate pose it believes, the bottle held off by its noise."""
 
-    ``believed_crate``: the crate pose the robot plans the path in (world), e.g. the one visual
-    servoing measured from M2; by default the drawn crate noise decides it (below).
+    gripper_position_m: np.ndarray
+    gripper_xyzw: np.ndarray
+    #: the set point of the bottle's grip point: where the drive pulls it, and how fast
+    grip_position_m: np.ndarray
+    grip_velocity_m_s: np.ndarray
+    bottle_xyzw: np.ndarray
+    angular_velocity_rad_s: np.ndarray
+    #: the bottle noise: the bottle's true pose in the gripper
+    bottle_in_gripper: Pose
 
-    Noise: the crate noise N_c is realised as the error of the crate pose the robot believes
-    (:func:`believed_crate_pose`, about the hole or the crate origin as the scene's
-    ``noise.crate_pivot`` says) while the crate rests flat on the table. The bottle-to-hole
-    relative pose is exactly that of a crate perturbed by N_c, without a crate floating above
-    or sunk into the table. The bottle noise N_b is the bottle's pose error in the gripper
-    (about the bottle frame's origin).
+    def gripper(self, step: int) -> Pose:
+        """The commanded gripper pose at ``step``."""
+        position, xyzw = self.gripper_position_m[step].tolist(), self.gripper_xyzw[step].tolist()
+        return Pose(tuple(position), tuple(xyzw))
+
+
+def commanded_poses(
+    scene: Scene, spec: TrialSpec, traj: Trajectory, believed_crate: Pose | None = None
+) -> CommandedPoses:
+    """The trajectory (in the hole frame) as world poses, from the noise: planned in the hole of
+    the crate pose the robot believes (``believed_crate``, by default the drawn crate noise's,
+    :func:`believed_crate_pose`), with the bottle off by the drawn bottle noise in the gripper.
     """
-    scene.reset()
-    g, d, cid = scene.geom, scene.drive, scene.cid
-    path = plan(spec.params, g)
-    traj = trajectory(path, d)
-    n = len(traj)
     if believed_crate is None:
         believed_crate = believed_crate_pose(
             scene.crate_rest,
@@ -153,28 +157,67 @@ def run_trial(
         )
     hole = tf.compose(believed_crate, scene.hole_in_crate)
     bottle_noise = perturbation_pose(spec.perturbation.bottle)
-    grip = np.array([0.0, 0.0, g.grip_height_mm * MM])
-    # commanded poses in the world, every step: gripper, and the bottle's grip point set point
+    grip = np.array([0.0, 0.0, scene.geom.grip_height_mm * MM])
     q_path = tf.quat_mul_n(hole.quaternion_xyzw, traj.quaternion_xyzw)
     p_path = np.asarray(hole.position_m) + tf.rotate_n(hole.quaternion_xyzw, traj.position_m)
     p_gripper = p_path + tf.rotate_n(q_path, grip)
     q_bottle = tf.quat_mul_n(q_path, bottle_noise.quaternion_xyzw)
     p_bottle = p_path + tf.rotate_n(q_path, bottle_noise.position_m)
     p_grip = p_bottle + tf.rotate_n(q_bottle, grip)
-    v_grip = np.diff(p_grip, axis=0, prepend=p_grip[:1]) / traj.dt_s
-    omega = tf.rotate_n(hole.quaternion_xyzw, traj.angular_velocity_rad_s)
-    first = Pose(tuple(p_gripper[0]), tuple(q_path[0]))
-    scene.hold(first, bottle_noise)
+    return CommandedPoses(
+        gripper_position_m=p_gripper,
+        gripper_xyzw=q_path,
+        grip_position_m=p_grip,
+        grip_velocity_m_s=np.diff(p_grip, axis=0, prepend=p_grip[:1]) / traj.dt_s,
+        bottle_xyzw=q_bottle,
+        angular_velocity_rad_s=tf.rotate_n(hole.quaternion_xyzw, traj.angular_velocity_rad_s),
+        bottle_in_gripper=bottle_noise,
+    )
 
+
+@dataclass
+class DrivenPath:
+    """What the physics gave, step by step: the contact forces (N) after each step, and the
+    raw body poses at the sampled steps (the tf rate, and the last)."""
+
+    t_ns: np.ndarray  # when each step ends
+    hole_n: np.ndarray
+    crate_n: np.ndarray
+    contact_n: np.ndarray
+    sampled: np.ndarray  # the steps with a pose sample
+    crate_start: Pose
+    crate_position_m: np.ndarray
+    crate_xyzw: np.ndarray
+    #: the bottle's centre of mass (with ground truth only; else empty)
+    bottle_com_position_m: np.ndarray
+    bottle_com_xyzw: np.ndarray
+    images: list[tuple[int, np.ndarray]]
+
+
+def drive_path(
+    scene: Scene,
+    commanded: CommandedPoses,
+    dt_s: float,
+    *,
+    start_ns: int,
+    ground_truth: bool,
+    image_rate_hz: float,
+) -> DrivenPath:
+    """Put the bottle in the gripper at the first commanded pose, then drive the commanded
+    poses through the compliant drive, one physics step each: forces every step, the crate's
+    (and with ``ground_truth`` the bottle's) pose at the tf rate, camera frames at
+    ``image_rate_hz`` (0: none)."""
+    n, d, cid = len(commanded.gripper_position_m), scene.drive, scene.cid
+    scene.hold(commanded.gripper(0), commanded.bottle_in_gripper)
     # step k ends at k * dt exactly (to the ns): 30 Hz ground truth is every 8th 1/240 s step
-    t_ns = start_ns + np.round(np.arange(1, n + 1) * traj.dt_s * 1e9).astype(np.int64)
+    t_ns = start_ns + np.round(np.arange(1, n + 1) * dt_s * 1e9).astype(np.int64)
     hole_n = np.zeros(n)
     crate_n = np.zeros(n)
     contact_n = np.zeros(n)
-    tf_every = max(1, round(1.0 / (d.tf_rate_hz * traj.dt_s)))
-    if tf_every * traj.dt_s > 1.0 / d.tf_rate_hz + 1e-12:
+    tf_every = max(1, round(1.0 / (d.tf_rate_hz * dt_s)))
+    if tf_every * dt_s > 1.0 / d.tf_rate_hz + 1e-12:
         tf_every -= 1
-    img_every = max(1, round(1.0 / (image_rate_hz * traj.dt_s))) if image_rate_hz > 0 else 0
+    img_every = max(1, round(1.0 / (image_rate_hz * dt_s))) if image_rate_hz > 0 else 0
     images: list[tuple[int, np.ndarray]] = []
     crate0 = scene.crate_pose()
     sampled: list[int] = []  # steps with a ground-truth sample (the tf rate, and the last)
@@ -184,8 +227,8 @@ def run_trial(
     step = p.stepSimulation
     drive_step = scene.drive_step
     sample = scene.contact_sample
-    pg, qb, vg, om = p_grip.tolist(), q_bottle.tolist(), v_grip.tolist(), omega.tolist()
-    gp, gq = p_gripper.tolist(), q_path.tolist()
+    pg, qb = commanded.grip_position_m.tolist(), commanded.bottle_xyzw.tolist()
+    vg, om = commanded.grip_velocity_m_s.tolist(), commanded.angular_velocity_rad_s.tolist()
     for k in range(n):
         drive_step(pg[k], qb[k], vg[k], om[k])
         step(physicsClientId=cid)
@@ -199,44 +242,52 @@ def run_trial(
             if ground_truth:
                 bottle_poses.append(get_pose(scene.bottle, physicsClientId=cid))
         if img_every and k % img_every == 0:
-            gripper = Pose(tuple(gp[k]), tuple(gq[k]))
+            gripper = commanded.gripper(k)
             scene.set_gripper(gripper)
             img, _ = scene.render(gripper)
             images.append((int(t_ns[k]), img))
+    scene.set_gripper(commanded.gripper(n - 1))
+    return DrivenPath(
+        t_ns=t_ns,
+        hole_n=hole_n,
+        crate_n=crate_n,
+        contact_n=contact_n,
+        sampled=np.array(sampled, dtype=np.int64),
+        crate_start=crate0,
+        crate_position_m=np.array([c[0] for c in crate_poses]),
+        crate_xyzw=np.array([c[1] for c in crate_poses]),
+        bottle_com_position_m=np.array([b[0] for b in bottle_poses]),
+        bottle_com_xyzw=np.array([b[1] for b in bottle_poses]),
+        images=images,
+    )
 
-    scene.set_gripper(Pose(tuple(gp[-1]), tuple(gq[-1])))
-    crate_p = np.array([c[0] for c in crate_poses])
-    crate_q = np.array([c[1] for c in crate_poses])
-    max_disp = float(np.linalg.norm(crate_p - np.array(crate0.position_m), axis=1).max())
-    dots = np.clip(np.abs(crate_q @ np.array(crate0.quaternion_xyzw)), 0.0, 1.0)
-    max_rot = float(2 * np.arccos(dots).max())
-    idx = np.array(sampled, dtype=np.int64)
-    frames: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    if ground_truth:
-        frames = scene.ground_truth_series(
-            crate_p,
-            crate_q,
-            np.array([b[0] for b in bottle_poses]),
-            np.array([b[1] for b in bottle_poses]),
-            p_gripper[idx],
-            q_path[idx],
-        )
-    window = filter_window(d.force_filter_ms, traj.dt_s)
-    hole_f = moving_average(hole_n, window)
-    crate_f = moving_average(crate_n, window)
-    contact_f = moving_average(contact_n, window)
-    # the verdict: the bottle bottom relative to the true hole, after the second linear motion
-    rel = tf.compose(tf.inverse(scene.hole_pose()), scene.bottle_pose())
-    x, y, z = rel.position_m
+
+def verdict(
+    geom: SceneGeometry,
+    bottle_in_hole: Pose,
+    *,
+    gripped: bool,
+    hole_filtered_n: np.ndarray,
+    crate_filtered_n: np.ndarray,
+    contact_filtered_n: np.ndarray,
+    crate_disp_m: float,
+    crate_rot_rad: float,
+) -> TrialOutcome:
+    """The outcome after the second linear motion: success if the grip holds and the bottle
+    bottom (``bottle_in_hole``: in the true hole's frame) is ``inside_depth_mm`` below the rim
+    within the clearance (+ tolerance) of the hole axis; d from success and the peak filtered
+    total force (:func:`~piflog.model.label_for`)."""
+    g = geom
+    x, y, z = bottle_in_hole.position_m
     radial_mm = math.hypot(x, y) / MM
     inside = (
         z / MM <= -g.inside_depth_mm and radial_mm <= g.hole_clearance_mm + g.inside_tolerance_mm
     )
-    gripped = scene.gripped
     success = bool(gripped and inside)
-    max_hole = float(hole_f.max()) if n else 0.0
-    max_crate = float(crate_f.max()) if n else 0.0
-    max_contact = float(contact_f.max()) if n else 0.0
+    steps = len(contact_filtered_n)
+    max_hole = float(hole_filtered_n.max()) if steps else 0.0
+    max_crate = float(crate_filtered_n.max()) if steps else 0.0
+    max_contact = float(contact_filtered_n.max()) if steps else 0.0
     label = label_for(success, max_contact, gripped=gripped)
     if not gripped:
         reason = "bottle left the gripper"
@@ -246,15 +297,88 @@ def run_trial(
         reason = (
             f"stuck: bottom {z / MM:+.1f} mm from the rim, {radial_mm:.1f} mm off the hole axis"
         )
-    outcome = TrialOutcome(
+    return TrialOutcome(
         success=success,
         d=label,
         max_hole_force_n=round(max_hole, 4),
         max_crate_force_n=round(max_crate, 4),
         max_contact_force_n=round(max_contact, 4),
-        crate_disp_mm=round(max_disp / MM, 4),
-        crate_rot_deg=round(math.degrees(max_rot), 4),
+        crate_disp_mm=round(crate_disp_m / MM, 4),
+        crate_rot_deg=round(math.degrees(crate_rot_rad), 4),
         reason=reason,
+    )
+
+
+def crate_excursion(driven: DrivenPath) -> tuple[float, float]:
+    """The crate's largest displacement (m) and rotation (rad) from its start pose, over the
+    pose samples."""
+    start = driven.crate_start
+    disp = np.linalg.norm(driven.crate_position_m - np.array(start.position_m), axis=1)
+    dots = np.clip(np.abs(driven.crate_xyzw @ np.array(start.quaternion_xyzw)), 0.0, 1.0)
+    return float(disp.max()), float(2 * np.arccos(dots).max())
+
+
+def run_trial(
+    scene: Scene,
+    spec: TrialSpec,
+    *,
+    start_ns: int,
+    ground_truth: bool = True,
+    image_rate_hz: float = 0.0,
+    believed_crate: Pose | None = None,
+) -> TrialResult:
+    """Run one trial from the saved start state: the commanded poses from the noise
+    (:func:`commanded_poses`), driven step by step (:func:`drive_path`), the verdict from the
+    final poses and the forces (:func:`verdict`).
+
+    ``believed_crate``: the crate pose the robot plans the path in (world), e.g. the one visual
+    servoing measured from M2; by default the drawn crate noise decides it (below).
+
+    Noise: the crate noise N_c is realised as the error of the crate pose the robot believes
+    (:func:`believed_crate_pose`, about the hole or the crate origin as the scene's
+    ``noise.crate_pivot`` says) while the crate rests flat on the table. The bottle-to-hole
+    relative pose is exactly that of a crate perturbed by N_c, without a crate floating above
+    or sunk into the table. The bottle noise N_b is the bottle's pose error in the gripper
+    (about the bottle frame's origin).
+    """
+    scene.reset()
+    d = scene.drive
+    path = plan(spec.params, scene.geom)
+    traj = trajectory(path, d)
+    commanded = commanded_poses(scene, spec, traj, believed_crate)
+    driven = drive_path(
+        scene,
+        commanded,
+        traj.dt_s,
+        start_ns=start_ns,
+        ground_truth=ground_truth,
+        image_rate_hz=image_rate_hz,
+    )
+    t_ns, idx = driven.t_ns, driven.sampled
+    frames: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    if ground_truth:
+        frames = scene.ground_truth_series(
+            driven.crate_position_m,
+            driven.crate_xyzw,
+            driven.bottle_com_position_m,
+            driven.bottle_com_xyzw,
+            commanded.gripper_position_m[idx],
+            commanded.gripper_xyzw[idx],
+        )
+    window = filter_window(d.force_filter_ms, traj.dt_s)
+    hole_f = moving_average(driven.hole_n, window)
+    crate_f = moving_average(driven.crate_n, window)
+    contact_f = moving_average(driven.contact_n, window)
+    crate_disp_m, crate_rot_rad = crate_excursion(driven)
+    outcome = verdict(
+        scene.geom,
+        tf.compose(tf.inverse(scene.hole_pose()), scene.bottle_pose()),
+        gripped=scene.gripped,
+        hole_filtered_n=hole_f,
+        crate_filtered_n=crate_f,
+        contact_filtered_n=contact_f,
+        crate_disp_m=crate_disp_m,
+        crate_rot_rad=crate_rot_rad,
     )
     phases = [
         (PHASES[i], int(t_ns[a - 1]) if a > 0 else start_ns, int(t_ns[b]))
@@ -268,16 +392,16 @@ def run_trial(
         end_ns=int(t_ns[-1]),
         phases=phases,
         t_ns=t_ns,
-        hole_n=hole_n,
-        crate_n=crate_n,
-        contact_n=contact_n,
+        hole_n=driven.hole_n,
+        crate_n=driven.crate_n,
+        contact_n=driven.contact_n,
         hole_filtered_n=hole_f,
         crate_filtered_n=crate_f,
         contact_filtered_n=contact_f,
         filter=filter_name(d.force_filter_ms),
         tf_t_ns=t_ns[idx] if ground_truth else np.zeros(0, dtype=np.int64),
         tf_frames=frames,
-        images=images,
+        images=driven.images,
         camera=scene.camera_pose() if ground_truth else None,
     )
 
