@@ -13,11 +13,27 @@ from piflog.model import ActionParams, Perturbation
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.scene import MarkerConfig
 from piflog.sim.scene import Scene
-from piflog.sim.servo import record_servo_trial, run_sim_servo
-from piflog.sim.trial import TrialSpec
+from piflog.sim.servo import SimServoResult, log_servo, run_sim_servo
+from piflog.sim.trial import TrialResult, TrialSpec, record_trial, run_trial
 from piflog.vision.detect import MarkerDetector
 
 MARKERS = MarkerConfig(sizes_m={"m3": 0.06})  # the scene's markers file
+
+
+def record_servo_trial(
+    rec: Recorder, scene: Scene, detector: MarkerDetector, spec: TrialSpec, *, start_ns: int
+) -> tuple[SimServoResult, TrialResult]:
+    """One trial with the servo phase before the action: servo (frames, detections, steps),
+    then the action from its start pose, both in one recorded trial."""
+    servo = run_sim_servo(scene, detector, start_ns=start_ns)
+    result = run_trial(scene, spec, start_ns=servo.end_ns + 1)
+    record_trial(
+        rec,
+        result,
+        prelude=lambda trial: log_servo(trial, servo, clahe=detector.settings.clahe),
+        start_ns=servo.start_ns,
+    )
+    return servo, result
 
 
 @pytest.fixture(scope="module")

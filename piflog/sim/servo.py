@@ -1,6 +1,7 @@
 """Visual servoing in simulation before the Peg-in-Hole action (paper, section 3.1; owned by
-the vision part): render the scene camera, detect M1 and M2, move the gripper by the PBVS step
-(:mod:`piflog.vision.servo`) until converged. Plain data out (:class:`SimServoResult`), written
+the vision part): vision's closed loop (:func:`piflog.vision.servo.run_servo`) fed by the
+scene: render the camera, detect M1 and M2, move the gripper by the PBVS step until converged.
+Plain data out (:class:`SimServoResult`), written
 into a trial by :func:`log_servo`.
 
 The goal "above the crate" is the gripper pose ``above_m`` over the target hole, bottle upright;
@@ -10,22 +11,21 @@ would be taught once. The loop itself only sees detections.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from piflog import transforms as tf
 from piflog.model import Pose
-from piflog.recording import Recorder, TrialLog
+from piflog.recording import TrialLog
 from piflog.recording import channels as ch
 from piflog.sim.scene import Scene
-from piflog.sim.trial import TrialResult, TrialSpec, record_trial, run_trial
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.servo import (
     ServoConfig,
     ServoStep,
-    servo_step,
+    run_servo,
     step_in_frame,
     updated_crate_pose,
 )
@@ -87,41 +87,37 @@ def run_sim_servo(
     # at most 30 x 0.2 s = 6 s of sim time: with the ~1.1 s action it fits a 10 s trial slot
     base = config or ServoConfig(max_iterations=30)
     offset, m2_in_crate = teach(scene, detector, goal)
-    config = ServoConfig(
-        offset=offset,
-        gain=base.gain,
-        max_step_m=base.max_step_m,
-        threshold_m=base.threshold_m,
-        max_iterations=base.max_iterations,
-        servo_orientation=base.servo_orientation,
-    )
+    config = replace(base, offset=offset)
     start = Pose(tuple(np.add(goal.position_m, start_offset_m)), goal.quaternion_xyzw)
     scene.hold(start, Pose((0.0, 0.0, 0.0)))
     camera = scene.camera_pose()
     out = SimServoResult(start_ns=start_ns)
-    t = start_ns
+    step_ns = round(step_duration_s * 1e9)
+    t = start_ns  # the next frame's time: one step later after a move or a frame without both
     last_m2: Pose | None = None
-    for i in range(config.max_iterations):
-        frame, t = scene.render(scene.gripper_pose(), time_ns=t)
+
+    def observe() -> tuple[Pose | None, Pose | None]:
+        nonlocal t, last_m2
+        frame, _ = scene.render(scene.gripper_pose(), time_ns=t)
         found = detector.detect(frame)
         poses = {d.name: d.pose for d in found}
         out.frames.append((t, frame))
         out.detections.append((t, [d.to_json() for d in found], poses))
         m1, m2 = poses.get("marker_m1"), poses.get("marker_m2")
         if m1 is None or m2 is None:
-            t += round(step_duration_s * 1e9)
-            continue
-        last_m2 = m2
-        step = servo_step(m1, m2, config, iteration=i)
-        out.steps.append(step)
-        out.step_times_ns.append(t)
-        if step.converged:
-            out.converged = True
-            break
+            t += step_ns
+        else:
+            last_m2 = m2
+        return m1, m2
+
+    def move(step: ServoStep) -> None:
+        nonlocal t
         translation, rotation = step_in_frame(step, camera)
         scene.move_gripper(translation, rotation, duration_s=step_duration_s)
-        t += round(step_duration_s * 1e9)
-    out.end_ns = t
+        t += step_ns
+
+    run = run_servo(observe, move, config, on_step=lambda _: out.step_times_ns.append(t))
+    out.steps, out.converged, out.end_ns = run.steps, run.converged, t
     out.final_error_m = float(
         np.linalg.norm(np.subtract(scene.gripper_pose().position_m, goal.position_m))
     )
@@ -144,27 +140,3 @@ def log_servo(trial: TrialLog, result: SimServoResult, *, clahe: bool = True) ->
         trial.log_detections(frame=index, image_ns=t, detections=dets, clahe=clahe)
     for t, step in zip(result.step_times_ns, result.steps, strict=True):
         trial.log_servo_step(step.to_message(), time_ns=t)
-
-
-def record_servo_trial(
-    rec: Recorder,
-    scene: Scene,
-    detector: MarkerDetector,
-    spec: TrialSpec,
-    *,
-    start_ns: int,
-    blind: bool = False,
-    image_rate_hz: float = 0.0,
-    **servo: Any,
-) -> tuple[SimServoResult, TrialResult]:
-    """One trial with the servo phase before the action: servo (frames, detections, steps),
-    then the action from its start pose, both in one recorded trial."""
-    result_servo = run_sim_servo(scene, detector, start_ns=start_ns, blind=blind, **servo)
-    result = run_trial(scene, spec, start_ns=result_servo.end_ns + 1, image_rate_hz=image_rate_hz)
-    record_trial(
-        rec,
-        result,
-        prelude=lambda trial: log_servo(trial, result_servo, clahe=detector.settings.clahe),
-        start_ns=result_servo.start_ns,
-    )
-    return result_servo, result
