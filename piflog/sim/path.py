@@ -139,11 +139,6 @@ def plan(params: ActionParams, geom: SceneGeometry) -> ActionPath:
     return ActionPath(params, t, (start, at_touch, upright, final))
 
 
-def geometric_success(params: ActionParams, geom: SceneGeometry, tol_mm: float = 1e-6) -> bool:
-    """Whether the nominal path ends with the upright bottle within the hole's clearance."""
-    return abs(plan(params, geom).upright_x_mm) <= geom.hole_clearance_mm + tol_mm
-
-
 @dataclass(frozen=True)
 class Trajectory:
     """The path sampled at every physics step: the commanded bottle-bottom pose in the hole
@@ -267,13 +262,3 @@ def interference_mm(
         inside = np.minimum(r - np.abs(u), w)
         depth = max(depth, float(inside.max()))
     return depth
-
-
-def expected_success(params: ActionParams, geom: SceneGeometry, tol_mm: float = 0.5) -> bool:
-    """Noise-free prediction from geometry alone: the path never presses more than ``tol_mm``
-    into the crate and leaves the upright bottle within the hole's clearance."""
-    path = plan(params, geom)
-    return (
-        abs(path.upright_x_mm) <= geom.hole_clearance_mm + 1e-6
-        and interference_mm(path, geom) <= tol_mm
-    )

@@ -591,7 +591,3 @@ def default_out_dir(root: str | Path = "recordings") -> Path:
     """``recordings/sweep-<UTC timestamp>``: a rerun never collides."""
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     return Path(root) / f"sweep-{stamp}"
-
-
-def cell_of(row: dict[str, Any]) -> ActionParams:
-    return ActionParams(float(row["x_mm"]), float(row["phi_deg"]))

@@ -158,10 +158,6 @@ class ServoRun:
     def iterations(self) -> int:
         return len(self.steps)
 
-    @property
-    def final_distance_m(self) -> float:
-        return self.steps[-1].distance_m if self.steps else math.inf
-
 
 def run_servo(
     observe: Callable[[], tuple[Pose | None, Pose | None]],
