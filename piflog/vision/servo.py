@@ -86,10 +86,6 @@ def pose_error(
     return error, float(np.linalg.norm(error)), rotation
 
 
-def _angle_deg(q: tuple[float, ...]) -> float:
-    return math.degrees(2 * math.acos(min(1.0, abs(float(q[3])))))
-
-
 def _slerp_from_identity(q: tuple[float, ...], f: float) -> tuple[float, float, float, float]:
     return tf.interpolate(Pose((0.0, 0.0, 0.0)), Pose((0.0, 0.0, 0.0), tuple(q)), f).quaternion_xyzw  # type: ignore[arg-type]
 
@@ -114,7 +110,7 @@ def servo_step(m1: Pose, m2: Pose, config: ServoConfig, iteration: int = 0) -> S
         iteration=iteration,
         distance_m=distance,
         error_position_m=(float(error[0]), float(error[1]), float(error[2])),
-        error_angle_deg=_angle_deg(rotation),
+        error_angle_deg=math.degrees(tf.angle_between(rotation, IDENTITY)),
         step_position_m=(float(step[0]), float(step[1]), float(step[2])),
         step_rotation_xyzw=tuple(float(v) for v in step_rot),  # type: ignore[arg-type]
         gain=config.gain,
@@ -157,10 +153,6 @@ class ServoRun:
     @property
     def iterations(self) -> int:
         return len(self.steps)
-
-    @property
-    def final_distance_m(self) -> float:
-        return self.steps[-1].distance_m if self.steps else math.inf
 
 
 def run_servo(
