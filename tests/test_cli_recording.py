@@ -148,7 +148,7 @@ def bad_inputs(rec: Path, tmp: Path) -> list[tuple[list[str], str]]:
         (["label", r, "--trial", "1"], "expected --trial N --d D"),
         (["label", r], "expected --trial N --d D"),
         (["label", r, "--from", str(csv)], f"{csv}:2: d '9': expected an integer 0..5"),
-        (["label", r, "--from", str(header)], "expected trial,d or trial,d,note"),
+        (["label", r, "--from", str(header)], "header 'trial;d', expected trial,d[,note]"),
         (["label", r, "--from", str(tmp / "nope.csv")], "nope.csv: no such file"),
         (["label", r, "--from", str(csv), "--trial", "1"], "not both"),
         (

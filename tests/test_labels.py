@@ -125,9 +125,9 @@ def test_labels_from_csv(tmp_path):
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("trial,label\n1,2\n", "expected trial,d or trial,d,note"),
+        ("trial,label\n1,2\n", r"bad\.csv: header 'trial,label', expected trial,d\[,note\]"),
         ("", "expected trial,d"),
-        ("trial,d\n", "no label rows"),
+        ("trial,d\n", r"bad\.csv: no rows below the header trial,d$"),
         ("trial,d\n1,6\n", r"bad\.csv:2: d '6': expected an integer 0\.\.5"),
         ("trial,d\n1,2\n0,2\n", r"bad\.csv:3: trial '0'"),
         ("trial,d\none,2\n", "trial 'one'"),

@@ -9,7 +9,6 @@ damaged file is kept beside the new one.
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import shutil
@@ -22,6 +21,7 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from piflog.csvfiles import read_csv_rows
 from piflog.errors import InputError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
@@ -173,29 +173,14 @@ def read_labels_csv(path: str | os.PathLike[str]) -> list[Label]:
     """Labels from a CSV file with the header ``trial,d[,note]`` (trial: 1-based position in
     the recording, d: 0..5). Every row is checked before any is returned."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file (expected a CSV with header trial,d[,note])")
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            rows = list(csv.reader(f))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(f"{path}: cannot read as CSV ({exc})") from None
-    header = [h.strip().lower() for h in rows[0]] if rows else []
-    if header not in (["trial", "d"], ["trial", "d", "note"]):
-        raise InputError(f"{path}: header {','.join(header)!r}: expected trial,d or trial,d,note")
+    _, rows = read_csv_rows(path, what="", required=("trial", "d"), optional=("note",))
     labels: list[Label] = []
-    for line, row in enumerate(rows[1:], start=2):
-        if not any(cell.strip() for cell in row):
-            continue  # blank line
-        if len(row) != len(header):
-            raise InputError(f"{path}:{line}: {len(row)} fields, expected {len(header)}")
-        trial = row[0].strip()
+    for row in rows:
+        trial = row.cells["trial"]
         if not trial.isdigit() or int(trial) < 1:
-            raise InputError(f"{path}:{line}: trial {trial!r}: expected an integer >= 1")
-        d = OutcomeLabel.parse(row[1], what=f"{path}:{line}: d")
-        labels.append(Label(int(trial), d, row[2].strip() if len(row) > 2 else ""))
-    if not labels:
-        raise InputError(f"{path}: no label rows below the header trial,d[,note]")
+            raise InputError(f"{path}:{row.line}: trial {trial!r}: expected an integer >= 1")
+        d = OutcomeLabel.parse(row.cells["d"], what=f"{path}:{row.line}: d")
+        labels.append(Label(int(trial), d, row.cells.get("note", "")))
     return labels
 
 

@@ -29,12 +29,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from piflog.csvfiles import read_csv_rows
 from piflog.errors import InputError, PiflogError
 from piflog.model import ActionParams, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.recording.labels import Label
-from piflog.sessions.csvfiles import read_csv_rows
 from piflog.sessions.wrench import (
     STALL_S,
     WrenchSource,

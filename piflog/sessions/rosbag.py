@@ -24,12 +24,12 @@ from typing import Any
 import cv2
 import numpy as np
 
+from piflog.csvfiles import read_csv_rows
 from piflog.errors import InputError
 from piflog.model import ActionParams, CameraIntrinsics, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.scene import role_problem
-from piflog.sessions.csvfiles import read_csv_rows
 from piflog.sessions.wrench import WrenchSeries, log_tcp_poses, record_wrench, suggest_label
 from piflog.vision.calibration import CAMERA_FRAME
 

@@ -39,13 +39,13 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
+from piflog.csvfiles import CsvRow, follow_csv_rows, read_csv_header, read_csv_rows
 from piflog.errors import InputError, PiflogError
 from piflog.forces import filter_name, filter_window, moving_average
 from piflog.model import OutcomeLabel, Pose, label_for
 from piflog.recording import TrialLog
 from piflog.recording import channels as ch
 from piflog.scene import DriveConfig
-from piflog.sessions.csvfiles import CsvRow, follow_csv_rows, read_csv_header, read_csv_rows
 
 Clock = Literal["unix", "frames"]
 
@@ -261,7 +261,7 @@ class CsvWrenchSource:
     On the ``frames`` clock (beside a video or an image folder) the file is a log, read and
     checked whole when opened. On the ``unix`` clock (beside a live camera) it is a sensor's
     log being written: only its header is checked when opened, and its rows are read as they
-    are completed (:func:`~piflog.sessions.csvfiles.follow_csv_rows`) until the session ends;
+    are completed (:func:`~piflog.csvfiles.follow_csv_rows`) until the session ends;
     the source is then ``live``, and one that stops growing is a source that stopped. A bad
     row met while following stops the stream with a warning."""
 

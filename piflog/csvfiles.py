@@ -1,8 +1,9 @@
-"""The one CSV reader of the sessions: plans, segments, ROS bag trial windows and wrench
-streams.
+"""The one CSV reader: plans, segments, ROS bag trial windows, wrench streams and labels.
 
 Every file has a header row; blank lines are skipped; a UTF-8 byte order mark (what a
-spreadsheet writes) is accepted. Errors name the file, the line and what was expected.
+spreadsheet writes) is accepted. Errors are one line naming the kind of file (``what``; none
+when it is empty), the file, the line and what was expected. In the core (stdlib only), so that
+the recording layer's labels read their CSV with it too.
 :func:`follow_csv_rows` goes on reading the rows another program appends to a file (a sensor
 logging beside a live camera), with the same rules.
 """
@@ -30,6 +31,11 @@ def _expected(required: Sequence[str], optional: Sequence[str]) -> str:
     return ",".join(required) + "".join(f"[,{name}]" for name in optional)
 
 
+def _named(what: str, p: Path) -> str:
+    """What starts every message about the file: ``plan plan.csv``, or the file alone."""
+    return f"{what} {p}" if what else str(p)
+
+
 def _header(
     p: Path, what: str, cells: list[str], required: Sequence[str], optional: Sequence[str]
 ) -> list[str]:
@@ -42,19 +48,20 @@ def _header(
         or len(set(rest)) != len(rest)
     ):
         expected = _expected(required, optional)
-        raise InputError(f"{what} {p}: header {','.join(header)!r}, expected {expected}")
+        raise InputError(f"{_named(what, p)}: header {','.join(header)!r}, expected {expected}")
     return header
 
 
 def _open(p: Path, what: str, required: Sequence[str], optional: Sequence[str]) -> IO[str]:
     if not p.is_file():
         raise InputError(
-            f"{what} {p}: no such file (expected a CSV with header {_expected(required, optional)})"
+            f"{_named(what, p)}: no such file (expected a CSV with header "
+            f"{_expected(required, optional)})"
         )
     try:
         return open(p, newline="", encoding="utf-8-sig")
     except OSError as exc:
-        raise InputError(f"{what} {p}: cannot read as CSV ({exc})") from None
+        raise InputError(f"{_named(what, p)}: cannot read as CSV ({exc})") from None
 
 
 def read_csv_rows(
@@ -75,17 +82,17 @@ def read_csv_rows(
                 if any(c.strip() for c in r)
             ]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(f"{what} {p}: cannot read as CSV ({exc})") from None
+        raise InputError(f"{_named(what, p)}: cannot read as CSV ({exc})") from None
     header = _header(p, what, rows[0][1] if rows else [], required, optional)
     out = [_row(p, what, header, line, row) for line, row in rows[1:]]
     if not out:
-        raise InputError(f"{what} {p}: no rows below the header {','.join(header)}")
+        raise InputError(f"{_named(what, p)}: no rows below the header {','.join(header)}")
     return header, out
 
 
 def _row(p: Path, what: str, header: list[str], line: int, row: list[str]) -> CsvRow:
     if len(row) != len(header):
-        raise InputError(f"{what} {p}:{line}: {len(row)} fields, expected {len(header)}")
+        raise InputError(f"{_named(what, p)}:{line}: {len(row)} fields, expected {len(header)}")
     return CsvRow(line, dict(zip(header, (c.strip() for c in row), strict=True)))
 
 
@@ -106,7 +113,7 @@ def read_csv_header(
                 if any(c.strip() for c in cells):
                     return _header(p, what, cells, required, optional)
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(f"{what} {p}: cannot read as CSV ({exc})") from None
+        raise InputError(f"{_named(what, p)}: cannot read as CSV ({exc})") from None
     return _header(p, what, [], required, optional)  # no header: the error names what is wanted
 
 
