@@ -33,7 +33,8 @@ from piflog.sessions.real import (
     read_segments,
     record_real,
 )
-from piflog.sessions.wrench import FILTER_MS, WrenchSource, open_wrench
+from piflog.sessions.wrench_record import FILTER_MS
+from piflog.sessions.wrench_sources import WrenchSource, open_wrench
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.vision.sources import CameraSource, FrameSource, open_source

@@ -24,17 +24,17 @@ from piflog.recording import channels as ch
 from piflog.recording.reader import iter_file
 from piflog.scene import MarkerConfig
 from piflog.sessions.real import PlannedTrial, record_real
-from piflog.sessions.wrench import (
+from piflog.sessions.wrench_record import suggest_label
+from piflog.sessions.wrench_sources import (
     CsvWrenchSource,
     RtdeSource,
     WrenchSample,
     WrenchSourceError,
-    WrenchStream,
     open_wrench,
     quaternion_from_rotation_vector,
     rtde_sample,
-    suggest_label,
 )
+from piflog.sessions.wrench_stream import WrenchStream
 from piflog.vision.calibration import write_ros_yaml
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource

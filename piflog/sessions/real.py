@@ -10,7 +10,7 @@ the open trial; the Recorder's own thread writes the file. The main thread only 
 Frame accounting, checked at the end: every frame the source delivered is either logged into
 a trial, seen between trials, or dropped; for a file, the source's frame count is compared too.
 
-With a wrench source, a :class:`~piflog.sessions.wrench.WrenchStream` thread reads it beside
+With a wrench source, a :class:`~piflog.sessions.wrench_stream.WrenchStream` thread reads it beside
 the frames; when a trial ends, its samples are taken (once the stream covers the trial's span),
 recorded, and their filtered peak fills the outcome's ``max_contact_force_n`` and suggests d.
 """
@@ -35,13 +35,9 @@ from piflog.model import ActionParams, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.recording.labels import Label
-from piflog.sessions.wrench import (
-    STALL_S,
-    WrenchSource,
-    WrenchStream,
-    record_wrench,
-    suggest_label,
-)
+from piflog.sessions.wrench_record import record_wrench, suggest_label
+from piflog.sessions.wrench_sources import WrenchSource
+from piflog.sessions.wrench_stream import STALL_S, WrenchStream
 from piflog.vision.calibration import CAMERA_FRAME
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import Frame, FrameSource

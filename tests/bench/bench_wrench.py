@@ -32,7 +32,7 @@ from piflog.model import ActionParams
 from piflog.recording import SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.sessions.real import PlannedTrial, RealSessionResult, record_real
-from piflog.sessions.wrench import CsvWrenchSource
+from piflog.sessions.wrench_sources import CsvWrenchSource
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource
 from piflog.vision.synthetic import random_scene, render
