@@ -24,15 +24,9 @@ from piflog.model import Grid
 from piflog.recording import SessionInfo
 from piflog.recording.labels import Label, read_labels_csv
 from piflog.scene import MarkerConfig
-from piflog.sessions.real import (
-    LiveObserver,
-    PlannedTrial,
-    RealSessionResult,
-    numbers,
-    read_plan,
-    read_segments,
-    record_real,
-)
+from piflog.sessions.accounting import RealSessionResult, numbers
+from piflog.sessions.plan import PlannedTrial, read_plan, read_segments
+from piflog.sessions.real import LiveObserver, record_real
 from piflog.sessions.wrench_record import FILTER_MS
 from piflog.sessions.wrench_sources import WrenchSource, open_wrench
 from piflog.vision.calibration import load_intrinsics

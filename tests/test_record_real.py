@@ -18,7 +18,7 @@ import pytest
 
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig
-from piflog.sessions.real import read_plan
+from piflog.sessions.plan import read_plan
 from piflog.vision.calibration import write_ros_yaml
 from piflog.vision.synthetic import default_intrinsics, random_scene, render
 

@@ -23,7 +23,8 @@ from piflog.recording import SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.reader import iter_file
 from piflog.scene import MarkerConfig
-from piflog.sessions.real import PlannedTrial, record_real
+from piflog.sessions.plan import PlannedTrial
+from piflog.sessions.real import record_real
 from piflog.sessions.wrench_record import suggest_label
 from piflog.sessions.wrench_sources import (
     CsvWrenchSource,

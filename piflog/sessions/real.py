@@ -2,39 +2,44 @@
 trial, into one MCAP file. A library function: it never prints; it asks and tells through the
 callables it is given, so the CLI, a test or a robot stack can drive it.
 
-Threads: a *pump* reads the source (pacing a file to its rate) into a bounded queue; a full
-queue means the consumer fell behind a real-time source, and the frame is counted as dropped
-(a camera would have dropped it too). The consumer detects markers and logs each frame into
-the open trial; the Recorder's own thread writes the file. The main thread only prompts.
+Threads: the :class:`~piflog.sessions.pump.FramePump` reads the source into a bounded queue;
+the consumer detects markers and logs each frame into the open trial; the Recorder's own thread
+writes the file. The main thread only prompts. What was recorded is counted and checked at the
+end by :mod:`piflog.sessions.accounting`.
 
-Frame accounting, checked at the end: every frame the source delivered is either logged into
-a trial, seen between trials, or dropped; for a file, the source's frame count is compared too.
-
-With a wrench source, a :class:`~piflog.sessions.wrench_stream.WrenchStream` thread reads it beside
-the frames; when a trial ends, its samples are taken (once the stream covers the trial's span),
-recorded, and their filtered peak fills the outcome's ``max_contact_force_n`` and suggests d.
+With a wrench source, a :class:`~piflog.sessions.wrench_stream.WrenchStream` thread reads it
+beside the frames; when a trial ends, its samples are taken (once the stream covers the trial's
+span), recorded, and their filtered peak fills the outcome's ``max_contact_force_n`` and
+suggests d.
 """
 
 from __future__ import annotations
 
 import os
-import queue
 import signal
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
-from piflog.csvfiles import read_csv_rows
 from piflog.errors import InputError, PiflogError
 from piflog.model import ActionParams, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.recording.labels import Label
+from piflog.sessions.accounting import (
+    RealSessionResult,
+    TrialReport,
+    check_counts,
+    check_markers,
+    check_plan,
+    wrench_warnings,
+)
+from piflog.sessions.plan import PlannedTrial, trial_cuts
+from piflog.sessions.pump import FramePump
 from piflog.sessions.wrench_record import record_wrench, suggest_label
 from piflog.sessions.wrench_sources import WrenchSource
 from piflog.sessions.wrench_stream import STALL_S, WrenchStream
@@ -53,202 +58,8 @@ class LiveObserver(Protocol):
     def trial_done(self, params: ActionParams, rep: int, outcome: TrialOutcome) -> None: ...
 
 
-# --------------------------------------------------------------------------- plan and cuts
-
-
-@dataclass(frozen=True)
-class PlannedTrial:
-    params: ActionParams
-    rep: int
-
-
-def read_plan(
-    path: str | os.PathLike[str], *, shuffle_seed: int | None = None
-) -> list[PlannedTrial]:
-    """The plan CSV ``x_mm,phi_deg,trials``: each set ``trials`` times, in file order (the
-    paper: 10 sets x 10 trials), or shuffled by ``shuffle_seed``."""
-    trials: list[PlannedTrial] = []
-    reps: dict[ActionParams, int] = {}
-    _, rows = read_csv_rows(path, what="plan", required=("x_mm", "phi_deg", "trials"))
-    for row in rows:
-        try:
-            params = ActionParams(float(row.cells["x_mm"]), float(row.cells["phi_deg"]))
-            count = int(row.cells["trials"])
-        except ValueError:
-            raise InputError(
-                f"plan {path}:{row.line}: expected numbers x_mm, phi_deg and an integer trials"
-            ) from None
-        if not (np.isfinite(params.x_mm) and np.isfinite(params.phi_deg)) or count < 1:
-            raise InputError(
-                f"plan {path}:{row.line}: finite x_mm, phi_deg and trials >= 1 expected"
-            )
-        for _ in range(count):
-            reps[params] = reps.get(params, 0) + 1
-            trials.append(PlannedTrial(params, reps[params]))
-    if shuffle_seed is not None:
-        order = np.random.default_rng(shuffle_seed).permutation(len(trials))
-        trials = [trials[i] for i in order]
-    return trials
-
-
-def read_segments(path: str | os.PathLike[str]) -> list[tuple[int, int]]:
-    """The segments CSV ``trial,start_frame,end_frame`` (0-based, inclusive), trials 1, 2, ...
-    in order, not overlapping."""
-    out: list[tuple[int, int]] = []
-    _, rows = read_csv_rows(path, what="segments", required=("trial", "start_frame", "end_frame"))
-    for row in rows:
-        line = row.line
-        try:
-            trial, start, end = (int(row.cells[k]) for k in ("trial", "start_frame", "end_frame"))
-        except ValueError:
-            raise InputError(f"segments {path}:{line}: expected three integers") from None
-        if trial != len(out) + 1:
-            raise InputError(f"segments {path}:{line}: trial {trial}, expected {len(out) + 1}")
-        if start < 0 or end < start or (out and start <= out[-1][1]):
-            raise InputError(
-                f"segments {path}:{line}: frames {start}..{end} must be >= 0, in order and not "
-                "overlap the trial before"
-            )
-        out.append((start, end))
-    return out
-
-
-# --------------------------------------------------------------------------- results
-
-
-@dataclass
-class TrialReport:
-    trial: int
-    params: ActionParams
-    rep: int
-    frames: int = 0
-    frames_with_markers: int = 0
-    expected_frames: int | None = None
-    dropped: int = 0
-    d: OutcomeLabel | None = None
-    complete: bool = False
-    wrench_samples: int = 0
-    peak_force_n: float | None = None  # the filtered |F| peak (max_contact_force_n)
-    d_suggested: OutcomeLabel | None = None
-
-
-@dataclass
-class RealSessionResult:
-    path: Path
-    trials: list[TrialReport] = field(default_factory=list)
-    frames_read: int = 0  # delivered by the source
-    frames_logged: int = 0
-    frames_idle: int = 0  # seen between trials
-    frames_dropped: int = 0
-    frames_discarded: int = 0  # read ahead when the session ended
-    source_frame_count: int | None = None
-    interrupted: bool = False
-    source_ended: bool = False
-    warnings: list[str] = field(default_factory=list)
-    detect_s: float = 0.0  # time spent detecting and logging frames
-    planned: int = 0  # trials in the plan
-    not_recorded: list[int] = field(default_factory=list)  # plan positions (1-based) never begun
-    labels_not_recorded: list[int] = field(default_factory=list)  # their labels, given but unused
-    #: the wrench stream's counts (WrenchStream.counts) when the session had one
-    wrench: dict[str, Any] | None = None
-
-    @property
-    def complete_trials(self) -> int:
-        return sum(t.complete for t in self.trials)
-
-    @property
-    def frames_with_markers(self) -> int:
-        return sum(t.frames_with_markers for t in self.trials)
-
-
 Ask = Callable[[str], str]
 Tell = Callable[[str], None]
-
-
-# --------------------------------------------------------------------------- the frame pump
-
-
-class _Pump(threading.Thread):
-    """Reads the source into a queue; drops (and counts) frames a real-time source delivers
-    while the queue is full."""
-
-    END = None
-
-    def __init__(
-        self, source: FrameSource, depth: int, on_first: Callable[[int], None] | None = None
-    ) -> None:
-        super().__init__(name="piflog-frames", daemon=True)
-        self.source = source
-        self.on_first = on_first  # called with the first frame's time, before it is queued
-        self.queue: queue.Queue[Frame | None] = queue.Queue(maxsize=depth)
-        self.read = 0
-        self.dropped = 0
-        self.dropped_indices: list[int] = []
-        self.discarded = 0  # read, then thrown away when the session ended before them
-        self.error: BaseException | None = None
-        self._halt = threading.Event()
-        self._finished = False
-
-    def run(self) -> None:
-        try:
-            for frame in self.source.frames():
-                if self._halt.is_set():
-                    break
-                self.read += 1
-                if self.read == 1 and self.on_first is not None:
-                    self.on_first(frame.time_ns)
-                if self.source.realtime:
-                    try:
-                        self.queue.put_nowait(frame)
-                    except queue.Full:
-                        self.dropped += 1
-                        self.dropped_indices.append(frame.index)
-                    continue
-                while True:
-                    try:
-                        self.queue.put(frame, timeout=0.2)
-                        break
-                    except queue.Full:
-                        if self._halt.is_set():
-                            self.discarded += 1
-                            break
-        except BaseException as exc:  # raised on the consumer's thread
-            self.error = exc
-        finally:
-            while not self._halt.is_set():
-                try:
-                    self.queue.put(self.END, timeout=0.2)
-                    break
-                except queue.Full:
-                    continue
-
-    def _drain(self) -> None:
-        while True:
-            try:
-                frame = self.queue.get_nowait()
-            except queue.Empty:
-                return
-            if frame is not None:
-                self.discarded += 1
-
-    def finish(self) -> None:
-        """Stop reading; frames still queued are counted as discarded; consumers get END."""
-        if self._finished:
-            return
-        self._finished = True
-        self._halt.set()
-        self._drain()
-        self.join(timeout=5)
-        self._drain()
-        self.queue.put(self.END)
-
-    def get(self, timeout: float | None = None) -> Frame | None:
-        frame = self.queue.get(timeout=timeout)
-        if frame is None and self.error is not None:
-            if isinstance(self.error, PiflogError):
-                raise self.error
-            raise InputError(f"source {self.source.name}: reading failed: {self.error}")
-        return frame
 
 
 def log_frame(
@@ -400,7 +211,7 @@ def record_real(
     tell = tell or (lambda _text: None)
     by_trial: dict[int, Label] = {}
     if ask is None:
-        cuts = _cuts(plan, frames_per_trial, segments)
+        cuts = trial_cuts(plan, frames_per_trial, segments)
         by_trial = {label.trial: label for label in labels or ()}
         beyond = sorted(t for t in by_trial if t > len(cuts))
         if beyond:
@@ -426,7 +237,7 @@ def record_real(
         else WrenchStream(wrench, realtime=source.realtime, stall_s=wrench_stall_s)
     )
     with Recorder(path, session) as rec:
-        pump = _Pump(source, depth, None if stream is None else stream.set_origin)
+        pump = FramePump(source, depth, None if stream is None else stream.set_origin)
         if stream is not None:
             stream.start()
         pump.start()
@@ -449,10 +260,10 @@ def record_real(
             result.frames_dropped = pump.dropped
             result.frames_discarded = pump.discarded
     if stream is not None:
-        result.warnings.extend(_wrench_warnings(stream, result))
-    _check_counts(result)
-    _check_plan(result, plan, by_trial)
-    _check_markers(result)
+        result.warnings.extend(wrench_warnings(stream, result))
+    check_counts(result)
+    check_plan(result, plan, by_trial)
+    check_markers(result)
     return result
 
 
@@ -468,99 +279,9 @@ def check_source(source: FrameSource, detector: MarkerDetector) -> None:
         )
 
 
-def numbers(values: Sequence[int]) -> str:
-    """``1-3, 5, 7-8``: sorted integers with their runs joined."""
-    runs: list[list[int]] = []
-    for v in sorted(values):
-        if runs and v == runs[-1][-1] + 1:
-            runs[-1].append(v)
-        else:
-            runs.append([v])
-    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else f"{r[0]}" for r in runs)
-
-
-def _wrench_warnings(stream: WrenchStream, result: RealSessionResult) -> list[str]:
-    """What the stream itself said (stopped, resumed), then its dropped and late samples."""
-    out = list(stream.warnings)
-    c = stream.counts()
-    accounted = c["logged"] + c["between_trials"] + c["late"]
-    if not result.interrupted and accounted != c["delivered"]:
-        out.append(
-            f"wrench sample count: the source delivered {c['delivered']}, {accounted} are "
-            "accounted for"
-        )
-    if c["dropped"]:
-        out.append(f"wrench: the source missed {c['dropped']} samples (gaps in its timestamps)")
-    if c["late"]:
-        out.append(
-            f"wrench: {c['late']} samples came after their trial had been closed (or out of "
-            "time order) and are not recorded"
-        )
-    return out
-
-
-def _check_plan(
-    result: RealSessionResult, plan: Sequence[PlannedTrial], labels: Mapping[int, Label]
-) -> None:
-    """Name the planned trials that were never begun (and the labels given for them), unless
-    the operator stopped the session."""
-    missing = list(range(len(result.trials) + 1, len(plan) + 1))
-    result.not_recorded = missing
-    result.labels_not_recorded = sorted(t for t in labels if t in missing)
-    if not missing or result.interrupted:
-        return
-    why = "the source ended" if result.source_ended else "the cuts end"
-    sets = sorted({str(plan[i - 1].params) for i in missing})
-    shown = "; ".join(sets[:4]) + ("; ..." if len(sets) > 4 else "")
-    label_note = (
-        f"; their labels (trials {numbers(result.labels_not_recorded)}) are not recorded either"
-        if result.labels_not_recorded
-        else ""
-    )
-    result.warnings.append(
-        f"{why} after {len(result.trials)} of the plan's {len(plan)} trials: trials "
-        f"{numbers(missing)} ({shown}) were not recorded{label_note}"
-    )
-
-
-def _check_markers(result: RealSessionResult) -> None:
-    """Warn about trials in which no marker was seen (a wrong markers file, dictionary or
-    size, a covered camera): one line for the session when none was seen at all."""
-    if result.frames_logged and not result.frames_with_markers:
-        result.warnings.append(
-            f"no marker seen in any of the {result.frames_logged} frames logged: check the "
-            "markers file (dictionary, ids) against the printed markers, and the camera's view"
-        )
-        return
-    blind = [t for t in result.trials if t.frames and not t.frames_with_markers]
-    for t in blind:
-        result.warnings.append(f"trial {t.trial}: no marker seen in its {t.frames} frames")
-
-
-def _cuts(
-    plan: Sequence[PlannedTrial],
-    frames_per_trial: int | None,
-    segments: Sequence[tuple[int, int]] | None,
-) -> list[tuple[int, int]]:
-    if (frames_per_trial is None) == (segments is None):
-        raise InputError(
-            "without prompts, trials are cut by a number of frames per trial or by segments "
-            "(one of them)"
-        )
-    if segments is not None:
-        if len(segments) > len(plan):
-            raise InputError(f"segments: {len(segments)} trials, the plan has {len(plan)}")
-        return list(segments)
-    assert frames_per_trial is not None
-    if frames_per_trial < 1:
-        raise InputError(f"frames per trial {frames_per_trial}: expected an integer >= 1")
-    n = frames_per_trial
-    return [(i * n, i * n + n - 1) for i in range(len(plan))]
-
-
 def _scripted(
     rec: Recorder,
-    pump: _Pump,
+    pump: FramePump,
     detector: MarkerDetector,
     plan: Sequence[PlannedTrial],
     cuts: Sequence[tuple[int, int]],
@@ -650,7 +371,7 @@ class _Live:
 
     def __init__(
         self,
-        pump: _Pump,
+        pump: FramePump,
         detector: MarkerDetector,
         result: RealSessionResult,
         live: LiveObserver | None,
@@ -716,7 +437,7 @@ class _Live:
 
 def _interactive(
     rec: Recorder,
-    pump: _Pump,
+    pump: FramePump,
     detector: MarkerDetector,
     plan: Sequence[PlannedTrial],
     ask: Ask,
@@ -795,27 +516,3 @@ def _interactive(
             trial.close()
         pump.finish()
         live.join()
-
-
-def _check_counts(result: RealSessionResult) -> None:
-    accounted = (
-        result.frames_logged + result.frames_idle + result.frames_dropped + result.frames_discarded
-    )
-    if not result.interrupted and accounted != result.frames_read:
-        result.warnings.append(
-            f"frame count: the source delivered {result.frames_read} frames, "
-            f"{accounted} are accounted for"
-        )
-    if result.frames_dropped:
-        result.warnings.append(
-            f"{result.frames_dropped} frames dropped: detection fell behind the source rate"
-        )
-    if (
-        result.source_ended
-        and result.source_frame_count is not None
-        and result.frames_read != result.source_frame_count
-    ):
-        result.warnings.append(
-            f"frame count: the source announced {result.source_frame_count} frames and "
-            f"delivered {result.frames_read}"
-        )

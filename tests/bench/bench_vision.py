@@ -25,7 +25,8 @@ import numpy as np
 from piflog.model import ActionParams
 from piflog.recording import SessionInfo, open_dataset
 from piflog.scene import MarkerConfig
-from piflog.sessions.real import PlannedTrial, record_real
+from piflog.sessions.plan import PlannedTrial
+from piflog.sessions.real import record_real
 from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.vision.sources import VideoSource
 from piflog.vision.synthetic import default_intrinsics, random_scene, render

@@ -31,7 +31,9 @@ from bench_vision import CONFIG, K, make_video, thread_cpu_s
 from piflog.model import ActionParams
 from piflog.recording import SessionInfo, open_dataset
 from piflog.recording import channels as ch
-from piflog.sessions.real import PlannedTrial, RealSessionResult, record_real
+from piflog.sessions.accounting import RealSessionResult
+from piflog.sessions.plan import PlannedTrial
+from piflog.sessions.real import record_real
 from piflog.sessions.wrench_sources import CsvWrenchSource
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource
