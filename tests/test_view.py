@@ -299,7 +299,7 @@ def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     """The replay's read of a trial (its time window, REPLAY_TOPICS) fetches a few chunks of a
     file of many (tests/bench/bench_view.py measures it on 2925 trials)."""
     from piflog.recording.mcapio import ReadStats, iter_indexed, read_summary
-    from piflog.viz.trial import REPLAY_TOPICS, read_trial
+    from piflog.viz.trial_data import REPLAY_TOPICS, read_trial
 
     path = write_recording(tmp_path / "many.mcap", Grid.parse("x=-30:30:5,phi=0|4|8"), frames=2)
     ds = open_dataset(path)

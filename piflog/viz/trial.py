@@ -1,4 +1,5 @@
-"""One recorded trial as Rerun data: what `piflog view` shows of it.
+"""One recorded trial as Rerun data: what `piflog view` shows of it, drawn from the trial as
+:mod:`piflog.viz.trial_data` gathers it through the reader.
 
 Every trial gets an entity subtree of its own, ``/trials/<tag>/...`` (see :class:`TrialPaths`),
 so several trials sit in one ``.rrd`` side by side. Data carry two timelines:
@@ -33,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,9 +45,9 @@ import rerun as rr
 from piflog.analysis.displacement import DETECTIONS, GROUND_TRUTH, MARKER, series_from_poses
 from piflog.colors import rgb8
 from piflog.model import FORCE_LIMIT_N, CameraIntrinsics, OutcomeLabel
-from piflog.recording import channels as ch
 from piflog.recording.reader import Dataset
 from piflog.scene import SceneGeometry
+from piflog.viz.trial_data import Poses, TrialData, outside_calibration, read_trial, scene_geometry
 
 # --------------------------------------------------------------------------- entity layout
 
@@ -149,30 +150,6 @@ def phase_color(phase: str, index: int = 0) -> tuple[int, int, int]:
 # --------------------------------------------------------------------------- scene shapes
 
 
-def scene_geometry(scene: Mapping[str, Any] | None) -> tuple[SceneGeometry, bool]:
-    """The simulated geometry a session's scene record describes, and whether the record had
-    any of it (False: :class:`SceneGeometry`'s defaults, e.g. for a real session).
-
-    The record is ``SceneGeometry.to_dict()`` itself or holds it under ``"geometry"``; fields
-    this version does not know are ignored, so an older or newer record still draws.
-    """
-    if not scene:
-        return SceneGeometry(), False
-    nested = scene.get("geometry")
-    source: Mapping[str, Any] = nested if isinstance(nested, Mapping) else scene
-    known = {f.name for f in fields(SceneGeometry)}
-    values: dict[str, Any] = {
-        k: v for k, v in source.items() if k in known and isinstance(v, int | float)
-    }
-    if not values:
-        return SceneGeometry(), False
-    try:
-        geometry = SceneGeometry(**values)
-    except TypeError:
-        return SceneGeometry(), False
-    return (SceneGeometry(), False) if geometry.problems() else (geometry, True)
-
-
 def _log_bodies(rec: rr.RecordingStream, scene: str, geo: SceneGeometry) -> None:
     """Static primitives in each body's own frame (the simulator's frames, see
     ``piflog/scene.py``): crate at its bounding-box centre, hole at the centre of its top
@@ -241,96 +218,6 @@ def _log_bodies(rec: rr.RecordingStream, scene: str, geo: SceneGeometry) -> None
     )
 
 
-# --------------------------------------------------------------------------- what a trial holds
-
-
-@dataclass
-class _Poses:
-    """Poses of one frame over time (columns)."""
-
-    t_ns: list[int] = field(default_factory=list)
-    translation: list[tuple[float, float, float]] = field(default_factory=list)
-    quaternion: list[tuple[float, float, float, float]] = field(default_factory=list)
-
-
-@dataclass
-class TrialData:
-    """One trial's messages, gathered by channel (the read is one pass in log-time order)."""
-
-    start: dict[str, Any]
-    outcome: dict[str, Any] | None
-    image_t_ns: list[int] = field(default_factory=list)
-    image_blobs: list[bytes] = field(default_factory=list)
-    image_media: list[str] = field(default_factory=list)
-    detections: list[dict[str, Any]] = field(default_factory=list)
-    world: dict[str, _Poses] = field(default_factory=dict)
-    markers: dict[str, _Poses] = field(default_factory=dict)
-    forces: list[dict[str, Any]] = field(default_factory=list)
-    wrench: list[dict[str, Any]] = field(default_factory=list)
-    phases: list[dict[str, Any]] = field(default_factory=list)
-    calibration: CameraIntrinsics | None = None
-    messages: int = 0
-
-
-_MEDIA_TYPES = {"jpeg": "image/jpeg", "jpg": "image/jpeg", "png": "image/png"}
-
-#: What a replay reads of a trial (servo steps are not drawn).
-REPLAY_TOPICS: tuple[str, ...] = (
-    ch.TRIAL_START.topic,
-    ch.OUTCOME.topic,
-    ch.PHASE.topic,
-    ch.CONTACT_FORCE.topic,
-    ch.WRENCH.topic,
-    ch.MARKER_DETECTIONS.topic,
-    ch.CAMERA_IMAGE.topic,
-    ch.CAMERA_CALIBRATION.topic,
-    ch.MARKER_POSES.topic,
-    ch.WORLD_TF.topic,
-)
-
-
-def _add_transforms(target: dict[str, _Poses], msg: Any, fallback_ns: int) -> None:
-    for tf in msg.transforms:
-        poses = target.setdefault(tf.child_frame_id, _Poses())
-        stamp = tf.timestamp.seconds * 1_000_000_000 + tf.timestamp.nanos
-        poses.t_ns.append(stamp or fallback_ns)
-        t, r = tf.translation, tf.rotation
-        poses.translation.append((t.x, t.y, t.z))
-        poses.quaternion.append((r.x, r.y, r.z, r.w))
-
-
-def _intrinsics(cal: Any) -> CameraIntrinsics:
-    """From a ``foxglove.CameraCalibration``."""
-    return CameraIntrinsics(width=cal.width, height=cal.height, k=tuple(cal.K), d=tuple(cal.D))
-
-
-def read_trial(ds: Dataset, file: str, trial: int) -> TrialData:
-    """Gather one trial's messages: only its chunks are read (time window + topics)."""
-    start, outcome = ds.trial_index(file, trial)
-    data = TrialData(start=start, outcome=outcome)
-    for msg in ds.messages(file, trial, REPLAY_TOPICS):
-        data.messages += 1
-        if msg.topic == ch.CAMERA_IMAGE.topic:
-            data.image_t_ns.append(msg.log_time_ns)
-            data.image_blobs.append(bytes(msg.data.data))
-            data.image_media.append(_MEDIA_TYPES.get(msg.data.format.lower(), "image/jpeg"))
-        elif msg.topic == ch.WORLD_TF.topic:
-            _add_transforms(data.world, msg.data, msg.log_time_ns)
-        elif msg.topic == ch.MARKER_POSES.topic:
-            _add_transforms(data.markers, msg.data, msg.log_time_ns)
-        elif msg.topic == ch.CONTACT_FORCE.topic:
-            data.forces.append(msg.data)
-        elif msg.topic == ch.WRENCH.topic:
-            data.wrench.append(msg.data)
-        elif msg.topic == ch.MARKER_DETECTIONS.topic:
-            data.detections.append(msg.data)
-        elif msg.topic == ch.PHASE.topic:
-            data.phases.append(msg.data)
-        elif msg.topic == ch.CAMERA_CALIBRATION.topic:
-            data.calibration = _intrinsics(msg.data)
-    return data
-
-
 # --------------------------------------------------------------------------- logging
 
 
@@ -347,7 +234,7 @@ def _set_time(rec: rr.RecordingStream, t_ns: int, start_ns: int) -> None:
     rec.set_time("log_time", timestamp=np.datetime64(int(t_ns), "ns"))
 
 
-def _log_poses(rec: rr.RecordingStream, entity: str, poses: _Poses, start_ns: int) -> None:
+def _log_poses(rec: rr.RecordingStream, entity: str, poses: Poses, start_ns: int) -> None:
     order = np.argsort(np.asarray(poses.t_ns, dtype=np.int64), kind="stable")
     t = np.asarray(poses.t_ns, dtype=np.int64)[order]
     rec.send_columns(
@@ -521,7 +408,7 @@ def _log_forces(
     measured = _log_wrench(rec, paths, data, index, prefix)
     if not times and not measured:
         return  # no force at all (a real trial without a wrench): no curves, no limit line
-    end_ns = _end_ns(data)
+    end_ns = data.end_ns()
     rec.log(
         f"{paths.force}/limit",
         rr.SeriesLines(colors=[LIMIT_COLOR], names=[f"{FORCE_LIMIT_N:g} N limit"], widths=[1.5]),
@@ -575,14 +462,6 @@ def _log_wrench(
             columns=rr.Scalars.columns(scalars=values[order]),
         )
     return True
-
-
-def _end_ns(data: TrialData) -> int:
-    if data.outcome is not None:
-        return int(data.outcome["end_ns"])
-    candidates = [int(data.start["start_ns"]) + 1, *data.image_t_ns]
-    candidates += [int(p["end_ns"]) for p in data.phases]
-    return max(candidates)
 
 
 def _log_phases(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> None:
@@ -703,7 +582,7 @@ def outcome_markdown(
         f"| crate displacement | {_fmt(o.get('crate_disp_mm'), ' mm', 2)} |",
         f"| crate rotation | {_fmt(o.get('crate_rot_deg'), '°', 2)} |",
         f"| reason | {o.get('reason') or '–'} |",
-        f"| duration | {_fmt((_end_ns(data) - int(s['start_ns'])) / 1e9, ' s', 2)} |",
+        f"| duration | {_fmt((data.end_ns() - int(s['start_ns'])) / 1e9, ' s', 2)} |",
         f"| frames | {len(data.image_blobs)} |",
     ]
     noise = s.get("perturbation")
@@ -765,9 +644,7 @@ def log_trial(
     geo, from_record = scene_geometry(session.get("scene"))
     camera = CameraIntrinsics.from_dict(session["camera"]) if session.get("camera") else None
     if camera is None and data.calibration is None:
-        # a calibration logged outside any trial (trial 0): only its table chunks are read
-        for msg in ds.messages(file, 0, [ch.CAMERA_CALIBRATION.topic]):
-            data.calibration = _intrinsics(msg.data)
+        data.calibration = outside_calibration(ds, file)
     _log_scene(rec, paths, data, geo)
     _log_camera(rec, paths, data, camera)
     _log_forces(rec, paths, data, index, series_prefix)

@@ -27,7 +27,7 @@ from piflog.model import Grid
 from piflog.recording.mcapio import ReadStats, iter_indexed, read_summary
 from piflog.recording.reader import open_dataset
 from piflog.viz.replay import select_trials, write_view
-from piflog.viz.trial import REPLAY_TOPICS
+from piflog.viz.trial_data import REPLAY_TOPICS
 
 FRAMES, STEPS, FORCE_SAMPLES = 4, 30, 300
 
