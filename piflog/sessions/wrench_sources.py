@@ -334,8 +334,9 @@ class CsvWrenchSource:
 
 
 def open_wrench(spec: str, *, clock: Clock = "unix") -> RtdeSource | CsvWrenchSource:
-    """``--wrench SRC``: ``rtde:HOST[:FREQ]`` or ``csv:FILE`` (``clock``: what a CSV's ``t_s``
-    counts on, see the module docstring)."""
+    """The source a spec names: ``rtde:HOST[:FREQ]`` or ``csv:FILE`` (``clock``: what a CSV's
+    ``t_s`` counts on, see the module docstring). Its errors start ``wrench``: the CLI puts its
+    option's dashes before them."""
     scheme, sep, rest = spec.strip().partition(":")
     expected = "expected rtde:HOST[:FREQ] or csv:FILE"
     if not sep or not rest:
