@@ -19,7 +19,7 @@ from synthetic_markers import default_intrinsics, random_scene, render
 
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig
-from piflog.sessions.real import read_plan
+from piflog.sessions.plan import read_plan
 from piflog.vision.calibration import write_ros_yaml
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -299,7 +299,7 @@ def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     """The replay's read of a trial (its time window, REPLAY_TOPICS) fetches a few chunks of a
     file of many (tests/bench/bench_view.py measures it on 2925 trials)."""
     from piflog.recording.mcapio import ReadStats, open_reader
-    from piflog.viz.trial import REPLAY_TOPICS, read_trial
+    from piflog.viz.trial_data import REPLAY_TOPICS, read_trial
 
     path = write_recording(tmp_path / "many.mcap", Grid.parse("x=-30:30:5,phi=0|4|8"), frames=2)
     ds = open_dataset(path)
@@ -415,7 +415,7 @@ def test_view_real_trial_shows_its_measured_wrench_with_the_limit(tmp_path: Path
 
     from piflog.model import ActionParams, TrialOutcome
     from piflog.recording import Recorder, SessionInfo
-    from piflog.sessions.wrench import WrenchSeries, record_wrench, suggest_label
+    from piflog.sessions.wrench_record import WrenchSeries, record_wrench, suggest_label
 
     path = tmp_path / "real.mcap"
     n = 400  # 0.8 s at 500 Hz, a 40 N press in the middle
