@@ -383,7 +383,7 @@ def test_spawn_without_a_display_says_so_and_writes_nothing(recording: Path, run
     r = subprocess.run(
         [sys.executable, "-m", "piflog.cli.main", "view", str(recording), "--trial", "2",
          "--spawn"],
-        capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[1],
+        capture_output=True, text=True, env=env, cwd=Path(__file__).resolve().parents[2],
     )  # fmt: skip
     assert r.returncode == 2 and "opened" not in r.stdout
     assert r.stderr.strip().startswith("piflog: error: --spawn: no display")

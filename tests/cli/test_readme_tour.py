@@ -16,7 +16,7 @@ import pytest
 
 from piflog.recording import open_dataset
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMALL_GRID = "x=0|10,phi=4"  # holds the README's x=0,phi=4; 2 cells, 4 trials with --reps 2
 
 

@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 
 from piflog.recording import open_dataset
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.slow

@@ -80,7 +80,7 @@ def test_servo_then_action_recorded_in_one_trial(scene, tmp_path):
     assert start == servo.start_ns
     steps = [m.data for m in ds.messages(path, 1, ["/piflog/servo"])]
     assert len(steps) == servo.iterations and steps[-1]["converged"] and not steps[0]["converged"]
-    schemas = Path(__file__).resolve().parents[1] / "schemas"
+    schemas = Path(__file__).resolve().parents[2] / "schemas"
     schema = json.loads((schemas / "ServoStep.json").read_text())
     for message in steps:
         jsonschema.validate(message, schema)

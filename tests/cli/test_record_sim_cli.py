@@ -11,7 +11,7 @@ from pathlib import Path
 
 from piflog.recording import open_dataset
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ONE_CELL = ["record", "sim", "--grid", "x=0,phi=4", "--reps", "1", "--seed", "2", "--workers", "1"]
 
 

@@ -23,7 +23,7 @@ from piflog.recording import (
 )
 from piflog.recording.labels import read_sidecar
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def digest(path: Path) -> str:

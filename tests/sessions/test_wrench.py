@@ -41,7 +41,7 @@ from piflog.vision.calibration import write_ros_yaml
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 K = default_intrinsics()
 CONFIG = MarkerConfig()
 FPS = 30

@@ -33,7 +33,7 @@ from piflog.recording.mcapio import chunk_topics, open_reader, read_summary
 from piflog.recording.reader import TRIAL_SCHEMA, iter_file
 from piflog.scene import NoiseModel
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TRIAL_TOPICS = {
     ch.TRIAL_START.topic,
     ch.CAMERA_IMAGE.topic,
@@ -146,7 +146,8 @@ def test_every_json_message_validates_against_its_schema_file(tmp_path):
         validators[name].validate(json.loads(raw.data))
         seen.add(raw.topic)
     # labels and learning rounds have files of their own (the sidecar, a learning run's
-    # rounds-NNN.mcap): tests/test_labels.py and tests/test_learn_cli.py validate those
+    # rounds-NNN.mcap): tests/recording/test_labels.py and tests/cli/test_learn_cli.py
+    # validate those
     own_files = (ch.LABEL, ch.LEARN_ROUND)
     assert seen == {c.topic for c in ch.ALL if c.is_json and c not in own_files}
 
@@ -442,7 +443,7 @@ def test_fsync_runs_at_most_about_once_a_second(tmp_path):
         [*strace, sys.executable, "-c", FSYNC_SCRIPT, str(tmp_path / "s.mcap")],
         capture_output=True,
         text=True,
-        cwd=Path(__file__).parent,
+        cwd=Path(__file__).parents[1],
         timeout=300,
     )
     if r.returncode != 0 and "ptrace" in r.stderr:

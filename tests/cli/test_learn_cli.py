@@ -18,7 +18,7 @@ from piflog.learn.run import read_rounds
 from piflog.recording import open_dataset
 from piflog.recording.channels import json_schema
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 GRID = "x=-5:5:5,phi=-40:-28:4"  # 3 x 4 cells around the best region
 COLUMNS = ["key", "x_mm", "phi_deg", "rep", "seed", "success", "d", "max_contact_force_n",
            "start_ns"]  # fmt: skip

@@ -22,7 +22,7 @@ from piflog.scene import MarkerConfig
 from piflog.sessions.plan import read_plan
 from piflog.vision.calibration import write_ros_yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 K = default_intrinsics()
 CONFIG = MarkerConfig()
 

@@ -25,7 +25,7 @@ from piflog.recording.doctor import check_recording, recover_recording
 from piflog.recording.labels import read_sidecar
 from piflog.recording.mcapio import MAX_CHUNK_BYTES, chunk_topics, open_reader
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def piflog(capsys, *args: str) -> tuple[int, str, str]:

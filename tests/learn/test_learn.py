@@ -20,7 +20,7 @@ from piflog.learn.landscape import Landscape, bernoulli_runner, synthetic
 from piflog.learn.learner import initial_design
 from piflog.model import ActionParams, Grid
 
-SCHEMAS = Path(__file__).parents[1] / "schemas"
+SCHEMAS = Path(__file__).parents[2] / "schemas"
 ROUND_SCHEMA = json.loads((SCHEMAS / "LearnRound.json").read_text())
 
 #: The tests' grid: the paper's x values and every other phi value (13 x 23 cells), with a
@@ -282,7 +282,7 @@ def test_results_it_did_not_ask_for_are_refused() -> None:
 def test_the_learner_imports_only_core_and_analysis() -> None:
     """The learner's modules are numbers only; run.py, which drives them on the simulator's
     workers, sits above sim (tests/test_layers.py holds the layers of the whole package)."""
-    folder = Path(__file__).parents[1] / "piflog" / "learn"
+    folder = Path(__file__).parents[2] / "piflog" / "learn"
     allowed = ("piflog.learn", "piflog.model", "piflog.errors", "piflog.analysis")
     for source in (f for f in folder.glob("*.py") if f.name != "run.py"):
         for node in ast.walk(ast.parse(source.read_text())):

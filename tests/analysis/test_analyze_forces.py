@@ -20,7 +20,7 @@ from piflog.analysis.run import analyze
 from piflog.model import Grid
 from piflog.recording import open_dataset
 
-SCHEMA = json.loads((Path(__file__).parents[1] / "schemas" / "AnalysisSummary.json").read_text())
+SCHEMA = json.loads((Path(__file__).parents[2] / "schemas" / "AnalysisSummary.json").read_text())
 GRID = Grid.parse("x=-20:15:5,phi=-44:24:4")
 REAL_SETS = [(3.5, 5.0, 5), (-10.0, -30.0, 4), (10.0, -30.0, 1), (-15.0, 20.0, 0), (0, -10, 2)]
 

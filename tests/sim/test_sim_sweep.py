@@ -27,7 +27,7 @@ from piflog.scene import MarkerConfig, NoiseModel, SceneConfig
 from piflog.sim.sweep import ShardScheduler, SweepConfig, batches, plan_trials, run_sweep
 from piflog.sim.trial import TRIAL_SLOT_NS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GRID = "x=-10:10:5,phi=-20:20:10"  # 5 x 5 cells
 REPS = 2
 SEED = 11
