@@ -516,10 +516,7 @@ def run_sweep(
         t0 = time.perf_counter()
         n_workers = max(1, min(n_workers, len(todo))) if todo else n_workers
         if todo and not flag.is_set():
-            if backend == "ray":
-                run_on_ray(config, todo, folder, n_workers, first_shard, collect, flag)
-            else:
-                run_local(config, todo, folder, n_workers, first_shard, collect, flag)
+            run_trials(config, todo, folder, n_workers, first_shard, collect, flag, backend)
         elapsed = time.perf_counter() - t0
     if created and folder is not None and not existing_shards(folder):
         # stopped before a worker opened its shard: nothing was recorded, leave nothing behind
@@ -548,7 +545,7 @@ def run_sweep(
     )
 
 
-def run_on_ray(
+def run_trials(
     config: SweepConfig,
     todo: Sequence[TrialSpec],
     folder: Path | None,
@@ -556,8 +553,12 @@ def run_on_ray(
     first_shard: int,
     collect: Callable[[dict[str, Any]], None],
     stop: StopFlag,
+    backend: str = "local",
 ) -> None:
-    """The local backend's scheduling (:class:`ShardScheduler`) on Ray actors."""
+    """Run the trials ``todo`` on ``workers`` worker processes (``backend`` "local") or Ray
+    actors ("ray"), into shards numbered from ``first_shard`` in ``folder`` (None, or
+    ``config.record`` False: nothing is written); ``collect(row)`` here after each. Any list
+    of trials will do (a benchmark's points), not only a sweep's plan."""
     scheduler = ShardScheduler(todo, workers, batch_size(config, len(todo), workers), first_shard)
 
     def on_rows(_worker: int, rows: list[dict[str, Any]]) -> None:
@@ -565,31 +566,10 @@ def run_on_ray(
             collect(row)
 
     make_worker = functools.partial(SweepWorker, config, folder)
-    serve_on_ray(make_worker, workers, scheduler.next_task, on_rows, stop)
-
-
-def run_local(
-    config: SweepConfig,
-    todo: Sequence[TrialSpec],
-    folder: Path | None,
-    workers: int,
-    first_shard: int,
-    collect: Callable[[dict[str, Any]], None],
-    stop: StopFlag,
-) -> None:
-    """Run the trials ``todo`` on ``workers`` worker processes, into shards numbered from
-    ``first_shard`` in ``folder`` (None, or ``config.record`` False: nothing is written);
-    ``collect(row)`` here after each. Any list of trials will do (a benchmark's points), not
-    only a sweep's plan."""
-    scheduler = ShardScheduler(todo, workers, batch_size(config, len(todo), workers), first_shard)
-    out = folder if config.record else None
-
-    def on_rows(_worker: int, rows: list[dict[str, Any]]) -> None:
-        for row in rows:
-            collect(row)
-
-    pool = WorkerPool(lambda: SweepWorker(config, out), workers, stop)
-    pool.run(scheduler.next_task, on_rows)
+    if backend == "ray":
+        serve_on_ray(make_worker, workers, scheduler.next_task, on_rows, stop)
+    else:
+        WorkerPool(make_worker, workers, stop).run(scheduler.next_task, on_rows)
 
 
 def batch_size(config: SweepConfig, trials: int, workers: int) -> int:

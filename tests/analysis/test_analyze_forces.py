@@ -70,7 +70,10 @@ def test_measured_forces_against_the_simulation(recordings: Path, run_cli) -> No
     # near 160 N measured, swap under the noise: rho 0.9 of 5 sets)
     agreement = forces["agreement"]["all"]
     assert agreement["n_sets"] == 5 and agreement["rho"] >= 0.9 - 1e-9
-    assert agreement["p_value"] < 0.05
+    # exact p of 5 sets: 10 of the 120 pairings rank as far from 0 as rho 0.9 (scipy's t
+    # approximation said 0.037 here); a perfect ranking would have 2/120
+    assert agreement["p_method"] == "exact" and agreement["caution"] is None
+    assert agreement["p_value"] == pytest.approx(10 / 120 if agreement["rho"] < 1 else 2 / 120)
     assert forces["agreement"]["blind"] is None
     # failed sets press harder and move the crate more: displacement tracks the force
     disp = forces["displacement_vs_force"]["translation"]

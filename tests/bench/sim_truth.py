@@ -31,7 +31,7 @@ import numpy as np
 from piflog.model import ActionParams, Grid
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag
-from piflog.sim.sweep import SweepConfig, plan_trials, run_local
+from piflog.sim.sweep import SweepConfig, plan_trials, run_trials
 
 CACHE = Path(__file__).parent / "data" / "sim_truth.json"
 GRID_REPS = 40
@@ -74,7 +74,7 @@ def run_rows(
     )
     # a grid spans every x-phi combination: run only the points asked for
     plan = [s for s in plan_trials(config) if (s.params.x_mm, s.params.phi_deg) in wanted]
-    run_local(config, plan, None, workers, 0, rows.append, StopFlag())
+    run_trials(config, plan, None, workers, 0, rows.append, StopFlag())
     return rows
 
 
