@@ -33,6 +33,7 @@ from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
 from piflog.recording.mcapio import (
+    MAGIC,
     Damage,
     RawMessage,
     ReadStats,
@@ -307,6 +308,7 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
         ch.TRIAL_START.topic,
         ch.OUTCOME.topic,
     )
+    _refuse_unstarted(path)
     with open_reader(path) as rec:
         index = RecordingIndex(path=path, indexed=rec.indexed, summary=rec.summary)
         starts, outcomes, offsets = index.starts, index.outcomes, index.start_offsets
@@ -345,6 +347,22 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
     return index
 
 
+def _refuse_unstarted(path: Path) -> None:
+    """A file that holds no more than the start of the magic (a writer has just created it,
+    or it was cut right there) is a recording not begun, not a foreign file: unreadable, so a
+    folder of shards being recorded reads the others."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MAGIC) + 1)
+    except OSError:
+        return  # open_reader says what is wrong
+    if len(head) <= len(MAGIC) and MAGIC.startswith(head):
+        raise UnreadableRecordingError(
+            f"{path}: {len(head)} bytes, no record yet (a recording being created, or one cut "
+            "before its first record)"
+        )
+
+
 def _no_session(path: Path, index: RecordingIndex) -> NotARecordingError:
     """The error for a file without a readable session record: a labels sidecar, a damaged
     recording, or an MCAP file of some other program."""
@@ -355,6 +373,12 @@ def _no_session(path: Path, index: RecordingIndex) -> NotARecordingError:
             f"give {path.with_name(recording)}"
         )
     damage = [d for d in index.damage if d.kind != "summary"]
+    if not index.indexed and not damage and not index.undecodable:
+        # not closed, and no session record in what was written: one being created
+        return UnreadableRecordingError(
+            f"{path}: no piflog session record yet (a recording being created, or one cut "
+            "before its session record)"
+        )
     if damage or index.undecodable:
         at = f"at byte {damage[0].offset}: {damage[0].problem}" if damage else "undecodable"
         return UnreadableRecordingError(

@@ -372,3 +372,41 @@ def test_two_files_records_in_one_reuse_channel_ids(tmp_path):
     assert not check_recording(out).damaged
     sidecar_path(rec).unlink()  # compare the recordings' own tables
     assert table_without_file(out).equals(table_without_file(rec))
+
+
+@pytest.mark.parametrize("start", [b"", b"\x89MC", b"\x89MCAP0\r\n"])
+def test_a_shard_just_created_leaves_its_folder_readable(tmp_path, capsys, start) -> None:
+    """A sweep's folder read while a worker has only just created its next shard (empty, or
+    the magic half written): the other shards read, one warning names it; alone it is one
+    line and exit 2 (seen as a race of test_reading_while_a_sweep_records)."""
+    from recording_samples import write_recording
+
+    folder = tmp_path / "live"
+    folder.mkdir()
+    write_recording(folder / "shard-000.mcap", trials=3, images=0)
+    new = folder / "shard-001.mcap"
+    new.write_bytes(start)
+    ds = open_dataset(folder)
+    assert ds.trials().height == 3
+    (warning,) = [w for w in ds.warnings if "shard-001" in w]
+    assert f"{len(start)} bytes, no record yet (a recording being created" in warning
+    code, out, _ = piflog(capsys, "info", str(folder))
+    assert code == 0 and "3 trials" in out.replace("\n", " ")
+    code, _, err = piflog(capsys, "info", str(new))
+    assert code == 2 and err.count("\n") == 1 and "no record yet" in err and "Traceback" not in err
+
+
+def test_a_shard_before_its_session_record_leaves_its_folder_readable(tmp_path) -> None:
+    """The header written, the session record not yet: left out with a warning, not an error."""
+    from mcap.writer import Writer
+    from recording_samples import write_recording
+
+    folder = tmp_path / "live"
+    folder.mkdir()
+    write_recording(folder / "shard-000.mcap", trials=2, images=0)
+    with open(folder / "shard-001.mcap", "wb") as f:
+        Writer(f).start(profile="", library="piflog")  # never finished: no footer
+    ds = open_dataset(folder)
+    assert ds.trials().height == 2
+    (warning,) = [w for w in ds.warnings if "shard-001" in w]
+    assert "no piflog session record yet (a recording being created" in warning
