@@ -105,21 +105,20 @@ def test_imports_go_down_the_layers(module: str) -> None:
     assert not wrong, f"{module} ({own}) imports {', '.join(wrong)}"
 
 
-def test_the_core_needs_no_heavy_library() -> None:
+@pytest.mark.parametrize(
+    ("which", "forbidden"),
+    [
+        ("core", HEAVY),  # the core needs no heavy library
+        ("analysis", DRAWING),  # analysis computes; viz draws and outputs write, above it
+    ],
+)
+def test_a_layer_stays_off_the_libraries_it_must_not_need(
+    which: str, forbidden: tuple[str, ...]
+) -> None:
     for module, path in MODULES.items():
-        if layer(module) != "core":
-            continue
-        heavy = sorted(m for m in imports_of(module, path) if m.startswith(HEAVY))
-        assert not heavy, f"{module} (core) imports {heavy}"
-
-
-def test_analysis_returns_numbers_and_draws_nothing() -> None:
-    """Analysis computes; viz draws and outputs write (rrd, PNG), both above it."""
-    for module, path in MODULES.items():
-        if layer(module) != "analysis":
-            continue
-        drawing = sorted(m for m in imports_of(module, path) if m.startswith(DRAWING))
-        assert not drawing, f"{module} (analysis) imports {drawing}"
+        if layer(module) == which:
+            found = sorted(m for m in imports_of(module, path) if m.startswith(forbidden))
+            assert not found, f"{module} ({which}) imports {found}"
 
 
 def test_the_import_graph_has_no_cycle() -> None:

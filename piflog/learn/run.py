@@ -31,7 +31,6 @@ Layer: above sim and analysis (it drives the simulator; its learner is built on 
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import os
 import re
@@ -52,16 +51,15 @@ from piflog.recording import Recorder, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.session import encode_json
 from piflog.scene import SceneConfig
-from piflog.sim.pool import StopFlag, WorkerPool, catch_stop_signals
-from piflog.sim.ray_backend import serve_on_ray
+from piflog.sim.pool import StopFlag, catch_stop_signals
 from piflog.sim.sweep import (
     LEARN_FORMAT,
     ShardTask,
     SweepConfig,
-    SweepWorker,
     check_new_out_dir,
     clock_origin,
     existing_shards,
+    serve_workers,
     trial_spec,
 )
 from piflog.sim.trial import TRIAL_SLOT_NS, TrialSpec
@@ -348,13 +346,8 @@ def run_learning(
             )  # fmt: skip
             driver.start()
             if driver.queue and not flag.is_set():
-                if backend == "ray":
-                    make_worker = functools.partial(SweepWorker, config, folder)
-                    serve_on_ray(make_worker, n_workers, driver.next_task, driver.on_result,
-                                 flag)  # fmt: skip
-                else:
-                    pool = WorkerPool(lambda: SweepWorker(config, folder), n_workers, flag)
-                    pool.run(driver.next_task, driver.on_result)
+                serve_workers(config, folder, n_workers, driver.next_task, driver.on_result,
+                              flag, backend)  # fmt: skip
     result = learner.result()
     if learner.done:
         _write_result(folder / RESULT_FILE, result)

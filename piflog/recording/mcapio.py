@@ -66,6 +66,11 @@ MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 512 * 1024 * 1024
 
 
+class UnreadableRecordingError(NotARecordingError):
+    """A file of which nothing can be read as a piflog recording: damaged beyond reading, or
+    not begun (a writer has only just created it)."""
+
+
 class DamageError(PiflogError):
     """Bytes of a recording that cannot be read: a CRC mismatch, a record cut short or running
     past its chunk, a decompression error. The reader turns it into a :class:`Damage`."""
@@ -169,16 +174,25 @@ class ChunkRead:
 
 def check_magic(path: Path) -> None:
     """Raise :class:`NotARecordingError` unless ``path`` is a readable MCAP file: its leading
-    magic, or (when that is damaged) its closing magic."""
+    magic, or (when that is damaged) its closing magic; :class:`UnreadableRecordingError` for
+    one that holds no more than the start of the magic."""
     if not path.exists():
         raise NotARecordingError(f"{path}: no such file")
     if not path.is_file():
         raise NotARecordingError(f"{path}: not a file (expected an .mcap recording)")
     try:
         with open(path, "rb") as f:
-            head = f.read(len(MAGIC))
+            start = f.read(len(MAGIC) + 1)
     except OSError as exc:
         raise NotARecordingError(f"{path}: cannot read: {exc.strerror}") from None
+    if len(start) <= len(MAGIC) and MAGIC.startswith(start):
+        # no more than the start of the magic: a recording not begun, not a foreign file
+        # (unreadable, so a folder of shards being recorded reads the others)
+        raise UnreadableRecordingError(
+            f"{path}: {len(start)} bytes, no record yet (a recording being created, or one cut "
+            "before its first record)"
+        )
+    head = start[: len(MAGIC)]
     if head != MAGIC and not (_magic_like(head) and has_footer(path)):
         raise NotARecordingError(f"{path}: not an MCAP file (expected an .mcap recording)")
 

@@ -33,11 +33,11 @@ from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
 from piflog.recording.mcapio import (
-    MAGIC,
     Damage,
     RawMessage,
     ReadStats,
     ScanReport,
+    UnreadableRecordingError,
     open_reader,
 )
 from piflog.recording.session import SESSION_METADATA, session_from_copy
@@ -101,10 +101,6 @@ class DecodedMessage:
     log_time_ns: int
     trial: int
     data: Any
-
-
-class UnreadableRecordingError(NotARecordingError):
-    """A file so damaged that nothing of it can be read as a piflog recording."""
 
 
 class Undecodable(PiflogError):
@@ -308,7 +304,6 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
         ch.TRIAL_START.topic,
         ch.OUTCOME.topic,
     )
-    _refuse_unstarted(path)
     with open_reader(path) as rec:
         index = RecordingIndex(path=path, indexed=rec.indexed, summary=rec.summary)
         starts, outcomes, offsets = index.starts, index.outcomes, index.start_offsets
@@ -345,22 +340,6 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
             f"{damaged[0].offset}: {damaged[0].problem})"
         )
     return index
-
-
-def _refuse_unstarted(path: Path) -> None:
-    """A file that holds no more than the start of the magic (a writer has just created it,
-    or it was cut right there) is a recording not begun, not a foreign file: unreadable, so a
-    folder of shards being recorded reads the others."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(len(MAGIC) + 1)
-    except OSError:
-        return  # open_reader says what is wrong
-    if len(head) <= len(MAGIC) and MAGIC.startswith(head):
-        raise UnreadableRecordingError(
-            f"{path}: {len(head)} bytes, no record yet (a recording being created, or one cut "
-            "before its first record)"
-        )
 
 
 def _no_session(path: Path, index: RecordingIndex) -> NotARecordingError:

@@ -565,11 +565,26 @@ def run_trials(
         for row in rows:
             collect(row)
 
+    serve_workers(config, folder, workers, scheduler.next_task, on_rows, stop, backend)
+
+
+def serve_workers(
+    config: SweepConfig,
+    folder: Path | None,
+    workers: int,
+    next_task: Callable[[int], Any | None],
+    on_result: Callable[[int, Any], None],
+    stop: StopFlag,
+    backend: str = "local",
+) -> None:
+    """:meth:`WorkerPool.run` of ``workers`` sweep workers (:class:`SweepWorker`, writing into
+    ``folder``) on worker processes (``backend`` "local") or Ray actors ("ray"): the one place
+    a sweep or a learning run starts its workers."""
     make_worker = functools.partial(SweepWorker, config, folder)
     if backend == "ray":
-        serve_on_ray(make_worker, workers, scheduler.next_task, on_rows, stop)
+        serve_on_ray(make_worker, workers, next_task, on_result, stop)
     else:
-        WorkerPool(make_worker, workers, stop).run(scheduler.next_task, on_rows)
+        WorkerPool(make_worker, workers, stop).run(next_task, on_result)
 
 
 def batch_size(config: SweepConfig, trials: int, workers: int) -> int:
