@@ -24,6 +24,9 @@ PACE_S = 0.01
 #: A live source that delivers nothing for this long while a trial waits for it has stopped.
 STALL_S = 1.0
 
+#: ... and is still silent this much later (see :meth:`WrenchStream.take`).
+CONFIRM_S = 0.1
+
 
 @dataclass(frozen=True)
 class Taken:
@@ -175,21 +178,32 @@ class WrenchStream(threading.Thread):
         Everything up to ``end_ns`` leaves the buffer; later samples at or before it are
         late."""
         with self._cond:
+            # Silence counts from this wait's start too (a reading thread the machine starved
+            # before its first sample, or between trials, is not a stopped source), and is
+            # confirmed after a short wait: a machine that paused both threads wakes this one
+            # first as often as not, with the reader's samples about to arrive.
+            waiting_since = time.monotonic()
+            suspected: float | None = None
             while not (self.ended or (self._covered is not None and self._covered >= end_ns)):
-                silent = time.monotonic() - self._last_arrival
-                if self._stalled or silent > self.stall_s:
-                    if not self._stalled:
-                        self._stalled = True
-                        last = (
-                            "none yet"
-                            if self._latest is None
-                            else f"the last {_ago(self._latest, end_ns)} before this trial's end"
-                        )
-                        self.warnings.append(
-                            f"wrench source {self.source.name}: no sample for "
-                            f"{self.stall_s:g} s ({last}): it has stopped; the trials go on, "
-                            "their forces from the samples that came"
-                        )
+                if self._stalled:
+                    break
+                now = time.monotonic()
+                if now - max(self._last_arrival, waiting_since) <= self.stall_s:
+                    suspected = None
+                elif suspected is None:
+                    suspected = now
+                elif now - suspected >= CONFIRM_S:
+                    self._stalled = True
+                    last = (
+                        "none yet"
+                        if self._latest is None
+                        else f"the last {_ago(self._latest, end_ns)} before this trial's end"
+                    )
+                    self.warnings.append(
+                        f"wrench source {self.source.name}: no sample for "
+                        f"{self.stall_s:g} s ({last}): it has stopped; the trials go on, "
+                        "their forces from the samples that came"
+                    )
                     break
                 self._cond.wait(0.02)
             covered = self._covered is not None and self._covered >= end_ns

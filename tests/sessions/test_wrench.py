@@ -256,6 +256,7 @@ def test_realtime_replay_aligns_samples_with_frames(inputs, tmp_path):
         MarkerDetector(CONFIG, K),
         [PlannedTrial(ActionParams(0, 0), 1)],
         frames_per_trial=90,
+        queue_depth=90,  # a loaded machine's slow detection drops no frame: this is about time
         wrench=CsvWrenchSource(inputs / "wrench.csv", clock="frames"),
     )
     assert result.frames_dropped == 0 and result.wrench is not None
@@ -308,6 +309,7 @@ def test_a_source_that_stops_mid_session_is_one_warning_and_the_trials_go_on(inp
         MarkerDetector(CONFIG, K),
         [PlannedTrial(ActionParams(0, 0), r) for r in (1, 2, 3)],
         frames_per_trial=30,
+        queue_depth=90,  # every frame waits its turn on a loaded machine: this is about forces
         wrench=StoppingRobot(1.5),
         wrench_stall_s=0.3,
     )
@@ -326,15 +328,20 @@ def test_operator_takes_or_overrides_the_suggested_label(inputs, tmp_path):
     the suggestion and the final label are recorded."""
     out = tmp_path / "ask.mcap"
     said: list[str] = []
-    answers = iter(["", "wait", "", "", "wait", "1"])
+    labels = iter(["", "1"])  # trial 1 takes the suggestion, trial 2 overrides it
 
     def ask(prompt: str) -> str:
+        """Answers by prompt; a prompt the session should not ask fails with the dialogue."""
         said.append(prompt)
-        answer = next(answers)
-        if answer == "wait":
+        if prompt.startswith("Press Enter to start"):
+            time.sleep(0.2)  # no operator is quicker, and the stream is flowing by then
+            return ""
+        if prompt.startswith("Recording"):
             time.sleep(0.6)
             return ""
-        return answer
+        label = next(labels, None)
+        assert prompt.startswith("d [0-5, Enter = ") and label is not None, said
+        return label
 
     result = record_real(
         out,
@@ -361,6 +368,32 @@ def test_one_filter_and_one_threshold_table_for_sim_and_real():
     assert [suggest_label(f) for f in (0.5, 5.0, 20.0, 60.0, None)] == [5, 4, 3, 2, None]
     x = np.array([0.0, 10.0, 10.0, 10.0])
     assert moving_average(x, 2).tolist() == [0.0, 5.0, 10.0, 10.0]
+
+
+class SlowToConnectRobot(StoppingRobot):
+    """A live source whose first sample comes ``connect_s`` after it is asked (a robot's
+    controller answering late, or a reading thread the machine runs late)."""
+
+    def __init__(self, seconds: float, connect_s: float) -> None:
+        super().__init__(seconds)
+        self.connect_s = connect_s
+
+    def samples(self) -> Iterator[WrenchSample]:
+        time.sleep(self.connect_s)
+        yield from super().samples()
+
+
+def test_a_source_late_to_start_is_not_a_stopped_one():
+    """Silence counts while a trial waits: a stream built long before its first sample is not
+    called stopped the moment a trial asks for it."""
+    stream = WrenchStream(SlowToConnectRobot(2.0, connect_s=0.2), realtime=True, stall_s=0.3)
+    time.sleep(0.5)  # the session sets up: longer than stall_s, nothing read yet
+    stream.start()
+    now = time.time_ns()
+    taken = stream.take(now + 200_000_000, now + 400_000_000)
+    stream.finish()
+    assert taken.covered and len(taken.series) >= 90
+    assert not stream.warnings
 
 
 def test_take_waits_until_the_stream_covers_the_trial(tmp_path):
