@@ -6,9 +6,18 @@
 A cell of a 5-rep sweep has a standard error of ~0.2, a 40-rep cell ~0.04: too coarse to
 score regrets of 0.03. So: >= 40 reps on every paper-grid cell (session seed 1001), then
 >= 400 fresh reps (seed 2002) on the ~20 best cells; :func:`retest` adds any other point
-(a method's pick) with 400 fresh reps (seed 3003) to the cache. The cache
-(tests/bench/data/sim_truth.json) records the command, the git commit, the scene and the
-seeds; it is refused when the default scene changed since.
+(a method's pick) with 400 fresh reps (seed 3003) to the cache.
+
+400 reps are not enough to name the best cell's value either: the best of 20 cells within a
+few hundredths of each other, each +-0.012, is the luckiest of them (measured: the 400-rep
+top four, 0.950 / 0.945 / 0.938 / 0.930, re-measured with 800 fresh reps gave 0.943 / 0.920 /
+0.894 / 0.936). So the :data:`DEEP_CELLS` best 400-rep cells, and every pick a benchmark
+scores, are deepened to :data:`DEEP_REPS` fresh reps (seed 4004 for the added ones, SE
+~0.006), and the best cell is the best of those deep cells; its rate is still the highest of
+a dozen, so it may stand ~0.005 above the truth, which counts against every method alike.
+
+The cache (tests/bench/data/sim_truth.json) records the command, the git commit, the scene
+and the seeds; it is refused when the default scene changed since.
 
 The benchmarks (tests/bench/fidelity.py, tests/bench/bench_learn.py) read it through
 :func:`load`, :func:`truth_at` and :func:`retest`.
@@ -37,7 +46,9 @@ CACHE = Path(__file__).parent / "data" / "sim_truth.json"
 GRID_REPS = 40
 REFINE_REPS = 400
 REFINE_CELLS = 20
-SEEDS = {"grid": 1001, "refine": 2002, "retest": 3003}
+DEEP_REPS = 1600
+DEEP_CELLS = 12
+SEEDS = {"grid": 1001, "refine": 2002, "retest": 3003, "deepen": 4004}
 
 
 @dataclass(frozen=True)
@@ -131,12 +142,14 @@ def _from_json(rows: list[dict[str, Any]]) -> dict[tuple[float, float], CellTrut
 @dataclass
 class Truth:
     grid: dict[tuple[float, float], CellTruth]  # 40 reps, every paper cell
-    refined: dict[tuple[float, float], CellTruth]  # 400 fresh reps: the best cells, the picks
+    refined: dict[tuple[float, float], CellTruth]  # >= 400 fresh reps: the best cells, picks
     meta: dict[str, Any]
 
     def best(self) -> CellTruth:
-        """The best cell by its 400-rep success (the refined set holds the 40-rep top 20)."""
-        return max(self.refined.values(), key=lambda c: (c.rate, -c.mean_force_n))
+        """The best cell by its deep (DEEP_REPS) success: the deep cells hold the 400-rep
+        top DEEP_CELLS, which hold the 40-rep top 20."""
+        deep = [c for c in self.refined.values() if c.trials >= DEEP_REPS]
+        return max(deep, key=lambda c: (c.rate, -c.mean_force_n))
 
     def success_grid(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """x values, phi values, 40-rep success rate [x, phi], mean force [x, phi]."""
@@ -171,10 +184,19 @@ def measure(workers: int = 2) -> Truth:
         "seeds": SEEDS,
         "grid_reps": GRID_REPS,
         "refine_reps": REFINE_REPS,
+        "deep_reps": DEEP_REPS,
+        "deep_cells": DEEP_CELLS,
     }
     truth = Truth(grid, refined, meta)
+    deepen(truth, _deep_candidates(truth), workers)
+    truth.meta["seconds"] = round(time.perf_counter() - t0, 1)
     truth.save()
     return truth
+
+
+def _deep_candidates(truth: Truth) -> list[tuple[float, float]]:
+    ranked = sorted(truth.refined.values(), key=lambda c: (-c.rate, c.mean_force_n))
+    return [(c.x_mm, c.phi_deg) for c in ranked[:DEEP_CELLS]]
 
 
 def load(*, measure_if_missing: bool = True) -> Truth:
@@ -194,17 +216,37 @@ def load(*, measure_if_missing: bool = True) -> Truth:
 
 
 def retest(truth: Truth, points: Iterable[tuple[float, float]], workers: int = 2) -> None:
-    """Add 400 fresh reps at each point not yet refined (a method's pick) to the cache."""
+    """Measure each point (a method's pick) to DEEP_REPS fresh reps: 400 (seed 3003) where
+    it has none yet, then the rest (seed 4004); saved in the cache."""
     todo = [(round(x, 3), round(p, 3)) for x, p in points]
     todo = [pt for pt in dict.fromkeys(todo) if pt not in truth.refined]
-    if not todo:
-        return
-    truth.refined.update(run_points(todo, REFINE_REPS, SEEDS["retest"], workers=workers))
-    truth.save()
+    if todo:
+        truth.refined.update(run_points(todo, REFINE_REPS, SEEDS["retest"], workers=workers))
+    deepen(truth, points, workers)
+
+
+def deepen(truth: Truth, points: Iterable[tuple[float, float]], workers: int = 2) -> None:
+    """Bring each refined point to DEEP_REPS fresh reps, the added ones from seed 4004 (a
+    point is deepened once, so its reps never repeat a seed); saved in the cache."""
+    keys = [(round(x, 3), round(p, 3)) for x, p in points]
+    short = {k: DEEP_REPS - truth.refined[k].trials for k in dict.fromkeys(keys)}
+    if any(n > 0 for n in short.values()):
+        truth.meta.update(seeds=SEEDS, deep_reps=DEEP_REPS, deep_cells=DEEP_CELLS)
+        truth.meta["deepened_at_commit"] = _git_commit()
+    for need in sorted({n for n in short.values() if n > 0}):
+        batch = [k for k, n in short.items() if n == need]
+        for key, more in run_points(batch, need, SEEDS["deepen"], workers=workers).items():
+            have = truth.refined[key]
+            n = have.trials + more.trials
+            force = (have.mean_force_n * have.trials + more.mean_force_n * more.trials) / n
+            truth.refined[key] = CellTruth(
+                key[0], key[1], n, have.successes + more.successes, force
+            )
+        truth.save()
 
 
 def truth_at(truth: Truth, x_mm: float, phi_deg: float) -> CellTruth:
-    """The 400-rep truth at a point (:func:`retest` it first)."""
+    """The deep truth at a point (:func:`retest` it first)."""
     return truth.refined[(round(x_mm, 3), round(phi_deg, 3))]
 
 
@@ -214,16 +256,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
     truth = measure(args.workers) if args.refresh or not CACHE.exists() else load()
+    deepen(truth, _deep_candidates(truth), args.workers)  # a cache from before DEEP_REPS
     best = truth.best()
     print(f"cache {CACHE} ({truth.meta['made']}, commit {truth.meta['git_commit']}, "
           f"{truth.meta['seconds']} s)")  # fmt: skip
     print(f"best cell {ActionParams(best.x_mm, best.phi_deg)}: {best.successes}/{best.trials} "
           f"= {best.rate:.3f}, mean force {best.mean_force_n:.1f} N")  # fmt: skip
-    print("the 400-rep cells, best first:")
+    print("the refined cells (>= 400 fresh reps), best first:")
     for c in sorted(truth.refined.values(), key=lambda c: -c.rate):
         g = truth.grid.get((c.x_mm, c.phi_deg))
         coarse = f"{g.rate:.3f} of 40" if g else "-"
-        print(f"  x={c.x_mm:g} phi={c.phi_deg:g}: {c.rate:.3f} ({coarse}), {c.mean_force_n:.1f} N")
+        print(f"  x={c.x_mm:g} phi={c.phi_deg:g}: {c.rate:.3f} of {c.trials} ({coarse}), "
+              f"{c.mean_force_n:.1f} N")  # fmt: skip
     return 0
 
 
