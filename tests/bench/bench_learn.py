@@ -23,7 +23,7 @@ counts: Robbins' mixture confidence sequence at level (1 - 0.95) / 585 (valid fo
 adaptive choices and selection). For ``learn`` it is the bound the learner itself claims.
 
 ``--truth FILE`` adds one more landscape shaped like the simulator: the per-cell rates of a
-cached simulator truth (tests/bench/sim_truth.py's JSON: 400-repetition rates where measured,
+cached simulator truth (tests/bench/sim_truth.py's JSON: >= 400-repetition rates where measured,
 else 40-repetition ones) as the true success, with trials still drawn by the synthetic runner.
 
 Part 2 (the simulator's ground truth) plugs in through :func:`evaluate`: give it a
@@ -222,7 +222,7 @@ def report(landscape: Landscape, rows: list[dict[str, object]]) -> None:
 
 
 def cached_truth(path: Path) -> Landscape:
-    """A landscape from a cached simulator truth: 400-rep rates where measured, else 40-rep."""
+    """A landscape from a cached simulator truth: >= 400-rep rates where measured, else 40-rep."""
     import json
 
     data = json.loads(path.read_text())

@@ -4,8 +4,10 @@
     python tests/bench/bench_learn_sim.py --seeds 3 --methods learn
 
 Ground truth: tests/bench/sim_truth.py's cache (40 reps on every paper cell, 400 fresh reps on
-the ~20 best cells); every method's pick is re-tested with 400 fresh trials (added to the
-cache), so regrets of 0.03 are resolved (a 400-rep rate has a standard error of ~0.011).
+the ~20 best cells, 1600 on the 12 best of those); every method's pick is re-measured to 1600
+fresh trials (added to the cache) and scored against the best 1600-rep cell, so regrets of
+0.03 are resolved (a 1600-rep rate has a standard error of ~0.006; why not 400:
+sim_truth.py).
 
 Per seed (session seed 100 + k), each method runs on the default simulator as a user would:
 
@@ -21,7 +23,7 @@ Per seed (session seed 100 + k), each method runs on the default simulator as a 
 The certificate of the paper's and Optuna's picks is computed afterwards from the pick's own
 raw counts (the nearest tested cell's for the paper's point), exactly as the learner computes
 its own: Robbins' mixture confidence sequence at level (1 - 0.95) / 585. Printed per method:
-trials used, the 400-rep truth at the pick (median, worst), regret against the best cell
+trials used, the 1600-rep truth at the pick (median, worst), regret against the best cell
 (median, worst), certificate coverage (share of seeds with truth >= the claimed bound) and the
 median claimed bound.
 """
@@ -141,7 +143,7 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
     best = truth.best()
     print(
         f"\nthe best cell: x={best.x_mm:g}, phi={best.phi_deg:g}, {best.rate:.3f} "
-        f"({best.successes}/{best.trials}); every pick re-tested with 400 fresh trials"
+        f"({best.successes}/{best.trials}); every pick re-tested to {best.trials} fresh trials"
     )
     print(
         f"  {'method':8s} {'seeds':>5s} {'trials':>7s} {'truth med':>9s} {'truth min':>9s} "
@@ -168,6 +170,7 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--first-seed", type=int, default=100, help="session seeds from this one on")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write the rows here")
@@ -184,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="piflog-bench-learn-") as tmp:
         for k in range(args.seeds):
-            seed = 100 + k
+            seed = args.first_seed + k
             for name in args.methods.split(","):
                 got = METHODS[name](seed, Path(tmp), args.workers)
                 retest(truth, [got["pick"]], workers=args.workers)
