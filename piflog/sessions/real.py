@@ -416,6 +416,8 @@ class _Live:
 
     def start_trial(self, trial: TrialLog, report: TrialReport) -> int:
         with self._lock:
+            if self.stream is not None:  # its samples stay until taken, whatever frames come
+                self.stream.hold_from(trial.start_ns)
             self._trial, self._report = trial, report
             return self.pump.dropped
 

@@ -67,6 +67,7 @@ class WrenchStream(threading.Thread):
         self._latest: int | None = None
         self._covered: int | None = None  # no sample will come at or before this time
         self._closed_until: int | None = None
+        self._held_from: int | None = None  # a trial's start: its samples wait for take()
         self._origin: int | None = 0 if source.clock == "unix" else None
         self._origin_set = threading.Event()
         if self._origin is not None:
@@ -215,11 +216,22 @@ class WrenchStream(threading.Thread):
             self.logged += b - a
             del self._times[:b], self._samples[:b]
             self._closed_until = max(end_ns, self._closed_until or end_ns)
+            self._held_from = None
         return Taken(WrenchSeries.from_samples(taken), covered, until)
 
-    def discard_before(self, t_ns: int) -> None:
-        """Samples before ``t_ns`` fall between trials: out of the buffer."""
+    def hold_from(self, start_ns: int) -> None:
+        """A trial starts at ``start_ns``: no sample from then on is discarded until the
+        trial's :meth:`take` (a frame seen after the trial has stopped, but before its samples
+        are taken, would otherwise discard them all)."""
         with self._cond:
+            self._held_from = int(start_ns)
+
+    def discard_before(self, t_ns: int) -> None:
+        """Samples before ``t_ns`` fall between trials: out of the buffer (those of a trial
+        not yet taken stay: :meth:`hold_from`)."""
+        with self._cond:
+            if self._held_from is not None:
+                t_ns = min(t_ns, self._held_from)
             k = bisect.bisect_left(self._times, t_ns)
             if k:
                 self.idle += k
