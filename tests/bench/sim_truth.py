@@ -173,8 +173,7 @@ def measure(workers: int = 2) -> Truth:
     scene = SceneConfig()
     cells = [(c.x_mm, c.phi_deg) for c in Grid.paper().cells()]
     grid = run_points(cells, GRID_REPS, SEEDS["grid"], scene, workers)
-    ranked = sorted(grid.values(), key=lambda c: (-c.rate, c.mean_force_n))[:REFINE_CELLS]
-    refined = run_points([(c.x_mm, c.phi_deg) for c in ranked], REFINE_REPS, SEEDS["refine"])
+    refined = run_points(_best_points(grid, REFINE_CELLS), REFINE_REPS, SEEDS["refine"])
     meta = {
         "command": "python tests/bench/sim_truth.py --refresh",
         "git_commit": _git_commit(),
@@ -188,15 +187,16 @@ def measure(workers: int = 2) -> Truth:
         "deep_cells": DEEP_CELLS,
     }
     truth = Truth(grid, refined, meta)
-    deepen(truth, _deep_candidates(truth), workers)
+    deepen(truth, _best_points(truth.refined, DEEP_CELLS), workers)
     truth.meta["seconds"] = round(time.perf_counter() - t0, 1)
     truth.save()
     return truth
 
 
-def _deep_candidates(truth: Truth) -> list[tuple[float, float]]:
-    ranked = sorted(truth.refined.values(), key=lambda c: (-c.rate, c.mean_force_n))
-    return [(c.x_mm, c.phi_deg) for c in ranked[:DEEP_CELLS]]
+def _best_points(cells: dict[tuple[float, float], CellTruth], k: int) -> list[tuple[float, float]]:
+    """The ``k`` best cells by success (ties: the lower force), as (x, phi)."""
+    ranked = sorted(cells.values(), key=lambda c: (-c.rate, c.mean_force_n))
+    return [(c.x_mm, c.phi_deg) for c in ranked[:k]]
 
 
 def load(*, measure_if_missing: bool = True) -> Truth:
@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
     truth = measure(args.workers) if args.refresh or not CACHE.exists() else load()
-    deepen(truth, _deep_candidates(truth), args.workers)  # a cache from before DEEP_REPS
+    deepen(truth, _best_points(truth.refined, DEEP_CELLS), args.workers)  # an older cache
     best = truth.best()
     print(f"cache {CACHE} ({truth.meta['made']}, commit {truth.meta['git_commit']}, "
           f"{truth.meta['seconds']} s)")  # fmt: skip

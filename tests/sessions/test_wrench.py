@@ -396,18 +396,25 @@ def test_a_source_late_to_start_is_not_a_stopped_one():
     assert not stream.warnings
 
 
-def test_a_frame_after_a_trial_stops_leaves_its_samples_to_take(tmp_path):
-    """Between a trial's stop and its take() the detection thread may see a later frame and
-    discard what lies before it: the trial's own samples stay (CI lost them all once)."""
+def started_csv_stream(tmp_path: Path, *, realtime: bool) -> tuple[WrenchStream, int, int]:
+    """A started stream over 1 s of 2 N samples at 500 Hz on the frames' clock, its origin
+    set now: (stream, origin ns, samples)."""
     p = tmp_path / "w.csv"
     t = np.arange(0, 1.0, 1 / RATE)
     write_wrench_csv(p, t, np.full(t.size, 2.0), pose=False)
-    stream = WrenchStream(CsvWrenchSource(p, clock="frames"), realtime=False)
+    stream = WrenchStream(CsvWrenchSource(p, clock="frames"), realtime=realtime)
     stream.start()
     origin = time.time_ns()
     stream.set_origin(origin)
+    return stream, origin, t.size
+
+
+def test_a_frame_after_a_trial_stops_leaves_its_samples_to_take(tmp_path):
+    """Between a trial's stop and its take() the detection thread may see a later frame and
+    discard what lies before it: the trial's own samples stay (CI lost them all once)."""
+    stream, origin, samples = started_csv_stream(tmp_path, realtime=False)
     deadline = time.monotonic() + 5
-    while stream.delivered < t.size and time.monotonic() < deadline:
+    while stream.delivered < samples and time.monotonic() < deadline:
         time.sleep(0.01)
     start, end = origin + 200_000_000, origin + 400_000_000
     stream.discard_before(origin + 100_000_000)  # between trials: these go
@@ -417,19 +424,13 @@ def test_a_frame_after_a_trial_stops_leaves_its_samples_to_take(tmp_path):
     stream.discard_before(origin + 900_000_000)  # taken: the hold is gone
     stream.finish()
     assert taken.covered and len(taken.series) == 101
-    assert stream.counts()["between_trials"] == t.size - 101
+    assert stream.counts()["between_trials"] == samples - 101
 
 
 def test_take_waits_until_the_stream_covers_the_trial(tmp_path):
     """A trial closed before its samples arrive gets them all: the stream is paced to real
     time, and take() returns only once it has read past the trial's end."""
-    p = tmp_path / "w.csv"
-    t = np.arange(0, 1.0, 1 / RATE)
-    write_wrench_csv(p, t, np.full(t.size, 2.0), pose=False)
-    stream = WrenchStream(CsvWrenchSource(p, clock="frames"), realtime=True)
-    stream.start()
-    origin = time.time_ns()
-    stream.set_origin(origin)
+    stream, origin, _ = started_csv_stream(tmp_path, realtime=True)
     t0 = time.monotonic()
     taken = stream.take(origin + 100_000_000, origin + 400_000_000)
     waited = time.monotonic() - t0
