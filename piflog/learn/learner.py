@@ -32,7 +32,11 @@ The decision rule, everywhere (the leader, each posterior draw): the highest suc
 probability (for the leader: the posterior mean, among cells with trials of their own); cells
 within ``tie_margin`` (default 0.02) of it are tied, and among tied cells the one with the
 lowest pooled mean force wins (the paper's second criterion); equal forces fall to the first
-cell in x-major order.
+cell in x-major order. For the leader a tie is a claim of equal success, so it needs
+comparable evidence: a cell ties with the best only if it has at least ``tie_evidence``
+(default 3/4) of the best cell's own trials. Without that, a thinly tried cell whose pooled
+mean sat just inside the margin won on a newton of force (on the simulator a 12/14 cell beat a
+37/37 one).
 
 Stopping, checked before each round after the initial design:
 
@@ -122,6 +126,9 @@ class LearnConfig:
     decisions do not depend on the number of workers); ``initial_share``: of the budget spent on
     the initial sub-grid; ``bandwidth``: the posterior's kernel (mm, deg);
     ``tie_margin``: success probabilities this close are tied (then force decides);
+    ``tie_evidence``: for the leader, a cell within ``tie_margin`` is tied only if it has at
+    least this share of the best cell's own trials (None: any, the rule of recordings made
+    before this setting existed);
     ``acquisition``: ``ttts`` (top-two Thompson sampling), ``lucb`` or ``elimination``;
     ``rivals``: how many rivals a round record lists."""
 
@@ -133,6 +140,7 @@ class LearnConfig:
     initial_share: float = 0.15
     bandwidth: tuple[float, float] = BANDWIDTH
     tie_margin: float = 0.02
+    tie_evidence: float | None = 0.75
     acquisition: str = "ttts"
     rivals: int = 5
 
@@ -153,6 +161,10 @@ class LearnConfig:
             raise InputError(f"round size {self.round_size}: expected a whole number >= 1")
         if not 0 < self.initial_share <= 1:
             raise InputError(f"initial share {self.initial_share}: expected 0 < share <= 1")
+        if self.tie_evidence is not None and not 0 <= self.tie_evidence <= 1:
+            raise InputError(
+                f"tie evidence {self.tie_evidence}: expected a share of trials from 0 to 1"
+            )
         if len(self.bandwidth) != 2 or min(self.bandwidth) <= 0:
             raise InputError(f"bandwidth {self.bandwidth}: expected (mm, deg), both > 0")
         if self.acquisition not in ACQUISITIONS:
@@ -170,6 +182,7 @@ class LearnConfig:
             "initial_share": self.initial_share,
             "bandwidth": list(self.bandwidth),
             "tie_margin": self.tie_margin,
+            "tie_evidence": self.tie_evidence,
             "acquisition": self.acquisition,
             "rivals": self.rivals,
         }
@@ -178,6 +191,7 @@ class LearnConfig:
     def from_dict(cls, data: dict[str, Any]) -> LearnConfig:
         """The settings :meth:`to_dict` wrote (a learning session's record)."""
         values = dict(data)
+        values.setdefault("tie_evidence", None)  # recorded before it existed: the old rule
         if "bandwidth" in values:
             values["bandwidth"] = tuple(values["bandwidth"])
         return cls(**values)
@@ -319,6 +333,19 @@ class Learner:
         tied = values >= top - self.config.tie_margin
         return np.asarray(np.where(tied, rank, self.size).argmin(axis=-1))
 
+    def _leader(self, post: Posterior, tested: np.ndarray, rank: np.ndarray) -> int:
+        """The decision rule on the posterior means of the tested cells, a tie needing
+        ``tie_evidence`` of the best cell's own trials as well (module docstring)."""
+        values = np.where(tested, post.mean.ravel(), -np.inf)
+        share = self.config.tie_evidence
+        if share is None:
+            return int(self._decide(values[None, :], rank)[0])
+        top = int(np.argmax(values))
+        own = self._counts.trials.ravel()
+        tied = (values >= values[top] - self.config.tie_margin) & (own >= share * own[top])
+        tied[top] = True
+        return int(np.where(tied, rank, self.size).argmin())
+
     def propose(self) -> Round:
         """The current round: the pending one if its trials are not all in, else the next
         decision (the final, empty round once stopped). Idempotent between updates."""
@@ -346,9 +373,7 @@ class Learner:
         tested = own > 0
         alpha_k = (1 - cfg.confidence) / self.size
 
-        leader: int | None = None
-        if tested.any():
-            leader = int(self._decide(np.where(tested, mean, -np.inf)[None, :], rank)[0])
+        leader = self._leader(post, tested, rank) if tested.any() else None
         others = np.delete(np.arange(self.size), leader) if leader is not None else np.arange(0)
         rivals = others[np.argsort(-mean[others], kind="stable")[: cfg.rivals]]
         shown = np.concatenate([[leader], rivals]).astype(int) if leader is not None else rivals

@@ -2,6 +2,7 @@
 
     python tests/bench/bench_learn_sim.py                 # 10 seeds, every method (~20 min)
     python tests/bench/bench_learn_sim.py --seeds 3 --methods learn
+    python tests/bench/bench_learn_sim.py --seeds 80 --methods direct --outcomes /tmp/o.pkl
 
 Ground truth: tests/bench/sim_truth.py's cache (40 reps on every paper cell, 400 fresh reps on
 the ~20 best cells, 1600 on the 12 best of those); every method's pick is re-measured to 1600
@@ -16,6 +17,12 @@ Per seed (session seed 100 + k), each method runs on the default simulator as a 
   point of the fine grid, re-tested where it lies);
 - ``learn``: ``piflog learn`` at its defaults (731 trials, recorded, 2 workers): its pick and
   the bound it claims;
+- ``direct``: ``learn``'s learner at the same defaults, every seed at once, its trials run by
+  the sweep's workers without recording. A trial's outcome is a function of (session seed,
+  cell, rep) alone, so these are the trials ``piflog learn`` runs and the picks are the same
+  (checked: seeds 100-119 give the recorded runs' picks); ``--outcomes FILE`` keeps every
+  simulated outcome, so a second run of a variant (``--learn-config``) simulates only the
+  trials the first did not. For failure rates over many seeds: ~4 min per 20 seeds uncached.
 - ``optuna``: Optuna's TPE sampler (what a user would reach for) over the paper grid's cells,
   each of its 146 trials 5 simulated repetitions of one set scored by their success rate
   (730 trials, one worker in this process): ``study.best_params``.
@@ -46,7 +53,7 @@ from sim_truth import Truth, load, retest, truth_at
 
 from piflog.analysis.run import analyze
 from piflog.learn.bounds import certified_bounds
-from piflog.learn.learner import LearnConfig
+from piflog.learn.learner import LearnConfig, Learner, TrialObservation
 from piflog.learn.run import LearnSession, run_learning
 from piflog.model import ActionParams, Grid
 from piflog.recording import open_dataset
@@ -95,6 +102,72 @@ def learn(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
     }
 
 
+_direct_worker: SweepWorker | None = None
+
+
+def _start_direct_worker() -> None:
+    global _direct_worker
+    _direct_worker = SweepWorker(SweepConfig.new(Grid.paper(), reps=1, record=False), None)
+
+
+def _direct_trials(keys: list[tuple[int, float, float, int]]) -> list[tuple[bool, float]]:
+    """(session seed, x, phi, rep) -> (success, highest contact force), unrecorded."""
+    assert _direct_worker is not None
+    specs = []
+    for seed, x, phi, rep in keys:
+        config = SweepConfig.new(Grid.paper(), reps=1, seed=seed, record=False)
+        specs.append(trial_spec(config, ActionParams(x, phi), rep, 0))
+    rows = _direct_worker.run_batch(specs)
+    return [(bool(r["success"]), float(r["max_contact_force_n"])) for r in rows]
+
+
+def learn_direct(seeds: list[int], workers: int, outcomes: Path | None) -> list[dict[str, Any]]:
+    """``learn``'s learner on every seed at once, each round's new trials of all seeds run as
+    one batch by ``workers`` unrecording sweep workers (module docstring, ``direct``)."""
+    import multiprocessing
+    import pickle
+
+    config = LearnConfig.from_dict({**LearnConfig().to_dict(), **LEARN_OVERRIDES})
+    cache: dict[tuple[int, float, float, int], tuple[bool, float]] = {}
+    if outcomes is not None and outcomes.exists():
+        cache = pickle.loads(outcomes.read_bytes())
+    learners = {seed: Learner(Grid.paper(), seed=seed, config=config) for seed in seeds}
+    with multiprocessing.get_context("fork").Pool(workers, _start_direct_worker) as pool:
+        while plans := {s: p for s, lr in learners.items() if (p := lr.propose()).requests}:
+            keys = [
+                (s, r.params.x_mm, r.params.phi_deg, r.rep)
+                for s, p in plans.items()
+                for r in p.requests
+            ]
+            new = [k for k in dict.fromkeys(keys) if k not in cache]
+            chunks = [new[i :: 4 * workers] for i in range(4 * workers) if new[i :: 4 * workers]]
+            for chunk, got in zip(chunks, pool.map(_direct_trials, chunks), strict=True):
+                cache.update(zip(chunk, got, strict=True))
+            for s, plan in plans.items():
+                learners[s].update(
+                    TrialObservation(
+                        r.params, r.rep, *cache[(s, r.params.x_mm, r.params.phi_deg, r.rep)]
+                    )
+                    for r in plan.requests
+                )
+    if outcomes is not None:
+        outcomes.write_bytes(pickle.dumps(cache))
+    rows = []
+    for seed, learner in learners.items():
+        result = learner.result()
+        best = result["best"]
+        rows.append(
+            {
+                "seed": seed,
+                "pick": (best["x_mm"], best["phi_deg"]),
+                "trials": result["trials_used"],
+                "lower": best["lower_bound"],
+                "stop": result["stopped"],
+            }
+        )
+    return rows
+
+
 def optuna_tpe(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
     import optuna
 
@@ -136,7 +209,7 @@ def optuna_tpe(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
     }
 
 
-METHODS = {"paper": paper, "learn": learn, "optuna": optuna_tpe}
+METHODS = {"paper": paper, "learn": learn, "optuna": optuna_tpe}  # and "direct"
 
 
 def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
@@ -147,7 +220,7 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
     )
     print(
         f"  {'method':8s} {'seeds':>5s} {'trials':>7s} {'truth med':>9s} {'truth min':>9s} "
-        f"{'regret med':>10s} {'regret max':>10s} {'coverage':>8s} {'bound med':>9s}"
+        f"{'regret med':>10s} {'regret max':>10s} {'> 0.05':>6s} {'coverage':>8s} {'bound med':>9s}"
     )
     for name in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == name]
@@ -156,6 +229,7 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
         print(
             f"  {name:8s} {len(mine):5d} {np.mean([r['trials'] for r in mine]):7.0f} "
             f"{np.median(t):9.3f} {t.min():9.3f} {np.median(regret):10.3f} {regret.max():10.3f} "
+            f"{int((regret > 0.05).sum()):6d} "
             f"{np.mean([r['truth'] >= r['lower'] for r in mine]):8.0%} "
             f"{np.median([r['lower'] for r in mine]):9.3f}"
         )
@@ -171,7 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first-seed", type=int, default=100, help="session seeds from this one on")
-    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--methods", default=",".join(METHODS), help="of paper,learn,optuna,direct")
+    ap.add_argument("--outcomes", type=Path, help="direct: the cache of simulated outcomes")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write the rows here")
     ap.add_argument(
@@ -185,10 +260,24 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs", flush=True)
     rows: list[dict[str, Any]] = []
+    methods = args.methods.split(",")
+    seeds = [args.first_seed + k for k in range(args.seeds)]
+    if "direct" in methods:
+        methods.remove("direct")
+        got_all = learn_direct(seeds, args.workers, args.outcomes)
+        retest(truth, [got["pick"] for got in got_all], workers=args.workers)
+        for got in got_all:
+            cell = truth_at(truth, *got["pick"])
+            rows.append({"method": "direct", "truth": cell.rate, **got})
+            print(
+                f"seed {got['seed']} direct: pick {got['pick']}, truth {cell.rate:.3f}, "
+                f"bound {got['lower']:.3f}, {got['trials']} trials",
+                flush=True,
+            )
+        print(f"[{time.perf_counter() - t0:6.0f} s] direct: {len(seeds)} seeds", flush=True)
     with tempfile.TemporaryDirectory(prefix="piflog-bench-learn-") as tmp:
-        for k in range(args.seeds):
-            seed = args.first_seed + k
-            for name in args.methods.split(","):
+        for seed in seeds:
+            for name in methods:
                 got = METHODS[name](seed, Path(tmp), args.workers)
                 retest(truth, [got["pick"]], workers=args.workers)
                 cell = truth_at(truth, *got["pick"])
