@@ -246,6 +246,30 @@ def test_force_breaks_ties_in_success() -> None:
         assert learner.result()["best"]["x_mm"] == 20.0
 
 
+def test_a_tie_in_success_needs_comparable_evidence() -> None:
+    """Within the tie margin the lower force wins only for a cell with at least tie_evidence
+    (3/4) of the best cell's own trials: 14/14 at 10 N does not beat 37/37 at 30 N, 30/30 does;
+    with tie_evidence None (recordings made before it) any cell within the margin ties. (The
+    cells lie 40 mm apart, so neither pools the other's trials.)"""
+    grid = Grid.parse("x=0|40,phi=0")
+
+    def leader(config: LearnConfig, trials_at_40: int) -> float:
+        learner = Learner(grid, seed=0, config=config)
+        at_0 = [TrialObservation(ActionParams(0.0, 0.0), k, True, 30.0) for k in range(1, 38)]
+        at_40 = [
+            TrialObservation(ActionParams(40.0, 0.0), k, True, 10.0)
+            for k in range(1, trials_at_40 + 1)
+        ]
+        learner._apply(at_0 + at_40)  # the counts of a run so far, without its rounds
+        return float(learner.propose().record["leader"]["x_mm"])
+
+    assert leader(LearnConfig(), 14) == 0.0
+    assert leader(LearnConfig(), 30) == 40.0
+    assert leader(LearnConfig(tie_evidence=None), 14) == 40.0
+    recorded = {k: v for k, v in LearnConfig().to_dict().items() if k != "tie_evidence"}
+    assert LearnConfig.from_dict(recorded).tie_evidence is None
+
+
 @pytest.mark.parametrize(
     ("settings", "words"),
     [
@@ -255,6 +279,7 @@ def test_force_breaks_ties_in_success() -> None:
         ({"confidence": 1.0}, "confidence 1.0: expected a probability strictly between 0 and 1"),
         ({"confidence": 0}, "confidence 0: expected"),
         ({"acquisition": "random"}, "acquisition 'random': expected one of ttts, lucb"),
+        ({"tie_evidence": 1.5}, "tie evidence 1.5: expected a share of trials from 0 to 1"),
     ],
 )
 def test_bad_settings_are_one_line_input_errors(settings: dict, words: str) -> None:
