@@ -73,6 +73,9 @@ def rerun_server(save: Path) -> Iterator[str]:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
+        # SIGINT ends the server (after it writes what it has); a test run started in the
+        # background of a non-interactive shell ignores SIGINT, and the server would inherit that
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 30

@@ -20,7 +20,8 @@ Per seed (session seed 100 + k), each method runs on the default simulator as a 
 - ``direct``: ``learn``'s learner at the same defaults, every seed at once, its trials run by
   the sweep's workers without recording. A trial's outcome is a function of (session seed,
   cell, rep) alone, so these are the trials ``piflog learn`` runs and the picks are the same
-  (checked: seeds 100-119 give the recorded runs' picks); ``--outcomes FILE`` keeps every
+  (checked: seeds 100-109 give the recorded runs' ten picks; under the tie rule before
+  ``tie_evidence``, 100-119 gave the recorded runs' figures); ``--outcomes FILE`` keeps every
   simulated outcome, so a second run of a variant (``--learn-config``) simulates only the
   trials the first did not. For failure rates over many seeds: ~4 min per 20 seeds uncached.
 - ``optuna``: Optuna's TPE sampler (what a user would reach for) over the paper grid's cells,
