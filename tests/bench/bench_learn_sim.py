@@ -58,7 +58,8 @@ from piflog.learn.learner import LearnConfig, Learner, TrialObservation
 from piflog.learn.run import LearnSession, run_learning
 from piflog.model import ActionParams, Grid
 from piflog.recording import open_dataset
-from piflog.sim.sweep import SweepConfig, SweepWorker, run_sweep, trial_spec
+from piflog.sim.pool import StopFlag
+from piflog.sim.sweep import SweepConfig, SweepWorker, run_sweep, run_trials, trial_spec
 
 CONFIDENCE = 0.95
 CELLS = len(Grid.paper())
@@ -90,83 +91,84 @@ def paper(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
 LEARN_OVERRIDES: dict[str, Any] = {}  # --learn-config: LearnConfig fields to try
 
 
-def learn(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
-    config = LearnConfig.from_dict({**LearnConfig().to_dict(), **LEARN_OVERRIDES})
-    session = LearnSession.new(Grid.paper(), seed=seed, config=config)
-    summary = run_learning(session, tmp / f"learn-{seed}", workers=workers)
-    best = summary.result["best"]
+def learn_config() -> LearnConfig:
+    """The learner's defaults with the ``--learn-config`` overrides."""
+    return LearnConfig.from_dict({**LearnConfig().to_dict(), **LEARN_OVERRIDES})
+
+
+def picked(result: dict[str, Any]) -> dict[str, Any]:
+    """A method's row from a learn.json result."""
+    best = result["best"]
     return {
         "pick": (best["x_mm"], best["phi_deg"]),
-        "trials": summary.result["trials_used"],
+        "trials": result["trials_used"],
         "lower": best["lower_bound"],
-        "stop": summary.result["stopped"],
+        "stop": result["stopped"],
     }
 
 
-_direct_worker: SweepWorker | None = None
+def learn(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
+    session = LearnSession.new(Grid.paper(), seed=seed, config=learn_config())
+    return picked(run_learning(session, tmp / f"learn-{seed}", workers=workers).result)
 
 
-def _start_direct_worker() -> None:
-    global _direct_worker
-    _direct_worker = SweepWorker(SweepConfig.new(Grid.paper(), reps=1, record=False), None)
+Outcomes = dict[tuple[int, float, float, int], tuple[bool, float]]
 
 
-def _direct_trials(keys: list[tuple[int, float, float, int]]) -> list[tuple[bool, float]]:
-    """(session seed, x, phi, rep) -> (success, highest contact force), unrecorded."""
-    assert _direct_worker is not None
-    specs = []
-    for seed, x, phi, rep in keys:
-        config = SweepConfig.new(Grid.paper(), reps=1, seed=seed, record=False)
-        specs.append(trial_spec(config, ActionParams(x, phi), rep, 0))
-    rows = _direct_worker.run_batch(specs)
-    return [(bool(r["success"]), float(r["max_contact_force_n"])) for r in rows]
+def run_unrecorded(keys: list[tuple[int, float, float, int]], workers: int) -> Outcomes:
+    """(session seed, x, phi, rep) -> (success, highest contact force) of each trial, run by
+    the sweep's workers with nothing recorded (``run_trials`` takes any list of trials)."""
+    configs = {
+        seed: SweepConfig.new(Grid.paper(), reps=1, seed=seed, record=False)
+        for seed in dict.fromkeys(k[0] for k in keys)
+    }
+    specs = [
+        trial_spec(configs[seed], ActionParams(x, phi), rep, i)
+        for i, (seed, x, phi, rep) in enumerate(keys)
+    ]
+    # a row names its trial's noise seed, not the session's: map back by (noise seed, cell, rep)
+    key_of = {
+        (sp.seed, sp.params.x_mm, sp.params.phi_deg, sp.rep): k
+        for sp, k in zip(specs, keys, strict=True)
+    }
+    got: Outcomes = {}
+
+    def collect(row: dict[str, Any]) -> None:
+        key = key_of[(row["seed"], row["x_mm"], row["phi_deg"], row["rep"])]
+        got[key] = (bool(row["success"]), float(row["max_contact_force_n"]))
+
+    run_trials(next(iter(configs.values())), specs, None, workers, 0, collect, StopFlag())
+    return got
 
 
 def learn_direct(seeds: list[int], workers: int, outcomes: Path | None) -> list[dict[str, Any]]:
-    """``learn``'s learner on every seed at once, each round's new trials of all seeds run as
+    """``learn``'s learner on every seed at once, each step's new trials of all seeds run as
     one batch by ``workers`` unrecording sweep workers (module docstring, ``direct``)."""
-    import multiprocessing
     import pickle
 
-    config = LearnConfig.from_dict({**LearnConfig().to_dict(), **LEARN_OVERRIDES})
-    cache: dict[tuple[int, float, float, int], tuple[bool, float]] = {}
+    cache: Outcomes = {}
     if outcomes is not None and outcomes.exists():
         cache = pickle.loads(outcomes.read_bytes())
-    learners = {seed: Learner(Grid.paper(), seed=seed, config=config) for seed in seeds}
-    with multiprocessing.get_context("fork").Pool(workers, _start_direct_worker) as pool:
-        while plans := {s: p for s, lr in learners.items() if (p := lr.propose()).requests}:
-            keys = [
-                (s, r.params.x_mm, r.params.phi_deg, r.rep)
-                for s, p in plans.items()
-                for r in p.requests
-            ]
-            new = [k for k in dict.fromkeys(keys) if k not in cache]
-            chunks = [new[i :: 4 * workers] for i in range(4 * workers) if new[i :: 4 * workers]]
-            for chunk, got in zip(chunks, pool.map(_direct_trials, chunks), strict=True):
-                cache.update(zip(chunk, got, strict=True))
-            for s, plan in plans.items():
-                learners[s].update(
-                    TrialObservation(
-                        r.params, r.rep, *cache[(s, r.params.x_mm, r.params.phi_deg, r.rep)]
-                    )
-                    for r in plan.requests
+    learners = {seed: Learner(Grid.paper(), seed=seed, config=learn_config()) for seed in seeds}
+    while plans := {s: p for s, lr in learners.items() if (p := lr.propose()).requests}:
+        keys = [
+            (s, r.params.x_mm, r.params.phi_deg, r.rep)
+            for s, p in plans.items()
+            for r in p.requests
+        ]
+        new = [k for k in dict.fromkeys(keys) if k not in cache]
+        if new:
+            cache.update(run_unrecorded(new, workers))
+        for s, plan in plans.items():
+            learners[s].update(
+                TrialObservation(
+                    r.params, r.rep, *cache[(s, r.params.x_mm, r.params.phi_deg, r.rep)]
                 )
+                for r in plan.requests
+            )
     if outcomes is not None:
         outcomes.write_bytes(pickle.dumps(cache))
-    rows = []
-    for seed, learner in learners.items():
-        result = learner.result()
-        best = result["best"]
-        rows.append(
-            {
-                "seed": seed,
-                "pick": (best["x_mm"], best["phi_deg"]),
-                "trials": result["trials_used"],
-                "lower": best["lower_bound"],
-                "stop": result["stopped"],
-            }
-        )
-    return rows
+    return [{"seed": seed, **picked(lr.result())} for seed, lr in learners.items()]
 
 
 def optuna_tpe(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
@@ -263,32 +265,28 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     methods = args.methods.split(",")
     seeds = [args.first_seed + k for k in range(args.seeds)]
+
+    def scored(name: str, seed: int, got: dict[str, Any]) -> None:
+        cell = truth_at(truth, *got["pick"])
+        rows.append({"method": name, "seed": seed, "truth": cell.rate, **got})
+        print(
+            f"[{time.perf_counter() - t0:6.0f} s] seed {seed} {name}: pick {got['pick']}, "
+            f"truth {cell.rate:.3f}, bound {got['lower']:.3f}, {got['trials']} trials",
+            flush=True,
+        )
+
     if "direct" in methods:
         methods.remove("direct")
-        got_all = learn_direct(seeds, args.workers, args.outcomes)
-        retest(truth, [got["pick"] for got in got_all], workers=args.workers)
-        for got in got_all:
-            cell = truth_at(truth, *got["pick"])
-            rows.append({"method": "direct", "truth": cell.rate, **got})
-            print(
-                f"seed {got['seed']} direct: pick {got['pick']}, truth {cell.rate:.3f}, "
-                f"bound {got['lower']:.3f}, {got['trials']} trials",
-                flush=True,
-            )
-        print(f"[{time.perf_counter() - t0:6.0f} s] direct: {len(seeds)} seeds", flush=True)
+        direct = learn_direct(seeds, args.workers, args.outcomes)
+        retest(truth, [got["pick"] for got in direct], workers=args.workers)
+        for got in direct:
+            scored("direct", got.pop("seed"), got)
     with tempfile.TemporaryDirectory(prefix="piflog-bench-learn-") as tmp:
         for seed in seeds:
             for name in methods:
                 got = METHODS[name](seed, Path(tmp), args.workers)
                 retest(truth, [got["pick"]], workers=args.workers)
-                cell = truth_at(truth, *got["pick"])
-                rows.append({"method": name, "seed": seed, "truth": cell.rate, **got})
-                print(
-                    f"[{time.perf_counter() - t0:6.0f} s] seed {seed} {name}: pick "
-                    f"{got['pick']}, truth {cell.rate:.3f}, bound {got['lower']:.3f}, "
-                    f"{got['trials']} trials",
-                    flush=True,
-                )
+                scored(name, seed, got)
     report(truth, rows)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1, default=str) + "\n")
