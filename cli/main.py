@@ -7,7 +7,10 @@ and exit code 2; no traceback reaches the user for bad input.
 from __future__ import annotations
 
 import importlib
+import inspect
 import sys
+from collections.abc import Callable
+from typing import Any
 
 import typer
 
@@ -34,6 +37,18 @@ GROUP_HELP = {
 }
 
 
+def help_text(command: Callable[..., Any]) -> str:
+    """A command's docstring as its --help: each paragraph's lines joined into one, so that the
+    help wraps at the terminal's width instead of at the source's line breaks as well (typer's
+    rich help keeps them, and at 80 columns a paragraph came out ragged). A paragraph with a
+    run of spaces inside a line is laid out by hand (aligned examples) and kept as it is."""
+    paragraphs = inspect.cleandoc(command.__doc__ or "").split("\n\n")
+    return "\n\n".join(
+        p if any("  " in line.strip() for line in p.splitlines()) else " ".join(p.split())
+        for p in paragraphs
+    )
+
+
 def _root() -> None:
     """Record, analyze and replay robot Peg-in-Hole experiments (MCAP in, Rerun out)."""
 
@@ -57,7 +72,8 @@ def build_app(args: list[str]) -> typer.Typer:
     for name in chosen:
         target = COMMANDS[name]
         if isinstance(target, str):
-            app.command(name)(importlib.import_module(target).command)
+            command = importlib.import_module(target).command
+            app.command(name, help=help_text(command))(command)
             continue
         group = typer.Typer(help=GROUP_HELP[name], no_args_is_help=True)
         app.add_typer(group, name=name)
@@ -65,7 +81,8 @@ def build_app(args: list[str]) -> typer.Typer:
         for sub_name, module in target.items():
             if sub in target and sub != sub_name:
                 continue
-            group.command(sub_name)(importlib.import_module(module).command)
+            command = importlib.import_module(module).command
+            group.command(sub_name, help=help_text(command))(command)
     return app
 
 

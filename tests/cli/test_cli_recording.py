@@ -42,8 +42,9 @@ def piflog(capsys, *args: str) -> tuple[int, str, str]:
 def test_help_explains_each_command(capsys, command, phrases):
     code, out, _ = piflog(capsys, command, "--help")
     assert code == 0
+    prose = " ".join(out.split())  # where a line wraps depends on the terminal's width
     for phrase in phrases:
-        assert phrase in out
+        assert phrase in prose
 
 
 def test_info_text_and_json(capsys, rec, tmp_path):
@@ -179,3 +180,31 @@ def test_bad_input_through_the_real_entry_point(run_cli, tmp_path):
     r = run_cli("label", str(tmp_path / "missing.mcap"), "--trial", "1", "--d", "1")
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.strip() == f"piflog: error: {tmp_path / 'missing.mcap'}: no such file"
+
+
+def all_commands() -> list[list[str]]:
+    from piflog.cli.main import COMMANDS
+
+    out: list[list[str]] = []
+    for name, target in COMMANDS.items():
+        out += [[name]] if isinstance(target, str) else [[name, sub] for sub in target]
+    return out
+
+
+@pytest.mark.parametrize("command", all_commands(), ids=" ".join)
+def test_help_paragraphs_wrap_at_the_terminal_width(capsys, monkeypatch, command):
+    """The docstring's own line breaks do not come through: at 80 columns every line of a prose
+    paragraph but its last is filled (a ragged help had lines of 9 characters between full
+    ones); paragraphs aligned by hand (runs of spaces inside a line) keep their lines."""
+    monkeypatch.setenv("COLUMNS", "80")
+    code, out, _ = piflog(capsys, *command, "--help")
+    assert code == 0
+    prose = out.split("╭")[0].splitlines()[3:]  # after the blank, usage and blank lines
+    paragraphs = "\n".join(line.strip() for line in prose).split("\n\n")
+    lines = [p.splitlines() for p in paragraphs if p.strip()]
+    assert lines, out
+    for paragraph in lines:
+        if any("  " in line for line in paragraph):
+            continue
+        for line in paragraph[:-1]:
+            assert len(line) >= 55, (command, line, paragraph)
