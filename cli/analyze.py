@@ -201,8 +201,7 @@ def _print_peaks(result: Analysis) -> None:
     best = result.peaks[0].cell
     console.print(
         f"best set's nearest cell [{best['x_mm']:g}, {best['phi_deg']:g}]: {counts_text(best)}"
-        " (exact binomial, the cell's own trials; F: mean max contact force; every cell in "
-        "cells.parquet)",
+        ", from the cell's own trials. F: mean max contact force. Every cell: cells.parquet",
         markup=False,
         soft_wrap=True,
     )
