@@ -117,9 +117,9 @@ def command(
     then each round of 16 trials goes where the decision is made (top-two Thompson sampling on
     a kernel-pooled posterior: the cells that may be best, and their strongest rivals). Among
     sets tied in success (within 0.02, each with at least 3/4 of the leader's own trials) the
-    lower contact force wins. It stops when the
-    leader's certified lower bound reaches --target, when no rival's upper bound exceeds the
-    leader's lower bound by more than epsilon = 0.02, or when --budget is spent.
+    lower contact force wins. It stops when the leader's certified lower bound reaches
+    --target, when no rival's upper bound exceeds the leader's lower bound by more than
+    epsilon = 0.02, or when --budget is spent.
 
     The certificate: the leader's own raw counts in Robbins' beta-binomial mixture confidence
     sequence at level (1 - confidence) / cells, valid although trials were chosen adaptively

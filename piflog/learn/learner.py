@@ -326,25 +326,21 @@ class Learner:
         rank[order] = np.arange(self.size)
         return rank
 
-    def _decide(self, values: np.ndarray, rank: np.ndarray) -> np.ndarray:
+    def _decide(
+        self, values: np.ndarray, rank: np.ndarray, own: np.ndarray | None = None
+    ) -> np.ndarray:
         """The decision rule on rows of per-cell success values (-inf: not eligible): the
-        lowest force rank among the cells within ``tie_margin`` of the row's best."""
+        lowest force rank among the cells within ``tie_margin`` of the row's best. With
+        ``own`` (each cell's own trials: the leader's rule) a cell ties with the row's best
+        (its first highest) only with ``tie_evidence`` of that cell's own trials as well."""
         top = values.max(axis=-1, keepdims=True)
         tied = values >= top - self.config.tie_margin
-        return np.asarray(np.where(tied, rank, self.size).argmin(axis=-1))
-
-    def _leader(self, post: Posterior, tested: np.ndarray, rank: np.ndarray) -> int:
-        """The decision rule on the posterior means of the tested cells, a tie needing
-        ``tie_evidence`` of the best cell's own trials as well (module docstring)."""
-        values = np.where(tested, post.mean.ravel(), -np.inf)
         share = self.config.tie_evidence
-        if share is None:
-            return int(self._decide(values[None, :], rank)[0])
-        top = int(np.argmax(values))
-        own = self._counts.trials.ravel()
-        tied = (values >= values[top] - self.config.tie_margin) & (own >= share * own[top])
-        tied[top] = True
-        return int(np.where(tied, rank, self.size).argmin())
+        if own is not None and share is not None:
+            best = values.argmax(axis=-1)
+            tied &= own >= share * own[best][:, None]
+            tied[np.arange(best.size), best] = True
+        return np.asarray(np.where(tied, rank, self.size).argmin(axis=-1))
 
     def propose(self) -> Round:
         """The current round: the pending one if its trials are not all in, else the next
@@ -373,7 +369,9 @@ class Learner:
         tested = own > 0
         alpha_k = (1 - cfg.confidence) / self.size
 
-        leader = self._leader(post, tested, rank) if tested.any() else None
+        leader: int | None = None
+        if tested.any():
+            leader = int(self._decide(np.where(tested, mean, -np.inf)[None, :], rank, own)[0])
         others = np.delete(np.arange(self.size), leader) if leader is not None else np.arange(0)
         rivals = others[np.argsort(-mean[others], kind="stable")[: cfg.rivals]]
         shown = np.concatenate([[leader], rivals]).astype(int) if leader is not None else rivals
