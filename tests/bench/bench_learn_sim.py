@@ -52,6 +52,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from sim_truth import Truth, load, retest, truth_at
 
+from piflog.analysis.maps import clopper_pearson
 from piflog.analysis.run import analyze
 from piflog.learn.bounds import certified_bounds
 from piflog.learn.learner import LearnConfig, Learner, TrialObservation
@@ -215,6 +216,23 @@ def optuna_tpe(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
 METHODS = {"paper": paper, "learn": learn, "optuna": optuna_tpe}  # and "direct"
 
 
+def miss_rate_text(misses: int, seeds: int, block: int = 10) -> str:
+    """The share of seeds above 0.05 with its exact 95 % interval, and what it means for the
+    worst case over a block of ``block`` seeds (the benchmark's ``--seeds 10``): a worst case
+    within 0.05 on every seed of a block is a draw, not a property, unless misses are rare."""
+    lo, up = (float(v) for v in clopper_pearson(np.array(misses), np.array(seeds)))
+    rate = misses / seeds
+
+    def pct(p: float, digits: int = 0) -> str:
+        return f"{100 * p:.{digits}f} %"
+
+    return (
+        f"{misses} of {seeds} seeds above 0.05 ({pct(rate, 1)}, 95 % CI {pct(lo, 1)}-"
+        f"{pct(up, 1)}, Clopper-Pearson); a block of {block} seeds has none with probability "
+        f"{pct((1 - rate) ** block)} ({pct((1 - up) ** block)}-{pct((1 - lo) ** block)})"
+    )
+
+
 def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
     best = truth.best()
     print(
@@ -236,6 +254,9 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
             f"{np.mean([r['truth'] >= r['lower'] for r in mine]):8.0%} "
             f"{np.median([r['lower'] for r in mine]):9.3f}"
         )
+    for name in dict.fromkeys(r["method"] for r in rows):
+        regret = best.rate - np.array([r["truth"] for r in rows if r["method"] == name])
+        print(f"  {name}: {miss_rate_text(int((regret > 0.05).sum()), regret.size)}")
     sweeps = [r["sweep_s"] for r in rows if "sweep_s" in r]
     if sweeps:
         print(
