@@ -5,9 +5,10 @@
 
 Every perturbation (crate and bottle pose noise, drawn as the sweep draws a trial's) is run at
 each set, and the outcomes' correlation between sets is printed. Where it is high, comparing
-two sets on common perturbations (common random numbers) tells them apart with fewer trials
-than independent noise: the variance of a difference falls by 2 rho sd_a sd_b
-(docs/parts/learn.md, "On the simulator itself").
+two sets on common perturbations (common random numbers) could tell them apart with fewer
+trials than independent noise (the variance of a difference falls by 2 rho sd_a sd_b), given a
+posterior that models the pairing: with the learner's, which takes outcomes as independent,
+shared perturbations made it worse (docs/parts/learn.md, "On the simulator itself").
 """
 
 from __future__ import annotations
