@@ -119,9 +119,7 @@ def command(
     warn(dataset.warnings[printed:])  # damage met while reading the marker poses
     warn(result.fallbacks)
     warn(result.warnings)
-    hint = widen_hint(result)
-    if hint:
-        warn([hint])
+    warn([h for h in (widen_hint(result), retest_hint(result)) if h])
     replaced = earlier_inputs(target, result.inputs)
     files = write_outputs(result, target)
     if replaced is not None:
@@ -170,6 +168,21 @@ def widen_hint(result: Analysis) -> str | None:
     return (
         "to test beyond that edge, widen the grid (--grid x=START:STOP:STEP,phi=START:STOP:STEP), "
         f"e.g. piflog record sim --grid {','.join(axes)}"
+    )
+
+
+def retest_hint(result: Analysis) -> str | None:
+    """How to tell the two best peaks apart when the trials do not: re-test the nearest cells
+    of both with more repetitions, or let ``piflog learn`` spend the trials; None otherwise."""
+    if result.undecided is None or len(result.peaks) < 2:
+        return None
+    cells = [p.cell for p in result.peaks[:2]]
+    xs = "|".join(f"{v:g}" for v in sorted({c["x_mm"] for c in cells}))
+    phis = "|".join(f"{v:g}" for v in sorted({c["phi_deg"] for c in cells}))
+    return (
+        "to tell them apart, re-test both with more repetitions and analyze the recordings "
+        f"together, e.g. piflog record sim --grid 'x={xs},phi={phis}' --reps 100 -o DIR, or "
+        "let piflog learn spend the trials where the decision is made"
     )
 
 

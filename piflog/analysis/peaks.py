@@ -142,3 +142,97 @@ def find_peaks(
         edge = i in edges_x or j in edges_y
         peaks.append(Peak(rank, px, py, v, cells.at_cell(a, b), edge))
     return peaks
+
+
+@dataclass(frozen=True)
+class LocalRate:
+    """The tested trials' success rate near a point (:func:`local_rate`): ``rate``, and
+    ``trials``, how many trials' worth of evidence it rests on (Kish's effective number)."""
+
+    x_mm: float
+    phi_deg: float
+    rate: float
+    trials: float
+
+    @property
+    def variance(self) -> float:
+        """Of ``rate`` (binomial, over the effective trials; kept off 0 and 1 so that a run
+        of successes still has one)."""
+        n = max(self.trials, 1.0)
+        p = min(max(self.rate, 0.5 / n), 1 - 0.5 / n)
+        return p * (1 - p) / n
+
+    def to_dict(self) -> dict[str, float]:
+        return {
+            "x_mm": self.x_mm,
+            "phi_deg": self.phi_deg,
+            "rate": self.rate,
+            "trials": self.trials,
+        }
+
+
+def local_rate(
+    cells: CellMaps, bandwidth: tuple[float, float], x_mm: float, phi_deg: float
+) -> LocalRate:
+    """Each tested cell's trials weighted by a Gaussian kernel of ``bandwidth`` (the success
+    map's) at (x, phi): the weighted success rate and Kish's effective number of trials,
+    (sum w)^2 / sum w^2 over the trials. No reflection at the box edge, unlike the map: a point
+    on the edge has trials on one side only, and this counts the evidence, not the estimate."""
+    hx, hp = bandwidth
+    kx = np.exp(-0.5 * ((cells.box.x_cells - x_mm) / hx) ** 2)
+    kp = np.exp(-0.5 * ((cells.box.phi_cells - phi_deg) / hp) ** 2)
+    w = np.outer(kx, kp)
+    n = np.nan_to_num(cells.trials.astype(float))
+    s = np.nan_to_num(cells.successes.astype(float))
+    total = float((w * n).sum())
+    if total <= 0:
+        return LocalRate(x_mm, phi_deg, float("nan"), 0.0)
+    return LocalRate(
+        x_mm, phi_deg, float((w * s).sum()) / total, total**2 / float((w * w * n).sum())
+    )
+
+
+@dataclass(frozen=True)
+class Undecided:
+    """The best peak and the runner-up whose neighbourhoods the trials do not tell apart:
+    the runner-up's local success rate is not lower than the best's by two standard errors of
+    the difference (``margin``)."""
+
+    best: LocalRate
+    runner_up: LocalRate
+    margin: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "best": self.best.to_dict(),
+            "runner_up": self.runner_up.to_dict(),
+            "margin": self.margin,
+        }
+
+    def text(self) -> str:
+        b, r = self.best, self.runner_up
+        return (
+            f"the two best peaks, [{b.x_mm:.2f} mm, {b.phi_deg:.2f} deg] and [{r.x_mm:.2f} mm, "
+            f"{r.phi_deg:.2f} deg], are not told apart in success by these trials: around "
+            f"them {b.rate:.2f} and {r.rate:.2f} succeed (~{b.trials:.0f} and "
+            f"~{r.trials:.0f} trials' worth), closer than two standard errors of the "
+            f"difference ({self.margin:.2f})"
+        )
+
+
+def undecided(
+    peaks: list[Peak], cells: CellMaps, bandwidth: tuple[float, float]
+) -> Undecided | None:
+    """Whether the trials tell the best peak from the runner-up (:class:`Undecided`, else
+    None): compared on their neighbourhoods' success rates (:func:`local_rate` with the
+    success map's bandwidth), since the map's values at two peaks rest on the same few trials
+    per cell that the map smooths."""
+    if len(peaks) < 2:
+        return None
+    best, runner_up = (local_rate(cells, bandwidth, p.x_mm, p.phi_deg) for p in peaks[:2])
+    if not (best.trials > 0 and runner_up.trials > 0):
+        return None
+    margin = 2 * float(np.sqrt(best.variance + runner_up.variance))
+    if best.rate - runner_up.rate >= margin:
+        return None
+    return Undecided(best, runner_up, margin)

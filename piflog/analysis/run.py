@@ -48,7 +48,14 @@ from piflog.analysis.maps import (
     SimMaps,
     sim_maps,
 )
-from piflog.analysis.peaks import Peak, Range, find_peaks, range_of_tested_values
+from piflog.analysis.peaks import (
+    Peak,
+    Range,
+    Undecided,
+    find_peaks,
+    range_of_tested_values,
+    undecided,
+)
 from piflog.errors import InputError
 from piflog.model import FORCE_LIMIT_N
 from piflog.recording.reader import Dataset
@@ -83,6 +90,7 @@ class Analysis:
     fallbacks: list[str] = field(default_factory=list)
     tested: Range | None = None
     forces: ForceAnalysis | None = None  # real trials with a measured force
+    undecided: Undecided | None = None  # the trials do not tell the two best peaks apart
 
     @property
     def best(self) -> Peak | None:
@@ -150,6 +158,7 @@ def analyze(
     )
     peaks: list[Peak] = []
     tested: Range | None = None
+    tie: Undecided | None = None
     if maps is not None:
         fallbacks.extend(maps.fallbacks)
         warnings.extend(maps.warnings)
@@ -157,6 +166,10 @@ def analyze(
         peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells, within=tested)
         if peaks and peaks[0].on_boundary:
             warnings.append(boundary_warning(peaks[0], tested))
+        if maps.success.bandwidth.kde is not None:
+            tie = undecided(peaks, maps.cells, maps.success.bandwidth.kde.bandwidth)
+        if tie is not None:
+            warnings.append(tie.text())
 
     real_result = None
     if real.filter(pl.col("d").is_not_null()).height:
@@ -203,6 +216,7 @@ def analyze(
         fallbacks=fallbacks,
         tested=tested,
         forces=forces,
+        undecided=tie,
     )
 
 
@@ -394,6 +408,7 @@ def summary(result: Analysis) -> dict[str, Any]:
         },
         "best": None if best is None else _peak_dict(best),
         "peaks": [_peak_dict(p) for p in result.peaks],
+        "undecided": None if result.undecided is None else result.undecided.to_dict(),
         "tested_range": None
         if result.tested is None
         else {"x_mm": list(result.tested[0]), "phi_deg": list(result.tested[1])},

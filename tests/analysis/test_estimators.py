@@ -21,7 +21,13 @@ from piflog.analysis.maps import (
     design_weights,
     sim_maps,
 )
-from piflog.analysis.peaks import find_peaks, range_of_tested_values
+from piflog.analysis.peaks import (
+    Undecided,
+    find_peaks,
+    local_rate,
+    range_of_tested_values,
+    undecided,
+)
 from piflog.analysis.run import boundary_warning
 from piflog.model import Grid
 
@@ -180,3 +186,69 @@ def test_the_real_label_bandwidth_does_not_depend_on_the_simulated_box() -> None
         assert beside.kdes[name].bandwidth == alone.kdes[name].bandwidth
         assert beside.kdes[name].limits == sim_box.limits  # drawn over the analysis box
     assert alone.fallbacks == beside.fallbacks
+
+
+def two_peak_table(second_height: float, reps: int = 5) -> pl.DataFrame:
+    """The paper grid with two bumps of success, 0.9 high at (3.5, 5) and ``second_height``
+    at (-10, -30), of one shape; round(reps * p) of each cell's trials succeed."""
+    rows = []
+    for x in Grid.paper().x_mm:
+        for phi in Grid.paper().phi_deg:
+            shape = [np.exp(-(((x - a) / 10) ** 2) - ((phi - b) / 14) ** 2) for a, b in BUMPS]
+            p = max(0.9 * shape[0], second_height * shape[1])
+            for rep in range(1, reps + 1):
+                rows.append((x, phi, rep <= round(reps * p), 180.0 * (1 - p) + rep))
+    return pl.DataFrame(
+        rows, schema=["x_mm", "phi_deg", "success", "max_contact_force_n"], orient="row"
+    )
+
+
+BUMPS = [(3.5, 5.0), (-10.0, -30.0)]
+
+
+def test_a_local_rate_counts_the_trials_the_kernel_reaches() -> None:
+    table = synthetic_table()
+    cells = cell_maps(table, SearchBox.from_values(table["x_mm"], table["phi_deg"]))
+    wide = local_rate(cells, (1e4, 1e4), 0.0, 0.0)  # every trial alike: the plain rate, N
+    assert wide.rate == pytest.approx(table["success"].mean(), rel=1e-4)
+    assert wide.trials == pytest.approx(table.height, rel=1e-4)
+    narrow = local_rate(cells, (1e-2, 1e-2), 5.0, 4.0)  # one cell: its own 5 trials
+    own = table.filter((pl.col("x_mm") == 5.0) & (pl.col("phi_deg") == 4.0))
+    assert narrow.rate == pytest.approx(own["success"].mean())
+    assert narrow.trials == pytest.approx(5.0)
+
+
+def test_two_peaks_the_trials_do_not_tell_apart_are_said_to_be_undecided() -> None:
+    def verdict(second_height: float) -> tuple[list, object]:
+        table = two_peak_table(second_height)
+        maps = sim_maps(table, SearchBox.from_values(table["x_mm"], table["phi_deg"]))
+        peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
+        assert maps.success.bandwidth.kde is not None
+        return peaks, undecided(peaks, maps.cells, maps.success.bandwidth.kde.bandwidth)
+
+    peaks, tie = verdict(0.9)  # two equal bumps: 5 trials a cell cannot rank them
+    assert isinstance(tie, Undecided)
+    assert (tie.best.x_mm, tie.best.phi_deg) == (peaks[0].x_mm, peaks[0].phi_deg)
+    assert abs(tie.best.rate - tie.runner_up.rate) < tie.margin
+    assert "are not told apart in success by these trials" in tie.text()
+    peaks, tie = verdict(0.6)  # a lower second bump is told apart
+    assert len(peaks) >= 2 and tie is None
+
+
+def test_the_cli_says_how_to_tell_undecided_peaks_apart() -> None:
+    from types import SimpleNamespace
+
+    from piflog.cli.analyze import retest_hint
+
+    table = two_peak_table(0.9)
+    maps = sim_maps(table, SearchBox.from_values(table["x_mm"], table["phi_deg"]))
+    peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
+    assert maps.success.bandwidth.kde is not None
+    tie = undecided(peaks, maps.cells, maps.success.bandwidth.kde.bandwidth)
+    hint = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks))  # type: ignore[arg-type]
+    assert hint is not None and "piflog learn" in hint
+    spec = hint.split("--grid '")[1].split("'")[0]  # a grid the command accepts, with both
+    grid = Grid.parse(spec)
+    for p in peaks[:2]:
+        assert p.cell["x_mm"] in grid.x_mm and p.cell["phi_deg"] in grid.phi_deg
+    assert retest_hint(SimpleNamespace(undecided=None, peaks=peaks)) is None  # type: ignore[arg-type]
