@@ -1,0 +1,63 @@
+"""How often ``analyze`` calls its two best peaks undecided, and whether it does when its pick
+is wrong: the paper's 5-rep sweep as Bernoulli draws from a landscape's per-cell rates, run
+through the analysis' own maps and peaks.
+
+    python tests/bench/undecided_calibration.py              # the simulator's rates, 60 sweeps
+    python tests/bench/undecided_calibration.py --landscape "two peaks" --sweeps 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+from bench_learn import cached_truth
+
+from piflog.analysis.maps import SearchBox, sim_maps
+from piflog.analysis.peaks import find_peaks, undecided
+from piflog.learn.landscape import bernoulli_runner, synthetic
+from piflog.learn.learner import TrialRequest
+from piflog.model import ActionParams
+
+TRUTH = Path(__file__).parent / "data" / "sim_truth.json"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--landscape", default="simulator", help="simulator, or a synthetic one")
+    ap.add_argument("--sweeps", type=int, default=60)
+    args = ap.parse_args(argv)
+    land = cached_truth(TRUTH) if args.landscape == "simulator" else synthetic(args.landscape)
+    grid = land.grid
+    regret, fired = [], []
+    for seed in range(args.sweeps):
+        run = bernoulli_runner(land, seed)
+        obs = run([TrialRequest(c, r, 0, "sweep") for c in grid.cells() for r in range(1, 6)])
+        table = pl.DataFrame(
+            {
+                "x_mm": [o.params.x_mm for o in obs],
+                "phi_deg": [o.params.phi_deg for o in obs],
+                "success": [o.success for o in obs],
+                "max_contact_force_n": [o.contact_force_n for o in obs],
+            }
+        )
+        maps = sim_maps(table, SearchBox.from_values(grid.x_mm, grid.phi_deg))
+        peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
+        kde = maps.success.bandwidth.kde
+        tie = undecided(peaks, maps.cells, kde.bandwidth) if kde is not None else None
+        regret.append(land.regret(ActionParams(peaks[0].cell["x_mm"], peaks[0].cell["phi_deg"])))
+        fired.append(tie is not None)
+    missed, said = np.array(regret) > 0.05, np.array(fired)
+    print(
+        f"{land.name}: {args.sweeps} sweeps; picks more than 0.05 below the best cell: "
+        f"{missed.sum()}; undecided: {said.sum()}, among them {(said & missed).sum()} of the "
+        f"{missed.sum()} misses"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
