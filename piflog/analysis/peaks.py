@@ -12,6 +12,10 @@ map itself spans the box, half a cell wider): a maximum in the padding would nam
 trial came near. A peak in the outermost fine bin of that range on either axis is
 ``on_boundary``: the map still rises towards the edge of what was tested, and the best set may
 lie beyond it.
+
+A map always has a maximum, even when the trials cannot rank its two best peaks:
+:func:`undecided` compares the trials around them (:func:`local_rate`) and says when the
+runner-up is not worse by two standard errors of the difference.
 """
 
 from __future__ import annotations
