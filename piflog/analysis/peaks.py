@@ -20,7 +20,7 @@ runner-up is not worse by two standard errors of the difference.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -166,14 +166,6 @@ class LocalRate:
         p = min(max(self.rate, 0.5 / n), 1 - 0.5 / n)
         return p * (1 - p) / n
 
-    def to_dict(self) -> dict[str, float]:
-        return {
-            "x_mm": self.x_mm,
-            "phi_deg": self.phi_deg,
-            "rate": self.rate,
-            "trials": self.trials,
-        }
-
 
 def local_rate(
     cells: CellMaps, bandwidth: tuple[float, float], x_mm: float, phi_deg: float
@@ -207,11 +199,9 @@ class Undecided:
     margin: float
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "best": self.best.to_dict(),
-            "runner_up": self.runner_up.to_dict(),
-            "margin": self.margin,
-        }
+        """``summary.json``'s ``undecided``: both local rates (x_mm, phi_deg, rate, trials) and
+        the margin."""
+        return asdict(self)
 
     def text(self) -> str:
         b, r = self.best, self.runner_up
