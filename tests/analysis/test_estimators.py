@@ -5,6 +5,10 @@ depend on the simulated trials."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+import jsonschema
 import numpy as np
 import polars as pl
 import pytest
@@ -231,6 +235,11 @@ def test_two_peaks_the_trials_do_not_tell_apart_are_said_to_be_undecided() -> No
     assert (tie.best.x_mm, tie.best.phi_deg) == (peaks[0].x_mm, peaks[0].phi_deg)
     assert abs(tie.best.rate - tie.runner_up.rate) < tie.margin
     assert "are not told apart in success by these trials" in tie.text()
+    # as summary.json writes it, valid against the schema's "undecided"
+    schema = json.loads(
+        (Path(__file__).parents[2] / "schemas" / "AnalysisSummary.json").read_text()
+    )
+    jsonschema.validate(json.loads(json.dumps(tie.to_dict())), schema["properties"]["undecided"])
     peaks, tie = verdict(0.6)  # a lower second bump is told apart
     assert len(peaks) >= 2 and tie is None
 
