@@ -6,7 +6,6 @@ depend on the simulated trials."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import jsonschema
 import numpy as np
@@ -34,6 +33,7 @@ from piflog.analysis.peaks import (
 )
 from piflog.analysis.run import boundary_warning
 from piflog.model import Grid
+from piflog.recording.channels import json_schema
 
 
 def lattice_ripple(h: float, step: float) -> float:
@@ -236,10 +236,8 @@ def test_two_peaks_the_trials_do_not_tell_apart_are_said_to_be_undecided() -> No
     assert abs(tie.best.rate - tie.runner_up.rate) < tie.margin
     assert "are not told apart in success by these trials" in tie.text()
     # as summary.json writes it, valid against the schema's "undecided"
-    schema = json.loads(
-        (Path(__file__).parents[2] / "schemas" / "AnalysisSummary.json").read_text()
-    )
-    jsonschema.validate(json.loads(json.dumps(tie.to_dict())), schema["properties"]["undecided"])
+    schema = json_schema("AnalysisSummary")["properties"]["undecided"]
+    jsonschema.validate(json.loads(json.dumps(tie.to_dict())), schema)
     peaks, tie = verdict(0.6)  # a lower second bump is told apart
     assert len(peaks) >= 2 and tie is None
 

@@ -48,8 +48,8 @@ import polars as pl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from piflog.analysis.maps import SearchBox, sim_maps
-from piflog.analysis.peaks import find_peaks
+from piflog.analysis.maps import SearchBox, SimMaps, sim_maps
+from piflog.analysis.peaks import Peak, find_peaks
 from piflog.learn import LearnConfig, Learner, TrialObservation, TrialRequest
 from piflog.learn.bounds import certified_bounds
 from piflog.learn.landscape import SYNTHETIC, Landscape, Runner, bernoulli_runner, synthetic
@@ -80,7 +80,11 @@ def counts_at(observations: Sequence[TrialObservation], pick: ActionParams) -> t
     return len(mine), sum(o.success for o in mine)
 
 
-def paper_sweep(landscape: Landscape, run: Runner, seed: int) -> Picked:
+def paper_analysis(
+    landscape: Landscape, run: Runner
+) -> tuple[list[TrialObservation], SimMaps, list[Peak]]:
+    """The paper's sweep (every cell x SWEEP_REPS) run by ``run``, and the analysis' own maps
+    and peaks of its trials."""
     grid = landscape.grid
     requests = [
         TrialRequest(cell, rep, 0, "sweep")
@@ -96,9 +100,12 @@ def paper_sweep(landscape: Landscape, run: Runner, seed: int) -> Picked:
             "max_contact_force_n": [o.contact_force_n for o in observations],
         }
     )
-    box = SearchBox.from_values(grid.x_mm, grid.phi_deg)
-    maps = sim_maps(table, box)
-    best, *_ = find_peaks(maps.product, maps.x, maps.y, maps.cells)
+    maps = sim_maps(table, SearchBox.from_values(grid.x_mm, grid.phi_deg))
+    return list(observations), maps, find_peaks(maps.product, maps.x, maps.y, maps.cells)
+
+
+def paper_sweep(landscape: Landscape, run: Runner, seed: int) -> Picked:
+    observations, _, (best, *_) = paper_analysis(landscape, run)
     return Picked(ActionParams(best.cell["x_mm"], best.cell["phi_deg"]), observations)
 
 

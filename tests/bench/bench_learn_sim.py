@@ -243,20 +243,21 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
         f"  {'method':8s} {'seeds':>5s} {'trials':>7s} {'truth med':>9s} {'truth min':>9s} "
         f"{'regret med':>10s} {'regret max':>10s} {'> 0.05':>6s} {'coverage':>8s} {'bound med':>9s}"
     )
+    misses: dict[str, tuple[int, int]] = {}
     for name in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == name]
         t = np.array([r["truth"] for r in mine])
         regret = best.rate - t
+        misses[name] = (int((regret > 0.05).sum()), regret.size)
         print(
             f"  {name:8s} {len(mine):5d} {np.mean([r['trials'] for r in mine]):7.0f} "
             f"{np.median(t):9.3f} {t.min():9.3f} {np.median(regret):10.3f} {regret.max():10.3f} "
-            f"{int((regret > 0.05).sum()):6d} "
+            f"{misses[name][0]:6d} "
             f"{np.mean([r['truth'] >= r['lower'] for r in mine]):8.0%} "
             f"{np.median([r['lower'] for r in mine]):9.3f}"
         )
-    for name in dict.fromkeys(r["method"] for r in rows):
-        regret = best.rate - np.array([r["truth"] for r in rows if r["method"] == name])
-        print(f"  {name}: {miss_rate_text(int((regret > 0.05).sum()), regret.size)}")
+    for name, (count, seeds) in misses.items():
+        print(f"  {name}: {miss_rate_text(count, seeds)}")
     sweeps = [r["sweep_s"] for r in rows if "sweep_s" in r]
     if sweeps:
         print(

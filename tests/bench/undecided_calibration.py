@@ -13,13 +13,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import polars as pl
-from bench_learn import cached_truth
+from bench_learn import cached_truth, paper_analysis
 
-from piflog.analysis.maps import SearchBox, sim_maps
-from piflog.analysis.peaks import find_peaks, undecided
+from piflog.analysis.peaks import undecided
 from piflog.learn.landscape import bernoulli_runner, synthetic
-from piflog.learn.learner import TrialRequest
 from piflog.model import ActionParams
 
 TRUTH = Path(__file__).parent / "data" / "sim_truth.json"
@@ -31,21 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweeps", type=int, default=60)
     args = ap.parse_args(argv)
     land = cached_truth(TRUTH) if args.landscape == "simulator" else synthetic(args.landscape)
-    grid = land.grid
     regret, fired = [], []
     for seed in range(args.sweeps):
-        run = bernoulli_runner(land, seed)
-        obs = run([TrialRequest(c, r, 0, "sweep") for c in grid.cells() for r in range(1, 6)])
-        table = pl.DataFrame(
-            {
-                "x_mm": [o.params.x_mm for o in obs],
-                "phi_deg": [o.params.phi_deg for o in obs],
-                "success": [o.success for o in obs],
-                "max_contact_force_n": [o.contact_force_n for o in obs],
-            }
-        )
-        maps = sim_maps(table, SearchBox.from_values(grid.x_mm, grid.phi_deg))
-        peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
+        _, maps, peaks = paper_analysis(land, bernoulli_runner(land, seed))
         kde = maps.success.bandwidth.kde
         tie = undecided(peaks, maps.cells, kde.bandwidth) if kde is not None else None
         regret.append(land.regret(ActionParams(peaks[0].cell["x_mm"], peaks[0].cell["phi_deg"])))
