@@ -7,13 +7,17 @@ at or above the claimed lower bound), plus the learner's decision time per round
     python tests/bench/bench_learn.py [--seeds 100] [--landscapes sim-like,two peaks]
                                       [--methods paper,learn,learn-lucb,learn-elimination,optuna]
                                       [--truth tests/bench/data/sim_truth.json]
+                                      [--grid paper|SPEC]
 
-Methods, all at the paper grid (13 x 45 cells) and driven by the same trial runner:
+Methods, all on the paper grid (13 x 45 cells; ``--grid x=-30:30:5,phi=-44:44:4`` is the
+tests' grid) and driven by the same trial runner:
 
 - ``paper``: every cell x 5 repetitions (2925 trials), then ``piflog analyze``'s pick (the
   combined map's best set, its nearest tested cell);
-- ``learn``: :class:`piflog.learn.Learner` at its defaults (731 trials, top-two Thompson
-  sampling); ``learn-lucb`` and ``learn-elimination`` are the other acquisition rules;
+- ``learn``: :class:`piflog.learn.Learner` at its defaults (731 trials, a quarter of the
+  paper's sweep; on another grid a quarter of its 5-repetition sweep; top-two Thompson
+  sampling); ``learn-lucb`` and ``learn-elimination`` are the other acquisition rules, and
+  ``learn-NAME`` (not run unless named) the measured variants of tests/bench/learn_variants.py;
 - ``optuna``: Optuna's TPE sampler (seeded) over the cell indices, each of its trials 5
   repetitions of one set scored by their success rate, 146 trials (730 runs): the pick is
   ``study.best_params``.
@@ -54,6 +58,9 @@ from piflog.learn import LearnConfig, Learner, TrialObservation, TrialRequest
 from piflog.learn.bounds import certified_bounds
 from piflog.learn.landscape import SYNTHETIC, Landscape, Runner, bernoulli_runner, synthetic
 from piflog.model import ActionParams, Grid
+
+sys.path.insert(0, str(Path(__file__).parent))
+from learn_variants import VARIANTS
 
 CONFIDENCE = 0.95
 SWEEP_REPS = 5
@@ -109,13 +116,15 @@ def paper_sweep(landscape: Landscape, run: Runner, seed: int) -> Picked:
     return Picked(ActionParams(best.cell["x_mm"], best.cell["phi_deg"]), observations)
 
 
-def learner(acquisition: str) -> Method:
+def learner(acquisition: str, cls: type[Learner] = Learner) -> Method:
     def method(landscape: Landscape, run: Runner, seed: int) -> Picked:
         # the benchmark's own results pile up on the heap: keep the collector off them, or
         # its full passes land in the decision times (a `piflog learn` process holds little)
         gc.collect()
         gc.freeze()
-        lr = Learner(landscape.grid, seed=seed, config=LearnConfig(acquisition=acquisition))
+        budget = len(landscape.grid) * SWEEP_REPS // 4  # the paper grid: 731, the default
+        config = LearnConfig(budget=budget, acquisition=acquisition)
+        lr = cls(landscape.grid, seed=seed, config=config)
         observations: list[TrialObservation] = []
         times = []
         while True:
@@ -170,6 +179,10 @@ METHODS: dict[str, Method] = {
     "learn-elimination": learner("elimination"),
     "optuna": optuna_tpe,
 }
+#: Measured and not taken (learn_variants.py): run only when named in ``--methods``.
+VARIANT_METHODS: dict[str, Method] = {
+    f"learn-{name}": learner("ttts", cls) for name, cls in VARIANTS.items()
+}
 
 
 def evaluate(
@@ -212,14 +225,14 @@ def evaluate(
 def report(landscape: Landscape, rows: list[dict[str, object]]) -> None:
     print(f"\n{landscape.name}: best cell {landscape.best:.3f}, {len(landscape.grid)} cells")
     print(
-        f"  {'method':18s} {'seeds':>5s} {'trials':>7s} {'truth med':>9s} {'regret med':>10s} "
+        f"  {'method':28s} {'seeds':>5s} {'trials':>7s} {'truth med':>9s} {'regret med':>10s} "
         f"{'p95':>6s} {'max':>6s} {'coverage':>8s} {'bound med':>9s} {'pick n':>6s}"
     )
     for name in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == name]
         regret = np.array([r["regret"] for r in mine], dtype=float)
         print(
-            f"  {name:18s} {len(mine):5d} {np.mean([r['trials'] for r in mine]):7.0f} "
+            f"  {name:28s} {len(mine):5d} {np.mean([r['trials'] for r in mine]):7.0f} "
             f"{np.median([r['truth'] for r in mine]):9.3f} {np.median(regret):10.3f} "
             f"{np.quantile(regret, 0.95):6.3f} {regret.max():6.3f} "
             f"{np.mean([r['covered'] for r in mine]):8.0%} "
@@ -254,15 +267,18 @@ def main() -> None:
     parser.add_argument("--landscapes", default=",".join(SYNTHETIC))
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--truth", type=Path, help="a cached simulator truth (JSON)")
+    parser.add_argument("--grid", default="paper", help="paper, or a grid spec (x=A:B:S,phi=...)")
     args = parser.parse_args()
-    methods = {m: METHODS[m] for m in args.methods.split(",")}
+    every = {**METHODS, **VARIANT_METHODS}
+    methods = {m: every[m] for m in args.methods.split(",")}
+    grid = Grid.paper() if args.grid == "paper" else Grid.parse(args.grid)
     start = time.perf_counter()
     print(
         f"{args.seeds} seeds per landscape and method; load average {os.getloadavg()[0]:.2f} "
         f"on {os.cpu_count()} CPUs"
     )
     decision: list[tuple[float, float]] = []
-    landscapes = [synthetic(name) for name in args.landscapes.split(",") if name]
+    landscapes = [synthetic(name, grid) for name in args.landscapes.split(",") if name]
     if args.truth is not None:
         landscapes.append(cached_truth(args.truth))
     for landscape in landscapes:

@@ -22,8 +22,9 @@ Per seed (session seed 100 + k), each method runs on the default simulator as a 
   cell, rep) alone, so these are the trials ``piflog learn`` runs and the picks are the same
   (checked: seeds 100-109 give the recorded runs' ten picks; under the tie rule before
   ``tie_evidence``, 100-119 gave the recorded runs' figures); ``--outcomes FILE`` keeps every
-  simulated outcome, so a second run of a variant (``--learn-config``) simulates only the
-  trials the first did not. For failure rates over many seeds: ~4 min per 20 seeds uncached.
+  simulated outcome, so a second run of a variant (``--learn-config``, or ``--variant NAME``
+  for the measured variants of tests/bench/learn_variants.py) simulates only the trials the
+  first did not. For failure rates over many seeds: ~4 min per 20 seeds uncached.
 - ``optuna``: Optuna's TPE sampler (what a user would reach for) over the paper grid's cells,
   each of its 146 trials 5 simulated repetitions of one set scored by their success rate
   (730 trials, one worker in this process): ``study.best_params``.
@@ -44,12 +45,14 @@ import os
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from learn_variants import VARIANTS
 from sim_truth import Truth, load, retest, truth_at
 
 from piflog.analysis.maps import clopper_pearson
@@ -142,7 +145,9 @@ def run_unrecorded(keys: list[tuple[int, float, float, int]], workers: int) -> O
     return got
 
 
-def learn_direct(seeds: list[int], workers: int, outcomes: Path | None) -> list[dict[str, Any]]:
+def learn_direct(
+    seeds: list[int], workers: int, outcomes: Path | None, cls: type[Learner] = Learner
+) -> list[dict[str, Any]]:
     """``learn``'s learner on every seed at once, each step's new trials of all seeds run as
     one batch by ``workers`` unrecording sweep workers (module docstring, ``direct``)."""
     import pickle
@@ -150,13 +155,17 @@ def learn_direct(seeds: list[int], workers: int, outcomes: Path | None) -> list[
     cache: Outcomes = {}
     if outcomes is not None and outcomes.exists():
         cache = pickle.loads(outcomes.read_bytes())
-    learners = {seed: Learner(Grid.paper(), seed=seed, config=learn_config()) for seed in seeds}
+    learners = {seed: cls(Grid.paper(), seed=seed, config=learn_config()) for seed in seeds}
+    spent: dict[int, Counter[tuple[float, float]]] = {seed: Counter() for seed in seeds}
     while plans := {s: p for s, lr in learners.items() if (p := lr.propose()).requests}:
         keys = [
             (s, r.params.x_mm, r.params.phi_deg, r.rep)
             for s, p in plans.items()
             for r in p.requests
         ]
+        for s, p in plans.items():
+            if p.number > 0:  # after the initial design: where the acquisition rule went
+                spent[s].update((r.params.x_mm, r.params.phi_deg) for r in p.requests)
         new = [k for k in dict.fromkeys(keys) if k not in cache]
         if new:
             cache.update(run_unrecorded(new, workers))
@@ -169,7 +178,14 @@ def learn_direct(seeds: list[int], workers: int, outcomes: Path | None) -> list[
             )
     if outcomes is not None:
         outcomes.write_bytes(pickle.dumps(cache))
-    return [{"seed": seed, **picked(lr.result())} for seed, lr in learners.items()]
+    return [
+        {
+            "seed": seed,
+            **picked(lr.result()),
+            "spent": [(*cell, n) for cell, n in spent[seed].items()],
+        }
+        for seed, lr in learners.items()
+    ]
 
 
 def optuna_tpe(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
@@ -233,6 +249,30 @@ def miss_rate_text(misses: int, seeds: int, block: int = 10) -> str:
     )
 
 
+#: How far below the best cell a band of cells lies (its upper end; the last band: the rest).
+SPENT_BANDS = (0.05, 0.15)
+
+
+def spent_text(truth: Truth, rows: list[dict[str, Any]]) -> str:
+    """Where ``direct``'s trials after the initial design went, per seed on average: to cells
+    within 0.05 of the best, 0.05-0.15 below it, further below but at least 0.5, and below 0.5
+    (each cell's best-measured truth: 1600 or 400 reps where measured, else 40)."""
+    best = truth.best().rate
+
+    def band(x: float, phi: float) -> int:
+        key = (round(x, 3), round(phi, 3))
+        rate = (truth.refined.get(key) or truth.grid[key]).rate
+        below = best - rate
+        return sum(below >= b for b in SPENT_BANDS) + (rate < 0.5)
+
+    totals = np.zeros(len(SPENT_BANDS) + 2)
+    for r in rows:
+        for x, phi, n in r["spent"]:
+            totals[band(x, phi)] += n
+    names = ("within 0.05", "0.05-0.15 below", "further, >= 0.5", "< 0.5")
+    return ", ".join(f"{v / len(rows):.0f} {name}" for v, name in zip(totals, names, strict=True))
+
+
 def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
     best = truth.best()
     print(
@@ -258,6 +298,12 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
         )
     for name, (count, seeds) in misses.items():
         print(f"  {name}: {miss_rate_text(count, seeds)}")
+    direct = [r for r in rows if "spent" in r]
+    if direct:
+        missed = [r for r in direct if best.rate - r["truth"] > 0.05]
+        print(f"  direct, trials after the initial design, per seed: {spent_text(truth, direct)}")
+        if missed:
+            print(f"    in the {len(missed)} seeds above 0.05: {spent_text(truth, missed)}")
     sweeps = [r["sweep_s"] for r in rows if "sweep_s" in r]
     if sweeps:
         print(
@@ -279,6 +325,11 @@ def main(argv: list[str] | None = None) -> int:
         default="{}",
         help="LearnConfig fields for learn, as JSON, e.g. '{\"tie_margin\": 0.01}'",
     )
+    ap.add_argument(
+        "--variant",
+        choices=sorted(VARIANTS),
+        help="direct: a measured variant of the learner (tests/bench/learn_variants.py)",
+    )
     args = ap.parse_args(argv)
     LEARN_OVERRIDES.update(json.loads(args.learn_config))
     truth = load()
@@ -299,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if "direct" in methods:
         methods.remove("direct")
-        direct = learn_direct(seeds, args.workers, args.outcomes)
+        cls = VARIANTS[args.variant] if args.variant else Learner
+        direct = learn_direct(seeds, args.workers, args.outcomes, cls)
         retest(truth, [got["pick"] for got in direct], workers=args.workers)
         for got in direct:
             scored("direct", got.pop("seed"), got)
