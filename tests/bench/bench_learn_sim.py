@@ -249,7 +249,8 @@ def miss_rate_text(misses: int, seeds: int, block: int = 10) -> str:
     )
 
 
-#: How far below the best cell a band of cells lies (its upper end; the last band: the rest).
+#: The bands' edges, in success below the best cell: within 0.05, 0.05-0.15, further (cells
+#: below 0.5 are a band of their own).
 SPENT_BANDS = (0.05, 0.15)
 
 
