@@ -1,6 +1,7 @@
 """Learner variants that were measured and not taken, kept so that their figures can be re-made.
 
-Each is a subclass of :class:`piflog.learn.learner.Learner` that changes one rule. Run them with
+Each is a subclass of :class:`piflog.learn.learner.Learner` that changes one rule, reaching
+into its private state where it must: measurements, not API. Run them with
 
     python tests/bench/bench_learn.py --grid tests --landscapes "logistic bump,two peaks,near tie" \
         --methods learn,learn-loo-bandwidth          # the tests' grid, 100 seeds, ~1 min
