@@ -7,7 +7,9 @@
 
 Both serve on 127.0.0.1 only (free ports), wait for the wasm viewer to draw (``--wait``, 20 s by
 default), take the screenshot with ``tests/web/screenshot.js`` (playwright-core driving
-``/usr/bin/chromium``) and stop the server's process group.
+``/usr/bin/chromium``) and stop the server's process group. The web test gives
+:func:`screenshot_served` a ``ready`` check instead: it re-takes the screenshot in the same page
+until the viewer has drawn.
 """
 
 from __future__ import annotations
@@ -71,13 +73,14 @@ def screenshot_served(
     size: str = "1600x1000",
     startup_timeout_s: float = 120.0,
     ready: Callable[[Path], bool] | None = None,
-    attempts: int = 2,
+    patience_s: float = 60.0,
+    every_s: float = 3.0,
 ) -> str:
     """Start ``server_args`` (a command serving the web viewer on ``web_port`` and the data on
     ``grpc_port``), screenshot the viewer into ``out``; returns the server's output.
 
     With ``ready``, a screenshot it rejects (the viewer still loading on a slow machine) is
-    taken again, waiting twice as long, up to ``attempts`` times."""
+    taken again in the same page every ``every_s`` seconds, for up to ``patience_s`` more."""
     env = {**os.environ, "CI": "1"}
     log = out.with_suffix(".server.log")
     with open(log, "wb") as sink:
@@ -92,12 +95,11 @@ def screenshot_served(
         try:
             _wait_listening(web_port, startup_timeout_s, server)
             _wait_listening(grpc_port, startup_timeout_s, server)
-            wait = wait_s
-            for _attempt in range(max(1, attempts)):
-                _screenshot(viewer_url(web_port, grpc_port), out, wait, size)
-                if ready is None or ready(out):
-                    break
-                wait *= 2
+            url = viewer_url(web_port, grpc_port)
+            if ready is None:
+                _screenshot(url, out, wait_s, size)
+            else:
+                _screenshot_until(url, out, wait_s, size, ready, patience_s, every_s)
         finally:
             os.killpg(server.pid, signal.SIGTERM)
             try:
@@ -110,16 +112,64 @@ def screenshot_served(
     return text
 
 
+def _screenshot_args(url: str, out: Path, wait_s: float, size: str, *extra: str) -> list[str]:
+    script = str(WEB / "screenshot.js")
+    return ["node", script, url, str(out), "--wait", str(wait_s), "--size", size, *extra]
+
+
 def _screenshot(url: str, out: Path, wait_s: float, size: str) -> None:
     shot = subprocess.run(
-        ["node", str(WEB / "screenshot.js"), url, str(out), "--wait", str(wait_s), "--size", size],
+        _screenshot_args(url, out, wait_s, size),
         capture_output=True,
         text=True,
-        timeout=wait_s + 120,
+        timeout=wait_s + 180,  # page load 60 s, screenshot 90 s at most
         cwd=WEB,
     )
     if shot.returncode != 0:
         raise RuntimeError(f"screenshot.js failed: {shot.stderr.strip()[-2000:]}")
+
+
+def _screenshot_until(
+    url: str,
+    out: Path,
+    wait_s: float,
+    size: str,
+    ready: Callable[[Path], bool],
+    patience_s: float,
+    every_s: float,
+) -> None:
+    """Screenshots of one page (``screenshot.js --again``) until ``ready`` accepts one or
+    ``patience_s`` has passed since the first; the last one stays in ``out``."""
+    errors = out.with_suffix(".screenshot.log")  # a file: the page's console may say a lot
+    with open(errors, "w") as sink:
+        shot = subprocess.Popen(
+            _screenshot_args(url, out, wait_s, size, "--again", str(every_s)),
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=sink,
+            text=True,
+            cwd=WEB,
+        )
+        assert shot.stdin is not None and shot.stdout is not None
+        first: float | None = None
+        try:
+            while shot.stdout.readline().strip() == "shot":
+                first = time.monotonic() if first is None else first
+                done = ready(out) or time.monotonic() - first >= patience_s
+                shot.stdin.write("done\n" if done else "more\n")
+                shot.stdin.flush()
+                if done:
+                    break
+            shot.stdin.close()
+            shot.wait(timeout=120)
+        finally:
+            if shot.poll() is None:
+                shot.kill()
+                shot.wait()
+    err = errors.read_text(errors="replace")
+    errors.unlink()
+    if shot.returncode != 0:
+        raise RuntimeError(f"screenshot.js failed: {err.strip()[-2000:]}")
 
 
 def view_command(recording: Path, web_port: int, grpc_port: int, *view_args: str) -> list[str]:

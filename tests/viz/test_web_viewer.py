@@ -1,8 +1,9 @@
 """`piflog view --serve-web` in a real headless browser: the screenshot shows the recording.
 
 Needs Debian's chromium and playwright-core (``.ci/install-system-deps``); skips, saying which is
-missing, where they are not installed. Takes about 30 s (the wasm viewer needs ~20 s to draw in a
-software-rendered browser).
+missing, where they are not installed. Takes 40-50 s: the server and the wasm viewer need ~35 s
+to load and draw in a software-rendered browser, and the screenshot is taken again in the same
+page every 3 s until the recording is drawn.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ def test_serve_web_screenshot_shows_the_trial(tmp_path: Path) -> None:
         web,
         grpc,
         out,
+        wait_s=10,
         ready=lambda png: _near(cv2.imread(str(png)), FRAME_BGR) > 20_000,  # else wait longer
     )
     assert f"{tmp_path / 'sweep.trial2.view.rrd'}: open http://127.0.0.1:{web}/" in log
