@@ -174,7 +174,7 @@ def widen_hint(result: Analysis) -> str | None:
 def retest_hint(result: Analysis) -> str | None:
     """How to tell the two best peaks apart when the trials do not: re-test the nearest cells
     of both with more repetitions, or let ``piflog learn`` spend the trials; None otherwise."""
-    if result.undecided is None or len(result.peaks) < 2:
+    if result.undecided is None:  # there is one only with two peaks
         return None
     cells = [p.cell for p in result.peaks[:2]]
     xs = "|".join(f"{v:g}" for v in sorted({c["x_mm"] for c in cells}))

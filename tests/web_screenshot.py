@@ -95,11 +95,9 @@ def screenshot_served(
         try:
             _wait_listening(web_port, startup_timeout_s, server)
             _wait_listening(grpc_port, startup_timeout_s, server)
+            accept = ready if ready is not None else (lambda _png: True)
             url = viewer_url(web_port, grpc_port)
-            if ready is None:
-                _screenshot(url, out, wait_s, size)
-            else:
-                _screenshot_until(url, out, wait_s, size, ready, patience_s, every_s)
+            _screenshot(url, out, wait_s, size, accept, patience_s, every_s)
         finally:
             os.killpg(server.pid, signal.SIGTERM)
             try:
@@ -112,24 +110,7 @@ def screenshot_served(
     return text
 
 
-def _screenshot_args(url: str, out: Path, wait_s: float, size: str, *extra: str) -> list[str]:
-    script = str(WEB / "screenshot.js")
-    return ["node", script, url, str(out), "--wait", str(wait_s), "--size", size, *extra]
-
-
-def _screenshot(url: str, out: Path, wait_s: float, size: str) -> None:
-    shot = subprocess.run(
-        _screenshot_args(url, out, wait_s, size),
-        capture_output=True,
-        text=True,
-        timeout=wait_s + 180,  # page load 60 s, screenshot 90 s at most
-        cwd=WEB,
-    )
-    if shot.returncode != 0:
-        raise RuntimeError(f"screenshot.js failed: {shot.stderr.strip()[-2000:]}")
-
-
-def _screenshot_until(
+def _screenshot(
     url: str,
     out: Path,
     wait_s: float,
@@ -139,11 +120,13 @@ def _screenshot_until(
     every_s: float,
 ) -> None:
     """Screenshots of one page (``screenshot.js --again``) until ``ready`` accepts one or
-    ``patience_s`` has passed since the first; the last one stays in ``out``."""
+    ``patience_s`` has passed since the first; the last one stays in ``out``. Node's own
+    timeouts (page load 60 s, a screenshot 90 s) bound every step."""
+    script = [str(WEB / "screenshot.js"), url, str(out), "--wait", str(wait_s), "--size", size]
     errors = out.with_suffix(".screenshot.log")  # a file: the page's console may say a lot
     with open(errors, "w") as sink:
         shot = subprocess.Popen(
-            _screenshot_args(url, out, wait_s, size, "--again", str(every_s)),
+            ["node", *script, "--again", str(every_s)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=sink,

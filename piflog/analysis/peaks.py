@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import maximum_filter
 
-from piflog.analysis.maps import CellMaps
+from piflog.analysis.maps import CellMaps, SimMaps
 
 #: Defaults: 10 % of the box apart (the paper's two peaks are 0.2 in x and 0.39 in phi
 #: apart), at least 5 % of the best value, at most 10 peaks.
@@ -214,16 +214,15 @@ class Undecided:
         )
 
 
-def undecided(
-    peaks: list[Peak], cells: CellMaps, bandwidth: tuple[float, float]
-) -> Undecided | None:
+def undecided(peaks: list[Peak], maps: SimMaps) -> Undecided | None:
     """Whether the trials tell the best peak from the runner-up (:class:`Undecided`, else
     None): compared on their neighbourhoods' success rates (:func:`local_rate` with the
     success map's bandwidth), since the map's values at two peaks rest on the same few trials
-    per cell that the map smooths."""
-    if len(peaks) < 2:
+    per cell that the map smooths. None as well without a success map's KDE bandwidth."""
+    kde = maps.success.bandwidth.kde
+    if len(peaks) < 2 or kde is None:
         return None
-    best, runner_up = (local_rate(cells, bandwidth, p.x_mm, p.phi_deg) for p in peaks[:2])
+    best, runner_up = (local_rate(maps.cells, kde.bandwidth, p.x_mm, p.phi_deg) for p in peaks[:2])
     if not (best.trials > 0 and runner_up.trials > 0):
         return None
     margin = 2 * float(np.sqrt(best.variance + runner_up.variance))

@@ -166,8 +166,7 @@ def analyze(
         peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells, within=tested)
         if peaks and peaks[0].on_boundary:
             warnings.append(boundary_warning(peaks[0], tested))
-        if maps.success.bandwidth.kde is not None:
-            tie = undecided(peaks, maps.cells, maps.success.bandwidth.kde.bandwidth)
+        tie = undecided(peaks, maps)
         if tie is not None:
             warnings.append(tie.text())
 

@@ -25,6 +25,7 @@ from piflog.analysis.maps import (
     sim_maps,
 )
 from piflog.analysis.peaks import (
+    Peak,
     Undecided,
     find_peaks,
     local_rate,
@@ -222,23 +223,25 @@ def test_a_local_rate_counts_the_trials_the_kernel_reaches() -> None:
     assert narrow.trials == pytest.approx(5.0)
 
 
-def test_two_peaks_the_trials_do_not_tell_apart_are_said_to_be_undecided() -> None:
-    def verdict(second_height: float) -> tuple[list, object]:
-        table = two_peak_table(second_height)
-        maps = sim_maps(table, SearchBox.from_values(table["x_mm"], table["phi_deg"]))
-        peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
-        assert maps.success.bandwidth.kde is not None
-        return peaks, undecided(peaks, maps.cells, maps.success.bandwidth.kde.bandwidth)
+def two_peak_verdict(second_height: float) -> tuple[list[Peak], Undecided | None]:
+    """The analysis' peaks of :func:`two_peak_table` and whether they are undecided."""
+    table = two_peak_table(second_height)
+    maps = sim_maps(table, SearchBox.from_values(table["x_mm"], table["phi_deg"]))
+    peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
+    return peaks, undecided(peaks, maps)
 
-    peaks, tie = verdict(0.9)  # two equal bumps: 5 trials a cell cannot rank them
+
+def test_two_peaks_the_trials_do_not_tell_apart_are_said_to_be_undecided() -> None:
+    peaks, tie = two_peak_verdict(0.9)  # two equal bumps: 5 trials a cell cannot rank them
     assert isinstance(tie, Undecided)
     assert (tie.best.x_mm, tie.best.phi_deg) == (peaks[0].x_mm, peaks[0].phi_deg)
     assert abs(tie.best.rate - tie.runner_up.rate) < tie.margin
     assert "are not told apart in success by these trials" in tie.text()
     # as summary.json writes it, valid against the schema's "undecided"
-    schema = json_schema("AnalysisSummary")["properties"]["undecided"]
+    summary = json_schema("AnalysisSummary")
+    schema = {"$defs": summary["$defs"], **summary["properties"]["undecided"]}
     jsonschema.validate(json.loads(json.dumps(tie.to_dict())), schema)
-    peaks, tie = verdict(0.6)  # a lower second bump is told apart
+    peaks, tie = two_peak_verdict(0.6)  # a lower second bump is told apart
     assert len(peaks) >= 2 and tie is None
 
 
@@ -247,11 +250,7 @@ def test_the_cli_says_how_to_tell_undecided_peaks_apart() -> None:
 
     from piflog.cli.analyze import retest_hint
 
-    table = two_peak_table(0.9)
-    maps = sim_maps(table, SearchBox.from_values(table["x_mm"], table["phi_deg"]))
-    peaks = find_peaks(maps.product, maps.x, maps.y, maps.cells)
-    assert maps.success.bandwidth.kde is not None
-    tie = undecided(peaks, maps.cells, maps.success.bandwidth.kde.bandwidth)
+    peaks, tie = two_peak_verdict(0.9)
     hint = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks))  # type: ignore[arg-type]
     assert hint is not None and "piflog learn" in hint
     spec = hint.split("--grid '")[1].split("'")[0]  # a grid the command accepts, with both

@@ -31,8 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     regret, fired = [], []
     for seed in range(args.sweeps):
         _, maps, peaks = paper_analysis(land, bernoulli_runner(land, seed))
-        kde = maps.success.bandwidth.kde
-        tie = undecided(peaks, maps.cells, kde.bandwidth) if kde is not None else None
+        tie = undecided(peaks, maps)
         regret.append(land.regret(ActionParams(peaks[0].cell["x_mm"], peaks[0].cell["phi_deg"])))
         fired.append(tie is not None)
     missed, said = np.array(regret) > 0.05, np.array(fired)
