@@ -90,8 +90,14 @@ def _session_line(session: dict[str, Any]) -> str:
     """One line per session: what it is, its grid and its noise (a sim session's scene)."""
     parts = [f"session {session.get('session_id', '')} ({session.get('source', '')})"]
     grid, reps = session.get("grid"), session.get("reps")
+    learn = (session.get("extra") or {}).get("learn")
     if grid:
-        parts.append(f"grid {len(grid['x_mm'])} x {len(grid['phi_deg'])} cells, {reps} reps")
+        cells = f"grid {len(grid['x_mm'])} x {len(grid['phi_deg'])} cells"
+        if learn:  # a learning run chooses its trials round by round: no reps, a budget
+            budget = learn.get("config", {}).get("budget")
+            parts.append(f"{cells}, learning run (budget {budget} trials)")
+        else:
+            parts.append(f"{cells}, {reps} reps")
     if session.get("seed") is not None:
         parts.append(f"seed {session['seed']}")
     noise = session.get("noise")

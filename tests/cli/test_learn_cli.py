@@ -89,6 +89,14 @@ def test_analyze_and_view_read_a_learning_folder(reference: Path, tmp_path: Path
     assert (tmp_path / "one.rrd").stat().st_size > 0
 
 
+def test_info_says_a_learning_run_has_a_budget_not_reps(reference: Path) -> None:
+    r = piflog("info", str(reference))
+    assert r.returncode == 0, r.stderr
+    session_line = r.stdout.splitlines()[0]
+    assert "grid 3 x 4 cells, learning run (budget 40 trials)" in session_line
+    assert "reps" not in session_line
+
+
 def test_same_seed_same_trial_table_whatever_the_workers(reference: Path, tmp_path: Path) -> None:
     one = tmp_path / "one-worker"
     r = learn(one, workers=1)
