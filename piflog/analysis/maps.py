@@ -283,6 +283,15 @@ class Bandwidth:
     warnings: tuple[str, ...] = ()
 
 
+def _samples(k: KDE2D) -> str:
+    """The fixed point's sample size in words: a count, or (design-corrected weights, module
+    docstring) a weighted one to three digits, not 11.6415 "samples"."""
+    n = k.sample_size
+    if float(n).is_integer():
+        return f"N = {n:g} samples"
+    return f"N = {n:.3g} samples (weighted to an even design)"
+
+
 def choose_bandwidth(
     points: np.ndarray,
     weights: np.ndarray,
@@ -319,7 +328,7 @@ def choose_bandwidth(
             exact=True,
         )
         message = (
-            f"{what}: with N = {k.sample_size:g} samples {_describe(k)}, under {steps}, which "
+            f"{what}: with {_samples(k)} {_describe(k)}, under {steps}, which "
             f"would put a spike on each tested set; chosen again with N = {locations} distinct "
             f"set{'' if locations == 1 else 's'} as the sample size: {_describe(redone)}"
         )
@@ -334,13 +343,11 @@ def choose_bandwidth(
             ),
         )
     fallbacks = (
-        (f"{what}: with N = {k.sample_size:g} samples {_describe(k)}",)
-        if k.rule == NORMAL_REFERENCE
-        else ()
+        (f"{what}: with {_samples(k)} {_describe(k)}",) if k.rule == NORMAL_REFERENCE else ()
     )
     notes = (
         (
-            f"{what}: {_describe(k)} (N = {k.sample_size:g}), under {steps}: the map has a spike "
+            f"{what}: {_describe(k)} ({_samples(k)}), under {steps}: the map has a spike "
             f"on each tested set; read the cell maps beside it",
         )
         if spiky

@@ -9,7 +9,7 @@ import pytest
 
 from piflog.analysis.agreement import analyze_real, real_sets
 from piflog.analysis.kde import bilinear
-from piflog.analysis.maps import SearchBox, cell_maps, force_score, sim_maps
+from piflog.analysis.maps import SearchBox, cell_maps, design_weights, force_score, sim_maps
 from piflog.analysis.peaks import find_peaks
 from piflog.model import FORCE_LIMIT_N, Grid
 
@@ -152,6 +152,27 @@ def test_few_successes_on_a_lattice_fall_back_to_distinct_sets() -> None:
     assert f"with N = {wins} samples the diffusion fixed point gave" in message
     assert "chosen again with N = 8 distinct sets" in message
     assert not any(w.startswith("success map") for w in maps.warnings)
+
+
+def test_an_uneven_design_names_its_weighted_sample_size_in_three_digits() -> None:
+    table = synthetic_table()
+    near = (abs(pl.col("x_mm") - BEST[0]) <= 6) & (abs(pl.col("phi_deg") - BEST[1]) <= 3)
+    table = table.with_columns((pl.col("success") & near).alias("success"))
+    # one more trial (a failure) at one of the successful sets: cells hold 5 and 6 trials,
+    # so the design-corrected successes no longer sum to a whole number
+    one = (
+        table.filter(pl.col("success"))
+        .head(1)
+        .with_columns(pl.lit(False).alias("success"), (pl.col("rep") + 100).alias("rep"))
+    )
+    table = pl.concat([table, one])
+    box = SearchBox.from_values(table["x_mm"], table["phi_deg"])
+    points = table.select("x_mm", "phi_deg").to_numpy()
+    weighted = float((table["success"].to_numpy() * design_weights(points, box)).sum())
+    assert not weighted.is_integer()
+    maps = sim_maps(table, box, grid_size=128)
+    (message,) = [f for f in maps.fallbacks if f.startswith("success map")]
+    assert f"with N = {weighted:.3g} samples (weighted to an even design) the diffusion" in message
 
 
 def test_real_sets_and_agreement() -> None:
