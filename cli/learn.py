@@ -119,7 +119,9 @@ def command(
 
     The paper's "incremental statistical learning": a first round tries a sub-grid once each,
     then each round of 16 trials goes where the decision is made (top-two Thompson sampling on
-    a kernel-pooled posterior: the cells that may be best, and their strongest rivals). Among
+    a kernel-pooled posterior: the cells that may be best, and their strongest rivals); the
+    last 30 % of the budget races the leader's region against the best rival region far from
+    it, where the choice that costs success is made. Among
     sets tied in success (within 0.02, each with at least 3/4 of the leader's own trials) the
     lower contact force wins. It stops when the leader's certified lower bound reaches
     --target, when no rival's upper bound exceeds the leader's lower bound by more than

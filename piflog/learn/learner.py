@@ -28,6 +28,17 @@ differs. It spends trials where the decision is still open: on the cells that ma
 on their strongest rivals. Cells with under :data:`PRUNE` posterior probability of beating the
 leader's 1 % quantile are left out of the draws (they would almost never win one).
 
+The endgame race: the last ``race_share`` of the budget (default 0.3) is a head-to-head
+between the leader's region and its rival's. The rival is the best cell (by the decision rule,
+among tried cells) more than :data:`RACE_FAR` kernel widths from the leader; a region is a
+cell and its 8 grid neighbours. Each slot of such a round takes the best cell of its own
+posterior draw, within the leader's region on even slots and the rival's on odd ones. Top-two
+sampling alone spends most challenger slots on the leader's own neighbours, which all lie
+within a few points of it; the decision that costs regret is between regions (on the
+simulator the plateau at phi < 0 against the ridge at phi > 0), and the race spends on that.
+When the posterior rules the rival out (under :data:`RACE_RIVAL_CHANCE` probability of
+beating the leader's mean) the round is plain top-two sampling. Measured: docs/parts/learn.md.
+
 The decision rule, everywhere (the leader, each posterior draw): the highest success
 probability (for the leader: the posterior mean, among cells with trials of their own); cells
 within ``tie_margin`` (default 0.02) of it are tied, and among tied cells the one with the
@@ -85,6 +96,13 @@ THOMPSON_DRAWS = 3
 #: than ~PRUNE of the draws (a speed-up: drawing all 585 cells cost more than the rest).
 PRUNE = 1e-3
 
+#: The endgame race's rival lies more than this many kernel widths from the leader (outside
+#: the leader's pooling: its kernel weight there is under exp(-4.5) = 0.011).
+RACE_FAR = 3.0
+#: A rival whose posterior probability of beating the leader's pooled mean is under this is
+#: ruled out: no race.
+RACE_RIVAL_CHANCE = 0.01
+
 
 @dataclass(frozen=True)
 class TrialRequest:
@@ -130,6 +148,8 @@ class LearnConfig:
     least this share of the best cell's own trials (None: any, the rule of recordings made
     before this setting existed);
     ``acquisition``: ``ttts`` (top-two Thompson sampling), ``lucb`` or ``elimination``;
+    ``race_share``: the last share of the budget spent on the endgame race (module
+    docstring; ``ttts`` only; None: no race, the rule of recordings made before it existed);
     ``rivals``: how many rivals a round record lists."""
 
     budget: int = DEFAULT_BUDGET
@@ -142,6 +162,7 @@ class LearnConfig:
     tie_margin: float = 0.02
     tie_evidence: float | None = 0.75
     acquisition: str = "ttts"
+    race_share: float | None = 0.3
     rivals: int = 5
 
     def __post_init__(self) -> None:
@@ -165,6 +186,8 @@ class LearnConfig:
             raise InputError(
                 f"tie evidence {self.tie_evidence}: expected a share of trials from 0 to 1"
             )
+        if self.race_share is not None and not 0 <= self.race_share <= 1:
+            raise InputError(f"race share {self.race_share}: expected a share of the budget, 0..1")
         if len(self.bandwidth) != 2 or min(self.bandwidth) <= 0:
             raise InputError(f"bandwidth {self.bandwidth}: expected (mm, deg), both > 0")
         if self.acquisition not in ACQUISITIONS:
@@ -184,6 +207,7 @@ class LearnConfig:
             "tie_margin": self.tie_margin,
             "tie_evidence": self.tie_evidence,
             "acquisition": self.acquisition,
+            "race_share": self.race_share,
             "rivals": self.rivals,
         }
 
@@ -192,6 +216,7 @@ class LearnConfig:
         """The settings :meth:`to_dict` wrote (a learning session's record)."""
         values = dict(data)
         values.setdefault("tie_evidence", None)  # recorded before it existed: the old rule
+        values.setdefault("race_share", None)  # likewise: no endgame race
         if "bandwidth" in values:
             values["bandwidth"] = tuple(values["bandwidth"])
         return cls(**values)
@@ -404,6 +429,9 @@ class Learner:
             stop = "budget"
 
         requests: list[TrialRequest] = []
+        rival = None
+        if stop is None and number > 0 and cfg.acquisition == "ttts":
+            rival = self._race_rival(post, rank, leader)
         if stop is None:
             room = cfg.budget - used
             if number == 0:
@@ -411,14 +439,16 @@ class Learner:
                 chosen = [(ix * self.shape[1] + ip, "initial design") for ix, ip in wanted]
             else:
                 rng = np.random.default_rng([self.seed, number])
-                chosen = self._acquire(post, rank, leader, rng, min(cfg.round_size, room))
+                chosen = self._acquire(post, rank, leader, rng, min(cfg.round_size, room), rival)
             seen: dict[int, int] = {}
             for flat, reason in chosen[:room]:
                 seen[flat] = seen.get(flat, 0) + 1
                 requests.append(
                     TrialRequest(self.params(flat), int(own[flat]) + seen[flat], number, reason)
                 )
-        record = self._record(number, post, leader, rivals, bounds, separation, requests, stop)
+        record = self._record(
+            number, post, leader, rivals, bounds, separation, requests, stop, rival
+        )
         return Round(number, tuple(requests), record, stop)
 
     def _acquire(
@@ -428,8 +458,10 @@ class Learner:
         leader: int | None,
         rng: np.random.Generator,
         slots: int,
+        rival: int | None = None,
     ) -> list[tuple[int, str]]:
-        """(cell, reason) for each trial of a round, by the configured acquisition rule."""
+        """(cell, reason) for each trial of a round, by the configured acquisition rule
+        (``rival``: the endgame race's, :meth:`_race_rival`)."""
         cfg = self.config
         if cfg.acquisition == "ttts":
             a, b = post.alpha.ravel(), post.beta.ravel()
@@ -451,6 +483,8 @@ class Learner:
             differs = later != best[:slots, None]
             has = differs.any(axis=1)
             challenger = later[np.arange(slots), differs.argmax(axis=1)]
+            if rival is not None and leader is not None:  # drawn after the round's own draws
+                return self._race(post, rank, leader, rival, rng, slots)
             out = []
             for k in range(slots):
                 if keep[k] or not has[k]:
@@ -480,6 +514,53 @@ class Learner:
         own = self._counts.trials.ravel()
         order = active[np.lexsort((active, own[active]))]
         return [(int(order[k % len(order)]), "not eliminated, least tried") for k in range(slots)]
+
+    def _race_rival(self, post: Posterior, rank: np.ndarray, leader: int | None) -> int | None:
+        """The endgame race's rival (module docstring), None before the endgame, without a far
+        tried cell, or when the posterior rules the rival out."""
+        share = self.config.race_share
+        if leader is None or share is None or self.trials_used < (1 - share) * self.config.budget:
+            return None
+        hx, hp = self.config.bandwidth
+        lx, lp = divmod(leader, self.shape[1])
+        dx = (self._x[:, None] - self._x[lx]) / hx
+        dp = (self._phi[None, :] - self._phi[lp]) / hp
+        own = self._counts.trials.ravel()
+        far = ((dx * dx + dp * dp) > RACE_FAR**2).ravel() & (own > 0)
+        if not far.any():
+            return None
+        mean = post.mean.ravel()
+        rival = int(self._decide(np.where(far, mean, -np.inf)[None, :], rank, own)[0])
+        chance = 1 - betainc(post.alpha.ravel()[rival], post.beta.ravel()[rival], mean[leader])
+        return rival if chance >= RACE_RIVAL_CHANCE else None
+
+    def _race(
+        self,
+        post: Posterior,
+        rank: np.ndarray,
+        leader: int,
+        rival: int,
+        rng: np.random.Generator,
+        slots: int,
+    ) -> list[tuple[int, str]]:
+        """A race round: slot k takes its own posterior draw's best cell within the leader's
+        region (even k) or the rival's (odd k); a region is a cell and its 8 grid neighbours."""
+        ix = np.arange(self.shape[0])[:, None]
+        ip = np.arange(self.shape[1])[None, :]
+
+        def region(cell: int) -> np.ndarray:
+            cx, cp = divmod(cell, self.shape[1])
+            return ((abs(ix - cx) <= 1) & (abs(ip - cp) <= 1)).ravel()
+
+        draws = rng.beta(post.alpha.ravel(), post.beta.ravel(), size=(slots, self.size))
+        mine = self._decide(np.where(region(leader), draws, -np.inf), rank)
+        theirs = self._decide(np.where(region(rival), draws, -np.inf), rank)
+        return [
+            (int(mine[k]), "race: the leader's region")
+            if k % 2 == 0
+            else (int(theirs[k]), "race: the rival's region")
+            for k in range(slots)
+        ]
 
     def _cell_entry(
         self, flat: int, post: Posterior, lower: float, upper: float, extra: dict[str, Any]
@@ -513,6 +594,7 @@ class Learner:
         separation: dict[str, Any] | None,
         requests: list[TrialRequest],
         stop: StopReason | None,
+        rival: int | None = None,
     ) -> dict[str, Any]:
         """The round's decision as a plain dict (``schemas/LearnRound.json``)."""
         cfg = self.config
@@ -520,6 +602,16 @@ class Learner:
         def entry(flat: int) -> dict[str, Any]:
             lo, up, q = bounds[flat]
             return self._cell_entry(flat, post, lo, up, {"posterior_upper": q})
+
+        def race_rival(flat: int) -> dict[str, Any]:
+            p = self.params(flat)
+            return {
+                "x_mm": p.x_mm,
+                "phi_deg": p.phi_deg,
+                "trials": int(self._counts.trials.ravel()[flat]),
+                "successes": int(self._counts.successes.ravel()[flat]),
+                "estimate": float(post.mean.ravel()[flat]),
+            }
 
         return {
             "round": number,
@@ -529,6 +621,7 @@ class Learner:
             "rivals": [entry(int(flat)) for flat in rivals],
             "separation": separation,
             "chosen": [r.to_dict() for r in requests],
+            "race_rival": None if rival is None else race_rival(rival),
             "stop": stop,
             "acquisition": cfg.acquisition,
             "bound": BOUND,

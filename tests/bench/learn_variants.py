@@ -78,7 +78,31 @@ class TieEvidenceBothWaysLearner(Learner):
         return np.asarray(np.where(tied, rank, self.size).argmin(axis=-1))
 
 
+class CellRaceLearner(Learner):
+    """The endgame race (the learner's module docstring) between the leader's cell and the
+    rival's, not their regions: every race slot goes to one of the two cells, alternately. On
+    the simulator it certified higher bounds (median 0.785 against the region race's 0.702) but
+    on the tests' synthetic near tie it locked onto whichever cell of a peak led when the race
+    began (95th percentile 0.058 against 0.030)."""
+
+    def _race(
+        self,
+        post: Posterior,
+        rank: np.ndarray,
+        leader: int,
+        rival: int,
+        rng: np.random.Generator,
+        slots: int,
+    ) -> list[tuple[int, str]]:
+        return [
+            (leader, "race: the leader's region") if k % 2 == 0
+            else (rival, "race: the rival's region")
+            for k in range(slots)
+        ]  # fmt: skip
+
+
 VARIANTS: dict[str, type[Learner]] = {
     "loo-bandwidth": LooBandwidthLearner,
     "tie-evidence-both-ways": TieEvidenceBothWaysLearner,
+    "cell-race": CellRaceLearner,
 }

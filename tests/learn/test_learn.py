@@ -270,6 +270,48 @@ def test_a_tie_in_success_needs_comparable_evidence() -> None:
     assert LearnConfig.from_dict(recorded).tie_evidence is None
 
 
+def test_the_endgame_race_spends_on_the_leaders_region_and_a_far_rivals() -> None:
+    """Two peaks: from the last race_share of the budget on, a round races: its record names the
+    rival, more than RACE_FAR kernel widths from the leader, and its even slots lie in the
+    leader's region (the cell and its 8 grid neighbours), its odd slots in the rival's. Before
+    that, top-two sampling. Without race_share (recordings made before the race) no round
+    races."""
+    landscape = synthetic("two peaks", GRID)
+    config = LearnConfig(budget=BUDGET)
+    assert config.race_share is not None
+    learner = run_to_stop(Learner(GRID, seed=4, config=config), landscape, 4)
+    hx, hp = config.bandwidth
+
+    def within_a_step(c: dict, centre: dict) -> bool:  # the tests' grid steps: 5 mm, 4 deg
+        return abs(c["x_mm"] - centre["x_mm"]) <= 5 and abs(c["phi_deg"] - centre["phi_deg"]) <= 4
+
+    raced = 0
+    for record in learner.records[1:]:
+        rival, lead, chosen = record["race_rival"], record["leader"], record["chosen"]
+        jsonschema.validate(record, ROUND_SCHEMA)
+        if record["trials"] < (1 - config.race_share) * BUDGET:
+            assert rival is None
+        if rival is None:
+            assert not any(c["reason"].startswith("race") for c in chosen)
+            continue
+        raced += 1
+        far = math.hypot(
+            (rival["x_mm"] - lead["x_mm"]) / hx, (rival["phi_deg"] - lead["phi_deg"]) / hp
+        )
+        assert far > 3.0 and rival["trials"] > 0
+        assert all(c["reason"] == "race: the leader's region" for c in chosen[0::2])
+        assert all(c["reason"] == "race: the rival's region" for c in chosen[1::2])
+        assert all(within_a_step(c, lead) for c in chosen[0::2])
+        assert all(within_a_step(c, rival) for c in chosen[1::2])
+    assert raced >= 3
+    recorded = {k: v for k, v in config.to_dict().items() if k != "race_share"}
+    old = LearnConfig.from_dict(recorded)
+    assert old.race_share is None
+    before = run_to_stop(Learner(GRID, seed=4, config=old), landscape, 4)
+    assert all(r["race_rival"] is None for r in before.records)
+    assert not any(c["reason"].startswith("race") for r in before.records for c in r["chosen"])
+
+
 @pytest.mark.parametrize(
     ("settings", "words"),
     [
@@ -280,6 +322,7 @@ def test_a_tie_in_success_needs_comparable_evidence() -> None:
         ({"confidence": 0}, "confidence 0: expected"),
         ({"acquisition": "random"}, "acquisition 'random': expected one of ttts, lucb"),
         ({"tie_evidence": 1.5}, "tie evidence 1.5: expected a share of trials from 0 to 1"),
+        ({"race_share": -0.1}, "race share -0.1: expected a share of the budget, 0..1"),
     ],
 )
 def test_bad_settings_are_one_line_input_errors(settings: dict, words: str) -> None:
