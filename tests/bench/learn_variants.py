@@ -13,12 +13,14 @@ Their figures are in docs/parts/learn.md ("On the simulator itself").
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from piflog.learn.learner import Learner
+from piflog.learn.learner import LearnConfig, Learner
 from piflog.learn.posterior import PRIOR_WIDTH, Pooling, Posterior, posterior
+from piflog.model import Grid
 
 #: The phi bandwidths (deg) the leave-one-out rule chooses from; x stays at 5 mm (narrower in
 #: x let single lucky cells win, wider smeared the synthetic peaks).
@@ -78,6 +80,15 @@ class TieEvidenceBothWaysLearner(Learner):
         return np.asarray(np.where(tied, rank, self.size).argmin(axis=-1))
 
 
+class NoRaceLearner(Learner):
+    """The learner before the endgame race (``race_share`` None), for the benchmarks that take
+    no ``--learn-config`` (bench_learn.py)."""
+
+    def __init__(self, grid: Grid, *, seed: int, config: LearnConfig | None = None) -> None:
+        config = replace(config if config is not None else LearnConfig(), race_share=None)
+        super().__init__(grid, seed=seed, config=config)
+
+
 class CellRaceLearner(Learner):
     """The endgame race (the learner's module docstring) between the leader's cell and the
     rival's, not their regions: every race slot goes to one of the two cells, alternately. On
@@ -105,4 +116,5 @@ VARIANTS: dict[str, type[Learner]] = {
     "loo-bandwidth": LooBandwidthLearner,
     "tie-evidence-both-ways": TieEvidenceBothWaysLearner,
     "cell-race": CellRaceLearner,
+    "no-race": NoRaceLearner,
 }
