@@ -17,7 +17,7 @@ from piflog.errors import InputError
 from piflog.learn import LearnConfig, Learner, TrialObservation, learn
 from piflog.learn.bounds import certified_bounds, confidence_sequence, log_mixture
 from piflog.learn.landscape import Landscape, bernoulli_runner, synthetic
-from piflog.learn.learner import initial_design
+from piflog.learn.learner import RACE_FAR, initial_design
 from piflog.model import ActionParams, Grid
 
 SCHEMAS = Path(__file__).parents[2] / "schemas"
@@ -298,7 +298,7 @@ def test_the_endgame_race_spends_on_the_leaders_region_and_a_far_rivals() -> Non
         far = math.hypot(
             (rival["x_mm"] - lead["x_mm"]) / hx, (rival["phi_deg"] - lead["phi_deg"]) / hp
         )
-        assert far > 3.0 and rival["trials"] > 0
+        assert far > RACE_FAR and rival["trials"] > 0
         assert all(c["reason"] == "race: the leader's region" for c in chosen[0::2])
         assert all(c["reason"] == "race: the rival's region" for c in chosen[1::2])
         assert all(within_a_step(c, lead) for c in chosen[0::2])
