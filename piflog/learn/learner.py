@@ -521,12 +521,10 @@ class Learner:
         share = self.config.race_share
         if leader is None or share is None or self.trials_used < (1 - share) * self.config.budget:
             return None
-        hx, hp = self.config.bandwidth
         lx, lp = divmod(leader, self.shape[1])
-        dx = (self._x[:, None] - self._x[lx]) / hx
-        dp = (self._phi[None, :] - self._phi[lp]) / hp
+        weight = np.outer(self._pooling.kx[:, lx], self._pooling.kp[lp, :])  # the leader's kernel
         own = self._counts.trials.ravel()
-        far = ((dx * dx + dp * dp) > RACE_FAR**2).ravel() & (own > 0)
+        far = (weight < math.exp(-0.5 * RACE_FAR**2)).ravel() & (own > 0)
         if not far.any():
             return None
         mean = post.mean.ravel()
@@ -544,17 +542,10 @@ class Learner:
         slots: int,
     ) -> list[tuple[int, str]]:
         """A race round: slot k takes its own posterior draw's best cell within the leader's
-        region (even k) or the rival's (odd k); a region is a cell and its 8 grid neighbours."""
-        ix = np.arange(self.shape[0])[:, None]
-        ip = np.arange(self.shape[1])[None, :]
-
-        def region(cell: int) -> np.ndarray:
-            cx, cp = divmod(cell, self.shape[1])
-            return ((abs(ix - cx) <= 1) & (abs(ip - cp) <= 1)).ravel()
-
+        region (even k) or the rival's (odd k), :meth:`_race_region`."""
         draws = rng.beta(post.alpha.ravel(), post.beta.ravel(), size=(slots, self.size))
-        mine = self._decide(np.where(region(leader), draws, -np.inf), rank)
-        theirs = self._decide(np.where(region(rival), draws, -np.inf), rank)
+        mine = self._decide(np.where(self._race_region(leader), draws, -np.inf), rank)
+        theirs = self._decide(np.where(self._race_region(rival), draws, -np.inf), rank)
         return [
             (int(mine[k]), "race: the leader's region")
             if k % 2 == 0
@@ -562,21 +553,32 @@ class Learner:
             for k in range(slots)
         ]
 
+    def _race_region(self, cell: int) -> np.ndarray:
+        """The flat mask of a race's region: the cell and its 8 grid neighbours."""
+        cx, cp = divmod(cell, self.shape[1])
+        ix = np.arange(self.shape[0])[:, None]
+        ip = np.arange(self.shape[1])[None, :]
+        return np.asarray(((abs(ix - cx) <= 1) & (abs(ip - cp) <= 1)).ravel())
+
+    def _cell_counts(self, flat: int, post: Posterior) -> dict[str, Any]:
+        """A cell's place, own counts and posterior mean (the race rival's whole entry)."""
+        p = self.params(flat)
+        return {
+            "x_mm": p.x_mm,
+            "phi_deg": p.phi_deg,
+            "trials": int(self._counts.trials.ravel()[flat]),
+            "successes": int(self._counts.successes.ravel()[flat]),
+            "estimate": float(post.mean.ravel()[flat]),
+        }
+
     def _cell_entry(
         self, flat: int, post: Posterior, lower: float, upper: float, extra: dict[str, Any]
     ) -> dict[str, Any]:
         c = self._counts
-        n = int(c.trials.ravel()[flat])
-        s = int(c.successes.ravel()[flat])
         nf = int(c.force_trials.ravel()[flat])
-        p = self.params(flat)
         force = float(c.force_sum.ravel()[flat]) / nf if nf else None
         return {
-            "x_mm": p.x_mm,
-            "phi_deg": p.phi_deg,
-            "trials": n,
-            "successes": s,
-            "estimate": float(post.mean.ravel()[flat]),
+            **self._cell_counts(flat, post),
             "lower_bound": lower,
             "upper_bound": upper,
             "mean_force_n": force,
@@ -603,16 +605,6 @@ class Learner:
             lo, up, q = bounds[flat]
             return self._cell_entry(flat, post, lo, up, {"posterior_upper": q})
 
-        def race_rival(flat: int) -> dict[str, Any]:
-            p = self.params(flat)
-            return {
-                "x_mm": p.x_mm,
-                "phi_deg": p.phi_deg,
-                "trials": int(self._counts.trials.ravel()[flat]),
-                "successes": int(self._counts.successes.ravel()[flat]),
-                "estimate": float(post.mean.ravel()[flat]),
-            }
-
         return {
             "round": number,
             "trials": self.trials_used,
@@ -621,7 +613,7 @@ class Learner:
             "rivals": [entry(int(flat)) for flat in rivals],
             "separation": separation,
             "chosen": [r.to_dict() for r in requests],
-            "race_rival": None if rival is None else race_rival(rival),
+            "race_rival": None if rival is None else self._cell_counts(rival, post),
             "stop": stop,
             "acquisition": cfg.acquisition,
             "bound": BOUND,

@@ -96,20 +96,10 @@ class CellRaceLearner(Learner):
     on the tests' synthetic near tie it locked onto whichever cell of a peak led when the race
     began (95th percentile 0.058 against 0.030)."""
 
-    def _race(
-        self,
-        post: Posterior,
-        rank: np.ndarray,
-        leader: int,
-        rival: int,
-        rng: np.random.Generator,
-        slots: int,
-    ) -> list[tuple[int, str]]:
-        return [
-            (leader, "race: the leader's region") if k % 2 == 0
-            else (rival, "race: the rival's region")
-            for k in range(slots)
-        ]  # fmt: skip
+    def _race_region(self, cell: int) -> np.ndarray:
+        region = np.zeros(self.size, dtype=bool)  # the cell alone: every draw's best is it
+        region[cell] = True
+        return region
 
 
 VARIANTS: dict[str, type[Learner]] = {
