@@ -39,6 +39,15 @@ simulator the plateau at phi < 0 against the ridge at phi > 0), and the race spe
 When the posterior rules the rival out (under :data:`RACE_RIVAL_CHANCE` probability of
 beating the leader's mean) the round is plain top-two sampling. Measured: docs/parts/learn.md.
 
+The control variate (:mod:`piflog.learn.control`): when every trial carries the pose
+perturbation it ran under (the simulator's always do), the posterior is built on counts
+corrected by those perturbations: a logistic model of success given the cell and the
+perturbation, fitted to every trial so far, takes out the part of each cell's count that the
+luck of its drawn noise explains (about half of its variance on the default simulator).
+A trial's perturbation is drawn independently of all the learner saw before choosing it,
+so the correction adds no bias beyond a small one from fitting the model to the same trials.
+It sharpens the decision only: the certificate is on raw counts.
+
 The decision rule, everywhere (the leader, each posterior draw): the highest success
 probability (for the leader: the posterior mean, among cells with trials of their own); cells
 within ``tie_margin`` (default 0.02) of it are tied, and among tied cells the one with the
@@ -77,8 +86,9 @@ from scipy.special import betainc, betaincinv
 from piflog.analysis.kde import one_blas_thread
 from piflog.errors import InputError
 from piflog.learn.bounds import BOUND, certified_bounds
+from piflog.learn.control import Corrected, corrected_counts, perturbation_vector
 from piflog.learn.posterior import BANDWIDTH, PRIOR_WIDTH, Pooling, Posterior, posterior
-from piflog.model import ActionParams, Grid
+from piflog.model import ActionParams, Grid, Perturbation
 
 StopReason = Literal["target", "separated", "budget"]
 ACQUISITIONS = ("ttts", "lucb", "elimination")
@@ -125,13 +135,15 @@ class TrialRequest:
 
 @dataclass(frozen=True)
 class TrialObservation:
-    """What came back from one trial: its set, repetition, verdict and highest bottle-crate
-    contact force (the trial table's ``max_contact_force_n``; None when not recorded)."""
+    """What came back from one trial: its set, repetition, verdict, highest bottle-crate
+    contact force (the trial table's ``max_contact_force_n``; None when not recorded) and the
+    pose perturbation it ran under (None when unknown: then no control variate)."""
 
     params: ActionParams
     rep: int
     success: bool
     contact_force_n: float | None = None
+    perturbation: Perturbation | None = None
 
 
 @dataclass(frozen=True)
@@ -150,7 +162,9 @@ class LearnConfig:
     ``acquisition``: ``ttts`` (top-two Thompson sampling), ``lucb`` or ``elimination``;
     ``race_share``: the last share of the budget spent on the endgame race (module
     docstring; ``ttts`` only; None: no race, the rule of recordings made before it existed);
-    ``rivals``: how many rivals a round record lists."""
+    ``control_variate``: correct the decision's counts by the trials' perturbations
+    (:mod:`piflog.learn.control`; only when every trial carries one; False is the rule of
+    recordings made before it existed); ``rivals``: how many rivals a round record lists."""
 
     budget: int = DEFAULT_BUDGET
     target: float | None = None
@@ -163,6 +177,7 @@ class LearnConfig:
     tie_evidence: float | None = 0.75
     acquisition: str = "ttts"
     race_share: float | None = 0.3
+    control_variate: bool = True
     rivals: int = 5
 
     def __post_init__(self) -> None:
@@ -208,6 +223,7 @@ class LearnConfig:
             "tie_evidence": self.tie_evidence,
             "acquisition": self.acquisition,
             "race_share": self.race_share,
+            "control_variate": self.control_variate,
             "rivals": self.rivals,
         }
 
@@ -217,6 +233,7 @@ class LearnConfig:
         values = dict(data)
         values.setdefault("tie_evidence", None)  # recorded before it existed: the old rule
         values.setdefault("race_share", None)  # likewise: no endgame race
+        values.setdefault("control_variate", False)  # likewise: raw counts
         if "bandwidth" in values:
             values["bandwidth"] = tuple(values["bandwidth"])
         return cls(**values)
@@ -283,6 +300,12 @@ class Learner:
         self._prior_pooling = Pooling.for_axes(self._x, self._phi, (wide[0], wide[1]))
         z = np.zeros(self.shape)
         self._counts = _Counts(z.astype(int), z.astype(int), z.copy(), z.astype(int))
+        # every trial in the order applied, for the control variate (None: one came without
+        # a perturbation, so the run has none)
+        self._trials: list[tuple[int, np.ndarray, bool]] | None = []
+        self._corrected: tuple[int, Corrected | None] | None = None  # (trials, counts) memo
+        cx, cp = np.meshgrid(self._x, self._phi, indexing="ij")
+        self._cell_x, self._cell_phi = cx.ravel(), cp.ravel()
         self.records: list[dict[str, Any]] = []
         self._pending: Round | None = None
         self._received: dict[tuple[int, int], TrialObservation] = {}
@@ -337,11 +360,31 @@ class Learner:
 
     def posterior(self) -> Posterior:
         """The posterior over the grid from every trial so far (model-based: the learner's
-        view, not a certificate)."""
+        view, not a certificate), on the counts corrected by the control variate when it
+        applies (:meth:`corrected`)."""
         c = self._counts
+        trials, successes = c.trials, c.successes
+        fixed = self.corrected()
+        if fixed is not None:
+            trials = fixed.trials.reshape(self.shape)
+            successes = fixed.successes.reshape(self.shape)
         return posterior(
-            self._pooling, c.trials, c.successes, c.force_sum, c.force_trials, self._prior_pooling
+            self._pooling, trials, successes, c.force_sum, c.force_trials, self._prior_pooling
         )
+
+    def corrected(self) -> Corrected | None:
+        """The control variate's corrected counts (:mod:`piflog.learn.control`), None when
+        it is off, a trial came without its perturbation, or there are too few trials."""
+        if not self.config.control_variate or not self._trials:
+            return None
+        used = len(self._trials)
+        if self._corrected is None or self._corrected[0] != used:
+            cells = np.array([t[0] for t in self._trials])
+            vectors = np.array([t[1] for t in self._trials])
+            outcomes = np.array([t[2] for t in self._trials], dtype=float)
+            fixed = corrected_counts(cells, vectors, outcomes, self._cell_x, self._cell_phi)
+            self._corrected = (used, fixed)
+        return self._corrected[1]
 
     def _force_rank(self, post: Posterior) -> np.ndarray:
         """Each cell's rank by pooled mean force (no force: last), ties by cell index."""
@@ -560,6 +603,13 @@ class Learner:
         ip = np.arange(self.shape[1])[None, :]
         return np.asarray(((abs(ix - cx) <= 1) & (abs(ip - cp) <= 1)).ravel())
 
+    def _control_record(self) -> dict[str, Any] | None:
+        fixed = self.corrected()
+        if fixed is None:
+            return None
+        tried = self._counts.trials.ravel() > 0
+        return {"trials": self.trials_used, "median_weight": float(np.median(fixed.weight[tried]))}
+
     def _cell_counts(self, flat: int, post: Posterior) -> dict[str, Any]:
         """A cell's place, own counts and posterior mean (the race rival's whole entry)."""
         p = self.params(flat)
@@ -614,6 +664,7 @@ class Learner:
             "separation": separation,
             "chosen": [r.to_dict() for r in requests],
             "race_rival": None if rival is None else self._cell_counts(rival, post),
+            "control_variate": self._control_record(),
             "stop": stop,
             "acquisition": cfg.acquisition,
             "bound": BOUND,
@@ -653,8 +704,13 @@ class Learner:
     def _apply(self, observations: Iterable[TrialObservation]) -> None:
         c = self._counts
         for obs in observations:
-            a, b = divmod(self.cell_of(obs.params), self.shape[1])
+            flat = self.cell_of(obs.params)
+            a, b = divmod(flat, self.shape[1])
             c.trials[a, b] += 1
+            if obs.perturbation is None:
+                self._trials = None
+            elif self._trials is not None:
+                self._trials.append((flat, perturbation_vector(obs.perturbation), obs.success))
             c.successes[a, b] += int(bool(obs.success))
             f = obs.contact_force_n
             if f is not None and math.isfinite(f):

@@ -60,6 +60,7 @@ from piflog.sim.sweep import (
     clock_origin,
     existing_shards,
     serve_workers,
+    trial_perturbation,
     trial_spec,
 )
 from piflog.sim.trial import TRIAL_SLOT_NS, TrialSpec
@@ -159,13 +160,16 @@ class ResumeMismatchError(InputError):
         super().__init__(f"{name} differs from the recorded run: {detail}")
 
 
-def _observation(row: dict[str, Any]) -> TrialObservation:
+def _observation(row: dict[str, Any], config: SweepConfig) -> TrialObservation:
+    """A trial-table row (recorded, or fresh from a worker) as the learner's observation,
+    with the perturbation its noise seed drew (the control variate's input)."""
     force = row.get("max_contact_force_n")
     return TrialObservation(
         ActionParams(float(row["x_mm"]), float(row["phi_deg"])),
         int(row["rep"]),
         bool(row["success"]),
         None if force is None else float(force),
+        trial_perturbation(config, int(row["seed"])),
     )
 
 
@@ -174,7 +178,8 @@ def _recorded(folder: Path, session: LearnSession) -> tuple[list[TrialObservatio
     dataset = open_dataset(folder)
     table = dataset.trials()
     table = table.filter(pl.col("session") == session.session_id)
-    observations = [_observation(r) for r in table.iter_rows(named=True)]
+    config = session.sweep_config()
+    observations = [_observation(r, config) for r in table.iter_rows(named=True)]
     rounds: set[int] = set()
     for f in dataset.files:
         if ROUNDS_PATTERN.match(f.name):
@@ -274,7 +279,7 @@ class _Driver:
     def on_result(self, _worker: int, rows: list[dict[str, Any]]) -> None:
         plan = self.learner.pending
         for row in rows:
-            self.learner.update([_observation(row)])
+            self.learner.update([_observation(row, self.config)])
             self.ran += 1
             if self.on_trial is not None:
                 self.on_trial(row)

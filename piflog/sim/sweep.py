@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from piflog.errors import InputError, RecordingExistsError
-from piflog.model import ActionParams, Grid, trial_seed
+from piflog.model import ActionParams, Grid, Perturbation, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag, WorkerPool, catch_stop_signals
@@ -147,8 +147,13 @@ def trial_spec(config: SweepConfig, params: ActionParams, rep: int, index: int) 
     """Trial ``rep`` of set ``params``: its seed ``trial_seed(seed, params, rep)`` and the
     perturbation drawn from it; ``index`` is its slot on the virtual clock."""
     seed = trial_seed(config.seed, params, rep)
-    pert = config.scene.noise.sample(np.random.default_rng(seed))
+    pert = trial_perturbation(config, seed)
     return TrialSpec(params=params, rep=rep, seed=seed, index=index, perturbation=pert)
+
+
+def trial_perturbation(config: SweepConfig, seed: int) -> Perturbation:
+    """The perturbation of the trial whose noise seed is ``seed`` (a trial table's ``seed``)."""
+    return config.scene.noise.sample(np.random.default_rng(seed))
 
 
 def plan_trials(config: SweepConfig) -> list[TrialSpec]:

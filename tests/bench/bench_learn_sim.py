@@ -58,7 +58,7 @@ from sim_truth import Truth, load, retest, truth_at
 from piflog.analysis.maps import clopper_pearson
 from piflog.analysis.run import analyze
 from piflog.learn.bounds import certified_bounds
-from piflog.learn.learner import LearnConfig, Learner, TrialObservation
+from piflog.learn.learner import LearnConfig, Learner, Round, TrialObservation
 from piflog.learn.run import LearnSession, run_learning
 from piflog.model import ActionParams, Grid
 from piflog.recording import open_dataset
@@ -156,8 +156,19 @@ def learn_direct(
     if outcomes is not None and outcomes.exists():
         cache = pickle.loads(outcomes.read_bytes())
     learners = {seed: cls(Grid.paper(), seed=seed, config=learn_config()) for seed in seeds}
+    configs = {
+        seed: SweepConfig.new(Grid.paper(), reps=1, seed=seed, record=False) for seed in seeds
+    }
     spent: dict[int, Counter[tuple[float, float]]] = {seed: Counter() for seed in seeds}
-    while plans := {s: p for s, lr in learners.items() if (p := lr.propose()).requests}:
+    decisions: list[float] = []  # seconds per round's decision (propose() of a new round)
+
+    def decide(learner: Learner) -> Round:
+        t0 = time.perf_counter()
+        plan = learner.propose()
+        decisions.append(time.perf_counter() - t0)
+        return plan
+
+    while plans := {s: p for s, lr in learners.items() if (p := decide(lr)).requests}:
         keys = [
             (s, r.params.x_mm, r.params.phi_deg, r.rep)
             for s, p in plans.items()
@@ -172,12 +183,21 @@ def learn_direct(
         for s, plan in plans.items():
             learners[s].update(
                 TrialObservation(
-                    r.params, r.rep, *cache[(s, r.params.x_mm, r.params.phi_deg, r.rep)]
+                    r.params,
+                    r.rep,
+                    *cache[(s, r.params.x_mm, r.params.phi_deg, r.rep)],
+                    trial_spec(configs[s], r.params, r.rep, 0).perturbation,
                 )
                 for r in plan.requests
             )
     if outcomes is not None:
         outcomes.write_bytes(pickle.dumps(cache))
+    ms = np.array(decisions) * 1000
+    print(
+        f"  direct: one round's decision {np.median(ms):.1f} ms median, "
+        f"{np.percentile(ms, 99):.1f} ms 99th percentile, {ms.max():.1f} ms most "
+        f"({ms.size} rounds; target <= 50 ms)"
+    )
     return [
         {
             "seed": seed,
