@@ -62,8 +62,8 @@ def command(
             "--budget",
             help=(
                 "Trials at most. Default: 731, a quarter of the paper's 2925. On the default "
-                "simulator the pick came within 0.05 of the best set in 233 of 240 runs at 731, "
-                "in 79 of 80 at 1462 (docs/parts/learn.md)."
+                "simulator the pick came within 0.05 of the best set in 238 of 240 runs at 731 "
+                "(docs/parts/learn.md)."
             ),
             show_default=False,
         ),

@@ -195,8 +195,8 @@ def learn_direct(
     ms = np.array(decisions) * 1000
     print(
         f"  direct: one round's decision {np.median(ms):.1f} ms median, "
-        f"{np.percentile(ms, 99):.1f} ms 99th percentile, {ms.max():.1f} ms most "
-        f"({ms.size} rounds; target <= 50 ms)"
+        f"{np.percentile(ms, 99):.1f} ms 99th percentile, {ms.max():.1f} ms most, "
+        f"{int((ms > 50).sum())} over 50 ms ({ms.size} rounds; target <= 50 ms)"
     )
     return [
         {
