@@ -123,8 +123,9 @@ def command(
     last 30 % of the budget races the leader's region against the best rival region far from
     it, where the choice that costs success is made. The decision reads each trial's pose
     perturbation as a control variate: a count is corrected for how kind its trials' drawn
-    noise was (a logistic model of success given the set and the noise), which halves its
-    variance on the default simulator; the certificate stays on the raw counts. Among
+    noise was (a logistic model of success given the set and the noise), which takes out
+    about half of its variance at the default simulator's best sets; the certificate stays on
+    the raw counts. Among
     sets tied in success (within 0.02, each with at least 3/4 of the leader's own trials) the
     lower contact force wins. It stops when the leader's certified lower bound reaches
     --target, when no rival's upper bound exceeds the leader's lower bound by more than

@@ -163,9 +163,11 @@ def learn_direct(
     decisions: list[float] = []  # seconds per round's decision (propose() of a new round)
 
     def decide(learner: Learner) -> Round:
+        made = len(learner.records)
         t0 = time.perf_counter()
         plan = learner.propose()
-        decisions.append(time.perf_counter() - t0)
+        if len(learner.records) > made:  # a new decision, not a stopped learner's final round
+            decisions.append(time.perf_counter() - t0)
         return plan
 
     while plans := {s: p for s, lr in learners.items() if (p := decide(lr)).requests}:
