@@ -1,0 +1,293 @@
+"""The stop rule at the robot: an anytime-valid interval on one set's success probability, and
+the decision it supports (certified, refuted, continue).
+
+The operator labels a trial, looks at the bound, and decides whether to go on; they will look
+after every trial. A fixed-sample interval (Clopper-Pearson) checked that often is wrong far
+more often than its level says, so each end of the interval here is a *confidence sequence*:
+a bound that holds at every trial count at once, so that it may be checked after every trial
+and the session stopped whenever it says so.
+
+Each end is a one-sided mixture of likelihood ratios (Robbins 1970; Howard, Ramdas, McAuliffe
+& Sekhon 2021, sec. 3). For the lower end, the hypothesis "p <= q" is tested by
+
+    M_n(q) = int_{p1 > q} (p1 / q)^S ((1 - p1) / (1 - q))^F dpi(p1)  +  pi(p1 <= q),
+
+S successes and F failures in n trials and pi a Beta prior over the alternatives: a mixture of
+likelihood ratios, each a nonnegative supermartingale under any p <= q (the second term is the
+trivial bet), so by Ville's inequality P(exists n: M_n(q) >= 1 / alpha) <= alpha. M_n(q)
+decreases in q up to S / n and stays below 1 past it, so the rejected q form an interval [0,
+L_n), and L_n is a lower bound on p at every n at once with probability >= 1 - alpha. The
+upper end is the same test mirrored (failures for successes). The running maximum of L_n (the
+running minimum of U_n) is still valid and never moves back: the operator never sees a
+certificate withdrawn.
+
+Why this bound: the prior puts the test's power where the decision is. For a target t the
+lower end's prior is Beta(4 / (1 - t), 1): its mass sits on failure rates about a quarter of
+the target's, the sets worth certifying (measured in tests/analysis/test_verify.py on 10,000
+Bernoulli sequences per case, target 0.90 at 95 %: true rate 0.99 certified after a median of
+~36 trials, 0.97 after ~61; the uniform prior needs 94 and 153). The upper end's prior is
+uniform: a set far below the target (0.70) is refuted after a median of ~20 trials. Each end
+is a one-sided bound at the full level 1 - confidence; only one of the two decisions can be
+wrong for any true p (certified is wrong only when p < t, refuted only when p >= t), so the
+error rate of the decision is at most 1 - confidence however often it is checked. (The two
+ends together cover p with probability >= 1 - 2 (1 - confidence).)
+
+``piflog learn``'s verification phase uses the same bound with a prior centred on its
+exploring estimate of the chosen set (:meth:`StopPriors.around`): that estimate comes from
+trials made before the verification's, so the prior may depend on it; the certificate then
+depends only on the verification trials.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.special import betainc, betaln
+
+from piflog.errors import InputError
+
+Decision = Literal["certified", "refuted", "continue"]
+
+#: The bound's name (learn.json ``bound``, verify's output).
+BOUND = "one-sided-beta-mixture-confidence-sequence"
+#: The lower end's prior for a target t is Beta(LOWER_PRIOR_SCALE / (1 - t), 1).
+LOWER_PRIOR_SCALE = 4.0
+#: Prior strength (a + b) of the prior centred on an estimate (:meth:`StopPriors.around`).
+AROUND_STRENGTH = 100.0
+#: more_trials() looks this far ahead before it says no decision is in sight.
+HORIZON = 100_000
+_BISECTIONS = 48
+
+
+@dataclass(frozen=True)
+class BetaPrior:
+    """Beta(a, b) over the alternative success probabilities of one end's test."""
+
+    a: float
+    b: float
+
+    def mirrored(self) -> BetaPrior:
+        return BetaPrior(self.b, self.a)
+
+
+@dataclass(frozen=True)
+class StopPriors:
+    """The priors of the lower and the upper end (module docstring)."""
+
+    lower: BetaPrior
+    upper: BetaPrior
+
+    @classmethod
+    def for_target(cls, target: float) -> StopPriors:
+        """The verify command's priors for a target: the lower end's mass on failure rates
+        about a quarter of the target's, the upper end's uniform."""
+        _check_probability("target", target)
+        return cls(BetaPrior(LOWER_PRIOR_SCALE / (1 - target), 1.0), BetaPrior(1.0, 1.0))
+
+    @classmethod
+    def around(cls, estimate: float, strength: float = AROUND_STRENGTH) -> StopPriors:
+        """Both ends' prior centred on an estimate made before the trials it is applied to
+        (learn's exploring estimate of its pick), clipped to [0.02, 0.98]."""
+        m = min(max(float(estimate), 0.02), 0.98)
+        prior = BetaPrior(strength * m, strength * (1 - m))
+        return cls(prior, prior)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {"lower": [self.lower.a, self.lower.b], "upper": [self.upper.a, self.upper.b]}
+
+
+def _check_probability(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and 0 < value < 1):
+        raise InputError(f"{name} {value}: expected a probability strictly between 0 and 1")
+
+
+def log_mixture_lower(
+    successes: np.ndarray | float, failures: np.ndarray | float, q: np.ndarray | float,
+    prior: BetaPrior,
+) -> np.ndarray:  # fmt: skip
+    """log M_n(q) of the lower end's test of "p <= q" (module docstring), broadcast."""
+    s = np.asarray(successes, dtype=float)
+    f = np.asarray(failures, dtype=float)
+    qq = np.clip(np.asarray(q, dtype=float), 1e-300, 1 - 1e-16)
+    a, b = prior.a, prior.b
+    with np.errstate(divide="ignore"):
+        # int_q^1 p^S (1-p)^F dpi = B(a+S, b+F) / B(a, b) * (1 - I_q(a+S, b+F))
+        tail = np.log(betainc(b + f, a + s, 1 - qq))
+        mixed = betaln(a + s, b + f) - betaln(a, b) + tail - s * np.log(qq) - f * np.log1p(-qq)
+        rest = np.log(betainc(a, b, qq))
+    return np.asarray(np.logaddexp(mixed, rest))
+
+
+def lower_bound(
+    successes: np.ndarray | float, trials: np.ndarray | float, alpha: float, prior: BetaPrior
+) -> np.ndarray:
+    """L_n: the largest q the lower end's test rejects at level ``alpha`` (0 without a
+    success), by bisection on (0, S / n) where log M_n(q) decreases."""
+    s = np.atleast_1d(np.asarray(successes, dtype=float))
+    n = np.atleast_1d(np.asarray(trials, dtype=float))
+    s, n = np.broadcast_arrays(s, n)
+    f = n - s
+    level = math.log(1 / alpha)
+    lo = np.zeros(s.shape)
+    hi = np.where(n > 0, s / np.maximum(n, 1), 0.0)
+    for _ in range(_BISECTIONS):
+        mid = (lo + hi) / 2
+        rejected = log_mixture_lower(s, f, mid, prior) >= level
+        lo = np.where(rejected, mid, lo)
+        hi = np.where(rejected, hi, mid)
+    return np.where(s > 0, lo, 0.0)
+
+
+def upper_bound(
+    successes: np.ndarray | float, trials: np.ndarray | float, alpha: float, prior: BetaPrior
+) -> np.ndarray:
+    """U_n: the lower end's rule mirrored (failures as successes)."""
+    s = np.asarray(successes, dtype=float)
+    n = np.asarray(trials, dtype=float)
+    return 1 - lower_bound(n - s, n, alpha, prior.mirrored())
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The stop rule's answer for one set after its trials in order (:func:`verify_sequence`):
+    the running bounds at the last trial, the decision against ``target`` (None: no target,
+    so ``continue``), the first trial count at which the sequence reached that decision
+    (None for ``continue``) and about how many more trials a decision needs at the current
+    rate (None once decided, or when none is in sight within :data:`HORIZON`)."""
+
+    trials: int
+    successes: int
+    lower_bound: float
+    upper_bound: float
+    target: float | None
+    confidence: float
+    decision: Decision
+    decided_after: int | None
+    more_trials: int | None
+
+
+def running_bounds(
+    outcomes: Sequence[bool] | np.ndarray, confidence: float, priors: StopPriors
+) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds after each trial of ``outcomes`` (in order): the running maximum of L_n and
+    the running minimum of U_n, each end at level 1 - ``confidence``."""
+    _check_probability("confidence", confidence)
+    x = np.asarray(outcomes, dtype=bool)
+    if x.size == 0:
+        return np.zeros(0), np.zeros(0)
+    s = np.cumsum(x)
+    n = np.arange(1, x.size + 1)
+    alpha = 1 - confidence
+    low = np.maximum.accumulate(lower_bound(s, n, alpha, priors.lower))
+    up = np.minimum.accumulate(upper_bound(s, n, alpha, priors.upper))
+    return low, up
+
+
+def decide(lower: float, upper: float, target: float | None) -> Decision:
+    """certified (lower >= target), refuted (upper < target), else continue."""
+    if target is None:
+        return "continue"
+    if lower >= target:
+        return "certified"
+    if upper < target:
+        return "refuted"
+    return "continue"
+
+
+def verify_sequence(
+    outcomes: Sequence[bool] | np.ndarray,
+    target: float | None,
+    confidence: float = 0.95,
+    priors: StopPriors | None = None,
+) -> Verdict:
+    """The stop rule on one set's labelled trials in recorded order (module docstring).
+    ``priors`` default to :meth:`StopPriors.for_target` (uniform on both ends without a
+    target)."""
+    if target is not None:
+        _check_probability("target", target)
+    _check_probability("confidence", confidence)
+    if priors is None:
+        flat = BetaPrior(1.0, 1.0)
+        priors = StopPriors.for_target(target) if target is not None else StopPriors(flat, flat)
+    x = np.asarray(outcomes, dtype=bool)
+    low, up = running_bounds(x, confidence, priors)
+    n, s = int(x.size), int(x.sum())
+    lower = float(low[-1]) if n else 0.0
+    upper = float(up[-1]) if n else 1.0
+    decision = decide(lower, upper, target)
+    decided_after = None
+    if decision != "continue":
+        steps = [decide(float(a), float(b), target) for a, b in zip(low, up, strict=True)]
+        decided_after = steps.index(decision) + 1
+    more = None
+    if decision == "continue" and target is not None:
+        more = more_trials(s, n, target, confidence, priors)
+    return Verdict(n, s, lower, upper, target, confidence, decision, decided_after, more)
+
+
+def more_trials(
+    successes: int, trials: int, target: float, confidence: float, priors: StopPriors
+) -> int | None:
+    """About how many more trials reach a decision if the set goes on at its current rate
+    (S + 1/2) / (n + 1): the fewest m whose expected counts (S + rate m of n + m) cross the
+    target; None when no m within :data:`HORIZON` does (a rate at the target)."""
+    rate = (successes + 0.5) / (trials + 1)
+    alpha = 1 - confidence
+    m = np.unique(np.round(np.geomspace(1, HORIZON, 400)).astype(int))
+    s, n = successes + rate * m, trials + m
+    if rate > target:
+        crossed = lower_bound(s, n, alpha, priors.lower) >= target
+    else:
+        crossed = upper_bound(s, n, alpha, priors.upper) < target
+    if not crossed.any():
+        return None
+    hi = int(m[np.argmax(crossed)])
+    lo = int(m[np.argmax(crossed) - 1]) if np.argmax(crossed) > 0 else 0
+    while hi - lo > 1:  # the crossing is monotone in m at a fixed rate
+        mid = (lo + hi) // 2
+        sm = np.array([successes + rate * mid])
+        if rate > target:
+            ok = bool(lower_bound(sm, trials + mid, alpha, priors.lower)[0] >= target)
+        else:
+            ok = bool(upper_bound(sm, trials + mid, alpha, priors.upper)[0] < target)
+        lo, hi = (lo, mid) if ok else (mid, hi)
+    return hi
+
+
+def trials_to_certify(
+    rate: float,
+    target: float,
+    confidence: float = 0.95,
+    *,
+    quantile: float = 0.5,
+    runs: int = 4000,
+    limit: int = 2000,
+    seed: int = 0,
+) -> int | None:
+    """The ``quantile`` of the trial count at which a set of true success ``rate`` is
+    certified against ``target`` by :func:`verify_sequence`'s rule (``runs`` simulated
+    Bernoulli sequences, a fixed seed); None if that quantile is not reached within
+    ``limit`` trials (a rate at or below the target)."""
+    _check_probability("rate", rate)
+    priors = StopPriors.for_target(target)
+    rng = np.random.default_rng(seed)
+    level = math.log(1 / (1 - confidence))
+    first = np.full(runs, limit + 1)
+    s = np.zeros(runs)
+    block = 200
+    for start in range(0, limit, block):
+        x = rng.random((runs, min(block, limit - start))) < rate
+        cs = s[:, None] + np.cumsum(x, axis=1)
+        n = start + np.arange(1, x.shape[1] + 1)
+        hit = log_mixture_lower(cs, n - cs, target, priors.lower) >= level
+        found = hit.any(axis=1) & (first > limit)
+        first[found] = start + hit[found].argmax(axis=1) + 1
+        s = cs[:, -1]
+        if np.quantile(first, quantile) <= limit:
+            break
+    value = float(np.quantile(first, quantile, method="higher"))
+    return int(value) if value <= limit else None
