@@ -41,14 +41,17 @@ depends only on the verification trials.
 from __future__ import annotations
 
 import math
+import shlex
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import polars as pl
 from scipy.special import betainc, betaln
 
 from piflog.errors import InputError
+from piflog.model import ActionParams
 
 Decision = Literal["certified", "refuted", "continue"]
 
@@ -61,6 +64,8 @@ AROUND_STRENGTH = 100.0
 #: more_trials() looks this far ahead before it says no decision is in sight.
 HORIZON = 100_000
 _BISECTIONS = 48
+#: Two sets closer than this (mm, deg) are the same set (the table's floats are parsed text).
+SAME_SET = 1e-6
 
 
 @dataclass(frozen=True)
@@ -291,3 +296,50 @@ def trials_to_certify(
             break
     value = float(np.quantile(first, quantile, method="higher"))
     return int(value) if value <= limit else None
+
+
+def set_outcomes(table: pl.DataFrame, params: ActionParams) -> np.ndarray:
+    """The outcomes (True = success) of the trials at ``params`` in a trial table
+    (:meth:`piflog.recording.Dataset.trials`), in recorded order: start time, then trial
+    number. A real trial's success is its latest label's (d >= 2), a simulated trial's the
+    simulator's verdict: the table's ``success`` column holds both.
+
+    Raises :class:`InputError` when no trial is at ``params`` (naming the nearest sets that
+    are), when a real trial there has no label (naming it and the ``piflog label`` command
+    that gives one), or when simulated and real trials are mixed there (one bound is about
+    one kind of trial)."""
+    at = table.filter(
+        ((pl.col("x_mm") - params.x_mm).abs() < SAME_SET)
+        & ((pl.col("phi_deg") - params.phi_deg).abs() < SAME_SET)
+    ).sort(["start_ns", "trial", "file"])
+    if at.is_empty():
+        if table.is_empty():
+            raise InputError(f"set {params}: the recordings hold no complete trial")
+        sets = table.select("x_mm", "phi_deg").unique()
+        near = sets.with_columns(
+            dist=(pl.col("x_mm") - params.x_mm) ** 2 + (pl.col("phi_deg") - params.phi_deg) ** 2
+        ).sort("dist", "x_mm", "phi_deg")
+        nearest = near.head(4).select("x_mm", "phi_deg").iter_rows()
+        shown = ", ".join(str(ActionParams(x, phi)) for x, phi in nearest)
+        more = f" (of {sets.height})" if sets.height > 4 else ""
+        raise InputError(
+            f"set {params}: no trial at it in the recordings; the nearest sets there: {shown}{more}"
+        )
+    kinds = set(at["source"].to_list())
+    if "sim" in kinds and len(kinds) > 1:
+        sim = int((at["source"] == "sim").sum())
+        raise InputError(
+            f"set {params}: {sim} simulated and {at.height - sim} real trials in the recordings; "
+            "the bound is about one kind of trial: give the simulated or the real recordings"
+        )
+    unlabelled = at.filter(pl.col("success").is_null())
+    if not unlabelled.is_empty():
+        first = unlabelled.row(0, named=True)
+        others = unlabelled.height - 1
+        also = f" (and {others} more unlabelled there)" if others else ""
+        raise InputError(
+            f"set {params}: trial {first['trial']} of {first['file']} has no label d{also}; "
+            f"label it: piflog label {shlex.quote(str(first['file']))} --trial "
+            f"{first['trial']} --d D"
+        )
+    return at["success"].to_numpy().astype(bool)
