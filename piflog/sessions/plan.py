@@ -15,6 +15,10 @@ from piflog.csvfiles import read_csv_rows
 from piflog.errors import InputError
 from piflog.model import ActionParams
 
+#: What `piflog plan` writes beside each row (the simulator's prediction and the set's role,
+#: piflog.analysis.plan.PLAN_COLUMNS): for the operator to read, not for the session.
+PLAN_NOTES = ("sim_success", "sim_lower", "sim_upper", "role")
+
 
 @dataclass(frozen=True)
 class PlannedTrial:
@@ -26,10 +30,14 @@ def read_plan(
     path: str | os.PathLike[str], *, shuffle_seed: int | None = None
 ) -> list[PlannedTrial]:
     """The plan CSV ``x_mm,phi_deg,trials``: each set ``trials`` times, in file order (the
-    paper: 10 sets x 10 trials), or shuffled by ``shuffle_seed``."""
+    paper: 10 sets x 10 trials), or shuffled by ``shuffle_seed``. A set may have several rows
+    (its trials are their sum); the columns `piflog plan` adds (:data:`PLAN_NOTES`) are read
+    past."""
     trials: list[PlannedTrial] = []
     reps: dict[ActionParams, int] = {}
-    _, rows = read_csv_rows(path, what="plan", required=("x_mm", "phi_deg", "trials"))
+    _, rows = read_csv_rows(
+        path, what="plan", required=("x_mm", "phi_deg", "trials"), optional=PLAN_NOTES
+    )
     for row in rows:
         try:
             params = ActionParams(float(row.cells["x_mm"]), float(row.cells["phi_deg"]))
