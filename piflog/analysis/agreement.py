@@ -8,6 +8,14 @@ set) and the real mean d; the same over the blind and the not-blind trials alone
 correlation needs at least 3 sets with varying values on both sides, else it is null with the
 reason.
 
+Simulator and robot side by side (:func:`sets_beside_sim`): per tested set and blind / not,
+the robot's counts with their exact 95 % interval (Clopper-Pearson) and the simulator's at the
+same set. The simulator's success map has no interval (a kernel regression's pooled estimate
+has no exact one), so the simulator's side is the set's own simulated cell: its counts and
+their Clopper-Pearson interval, when the set is a tested cell; a set between or outside the
+cells has no simulator interval (null) rather than a neighbour's. ``disagree`` marks the sets
+whose two intervals do not overlap.
+
 The label KDE's bandwidth is chosen from the real trials alone, over the real sets' own box
 (their values padded by half a step), and the density is then drawn over the analysis box with
 that bandwidth: the same real data gives the same kernel whether simulated trials came along
@@ -25,7 +33,13 @@ import numpy as np
 import polars as pl
 
 from piflog.analysis.kde import KDE2D, kde2d
-from piflog.analysis.maps import Bandwidth, SearchBox, choose_bandwidth
+from piflog.analysis.maps import (
+    Bandwidth,
+    CellMaps,
+    SearchBox,
+    choose_bandwidth,
+    clopper_pearson,
+)
 
 LABELS = tuple(range(6))
 
@@ -121,9 +135,76 @@ def correlation_text(entry: dict[str, Any] | None, unit: str = "sets") -> str:
     return text if entry["caution"] is None else f"{text}; caution: {entry['caution']}"
 
 
+#: How near (mm, deg) a real set must lie to a simulated cell's values to be that cell: the
+#: plan's values are the grid's, written and read back as decimals.
+CELL_TOLERANCE = 1e-6
+
+#: The simulator's side of :func:`sets_beside_sim` in words (summary.json ``real.sim_interval``).
+SIM_INTERVAL_TEXT = (
+    "the set's own simulated cell: its successes / trials and their 95 % Clopper-Pearson "
+    "interval (the success map, a kernel regression pooling neighbouring cells, has no exact "
+    "interval); null when the set is not a tested simulated cell"
+)
+
+
+def tested_cell_at(cells: CellMaps, x_mm: float, phi_deg: float) -> tuple[int, int] | None:
+    """The indices of the simulated cell with trials at the set, None when the set is no
+    tested cell (between cells, outside them, or at an untested one)."""
+    a, b = cells.box.nearest_cell(x_mm, phi_deg)
+    at = abs(float(cells.box.x_cells[a]) - x_mm) <= CELL_TOLERANCE and (
+        abs(float(cells.box.phi_cells[b]) - phi_deg) <= CELL_TOLERANCE
+    )
+    return (a, b) if at and cells.trials[a, b] > 0 else None
+
+
+def sets_beside_sim(sets: pl.DataFrame, cells: CellMaps | None) -> pl.DataFrame:
+    """Per row of ``sets`` (:func:`real_sets` by blind): x_mm, phi_deg, blind, the robot's
+    trials, successes and Clopper-Pearson lower_bound / upper_bound, the simulator's cell at the
+    set (sim_trials, sim_successes, sim_success, sim_lower, sim_upper; null when the set is not a
+    tested cell or there is no simulation), and ``disagree``: the two intervals do not overlap
+    (null without a simulator interval)."""
+    trials = sets["trials"].to_numpy()
+    successes = sets["successes"].to_numpy()
+    lower, upper = clopper_pearson(successes, trials)
+    sim: dict[str, list[Any]] = {
+        k: [] for k in ("sim_trials", "sim_successes", "sim_success", "sim_lower", "sim_upper")
+    }
+    disagree: list[bool | None] = []
+    for x, p, lo, hi in zip(sets["x_mm"], sets["phi_deg"], lower, upper, strict=True):
+        cell = None if cells is None else tested_cell_at(cells, float(x), float(p))
+        if cells is None or cell is None:
+            for column in sim.values():
+                column.append(None)
+            disagree.append(None)
+            continue
+        n, s = int(cells.trials[cell]), int(cells.successes[cell])
+        sim_lo, sim_hi = float(cells.lower_bound[cell]), float(cells.upper_bound[cell])
+        for key, value in zip(sim, (n, s, s / n, sim_lo, sim_hi), strict=True):
+            sim[key].append(value)
+        disagree.append(bool(hi < sim_lo or lo > sim_hi))
+    return pl.DataFrame(
+        {
+            "x_mm": sets["x_mm"],
+            "phi_deg": sets["phi_deg"],
+            "blind": sets["blind"].fill_null(False),
+            "trials": sets["trials"],
+            "successes": sets["successes"],
+            "lower_bound": lower,
+            "upper_bound": upper,
+            "sim_trials": pl.Series(sim["sim_trials"], dtype=pl.Int64),
+            "sim_successes": pl.Series(sim["sim_successes"], dtype=pl.Int64),
+            "sim_success": pl.Series(sim["sim_success"], dtype=pl.Float64),
+            "sim_lower": pl.Series(sim["sim_lower"], dtype=pl.Float64),
+            "sim_upper": pl.Series(sim["sim_upper"], dtype=pl.Float64),
+            "disagree": pl.Series(disagree, dtype=pl.Boolean),
+        }
+    )
+
+
 @dataclass(frozen=True)
 class RealAnalysis:
     sets: pl.DataFrame  # per (x_mm, phi_deg, blind), plus sim_product / sim_sum columns
+    beside_sim: pl.DataFrame  # sets_beside_sim: the robot and the simulator per set
     kdes: dict[str, KDE2D]  # "real_labels", and "real_labels_blind" / "_not_blind" when mixed
     agreement: dict[str, Any] | None
     fallbacks: tuple[str, ...]
@@ -144,10 +225,12 @@ def analyze_real(
     *,
     grid_size: int,
     sim_at: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] | None,
+    sim_cells: CellMaps | None = None,
     lattice_fallback: bool = True,
 ) -> RealAnalysis:
     """The labelled real trials: per-set table, label KDEs, agreement with ``sim_at`` (map name
-    -> interpolator over (x_mm, phi_deg); None without simulated trials)."""
+    -> interpolator over (x_mm, phi_deg); None without simulated trials), the robot beside the
+    simulator's cells ``sim_cells`` per set (:func:`sets_beside_sim`)."""
     labelled = real.filter(pl.col("d").is_not_null())
     notes: list[str] = []
     fallbacks: list[str] = []
@@ -176,6 +259,14 @@ def analyze_real(
         notes.extend(chosen.warnings)
 
     sets = real_sets(labelled, by_blind=True)
+    beside = sets_beside_sim(sets, sim_cells)
+    if sim_cells is not None:
+        off_cells = beside.filter(pl.col("sim_trials").is_null()).select("x_mm", "phi_deg")
+        for x, p in off_cells.unique(maintain_order=True).rows():
+            notes.append(
+                f"simulator beside robot: the real set [{x:g} mm, {p:g} deg] is no tested "
+                f"simulated cell; no simulator interval there"
+            )
     agreement: dict[str, Any] | None = None
     if sim_at is not None and len(sets):
         xs, ps = sets["x_mm"].to_numpy(), sets["phi_deg"].to_numpy()
@@ -198,4 +289,4 @@ def analyze_real(
             agreement[split] = entry
     elif sim_at is None:
         notes.append("agreement: no simulated trials in the input; nothing to compare with")
-    return RealAnalysis(sets, kdes, agreement, tuple(fallbacks), tuple(notes))
+    return RealAnalysis(sets, beside, kdes, agreement, tuple(fallbacks), tuple(notes))

@@ -9,8 +9,9 @@
 
 Data flow: the trial table (``Dataset.trials()``) splits into simulated trials (cell maps with
 intervals, success and force-score maps by kernel regression, combined product and sum, peaks
-inside the tested range) and labelled real trials (label KDEs, per-set table, Spearman
-agreement with the simulated product); the marker-M3 poses of every trial give the
+inside the tested range) and labelled real trials (label KDEs, per-set table, the robot's
+counts beside the simulator's per set, Spearman agreement with the simulated product); the
+marker-M3 poses of every trial give the
 displacement series. :func:`summary` gathers the numbers as JSON (schema
 ``schemas/AnalysisSummary.json``), :func:`cells_table` the per-cell table. Nothing here draws
 or writes files.
@@ -26,7 +27,12 @@ import numpy as np
 import polars as pl
 
 import piflog
-from piflog.analysis.agreement import RealAnalysis, analyze_real
+from piflog.analysis.agreement import (
+    SIM_INTERVAL_TEXT,
+    RealAnalysis,
+    analyze_real,
+    tested_cell_at,
+)
 from piflog.analysis.displacement import (
     K_SIGMA,
     MIN_FLOOR,
@@ -180,7 +186,12 @@ def analyze(
                 "sum": lambda x, p: bilinear(summed, xs, ys, x, p),
             }
         real_result = analyze_real(
-            real, box, grid_size=grid_size, sim_at=sim_at, lattice_fallback=lattice_fallback
+            real,
+            box,
+            grid_size=grid_size,
+            sim_at=sim_at,
+            sim_cells=None if maps is None else maps.cells,
+            lattice_fallback=lattice_fallback,
         )
         fallbacks.extend(real_result.fallbacks)
         warnings.extend(real_result.notes)
@@ -253,6 +264,22 @@ def _search_box(dataset: Dataset, sim: pl.DataFrame, real: pl.DataFrame) -> Sear
         )
         box = SearchBox(box.x_cells, box.phi_cells, limits)
     return box
+
+
+def sim_at_set(result: Analysis, x_mm: float, phi_deg: float) -> dict[str, Any] | None:
+    """What the simulated analysis estimates at one set: ``success_map`` (the kernel
+    regression, bilinear at the set; no interval) and ``cell`` (the set's own tested cell, as
+    :meth:`~piflog.analysis.maps.CellMaps.at_cell` gives it, with its Clopper-Pearson
+    interval; None when the set is no tested cell). None without simulated trials."""
+    m = result.sim
+    if m is None:
+        return None
+    success = m.success.values
+    value = None
+    if success is not None:
+        value = float(bilinear(success, m.x, m.y, np.array([x_mm]), np.array([phi_deg]))[0])
+    cell = tested_cell_at(m.cells, x_mm, phi_deg)
+    return {"success_map": value, "cell": None if cell is None else m.cells.at_cell(*cell)}
 
 
 # --------------------------------------------------------------------------- summary
@@ -343,8 +370,33 @@ def cells_table(result: Analysis) -> pl.DataFrame:
     )
 
 
-def summary(result: Analysis) -> dict[str, Any]:
-    """The JSON summary (``summary.json``; schema ``schemas/AnalysisSummary.json``)."""
+def beside_sim_entries(result: Analysis) -> list[dict[str, Any]]:
+    """``real.sets`` of summary.json: the robot beside the simulator per set and blind / not
+    (:func:`~piflog.analysis.agreement.sets_beside_sim`)."""
+    if result.real is None:
+        return []
+    return [
+        {
+            "x_mm": row["x_mm"],
+            "phi_deg": row["phi_deg"],
+            "blind": bool(row["blind"]),
+            "trials": row["trials"],
+            "successes": row["successes"],
+            "lower_bound": row["lower_bound"],
+            "upper_bound": row["upper_bound"],
+            "sim_success": _num(row["sim_success"]),
+            "sim_lower": _num(row["sim_lower"]),
+            "sim_upper": _num(row["sim_upper"]),
+            "disagree": row["disagree"],
+        }
+        for row in result.real.beside_sim.iter_rows(named=True)
+    ]
+
+
+def summary(result: Analysis, *, learn: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The JSON summary (``summary.json``; schema ``schemas/AnalysisSummary.json``).
+    ``learn``: the ``learn`` part, learn's certificate beside this analysis (composed above
+    analysis, which does not read piflog.learn's files: ``piflog.outputs.analysis``)."""
     sim, real = result.sim_trials, result.real_trials
     cells = result.sim.cells if result.sim is not None else None
     best = result.best
@@ -405,8 +457,8 @@ def summary(result: Analysis) -> dict[str, Any]:
                 "rate from its own trials; not adjusted for picking the best among many cells"
             ),
         },
-        "best": None if best is None else _peak_dict(best),
-        "peaks": [_peak_dict(p) for p in result.peaks],
+        "best": None if best is None else peak_dict(best),
+        "peaks": [peak_dict(p) for p in result.peaks],
         "undecided": None if result.undecided is None else result.undecided.to_dict(),
         "tested_range": None
         if result.tested is None
@@ -442,6 +494,15 @@ def summary(result: Analysis) -> dict[str, Any]:
         },
         "agreement": None if result.real is None else result.real.agreement,
         "real_sets": real_sets,
+        "real": None
+        if result.real is None
+        else {
+            "interval": INTERVAL,
+            "confidence": CONFIDENCE,
+            "sim_interval": SIM_INTERVAL_TEXT,
+            "sets": beside_sim_entries(result),
+        },
+        "learn": learn,
         "displacement": displacement,
         "forces": forces_summary(result.forces),
         "fallbacks": list(result.fallbacks),
@@ -488,7 +549,8 @@ def forces_summary(forces: ForceAnalysis | None) -> dict[str, Any] | None:
     }
 
 
-def _peak_dict(p: Peak) -> dict[str, Any]:
+def peak_dict(p: Peak) -> dict[str, Any]:
+    """A peak as summary.json holds it (``best``, ``peaks``)."""
     return {
         "x_mm": p.x_mm,
         "phi_deg": p.phi_deg,
