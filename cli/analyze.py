@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -68,8 +68,12 @@ def command(
     its uniform one), their product (the decision) and normalised sum, the
     best set (the product's maximum on the fine grid, inside the tested range)
     and further peaks. From labelled real trials: the KDE of the
-    labels d, per-set statistics and the Spearman agreement with the
-    simulated product (all, blind, not blind). From marker M3: crate
+    labels d, per-set statistics, the robot's successes per set (and blind
+    / not) beside the simulator's cell there, both with 95 % Clopper-Pearson
+    intervals and '!' where they do not overlap, and the Spearman agreement
+    with the simulated product (all, blind, not blind). On a `piflog learn`
+    folder: learn's certificate beside this analysis's estimate at the same
+    set, and why the two may differ. From marker M3: crate
     translation and rotation per trial, peaks and contact spikes. From real
     trials with a measured wrench: per-set peak-force statistics, the
     measured force map beside the simulated one, their Spearman agreement
@@ -85,7 +89,14 @@ def command(
     import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
 
     from piflog.analysis.run import analyze
-    from piflog.outputs.analysis import check_outdir, default_outdir, earlier_inputs, write_outputs
+    from piflog.outputs.analysis import (
+        check_outdir,
+        default_outdir,
+        earlier_inputs,
+        find_learn_result,
+        learn_beside_analysis,
+        write_outputs,
+    )
     from piflog.recording.reader import open_dataset
 
     start = time.perf_counter()
@@ -120,8 +131,14 @@ def command(
     warn(result.fallbacks)
     warn(result.warnings)
     warn([h for h in (widen_hint(result), retest_hint(result)) if h])
+    learn_file, problems = find_learn_result(result.inputs)
+    learn = None
+    if learn_file is not None:
+        learn, more = learn_beside_analysis(result, learn_file)
+        problems += more
+    warn(problems)
     replaced = earlier_inputs(target, result.inputs)
-    files = write_outputs(result, target)
+    files = write_outputs(result, target, learn=learn)
     if replaced is not None:
         warn(
             [
@@ -131,6 +148,8 @@ def command(
             ]
         )
     _print_peaks(result)
+    _print_sim_vs_robot(result)
+    _print_learn(result, learn)
     console.print(
         f"wrote {target}/ ({', '.join(sorted(p.name for p in files.values()))}) "
         f"in {time.perf_counter() - start:.1f} s",
@@ -245,3 +264,51 @@ def _print_forces(result: Analysis) -> None:
         markup=False,
         soft_wrap=True,
     )
+
+
+def _print_sim_vs_robot(result: Analysis) -> None:
+    """The robot's counts beside the simulator's per real set, ``!`` where the two 95 %
+    intervals do not overlap (the one-character mark keeps the table within 80 columns), and
+    one line naming those sets."""
+    from piflog.viz.analysis import disagreement_text
+
+    if result.real is None:
+        return
+    rows = list(result.real.beside_sim.iter_rows(named=True))
+    table = Table(title="simulator and robot per set (95 % Clopper-Pearson intervals)")
+    for name in ("x [mm]", "phi [°]", "blind", "robot", "robot CI", "sim cell", "sim CI", ""):
+        table.add_column(escape(name), justify="right", no_wrap=True)
+    for row in rows:
+        has_sim = row["sim_trials"] is not None
+        table.add_row(
+            f"{row['x_mm']:g}",
+            f"{row['phi_deg']:g}",
+            "yes" if row["blind"] else "no",
+            f"{row['successes']}/{row['trials']}",
+            f"{row['lower_bound']:.2f}-{row['upper_bound']:.2f}",
+            f"{row['sim_successes']}/{row['sim_trials']}" if has_sim else "-",
+            f"{row['sim_lower']:.2f}-{row['sim_upper']:.2f}" if has_sim else "-",
+            "!" if row["disagree"] else "",
+        )
+    console.print(table)
+    differ = [row for row in rows if row["disagree"]]
+    if differ:
+        console.print(
+            f"! {disagreement_text(differ)}; the simulator does not predict the robot there",
+            markup=False,
+            soft_wrap=True,
+        )
+
+
+def _print_learn(result: Analysis, learn: dict[str, Any] | None) -> None:
+    """learn's certificate beside this analysis's estimate, and why the two may differ."""
+    from piflog.analysis.run import peak_dict
+    from piflog.viz.analysis import learn_lines
+
+    if learn is None:
+        return
+    best = None if result.best is None else peak_dict(result.best)
+    console.print("learn's certificate beside this analysis:", markup=False)
+    for line in learn_lines(learn, best):
+        console.print(f"  {line}", markup=False, soft_wrap=True)
+    console.print(f"  why they may differ: {learn['note']}", markup=False, soft_wrap=True)

@@ -11,6 +11,11 @@ Files: ``summary.json`` (validated against ``schemas/AnalysisSummary.json`` on e
 ``forces_sets.parquet`` / ``forces_trials.parquet``, ``analysis.rrd`` and PNG maps. They
 are written into ``.OUTDIR.tmp-*`` beside OUTDIR and moved into place only after everything
 succeeded; an existing OUTDIR is replaced only if it is an earlier analysis or empty.
+
+A `piflog learn` folder among the inputs (its ``learn.json`` beside the shards): learn's
+certificate goes into ``summary.json`` ``learn`` beside this analysis's own estimate at the same
+set (:func:`learn_beside_analysis`). learn.json is read here as plain data: the analysis layer
+does not know piflog.learn's files.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ from typing import Any
 
 import rerun as rr
 
-from piflog.analysis.run import SUMMARY_SCHEMA, Analysis, cells_table, summary
+from piflog.analysis.agreement import CELL_TOLERANCE
+from piflog.analysis.run import SUMMARY_SCHEMA, Analysis, cells_table, sim_at_set, summary
 from piflog.errors import InputError
 from piflog.outputs.figures import write_images
 from piflog.recording.channels import json_schema
@@ -82,17 +88,92 @@ def earlier_inputs(outdir: Path, inputs: list[str]) -> list[str] | None:
     return None if resolved(before) == resolved(inputs) else before
 
 
-def write_outputs(result: Analysis, outdir: Path) -> dict[str, Path]:
+#: The result file of a `piflog learn` folder (``piflog.learn.run.RESULT_FILE``, which a test
+#: holds equal; not imported: that module loads the simulator, seconds for a name).
+LEARN_RESULT_FILE = "learn.json"
+
+LEARN_NOTE = (
+    "learn's interval is an anytime-valid bound (a confidence sequence, valid however long "
+    "learn ran) from the chosen set's own trials (from a later learn version on: from fresh "
+    "verification trials at the chosen set only); this analysis's map pools neighbouring cells "
+    "by kernel regression over every trial, adaptively placed where learn looked, and its cell "
+    "interval is a fixed-sample Clopper-Pearson one of the cell's own trials: so its best set "
+    "(the combined map's maximum) and its interval may differ from learn's. Neither is wrong; "
+    "at the robot, verify the set learn certified"
+)
+
+
+def find_learn_result(inputs: list[str]) -> tuple[Path | None, list[str]]:
+    """The ``learn.json`` beside the input recordings (a learn folder's), with warnings: None
+    for other input, and with a warning when several learn folders came together."""
+    found = sorted({p for p in (Path(f).parent / LEARN_RESULT_FILE for f in inputs) if p.is_file()})
+    if len(found) > 1:
+        return None, [
+            f"{len(found)} learn folders among the inputs ({', '.join(map(str, found))}): "
+            f"learn's certificates not shown; analyze each folder alone to see its own"
+        ]
+    return (found[0] if found else None), []
+
+
+def _learn_best(data: Any) -> dict[str, Any] | None:
+    """learn.json's ``best`` (None when learn chose none); ValueError when it is not one."""
+    if not isinstance(data, dict):
+        raise ValueError("not a JSON object")
+    best = data.get("best")
+    if best is None:
+        return None
+    numbers = ("x_mm", "phi_deg", "trials", "successes")
+    if not isinstance(best, dict) or not all(
+        isinstance(best.get(k), int | float) and not isinstance(best.get(k), bool) for k in numbers
+    ):
+        raise ValueError(f"best without the numbers {', '.join(numbers)}")
+    return best
+
+
+def learn_beside_analysis(result: Analysis, path: Path) -> tuple[dict[str, Any] | None, list[str]]:
+    """summary.json's ``learn``: learn.json's best (its certificate, as written: today's shape
+    or the later one with ``best.selection``, ``runner_up``, ``target_met``) beside this
+    analysis's estimate at that set and :data:`LEARN_NOTE`; None with a warning when the file
+    cannot be read as one."""
+    try:
+        data = json.loads(Path(path).read_text("utf-8"))
+        best = _learn_best(data)
+    except (OSError, ValueError) as exc:
+        return None, [f"{path}: not a learn result ({exc}); learn's part left out"]
+    at_best = None if best is None else sim_at_set(result, best["x_mm"], best["phi_deg"])
+    ours = result.best
+    same_cell = None
+    if best is not None and ours is not None:
+        same_cell = all(
+            abs(float(ours.cell[k]) - float(best[k])) <= CELL_TOLERANCE for k in ("x_mm", "phi_deg")
+        )
+    return {
+        "file": str(path),
+        "best": best,
+        "runner_up": data.get("runner_up"),
+        "target_met": data.get("target_met"),
+        "confidence": data.get("confidence"),
+        "bound": data.get("bound"),
+        "at_learn_best": at_best,
+        "same_cell": same_cell,
+        "note": LEARN_NOTE,
+    }, []
+
+
+def write_outputs(
+    result: Analysis, outdir: Path, *, learn: dict[str, Any] | None = None
+) -> dict[str, Path]:
     """Write every file of the analysis folder into a temporary folder beside ``outdir``, then
-    put it in place of ``outdir`` as a whole. On any failure nothing is left behind and an
-    earlier ``outdir`` is untouched. Returns file name -> path."""
+    put it in place of ``outdir`` as a whole (``learn``: summary.json's ``learn`` part,
+    :func:`learn_beside_analysis`). On any failure nothing is left behind and an earlier
+    ``outdir`` is untouched. Returns file name -> path."""
     outdir = Path(outdir)
     check_outdir(outdir)
     parent = outdir.parent
     tmp = parent / f".{outdir.name}.tmp-{uuid.uuid4().hex[:8]}"
     tmp.mkdir()
     try:
-        data = summary(result)
+        data = summary(result, learn=learn)
         validate_summary(data)
         files = {
             "summary": tmp / "summary.json",
@@ -143,6 +224,7 @@ def write_rrd(result: Analysis, path: Path, *, summary: dict[str, Any]) -> None:
         forces=result.forces is not None,
         real_kdes=list(result.real.kdes) if result.real is not None else [],
         displacement_sets=displacement_tabs(result),
+        sim_vs_robot=result.real is not None,
     )
     rec.save(path, default_blueprint=blueprint)
     log_analysis(rec, result, summary)

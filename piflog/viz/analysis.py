@@ -9,6 +9,10 @@ nearest cell) so that every map shares the same pixels; an untested cell shows 0
 Displacement curves run on the ``trial_time`` timeline (seconds from the trial's first marker
 pose), one entity per trial below its parameter set, so a set's view overlays its trials.
 Everything else is static. The layout is :func:`piflog.viz.blueprints.analysis_blueprint`.
+
+The simulator and the robot per real set (summary.json ``real.sets``) are one Markdown table at
+``/real/sim_vs_robot``: counts, both intervals and a ``disagree`` mark per set, where a reader
+reads numbers rather than colours.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ class AnalysisPaths:
     peak_map_mm_p90: str = "/displacement/peak_mm_p90_per_cell"
     peak_map_deg_p90: str = "/displacement/peak_deg_p90_per_cell"
     summary: str = "/summary"
+    sim_vs_robot: str = "/real/sim_vs_robot"
     force_real: str = "/forces/real_map_n"
     force_sim: str = "/forces/sim_map_n"
     force_vs_displacement: str = "/forces/displacement_vs_force"
@@ -165,6 +170,12 @@ def log_analysis(rec: rr.RecordingStream, result: Analysis, summary: dict[str, A
                 rr.Points2D(set_px, colors=REAL_COLOR, radii=2.5, labels=labels),
                 static=True,
             )
+    if summary.get("real"):
+        rec.log(
+            PATHS.sim_vs_robot,
+            rr.TextDocument(sim_vs_robot_markdown(summary), media_type="text/markdown"),
+            static=True,
+        )
     _log_forces(rec, result)
     _log_displacement(rec, result)
     rec.log(
@@ -307,6 +318,48 @@ def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
             _log_map(rec, path, cells.on_grid(grid, result.sim.x, result.sim.y))
 
 
+def _interval(lo: float | None, hi: float | None) -> str:
+    return "-" if lo is None or hi is None else f"{lo:.2f}-{hi:.2f}"
+
+
+def sim_vs_robot_markdown(summary: dict[str, Any], level: int = 1) -> str:
+    """summary.json's ``real.sets`` as a Markdown table with what the simulator's side is, and
+    the sets where the two differ (``level``: of its heading)."""
+    real = summary["real"]
+    lines = [
+        f"{'#' * level} Simulator and robot per set",
+        "",
+        f"Intervals: {real['confidence']:.0%} Clopper-Pearson. Simulator: {real['sim_interval']}.",
+        "",
+        "| x [mm] | phi [deg] | blind | robot | robot CI | sim | sim CI | |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for s in real["sets"]:
+        sim = "-" if s["sim_success"] is None else f"{s['sim_success']:.2f}"
+        lines.append(
+            f"| {s['x_mm']:g} | {s['phi_deg']:g} | {'yes' if s['blind'] else 'no'} | "
+            f"{s['successes']}/{s['trials']} | {_interval(s['lower_bound'], s['upper_bound'])} "
+            f"| {sim} | {_interval(s['sim_lower'], s['sim_upper'])} | "
+            f"{'**disagree**' if s['disagree'] else ''} |"
+        )
+    differ = [s for s in real["sets"] if s["disagree"]]
+    if differ:
+        lines += ["", disagreement_text(differ)]
+    return "\n".join(lines) + "\n"
+
+
+def disagreement_text(differ: list[dict[str, Any]]) -> str:
+    """One line naming the sets (summary.json ``real.sets`` entries) whose intervals do not
+    overlap."""
+    where = ", ".join(
+        f"[{s['x_mm']:g} mm, {s['phi_deg']:g} deg{', blind' if s['blind'] else ''}]" for s in differ
+    )
+    return (
+        f"the simulator and the robot differ at {len(differ)} set"
+        f"{'' if len(differ) == 1 else 's'} ({where}): their 95 % intervals do not overlap"
+    )
+
+
 def summary_markdown(summary: dict[str, Any]) -> str:
     """The summary as a short Markdown page."""
     from piflog.analysis.maps import counts_text
@@ -362,6 +415,13 @@ def summary_markdown(summary: dict[str, Any]) -> str:
             if entry is None:
                 continue
             lines.append(f"- {split}: {correlation_text(entry)}")
+    if summary.get("real"):
+        lines += ["", sim_vs_robot_markdown(summary, level=2)]
+    learn = summary.get("learn")
+    if learn:
+        lines += ["", "## learn's certificate beside this analysis", ""]
+        lines += [f"- {line}" for line in learn_lines(learn, summary["best"])]
+        lines.append(f"- why they may differ: {learn['note']}")
     forces = summary.get("forces")
     if forces:
         lines += ["", "## Measured forces (real trials with a wrench)", ""]
@@ -393,6 +453,43 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         if summary[key]:
             lines += ["", f"## {title}", ""] + [f"- {w}" for w in summary[key]]
     return "\n".join(lines) + "\n"
+
+
+def learn_lines(learn: dict[str, Any], best: dict[str, Any] | None) -> list[str]:
+    """summary.json's ``learn`` in a few lines: learn's certificate, this analysis at learn's
+    set, this analysis's own best set (``best``: summary.json's)."""
+    from piflog.analysis.maps import counts_text
+
+    chosen = learn["best"]
+    if chosen is None:
+        return ["learn: no set chosen"]
+    where = f"[{chosen['x_mm']:g} mm, {chosen['phi_deg']:g} deg]"
+    level = "" if learn["confidence"] is None else f"{learn['confidence'] * 100:g} % "
+    interval = _interval(chosen.get("lower_bound"), chosen.get("upper_bound"))
+    bound = learn["bound"] or "anytime-valid bound"
+    counts = f"{chosen['successes']}/{chosen['trials']}"
+    selection = chosen.get("selection")
+    if selection:  # later learn versions: chosen on exploring trials, certified on fresh ones
+        certificate = (
+            f"learn's set {where}: chosen on {selection['successes']}/{selection['trials']}; "
+            f"certified {level}{interval} from {counts} fresh trials ({bound})"
+        )
+    else:
+        certificate = f"learn's set {where}: {counts}, certified {level}{interval} ({bound})"
+    lines = [certificate]
+    at = learn["at_learn_best"]
+    if at is not None:
+        cell = "no tested cell" if at["cell"] is None else counts_text(at["cell"])
+        value = "-" if at["success_map"] is None else f"{at['success_map']:.2f}"
+        lines.append(f"this analysis at {where}: cell {cell}; success map {value}")
+    if best is not None:
+        cell = best["cell"]
+        lines.append(
+            f"this analysis's best set [{best['x_mm']:.2f} mm, {best['phi_deg']:.2f} deg]: "
+            f"nearest cell [{cell['x_mm']:g}, {cell['phi_deg']:g}] {counts_text(cell)}"
+            + (" (learn's set)" if learn["same_cell"] else "")
+        )
+    return lines
 
 
 MAX_SET_TABS = 12

@@ -247,9 +247,11 @@ def analysis_blueprint(
     real_kdes: Sequence[str] = (),
     displacement_sets: Sequence[str] = (),
     forces: bool = False,
+    sim_vs_robot: bool = False,
 ) -> rrb.Blueprint:
     """The blueprint `piflog analyze` writes: tabs for the simulated maps (cell maps, KDEs,
-    product and sum with the peaks), the real-label KDEs, the measured forces (real and
+    product and sum with the peaks), the real-label KDEs, the simulator and the robot per real
+    set (a table, ``sim_vs_robot``), the measured forces (real and
     simulated force maps, M3 displacement against the measured force), the crate displacement
     (every trial, then one tab per listed set, the per-set peak histograms and per-cell
     peaks), the summary."""
@@ -278,6 +280,10 @@ def analysis_blueprint(
                 *([analysis_map_view(paths.product, "simulated product")] if has_sim else []),
                 name="real",
             )
+        )
+    if sim_vs_robot:
+        tabs.append(
+            rrb.TextDocumentView(origin=paths.sim_vs_robot, name="simulator and robot per set")
         )
     if forces:
         tabs.append(
