@@ -4,19 +4,20 @@ from __future__ import annotations
 
 import contextlib
 import signal
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from piflog.errors import InputError
-from piflog.model import Grid
+from piflog.model import ActionParams, Grid
 from piflog.recording import SessionInfo
 from piflog.recording.labels import Label, read_labels_csv
 from piflog.scene import MarkerConfig
-from piflog.sessions.accounting import RealSessionResult, numbers
+from piflog.sessions.accounting import RealSessionResult, TrialReport, numbers
 from piflog.sessions.plan import PlannedTrial, read_plan, read_segments
-from piflog.sessions.real import LiveObserver, record_real
+from piflog.sessions.real import AfterLabel, LiveObserver, record_real
 from piflog.sessions.wrench_record import FILTER_MS
 from piflog.sessions.wrench_sources import WrenchSource, open_wrench
 from piflog.vision.calibration import load_intrinsics
@@ -36,8 +37,10 @@ from .common import (
     progress_counter,
     warn,
 )
+from .verify import DEFAULT_CONFIDENCE, bound_text
 
 if TYPE_CHECKING:
+    from piflog.analysis.verify import Verdict
     from piflog.viz.live import LiveCamera
 
 WRENCH_HELP = (
@@ -138,6 +141,16 @@ def command(
     wrench: Annotated[
         str | None, typer.Option("--wrench", help=WRENCH_HELP, show_default=False)
     ] = None,
+    target: Annotated[
+        float | None,
+        typer.Option(
+            "--target",
+            help="The stop rule live (as `piflog verify`): after each label, the set's "
+            "anytime-valid bound and its decision against this success probability (0 < P < 1; "
+            "needs --plan). Default: none.",
+            show_default=False,
+        ),
+    ] = None,
     rerun: RerunOption = False,
     connect: ConnectOption = None,
 ) -> None:
@@ -146,6 +159,14 @@ def command(
 
     Interactive by default: shows the next set, starts on Enter, stops on Enter, asks for d.
     Ctrl-C ends the session cleanly, keeping every finished trial.
+
+    With --target P, each label is followed by its set's bound at 95 % and the decision
+    (certified, refuted, or continue with about how many more trials), counted over this
+    session's trials. Once every set of the plan is decided, an operator is asked whether to
+    stop there (the plan's other trials are then not recorded, and not missed); a session cut
+    by --frames-per-trial or --segments says so and records the rest of its cuts, which the
+    robot makes whether piflog watches or not. `piflog verify` gives the same bound over
+    every recording afterwards.
     """
     check_new_recording(output)
     if not output.parent.is_dir():
@@ -154,6 +175,8 @@ def command(
         raise InputError("--clahe-tiles must be >= 1 and --clahe-clip > 0")
     if fps <= 0:
         raise InputError(f"--fps {fps}: expected a rate > 0")
+    if target is not None and not 0 < target < 1:
+        raise InputError(f"--target {target:g}: expected a success probability, 0 < P < 1")
     prompt = labels is None and not no_prompt
     if prompt and (frames_per_trial is not None or segments is not None):
         raise InputError("--frames-per-trial and --segments need --no-prompt or --labels")
@@ -235,6 +258,17 @@ def command(
         )
         return LiveCamera(intrinsics, grid=plan_grid, spawn=spawn, connect=url)
 
+    stop_rule = None
+    if target is not None:
+        # an operator reads the prompts' console; a scripted session's lines go with its
+        # progress bar and summary, on stderr
+        said = console if prompt else err_console
+        stop_rule = LiveBound(
+            [t.params for t in trials],
+            target,
+            tell=lambda text: said.print(text, markup=False, highlight=False, soft_wrap=True),
+            ask=input if prompt else None,
+        )
     with contextlib.ExitStack() as stack:
         live = live_view(stack, rerun, connect, open_live, "recording")
         result = _record(
@@ -249,6 +283,7 @@ def command(
             cut,
             live,
             forces,
+            stop_rule,
         )
     if result.interrupted and prompt:
         err_console.print()  # end the prompt line that Ctrl-C cut
@@ -308,6 +343,7 @@ def _record(
     cut: list[tuple[int, int]] | None,
     live: LiveObserver | None,
     forces: WrenchSource | None,
+    after_label: AfterLabel | None,
 ) -> RealSessionResult:
     if prompt:
         return record_real(
@@ -320,6 +356,7 @@ def _record(
             tell=lambda text: console.print(text, markup=False, highlight=False),
             live=live,
             wrench=forces,
+            after_label=after_label,
         )
     with progress_counter("recording") as on_progress:
         return record_real(
@@ -334,4 +371,70 @@ def _record(
             on_progress=on_progress,
             live=live,
             wrench=forces,
+            after_label=after_label,
         )
+
+
+class LiveBound:
+    """``--target``: the stop rule after each label (the session's ``after_label``). Tells the
+    set's bound and decision over this session's trials; once every set of the plan is
+    decided, asks whether to stop (``ask``, an operator) or, without one, says so and goes
+    on."""
+
+    def __init__(
+        self,
+        plan_sets: list[ActionParams],
+        target: float,
+        tell: Callable[[str], None],
+        ask: Callable[[str], str] | None,
+    ) -> None:
+        self.outcomes: dict[ActionParams, list[bool]] = {p: [] for p in plan_sets}
+        self.decisions: dict[ActionParams, str] = {p: "continue" for p in plan_sets}
+        self.target = target
+        self.tell = tell
+        self.ask = ask
+        self.offered = False  # the offer to stop is made once
+
+    def __call__(self, report: TrialReport) -> bool:
+        from piflog.analysis.verify import verify_sequence
+
+        assert report.d is not None
+        outcomes = self.outcomes.setdefault(report.params, [])
+        outcomes.append(report.d.is_success)
+        verdict = verify_sequence(outcomes, self.target, DEFAULT_CONFIDENCE)
+        self.decisions[report.params] = verdict.decision
+        self.tell(bound_line(report.params, verdict))
+        if self.offered or any(d == "continue" for d in self.decisions.values()):
+            return False
+        self.offered = True
+        decided = "; ".join(f"{p}: {d}" for p, d in self.decisions.items())
+        if self.ask is None:
+            self.tell(
+                f"Every set of the plan is decided after trial {report.trial} ({decided}); "
+                "the session records the rest of its cuts."
+            )
+            return False
+        while True:
+            answer = self.ask(
+                f"Every set of the plan is decided ({decided}): stop the session now? [Y/n] "
+            )
+            choice = answer.strip().lower()
+            if choice in ("", "y", "yes"):
+                return True
+            if choice in ("n", "no"):
+                return False
+            self.tell(f"{answer.strip()!r}: answer y (stop) or n (go on with the plan)")
+
+
+def bound_line(params: ActionParams, verdict: Verdict) -> str:
+    """``x=3.5,phi=5: 9/9, at least 0.71, at most 1.00 — continue, ~25 more``."""
+    lower, upper = bound_text(verdict.lower_bound, verdict.upper_bound, 2)
+    head = (
+        f"{params}: {verdict.successes}/{verdict.trials}, at least {lower}, at most {upper} — "
+        f"{verdict.decision}"
+    )
+    if verdict.decision != "continue":
+        return head
+    if verdict.more_trials is None:
+        return f"{head}, no decision in sight at this rate"
+    return f"{head}, ~{verdict.more_trials} more"

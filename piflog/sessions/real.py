@@ -60,6 +60,9 @@ class LiveObserver(Protocol):
 
 Ask = Callable[[str], str]
 Tell = Callable[[str], None]
+#: Called with each trial's report once it is labelled and complete; True ends the session
+#: after that trial (a stop rule, e.g. the CLI's live bound: sessions know no statistics).
+AfterLabel = Callable[[TrialReport], bool]
 
 
 def log_frame(
@@ -195,6 +198,7 @@ def record_real(
     live: LiveObserver | None = None,
     wrench: WrenchSource | None = None,
     wrench_stall_s: float = STALL_S,
+    after_label: AfterLabel | None = None,
 ) -> RealSessionResult:
     """Record ``plan`` from ``source`` into ``path``.
 
@@ -207,6 +211,8 @@ def record_real(
     shown every frame and every finished trial. ``wrench``: a force/torque source read beside
     the frames (its ``frames`` clock starts at the first frame); each trial records its samples
     and its peak force, and an operator is offered the d that peak suggests.
+    ``after_label(report)`` sees each complete labelled trial; when it returns True the session
+    ends there, as planned: the plan's trials left are not warned about.
     """
     tell = tell or (lambda _text: None)
     by_trial: dict[int, Label] = {}
@@ -236,6 +242,7 @@ def record_real(
         if wrench is None
         else WrenchStream(wrench, realtime=source.realtime, stall_s=wrench_stall_s)
     )
+    stopped = False  # by after_label
     with Recorder(path, session) as rec:
         pump = FramePump(source, depth, None if stream is None else stream.set_origin)
         if stream is not None:
@@ -243,11 +250,23 @@ def record_real(
         pump.start()
         try:
             if ask is None:
-                _scripted(
-                    rec, pump, detector, plan, cuts, by_trial, result, on_progress, live, stream
+                stopped = _scripted(
+                    rec,
+                    pump,
+                    detector,
+                    plan,
+                    cuts,
+                    by_trial,
+                    result,
+                    on_progress,
+                    live,
+                    stream,
+                    after_label,
                 )
             else:
-                _interactive(rec, pump, detector, plan, ask, tell, result, live, stream)
+                stopped = _interactive(
+                    rec, pump, detector, plan, ask, tell, result, live, stream, after_label
+                )
         except KeyboardInterrupt:
             result.interrupted = True
         finally:
@@ -262,7 +281,8 @@ def record_real(
     if stream is not None:
         result.warnings.extend(wrench_warnings(stream, result))
     check_counts(result)
-    check_plan(result, plan, by_trial)
+    # a session its stop rule ended has recorded what it needed: the plan's rest is no loss
+    check_plan(result, plan[: len(result.trials)] if stopped else plan, by_trial)
     check_markers(result)
     return result
 
@@ -290,15 +310,18 @@ def _scripted(
     on_progress: Callable[[int, int], None] | None,
     live: LiveObserver | None,
     stream: WrenchStream | None = None,
-) -> None:
+    after_label: AfterLabel | None = None,
+) -> bool:
+    """Record the cuts; True when ``after_label`` ended the session."""
     k = 0  # the cut being recorded
     last_frame = cuts[-1][1] + 1
     trial: TrialLog | None = None
     report: TrialReport | None = None
     last_ns = 0
+    stop = False
 
     def finish(end_ns: int) -> None:
-        nonlocal trial, report
+        nonlocal trial, report, stop
         assert trial is not None and report is not None
         label = labels.get(trial.number)
         report.d = None if label is None else label.d
@@ -310,6 +333,7 @@ def _scripted(
             report.complete = True
             if live is not None:
                 live.trial_done(trial.params, trial.rep, outcome)
+            stop = after_label is not None and report.d is not None and after_label(report)
         else:
             result.warnings.append(
                 f"trial {trial.number}: {report.frames} of {report.expected_frames} frames "
@@ -359,8 +383,11 @@ def _scripted(
             if frame.index == end:
                 finish(frame.time_ns)
                 k += 1
+            if stop:
+                break
         if trial is not None:  # the source ended inside a cut
             finish(last_ns)
+        return stop
     finally:
         if trial is not None:  # interrupted: left incomplete
             trial.close()
@@ -447,7 +474,9 @@ def _interactive(
     result: RealSessionResult,
     observer: LiveObserver | None,
     stream: WrenchStream | None = None,
-) -> None:
+    after_label: AfterLabel | None = None,
+) -> bool:
+    """Prompt the operator through the plan; True when ``after_label`` ended the session."""
     live = _Live(pump, detector, result, observer, stream)
     trial: TrialLog | None = None
     try:
@@ -509,9 +538,12 @@ def _interactive(
                 observer.trial_done(p, planned.rep, outcome)
             trial.close()
             trial = None
+            if after_label is not None and after_label(report):
+                return True
             if result.source_ended:
                 tell("The source has no more frames: session ends.")
                 break
+        return False
     finally:
         live.stop_trial()
         if trial is not None:  # interrupted mid-trial: kept incomplete

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import pty
+import re
 import select
 import signal
 import subprocess
@@ -509,3 +510,124 @@ def test_one_camera_frame_id_whatever_the_calibration_calls_the_camera(inputs, t
     assert frames == {
         t: {"camera"} for t in ("/camera/calibration", "/camera/image", "/markers/poses")
     }
+
+
+# --------------------------------------------------------------------------- --target: the stop
+# rule live (the bound of `piflog verify`, computed by the CLI after each label)
+
+BOUND_LINE = re.compile(
+    r"^(x=\S+,phi=\S+): (\d+)/(\d+), at least (\d\.\d\d), at most (\d\.\d\d) — (\w+)(.*)$"
+)
+
+
+def check_bound_lines(lines: list[str], outcomes: dict[str, list[bool]], target: float) -> None:
+    """Each told line against verify_sequence on that set's outcomes so far: the counts, the
+    decision, the bounds rounded outwards, the further trials."""
+    from piflog.analysis.verify import verify_sequence
+
+    seen: dict[str, int] = {}
+    for line in lines:
+        m = BOUND_LINE.match(line)
+        assert m is not None, line
+        name = m[1]
+        seen[name] = seen.get(name, 0) + 1
+        v = verify_sequence(outcomes[name][: seen[name]], target, 0.95)
+        assert (int(m[2]), int(m[3]), m[6]) == (v.successes, v.trials, v.decision), line
+        assert float(m[4]) <= v.lower_bound < float(m[4]) + 0.01, line
+        assert float(m[5]) - 0.01 < v.upper_bound <= float(m[5]), line
+        more = f", ~{v.more_trials} more" if v.decision == "continue" else ""
+        assert m[7] == more, line
+    assert seen == {name: len(o) for name, o in outcomes.items()}
+
+
+def test_target_tells_each_sets_bound_and_a_scripted_session_goes_on(inputs, tmp_path, run_cli):
+    """A video cut by --frames-per-trial, labelled from a CSV: at target 0.5 the first set is
+    certified after its 6th success, the second refuted after its 8th failure (trial 16); the
+    session says so and records its 17th trial too."""
+    (tmp_path / "plan.csv").write_text("x_mm,phi_deg,trials\n3.5,5,8\n-10,-30,9\n")
+    labels = "".join(f"{t},{5 if t <= 8 else 1}\n" for t in range(1, 18))
+    (tmp_path / "labels.csv").write_text("trial,d\n" + labels)
+    out = tmp_path / "target.mcap"
+    args = replace_arg(base_args(inputs, out), str(inputs / "plan.csv"), str(tmp_path / "plan.csv"))
+    r = run_cli(*args, "--labels", str(tmp_path / "labels.csv"), "--frames-per-trial", "1",
+                "--fast", "--target", "0.5")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    told = [line for line in lines if BOUND_LINE.match(line)]
+    check_bound_lines(told, {"x=3.5,phi=5": [True] * 8, "x=-10,phi=-30": [False] * 9}, 0.5)
+    assert told[5].endswith("— certified") and told[15].endswith("— refuted")
+    decided = [line for line in lines if line.startswith("Every set of the plan is decided")]
+    assert decided == [
+        "Every set of the plan is decided after trial 16 (x=3.5,phi=5: certified; "
+        "x=-10,phi=-30: refuted); the session records the rest of its cuts."
+    ]
+    assert lines.index(decided[0]) == lines.index(told[15]) + 1
+    assert "warning" not in r.stderr
+    assert open_dataset([out]).trials().height == 17
+
+
+def next_bound_line(term: Pty) -> str:
+    """The next line the stop rule told (the terminal's echo of the label comes first)."""
+    while True:
+        line = term.expect("\n").strip()
+        if BOUND_LINE.match(line):
+            return line
+
+
+def test_target_offers_the_operator_to_stop_once_every_set_is_decided(inputs, tmp_path):
+    """At target 0.3 three successes certify the plan's one set: asked whether to stop, the
+    operator stops after 3 of 5 planned trials (no trial is reported missing), or goes on,
+    and is not asked again."""
+    (tmp_path / "five.csv").write_text("x_mm,phi_deg,trials\n3.5,5,5\n")
+    for answers in (["maybe", ""], ["n"]):
+        out = tmp_path / f"stop-{answers[-1] or 'y'}.mcap"
+        args = replace_arg(base_args(inputs, out, "long.avi"), str(inputs / "plan.csv"),
+                           str(tmp_path / "five.csv"))  # fmt: skip
+        term = Pty([*args, "--target", "0.3"])
+        told = []
+        for i in range(1, 6):
+            before = term.expect("Press Enter to start")
+            assert i <= 4 or "stop the session now" not in before  # asked once
+            term.send("\n")
+            term.expect("press Enter to stop")
+            time.sleep(0.2)
+            term.send("\n")
+            term.expect("d [0-5]:")
+            term.send("5\n")
+            told.append(next_bound_line(term))
+            if i != 3:
+                continue
+            asked = term.expect("stop the session now? [Y/n] ")
+            assert "Every set of the plan is decided (x=3.5,phi=5: certified)" in asked
+            for answer in answers[:-1]:
+                term.send(answer + "\n")
+                term.expect("answer y (stop) or n (go on with the plan)")
+                term.expect("stop the session now? [Y/n] ")
+            term.send(answers[-1] + "\n")
+            if answers[-1] == "":  # Enter: yes
+                break
+        check_bound_lines(told, {"x=3.5,phi=5": [True] * len(told)}, 0.3)
+        assert told[2].endswith("— certified")
+        assert term.finish() == 0, term.seen
+        assert "stop the session now" not in term.seen
+        trials = open_dataset([out]).trials()
+        if answers[-1] == "":
+            assert trials.height == 3
+            assert "3 of 5 planned trials kept (3 labelled)" in term.seen
+            assert "not recorded" not in term.seen and "warning" not in term.seen.lower()
+        else:
+            assert trials.height == 5
+
+
+def test_target_needs_a_plan_and_a_probability(inputs, tmp_path, capsys):
+    out = tmp_path / "t.mcap"
+    args = [a for a in base_args(inputs, out) if a not in ("--plan", str(inputs / "plan.csv"))]
+    code, err = piflog_here(capsys, *args, "--target", "0.9", "--no-prompt",
+                            "--frames-per-trial", "10")  # fmt: skip
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "'--plan'" in err, err
+    code, err = piflog_here(capsys, *base_args(inputs, out), "--target", "1.5", "--no-prompt",
+                            "--frames-per-trial", "10")  # fmt: skip
+    assert code == 2 and err.strip() == (
+        "piflog: error: --target 1.5: expected a success probability, 0 < P < 1"
+    )
+    assert not out.exists()
