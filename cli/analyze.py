@@ -278,19 +278,29 @@ def _print_sim_vs_robot(result: Analysis) -> None:
     table = Table(title="simulator and robot per set (95 % Clopper-Pearson intervals)")
     for name in ("x [mm]", "phi [°]", "blind", "robot", "robot CI", "sim cell", "sim CI", ""):
         table.add_column(escape(name), justify="right", no_wrap=True)
+    nearby = False
     for row in rows:
         has_sim = row["sim_trials"] is not None
+        own = bool(row["at_cell"])
+        nearby = nearby or (has_sim and not own)
         table.add_row(
             f"{row['x_mm']:g}",
             f"{row['phi_deg']:g}",
             "yes" if row["blind"] else "no",
             f"{row['successes']}/{row['trials']}",
             f"{row['lower_bound']:.2f}-{row['upper_bound']:.2f}",
-            f"{row['sim_successes']}/{row['sim_trials']}" if has_sim else "-",
+            f"{row['sim_successes']}/{row['sim_trials']}{'' if own else '*'}" if has_sim else "-",
             f"{row['sim_lower']:.2f}-{row['sim_upper']:.2f}" if has_sim else "-",
             "!" if row["disagree"] else "",
         )
     console.print(table)
+    if nearby:
+        console.print(
+            "*: the set is no simulated cell; the nearest tested cell's counts (the warnings "
+            "name it)",
+            markup=False,
+            soft_wrap=True,
+        )
     differ = [row for row in rows if row["disagree"]]
     if differ:
         console.print(

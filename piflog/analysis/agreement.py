@@ -11,10 +11,12 @@ reason.
 Simulator and robot side by side (:func:`sets_beside_sim`): per tested set and blind / not,
 the robot's counts with their exact 95 % interval (Clopper-Pearson) and the simulator's at the
 same set. The simulator's success map has no interval (a kernel regression's pooled estimate
-has no exact one), so the simulator's side is the set's own simulated cell: its counts and
-their Clopper-Pearson interval, when the set is a tested cell; a set between or outside the
-cells has no simulator interval (null) rather than a neighbour's. ``disagree`` marks the sets
-whose two intervals do not overlap.
+has no exact one), so the simulator's side is what the analysis reports at a set everywhere
+else (the peaks' ``cell``, the plan's ``sim_`` columns): the tested cell nearest to it
+(:meth:`~piflog.analysis.maps.CellMaps.nearest_tested`), its counts and their Clopper-Pearson
+interval. That is the set's own cell when the set is a tested cell, as planned sets mostly
+are; for a set that is not (a peak between cells, a set outside the grid) a note names the cell
+used. ``disagree`` marks the sets whose two intervals do not overlap.
 
 The label KDE's bandwidth is chosen from the real trials alone, over the real sets' own box
 (their values padded by half a step), and the density is then drawn over the analysis box with
@@ -135,53 +137,60 @@ def correlation_text(entry: dict[str, Any] | None, unit: str = "sets") -> str:
     return text if entry["caution"] is None else f"{text}; caution: {entry['caution']}"
 
 
-#: How near (mm, deg) a real set must lie to a simulated cell's values to be that cell: the
-#: plan's values are the grid's, written and read back as decimals.
+#: How near (mm, deg) a set must lie to a cell's values to be that cell: a plan's values are
+#: the grid's, written and read back as decimals.
 CELL_TOLERANCE = 1e-6
 
 #: The simulator's side of :func:`sets_beside_sim` in words (summary.json ``real.sim_interval``).
 SIM_INTERVAL_TEXT = (
-    "the set's own simulated cell: its successes / trials and their 95 % Clopper-Pearson "
-    "interval (the success map, a kernel regression pooling neighbouring cells, has no exact "
-    "interval); null when the set is not a tested simulated cell"
+    "the tested simulated cell nearest to the set (the set's own cell when it is one; as for "
+    "the peaks and the plan's sim_ columns): its successes / trials and their 95 % "
+    "Clopper-Pearson interval (the success map, a kernel regression pooling neighbouring cells, "
+    "has no exact interval); null without simulated trials"
 )
 
-
-def tested_cell_at(cells: CellMaps, x_mm: float, phi_deg: float) -> tuple[int, int] | None:
-    """The indices of the simulated cell with trials at the set, None when the set is no
-    tested cell (between cells, outside them, or at an untested one)."""
-    a, b = cells.box.nearest_cell(x_mm, phi_deg)
-    at = abs(float(cells.box.x_cells[a]) - x_mm) <= CELL_TOLERANCE and (
-        abs(float(cells.box.phi_cells[b]) - phi_deg) <= CELL_TOLERANCE
-    )
-    return (a, b) if at and cells.trials[a, b] > 0 else None
+#: The simulator's side of :func:`sets_beside_sim`: its cell, counts, rate and interval.
+SIM_COLUMNS = (
+    "sim_x_mm",
+    "sim_phi_deg",
+    "sim_trials",
+    "sim_successes",
+    "sim_success",
+    "sim_lower",
+    "sim_upper",
+)
 
 
 def sets_beside_sim(sets: pl.DataFrame, cells: CellMaps | None) -> pl.DataFrame:
     """Per row of ``sets`` (:func:`real_sets` by blind): x_mm, phi_deg, blind, the robot's
-    trials, successes and Clopper-Pearson lower_bound / upper_bound, the simulator's cell at the
-    set (sim_trials, sim_successes, sim_success, sim_lower, sim_upper; null when the set is not a
-    tested cell or there is no simulation), and ``disagree``: the two intervals do not overlap
-    (null without a simulator interval)."""
+    trials, successes and Clopper-Pearson lower_bound / upper_bound, the simulator's tested cell
+    nearest to the set (sim_x_mm, sim_phi_deg, sim_trials, sim_successes, sim_success, sim_lower,
+    sim_upper; null without simulation), ``at_cell``: that cell is the set itself, and
+    ``disagree``: the two intervals do not overlap (null without simulation)."""
     trials = sets["trials"].to_numpy()
     successes = sets["successes"].to_numpy()
     lower, upper = clopper_pearson(successes, trials)
-    sim: dict[str, list[Any]] = {
-        k: [] for k in ("sim_trials", "sim_successes", "sim_success", "sim_lower", "sim_upper")
-    }
+    sim: dict[str, list[Any]] = {k: [] for k in SIM_COLUMNS}
     disagree: list[bool | None] = []
+    at_cell: list[bool | None] = []
     for x, p, lo, hi in zip(sets["x_mm"], sets["phi_deg"], lower, upper, strict=True):
-        cell = None if cells is None else tested_cell_at(cells, float(x), float(p))
-        if cells is None or cell is None:
+        if cells is None:
             for column in sim.values():
                 column.append(None)
             disagree.append(None)
+            at_cell.append(None)
             continue
-        n, s = int(cells.trials[cell]), int(cells.successes[cell])
-        sim_lo, sim_hi = float(cells.lower_bound[cell]), float(cells.upper_bound[cell])
-        for key, value in zip(sim, (n, s, s / n, sim_lo, sim_hi), strict=True):
+        at = cells.at_cell(*cells.nearest_tested(float(x), float(p)))
+        n, s = int(at["trials"] or 0), int(at["successes"] or 0)
+        sim_lo, sim_hi = at["lower_bound"], at["upper_bound"]
+        values = (at["x_mm"], at["phi_deg"], n, s, at["success_rate"], sim_lo, sim_hi)
+        for key, value in zip(SIM_COLUMNS, values, strict=True):
             sim[key].append(value)
-        disagree.append(bool(hi < sim_lo or lo > sim_hi))
+        disagree.append(bool(hi < float(sim_lo or 0) or lo > float(sim_hi or 1)))
+        at_cell.append(
+            abs(float(at["x_mm"] or 0) - x) <= CELL_TOLERANCE
+            and abs(float(at["phi_deg"] or 0) - p) <= CELL_TOLERANCE
+        )
     return pl.DataFrame(
         {
             "x_mm": sets["x_mm"],
@@ -191,11 +200,14 @@ def sets_beside_sim(sets: pl.DataFrame, cells: CellMaps | None) -> pl.DataFrame:
             "successes": sets["successes"],
             "lower_bound": lower,
             "upper_bound": upper,
+            "sim_x_mm": pl.Series(sim["sim_x_mm"], dtype=pl.Float64),
+            "sim_phi_deg": pl.Series(sim["sim_phi_deg"], dtype=pl.Float64),
             "sim_trials": pl.Series(sim["sim_trials"], dtype=pl.Int64),
             "sim_successes": pl.Series(sim["sim_successes"], dtype=pl.Int64),
             "sim_success": pl.Series(sim["sim_success"], dtype=pl.Float64),
             "sim_lower": pl.Series(sim["sim_lower"], dtype=pl.Float64),
             "sim_upper": pl.Series(sim["sim_upper"], dtype=pl.Float64),
+            "at_cell": pl.Series(at_cell, dtype=pl.Boolean),
             "disagree": pl.Series(disagree, dtype=pl.Boolean),
         }
     )
@@ -261,11 +273,14 @@ def analyze_real(
     sets = real_sets(labelled, by_blind=True)
     beside = sets_beside_sim(sets, sim_cells)
     if sim_cells is not None:
-        off_cells = beside.filter(pl.col("sim_trials").is_null()).select("x_mm", "phi_deg")
-        for x, p in off_cells.unique(maintain_order=True).rows():
+        nearby = beside.filter(~pl.col("at_cell")).select(
+            "x_mm", "phi_deg", "sim_x_mm", "sim_phi_deg"
+        )
+        for x, p, cx, cp in nearby.unique(maintain_order=True).rows():
             notes.append(
                 f"simulator beside robot: the real set [{x:g} mm, {p:g} deg] is no tested "
-                f"simulated cell; no simulator interval there"
+                f"simulated cell; the simulator's side there is the nearest tested cell "
+                f"[{cx:g} mm, {cp:g} deg]"
             )
     agreement: dict[str, Any] | None = None
     if sim_at is not None and len(sets):

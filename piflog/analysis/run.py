@@ -31,7 +31,6 @@ from piflog.analysis.agreement import (
     SIM_INTERVAL_TEXT,
     RealAnalysis,
     analyze_real,
-    tested_cell_at,
 )
 from piflog.analysis.displacement import (
     K_SIGMA,
@@ -268,9 +267,9 @@ def _search_box(dataset: Dataset, sim: pl.DataFrame, real: pl.DataFrame) -> Sear
 
 def sim_at_set(result: Analysis, x_mm: float, phi_deg: float) -> dict[str, Any] | None:
     """What the simulated analysis estimates at one set: ``success_map`` (the kernel
-    regression, bilinear at the set; no interval) and ``cell`` (the set's own tested cell, as
-    :meth:`~piflog.analysis.maps.CellMaps.at_cell` gives it, with its Clopper-Pearson
-    interval; None when the set is no tested cell). None without simulated trials."""
+    regression, bilinear at the set; no interval) and ``cell`` (the tested cell nearest to
+    the set, as for the peaks, as :meth:`~piflog.analysis.maps.CellMaps.at_cell` gives it,
+    with its Clopper-Pearson interval). None without simulated trials."""
     m = result.sim
     if m is None:
         return None
@@ -278,8 +277,7 @@ def sim_at_set(result: Analysis, x_mm: float, phi_deg: float) -> dict[str, Any] 
     value = None
     if success is not None:
         value = float(bilinear(success, m.x, m.y, np.array([x_mm]), np.array([phi_deg]))[0])
-    cell = tested_cell_at(m.cells, x_mm, phi_deg)
-    return {"success_map": value, "cell": None if cell is None else m.cells.at_cell(*cell)}
+    return {"success_map": value, "cell": m.cells.at_cell(*m.cells.nearest_tested(x_mm, phi_deg))}
 
 
 # --------------------------------------------------------------------------- summary

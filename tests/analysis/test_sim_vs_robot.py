@@ -30,7 +30,7 @@ GRID = Grid.parse("x=-20:15:5,phi=-44:20:8")  # 8 x 9 cells, holds [5, 4] and [-
 SIM_REPS = 10
 # (x_mm, phi_deg, labels d of its trials): [5, 4] is where the simulator succeeds (10/10) and
 # the robot mostly does; [-20, 20] where the simulator fails (0/10) and the robot succeeds;
-# [3.5, 5] lies between cells, with no simulated cell of its own
+# [3.5, 5] lies between cells: the simulator's side there is its nearest tested cell, [5, 4]
 PLAN = [(5.0, 4.0, (5, 5, 5, 0)), (-20.0, 20.0, (5, 4, 5, 5)), (3.5, 5.0, (5,))]
 BLIND_PLAN = [(5.0, 4.0, (0, 1, 0, 0))]  # blind: the robot fails where the simulator succeeds
 FRAMES_PER_TRIAL = 2
@@ -105,13 +105,15 @@ def test_per_set_counts_intervals_and_disagreement(recordings: Path) -> None:
             assert (row["lower_bound"], row["upper_bound"]) == pytest.approx(
                 exact_interval(wins, len(labels)), abs=1e-9
             )
-            if (x, p) in {(c.x_mm, c.phi_deg) for c in GRID.cells()}:
-                sim_wins = round(SIM_REPS * float(success_probability(x, p)))
-                assert (row["sim_trials"], row["sim_successes"]) == (SIM_REPS, sim_wins)
-                assert row["sim_success"] == sim_wins / SIM_REPS
-                assert (row["sim_lower"], row["sim_upper"]) == pytest.approx(
-                    exact_interval(sim_wins, SIM_REPS), abs=1e-9
-                )
+            cell = (5.0, 4.0) if (x, p) == (3.5, 5.0) else (x, p)
+            assert (row["sim_x_mm"], row["sim_phi_deg"]) == cell
+            assert row["at_cell"] is (cell == (x, p))
+            sim_wins = round(SIM_REPS * float(success_probability(*cell)))
+            assert (row["sim_trials"], row["sim_successes"]) == (SIM_REPS, sim_wins)
+            assert row["sim_success"] == sim_wins / SIM_REPS
+            assert (row["sim_lower"], row["sim_upper"]) == pytest.approx(
+                exact_interval(sim_wins, SIM_REPS), abs=1e-9
+            )
     # the simulator's 10/10 [0.69, 1] against the robot's 3/4 [0.19, 0.99]: they overlap
     assert rows[(5.0, 4.0, False)]["sim_successes"] == 10
     assert rows[(5.0, 4.0, False)]["disagree"] is False
@@ -119,10 +121,12 @@ def test_per_set_counts_intervals_and_disagreement(recordings: Path) -> None:
     assert rows[(-20.0, 20.0, False)]["sim_successes"] == 0
     assert rows[(-20.0, 20.0, False)]["disagree"] is True
     assert rows[(5.0, 4.0, True)]["disagree"] is True
-    # between cells: no simulator interval, no verdict, and a note says why
+    # between cells: the nearest tested cell's 10/10 against the robot's 1/1 [0.03, 1], and a
+    # note names the cell used
     between = rows[(3.5, 5.0, False)]
-    assert between["sim_success"] is None and between["disagree"] is None
-    assert any("[3.5 mm, 5 deg] is no tested simulated cell" in w for w in result.warnings)
+    assert between["sim_successes"] == 10 and between["disagree"] is False
+    note = "[3.5 mm, 5 deg] is no tested simulated cell; the simulator's side there is the "
+    assert any(f"{note}nearest tested cell [5 mm, 4 deg]" in w for w in result.warnings)
     # Spearman stays, with its small-sample caution
     assert result.real.agreement is not None
     assert "fewer than 5" in result.real.agreement["all"]["caution"]
@@ -147,7 +151,7 @@ def test_cli_prints_the_table_and_writes_it_to_summary_and_rrd(
     assert summary["learn"] is None  # not a learn folder
     real = summary["real"]
     assert real["interval"] == "clopper_pearson" and real["confidence"] == 0.95
-    assert "own simulated cell" in real["sim_interval"]
+    assert "tested simulated cell nearest to the set" in real["sim_interval"]
     sets = {(s["x_mm"], s["phi_deg"], s["blind"]): s for s in real["sets"]}
     assert all(list(s) == FIELDS for s in real["sets"])
     far = sets[(-20.0, 20.0, False)]
@@ -156,7 +160,9 @@ def test_cli_prints_the_table_and_writes_it_to_summary_and_rrd(
     assert (far["sim_success"], far["sim_lower"]) == (0.0, 0.0)
     assert far["sim_upper"] == pytest.approx(exact_interval(0, 10)[1])
     assert sets[(5.0, 4.0, False)]["disagree"] is False
-    assert sets[(3.5, 5.0, False)]["disagree"] is None
+    between = sets[(3.5, 5.0, False)]
+    assert (between["sim_success"], between["disagree"]) == (1.0, False)
+    assert "10/10*" in printed and "*: the set is no simulated cell" in printed
     assert summary["real_sets"] and summary["agreement"]["all"]["caution"]  # both kept
 
     chunks = rrd_chunks(out / "analysis.rrd")
