@@ -20,7 +20,7 @@ from test_analyze import view_names
 
 from piflog.analysis.run import analyze
 from piflog.cli.main import main
-from piflog.model import Grid
+from piflog.model import Grid, OutcomeLabel
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig
 from piflog.vision.calibration import write_ros_yaml
@@ -31,7 +31,7 @@ SIM_REPS = 10
 # (x_mm, phi_deg, labels d of its trials): [5, 4] is where the simulator succeeds (10/10) and
 # the robot mostly does; [-20, 20] where the simulator fails (0/10) and the robot succeeds;
 # [3.5, 5] lies between cells: the simulator's side there is its nearest tested cell, [5, 4]
-PLAN = [(5.0, 4.0, (5, 5, 5, 0)), (-20.0, 20.0, (5, 4, 5, 5)), (3.5, 5.0, (5,))]
+PLAN = [(5.0, 4.0, (5, 5, 3, 0)), (-20.0, 20.0, (5, 2, 4, 5)), (3.5, 5.0, (5,))]
 BLIND_PLAN = [(5.0, 4.0, (0, 1, 0, 0))]  # blind: the robot fails where the simulator succeeds
 FRAMES_PER_TRIAL = 2
 FIELDS = ["x_mm", "phi_deg", "blind", "trials", "successes", "lower_bound", "upper_bound",
@@ -100,7 +100,7 @@ def test_per_set_counts_intervals_and_disagreement(recordings: Path) -> None:
     for plan, blind in ((PLAN, False), (BLIND_PLAN, True)):
         for x, p, labels in plan:
             row = rows[(x, p, blind)]
-            wins = sum(d >= 4 for d in labels)  # d 4 and 5 are successes
+            wins = sum(OutcomeLabel(d).is_success for d in labels)  # d 2..5
             assert (row["trials"], row["successes"]) == (len(labels), wins)
             assert (row["lower_bound"], row["upper_bound"]) == pytest.approx(
                 exact_interval(wins, len(labels)), abs=1e-9
