@@ -113,6 +113,24 @@ def test_a_wrong_decision_is_rare_however_often_it_is_checked(rate, wrong):
     assert errors <= 1 - CONFIDENCE
 
 
+def test_clopper_pearson_checked_as_often_is_wrong_more_often():
+    """Why a confidence sequence: the one-sided 95 % Clopper-Pearson lower bound, looked at
+    after each of 1,000 trials of a 0.89 set, reaches 0.9 in far more than 5 % of the
+    sequences (the same sequences as the wrongly-certified case above)."""
+    from scipy.stats import binom
+
+    n = np.arange(1, HORIZON + 1)
+    # Clopper-Pearson's lower bound reaches q once P(Bin(n, q) >= S) <= alpha
+    crit = binom.ppf(CONFIDENCE, n, TARGET) + 1
+    x = np.random.default_rng(890).random((ERROR_RUNS, HORIZON)) < 0.89
+    s = np.cumsum(x, axis=1)
+    wrong = float((s >= crit).any(axis=1).mean())
+    once = float((s[:, -1] >= crit[-1]).mean())
+    print(f"Clopper-Pearson at 0.89: certified within {HORIZON} trials in {wrong:.4f}")
+    print(f"Clopper-Pearson at 0.89: certified at trial {HORIZON} alone in {once:.4f}")
+    assert wrong > 2 * (1 - CONFIDENCE) and once <= 1 - CONFIDENCE
+
+
 def test_at_the_target_itself_ville_holds_with_little_slack():
     """At p = target exactly, "p >= target" is true, and the lower end's test of "p <= target"
     still rejects at most 1 - confidence of the time (Ville): nearly all of it within 1,000
