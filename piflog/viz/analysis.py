@@ -329,7 +329,8 @@ def sim_vs_robot_markdown(summary: dict[str, Any], level: int = 1) -> str:
     lines = [
         f"{'#' * level} Simulator and robot per set",
         "",
-        f"Intervals: {real['confidence']:.0%} Clopper-Pearson. Simulator: {real['sim_interval']}.",
+        f"Intervals: {real['confidence'] * 100:g} % Clopper-Pearson. "
+        f"Simulator: {real['sim_interval']}.",
         "",
         "| x [mm] | phi [deg] | blind | robot | robot CI | sim | sim CI | |",
         "|---|---|---|---|---|---|---|---|",
