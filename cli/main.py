@@ -21,6 +21,8 @@ from piflog.errors import InputError, PiflogError
 COMMANDS: dict[str, str | dict[str, str]] = {
     "record": {"sim": "piflog.cli.record_sim", "real": "piflog.cli.record_real"},
     "learn": "piflog.cli.learn",
+    "plan": "piflog.cli.plan",
+    "verify": "piflog.cli.verify",
     "analyze": "piflog.cli.analyze",
     "view": "piflog.cli.view",
     "info": "piflog.cli.info",
