@@ -32,14 +32,18 @@ wrong for any true p (certified is wrong only when p < t, refuted only when p >=
 error rate of the decision is at most 1 - confidence however often it is checked. (The two
 ends together cover p with probability >= 1 - 2 (1 - confidence).)
 
-``piflog learn``'s verification phase uses the same bound with a prior centred on its
-exploring estimate of the chosen set (:meth:`StopPriors.around`): that estimate comes from
-trials made before the verification's, so the prior may depend on it; the certificate then
-depends only on the verification trials.
+``piflog learn``'s verification phase uses the same bound, the lower end's prior centred on
+its exploring estimate of the chosen set (:meth:`StopPriors.around`): that estimate comes
+from trials made before the verification's, so the prior may depend on it, and the
+certificate still rests on the verification trials alone. Measured against the uniform prior
+at 300 trials of a 0.93 set (one-sided 95 %, 4,000 draws): the median distance from the
+truth to the bound is 0.049 with the centred prior (strength 100, its centre off by
+0.015 +- 0.02, as a winner's exploring estimate is) against 0.064 with the uniform one.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import shlex
 from collections.abc import Sequence
@@ -61,8 +65,9 @@ BOUND = "one-sided-beta-mixture-confidence-sequence"
 LOWER_PRIOR_SCALE = 4.0
 #: Prior strength (a + b) of the prior centred on an estimate (:meth:`StopPriors.around`).
 AROUND_STRENGTH = 100.0
-#: more_trials() looks this far ahead before it says no decision is in sight.
-HORIZON = 100_000
+#: more_trials() and trials_to_certify() look this far ahead before they say no decision is
+#: in sight.
+HORIZON = 5000
 _BISECTIONS = 48
 #: Two sets closer than this (mm, deg) are the same set (the table's floats are parsed text).
 SAME_SET = 1e-6
@@ -95,11 +100,13 @@ class StopPriors:
 
     @classmethod
     def around(cls, estimate: float, strength: float = AROUND_STRENGTH) -> StopPriors:
-        """Both ends' prior centred on an estimate made before the trials it is applied to
-        (learn's exploring estimate of its pick), clipped to [0.02, 0.98]."""
+        """The lower end's prior centred on an estimate made before the trials it is applied
+        to (learn's exploring estimate of its pick, clipped to [0.02, 0.98]): the certificate
+        is tightest where the set is expected to be. The upper end's is uniform: it is there to
+        refute, and a centred prior would hold it up when the fresh trials contradict the
+        estimate (0 of 48 left a prior centred on 0.84 at an upper bound of 0.72)."""
         m = min(max(float(estimate), 0.02), 0.98)
-        prior = BetaPrior(strength * m, strength * (1 - m))
-        return cls(prior, prior)
+        return cls(BetaPrior(strength * m, strength * (1 - m)), BetaPrior(1.0, 1.0))
 
     def to_dict(self) -> dict[str, list[float]]:
         return {"lower": [self.lower.a, self.lower.b], "upper": [self.upper.a, self.upper.b]}
@@ -238,29 +245,11 @@ def more_trials(
     successes: int, trials: int, target: float, confidence: float, priors: StopPriors
 ) -> int | None:
     """About how many more trials reach a decision if the set goes on at its current rate
-    (S + 1/2) / (n + 1): the fewest m whose expected counts (S + rate m of n + m) cross the
-    target; None when no m within :data:`HORIZON` does (a rate at the target)."""
+    (S + 1/2) / (n + 1): the median, over 2,000 simulated continuations (a fixed seed), of
+    the trials until either bound crosses the target; None when that median lies beyond
+    :data:`HORIZON` trials (a rate at the target: no decision in sight)."""
     rate = (successes + 0.5) / (trials + 1)
-    alpha = 1 - confidence
-    m = np.unique(np.round(np.geomspace(1, HORIZON, 400)).astype(int))
-    s, n = successes + rate * m, trials + m
-    if rate > target:
-        crossed = lower_bound(s, n, alpha, priors.lower) >= target
-    else:
-        crossed = upper_bound(s, n, alpha, priors.upper) < target
-    if not crossed.any():
-        return None
-    hi = int(m[np.argmax(crossed)])
-    lo = int(m[np.argmax(crossed) - 1]) if np.argmax(crossed) > 0 else 0
-    while hi - lo > 1:  # the crossing is monotone in m at a fixed rate
-        mid = (lo + hi) // 2
-        sm = np.array([successes + rate * mid])
-        if rate > target:
-            ok = bool(lower_bound(sm, trials + mid, alpha, priors.lower)[0] >= target)
-        else:
-            ok = bool(upper_bound(sm, trials + mid, alpha, priors.upper)[0] < target)
-        lo, hi = (lo, mid) if ok else (mid, hi)
-    return hi
+    return _decision_quantile(successes, trials, rate, target, confidence, priors, 0.5, True)
 
 
 def trials_to_certify(
@@ -269,33 +258,77 @@ def trials_to_certify(
     confidence: float = 0.95,
     *,
     quantile: float = 0.5,
-    runs: int = 4000,
-    limit: int = 2000,
-    seed: int = 0,
 ) -> int | None:
     """The ``quantile`` of the trial count at which a set of true success ``rate`` is
-    certified against ``target`` by :func:`verify_sequence`'s rule (``runs`` simulated
-    Bernoulli sequences, a fixed seed); None if that quantile is not reached within
-    ``limit`` trials (a rate at or below the target)."""
+    certified against ``target`` by :func:`verify_sequence`'s rule (2,000 simulated Bernoulli
+    sequences, a fixed seed); None if that quantile lies beyond :data:`HORIZON` trials (a
+    rate at or below the target)."""
     _check_probability("rate", rate)
     priors = StopPriors.for_target(target)
-    rng = np.random.default_rng(seed)
-    level = math.log(1 / (1 - confidence))
-    first = np.full(runs, limit + 1)
-    s = np.zeros(runs)
-    block = 200
-    for start in range(0, limit, block):
-        x = rng.random((runs, min(block, limit - start))) < rate
-        cs = s[:, None] + np.cumsum(x, axis=1)
-        n = start + np.arange(1, x.shape[1] + 1)
-        hit = log_mixture_lower(cs, n - cs, target, priors.lower) >= level
-        found = hit.any(axis=1) & (first > limit)
-        first[found] = start + hit[found].argmax(axis=1) + 1
-        s = cs[:, -1]
-        if np.quantile(first, quantile) <= limit:
+    return _decision_quantile(0, 0, rate, target, confidence, priors, quantile, False)
+
+
+#: Simulated continuations behind more_trials and trials_to_certify.
+RUNS = 2000
+#: Continuations are simulated in blocks of this many trials, until the quantile is decided.
+_BLOCK = 250
+
+
+def _decision_quantile(
+    successes: int,
+    trials: int,
+    rate: float,
+    target: float,
+    confidence: float,
+    priors: StopPriors,
+    quantile: float,
+    refute: bool,
+) -> int | None:
+    """The ``quantile`` of the further trials until the bound certifies (or, with
+    ``refute``, either certifies or refutes), starting from (successes, trials) and going on
+    at ``rate``: each continuation's cumulative counts against the critical counts."""
+    rng = np.random.default_rng(20261223)
+    alpha = 1 - confidence
+    certify = _critical_counts(target, priors.lower, alpha)
+    refuting = _critical_counts(1 - target, priors.upper.mirrored(), alpha)
+    first = np.full(RUNS, HORIZON + 1)
+    s = np.full(RUNS, successes)
+    for start in range(0, HORIZON - trials, _BLOCK):
+        open_ = first > HORIZON
+        if np.quantile(first, quantile, method="higher") <= HORIZON or not open_.any():
             break
-    value = float(np.quantile(first, quantile, method="higher"))
-    return int(value) if value <= limit else None
+        width = min(_BLOCK, HORIZON - trials - start)
+        x = rng.random((int(open_.sum()), width)) < rate
+        cs = s[open_, None] + np.cumsum(x, axis=1)
+        n = trials + start + np.arange(1, width + 1)
+        hit = cs >= certify[n - 1]
+        if refute:
+            hit |= n - cs >= refuting[n - 1]
+        found = hit.any(axis=1)
+        rows = np.nonzero(open_)[0]
+        first[rows[found]] = start + hit[found].argmax(axis=1) + 1
+        s[open_] = cs[:, -1]
+    value = int(np.quantile(first, quantile, method="higher"))
+    return value if value <= HORIZON else None
+
+
+@functools.lru_cache(maxsize=32)
+def _critical_counts(target: float, prior: BetaPrior, alpha: float) -> np.ndarray:
+    """For n = 1..HORIZON, the fewest successes whose lower end's test at ``target``
+    rejects at level ``alpha`` (n + 1: none do). log M_n(target) rises with the successes at
+    a fixed n, so a bisection over them finds it for every n at once."""
+    n = np.arange(1, HORIZON + 1)
+    level = math.log(1 / alpha)
+    lo = np.zeros(HORIZON, dtype=np.int64)  # known not to reject (or 0)
+    hi = n + 1  # known to reject (n + 1: a sentinel)
+    while (hi - lo > 1).any():
+        mid = (lo + hi) // 2
+        step = hi - lo > 1
+        rejects = log_mixture_lower(mid, n - mid, target, prior) >= level
+        hi = np.where(step & rejects, mid, hi)
+        lo = np.where(step & ~rejects, mid, lo)
+    full = log_mixture_lower(n, 0, target, prior) >= level
+    return np.where(full, hi, n + 1)
 
 
 def set_outcomes(table: pl.DataFrame, params: ActionParams) -> np.ndarray:

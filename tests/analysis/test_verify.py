@@ -174,12 +174,11 @@ def test_running_bounds_never_move_back_and_hold_the_verdict():
 @pytest.mark.parametrize(
     ("s", "n"), [(1, 1), (10, 10), (20, 20), (30, 30), (14, 20), (16, 20), (40, 50)]
 )
-def test_more_trials_is_a_cautious_time_to_a_decision(s, n):
-    """Go on at the rate more_trials assumes, 4,000 times: its figure (where the expected
-    counts cross) is on the cautious side of the simulated time to a decision (either): the
-    median is 0.4-0.8 of it (a random walk meets the curved boundary before its mean does, and
-    a run of successes certifies in one lump), and 60-92 % of the sequences are decided
-    within it."""
+def test_more_trials_is_the_median_time_to_a_decision(s, n):
+    """Go on at the rate more_trials assumes, 4,000 times with other draws than its own:
+    its figure is the simulated median time to a decision (either): about half of the
+    sequences are decided within it. (The time is lumpy, a run of successes certifies at
+    once, so the share, not the distance to another sample's median, is what holds.)"""
     predicted = more_trials(s, n, TARGET, CONFIDENCE, PRIORS)
     assert predicted is not None
     rate = (s + 0.5) / (n + 1)
@@ -193,8 +192,7 @@ def test_more_trials_is_a_cautious_time_to_a_decision(s, n):
     median = float(np.median(first))
     within = float((first <= predicted).mean())
     print(f"{s}/{n}: more_trials {predicted}, simulated median {median:g}, {within:.2f} within")
-    assert predicted / 3 <= median <= predicted
-    assert 0.5 <= within <= 0.95
+    assert within >= 0.45 and float((first < predicted).mean()) <= 0.55
 
 
 def test_no_decision_in_sight_at_the_target_rate():
