@@ -102,6 +102,9 @@ SYNTHETIC: dict[str, list[tuple[float, tuple[float, float], tuple[float, float],
     "two peaks": [(0.92, (3.5, 5.0), (8.0, 12.0), 8.0), (0.80, (-10.0, -30.0), (8.0, 10.0), 8.0)],
     # two far peaks 0.01 apart: either is a fine answer, the learner must not dither
     "near tie": [(0.91, (12.0, 20.0), (7.0, 10.0), 6.0), (0.90, (-12.0, -25.0), (7.0, 10.0), 6.0)],
+    # a broad plateau of near-ties (0.90, each cell a little rough): whichever cell wins
+    # was lucky, so its own exploring counts overstate it (the certificate's hardest case)
+    "plateau": [(0.90, (0.0, 0.0), (22.0, 34.0), 6.0)],
     # as the simulator looks: a 0.95 plateau with a sharp fall-off (a tight fit), a second
     # peak of 0.85, a narrow ridge of 0.6, and cell-to-cell roughness (ROUGHNESS)
     "sim-like": [
@@ -116,7 +119,7 @@ SYNTHETIC: dict[str, list[tuple[float, tuple[float, float], tuple[float, float],
 #: 1 - r |z| with z ~ N(0, 1) fixed per cell (seed 2016), so that a plateau is many near-best
 #: cells and one best, as a simulator's 40-repetition map looks; smooth maps make the
 #: paper's smoothing look better than it is.
-ROUGHNESS = {"sim-like": 0.05}
+ROUGHNESS = {"sim-like": 0.05, "plateau": 0.01}
 
 
 def synthetic(name: str, grid: Grid | None = None) -> Landscape:

@@ -28,7 +28,7 @@ differs. It spends trials where the decision is still open: on the cells that ma
 on their strongest rivals. Cells with under :data:`PRUNE` posterior probability of beating the
 leader's 1 % quantile are left out of the draws (they would almost never win one).
 
-The endgame race: the last ``race_share`` of the budget (default 0.3) is a head-to-head
+The endgame race: the last ``race_share`` of the exploring budget (default 0.3) is a head-to-head
 between the leader's region and its rival's. The rival is the best cell (by the decision rule,
 among tried cells) more than :data:`RACE_FAR` kernel widths from the leader; a region is a
 cell and its 8 grid neighbours. Each slot of such a round takes the best cell of its own
@@ -58,31 +58,51 @@ comparable evidence: a cell ties with the best only if it has at least ``tie_evi
 mean sat just inside the margin won on a newton of force (on the simulator a 12/14 cell beat a
 37/37 one).
 
+Select, then verify (``verify_share``, default 0.3 of the budget). The rounds above explore
+until the exploring share of the budget is spent, or earlier once the pick is clear (no
+rival's model-based upper bound reaches the leader's bound over every cell, the
+``separated`` rule below). Then the leader is the pick, and every later round runs fresh
+trials at the pick only. The certificate comes from those fresh trials alone, at the full
+level: the choice was made before them, so no split over the cells is needed, and the
+winner's luck in exploring (on a plateau of near-ties the winner is its luckiest cell) does
+not reach it. The bound is the stop rule's (:mod:`piflog.analysis.verify`): an anytime-valid
+one-sided confidence sequence, so the run may stop on ``target`` after any round and a
+resume is exact; its lower end's prior is centred on the pick's exploring estimate (made
+before the fresh trials, so allowed). If the fresh trials refute the pick (its upper bound
+below ``target``, or below the runner-up's model-based lower estimate; the runner-up is the
+best tried cell far from the pick, the race's rival), the record says so and the rest of the
+budget verifies the runner-up.
+
 Stopping, checked before each round after the initial design:
 
-- ``target``: the leader's certified lower bound reaches ``target``;
-- ``separated``: no rival's upper bound exceeds the leader's certified lower bound by more
-  than ``epsilon`` (default 0.02). The rivals' upper bounds are model-based, not certified:
-  the (1 - (1 - confidence) / K) quantile of each cell's kernel-pooled posterior (K cells);
-  certified ones from raw counts are 1 for every untried cell and would never separate. The
-  record counts the rivals above the line (``separation.rivals_above``);
+- ``target``: the certificate (the verification's lower bound; without verification the
+  leader's bound over every cell) reaches ``target``;
+- ``refuted``: verification refuted the pick against ``target`` and no runner-up is left;
+- ``separated`` (without verification only; with it, the end of exploring): no rival's upper
+  bound exceeds the leader's certified lower bound by more than ``epsilon`` (default 0.02).
+  The rivals' upper bounds are model-based, not certified: the (1 - (1 - confidence) / K)
+  quantile of each cell's kernel-pooled posterior (K cells); certified ones from raw counts
+  are 1 for every untried cell and would never separate. The record counts the rivals above
+  the line (``separation.rivals_above``);
 - ``budget``: ``budget`` trials were run (default 731, a quarter of the paper's 2925).
 
-The certificate (:mod:`piflog.learn.bounds`): the leader's own raw counts in Robbins'
-beta-binomial mixture confidence sequence at level (1 - confidence) / K: valid at any stopping
-time, with trials chosen adaptively, and for a leader selected among all K cells.
+Without verification (``verify_share`` None: recordings made before it) the certificate is
+the leader's own raw counts in Robbins' beta-binomial mixture confidence sequence at level
+(1 - confidence) / K (:mod:`piflog.learn.bounds`): valid for a leader selected among all K
+cells, and paid for twice, by the split and by the leader's few own trials.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 from scipy.special import betainc, betaincinv
 
+from piflog.analysis import verify
 from piflog.analysis.kde import one_blas_thread
 from piflog.errors import InputError
 from piflog.learn.bounds import BOUND, certified_bounds
@@ -90,7 +110,8 @@ from piflog.learn.control import Corrected, corrected_counts, perturbation_vecto
 from piflog.learn.posterior import BANDWIDTH, PRIOR_WIDTH, Pooling, Posterior, posterior
 from piflog.model import ActionParams, Grid, Perturbation
 
-StopReason = Literal["target", "separated", "budget"]
+StopReason = Literal["target", "separated", "budget", "refuted"]
+Phase = Literal["explore", "verify"]
 ACQUISITIONS = ("ttts", "lucb", "elimination")
 
 #: A quarter of the paper's 13 x 45 x 5 = 2925 trials.
@@ -112,6 +133,12 @@ RACE_FAR = 3.0
 #: A rival whose posterior probability of beating the leader's pooled mean is under this is
 #: ruled out: no race.
 RACE_RIVAL_CHANCE = 0.01
+#: Exploring goes on past its share of the budget (up to ``verify_min_share`` left) while the
+#: best far rival still has at least this posterior probability of beating the leader's mean:
+#: the pick is not clear yet, and a wrong region costs more than a looser certificate.
+#: (Measured against a margin of epsilon, which lets near-ties end exploring sooner: on the
+#: tests' grid the near tie's 95th-percentile regret went from 0.047 to 0.058.)
+UNCLEAR_CHANCE = 0.05
 
 
 @dataclass(frozen=True)
@@ -164,7 +191,13 @@ class LearnConfig:
     docstring; ``ttts`` only; None: no race, the rule of recordings made before it existed);
     ``control_variate``: correct the decision's counts by the trials' perturbations
     (:mod:`piflog.learn.control`; only when every trial carries one; False is the rule of
-    recordings made before it existed); ``rivals``: how many rivals a round record lists."""
+    recordings made before it existed); ``rivals``: how many rivals a round record lists;
+    ``verify_share``: the share of the budget kept for verification, fresh trials at the
+    chosen set whose certificate needs no split over the cells (module docstring; None: no
+    verification, the certificate from the leader's exploring counts over every cell, the
+    rule of recordings made before it existed); ``verify_min_share``: while the pick is not
+    clear (the best far rival has :data:`UNCLEAR_CHANCE` of beating it) exploring goes on
+    until only this share of the budget is left."""
 
     budget: int = DEFAULT_BUDGET
     target: float | None = None
@@ -179,6 +212,8 @@ class LearnConfig:
     race_share: float | None = 0.3
     control_variate: bool = True
     rivals: int = 5
+    verify_share: float | None = 0.3
+    verify_min_share: float = 0.15
 
     def __post_init__(self) -> None:
         if not isinstance(self.budget, int) or self.budget < 1:
@@ -203,6 +238,15 @@ class LearnConfig:
             )
         if self.race_share is not None and not 0 <= self.race_share <= 1:
             raise InputError(f"race share {self.race_share}: expected a share of the budget, 0..1")
+        if self.verify_share is not None and not 0 < self.verify_share < 1:
+            raise InputError(
+                f"verify share {self.verify_share}: expected a share of the budget, 0 < s < 1"
+            )
+        if self.verify_share is not None and not 0 < self.verify_min_share <= self.verify_share:
+            raise InputError(
+                f"verify min share {self.verify_min_share}: expected 0 < it <= the verify "
+                f"share {self.verify_share}"
+            )
         if len(self.bandwidth) != 2 or min(self.bandwidth) <= 0:
             raise InputError(f"bandwidth {self.bandwidth}: expected (mm, deg), both > 0")
         if self.acquisition not in ACQUISITIONS:
@@ -225,7 +269,25 @@ class LearnConfig:
             "race_share": self.race_share,
             "control_variate": self.control_variate,
             "rivals": self.rivals,
+            "verify_share": self.verify_share,
+            "verify_min_share": self.verify_min_share,
         }
+
+    @property
+    def explore_budget(self) -> int:
+        """The trials of the exploring phase: all of the budget without verification, else
+        the budget less its verification share (at least one trial each)."""
+        if self.verify_share is None:
+            return self.budget
+        return max(1, min(self.budget - 1, round((1 - self.verify_share) * self.budget)))
+
+    @property
+    def explore_limit(self) -> int:
+        """The most trials exploring may take while the pick is not clear."""
+        if self.verify_share is None:
+            return self.budget
+        share = self.verify_min_share
+        return max(self.explore_budget, min(self.budget - 1, round((1 - share) * self.budget)))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LearnConfig:
@@ -234,6 +296,7 @@ class LearnConfig:
         values.setdefault("tie_evidence", None)  # recorded before it existed: the old rule
         values.setdefault("race_share", None)  # likewise: no endgame race
         values.setdefault("control_variate", False)  # likewise: raw counts
+        values.setdefault("verify_share", None)  # likewise: no verification phase
         if "bandwidth" in values:
             values["bandwidth"] = tuple(values["bandwidth"])
         return cls(**values)
@@ -274,6 +337,37 @@ def initial_design(grid: Grid, cells: int) -> list[tuple[int, int]]:
 
 
 @dataclass
+class _Verification:
+    """The verification phase's state: the chosen cell, its exploring counts when chosen,
+    the certificate's priors (centred on its exploring estimate, made before the fresh
+    trials), the runner-up (the best far rival) with its model-based lower estimate, the
+    fresh outcomes in order, and the picks verification refuted before this one."""
+
+    cell: int
+    selection: dict[str, Any]
+    priors: verify.StopPriors
+    runner_up: int | None
+    runner_up_entry: dict[str, Any] | None
+    outcomes: list[bool] = field(default_factory=list)
+    refuted: list[dict[str, Any]] = field(default_factory=list)
+    _memo: tuple[int, float, float] = (0, 0.0, 1.0)  # (trials, running lower, running upper)
+
+    def bounds(self, confidence: float) -> tuple[float, float]:
+        """The certificate's running (lower, upper) after the fresh trials so far (each
+        round extends the memo by its own trials' bounds only)."""
+        done, low, up = self._memo
+        n = len(self.outcomes)
+        if n > done:
+            s = np.cumsum(self.outcomes)[done:]
+            k = np.arange(done + 1, n + 1)
+            alpha = 1 - confidence
+            low = max(low, float(verify.lower_bound(s, k, alpha, self.priors.lower).max()))
+            up = min(up, float(verify.upper_bound(s, k, alpha, self.priors.upper).min()))
+            self._memo = (n, low, up)
+        return low, up
+
+
+@dataclass
 class _Counts:
     trials: np.ndarray
     successes: np.ndarray
@@ -310,6 +404,7 @@ class Learner:
         self._pending: Round | None = None
         self._received: dict[tuple[int, int], TrialObservation] = {}
         self._final: Round | None = None
+        self._verification: _Verification | None = None
         self.rounds = 0  # rounds whose trials are all in
 
     # ----------------------------------------------------------------- bookkeeping
@@ -463,11 +558,21 @@ class Learner:
 
         stop: StopReason | None = None
         used = self.trials_used
-        if number > 0 and separation is not None and lower is not None:
-            if cfg.target is not None and lower >= cfg.target:
+        explored = number > 0 and separation is not None and lower is not None
+        if cfg.verify_share is None:
+            if explored and cfg.target is not None and lower is not None and lower >= cfg.target:
                 stop = "target"
-            elif separation["rivals_above"] == 0:
+            elif explored and separation is not None and separation["rivals_above"] == 0:
                 stop = "separated"
+        elif self._verification is None and explored and leader is not None:
+            clear = separation is not None and separation["rivals_above"] == 0
+            late = used >= cfg.explore_budget
+            if late and used < cfg.explore_limit:
+                late = self._rival_chance(post, rank, leader) < UNCLEAR_CHANCE
+            if clear or late:
+                self._verification = self._start_verification(post, rank, leader)
+        if self._verification is not None:
+            stop = self._verify_step(post)
         if stop is None and used >= cfg.budget:
             stop = "budget"
 
@@ -475,8 +580,15 @@ class Learner:
         rival = None
         if stop is None and number > 0 and cfg.acquisition == "ttts":
             rival = self._race_rival(post, rank, leader)
-        if stop is None:
-            room = cfg.budget - used
+        if stop is None and self._verification is not None:
+            rival = None
+            cell = self._verification.cell
+            for k in range(min(cfg.round_size, cfg.budget - used)):
+                requests.append(
+                    TrialRequest(self.params(cell), int(own[cell]) + k + 1, number, "verification")
+                )
+        elif stop is None:
+            room = cfg.explore_limit - used  # exploring ends by its limit
             if number == 0:
                 wanted = initial_design(self.grid, max(1, round(cfg.initial_share * cfg.budget)))
                 chosen = [(ix * self.shape[1] + ip, "initial design") for ix, ip in wanted]
@@ -493,6 +605,86 @@ class Learner:
             number, post, leader, rivals, bounds, separation, requests, stop, rival
         )
         return Round(number, tuple(requests), record, stop)
+
+    def _start_verification(self, post: Posterior, rank: np.ndarray, leader: int) -> _Verification:
+        """The choice is made: the leader, its exploring counts, and the runner-up."""
+        selection = {
+            "trials": int(self._counts.trials.ravel()[leader]),
+            "successes": int(self._counts.successes.ravel()[leader]),
+            "estimate": float(post.mean.ravel()[leader]),
+        }
+        runner = self._far_rival(post, rank, leader)
+        entry = None
+        if runner is not None:
+            a, b = post.alpha.ravel()[runner], post.beta.ravel()[runner]
+            lower = float(betaincinv(a, b, 1 - self.config.confidence))
+            entry = {**self._cell_counts(runner, post), "lower_estimate": lower}
+        priors = verify.StopPriors.around(selection["estimate"])
+        return _Verification(leader, selection, priors, runner, entry)
+
+    def _verify_step(self, post: Posterior) -> StopReason | None:
+        """The certificate after the fresh trials so far: stop on the target, or refute the
+        pick (its upper bound below the target or the runner-up's lower estimate) and move
+        the rest of the budget to the runner-up; with no runner-up left a pick refuted by
+        the target stops the run."""
+        v = self._verification
+        assert v is not None
+        cfg = self.config
+        lower, upper = v.bounds(cfg.confidence)
+        if cfg.target is not None and lower >= cfg.target:
+            return "target"
+        against = None
+        if cfg.target is not None and upper < cfg.target:
+            against = "target"
+        elif v.runner_up_entry is not None and upper < v.runner_up_entry["lower_estimate"]:
+            against = "runner-up"
+        if against is None:
+            return None
+        refuted = {
+            **self._certificate_counts(v),
+            "lower_bound": lower,
+            "upper_bound": upper,
+            "against": against,
+            "selection": v.selection,
+        }
+        if v.runner_up is None or self.trials_used >= cfg.budget:
+            v.refuted.append(refuted)
+            return "refuted" if against == "target" else None
+        runner = v.runner_up
+        selection = {
+            "trials": int(self._counts.trials.ravel()[runner]),
+            "successes": int(self._counts.successes.ravel()[runner]),
+            "estimate": float(post.mean.ravel()[runner]),
+        }
+        priors = verify.StopPriors.around(selection["estimate"])
+        self._verification = _Verification(
+            runner, selection, priors, None, None, refuted=[*v.refuted, refuted]
+        )
+        return None
+
+    def _certificate_counts(self, v: _Verification) -> dict[str, Any]:
+        p = self.params(v.cell)
+        return {
+            "x_mm": p.x_mm,
+            "phi_deg": p.phi_deg,
+            "trials": len(v.outcomes),
+            "successes": int(sum(v.outcomes)),
+        }
+
+    def _verification_record(self) -> dict[str, Any] | None:
+        v = self._verification
+        if v is None:
+            return None
+        lower, upper = v.bounds(self.config.confidence)
+        return {
+            **self._certificate_counts(v),
+            "lower_bound": lower,
+            "upper_bound": upper,
+            "selection": v.selection,
+            "prior": v.priors.to_dict(),
+            "runner_up": v.runner_up_entry,
+            "refuted": v.refuted,
+        }
 
     def _acquire(
         self,
@@ -562,8 +754,33 @@ class Learner:
         """The endgame race's rival (module docstring), None before the endgame, without a far
         tried cell, or when the posterior rules the rival out."""
         share = self.config.race_share
-        if leader is None or share is None or self.trials_used < (1 - share) * self.config.budget:
+        explore = self.config.explore_budget
+        if leader is None or share is None or self.trials_used < (1 - share) * explore:
             return None
+        rival = self._far_rival(post, rank, leader)
+        if rival is None:
+            return None
+        return rival if self._rival_chance(post, rank, leader, rival) >= RACE_RIVAL_CHANCE else None
+
+    def _rival_chance(
+        self,
+        post: Posterior,
+        rank: np.ndarray,
+        leader: int,
+        rival: int | None = None,
+    ) -> float:
+        """The posterior probability that the best far rival (:meth:`_far_rival`) beats the
+        leader's pooled mean (0 without one)."""
+        if rival is None:
+            rival = self._far_rival(post, rank, leader)
+            if rival is None:
+                return 0.0
+        a, b = post.alpha.ravel()[rival], post.beta.ravel()[rival]
+        return float(1 - betainc(a, b, post.mean.ravel()[leader]))
+
+    def _far_rival(self, post: Posterior, rank: np.ndarray, leader: int) -> int | None:
+        """The best tried cell (by the leader's decision rule) more than :data:`RACE_FAR`
+        kernel widths from the leader: the race's rival and verification's runner-up."""
         lx, lp = divmod(leader, self.shape[1])
         weight = np.outer(self._pooling.kx[:, lx], self._pooling.kp[lp, :])  # the leader's kernel
         own = self._counts.trials.ravel()
@@ -571,9 +788,7 @@ class Learner:
         if not far.any():
             return None
         mean = post.mean.ravel()
-        rival = int(self._decide(np.where(far, mean, -np.inf)[None, :], rank, own)[0])
-        chance = 1 - betainc(post.alpha.ravel()[rival], post.beta.ravel()[rival], mean[leader])
-        return rival if chance >= RACE_RIVAL_CHANCE else None
+        return int(self._decide(np.where(far, mean, -np.inf)[None, :], rank, own)[0])
 
     def _race(
         self,
@@ -665,9 +880,11 @@ class Learner:
             "chosen": [r.to_dict() for r in requests],
             "race_rival": None if rival is None else self._cell_counts(rival, post),
             "control_variate": self._control_record(),
+            "phase": "explore" if self._verification is None else "verify",
+            "verification": self._verification_record(),
             "stop": stop,
             "acquisition": cfg.acquisition,
-            "bound": BOUND,
+            "bound": BOUND if cfg.verify_share is None else verify.BOUND,
             "confidence": cfg.confidence,
             "epsilon": cfg.epsilon,
             "target": cfg.target,
@@ -712,6 +929,8 @@ class Learner:
             elif self._trials is not None:
                 self._trials.append((flat, perturbation_vector(obs.perturbation), obs.success))
             c.successes[a, b] += int(bool(obs.success))
+            if self._verification is not None:  # every trial after the choice is a fresh one
+                self._verification.outcomes.append(bool(obs.success))
             f = obs.contact_force_n
             if f is not None and math.isfinite(f):
                 c.force_sum[a, b] += float(f)
@@ -759,12 +978,49 @@ class Learner:
         return learner
 
     def result(self) -> dict[str, Any]:
-        """``learn.json``: the leader (the best set) with its own counts and certified bounds,
-        trials used, rounds, why it stopped (None while running), confidence, bound, seed."""
+        """``learn.json``: the best set with its certificate, trials used, rounds, why it
+        stopped (None while running), confidence, bound, seed, settings and grid.
+
+        With verification the certificate (``best.trials``, ``successes``, ``lower_bound``,
+        ``upper_bound``) is the fresh trials' at the chosen set, ``best.selection`` the
+        exploring counts that chose it; ``runner_up`` the set verification would move to;
+        ``refuted`` the picks it refuted; ``target_met`` true once the lower bound reaches the
+        target, false when the upper bound fell below it, else None (no target, or the budget
+        ended first). Without (recordings made before it): the leader's own counts in the
+        bound over every cell."""
         record = self.records[-1] if self.records else None
         lead = record["leader"] if record is not None else None
+        checked = record.get("verification") if record is not None else None
         best = None
-        if lead is not None:
+        runner_up = None
+        refuted: list[dict[str, Any]] = []
+        target_met: bool | None = None
+        target = self.config.target
+        if checked is not None:
+            cell = self.cell_of(ActionParams(checked["x_mm"], checked["phi_deg"]))
+            c = self._counts
+            nf = int(c.force_trials.ravel()[cell])
+            best = {
+                "x_mm": checked["x_mm"],
+                "phi_deg": checked["phi_deg"],
+                "trials": checked["trials"],
+                "successes": checked["successes"],
+                "success_rate": checked["successes"] / checked["trials"]
+                if checked["trials"]
+                else None,
+                "lower_bound": checked["lower_bound"],
+                "upper_bound": checked["upper_bound"],
+                "mean_force_n": float(c.force_sum.ravel()[cell]) / nf if nf else None,
+                "selection": checked["selection"],
+            }
+            runner_up = checked["runner_up"]
+            refuted = checked["refuted"]
+            if target is not None:
+                if checked["lower_bound"] >= target:
+                    target_met = True
+                elif checked["upper_bound"] < target:
+                    target_met = False
+        elif lead is not None:
             best = {
                 "x_mm": lead["x_mm"],
                 "phi_deg": lead["phi_deg"],
@@ -775,15 +1031,22 @@ class Learner:
                 "upper_bound": lead["upper_bound"],
                 "mean_force_n": lead["mean_force_n"],
             }
+            if target is not None and self.done:
+                target_met = lead["lower_bound"] >= target
         return {
             "best": best,
+            "runner_up": runner_up,
+            "refuted": refuted,
+            "target": target,
+            "target_met": target_met,
             "trials_used": self.trials_used,
             "rounds": self.rounds,
             "stopped": self.stopped,
             "confidence": self.config.confidence,
-            "bound": BOUND,
+            "bound": BOUND if self.config.verify_share is None else verify.BOUND,
             "seed": self.seed,
             "config": self.config.to_dict(),
+            "grid": self.grid.to_dict(),
         }
 
 
