@@ -72,8 +72,9 @@ def command(
         float | None,
         typer.Option(
             "--target",
-            help="Stop once the leader's certified lower bound reaches this success "
-            "probability (0 < P < 1). Default: none (stop on separation or budget).",
+            help="Stop once the chosen set's certified lower bound reaches this success "
+            "probability (0 < P < 1), or once verification refutes it for this target and "
+            "its runner-up. Default: none (verify to the end of the budget).",
             show_default=False,
         ),
     ] = None,
@@ -81,7 +82,7 @@ def command(
         float | None,
         typer.Option(
             "--confidence",
-            help="Confidence of the certified bounds. Default: 0.95.",
+            help="Confidence of each certified bound (one-sided). Default: 0.95.",
             show_default=False,
         ),
     ] = None,
@@ -127,15 +128,22 @@ def command(
     about half of its variance at the default simulator's best sets; the certificate stays on
     the raw counts. Among
     sets tied in success (within 0.02, each with at least 3/4 of the leader's own trials) the
-    lower contact force wins. It stops when the leader's certified lower bound reaches
-    --target, when no rival's upper bound exceeds the leader's lower bound by more than
-    epsilon = 0.02, or when --budget is spent.
+    lower contact force wins.
 
-    The certificate: the leader's own raw counts in Robbins' beta-binomial mixture confidence
-    sequence at level (1 - confidence) / cells, valid although trials were chosen adaptively
-    and the leader picked among every set. Every trial is recorded as a sweep's (analyze and
-    view read DIR as usual), each round's decision on /piflog/learn/round, the result in
-    DIR/learn.json. Ctrl-C stops cleanly; --resume continues.
+    Select, then verify: exploring ends when 70 % of --budget is spent (earlier once no rival
+    can beat the leader; later, up to 85 %, while the best rival region far from the leader
+    still has a 5 % chance of beating it); the leader is the pick, and the rest of the budget
+    runs fresh trials at the pick only. The certificate comes from those fresh trials alone:
+    the choice was made before them, so it needs no split over the cells. It is an
+    anytime-valid bound (a one-sided beta-mixture confidence sequence, its prior centred on
+    the exploring estimate), so the run may stop on --target at any round and a resume is
+    exact. If the fresh trials refute the pick (its upper bound below the best far rival's
+    lower estimate, or below --target), learn says so and spends what is left on that
+    runner-up.
+
+    Every trial is recorded as a sweep's (analyze and view read DIR as usual), each round's
+    decision on /piflog/learn/round, the result in DIR/learn.json. Ctrl-C stops cleanly;
+    --resume continues.
     """
     from piflog.learn.learner import LearnConfig
     from piflog.learn.run import LearnSession, ResumeMismatchError, resume_session, run_learning
@@ -188,7 +196,15 @@ def command(
     task = bar.add_task("learn", total=session.config.budget, rate="")
 
     def leader_text(learner: Learner) -> str:
-        lead = learner.records[-1]["leader"] if learner.records else None
+        record = learner.records[-1] if learner.records else None
+        lead = record["leader"] if record is not None else None
+        checked = record.get("verification") if record is not None else None
+        if checked is not None:
+            return (
+                f"verifying x={checked['x_mm']:g},phi={checked['phi_deg']:g} "
+                f"{checked['successes']}/{checked['trials']}, at least "
+                f"{checked['lower_bound']:.3f}"
+            )
         if lead is None:
             return "initial design"
         return (
@@ -240,26 +256,71 @@ def command(
 
 def _print_result(result: dict[str, Any], out: Path, elapsed_s: float, ran: int) -> None:
     best = result["best"]
-    table = Table(title=f"learn: the best set ({result['stopped']})")
-    for name in ("x [mm]", "phi [deg]", "trials", "successes", "rate", "certified", "force [N]"):
+    verified = best is not None and "selection" in best
+    table = Table(title=f"learn: the best set (stopped: {result['stopped']})")
+    columns = ["x [mm]", "phi [deg]", "trials", "successes", "rate", "certified", "force [N]"]
+    if verified:
+        columns[2:4] = ["fresh trials", "successes"]
+        columns.insert(4, "explored")
+    for name in columns:
         table.add_column(escape(name), justify="right")
     if best is not None:
         force = best["mean_force_n"]
-        table.add_row(
+        rate = best["success_rate"]
+        cells = [
             f"{best['x_mm']:g}",
             f"{best['phi_deg']:g}",
             str(best["trials"]),
             str(best["successes"]),
-            f"{best['success_rate']:.2f}",
-            escape(f"[{best['lower_bound']:.2f}, {best['upper_bound']:.2f}]"),
+            "-" if rate is None else f"{rate:.3f}",
+            escape(f"[{best['lower_bound']:.3f}, {best['upper_bound']:.3f}]"),
             "-" if force is None else f"{force:.0f}",
-        )
+        ]
+        if verified:
+            chosen = best["selection"]
+            cells.insert(4, f"{chosen['successes']}/{chosen['trials']}")
+        table.add_row(*cells)
     console.print(table)
+    for step in result.get("refuted") or []:
+        console.print(
+            f"refuted: x={step['x_mm']:g},phi={step['phi_deg']:g} "
+            f"{step['successes']}/{step['trials']} fresh trials, at most "
+            f"{step['upper_bound']:.3f}, below "
+            + ("the target" if step["against"] == "target" else "the runner-up's estimate")
+            + ("; the rest of the budget went to the runner-up" if best is not None else ""),
+            markup=False,
+            soft_wrap=True,
+        )
+    if best is not None:
+        console.print(_meaning(result), markup=False, soft_wrap=True)
     console.print(
         f"{plural(result['trials_used'], 'trial')} in {plural(result['rounds'], 'round')} "
         f"({ran} run now, {elapsed_s:.1f} s), stopped: {result['stopped']}; the bound: "
-        f"{result['bound']} at {result['confidence']:g} confidence over every set; seed "
-        f"{result['seed']} -> {out / 'learn.json'}",
+        f"{result['bound']}; seed {result['seed']} -> {out / 'learn.json'}",
         markup=False,
         soft_wrap=True,
     )
+
+
+def _meaning(result: dict[str, Any]) -> str:
+    """What the certificate says, in words."""
+    best = result["best"]
+    where = f"x={best['x_mm']:g},phi={best['phi_deg']:g}"
+    level = f"{result['confidence'] * 100:g} %"
+    said = (
+        f"The success probability of {where} is at least {best['lower_bound']:.3f}, at "
+        f"{level}, however long the run went"
+    )
+    if "selection" in best:
+        said += f" (from its {plural(best['trials'], 'fresh trial')} alone)"
+    target, met = result.get("target"), result.get("target_met")
+    if target is not None:
+        said += {
+            True: f"; the target {target:g} is met.",
+            False: f"; the target {target:g} is not met"
+            + (": its upper bound fell below it." if "selection" in best else "."),
+            None: f"; the target {target:g} is not decided within the budget.",
+        }[met]
+    else:
+        said += "."
+    return said
