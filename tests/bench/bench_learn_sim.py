@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from baselines import BASELINES
 from learn_variants import VARIANTS
 from sim_truth import Truth, load, retest, truth_at
 
@@ -108,6 +109,7 @@ def picked(result: dict[str, Any]) -> dict[str, Any]:
         "trials": result["trials_used"],
         "lower": best["lower_bound"],
         "stop": result["stopped"],
+        "refuted": len(result.get("refuted") or []),
     }
 
 
@@ -304,11 +306,13 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
     )
     print(
         f"  {'method':8s} {'seeds':>5s} {'trials':>7s} {'truth med':>9s} {'truth min':>9s} "
-        f"{'regret med':>10s} {'regret max':>10s} {'> 0.05':>6s} {'coverage':>8s} {'bound med':>9s}"
+        f"{'regret med':>10s} {'regret max':>10s} {'> 0.05':>6s} {'coverage':>8s} "
+        f"{'bound med':>9s} {'gap med':>7s} {'first 10 max':>12s} {'on target':>9s}"
     )
     misses: dict[str, tuple[int, int]] = {}
     for name in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == name]
+        first_ten = sorted(mine, key=lambda r: r["seed"])[:10]
         t = np.array([r["truth"] for r in mine])
         regret = best.rate - t
         misses[name] = (int((regret > 0.05).sum()), regret.size)
@@ -317,7 +321,10 @@ def report(truth: Truth, rows: list[dict[str, Any]]) -> None:
             f"{np.median(t):9.3f} {t.min():9.3f} {np.median(regret):10.3f} {regret.max():10.3f} "
             f"{misses[name][0]:6d} "
             f"{np.mean([r['truth'] >= r['lower'] for r in mine]):8.0%} "
-            f"{np.median([r['lower'] for r in mine]):9.3f}"
+            f"{np.median([r['lower'] for r in mine]):9.3f} "
+            f"{np.median([r['truth'] - r['lower'] for r in mine]):7.3f} "
+            f"{max(best.rate - r['truth'] for r in first_ten):12.3f} "
+            f"{np.mean([r.get('stop') == 'target' for r in mine]):9.0%}"
         )
     for name, (count, seeds) in misses.items():
         print(f"  {name}: {miss_rate_text(count, seeds)}")
@@ -339,7 +346,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first-seed", type=int, default=100, help="session seeds from this one on")
-    ap.add_argument("--methods", default=",".join(METHODS), help="of paper,learn,optuna,direct")
+    ap.add_argument(
+        "--methods",
+        default=",".join(METHODS),
+        help="of paper,learn,optuna,direct and the baselines uniform,halving (run as direct)",
+    )
     ap.add_argument("--outcomes", type=Path, help="direct: the cache of simulated outcomes")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write the rows here")
@@ -371,13 +382,16 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
 
-    if "direct" in methods:
-        methods.remove("direct")
-        cls = VARIANTS[args.variant] if args.variant else Learner
+    for name in [m for m in methods if m == "direct" or m in BASELINES]:
+        methods.remove(name)
+        if name == "direct":
+            cls = VARIANTS[args.variant] if args.variant else Learner
+        else:
+            cls = BASELINES[name]
         direct = learn_direct(seeds, args.workers, args.outcomes, cls)
         retest(truth, [got["pick"] for got in direct], workers=args.workers)
         for got in direct:
-            scored("direct", got.pop("seed"), got)
+            scored(name, got.pop("seed"), got)
     with tempfile.TemporaryDirectory(prefix="piflog-bench-learn-") as tmp:
         for seed in seeds:
             for name in methods:
