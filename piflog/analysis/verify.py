@@ -25,8 +25,8 @@ Why this bound: the prior puts the test's power where the decision is. For a tar
 lower end's prior is Beta(4 / (1 - t), 1): its mass sits on failure rates about a quarter of
 the target's, the sets worth certifying (measured in tests/analysis/test_verify.py on 10,000
 Bernoulli sequences per case, target 0.90 at 95 %: true rate 0.99 certified after a median of
-~36 trials, 0.97 after ~61; the uniform prior needs 94 and 153). The upper end's prior is
-uniform: a set far below the target (0.70) is refuted after a median of ~20 trials. Each end
+35 trials, 0.97 after 60; the uniform prior needs 94 and 153). The upper end's prior is
+uniform: a set far below the target (0.70) is refuted after a median of 20 trials. Each end
 is a one-sided bound at the full level 1 - confidence; only one of the two decisions can be
 wrong for any true p (certified is wrong only when p < t, refuted only when p >= t), so the
 error rate of the decision is at most 1 - confidence however often it is checked. (The two

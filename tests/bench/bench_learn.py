@@ -60,6 +60,7 @@ from piflog.learn.landscape import SYNTHETIC, Landscape, Runner, bernoulli_runne
 from piflog.model import ActionParams, Grid
 
 sys.path.insert(0, str(Path(__file__).parent))
+from baselines import BASELINES
 from learn_variants import VARIANTS
 
 CONFIDENCE = 0.95
@@ -179,9 +180,11 @@ METHODS: dict[str, Method] = {
     "learn-elimination": learner("elimination"),
     "optuna": optuna_tpe,
 }
-#: Measured and not taken (learn_variants.py): run only when named in ``--methods``.
+#: Measured and not taken (learn_variants.py), and the baselines of best-arm identification
+#: (baselines.py: the learner with only its allocation changed): run only when named in
+#: ``--methods``.
 VARIANT_METHODS: dict[str, Method] = {
-    f"learn-{name}": learner("ttts", cls) for name, cls in VARIANTS.items()
+    f"learn-{name}": learner("ttts", cls) for name, cls in {**VARIANTS, **BASELINES}.items()
 }
 
 
