@@ -55,7 +55,8 @@ def test_learn_plan_record_verify_analyze(tmp_path: Path, capsys) -> None:
     (tmp_path / "labels.csv").write_text("trial,d\n" + labels)
     real = tmp_path / "real.mcap"
     capsys.readouterr()
-    assert main(["record", "real", "--source", str(frames), "--calib", str(tmp_path / "camera.yaml"),
+    calib = tmp_path / "camera.yaml"
+    assert main(["record", "real", "--source", str(frames), "--calib", str(calib),
                  "--markers", str(tmp_path / "markers.yaml"), "--plan", str(plan),
                  "--labels", str(tmp_path / "labels.csv"), "--frames-per-trial", "1", "--fast",
                  "--target", TARGET, "-o", str(real)]) == 0  # fmt: skip
