@@ -343,18 +343,25 @@ class LiveLearn:
             rr.Points2D(chosen, radii=CELL_PX / 4, colors=[(255, 255, 255)]),
         )
         leader = record.get("leader")
-        at = self._centre(leader) if leader else None
+        checked = record.get("verification")  # the verification phase: its pick and bound
+        at = self._centre(checked or leader) if leader else None
         if leader and at:
             rec.log(
                 f"{self.root}/posterior/leader",
                 rr.Points2D([at], radii=CELL_PX / 2.5, colors=[(30, 120, 220)]),
             )
             rec.log(f"{self.root}/leader/estimate", rr.Scalars(float(leader["estimate"])))
-            rec.log(f"{self.root}/leader/lower_bound", rr.Scalars(float(leader["lower_bound"])))
+            if checked is None:
+                bound, what = float(leader["lower_bound"]), "leader"
+                counts = leader
+            else:
+                bound, what = float(checked["lower_bound"]), "verifying"
+                counts = checked
+            rec.log(f"{self.root}/leader/lower_bound", rr.Scalars(bound))
             text = (
-                f"round {record['round']}: {record['trials']} trials; leader "
-                f"x={leader['x_mm']:g},phi={leader['phi_deg']:g} {leader['successes']}/"
-                f"{leader['trials']}, certified >= {leader['lower_bound']:.2f}; "
+                f"round {record['round']}: {record['trials']} trials; {what} "
+                f"x={counts['x_mm']:g},phi={counts['phi_deg']:g} {counts['successes']}/"
+                f"{counts['trials']}, certified >= {bound:.2f}; "
                 f"{len(record.get('chosen', ()))} trials chosen"
             )
         else:

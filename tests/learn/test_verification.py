@@ -134,3 +134,28 @@ def test_without_a_verification_share_the_old_rule_replays() -> None:
     result = learner.result()
     assert result["bound"] == "robbins-beta-binomial-mixture"
     assert "selection" not in result["best"] and result["runner_up"] is None
+
+
+def test_the_live_view_shows_the_certificate_once_verifying(tmp_path) -> None:
+    """`learn --rerun`: after the choice the view's bound is the verification's, and its log
+    line says what is being verified (read back from a real .rrd)."""
+    from rrd_helpers import column, rrd_chunks
+
+    from piflog.viz.live import LiveLearn
+
+    landscape = synthetic("logistic bump", GRID)
+    learner = Learner(GRID, seed=4, config=LearnConfig(budget=BUDGET))
+    trials = bernoulli_runner(landscape, 4)
+    saved = tmp_path / "learn.rrd"
+    with LiveLearn(GRID, spawn=False, save=saved) as live:
+        while (plan := learner.propose()).requests:
+            learner.update(trials(plan.requests))
+            live.round_done(learner.records[-1], learner.posterior().mean)
+        live.round_done(learner.records[-1], learner.posterior().mean)
+    chunks = rrd_chunks(saved)
+    bounds = [v[0] for v in column(chunks, "/live/learn/leader/lower_bound", "Scalars:scalars")]
+    lines = [v for v in column(chunks, "/live/learn/log", "TextLog:text")]
+    final = learner.result()["best"]
+    assert bounds[-1] == pytest.approx(final["lower_bound"])
+    assert any("verifying" in str(line) for line in lines)
+    assert "stopped: budget" in str(lines[-1])
