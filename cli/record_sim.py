@@ -170,10 +170,13 @@ def command(
                 "to resume"
             ) from None
         except NotASweepError as exc:
-            if not exc.learn:
+            from piflog.learn.run import LEARN_FORMAT
+
+            if exc.recorded_format != LEARN_FORMAT:
                 raise
             raise InputError(
-                f"{out}: {exc}; resume it with piflog learn --resume -o {out}"
+                f"{out}: recording is a learning session, not a sweep; resume it with "
+                f"piflog learn --resume -o {out}"
             ) from None
     else:
         config = SweepConfig.new(

@@ -7,65 +7,61 @@
     summary.result                       # what DIR/learn.json holds
 
 The learner (:mod:`piflog.learn.learner`) decides each round from (seed, round) and the
-outcomes of the earlier rounds; this module runs each round's trials on the sweep's workers
-(:mod:`piflog.sim.pool`, or Ray actors) and records everything in the ordinary format:
+outcomes of the earlier rounds; :class:`LearnPlanner` puts it over the run engine
+(:func:`piflog.sim.runner.run_planner`: a batch per round), which runs the trials on the
+simulator's workers (or Ray actors) and records everything in the ordinary format:
 
-- ``DIR/shard-NNN.mcap``: the trials, one shard per worker (and more per resume), as a sweep
+- ``DIR/shard-NNN.mcap``: the trials, a shard per worker (and more per resume), as a sweep
   records them: trial k of the run (rounds in order, each round's requests in order) has the
   clock slot ``base + k * 10 s`` and the seed ``trial_seed(seed, cell, rep)``; the session
   record marks a learning session (``extra.format = piflog.learn/1``, the settings under
   ``extra.learn``).
-- ``DIR/rounds-NNN.mcap``: this process's own file of the same session, one message per round
-  on ``/piflog/learn/round`` (schema ``LearnRound``), each flushed to disk when decided.
-- ``DIR/learn.json``: :meth:`~piflog.learn.learner.Learner.result` once the learner stopped.
+- ``DIR/rounds-NNN.mcap``: the runner's file of the same session, one message per round on
+  ``/piflog/learn/round`` (schema ``LearnRound``), each on disk before its trials run.
+- ``DIR/learn.json``: :meth:`~piflog.learn.learner.Learner.result` once the learner stopped,
+  with the scene and piflog's version.
 
 ``piflog analyze DIR`` and ``piflog view DIR`` read the folder as any other: the rounds file
 holds no trial. The same seed gives the same trial table whatever the worker count. A resume
-(after a kill -9 or a Ctrl-C) rebuilds the learner from the recorded trials
-(:meth:`~piflog.learn.learner.Learner.replay`), runs the interrupted round's missing trials
-and goes on: the decisions an uninterrupted run would have made.
+(after a kill -9 or a Ctrl-C) asks the learner again from round 0 and answers every recorded
+trial from the folder (the runner's replay), runs the interrupted round's missing trials and
+goes on: the decisions an uninterrupted run would have made.
 
 Layer: above sim and analysis (it drives the simulator; its learner is built on analysis).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import re
-import time
 import uuid
-from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import polars as pl
-
+import piflog
 from piflog.errors import InputError
-from piflog.learn.learner import LearnConfig, Learner, Round, TrialObservation, TrialRequest
+from piflog.learn.learner import LearnConfig, Learner, Round, TrialObservation
 from piflog.model import ActionParams, Grid
-from piflog.recording import Recorder, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.session import encode_json
+from piflog.recording import open_dataset
 from piflog.scene import SceneConfig
-from piflog.sim.pool import StopFlag, catch_stop_signals
-from piflog.sim.sweep import (
-    LEARN_FORMAT,
-    ShardTask,
+from piflog.sim.pool import StopFlag
+from piflog.sim.runner import (
+    ROUNDS_PATTERN,
+    Batch,
+    Row,
+    RunStart,
     SweepConfig,
-    check_new_out_dir,
+    Trial,
     clock_origin,
-    existing_shards,
-    serve_workers,
+    run_planner,
     trial_perturbation,
-    trial_spec,
 )
-from piflog.sim.trial import TRIAL_SLOT_NS, TrialSpec
 
-ROUNDS_PATTERN = re.compile(r"^rounds-(\d+)\.mcap$")
+#: A learning session's shards (``piflog learn``): the same trials, chosen round by round.
+LEARN_FORMAT = "piflog.learn/1"
 RESULT_FILE = "learn.json"
 
 
@@ -94,7 +90,9 @@ class LearnSession:
             scene=self.scene,
             session_id=self.session_id,
             base_ns=self.base_ns,
-            learn={"config": self.config.to_dict()},
+            session_format=LEARN_FORMAT,
+            session_extra={"learn": {"config": self.config.to_dict()}},
+            notes="piflog learn",
         )
 
     @classmethod
@@ -160,7 +158,7 @@ class ResumeMismatchError(InputError):
         super().__init__(f"{name} differs from the recorded run: {detail}")
 
 
-def _observation(row: dict[str, Any], config: SweepConfig) -> TrialObservation:
+def _observation(row: Row, config: SweepConfig) -> TrialObservation:
     """A trial-table row (recorded, or fresh from a worker) as the learner's observation,
     with the perturbation its noise seed drew (the control variate's input)."""
     force = row.get("max_contact_force_n")
@@ -173,120 +171,41 @@ def _observation(row: dict[str, Any], config: SweepConfig) -> TrialObservation:
     )
 
 
-def _recorded(folder: Path, session: LearnSession) -> tuple[list[TrialObservation], set[int]]:
-    """The complete trials of the session in ``folder`` and the rounds already recorded."""
-    dataset = open_dataset(folder)
-    table = dataset.trials()
-    table = table.filter(pl.col("session") == session.session_id)
-    config = session.sweep_config()
-    observations = [_observation(r, config) for r in table.iter_rows(named=True)]
-    rounds: set[int] = set()
-    for f in dataset.files:
-        if ROUNDS_PATTERN.match(f.name):
-            for msg in dataset.messages(f, 0, [ch.LEARN_ROUND.topic]):
-                rounds.add(int(msg.data["round"]))
-    return observations, rounds
+class LearnPlanner:
+    """The learner as a planner (:class:`piflog.sim.runner.Planner`): a batch per round, its
+    decision record on ``/piflog/learn/round``, then the final, empty round, then None.
+    ``on_round(round, learner)`` once a round's trials are all in, from :attr:`live` on (a
+    resume's replayed rounds are not announced again)."""
 
-
-def _next_number(folder: Path, pattern: re.Pattern[str]) -> int:
-    found = [int(m.group(1)) for f in folder.iterdir() if (m := pattern.match(f.name))]
-    return max(found) + 1 if found else 0
-
-
-class _Driver:
-    """Hands a round's trials to the workers, feeds the results to the learner, decides and
-    records the next round when one is complete."""
+    record_channel = ch.LEARN_ROUND
 
     def __init__(
         self,
-        session: LearnSession,
         learner: Learner,
-        rounds_file: Callable[[], Recorder],
-        recorded_rounds: set[int],
-        workers: int,
-        first_shard: int,
-        on_trial: Callable[[dict[str, Any]], None] | None,
-        on_round: Callable[[Round, Learner], None] | None,
+        config: SweepConfig,
+        on_round: Callable[[Round, Learner], None] | None = None,
     ) -> None:
-        self.session = session
-        self.config = session.sweep_config()
         self.learner = learner
-        self.rounds_file = rounds_file
-        self.recorded_rounds = recorded_rounds
-        self.workers = workers
-        self.first_shard = first_shard
-        self.on_trial = on_trial
+        self.config = config
         self.on_round = on_round
-        self.queue: deque[TrialSpec] = deque()
-        self.batch = 1
-        self.ran = 0
-        self.slots: dict[tuple[float, float, int], int] = {}
-        for record in learner.records:  # the replayed rounds: their trials' clock slots
-            self._assign_slots(record)
+        self.live = False
+        self._final_asked = False
 
-    def _assign_slots(self, record: dict[str, Any]) -> None:
-        for chosen in record["chosen"]:
-            key = (chosen["x_mm"], chosen["phi_deg"], chosen["rep"])
-            self.slots.setdefault(key, len(self.slots))
-
-    def _spec(self, request: TrialRequest) -> TrialSpec:
-        p = request.params
-        index = self.slots[(p.x_mm, p.phi_deg, request.rep)]
-        return trial_spec(self.config, p, request.rep, index)
-
-    def start(self) -> None:
-        """Record the replayed rounds not yet on disk, then queue what is to run."""
-        for record in self.learner.records:
-            if record["round"] not in self.recorded_rounds:
-                self._write_record(record)
-        self._advance()
-
-    def _write_record(self, record: dict[str, Any]) -> None:
-        first = min(
-            (self.slots[(c["x_mm"], c["phi_deg"], c["rep"])] for c in record["chosen"]),
-            default=record["trials"],
-        )
-        time_ns = self.session.base_ns + first * TRIAL_SLOT_NS
-        rounds_file = self.rounds_file()
-        rounds_file.log(ch.LEARN_ROUND, encode_json(record), time_ns=time_ns)
-        rounds_file.sync()  # the decision is on disk before its trials run
-        self.recorded_rounds.add(int(record["round"]))
-
-    def _advance(self) -> None:
-        """Queue the pending round's missing trials, deciding new rounds as needed."""
-        while True:
-            plan = self.learner.propose()
-            if plan.number not in self.recorded_rounds:
-                self._assign_slots(plan.record)
-                self._write_record(plan.record)
-            if not plan.requests:  # stopped
-                if self.on_round is not None:
-                    self.on_round(plan, self.learner)
-                return
-            missing = self.learner.missing()
-            if missing:
-                self.queue.extend(self._spec(r) for r in missing)
-                self.batch = max(1, min(8, len(missing) // (2 * self.workers)))
-                return
-            self.learner.update([])  # pragma: no cover - a round never starts complete
-
-    def next_task(self, worker: int) -> ShardTask | None:
-        if not self.queue:
+    def ask(self) -> Batch | None:
+        if self._final_asked:
             return None
-        specs = [self.queue.popleft() for _ in range(min(self.batch, len(self.queue)))]
-        return ShardTask(self.first_shard + worker, specs)
+        plan = self.learner.propose()
+        self._final_asked = not plan.requests
+        trials = tuple(Trial(r.params, r.rep) for r in plan.requests)
+        return Batch(trials, record=plan.record)
 
-    def on_result(self, _worker: int, rows: list[dict[str, Any]]) -> None:
+    def tell(self, rows: Sequence[Row]) -> None:
         plan = self.learner.pending
-        for row in rows:
-            self.learner.update([_observation(row, self.config)])
-            self.ran += 1
-            if self.on_trial is not None:
-                self.on_trial(row)
-        if self.learner.pending is None and plan is not None:  # the round is complete
-            if self.on_round is not None:
-                self.on_round(plan, self.learner)
-            self._advance()
+        self.learner.update([_observation(row, self.config) for row in rows])
+        if plan is None or self.learner.pending is not None:
+            return  # the round goes on
+        if self.live and self.on_round is not None:
+            self.on_round(plan, self.learner)
 
 
 def run_learning(
@@ -307,64 +226,39 @@ def run_learning(
     the final, empty round). SIGINT and SIGTERM stop cleanly (shards and the rounds file
     closed; ``stopped_by`` names the signal); a caller that handles the signals passes its own
     ``stop``."""
-    n_workers = (os.cpu_count() or 1) if workers is None else workers
-    if n_workers < 1:
-        raise InputError(f"workers {workers}: expected an integer >= 1")
-    if backend not in ("local", "ray"):
-        raise InputError(f"backend {backend!r}: expected 'local' or 'ray'")
     folder = Path(out_dir)
-    flag = stop if stop is not None else StopFlag()
-    t0 = time.perf_counter()
-    with catch_stop_signals(flag) if stop is None else contextlib.nullcontext(flag):
-        observations: list[TrialObservation] = []
-        recorded_rounds: set[int] = set()
-        if resume:
-            observations, recorded_rounds = _recorded(folder, session)
-        else:
-            check_new_out_dir(folder)
-            folder.mkdir()
-            session.scene.markers.write(folder / "markers.yaml")
-        learner = Learner.replay(
-            session.grid, observations, seed=session.seed, config=session.config
-        )
-        config = session.sweep_config()
-        info = replace(
-            config.session_info(0), shard=None, created_ns=session.base_ns,
-            notes="piflog learn: the round records",
-        )  # fmt: skip
-        rounds_path = folder / f"rounds-{_next_number(folder, ROUNDS_PATTERN):03d}.mcap"
-        first_shard = (existing_shards(folder) or [-1])[-1] + 1
+    learner = Learner(session.grid, seed=session.seed, config=session.config)
+    config = session.sweep_config()
+    planner = LearnPlanner(learner, config, on_round)
+
+    def started(_start: RunStart) -> None:
+        planner.live = True
         if on_start is not None:
             on_start(learner)
-        with contextlib.ExitStack() as files:
-            opened: list[Recorder] = []
 
-            def rounds_file() -> Recorder:
-                """This run's rounds file, made when there is a round to record."""
-                if not opened:
-                    opened.append(files.enter_context(Recorder(rounds_path, info)))
-                return opened[0]
-
-            driver = _Driver(
-                session, learner, rounds_file, recorded_rounds, n_workers, first_shard,
-                on_trial, on_round,
-            )  # fmt: skip
-            driver.start()
-            if driver.queue and not flag.is_set():
-                serve_workers(config, folder, n_workers, driver.next_task, driver.on_result,
-                              flag, backend)  # fmt: skip
-    result = learner.result()
+    run = run_planner(
+        planner, config, folder, workers=workers, resume=resume, backend=backend,
+        on_start=started, on_trial=on_trial, stop=stop,
+    )  # fmt: skip
+    if learner.done and on_round is not None:
+        on_round(learner.propose(), learner)  # the final, empty round
+    result = _with_session(learner.result(), session)
     if learner.done:
         _write_result(folder / RESULT_FILE, result)
     return LearnSummary(
         out_dir=folder,
         result=result,
-        ran=driver.ran,
-        already_done=len(observations),
-        elapsed_s=time.perf_counter() - t0,
-        workers=n_workers,
-        stopped_by=flag.signal,
+        ran=run.ran,
+        already_done=run.recorded,
+        elapsed_s=run.elapsed_s,
+        workers=run.workers,
+        stopped_by=run.stopped_by,
     )
+
+
+def _with_session(result: dict[str, Any], session: LearnSession) -> dict[str, Any]:
+    """learn.json: the learner's result with what it ran on (the scene, piflog's version)."""
+    return {**result, "scene": session.scene.to_dict(), "piflog_version": piflog.__version__}
 
 
 def _write_result(path: Path, result: dict[str, Any]) -> None:
