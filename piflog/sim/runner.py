@@ -681,7 +681,7 @@ class _Engine:
     def _record(self, record: dict[str, Any], slot: int) -> None:
         """Log a decision, unless a resume finds it on disk; synced before its trials run."""
         self.decisions += 1
-        if self.decisions <= self.recorded_decisions or self.channel is None or not self.folder:
+        if self.decisions <= self.recorded_decisions or self.channel is None or self.folder is None:
             return
         if self.rounds is None:
             found = (ROUNDS_PATTERN.match(f.name) for f in self.folder.iterdir())
