@@ -15,8 +15,10 @@ import polars as pl
 import pytest
 
 from piflog.learn.run import read_rounds
+from piflog.model import Grid
 from piflog.recording import open_dataset
 from piflog.recording.channels import json_schema
+from piflog.scene import SceneConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 GRID = "x=-5:5:5,phi=-40:-28:4"  # 3 x 4 cells around the best region
@@ -56,7 +58,10 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_learn_records_every_trial_round_and_its_result(reference: Path) -> None:
     result = json.loads((reference / "learn.json").read_text())
     assert result["trials_used"] == 40 and result["stopped"] in ("budget", "separated", "target")
-    assert result["bound"] == "robbins-beta-binomial-mixture" and result["seed"] == 3
+    assert result["bound"] == "one-sided-beta-mixture-confidence-sequence"
+    assert result["seed"] == 3 and result["grid"] == Grid.parse(GRID).to_dict()
+    assert result["scene"] == json.loads(json.dumps(SceneConfig().to_dict()))
+    assert result["piflog_version"]
     best = result["best"]
     assert 0 <= best["lower_bound"] <= best["success_rate"] <= best["upper_bound"] <= 1
     ds = open_dataset(reference)
@@ -65,9 +70,13 @@ def test_learn_records_every_trial_round_and_its_result(reference: Path) -> None
     assert session["extra"]["learn"]["config"]["budget"] == 40
     trials = ds.trials()
     assert trials.height == 40 and trials["key"].n_unique() == 40
-    # the leader's counts in learn.json are its raw counts in the trial table
+    # the pick's counts in learn.json, exploring and fresh, are its raw counts in the table
     cell = trials.filter((pl.col("x_mm") == best["x_mm"]) & (pl.col("phi_deg") == best["phi_deg"]))
-    assert (cell.height, int(cell["success"].sum())) == (best["trials"], best["successes"])
+    chosen = best["selection"]
+    assert (cell.height, int(cell["success"].sum())) == (
+        best["trials"] + chosen["trials"],
+        best["successes"] + chosen["successes"],
+    )
     rounds = read_rounds(reference)
     assert [r["round"] for r in rounds] == list(range(len(rounds)))
     schema = json_schema("LearnRound")
@@ -75,7 +84,7 @@ def test_learn_records_every_trial_round_and_its_result(reference: Path) -> None
         jsonschema.validate(record, schema)
     assert sum(len(r["chosen"]) for r in rounds) == 40 and rounds[-1]["chosen"] == []
     assert rounds[-1]["stop"] == result["stopped"]
-    assert rounds[-1]["leader"]["x_mm"] == best["x_mm"]
+    assert rounds[-1]["verification"]["x_mm"] == best["x_mm"]  # the pick (the leader may move)
 
 
 def test_analyze_and_view_read_a_learning_folder(reference: Path, tmp_path: Path) -> None:

@@ -112,11 +112,14 @@ def test_the_paper_grid_at_the_defaults() -> None:
         assert landscape.regret(pick) <= 0.03
         best = result["best"]
         assert landscape.truth(pick) >= best["lower_bound"]
-        # the certificate is the pick's own raw counts in the confidence sequence, at 5 % / 585
-        lower, upper = certified_bounds(
-            np.array([best["successes"]]), np.array([best["trials"]]), 0.95, len(Grid.paper())
+        # the certificate is the verification's: fresh trials at the pick after the choice
+        # (tests/learn/test_verification.py holds it against the stop rule)
+        final = learner.records[-1]["verification"]
+        assert (best["lower_bound"], best["upper_bound"]) == (
+            final["lower_bound"],
+            final["upper_bound"],
         )
-        assert (best["lower_bound"], best["upper_bound"]) == (lower[0], upper[0])
+        assert 0.15 * 731 <= best["trials"] <= 0.3 * 731 + 16
         assert learner.records[0]["chosen"][0]["reason"] == "initial design"
         assert len(learner.records[0]["chosen"]) == 105  # every 2nd x, every 3rd phi
 
@@ -184,13 +187,17 @@ def test_reps_count_each_sets_trials_and_records_follow_the_schema() -> None:
             seen.setdefault((trial["x_mm"], trial["phi_deg"]), []).append(trial["rep"])
     # every set's reps are 1, 2, 3, ... in the order they were asked for
     assert all(reps == list(range(1, len(reps) + 1)) for reps in seen.values())
-    assert sum(len(r) for r in seen.values()) == learner.trials_used == 160
+    assert sum(len(r) for r in seen.values()) == learner.trials_used <= 160
     final = learner.records[-1]
-    assert final["stop"] == "budget" and final["chosen"] == []
+    # a 0.93 landscape cannot meet 0.99: the fresh trials refute the pick, then its runner-up,
+    # and the run stops before the budget is spent
+    assert final["stop"] == "refuted" and final["chosen"] == []
     assert final["leader"]["trials"] > 0 and len(final["rivals"]) == 5
     result = learner.result()
     keys = {"best", "trials_used", "rounds", "stopped", "confidence", "bound", "seed"}
-    assert keys <= set(result) and result["bound"] == "robbins-beta-binomial-mixture"
+    assert keys <= set(result) and result["bound"] == "one-sided-beta-mixture-confidence-sequence"
+    assert result["target_met"] is False and result["refuted"]
+    assert all(r["upper_bound"] < 0.99 for r in result["refuted"])
     assert result["rounds"] == len(learner.records) - 1
     best = result["best"]
     assert best["success_rate"] == best["successes"] / best["trials"]
@@ -223,9 +230,16 @@ def test_the_target_stop_keeps_its_coverage() -> None:
 def test_the_separation_stop() -> None:
     grid = Grid.parse("x=0|5,phi=0|2")
     landscape = Landscape(grid, np.array([[0.97, 0.05], [0.05, 0.05]]), np.full((2, 2), 10.0))
-    learner = run_to_stop(
+    old_rule = LearnConfig(budget=2000, epsilon=0.3, verify_share=None)  # recordings before it
+    learner = run_to_stop(Learner(grid, seed=2, config=old_rule), landscape, 2)
+    # with verification a clear pick ends exploring early: the rest verifies it
+    verifying = run_to_stop(
         Learner(grid, seed=2, config=LearnConfig(budget=2000, epsilon=0.3)), landscape, 2
     )
+    first = next(r for r in verifying.records if r["phase"] == "verify")
+    assert first["trials"] < LearnConfig(budget=2000).explore_budget
+    assert first["separation"]["rivals_above"] == 0
+    assert verifying.result()["best"]["trials"] == 2000 - first["trials"]
     final = learner.records[-1]
     assert learner.stopped == "separated" and learner.trials_used < 2000
     assert final["leader"]["x_mm"] == 0 and final["leader"]["phi_deg"] == 0
@@ -271,11 +285,11 @@ def test_a_tie_in_success_needs_comparable_evidence() -> None:
 
 
 def test_the_endgame_race_spends_on_the_leaders_region_and_a_far_rivals() -> None:
-    """Two peaks: from the last race_share of the budget on, a round races: its record names the
-    rival, more than RACE_FAR kernel widths from the leader, and its even slots lie in the
-    leader's region (the cell and its 8 grid neighbours), its odd slots in the rival's. Before
-    that, top-two sampling. Without race_share (recordings made before the race) no round
-    races."""
+    """Two peaks: from the last race_share of the exploring budget on, a round races: its
+    record names the rival, more than RACE_FAR kernel widths from the leader, and its even
+    slots lie in the leader's region (the cell and its 8 grid neighbours), its odd slots in the
+    rival's. Before that, top-two sampling; once verifying, fresh trials at the pick only.
+    Without race_share (recordings made before the race) no round races."""
     landscape = synthetic("two peaks", GRID)
     config = LearnConfig(budget=BUDGET)
     assert config.race_share is not None
@@ -289,8 +303,10 @@ def test_the_endgame_race_spends_on_the_leaders_region_and_a_far_rivals() -> Non
     for record in learner.records[1:]:
         rival, lead, chosen = record["race_rival"], record["leader"], record["chosen"]
         jsonschema.validate(record, ROUND_SCHEMA)
-        if record["trials"] < (1 - config.race_share) * BUDGET:
+        if record["trials"] < (1 - config.race_share) * config.explore_budget:
             assert rival is None
+        if record["phase"] == "verify":
+            assert rival is None and all(c["reason"] == "verification" for c in chosen)
         if rival is None:
             assert not any(c["reason"].startswith("race") for c in chosen)
             continue
