@@ -54,7 +54,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from baselines import BASELINES
 from learn_variants import VARIANTS
-from sim_truth import Truth, load, retest, truth_at
+from sim_truth import REFINE_REPS, SEEDS, Truth, load, retest, run_points, truth_at
 
 from piflog.analysis.maps import clopper_pearson
 from piflog.analysis.run import analyze
@@ -256,6 +256,15 @@ def optuna_tpe(seed: int, tmp: Path, workers: int) -> dict[str, Any]:
 METHODS = {"paper": paper, "learn": learn, "optuna": optuna_tpe}  # and "direct"
 
 
+def shallow_retest(truth: Truth, points: list[tuple[float, float]], workers: int) -> None:
+    """Each pick not yet re-tested: 400 fresh trials (sim_truth's retest seed), saved."""
+    todo = [(round(x, 3), round(p, 3)) for x, p in points]
+    todo = [pt for pt in dict.fromkeys(todo) if pt not in truth.refined]
+    if todo:
+        truth.refined.update(run_points(todo, REFINE_REPS, SEEDS["retest"], workers=workers))
+        truth.save()
+
+
 def miss_rate_text(misses: int, seeds: int, block: int = 10) -> str:
     """The share of seeds above 0.05 with its exact 95 % interval, and what it means for the
     worst case over a block of ``block`` seeds (the benchmark's ``--seeds 10``): a worst case
@@ -353,6 +362,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--outcomes", type=Path, help="direct: the cache of simulated outcomes")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--shallow",
+        action="store_true",
+        help="re-test picks to 400 fresh trials only, not 1600 (baselines, whose poor picks "
+        "are far below the best: a 400-trial rate's standard error of ~0.013 is enough there)",
+    )
     ap.add_argument("--json", type=Path, help="also write the rows here")
     ap.add_argument(
         "--learn-config",
@@ -389,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             cls = BASELINES[name]
         direct = learn_direct(seeds, args.workers, args.outcomes, cls)
-        retest(truth, [got["pick"] for got in direct], workers=args.workers)
+        test = shallow_retest if args.shallow else retest
+        test(truth, [got["pick"] for got in direct], workers=args.workers)
         for got in direct:
             scored(name, got.pop("seed"), got)
     with tempfile.TemporaryDirectory(prefix="piflog-bench-learn-") as tmp:
