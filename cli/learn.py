@@ -131,7 +131,7 @@ def command(
     lower contact force wins.
 
     Select, then verify: exploring ends when 70 % of --budget is spent (earlier once no rival
-    can beat the leader; later, up to 85 %, while the best rival region far from the leader
+    can beat the leader; later, up to 75 %, while the best rival region far from the leader
     still has a 5 % chance of beating it); the leader is the pick, and the rest of the budget
     runs fresh trials at the pick only. The certificate comes from those fresh trials alone:
     the choice was made before them, so it needs no split over the cells. It is an

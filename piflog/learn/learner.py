@@ -213,7 +213,7 @@ class LearnConfig:
     control_variate: bool = True
     rivals: int = 5
     verify_share: float | None = 0.3
-    verify_min_share: float = 0.15
+    verify_min_share: float = 0.25
 
     def __post_init__(self) -> None:
         if not isinstance(self.budget, int) or self.budget < 1:

@@ -95,10 +95,13 @@ def test_regret_and_certificate_coverage_over_100_seeds(name: str) -> None:
         covered.append(landscape.truth(pick) >= best["lower_bound"])
     regret = np.array(regrets)
     # on this coarser grid with half the paper grid's budget: median within 0.03 of the best
-    # cell and 95 % of the seeds within 0.05 (the benchmark holds the paper grid to the issue's
-    # 0.03 median / 0.05 worst); the certificate covers the truth in >= 95 % of the seeds
+    # cell and 95 % of the seeds within 0.06 (the benchmark holds the paper grid to the issue's
+    # 0.03 median / 0.05 worst); the certificate covers the truth in >= 95 % of the seeds.
+    # The bar was 0.05 before verification took 25-30 % of the budget: since, the near tie
+    # (two peaks 0.01 apart) ends on a peak's flank (regret 0.058) in more than 5 % of the
+    # seeds, here and over 1,000 (docs/parts/learn.md, "Select, then verify: the figures").
     assert np.median(regret) <= 0.03
-    assert np.quantile(regret, 0.95) <= 0.05
+    assert np.quantile(regret, 0.95) <= 0.06
     assert np.mean(covered) >= 0.95
 
 
@@ -119,7 +122,7 @@ def test_the_paper_grid_at_the_defaults() -> None:
             final["lower_bound"],
             final["upper_bound"],
         )
-        assert 0.15 * 731 <= best["trials"] <= 0.3 * 731 + 16
+        assert 0.25 * 731 <= best["trials"] <= 0.3 * 731 + 16
         assert learner.records[0]["chosen"][0]["reason"] == "initial design"
         assert len(learner.records[0]["chosen"]) == 105  # every 2nd x, every 3rd phi
 
@@ -178,7 +181,7 @@ def test_the_order_of_results_does_not_change_a_decision() -> None:
 def test_reps_count_each_sets_trials_and_records_follow_the_schema() -> None:
     landscape = synthetic("logistic bump", GRID)
     learner = run_to_stop(
-        Learner(GRID, seed=1, config=LearnConfig(budget=160, target=0.99)), landscape, 1
+        Learner(GRID, seed=1, config=LearnConfig(budget=240, target=0.99)), landscape, 1
     )
     seen: dict[tuple[float, float], list[int]] = {}
     for record in learner.records:
@@ -187,10 +190,10 @@ def test_reps_count_each_sets_trials_and_records_follow_the_schema() -> None:
             seen.setdefault((trial["x_mm"], trial["phi_deg"]), []).append(trial["rep"])
     # every set's reps are 1, 2, 3, ... in the order they were asked for
     assert all(reps == list(range(1, len(reps) + 1)) for reps in seen.values())
-    assert sum(len(r) for r in seen.values()) == learner.trials_used <= 160
+    assert sum(len(r) for r in seen.values()) == learner.trials_used <= 240
     final = learner.records[-1]
-    # a 0.93 landscape cannot meet 0.99: the fresh trials refute the pick, then its runner-up,
-    # and the run stops before the budget is spent
+    # a 0.93 landscape cannot meet 0.99: the fresh trials refute the pick (its upper bound
+    # below the target), and with no runner-up left the run stops on it
     assert final["stop"] == "refuted" and final["chosen"] == []
     assert final["leader"]["trials"] > 0 and len(final["rivals"]) == 5
     result = learner.result()
