@@ -608,11 +608,7 @@ class Learner:
 
     def _start_verification(self, post: Posterior, rank: np.ndarray, leader: int) -> _Verification:
         """The choice is made: the leader, its exploring counts, and the runner-up."""
-        selection = {
-            "trials": int(self._counts.trials.ravel()[leader]),
-            "successes": int(self._counts.successes.ravel()[leader]),
-            "estimate": float(post.mean.ravel()[leader]),
-        }
+        selection = self._selection(leader, post)
         runner = self._far_rival(post, rank, leader)
         entry = None
         if runner is not None:
@@ -651,16 +647,20 @@ class Learner:
             v.refuted.append(refuted)
             return "refuted" if against == "target" else None
         runner = v.runner_up
-        selection = {
-            "trials": int(self._counts.trials.ravel()[runner]),
-            "successes": int(self._counts.successes.ravel()[runner]),
-            "estimate": float(post.mean.ravel()[runner]),
-        }
+        selection = self._selection(runner, post)
         priors = verify.StopPriors.around(selection["estimate"])
         self._verification = _Verification(
             runner, selection, priors, None, None, refuted=[*v.refuted, refuted]
         )
         return None
+
+    def _selection(self, cell: int, post: Posterior) -> dict[str, Any]:
+        """A cell's exploring counts and posterior mean when it is chosen for verification."""
+        return {
+            "trials": int(self._counts.trials.ravel()[cell]),
+            "successes": int(self._counts.successes.ravel()[cell]),
+            "estimate": float(post.mean.ravel()[cell]),
+        }
 
     def _certificate_counts(self, v: _Verification) -> dict[str, Any]:
         p = self.params(v.cell)
