@@ -45,7 +45,7 @@ if TYPE_CHECKING:
 
 WRENCH_HELP = (
     "Force/torque stream recorded into each trial: rtde:HOST[:FREQ] (a UR controller over RTDE, "
-    "FREQ Hz, default 500; needs pip install 'piflog[ur]') or csv:FILE (columns "
+    "FREQ Hz, default 500; needs pip install 'piflog\\[ur]') or csv:FILE (columns "
     "t_s,fx,fy,fz,tx,ty,tz in N and N·m, optionally x_m,y_m,z_m,qx,qy,qz,qw: the TCP pose). "
     "With a video or an image folder, t_s counts seconds from the first frame on the frames' "
     "own clock; with a live camera, t_s is UNIX time in seconds and the file is read as it "
@@ -76,7 +76,8 @@ def command(
         Path,
         typer.Option(
             "--markers",
-            help="Markers YAML: dictionary, size_m, ids {m1, m2, m3}, sizes_m.",
+            help="Markers file (dictionary, size_m, ids {m1, m2, m3}, sizes_m; `piflog scene "
+            "--markers -o FILE` writes one), or a scene file: its markers section.",
             show_default=False,
         ),
     ],

@@ -1,4 +1,4 @@
-"""`piflog scene`: write the default scene file, or check one."""
+"""`piflog scene`: print or write the default scene file (or its markers file), or check one."""
 
 from __future__ import annotations
 
@@ -18,9 +18,18 @@ def command(
         Path | None,
         out_option(
             "Write the default scene here as YAML, every number with its unit in its "
-            "name and its source in a comment. An existing file is never overwritten."
+            "name and its source in a comment (with --markers: the markers file). An existing "
+            "file is never overwritten. Without -o (and --check) the YAML is printed."
         ),
     ] = None,
+    markers: Annotated[
+        bool,
+        typer.Option(
+            "--markers",
+            help="The markers file instead: the scene's markers section (dictionary, size_m, "
+            "ids, sizes_m) for `piflog record real --markers FILE`.",
+        ),
+    ] = False,
     check: Annotated[
         Path | None,
         typer.Option(
@@ -33,26 +42,46 @@ def command(
 ) -> None:
     """A lab's own setup as data: crate, bottle, gripper stiffness, noise, markers, camera.
 
-    Write the defaults with `piflog scene -o lab.yaml`, edit the numbers (keys left out keep
-    their defaults), then run it with `piflog record sim --scene lab.yaml` (or `piflog learn
-    --scene lab.yaml`). The scene file has five parts: geometry, drive, noise (with
-    crate_pivot: hole, the paper's hole frame, or crate), markers and camera. The whole scene
-    is recorded with each session; `piflog info --json` shows it.
+    `piflog scene` prints the default scene; write it with `piflog scene -o lab.yaml`, edit
+    the numbers (keys left out keep their defaults), then run it with `piflog record sim
+    --scene lab.yaml` (or `piflog learn --scene lab.yaml`). The scene file has five parts:
+    geometry, drive, noise (with crate_pivot: hole, the paper's hole frame, or crate),
+    markers and camera. The whole scene is recorded with each session; `piflog info --json`
+    shows it.
+
+    `piflog scene --markers -o markers.yaml` writes the markers section alone, the markers
+    file of a real session (`piflog record real --markers`, which also takes a scene file
+    and reads its markers section).
     """
-    if (out is None) == (check is None):
-        raise InputError("piflog scene: give -o FILE to write the defaults, or --check FILE")
-    if out is not None:
-        SceneConfig().write(out)
-        console.print(f"wrote the default scene to {out}", markup=False)
+    if check is not None and (out is not None or markers):
+        raise InputError(
+            "piflog scene: --check FILE checks a scene file; -o FILE and --markers write one: "
+            "give one of them"
+        )
+    if check is not None:
+        _check(check)
         return
-    assert check is not None
-    scene = SceneConfig.load(check)
+    scene = SceneConfig()
+    text = scene.markers.to_yaml() if markers else scene.to_yaml()
+    if out is None:
+        typer.echo(text, nl=False)
+        return
+    if markers:
+        scene.markers.write(out)
+        console.print(f"wrote the default scene's markers file to {out}", markup=False)
+    else:
+        scene.write(out)
+        console.print(f"wrote the default scene to {out}", markup=False)
+
+
+def _check(path: Path) -> None:
+    scene = SceneConfig.load(path)
     changed = SceneConfig().differences(scene)
     what = (
         "the defaults"
         if not changed
         else f"{plural(len(changed), 'value')} changed from the defaults"
     )
-    console.print(f"{check}: a valid scene, {what}", markup=False)
+    console.print(f"{path}: a valid scene, {what}", markup=False)
     for line in changed:
         console.print(f"  {line}", markup=False)

@@ -32,6 +32,7 @@ import math
 import os
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
@@ -385,13 +386,40 @@ class MarkerConfig:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> MarkerConfig:
-        """Read a markers file (YAML)."""
+        """Read a markers file (YAML), or a scene file's ``markers`` section: a file whose
+        keys are the scene's parts (or that ``piflog scene`` wrote) is read as a whole scene,
+        checked as ``--scene`` checks it, and its markers returned."""
         p = Path(path)
-        return cls.from_dict(_read_yaml(p, "markers file"), where=f"markers file {p}")
+        text = _read_text(p, "markers file")
+        data = yaml_document(
+            text, f"markers file {p}", _expected(MARKERS_FILE, "dictionary, size_m, ids, sizes_m")
+        )
+        if _is_scene(data, text):
+            if isinstance(data, dict) and "markers" not in data:
+                raise InputError(
+                    f"scene file {p}: has no markers section; expected markers: {{dictionary, "
+                    "size_m, ids, sizes_m} (piflog scene --markers -o FILE writes a markers file)"
+                )
+            return SceneConfig.from_text(text, where=f"scene file {p}").markers
+        where = f"markers file {p}"
+        _check_complete(data, text, where, MARKERS_FILE, [f.name for f in fields(cls)])
+        return cls.from_dict(data, where=where)
+
+    def to_yaml(self) -> str:
+        """The markers file's text: every key with its source as a comment, between the
+        first line and the end line that say piflog wrote it (so a cut file is told apart)."""
+        lines = [
+            f"{MARKERS_FILE.header} the ArUco markers M1 (gripper), M2 (crate top) and M3",
+            "# (crate side) for `piflog record real --markers FILE`; sizes are the black square's",
+            "# side in metres. `piflog scene --markers -o FILE` writes the scene's.",
+            *_value_lines(self, ""),
+            MARKERS_FILE.end,
+        ]
+        return "\n".join(lines) + "\n"
 
     def write(self, path: str | os.PathLike[str]) -> Path:
         """Write the markers file; an existing file is never overwritten."""
-        return _write_new(Path(path), yaml.safe_dump(self.to_dict(), sort_keys=False))
+        return _write_new(Path(path), self.to_yaml())
 
 
 def _unknown_role(role: str) -> str:
@@ -474,34 +502,69 @@ class SceneConfig:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> SceneConfig:
-        """Read a scene file (YAML)."""
+        """Read a scene file (YAML). An empty file is an error (not the defaults), and so is
+        one that ``piflog scene`` wrote but that stops before its end line with keys
+        missing (a cut file), naming them."""
         p = Path(path)
-        return cls.from_dict(_read_yaml(p, "scene file"), where=f"scene file {p}")
+        return cls.from_text(_read_text(p, "scene file"), where=f"scene file {p}")
+
+    @classmethod
+    def from_text(cls, text: str, *, where: str = "scene") -> SceneConfig:
+        """A scene from a scene file's text (:meth:`load`; ``where`` names it in errors)."""
+        data = yaml_document(text, where, _expected(SCENE_FILE, f"a scene: {_names(cls)}"))
+        expected = [f"{part}.{key}" for part, keys in cls().to_dict().items() for key in keys]
+        _check_complete(data, text, where, SCENE_FILE, expected)
+        return cls.from_dict(data, where=where)
 
     def to_yaml(self) -> str:
-        """The scene file's text: every part and number, each with its source as a comment."""
+        """The scene file's text: every part and number, each with its source as a comment,
+        between the first line and the end line that say piflog wrote it."""
         lines = [
-            "# piflog scene: a Peg-in-Hole setup (piflog scene -o FILE writes the defaults).",
+            f"{SCENE_FILE.header} a Peg-in-Hole setup (piflog scene -o FILE writes the defaults).",
             "# Units are in the key names (mm, deg, kg, N, s, px, m). Edit, then run",
             "# `piflog record sim --scene FILE`. Keys left out keep their defaults.",
         ]
         for part in fields(self):
             value = getattr(self, part.name)
             lines += ["", f"{part.name}:  # {_first_line(type(value).__doc__)}"]
-            for f in fields(value):
-                text = yaml.safe_dump(
-                    {f.name: _plain(getattr(value, f.name))},
-                    default_flow_style=True,
-                    width=1000,
-                ).strip()
-                text = text[1:-1] if text.startswith("{") else text
-                source = f.metadata.get("source", "")
-                lines.append(f"  {text}" + (f"  # {source}" if source else ""))
+            lines += _value_lines(value, "  ")
+        lines += ["", SCENE_FILE.end]
         return "\n".join(lines) + "\n"
 
     def write(self, path: str | os.PathLike[str]) -> Path:
         """Write the scene file; an existing file is never overwritten."""
         return _write_new(Path(path), self.to_yaml())
+
+    def numeric_keys(self) -> list[str]:
+        """Every ``part.key`` whose value is a number (not a flag): what a fit may vary."""
+        return [
+            f"{part.name}.{f.name}"
+            for part in fields(self)
+            for f in fields(getattr(self, part.name))
+            if isinstance(getattr(getattr(self, part.name), f.name), int | float)
+            and not isinstance(getattr(getattr(self, part.name), f.name), bool)
+        ]
+
+    def value(self, key: str) -> Any:
+        """The value of ``part.key``; an unknown key is an :class:`InputError` with the
+        nearest known one."""
+        part, _, name = key.partition(".")
+        data = self.to_dict()
+        if part not in data or name not in data[part]:
+            known = [f"{p}.{k}" for p in data for k in data[p]]
+            close = difflib.get_close_matches(key, known, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            raise InputError(f"scene key {key}: unknown{hint}; expected part.key, e.g. {known[0]}")
+        return data[part][name]
+
+    def with_values(self, values: Mapping[str, Any], *, where: str = "scene") -> SceneConfig:
+        """This scene with ``part.key`` values replaced, validated as a scene file is."""
+        data = self.to_dict()
+        for key, value in values.items():
+            self.value(key)  # an unknown key is named
+            part, _, name = key.partition(".")
+            data[part][name] = value
+        return SceneConfig.from_dict(data, where=where)
 
     def differences(self, other: SceneConfig) -> list[str]:
         """``part.key: mine -> theirs`` for every value that differs, in file order."""
@@ -619,19 +682,183 @@ def _typed(value: Any, hint: Any, where: str, key: str) -> Any:
     raise TypeError(f"scene: no rule for the type {hint!r} of {key}")  # pragma: no cover
 
 
-def _read_yaml(path: Path, what: str) -> Any:
+@dataclass(frozen=True)
+class _FileKind:
+    """The first and the last line piflog writes into one kind of its YAML files."""
+
+    header: str
+    end: str
+    what: str  # "scene", "markers"
+    writer: str  # the command that writes one
+
+
+SCENE_FILE = _FileKind(
+    "# piflog scene:", "# end of the piflog scene file", "scene", "piflog scene -o FILE"
+)
+MARKERS_FILE = _FileKind(
+    "# piflog markers:",
+    "# end of the piflog markers file",
+    "markers",
+    "piflog scene --markers -o FILE",
+)
+
+
+def _value_lines(value: Any, indent: str) -> list[str]:
+    """``key: value  # source`` for every field of a dataclass instance, in flow style."""
+    lines = []
+    for f in fields(value):
+        text = yaml.safe_dump(
+            {f.name: _plain(getattr(value, f.name))},
+            default_flow_style=True,
+            width=1000,
+        ).strip()
+        text = text[1:-1] if text.startswith("{") else text
+        source = f.metadata.get("source", "")
+        lines.append(f"{indent}{text}" + (f"  # {source}" if source else ""))
+    return lines
+
+
+def _is_scene(data: Any, text: str) -> bool:
+    """Whether a YAML document given as a markers file is a scene file: ``piflog scene``
+    wrote it, or its keys are the scene's parts (and none a markers key)."""
+    if _first_line_of(text).startswith(SCENE_FILE.header):
+        return True
+    if not isinstance(data, dict) or not data:
+        return False
+    parts = {f.name for f in fields(SceneConfig)}
+    marker_keys = {f.name for f in fields(MarkerConfig)}
+    keys = {str(k) for k in data}
+    return bool(keys & parts) and not keys & marker_keys
+
+
+def _first_line_of(text: str) -> str:
+    return next((line.strip() for line in text.splitlines() if line.strip()), "")
+
+
+def _read_text(path: Path, what: str) -> str:
     try:
-        return yaml.safe_load(path.read_text("utf-8"))
+        return path.read_text("utf-8")
     except FileNotFoundError:
         raise InputError(f"{what} {path}: not found") from None
     except IsADirectoryError:
         raise InputError(f"{what} {path}: is a folder, expected a YAML file") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}" if mark is not None else ""
-        raise InputError(f"{what} {path}: not valid YAML{at}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{what} {path}: not readable ({type(exc).__name__})") from None
+
+
+def yaml_document(text: str, where: str, expected: str = "YAML settings") -> Any:
+    """The YAML document in ``text``; an :class:`InputError` naming ``where`` for an empty
+    one (or only comments: the defaults are never taken from a file that holds nothing) and
+    for a YAML error, with the line that is broken and why (:func:`yaml_problem`).
+    ``expected``: what the file should hold, for the message."""
+    if not text.strip():
+        raise InputError(f"{where}: empty; expected {expected}")
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise InputError(f"{where}: not valid YAML {yaml_problem(exc, text)}") from None
+    if data is None:
+        raise InputError(f"{where}: holds only comments; expected {expected}")
+    return data
+
+
+def _expected(kind: _FileKind, keys: str) -> str:
+    return f"{keys} ({kind.writer} writes one; '{{}}' is the defaults)"
+
+
+#: PyYAML's words for what it met, in plain ones.
+_YAML_REASONS = {
+    "mapping values are not allowed here": "a ':' where no key can start (check the "
+    "indentation, or quote a value that holds ': ')",
+    "could not find expected ':'": "a key without its ':'",
+    "found character '\\t' that cannot start any token": "a tab; YAML indents with spaces only",
+}
+#: An unclosed bracket or quote: PyYAML notices only where the next thing fails to fit (the
+#: next line, or the end of the file), so the line named is the one that opened it.
+_UNCLOSED = {
+    "while parsing a flow sequence": "this '[' is never closed",
+    "while parsing a flow mapping": "this '{' is never closed",
+    "while scanning a quoted scalar": "this quote is never closed",
+}
+
+
+def yaml_problem(exc: yaml.YAMLError, text: str) -> str:
+    """``at line N ('the line'): why`` for a YAML error in ``text`` (1-based lines): the
+    line that is broken, which is not always the one PyYAML stopped at."""
+    problem_mark = getattr(exc, "problem_mark", None)
+    if problem_mark is None:  # a reader error: a character YAML does not allow
+        reason = getattr(exc, "reason", None) or str(exc).splitlines()[0]
+        position = getattr(exc, "position", None)
+        if isinstance(position, int):
+            return f"at line {text.count(chr(10), 0, position) + 1}: {reason}"
+        return f"({reason})"
+    lines = text.splitlines()
+    problem = str(getattr(exc, "problem", "") or "").strip()
+    context = str(getattr(exc, "context", "") or "").strip()
+    context_mark = getattr(exc, "context_mark", None)
+    line = problem_mark.line
+    stopped = f"line {problem_mark.line + 1}, column {problem_mark.column + 1}"
+    if context in _UNCLOSED and context_mark is not None:
+        line = context_mark.line
+        met = problem.replace("'<stream end>'", "the end of the file")
+        met = met.replace("unexpected end of stream", "the end of the file")
+        reason = f"{_UNCLOSED[context]} ({met}, at {stopped})"
+    else:
+        reason = _YAML_REASONS.get(problem, problem or context)
+        if problem.startswith("expected <block end>"):
+            reason = (
+                "this line does not fit the indentation of the lines above it (expected "
+                f"another 'key: value' at their indentation; {problem})"
+            )
+        if problem == "mapping values are not allowed here":
+            before = _previous_line(lines, line)
+            if before is not None and ":" not in lines[before] and not _is_item(lines[before]):
+                line = before  # 'key value' without its ':' runs on into the next line
+                reason = f"a key without its ':' (line {problem_mark.line + 1} continues it)"
+    shown = lines[line].strip() if 0 <= line < len(lines) else ""
+    if len(shown) > 60:
+        shown = shown[:57] + "..."
+    return f"at line {line + 1}" + (f" ({shown!r})" if shown else "") + f": {reason}"
+
+
+def _previous_line(lines: list[str], line: int) -> int | None:
+    """The last line before ``line`` that holds more than a comment."""
+    for i in range(min(line, len(lines)) - 1, -1, -1):
+        if lines[i].strip() and not lines[i].lstrip().startswith("#"):
+            return i
+    return None
+
+
+def _is_item(line: str) -> bool:
+    return line.lstrip().startswith("- ") or line.strip() == "-"
+
+
+def _check_complete(data: Any, text: str, where: str, kind: _FileKind, expected: list[str]) -> None:
+    """A file piflog wrote (its first line) that stops before its end line, with keys
+    missing, was cut short: an error naming the missing keys and the last line. (Keys left
+    out of a file with its end line, or of a file piflog did not write, keep their
+    defaults; a file from before the end line was written passes while no key is missing.)"""
+    lines = [line for line in text.splitlines() if line.strip()]
+    if not lines or not lines[0].strip().startswith(kind.header):
+        return
+    if lines[-1].strip() == kind.end:
+        return
+    present: set[str] = set()
+    if isinstance(data, dict):
+        for key, value in data.items():
+            present.add(str(key))
+            if isinstance(value, dict):
+                present.update(f"{key}.{sub}" for sub in value)
+    missing = [key for key in expected if key not in present]
+    if not missing:
+        return
+    shown = ", ".join(missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
+    last = lines[-1].strip()
+    last = last[:57] + "..." if len(last) > 60 else last
+    raise InputError(
+        f"{where}: cut short: it ends at line {len(text.splitlines())} ({last!r}) without the "
+        f"end line '{kind.end}' that {kind.writer} writes; missing: {shown}"
+    )
 
 
 def _write_new(path: Path, text: str) -> Path:

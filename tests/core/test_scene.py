@@ -79,7 +79,7 @@ BAD_SCENES = [
     ("markers: {ids: {m1: 1, m_3: 3}}", "markers.ids.m_3: unknown marker role (did you mean"),
     ("markers: {size_m: 5}", "markers.size_m: 5 m: expected the black square's side in metres"),
     ("- a\n- list", "expected a mapping with geometry, drive, noise, markers, camera"),
-    ("geometry: [1", "not valid YAML at line"),
+    ("geometry: [1", "not valid YAML at line 1 ('geometry: [1'): this '[' is never closed"),
 ]  # fmt: skip
 
 
@@ -91,6 +91,140 @@ def test_scene_mistakes_name_the_key(tmp_path: Path, text: str, message: str) ->
         SceneConfig.load(path)
     assert message in str(err.value) and str(path) in str(err.value)
     assert "\n" not in str(err.value)
+
+
+#: (file text, the line the error names, its reason): the line that is broken, although
+#: PyYAML notices most of these one line later (or at the end of the file)
+BROKEN_YAML = [
+    ("geometry:\n  hole_clearance_mm: [1.8\ndrive: {}\n", 2, "this '[' is never closed"),
+    ("noise: {crate_pivot: crate\ncamera: {}\n", 1, "this '{' is never closed"),
+    ("geometry:\n  hole_clearance_mm: '4\ndrive: {}\n", 2, "this quote is never closed"),
+    ("geometry:\n  hole_clearance_mm 4\n  bottle_radius_mm: 30\n", 2, "a key without its ':'"),
+    ("geometry:\n  hole_clearance_mm: 4\n   bottle_radius_mm: 30\n", 3, "check the indentation"),
+    ("geometry:\n\thole_clearance_mm: 4\n", 2, "a tab; YAML indents with spaces only"),
+    ("geometry:\n  hole_clearance_mm: 4\n- x\n", 3, "does not fit the indentation"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("text", "line", "reason"), BROKEN_YAML)
+def test_yaml_errors_name_the_broken_line_and_why(
+    tmp_path: Path, text: str, line: int, reason: str
+) -> None:
+    path = tmp_path / "broken.yaml"
+    path.write_text(text)
+    with pytest.raises(InputError) as err:
+        SceneConfig.load(path)
+    message = str(err.value)
+    assert f"not valid YAML at line {line} " in message and reason in message, message
+    broken = text.splitlines()[line - 1].strip()
+    assert repr(broken) in message and "\n" not in message
+
+
+def test_an_empty_scene_file_is_an_error_not_the_defaults(capsys, tmp_path: Path) -> None:
+    from piflog.cli.main import main
+
+    empty, comments, explicit = tmp_path / "empty.yaml", tmp_path / "c.yaml", tmp_path / "d.yaml"
+    empty.write_text("")
+    comments.write_text("# my lab\n\n")
+    explicit.write_text("{}\n")  # asked for: the defaults
+    for path, said in ((empty, "empty"), (comments, "holds only comments")):
+        with pytest.raises(InputError, match=f"scene file {path}: {said}; expected a scene"):
+            SceneConfig.load(path)
+        capsys.readouterr()
+        assert main(["scene", "--check", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("piflog: error: ") and err.count("\n") == 1, err
+        out = tmp_path / "sweep"
+        assert (
+            main(["record", "sim", "--scene", str(path), "--grid", "x=0,phi=0", "-o", str(out)])
+            == 2
+        )
+        assert not out.exists()
+    assert SceneConfig.load(explicit) == SceneConfig()
+
+
+def test_a_cut_scene_file_names_what_is_missing(tmp_path: Path) -> None:
+    text = SceneConfig().to_yaml()
+    lines = text.splitlines(keepends=True)
+    cut = tmp_path / "cut.yaml"
+    cut.write_text("".join(lines[:40]))  # `head -n 40`: the drive part half written
+    with pytest.raises(InputError) as err:
+        SceneConfig.load(cut)
+    message = str(err.value)
+    assert f"scene file {cut}: cut short: it ends at line 40" in message
+    assert "missing: drive.force_limit_n, drive.torque_limit_nm" in message
+    assert "# end of the piflog scene file" in message
+    mid = tmp_path / "mid.yaml"  # cut inside a value: hole_clearance_mm: 1.8 -> 1.
+    mid.write_text(text[: text.index("hole_clearance_mm: 1.8") + len("hole_clearance_mm: 1.")])
+    with pytest.raises(InputError, match=r"cut short: .*missing: geometry\.hole_wall_mm"):
+        SceneConfig.load(mid)
+    broken = tmp_path / "broken.yaml"  # cut inside a key
+    broken.write_text(text[: text.index("hole_wall_mm") + 6])
+    with pytest.raises(InputError, match=r"not valid YAML at line 13 .*a key without its ':'"):
+        SceneConfig.load(broken)
+    # what is not cut passes: an edited file that keeps its end line, a file written before
+    # the end line existed (every key there), a short file of one's own
+    edited = tmp_path / "edited.yaml"
+    edited.write_text("".join(line for line in lines if "hole_clearance_mm" not in line))
+    assert SceneConfig.load(edited) == SceneConfig()
+    old = tmp_path / "old.yaml"
+    old.write_text(text.replace("# end of the piflog scene file\n", ""))
+    assert SceneConfig.load(old) == SceneConfig()
+    own = tmp_path / "own.yaml"
+    own.write_text("geometry: {hole_clearance_mm: 3}\n")
+    assert SceneConfig.load(own).geometry.hole_clearance_mm == 3
+
+
+def test_scene_without_arguments_prints_the_default_scene(capsys) -> None:
+    from piflog.cli.main import main
+
+    capsys.readouterr()
+    assert main(["scene"]) == 0
+    out = capsys.readouterr().out
+    assert out == SceneConfig().to_yaml()
+    assert SceneConfig.from_text(out) == SceneConfig()
+
+
+def test_scene_markers_writes_the_markers_file_record_real_reads(capsys, tmp_path: Path) -> None:
+    from piflog.cli.main import main
+
+    markers = tmp_path / "markers.yaml"
+    assert main(["scene", "--markers", "-o", str(markers)]) == 0
+    assert MarkerConfig.load(markers) == SceneConfig().markers  # M3 is the scene's 6 cm one
+    text = markers.read_text()
+    assert set(yaml.safe_load(text)) == {"dictionary", "size_m", "ids", "sizes_m"}
+    assert all("  # " in line for line in text.splitlines() if not line.startswith("#"))
+    capsys.readouterr()
+    assert main(["scene", "--markers"]) == 0
+    assert capsys.readouterr().out == text
+    assert main(["scene", "--markers", "-o", str(markers)]) == 2  # never overwritten
+    assert markers.read_text() == text
+    assert main(["scene", "--markers", "--check", str(markers)]) == 2
+    # a markers file cut short, or empty, is an error too
+    cut = tmp_path / "cut.yaml"
+    cut.write_text("".join(text.splitlines(keepends=True)[:4]))
+    with pytest.raises(InputError, match=r"markers file .*cut short.*missing: size_m, ids"):
+        MarkerConfig.load(cut)
+    cut.write_text("")
+    with pytest.raises(InputError, match=r"markers file .*: empty; expected dictionary"):
+        MarkerConfig.load(cut)
+
+
+def test_markers_from_a_scene_file_are_its_markers_section(tmp_path: Path) -> None:
+    lab = tmp_path / "lab.yaml"
+    lab.write_text("markers: {size_m: 0.04, ids: {m1: 7, m2: 8, m3: 9}}\ngeometry: {}\n")
+    assert MarkerConfig.load(lab) == SceneConfig.load(lab).markers
+    assert MarkerConfig.load(lab).ids == {"m1": 7, "m2": 8, "m3": 9}
+    written = SceneConfig().write(tmp_path / "written.yaml")
+    assert MarkerConfig.load(written) == SceneConfig().markers
+    no_markers = tmp_path / "geometry.yaml"
+    no_markers.write_text("geometry: {hole_clearance_mm: 3}\n")
+    with pytest.raises(InputError, match=r"has no markers section; expected markers: \{dictionary"):
+        MarkerConfig.load(no_markers)
+    typo = tmp_path / "typo.yaml"  # a scene file's mistakes are named as --scene names them
+    typo.write_text("markers: {size_m: 0.04}\nnoize: {}\n")
+    with pytest.raises(InputError, match=r"scene file .*noize: unknown key \(did you mean noise"):
+        MarkerConfig.load(typo)
 
 
 def test_a_bad_scene_file_stops_record_sim_before_anything_is_written(tmp_path: Path) -> None:
