@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
@@ -16,6 +17,7 @@ from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    Task,
     TaskProgressColumn,
     TextColumn,
     TimeElapsedColumn,
@@ -44,9 +46,16 @@ def warn(messages: Iterable[str]) -> None:
         err_console.print(f"piflog: warning: {message}", markup=False, soft_wrap=True)
 
 
-def progress(transient: bool = False) -> Progress:
-    """A progress bar with count, rate-derived ETA and elapsed time (on stderr)."""
-    return Progress(
+#: Without a terminal (a log file, ``| tee``), a progress bar is one line every this many seconds.
+PROGRESS_LINE_S = 10.0
+
+
+def progress(transient: bool = False, unit: str = "") -> Progress:
+    """A progress bar with count, rate-derived ETA and elapsed time (on stderr). Without a
+    terminal (output to a file or through ``tee``) no bar is drawn: each task goes out as one
+    line every :data:`PROGRESS_LINE_S` seconds, its count, rate and ETA (``unit``: what is
+    counted, e.g. ``trials``)."""
+    columns = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
@@ -55,16 +64,81 @@ def progress(transient: bool = False) -> Progress:
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),
-        console=err_console,
-        transient=transient,
     )
+    if not err_console.is_terminal:
+        return _LineProgress(*columns, console=err_console, unit=unit)
+    return Progress(*columns, console=err_console, transient=transient)
+
+
+class _LineProgress(Progress):
+    """A progress bar for a log: the live display off, a thread printing one line per task
+    every :data:`PROGRESS_LINE_S` seconds while it runs (nothing at the end: the command says
+    what it did)."""
+
+    def __init__(self, *columns: Any, console: Console, unit: str) -> None:
+        super().__init__(*columns, console=console, disable=True)
+        self.unit = unit
+        self._halt = threading.Event()
+        self._ticker: threading.Thread | None = None
+
+    def start(self) -> None:
+        super().start()
+        if self._ticker is None:
+            self._halt.clear()
+            self._ticker = threading.Thread(target=self._tick, name="piflog-progress", daemon=True)
+            self._ticker.start()
+
+    def stop(self) -> None:
+        self._halt.set()
+        if self._ticker is not None:
+            self._ticker.join()
+            self._ticker = None
+        super().stop()
+
+    def _tick(self) -> None:
+        while not self._halt.wait(PROGRESS_LINE_S):
+            with self._lock:
+                lines = [progress_line(task, self.unit) for task in self.tasks if task.visible]
+            for line in lines:
+                self.console.print(line, markup=False, soft_wrap=True, highlight=False)
+
+
+def progress_line(task: Task, unit: str = "") -> str:
+    """One task's progress as a line: ``learn: 120/731 trials (16 %), 3.2 trials/s, elapsed
+    0:38, ETA 3:11; <its rate field>`` (a field that is itself a rate, ending in ``/s``, is
+    not repeated; without a total yet, no share and no ETA)."""
+    what = f" {unit}" if unit else ""
+    done = int(task.completed)
+    total = int(task.total) if task.total else None  # 0: not known yet
+    count = f"{done}/{total}{what} ({100 * done / total:.0f} %)" if total else f"{done}{what}"
+    elapsed = task.elapsed or 0.0
+    speed = task.speed if task.speed is not None else (done / elapsed if elapsed > 0 else None)
+    parts = [f"{task.description}: {count}"]
+    parts.append("rate not known yet" if not speed else f"{speed:.1f}{what}/s")
+    parts.append(f"elapsed {_clock(elapsed)}")
+    if total and speed:
+        parts.append(f"ETA {_clock(max(0, total - done) / speed)}")
+    line = ", ".join(parts)
+    field = str(task.fields.get("rate", "") or "").strip()
+    if field and not field.endswith("/s"):
+        line += f"; {field}"
+    return line
+
+
+def _clock(seconds: float) -> str:
+    """``3:05`` or ``1:02:03``."""
+    s = max(0, round(seconds))
+    h, rest = divmod(s, 3600)
+    m, s = divmod(rest, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
 @contextlib.contextmanager
-def progress_counter(description: str) -> Iterator[Callable[[int, int], None]]:
+def progress_counter(description: str, unit: str = "") -> Iterator[Callable[[int, int], None]]:
     """A transient bar for work that reports ``on_progress(done, total)`` as it goes (a total
-    known only once it starts); yields that callback."""
-    with progress(transient=True) as bar:
+    known only once it starts); yields that callback. Without a terminal, a line every
+    :data:`PROGRESS_LINE_S` seconds (:func:`progress`)."""
+    with progress(transient=True, unit=unit) as bar:
         task = bar.add_task(description, total=None, rate="")
         yield lambda done, total: bar.update(task, completed=done, total=total)
 
