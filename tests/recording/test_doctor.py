@@ -135,3 +135,97 @@ def test_bad_input(tmp_path):
     with pytest.raises(RecordingExistsError):
         recover_recording(path, taken)
     assert taken.read_bytes() == b"keep"
+
+
+@pytest.fixture
+def killed_sweep(tmp_path: Path) -> Path:
+    """A sweep folder as a kill leaves it: a closed shard, a killed one (no summary), one
+    with a damaged image chunk, one created but not begun (0 bytes), and the run's other
+    files."""
+    folder = tmp_path / "sweep"
+    folder.mkdir()
+    write_recording(folder / "shard-000.mcap", trials=3, session_id="sweep-1")
+    killed_recording(folder / "shard-001.mcap", "sweep-1", after=3)
+    damaged = folder / "shard-002.mcap"
+    write_recording(damaged, trials=3, images=3, session_id="sweep-1", first=3)
+    summary = summary_of(damaged)
+    image_chunk = next(
+        ci for ci in summary.chunk_indexes if chunk_topics(summary, ci) == {ch.CAMERA_IMAGE.topic}
+    )
+    data = bytearray(damaged.read_bytes())
+    data[image_chunk.chunk_start_offset + image_chunk.chunk_length - 40] ^= 0xFF
+    damaged.write_bytes(bytes(data))
+    (folder / "shard-003.mcap").write_bytes(b"")
+    (folder / "markers.yaml").write_text("dictionary: DICT_4X4_50\n")
+    (folder / "learn.json").write_text('{"best": null}\n')
+    return folder
+
+
+def doctor(capsys, *args: str) -> tuple[int, str, str]:
+    from piflog.cli.main import main
+
+    capsys.readouterr()
+    code = main(["doctor", *args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_doctor_checks_every_shard_of_a_folder_and_recovers_them_all(
+    capsys, killed_sweep: Path, tmp_path: Path
+) -> None:
+    before = {p.name: digest(p) for p in killed_sweep.iterdir()}
+    shards = [killed_sweep / f"shard-00{i}.mcap" for i in range(4)]
+    code, out, err = doctor(capsys, str(killed_sweep))
+    assert code == 1 and err == "", err
+    verdicts = [x for x in out.splitlines() if x.endswith(("clean", "found"))]
+    assert [x.split(": ")[0] for x in verdicts[:4]] == [str(s) for s in shards]
+    assert verdicts[0].endswith("clean") and verdicts[3].endswith(": 1 problem found")
+    assert all(x.endswith("found") for x in verdicts[1:4]), out
+    assert "DAMAGE file: no footer" in out and "DAMAGE file: 0 bytes, no record yet" in out
+    n = sum(len(check_recording(s).findings) for s in shards[:3]) + 1
+    assert out.splitlines()[-1] == (
+        f"total: 4 recordings in {killed_sweep}: 1 clean, 3 damaged ({n} problems)"
+    )
+
+    out_dir = tmp_path / "fixed"
+    code, out, err = doctor(capsys, str(killed_sweep), "--recover", str(out_dir))
+    assert code == 1 and err == "", err
+    assert f"recovered: 3 recordings into {out_dir}" in out
+    assert f"not recovered: {shards[3]}" in out
+    assert "copied as they are: learn.json, markers.yaml" in out
+    assert {p.name: digest(p) for p in killed_sweep.iterdir()} == before  # input untouched
+    assert sorted(p.name for p in out_dir.iterdir()) == [
+        "learn.json", "markers.yaml", "shard-000.mcap", "shard-001.mcap", "shard-002.mcap"
+    ]  # fmt: skip
+    assert (out_dir / "learn.json").read_text() == '{"best": null}\n'
+    code, out, _ = doctor(capsys, str(out_dir))
+    assert code == 0 and out.splitlines()[-1] == f"total: 3 recordings in {out_dir}: 3 clean"
+    fixed = open_dataset(out_dir)
+    assert fixed.warnings == []
+    assert (
+        fixed.trials()["key"].sort().to_list()
+        == open_dataset(shards[:3]).trials()["key"].sort().to_list()
+    )
+
+    # again into the same folder: refused before anything is written
+    after = {p.name: digest(p) for p in out_dir.iterdir()}
+    code, out, err = doctor(capsys, str(killed_sweep), "--recover", str(out_dir))
+    assert code == 2 and out == "" and err.count("\n") == 1, err
+    assert f"{out_dir / 'shard-000.mcap'}: already exists (and 4 more)" in err
+    assert {p.name: digest(p) for p in out_dir.iterdir()} == after
+
+
+def test_doctor_folder_bad_input(capsys, killed_sweep: Path, tmp_path: Path) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("no recordings here")
+    code, _, err = doctor(capsys, str(empty))
+    assert code == 2 and err == f"piflog: error: {empty}: folder holds no .mcap recording\n"
+    inside = killed_sweep / "fixed"
+    code, _, err = doctor(capsys, str(killed_sweep), "--recover", str(inside))
+    assert code == 2 and "inside" in err and err.count("\n") == 1, err
+    assert not inside.exists()
+    taken = tmp_path / "taken"
+    taken.write_text("keep")
+    code, _, err = doctor(capsys, str(killed_sweep), "--recover", str(taken))
+    assert code == 2 and "already exists" in err and taken.read_text() == "keep"
