@@ -69,7 +69,12 @@ def command(
         ),
     ] = DEFAULT_CONFIDENCE,
     as_json: Annotated[
-        bool, typer.Option("--json", help="Print one JSON document (for scripts) instead.")
+        bool,
+        typer.Option(
+            "--json",
+            help="Print one JSON document (for scripts) instead: the table's numbers (the "
+            "bounds unrounded) and the sentence under it.",
+        ),
     ] = False,
 ) -> None:
     """Say whether one parameter set reaches a target success probability: certified,
@@ -107,6 +112,7 @@ def command(
             "set": {"x_mm": params.x_mm, "phi_deg": params.phi_deg},
             "trials": verdict.trials,
             "successes": verdict.successes,
+            "success_rate": verdict.successes / verdict.trials,
             "lower_bound": verdict.lower_bound,
             "upper_bound": verdict.upper_bound,
             "target": target,
@@ -115,6 +121,7 @@ def command(
             "decision": verdict.decision,
             "decided_after": verdict.decided_after,
             "more_trials": verdict.more_trials,
+            "meaning": meaning(params, verdict),
         }
         console.print_json(json.dumps(document))
         return

@@ -5,6 +5,7 @@ outcomes, read independently of the command; every bad input one line and exit 2
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -15,6 +16,8 @@ from synthetic_markers import default_intrinsics, random_scene, render
 
 from piflog.analysis.verify import BOUND, verify_sequence
 from piflog.cli.main import main
+from piflog.cli.verify import bound_text, meaning
+from piflog.model import ActionParams
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig
 from piflog.vision.calibration import write_ros_yaml
@@ -76,11 +79,13 @@ def labelled_copy(session: Path, tmp_path: Path) -> Path:
 
 
 def check_json(document: dict, outcomes: list[bool], target: float, confidence: float) -> None:
+    """The document is the stop rule's verdict: the table's numbers and its sentence."""
     v = verify_sequence(outcomes, target, confidence)
     assert document == {
         "set": {"x_mm": 3.5, "phi_deg": 5.0},
         "trials": v.trials,
         "successes": v.successes,
+        "success_rate": v.successes / v.trials,
         "lower_bound": v.lower_bound,
         "upper_bound": v.upper_bound,
         "target": target,
@@ -89,6 +94,7 @@ def check_json(document: dict, outcomes: list[bool], target: float, confidence: 
         "decision": v.decision,
         "decided_after": v.decided_after,
         "more_trials": v.more_trials,
+        "meaning": meaning(ActionParams(3.5, 5.0), v),
     }
 
 
@@ -103,6 +109,17 @@ def test_json_of_a_simulated_sweep_is_verify_sequence_of_its_verdicts(sim_sweep,
         )  # fmt: skip
         assert code == 0 and err == "", err
         check_json(json.loads(out), outcomes, target, confidence)
+        # the table says the same: its row and its sentence from the same numbers
+        code, table, _ = piflog_here(
+            capsys, "verify", str(sim_sweep), "--set", SET,
+            "--target", str(target), "--confidence", str(confidence),
+        )  # fmt: skip
+        document = json.loads(out)
+        lower, upper = bound_text(document["lower_bound"], document["upper_bound"], 3)
+        row = [document["trials"], document["successes"], f"{document['success_rate']:.3f}",
+               lower, upper, f"{target:g}", document["decision"]]  # fmt: skip
+        assert re.search(r"[\s│]+".join(re.escape(str(x)) for x in row), table), table
+        assert document["meaning"] == table.strip().splitlines()[-1]
 
 
 def test_the_default_is_target_0_9_at_95_percent_in_a_table_and_a_sentence(sim_sweep, capsys):
