@@ -45,7 +45,7 @@ from piflog.sessions.wrench_sources import WrenchSource
 from piflog.sessions.wrench_stream import STALL_S, WrenchStream
 from piflog.vision.calibration import CAMERA_FRAME
 from piflog.vision.detect import MarkerDetector
-from piflog.vision.sources import Frame, FrameSource
+from piflog.vision.sources import Frame, FrameSource, ImageFolderSource
 
 
 class LiveObserver(Protocol):
@@ -213,9 +213,15 @@ def record_real(
     and its peak force, and an operator is offered the d that peak suggests.
     ``after_label(report)`` sees each complete labelled trial; when it returns True the session
     ends there, as planned: the plan's trials left are not warned about.
+
+    An operator's video or image folder (replayed at its own rate) stands still while asked:
+    it plays only while a trial records, on its own clock (a camera, or frames beside a live
+    wrench source, run on). A frame the session cannot take (a size that changed, an image
+    that cannot be read) ends it with an :class:`InputError` saying what the closed file kept.
     """
     tell = tell or (lambda _text: None)
     by_trial: dict[int, Label] = {}
+    cuts: list[tuple[int, int]] = []
     if ask is None:
         cuts = trial_cuts(plan, frames_per_trial, segments)
         by_trial = {label.trial: label for label in labels or ()}
@@ -242,42 +248,25 @@ def record_real(
         if wrench is None
         else WrenchStream(wrench, realtime=source.realtime, stall_s=wrench_stall_s)
     )
-    stopped = False  # by after_label
-    with Recorder(path, session) as rec:
-        pump = FramePump(source, depth, None if stream is None else stream.set_origin)
-        if stream is not None:
-            stream.start()
-        pump.start()
-        try:
-            if ask is None:
-                stopped = _scripted(
-                    rec,
-                    pump,
-                    detector,
-                    plan,
-                    cuts,
-                    by_trial,
-                    result,
-                    on_progress,
-                    live,
-                    stream,
-                    after_label,
-                )
-            else:
-                stopped = _interactive(
-                    rec, pump, detector, plan, ask, tell, result, live, stream, after_label
-                )
-        except KeyboardInterrupt:
-            result.interrupted = True
-        finally:
-            pump.finish()
-            source.close()
-            if stream is not None:
-                stream.finish()
-                result.wrench = stream.counts()
-            result.frames_read = pump.read
-            result.frames_dropped = pump.dropped
-            result.frames_discarded = pump.discarded
+    # an operator's file stands still while asked (a live wrench cannot, and keeps the clock)
+    pausing = ask is not None and (wrench is None or not wrench.live)
+    opened = False
+    try:
+        with Recorder(path, session) as rec:
+            opened = True
+            pump = FramePump(
+                source, depth, None if stream is None else stream.set_origin, paused=pausing
+            )
+            stopped = _run(
+                rec, source, pump, detector, plan, ask, tell, cuts, by_trial, result,
+                on_progress, live, stream, after_label,
+            )  # fmt: skip
+    except InputError as exc:
+        if not opened:
+            raise
+        # a frame the session cannot take (its size changed, an unreadable image) ends it:
+        # the file is closed, with every trial finished before that frame
+        raise InputError(f"{exc}; {kept_so_far(result)}") from None
     if stream is not None:
         result.warnings.extend(wrench_warnings(stream, result))
     check_counts(result)
@@ -285,6 +274,59 @@ def record_real(
     check_plan(result, plan[: len(result.trials)] if stopped else plan, by_trial)
     check_markers(result)
     return result
+
+
+def kept_so_far(result: RealSessionResult) -> str:
+    """What a session that ended on an error kept: the file and its finished trials."""
+    done = result.complete_trials
+    kept = f"the recording so far is kept: {result.path} with {done} finished trial"
+    kept += "" if done == 1 else "s"
+    cut = [t.trial for t in result.trials if not t.complete]
+    if cut:
+        kept += f" (trial {cut[-1]}, in progress, kept incomplete)"
+    return kept
+
+
+def _run(
+    rec: Recorder,
+    source: FrameSource,
+    pump: FramePump,
+    detector: MarkerDetector,
+    plan: Sequence[PlannedTrial],
+    ask: Ask | None,
+    tell: Tell,
+    cuts: Sequence[tuple[int, int]],
+    by_trial: dict[int, Label],
+    result: RealSessionResult,
+    on_progress: Callable[[int, int], None] | None,
+    live: LiveObserver | None,
+    stream: WrenchStream | None,
+    after_label: AfterLabel | None,
+) -> bool:
+    """The session in its open file, its threads started and always stopped (Ctrl-C ends it
+    cleanly); True when ``after_label`` ended it."""
+    if stream is not None:
+        stream.start()
+    pump.start()
+    try:
+        if ask is None:
+            return _scripted(
+                rec, pump, detector, plan, cuts, by_trial, result, on_progress, live, stream,
+                after_label,
+            )  # fmt: skip
+        return _interactive(rec, pump, detector, plan, ask, tell, result, live, stream, after_label)
+    except KeyboardInterrupt:
+        result.interrupted = True
+        return False
+    finally:
+        pump.finish()
+        source.close()
+        if stream is not None:
+            stream.finish()
+            result.wrench = stream.counts()
+        result.frames_read = pump.read
+        result.frames_dropped = pump.dropped
+        result.frames_discarded = pump.discarded
 
 
 def check_source(source: FrameSource, detector: MarkerDetector) -> None:
@@ -297,6 +339,14 @@ def check_source(source: FrameSource, detector: MarkerDetector) -> None:
             f"source {source.name}: frames are {w}x{h}, the calibration is for "
             f"{k.width}x{k.height}: calibrate at the camera's resolution"
         )
+
+
+def _frame_name(source: FrameSource, frame: Frame) -> str:
+    """``source DIR: frame 12 (image 012.png)``: where a frame came from."""
+    where = f"source {source.name}: frame {frame.index}"
+    if isinstance(source, ImageFolderSource) and frame.index < len(source.files):
+        where += f" (image {source.files[frame.index].name})"
+    return where
 
 
 def _scripted(
@@ -374,7 +424,10 @@ def _scripted(
                 result.trials.append(report)
             assert report is not None
             t0 = time.perf_counter()
-            found = log_frame(trial, frame, detector, live)
+            try:
+                found = log_frame(trial, frame, detector, live)
+            except InputError as exc:
+                raise InputError(f"{_frame_name(pump.source, frame)}: {exc}") from None
             result.detect_s += time.perf_counter() - t0
             result.frames_logged += 1
             report.frames += 1
@@ -411,6 +464,8 @@ class _Live:
         self.result = result
         self.ended = threading.Event()
         self.error: BaseException | None = None
+        self.handled = 0  # frames taken from the pump and logged or counted idle
+        self._handled = threading.Condition()
         self._lock = threading.Lock()
         self._trial: TrialLog | None = None
         self._report: TrialReport | None = None
@@ -424,22 +479,44 @@ class _Live:
                 if frame is None:
                     return
                 with self._lock:
-                    trial, report = self._trial, self._report
-                    if trial is None or report is None or frame.time_ns < trial.start_ns:
-                        self.result.frames_idle += 1
-                        if trial is None and self.stream is not None:
-                            self.stream.discard_before(frame.time_ns)
-                        continue
-                    t0 = time.perf_counter()
-                    found = log_frame(trial, frame, self.detector, self.live)
-                    self.result.detect_s += time.perf_counter() - t0
-                    self.result.frames_logged += 1
-                    report.frames += 1
-                    report.frames_with_markers += found > 0
+                    self._take(frame)
+                with self._handled:
+                    self.handled += 1
+                    self._handled.notify_all()
         except BaseException as exc:
             self.error = exc
         finally:
             self.ended.set()
+            with self._handled:
+                self._handled.notify_all()
+
+    def _take(self, frame: Frame) -> None:
+        """Log ``frame`` into the open trial, or count it idle (under the lock)."""
+        trial, report = self._trial, self._report
+        if trial is None or report is None or frame.time_ns < trial.start_ns:
+            self.result.frames_idle += 1
+            if trial is None and self.stream is not None:
+                self.stream.discard_before(frame.time_ns)
+            return
+        t0 = time.perf_counter()
+        try:
+            found = log_frame(trial, frame, self.detector, self.live)
+        except InputError as exc:
+            raise InputError(f"{_frame_name(self.pump.source, frame)}: {exc}") from None
+        self.result.detect_s += time.perf_counter() - t0
+        self.result.frames_logged += 1
+        report.frames += 1
+        report.frames_with_markers += found > 0
+
+    def wait_handled(self, count: int, timeout: float = 5.0) -> None:
+        """Wait until ``count`` frames are handled (or the consumer ended)."""
+        deadline = time.monotonic() + timeout
+        with self._handled:
+            while self.handled < count and not self.ended.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                self._handled.wait(min(left, 0.05))
 
     def start_trial(self, trial: TrialLog, report: TrialReport) -> int:
         with self._lock:
@@ -479,6 +556,7 @@ def _interactive(
     """Prompt the operator through the plan; True when ``after_label`` ended the session."""
     live = _Live(pump, detector, result, observer, stream)
     trial: TrialLog | None = None
+    last_end: int | None = None  # the previous trial's end
     try:
         for i, planned in enumerate(plan, start=1):
             p = planned.params
@@ -493,13 +571,22 @@ def _interactive(
                 result.source_ended = True
                 tell("The source has no more frames: session ends.")
                 break
-            trial = rec.trial(p, rep=planned.rep, time_ns=time.time_ns())
+            # a file's clock stood still while asked: the trial starts where the file stands
+            start_ns = pump.now_ns() if last_end is None else max(pump.now_ns(), last_end + 1)
+            trial = rec.trial(p, rep=planned.rep, time_ns=start_ns)
             report = TrialReport(trial.number, p, planned.rep)
             result.trials.append(report)
             dropped0 = live.start_trial(trial, report)
+            pump.resume()
             _restore_sigint()
             ask("Recording... press Enter to stop ")
-            end_ns = time.time_ns()
+            if pump.pausable:  # the file stands still from here, every frame before logged
+                pump.pause()
+                live.wait_handled(pump.queued)
+                end_ns = max(pump.now_ns(), start_ns)
+            else:
+                end_ns = time.time_ns()
+            last_end = end_ns
             report.dropped = live.stop_trial() - dropped0
             live.check()
             told = len(stream.warnings) if stream is not None else 0
