@@ -281,9 +281,17 @@ def plural(count: int, word: str, many: str | None = None) -> str:
     return f"{count} {word if count == 1 else (many or word + 's')}"
 
 
+#: On a terminal: back to the line's start and clear it (the terminal's "^C" echo, or a
+#: progress bar's last frame, may hold the cursor at the end of a line).
+CLEAR_LINE = "\r\x1b[2K"
+
+
 def interrupted(signum: int | None, message: str) -> typer.Exit:
-    """Say what an interrupted command kept (one line on stderr); returns the exit to raise:
-    128 + the signal, as a shell reports it (SIGINT 130, SIGTERM 143)."""
+    """Say what an interrupted command kept (one line on stderr, starting on a line of its
+    own); returns the exit to raise: 128 + the signal, as a shell reports it (SIGINT 130,
+    SIGTERM 143)."""
+    if err_console.is_terminal:
+        err_console.file.write(CLEAR_LINE)
     err_console.print(f"piflog: interrupted: {message}", markup=False, soft_wrap=True)
     return typer.Exit(128 + int(signum or signal.SIGINT))
 

@@ -6,11 +6,13 @@ and exit code 2; no traceback reaches the user for bad input.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import inspect
 import sys
 from collections.abc import Callable
-from typing import Any
+from importlib import metadata
+from typing import Annotated, Any
 
 import typer
 
@@ -51,8 +53,50 @@ def help_text(command: Callable[..., Any]) -> str:
     )
 
 
-def _root() -> None:
+def version() -> str:
+    """piflog's version, from the installed package's metadata."""
+    try:
+        return metadata.version("piflog")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"piflog {version()}")
+        raise typer.Exit()
+
+
+def _root(
+    show_version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            callback=_print_version,
+            is_eager=True,
+            help="Print piflog's version and exit.",
+        ),
+    ] = False,
+) -> None:
     """Record, analyze and replay robot Peg-in-Hole experiments (MCAP in, Rerun out)."""
+
+
+class _Interrupted(Exception):
+    """A KeyboardInterrupt that left a command (typer would turn it into a silent exit 130)."""
+
+
+def _interruptible(command: Callable[..., Any]) -> Callable[..., Any]:
+    """``command``, with a KeyboardInterrupt it lets out carried past typer to :func:`main`,
+    which says so."""
+
+    @functools.wraps(command)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return command(*args, **kwargs)
+        except KeyboardInterrupt:
+            raise _Interrupted from None
+
+    return run
 
 
 def build_app(args: list[str]) -> typer.Typer:
@@ -71,11 +115,13 @@ def build_app(args: list[str]) -> typer.Typer:
     app.callback()(_root)
     words = [a for a in args if not a.startswith("-")]
     chosen = [words[0]] if words and words[0] in COMMANDS else list(COMMANDS)
+    if not words and "--version" in args:  # the version alone: no command's module to load
+        chosen = []
     for name in chosen:
         target = COMMANDS[name]
         if isinstance(target, str):
             command = importlib.import_module(target).command
-            app.command(name, help=help_text(command))(command)
+            app.command(name, help=help_text(command))(_interruptible(command))
             continue
         group = typer.Typer(help=GROUP_HELP[name], no_args_is_help=True)
         app.add_typer(group, name=name)
@@ -84,7 +130,7 @@ def build_app(args: list[str]) -> typer.Typer:
             if sub in target and sub != sub_name:
                 continue
             command = importlib.import_module(module).command
-            group.command(sub_name, help=help_text(command))(command)
+            group.command(sub_name, help=help_text(command))(_interruptible(command))
     return app
 
 
@@ -98,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Exit as exc:
         code = exc.exit_code
     except typer.Abort:
-        print("piflog: aborted", file=sys.stderr)
+        print(f"{_line_start()}piflog: aborted", file=sys.stderr)
         code = 130
     except typer.TyperException as exc:  # usage errors: bad option, missing argument
         if type(exc).__name__ == "NoArgsIsHelpError":  # the help was shown: not an error
@@ -110,13 +156,19 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"piflog: error: {exc}", file=sys.stderr)
         code = 2
-    except KeyboardInterrupt:
-        print("piflog: interrupted", file=sys.stderr)
+    except (KeyboardInterrupt, _Interrupted):
+        print(f"{_line_start()}piflog: interrupted", file=sys.stderr)
         code = 130
     except PiflogError as exc:
         print(f"piflog: error: {exc}", file=sys.stderr)
         code = 1
     return _exit(code, argv)
+
+
+def _line_start() -> str:
+    """What starts a message on a line of its own: on a terminal, back to the line's start and
+    clear it (the terminal's "^C" echo holds the cursor at its end)."""
+    return "\r\x1b[2K" if sys.stderr.isatty() else ""
 
 
 def _exit(code: int, argv: list[str] | None) -> int:

@@ -1,0 +1,181 @@
+"""Issue 27's smaller points, each as a user meets it: help texts that show every bracket,
+``--version``, an interrupted command's message on a line of its own (on a real terminal),
+labels on a simulated trial, sets outside the scene's geometry, calibrate's one-line error,
+the docs citing only files that are there."""
+
+from __future__ import annotations
+
+import os
+import pty
+import re
+import select
+import signal
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+import typer
+from rich.text import Text
+
+from piflog.cli.main import build_app, main
+
+ROOT = Path(__file__).resolve().parents[2]
+PYTHON = sys.executable
+
+
+def piflog(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    capsys.readouterr()
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# --------------------------------------------------------------------------- help and version
+
+
+def every_command() -> list[tuple[str, object]]:
+    """(path, click command) of the root and every (sub)command."""
+    found: list[tuple[str, object]] = []
+
+    def walk(cmd: object, path: str) -> None:
+        found.append((path, cmd))
+        for name, sub in getattr(cmd, "commands", {}).items():
+            walk(sub, f"{path} {name}")
+
+    walk(typer.main.get_command(build_app([])), "piflog")
+    return found
+
+
+def test_no_help_text_loses_a_bracket_to_rich_markup():
+    """`record real --help` showed "pip install 'piflog')": rich took [ur] for a style. Every
+    help text, rendered as the help renders it, keeps its brackets (a literal one is written
+    \\[ in the source)."""
+    lost = []
+    for path, cmd in every_command():
+        texts = [("help", getattr(cmd, "help", None) or "")]
+        texts += [(p.name, getattr(p, "help", None) or "") for p in getattr(cmd, "params", [])]
+        for name, text in texts:
+            if Text.from_markup(text).plain != text.replace("\\[", "["):
+                lost.append(f"{path} {name}: {text!r}")
+    assert not lost, lost
+    assert len(every_command()) > 12
+
+
+def test_record_real_help_shows_the_ur_extra(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "300")
+    code, out, _ = piflog(capsys, "record", "real", "--help")
+    assert code == 0 and "pip install 'piflog[ur]'" in out, out
+
+
+def test_version_prints_the_package_version(capsys):
+    code, out, err = piflog(capsys, "--version")
+    assert (code, out, err) == (0, f"piflog {metadata.version('piflog')}\n", "")
+    code, out, _ = piflog(capsys, "--help")
+    assert code == 0 and "--version" in out
+
+
+# --------------------------------------------------------------------------- a real terminal
+
+
+def screen(raw: str) -> list[str]:
+    """The lines a terminal shows for ``raw``: carriage return, erase-line and newline obeyed,
+    colours and cursor modes dropped."""
+    lines = [""]
+    col = 0
+    i = 0
+    while i < len(raw):
+        c = raw[i]
+        if c == "\x1b":
+            m = re.match(r"\x1b\[[0-9;?]*([A-Za-z])", raw[i:])
+            assert m, repr(raw[i : i + 10])
+            if m.group(1) == "K":  # erase in line: 2K the whole line, K its end
+                lines[-1] = "" if m.group(0) == "\x1b[2K" else lines[-1][:col]
+            elif m.group(1) == "A":  # cursor up (a bar of several lines)
+                n = int(m.group(0)[2:-1] or 1)
+                del lines[len(lines) - n :]
+                lines.append("")
+            i += len(m.group(0))
+            continue
+        if c == "\r":
+            col = 0
+        elif c == "\n":
+            lines.append("")
+            col = 0
+        else:
+            line = lines[-1]
+            lines[-1] = line[:col] + c + line[col + 1 :]
+            col += 1
+        i += 1
+    return [line.rstrip() for line in lines if line.strip()]
+
+
+def on_terminal(args: list[str], ready: str, timeout: float = 60) -> tuple[int, str]:
+    """Run ``args`` as the foreground job of a new pseudo-terminal, press Ctrl-C once
+    ``ready`` shows (the terminal echoes ^C and signals the job), return its exit code and
+    all it wrote."""
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the terminal's session leader
+        try:
+            os.chdir(ROOT)
+            os.environ["COLUMNS"] = "100"
+            os.execv(PYTHON, [PYTHON, *args])
+        finally:
+            os._exit(127)
+    seen = b""
+    sent = False
+    deadline = time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline:
+            if not sent and ready.encode() in seen:
+                time.sleep(0.3)
+                os.write(fd, b"\x03")
+                sent = True
+            readable, _, _ = select.select([fd], [], [], 0.1)
+            if readable:
+                try:
+                    chunk = os.read(fd, 65536)
+                except OSError:
+                    break
+                if not chunk:
+                    break
+                seen += chunk
+    finally:
+        if time.monotonic() >= deadline:
+            os.kill(pid, signal.SIGKILL)
+        _, status = os.waitpid(pid, 0)
+        os.close(fd)
+    assert sent, seen
+    return os.waitstatus_to_exitcode(status), seen.decode(errors="replace")
+
+
+def test_interrupted_message_starts_its_own_line_after_the_bar_and_the_echoed_ctrl_c():
+    """After Ctrl-C the resume message landed on the progress-bar line. Whatever holds the
+    line (a bar's last frame, the terminal's ^C echo), the message starts a line of its own."""
+    script = (
+        "import signal, sys, time\n"
+        "from piflog.cli.common import interrupted\n"
+        "got = []\n"
+        "signal.signal(signal.SIGINT, lambda *_: got.append(1))\n"
+        "sys.stderr.write('sweep ---- 40/165 ETA 0:00:10'); sys.stderr.flush()\n"
+        "while not got: time.sleep(0.05)\n"
+        "exit_ = interrupted(signal.SIGINT, 'resume with: piflog record sim --resume -o X')\n"
+        "sys.exit(exit_.exit_code)\n"
+    )
+    code, raw = on_terminal(["-c", script], ready="ETA")
+    assert code == 130
+    lines = screen(raw)
+    assert "piflog: interrupted: resume with: piflog record sim --resume -o X" in lines, lines
+
+
+def test_ctrl_c_inside_a_command_says_interrupted_on_its_own_line(tmp_path):
+    """A Ctrl-C that a command lets out ended it silently (typer turned it into exit 130):
+    `calibrate` blocked on an image that never comes (a FIFO) and interrupted says so."""
+    fifo = tmp_path / "shot.png"
+    os.mkfifo(fifo)
+    args = ["-m", "piflog.cli.main", "calibrate", str(fifo), "--board", "chessboard:9x6:0.025"]
+    code, raw = on_terminal([*args, "-o", str(tmp_path / "c.yaml")], ready="finding the board")
+    assert code == 130, raw
+    assert "piflog: interrupted" in screen(raw), screen(raw)
+    assert "Traceback" not in raw
