@@ -9,7 +9,8 @@ import typer
 
 from piflog.errors import InputError
 from piflog.model import OutcomeLabel
-from piflog.recording import Label, label_trials, read_labels_csv
+from piflog.recording import Label, read_labels_csv
+from piflog.recording.labelling import label_recording
 
 from .common import console, warn
 
@@ -54,6 +55,10 @@ def command(
     is never silently replaced: it is kept beside the new one as
     NAME.labels.mcap.damaged-<UTC>, and the labels still readable in it
     are carried over.
+
+    A label decides a real trial's d and success. A simulated trial keeps
+    the simulator's verdict: its label is recorded beside it (label_d) and
+    changes neither, which the command says.
     """
     if from_csv is not None:
         if trial is not None or d is not None or note:
@@ -63,15 +68,20 @@ def command(
         if trial is None or d is None:
             raise InputError("label: expected --trial N --d D (or --from labels.csv)")
         labels = [Label(trial, OutcomeLabel.parse(d, what="--d"), note)]
-    written = label_trials(recording, labels)
+    done = label_recording(recording, labels)
+    written = done.written
     if written.damage is not None:
         warn([f"{written.damage}; kept it as {written.damaged_copy}"])
     for label in labels:
-        console.print(
-            f"{recording}: trial {label.trial} labelled d={int(label.d)} ({label.d.meaning})",
-            markup=False,
-            soft_wrap=True,
-        )
+        line = f"{recording}: trial {label.trial} labelled d={int(label.d)} ({label.d.meaning})"
+        if done.simulated:
+            kept = done.kept_d.get(label.trial)
+            verdict = "no verdict" if kept is None else f"d={int(kept)} ({kept.meaning})"
+            line += (
+                f"; a simulated trial: the label is kept beside the simulator's verdict and "
+                f"does not change its d, which stays {verdict}"
+            )
+        console.print(line, markup=False, soft_wrap=True)
     console.print(
         f"labels kept in {written.sidecar} ({written.history} in its history)",
         markup=False,

@@ -5,22 +5,64 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from piflog.errors import InputError
+from piflog.model import OutcomeLabel
 from piflog.recording.labels import Label, LabelsWritten, add_labels
-from piflog.recording.reader import read_index
+from piflog.recording.reader import RecordingIndex, read_index
+
+
+@dataclass(frozen=True)
+class Labelled:
+    """What :func:`label_recording` did: the sidecar written and, for a simulated recording,
+    each labelled trial's d, which its label does not change (the simulator's verdict decides
+    a simulated trial's d and success; the label is kept beside it, in ``label_d``)."""
+
+    written: LabelsWritten
+    simulated: bool = False
+    #: trial -> the d the simulator gave it (None: the trial has no outcome)
+    kept_d: dict[int, OutcomeLabel | None] = field(default_factory=dict)
 
 
 def label_trials(recording: str | os.PathLike[str], labels: Sequence[Label]) -> LabelsWritten:
     """Check that ``recording`` is a piflog recording holding every labelled trial, then append
     the labels to its sidecar (:func:`add_labels`). Nothing is written if one is wrong."""
+    return label_recording(recording, labels).written
+
+
+def label_recording(recording: str | os.PathLike[str], labels: Sequence[Label]) -> Labelled:
+    """:func:`label_trials`, saying also whether the recording is simulated, and then the d
+    its labelled trials keep."""
     recording = Path(recording)
-    known = set(read_index(recording).starts)
+    index = read_index(recording)
+    _check_trials(recording, index, labels)
+    written = add_labels(recording, labels)
+    if not is_simulated(index):
+        return Labelled(written)
+    kept = {label.trial: _recorded_d(index, label.trial) for label in labels}
+    return Labelled(written, simulated=True, kept_d=kept)
+
+
+def is_simulated(index: RecordingIndex) -> bool:
+    """Whether the file's session is the simulator's (its trials keep the simulator's d)."""
+    return index.session is not None and index.session.get("source") == "sim"
+
+
+def _check_trials(recording: Path, index: RecordingIndex, labels: Sequence[Label]) -> None:
+    known = set(index.starts)
     for label in labels:
         if label.trial not in known:
             span = f"1..{max(known)}" if known else "none readable"
             raise InputError(
                 f"{recording}: no trial {label.trial} (the recording has trials {span})"
             )
-    return add_labels(recording, labels)
+
+
+def _recorded_d(index: RecordingIndex, trial: int) -> OutcomeLabel | None:
+    d = index.outcomes.get(trial, {}).get("d")
+    try:
+        return None if d is None else OutcomeLabel(int(d))
+    except (TypeError, ValueError):
+        return None

@@ -179,3 +179,41 @@ def test_ctrl_c_inside_a_command_says_interrupted_on_its_own_line(tmp_path):
     assert code == 130, raw
     assert "piflog: interrupted" in screen(raw), screen(raw)
     assert "Traceback" not in raw
+
+
+# --------------------------------------------------------------------------- labels of a sim run
+
+
+def test_labelling_a_simulated_trial_says_its_d_does_not_change(capsys, tmp_path):
+    from recording_samples import write_recording
+
+    from piflog.recording import open_dataset
+
+    rec = tmp_path / "s.mcap"
+    write_recording(rec, trials=3, images=0)
+    before = open_dataset(rec).trials()["d"].to_list()
+    code, out, err = piflog(capsys, "label", str(rec), "--trial", "2", "--d", "0")
+    assert code == 0 and err == ""
+    (line, kept) = out.strip().splitlines()
+    assert line.startswith(f"{rec}: trial 2 labelled d=0 (bottle fell from the gripper); ")
+    assert "a simulated trial: the label is kept beside the simulator's verdict" in line
+    assert f"and does not change its d, which stays d={before[1]}" in line
+    assert kept.startswith("labels kept in")
+    assert open_dataset(rec).trials()["d"].to_list() == before
+
+
+def test_labelling_a_real_trial_says_nothing_more(capsys, tmp_path):
+    from recording_samples import log_trial
+
+    from piflog.model import Grid
+    from piflog.recording import Recorder, SessionInfo, open_dataset
+
+    rec = tmp_path / "r.mcap"
+    with (
+        Recorder(rec, SessionInfo(source="real")) as r,
+        r.trial(Grid.coarse().cells()[0], time_ns=10**9) as t,
+    ):
+        log_trial(t, 1, images=0)
+    code, out, _ = piflog(capsys, "label", str(rec), "--trial", "1", "--d", "0")
+    assert code == 0 and "simulated" not in out
+    assert open_dataset(rec).trials()["d"].to_list() == [0]
