@@ -12,7 +12,7 @@ from piflog.model import ActionParams
 from piflog.scene import SceneConfig
 from piflog.sim.path import plan
 
-from .common import console, scene_option
+from .common import console, scene_option, warn
 
 
 def command(
@@ -50,8 +50,14 @@ def command(
     is the pose of the bottle frame (centre of the bottle bottom, z up its axis) at the end of a
     phase: approach (start, 50 mm above the rim), first_linear (touch), circular (upright),
     second_linear (inside). Signs and a drawing: docs/parts/sim.md.
+
+    A set outside what the scene's geometry allows (|x| beyond half the hole pitch, |phi| of
+    90 deg or more) is warned about; its path is printed all the same.
     """
     geom = (SceneConfig.load(scene) if scene is not None else SceneConfig()).geometry
+    outside = geom.out_of_range(x, phi)
+    if outside is not None:
+        warn([f"{outside}: the path is computed all the same"])
     path = plan(ActionParams(x, phi), geom)
     waypoints = path.to_dicts()
     if as_json:

@@ -41,7 +41,7 @@ import numpy as np
 import yaml
 
 from piflog.errors import InputError, RecordingExistsError
-from piflog.model import AXES, BodyPerturbation, Perturbation
+from piflog.model import AXES, BodyPerturbation, Grid, Perturbation
 
 
 def _p(default: Any, source: str) -> Any:
@@ -49,6 +49,16 @@ def _p(default: Any, source: str) -> Any:
     if isinstance(default, dict):
         return field(default_factory=lambda: dict(default), metadata={"source": source})
     return field(default=default, metadata={"source": source})
+
+
+#: Tilts of a parameter set stay below this (deg): at 90 the bottle lies on its side.
+PHI_LIMIT_DEG = 90.0
+
+
+def _values(values: list[float]) -> str:
+    """``300``, ``-40, 40`` or ``-300, -250, ... 300`` (the first two and the last of many)."""
+    text = [f"{v:g}" for v in values]
+    return ", ".join(text) if len(text) <= 4 else f"{text[0]}, {text[1]}, ... {text[-1]}"
 
 
 @dataclass(frozen=True)
@@ -125,6 +135,53 @@ class SceneGeometry:
     def bottle_com_height_mm(self) -> float:
         """Centre of mass above the bottle bottom (the water fills the body)."""
         return 0.42 * self.bottle_height_mm
+
+    @property
+    def x_limit_mm(self) -> float:
+        """The largest |x| of a parameter set in this geometry: half the hole pitch. Farther
+        out, the bottle comes down nearer a neighbouring hole than the target hole."""
+        return self.hole_pitch_mm / 2
+
+    def out_of_range(self, x_mm: float, phi_deg: float) -> str | None:
+        """Why the set (x, phi) is outside the sets this geometry allows, or None: |x| up to
+        :attr:`x_limit_mm`, |phi| below 90 deg (at 90 the bottle lies on its side)."""
+        problems = []
+        if not abs(x_mm) <= self.x_limit_mm:
+            problems.append(f"x = {x_mm:g} mm")
+        if not abs(phi_deg) < PHI_LIMIT_DEG:
+            problems.append(f"phi = {phi_deg:g} deg")
+        if not problems:
+            return None
+        verb = "are" if len(problems) > 1 else "is"
+        return (
+            f"set x={x_mm:g},phi={phi_deg:g}: {' and '.join(problems)} {verb} outside "
+            f"{self.allowed_sets()}"
+        )
+
+    def grid_out_of_range(self, grid: Grid) -> str | None:
+        """Why ``grid`` reaches outside the sets this geometry allows (naming its values out of
+        range), or None."""
+        xs = [x for x in grid.x_mm if not abs(x) <= self.x_limit_mm]
+        phis = [p for p in grid.phi_deg if not abs(p) < PHI_LIMIT_DEG]
+        problems = []
+        if xs:
+            problems.append(f"x = {_values(xs)} mm")
+        if phis:
+            problems.append(f"phi = {_values(phis)} deg")
+        if not problems:
+            return None
+        verb = "are" if len(problems) > 1 or len(xs) + len(phis) > 1 else "is"
+        return f"grid: {' and '.join(problems)} {verb} outside {self.allowed_sets()}"
+
+    def allowed_sets(self) -> str:
+        """The grid this geometry allows, in words."""
+        limit = self.x_limit_mm
+        return (
+            f"the sets this scene's geometry allows: x from {-limit:g} to {limit:g} mm (half "
+            f"the {self.hole_pitch_mm:g} mm hole pitch: farther out, the bottle comes down "
+            f"over the next hole), phi between -{PHI_LIMIT_DEG:g} and {PHI_LIMIT_DEG:g} deg "
+            "(at 90 the bottle lies on its side)"
+        )
 
     def problems(self) -> list[tuple[str, str]]:
         """(key, what is wrong) for every impossible combination; empty when it can be built."""

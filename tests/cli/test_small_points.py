@@ -217,3 +217,34 @@ def test_labelling_a_real_trial_says_nothing_more(capsys, tmp_path):
     code, out, _ = piflog(capsys, "label", str(rec), "--trial", "1", "--d", "0")
     assert code == 0 and "simulated" not in out
     assert open_dataset(rec).trials()["d"].to_list() == [0]
+
+
+# --------------------------------------------------------------------------- sets out of range
+
+
+def test_sets_outside_the_scenes_geometry_are_named_with_the_range_it_allows():
+    from piflog.model import Grid
+    from piflog.scene import SceneGeometry
+
+    geom = SceneGeometry()
+    assert geom.x_limit_mm == geom.hole_pitch_mm / 2 == 37.5
+    assert geom.out_of_range(30, -44) is None and geom.out_of_range(-37.5, 89.9) is None
+    text = geom.out_of_range(300, 95)
+    assert text is not None
+    assert text.startswith("set x=300,phi=95: x = 300 mm and phi = 95 deg are outside")
+    assert "x from -37.5 to 37.5 mm (half the 75 mm hole pitch" in text
+    assert "phi between -90 and 90 deg" in text
+    assert geom.grid_out_of_range(Grid.paper()) is None
+    grid = geom.grid_out_of_range(Grid.parse("x=-60:60:30,phi=0"))
+    assert grid is not None and grid.startswith("grid: x = -60, 60 mm are outside")
+    wide = SceneGeometry(hole_pitch_mm=150.0)  # a wider crate allows more
+    assert wide.out_of_range(60, 0) is None
+
+
+def test_path_warns_of_a_set_outside_the_geometry_and_prints_it_all_the_same(capsys):
+    code, out, err = piflog(capsys, "path", "--x", "500", "--phi", "4")
+    assert code == 0 and "path for x=500 mm" in out
+    assert err.startswith("piflog: warning: set x=500,phi=4: x = 500 mm is outside the sets")
+    assert "x from -37.5 to 37.5 mm" in err and len(err.strip().splitlines()) == 1
+    code, out, err = piflog(capsys, "path", "--x", "3.5", "--phi", "5")
+    assert code == 0 and err == ""
