@@ -250,6 +250,21 @@ class CalibrationResult:
     skipped: list[str]
 
 
+def _read_gray(path: str | os.PathLike[str]) -> np.ndarray:
+    """A calibration image, gray. Read here and decoded from memory: cv2.imread logs a warning
+    of its own on stderr for a file it cannot open, before the error that says so."""
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"calibration image {path}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"calibration image {path}: cannot be read ({exc.strerror})") from None
+    gray = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE) if data else None
+    if gray is None:
+        raise InputError(f"calibration image {path}: not a readable image")
+    return gray
+
+
 def calibrate(
     images: Sequence[str | os.PathLike[str]],
     board: Board,
@@ -267,9 +282,7 @@ def calibrate(
         cv2.aruco.CharucoDetector(board.charuco()) if board.kind == "charuco" else None
     )
     for path in images:
-        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if gray is None:
-            raise InputError(f"calibration image {path}: not a readable image")
+        gray = _read_gray(path)
         shape = (gray.shape[1], gray.shape[0])
         if size is None:
             size = shape

@@ -248,3 +248,21 @@ def test_path_warns_of_a_set_outside_the_geometry_and_prints_it_all_the_same(cap
     assert "x from -37.5 to 37.5 mm" in err and len(err.strip().splitlines()) == 1
     code, out, err = piflog(capsys, "path", "--x", "3.5", "--phi", "5")
     assert code == 0 and err == ""
+
+
+# --------------------------------------------------------------------------- calibrate, docs
+
+
+def test_calibrate_on_a_missing_image_is_one_line_without_opencvs_warning(capfd, tmp_path):
+    """OpenCV logged '[ WARN:0@0.853] global loadsave.cpp ... imread_' on stderr (its own,
+    below Python: capfd sees it) before the error."""
+    (tmp_path / "bad.png").write_text("not an image")
+    for name, why in (("missing.png", "no such file"), ("bad.png", "not a readable image")):
+        capfd.readouterr()
+        code = main(
+            ["calibrate", str(tmp_path / name), "--board", "chessboard:9x6:0.025",
+             "-o", str(tmp_path / "c.yaml")]
+        )  # fmt: skip
+        err = capfd.readouterr().err
+        assert code == 2
+        assert err == f"piflog: error: calibration image {tmp_path / name}: {why}\n"
