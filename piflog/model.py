@@ -1,7 +1,8 @@
 """The experiment's vocabulary: action parameters, the search grid, the noise model, outcomes.
 
-Every number here is from the paper (``shared/paper.txt``) unless it says otherwise. Units are
-named in field names: ``x_mm`` is millimetres, ``phi_deg`` degrees, ``force_n`` newtons.
+Every number here is from the paper, *Applying Peg-in-Hole Actions with a Service Robot*, unless
+it says otherwise. Units are named in field names: ``x_mm`` is millimetres, ``phi_deg`` degrees,
+``force_n`` newtons.
 """
 
 from __future__ import annotations

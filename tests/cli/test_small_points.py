@@ -266,3 +266,22 @@ def test_calibrate_on_a_missing_image_is_one_line_without_opencvs_warning(capfd,
         err = capfd.readouterr().err
         assert code == 2
         assert err == f"piflog: error: calibration image {tmp_path / name}: {why}\n"
+
+
+def test_docs_cite_only_files_in_the_repository():
+    """ARCHITECTURE.md cited `shared/paper.txt`, which is not in the repository. Every file
+    path the docs quote (README, docs/, schemas/README.md) exists, but the outputs the tour
+    itself makes under recordings/."""
+    docs = [ROOT / "README.md", ROOT / "schemas" / "README.md"]
+    docs += sorted((ROOT / "docs").rglob("*.md"))
+    quoted = re.compile(r"`([\w.-]+(?:/[\w.-]+)+\.(?:txt|py|md|json|yaml|toml|csv|sh|pdf))`")
+    missing = [
+        f"{doc.relative_to(ROOT)}: {path}"
+        for doc in docs
+        for path in quoted.findall(doc.read_text())
+        if not path.startswith("recordings/")
+        and not (ROOT / path).exists()
+        and not (doc.parent / path).exists()
+    ]
+    assert not missing, missing
+    assert "shared/" not in (ROOT / "docs" / "ARCHITECTURE.md").read_text()
