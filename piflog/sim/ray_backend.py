@@ -12,6 +12,7 @@ per worker (and stops it afterwards).
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import signal
 import threading
@@ -49,9 +50,12 @@ def serve_on_ray(
     started = False
     ours = {s: signal.getsignal(s) for s in STOP_SIGNALS}  # catch_stop_signals' handlers
     if not ray.is_initialized():
+        # Ray's own log (INFO "Started a local Ray instance", its workers' lines) stays off the
+        # command's output: errors only, and nothing from the workers forwarded here
+        quiet = {"log_to_driver": False, "logging_level": logging.ERROR}
         address = os.environ.get("RAY_ADDRESS")
         if address:
-            ray.init(address=address, log_to_driver=False)
+            ray.init(address=address, **quiet)
         else:
             # Ray's own processes join our process group, and a SIGTERM to the group (a service
             # manager stopping the command) ended them under the actors: started with SIGTERM
@@ -61,8 +65,8 @@ def serve_on_ray(
                 ray.init(
                     num_cpus=workers,
                     include_dashboard=False,
-                    log_to_driver=False,
                     _node_ip_address="127.0.0.1",
+                    **quiet,
                 )
             started = True
     if threading.current_thread() is threading.main_thread():

@@ -46,6 +46,9 @@ def test_sigterm_stops_a_ray_sweep_cleanly(tmp_path: Path) -> None:
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 143, stderr
     assert "Traceback" not in stderr and "SIGTERM received" not in stderr, stderr
+    # Ray's own log stays off the command's output ("INFO worker.py:... -- Started a local Ray
+    # instance." leaked before)
+    assert "INFO" not in stderr and "Ray instance" not in stderr, stderr
     assert f"resume with: piflog record sim --resume -o {out}" in stderr
     for shard in sorted(out.glob("shard-*.mcap")):
         with open(shard, "rb") as f:  # mcap's own reader: each shard has its summary
