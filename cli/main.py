@@ -25,6 +25,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "learn": "piflog.cli.learn",
     "plan": "piflog.cli.plan",
     "verify": "piflog.cli.verify",
+    "fit": "piflog.cli.fit",
     "analyze": "piflog.cli.analyze",
     "view": "piflog.cli.view",
     "info": "piflog.cli.info",

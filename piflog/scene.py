@@ -32,7 +32,7 @@ import math
 import os
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
@@ -573,24 +573,34 @@ class SceneConfig:
         _check_complete(data, text, where, SCENE_FILE, expected)
         return cls.from_dict(data, where=where)
 
-    def to_yaml(self) -> str:
-        """The scene file's text: every part and number, each with its source as a comment,
-        between the first line and the end line that say piflog wrote it."""
+    def to_yaml(
+        self, *, header: Sequence[str] = (), comments: Mapping[str, str] | None = None
+    ) -> str:
+        """The scene file's text: every part and number, each with its source as a comment
+        (``comments[part.key]`` instead, where given), between the first line and the end
+        line that say piflog wrote it; ``header``: comment lines after the first line."""
         lines = [
             f"{SCENE_FILE.header} a Peg-in-Hole setup (piflog scene -o FILE writes the defaults).",
+            *(f"# {line}".rstrip() for line in header),
             "# Units are in the key names (mm, deg, kg, N, s, px, m). Edit, then run",
             "# `piflog record sim --scene FILE`. Keys left out keep their defaults.",
         ]
         for part in fields(self):
             value = getattr(self, part.name)
             lines += ["", f"{part.name}:  # {_first_line(type(value).__doc__)}"]
-            lines += _value_lines(value, "  ")
+            lines += _value_lines(value, "  ", comments, f"{part.name}.")
         lines += ["", SCENE_FILE.end]
         return "\n".join(lines) + "\n"
 
-    def write(self, path: str | os.PathLike[str]) -> Path:
-        """Write the scene file; an existing file is never overwritten."""
-        return _write_new(Path(path), self.to_yaml())
+    def write(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        header: Sequence[str] = (),
+        comments: Mapping[str, str] | None = None,
+    ) -> Path:
+        """Write the scene file (:meth:`to_yaml`); an existing file is never overwritten."""
+        return _write_new(Path(path), self.to_yaml(header=header, comments=comments))
 
     def numeric_keys(self) -> list[str]:
         """Every ``part.key`` whose value is a number (not a flag): what a fit may vary."""
@@ -760,8 +770,11 @@ MARKERS_FILE = _FileKind(
 )
 
 
-def _value_lines(value: Any, indent: str) -> list[str]:
-    """``key: value  # source`` for every field of a dataclass instance, in flow style."""
+def _value_lines(
+    value: Any, indent: str, comments: Mapping[str, str] | None = None, prefix: str = ""
+) -> list[str]:
+    """``key: value  # source`` for every field of a dataclass instance, in flow style
+    (``comments[prefix + key]`` instead of the source, where given)."""
     lines = []
     for f in fields(value):
         text = yaml.safe_dump(
@@ -770,7 +783,7 @@ def _value_lines(value: Any, indent: str) -> list[str]:
             width=1000,
         ).strip()
         text = text[1:-1] if text.startswith("{") else text
-        source = f.metadata.get("source", "")
+        source = (comments or {}).get(prefix + f.name) or f.metadata.get("source", "")
         lines.append(f"{indent}{text}" + (f"  # {source}" if source else ""))
     return lines
 

@@ -9,7 +9,8 @@ The layers, bottom up (docs/ARCHITECTURE.md draws them):
     recording  the MCAP format
     vision     camera sources, calibration, detection, PBVS
     sim | sessions | analysis   (none of the three imports another)
-    learn      the incremental learner (drives sim, reads analysis)
+    learn | fit   the incremental learner; the scene's fit to labels (each drives sim, reads
+               analysis; neither imports the other)
     viz        Rerun
     outputs    files made from results
     cli        the command
@@ -33,6 +34,7 @@ RANK = {
     "sessions": 3,
     "analysis": 3,
     "learn": 4,
+    "fit": 4,
     "viz": 5,
     "outputs": 6,
     "cli": 7,
