@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import secrets
 import shlex
+import signal
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -23,6 +26,7 @@ from .common import (
     backend_option,
     check_run_options,
     console,
+    err_console,
     grid_option,
     interrupted,
     live_view,
@@ -35,10 +39,21 @@ from .common import (
     warn,
     workers_option,
 )
+from .verify import bound_text
 
 if TYPE_CHECKING:
     from piflog.learn.learner import Learner, Round
+    from piflog.learn.run import LearnSummary
+    from piflog.sim.runner import RunStart
     from piflog.viz.live import LiveLearn
+
+#: The default budget on the paper's grid: 731 trials for 585 sets, 1.25 a set (docs/parts/
+#: learn.md: the pick within 0.05 of the best in 238 of 240 runs on the default simulator).
+PAPER_SETS = 585
+DEFAULT_BUDGET = 731
+#: ... and no fewer than this many rounds of trials (a round is 16): the initial design, a few
+#: rounds to explore and the fresh trials to verify.
+MIN_ROUNDS = 4
 
 
 def command(
@@ -115,6 +130,15 @@ def command(
     ] = False,
     rerun: RerunOption = False,
     connect: ConnectOption = None,
+    as_json: Annotated[
+        bool,
+        typer.Option(
+            "--json",
+            help="Print one JSON document (for scripts) instead of the table: learn.json's "
+            "content with what the table and its lines say (certified, trials run now and "
+            "recorded before, the budget it would take).",
+        ),
+    ] = False,
 ) -> None:
     """Find the best parameter set with a fraction of the grid's trials, and say how sure.
 
@@ -142,8 +166,10 @@ def command(
     runner-up.
 
     Every trial is recorded as a sweep's (analyze and view read DIR as usual), each round's
-    decision on /piflog/learn/round, the result in DIR/learn.json. Ctrl-C stops cleanly;
-    --resume continues.
+    decision on /piflog/learn/round, the result in DIR/learn.json. The table says whether
+    --target was met; a pick whose certified bound is 0 (a budget too small for the grid) is
+    no best set, and the line under it says what budget it would take. Ctrl-C stops cleanly,
+    keeping every trial run (those of the round in progress too); --resume continues.
     """
     from piflog.learn.learner import LearnConfig
     from piflog.learn.run import LearnSession, ResumeMismatchError, resume_session, run_learning
@@ -192,8 +218,9 @@ def command(
 
         return LiveLearn(session.grid, spawn=spawn, connect=url)
 
-    bar = progress()
+    bar = progress(unit="trials")
     task = bar.add_task("learn", total=session.config.budget, rate="")
+    said = err_console if as_json else console  # with --json, stdout holds the document only
 
     def leader_text(learner: Learner) -> str:
         record = learner.records[-1] if learner.records else None
@@ -212,13 +239,14 @@ def command(
             f"{lead['successes']}/{lead['trials']}, certified >= {lead['lower_bound']:.2f}"
         )
 
-    def on_start(learner: Learner) -> None:
-        bar.update(task, completed=learner.trials_used, rate=leader_text(learner))
-        if learner.trials_used:
-            console.print(
-                f"resuming {out}: {plural(learner.trials_used, 'trial')} recorded, "
-                f"{plural(learner.rounds, 'round')} complete",
+    def on_start(learner: Learner, start: RunStart) -> None:
+        bar.update(task, completed=start.recorded, rate=leader_text(learner))
+        if start.recorded:
+            said.print(
+                f"resuming {out}: {plural(start.recorded, 'trial')} recorded "
+                f"({_rounds_text(learner.trials_used, learner.rounds, start.recorded)})",
                 markup=False,
+                soft_wrap=True,
             )
 
     def on_trial(_row: dict[str, Any]) -> None:
@@ -244,20 +272,102 @@ def command(
             )
     if live is not None:
         warn(live.warnings)
+    if as_json:
+        console.print_json(json.dumps(_document(summary, session.grid), allow_nan=False))
     if summary.stopped_by is not None:
         command_line = f"piflog learn --resume -o {shlex.quote(str(out))}"
-        raise interrupted(
-            summary.stopped_by,
-            f"{plural(summary.result['trials_used'], 'trial')} kept, every shard closed; "
-            f"resume with: {command_line}",
-        )
-    _print_result(summary.result, out, summary.elapsed_s, summary.ran)
+        raise interrupted(summary.stopped_by, f"{_kept_text(summary)}; resume with: {command_line}")
+    if not as_json:
+        _print_result(summary, len(session.grid))
 
 
-def _print_result(result: dict[str, Any], out: Path, elapsed_s: float, ran: int) -> None:
+def _rounds_text(told: int, rounds: int, kept: int) -> str:
+    """``46 in 3 complete rounds, 5 of the round in progress``: how the kept trials split."""
+    text = f"{told} in {plural(rounds, 'complete round')}"
+    if kept > told:
+        text += f", {kept - told} of the round in progress"
+    return text
+
+
+def _kept_text(summary: LearnSummary) -> str:
+    """What an interrupted run kept, the numbers adding up to what a resume reports."""
+    result = summary.result
+    budget = int(result["config"]["budget"])
+    kept = summary.kept
+    split = _rounds_text(result["trials_used"], result["rounds"], kept)
+    return (
+        f"{plural(kept, 'trial')} kept ({split}; {summary.already_done} recorded before, "
+        f"{summary.ran} run now), every shard closed; the budget of {budget} leaves at most "
+        f"{max(0, budget - kept)} to run"
+    )
+
+
+def _certified(best: dict[str, Any] | None) -> bool:
+    """A pick is certified when its lower bound, as printed (rounded down), is above 0."""
+    return best is not None and float(bound_text(best["lower_bound"], 1.0, 3)[0]) > 0
+
+
+def suggested_budget(sets: int, round_size: int = 16) -> int:
+    """The budget this grid would take: the default's 1.25 trials a set (731 on the paper's
+    585), and no fewer than :data:`MIN_ROUNDS` rounds."""
+    return max(math.ceil(DEFAULT_BUDGET * sets / PAPER_SETS), MIN_ROUNDS * round_size)
+
+
+def _too_small(result: dict[str, Any], sets: int) -> int | None:
+    """The budget it would take, when nothing is certified and the budget is below it."""
+    if _certified(result["best"]):
+        return None
+    wanted = suggested_budget(sets, int(result["config"].get("round_size", 16)))
+    return wanted if int(result["config"]["budget"]) < wanted else None
+
+
+def _target_text(result: dict[str, Any]) -> str | None:
+    """``target 0.9 met`` / ``not met`` / ``not decided`` (None without a target)."""
+    target = result.get("target")
+    if target is None:
+        return None
+    verdict = {True: "met", False: "not met", None: "not decided"}[result.get("target_met")]
+    return f"target {target:g} {verdict}"
+
+
+def _document(summary: LearnSummary, grid: Grid) -> dict[str, Any]:
+    """--json: learn.json's content and what the table and its lines add."""
+    result = summary.result
+    finished = summary.stopped_by is None and summary.finished
+    return {
+        **result,
+        "certified": _certified(result["best"]),
+        "target_text": _target_text(result),
+        "sets": len(grid),
+        "sets_tried": summary.sets_tried,
+        "suggested_budget": _too_small(result, len(grid)) if finished else None,
+        "trials_kept": summary.kept,
+        "trials_in_round": summary.in_round,
+        "recorded_before": summary.already_done,
+        "ran": summary.ran,
+        "elapsed_s": summary.elapsed_s,
+        "workers": summary.workers,
+        "interrupted": signal.Signals(summary.stopped_by).name if summary.stopped_by else None,
+        "learn_json": str(summary.out_dir / "learn.json") if finished else None,
+        "meaning": _said(summary, len(grid)) if finished else None,
+    }
+
+
+def _said(summary: LearnSummary, sets: int) -> str:
+    """The sentence under the table: what the certificate says, or why there is none."""
+    if _certified(summary.result["best"]):
+        return _meaning(summary.result)
+    return _not_certified(summary.result, sets, summary.sets_tried)
+
+
+def _print_result(summary: LearnSummary, sets: int) -> None:
+    result = summary.result
     best = result["best"]
     verified = best is not None and "selection" in best
-    table = Table(title=f"learn: the best set (stopped: {result['stopped']})")
+    certified = _certified(best)
+    target = _target_text(result)
+    title = "learn: the best set" if certified else "learn: no set certified, the pick so far"
+    table = Table(title=title + (f" ({target})" if target else ""))
     columns = ["x [mm]", "phi [deg]", "trials", "successes", "rate", "certified", "force [N]"]
     if verified:
         columns[2:4] = ["fresh trials", "successes"]
@@ -267,13 +377,14 @@ def _print_result(result: dict[str, Any], out: Path, elapsed_s: float, ran: int)
     if best is not None:
         force = best["mean_force_n"]
         rate = best["success_rate"]
+        lower, upper = bound_text(best["lower_bound"], best["upper_bound"], 3)
         cells = [
             f"{best['x_mm']:g}",
             f"{best['phi_deg']:g}",
             str(best["trials"]),
             str(best["successes"]),
             "-" if rate is None else f"{rate:.3f}",
-            escape(f"[{best['lower_bound']:.3f}, {best['upper_bound']:.3f}]"),
+            escape(f"[{lower}, {upper}]"),
             "-" if force is None else f"{force:.0f}",
         ]
         if verified:
@@ -282,24 +393,63 @@ def _print_result(result: dict[str, Any], out: Path, elapsed_s: float, ran: int)
         table.add_row(*cells)
     console.print(table)
     for step in result.get("refuted") or []:
+        moved_on = best is not None and (best["x_mm"], best["phi_deg"]) != (
+            step["x_mm"],
+            step["phi_deg"],
+        )
         console.print(
             f"refuted: x={step['x_mm']:g},phi={step['phi_deg']:g} "
             f"{step['successes']}/{step['trials']} fresh trials, at most "
-            f"{step['upper_bound']:.3f}, below "
+            f"{bound_text(0.0, step['upper_bound'], 3)[1]}, below "
             + ("the target" if step["against"] == "target" else "the runner-up's estimate")
-            + ("; the rest of the budget went to the runner-up" if best is not None else ""),
+            + ("; the rest of the budget went to the runner-up" if moved_on else ""),
             markup=False,
             soft_wrap=True,
         )
-    if best is not None:
-        console.print(_meaning(result), markup=False, soft_wrap=True)
+    console.print(_said(summary, sets), markup=False, soft_wrap=True)
+    before = f"{summary.already_done} recorded before, " if summary.already_done else ""
     console.print(
         f"{plural(result['trials_used'], 'trial')} in {plural(result['rounds'], 'round')} "
-        f"({ran} run now, {elapsed_s:.1f} s), stopped: {result['stopped']}; the bound: "
-        f"{result['bound']}; seed {result['seed']} -> {out / 'learn.json'}",
+        f"({before}{summary.ran} run now, {summary.elapsed_s:.1f} s), stopped: "
+        f"{result['stopped']}" + (f", {target}" if target else "") + f"; the bound: "
+        f"{result['bound']}; seed {result['seed']} -> {summary.out_dir / 'learn.json'}",
         markup=False,
         soft_wrap=True,
     )
+
+
+def _not_certified(result: dict[str, Any], sets: int, tried: int) -> str:
+    """Why no set is certified, and what it would take."""
+    best = result["best"]
+    budget = int(result["config"]["budget"])
+    if best is None:
+        said = f"No set is certified: the run stopped before a set was chosen ({budget} trials)."
+    else:
+        where = f"x={best['x_mm']:g},phi={best['phi_deg']:g}"
+        counts = f"{best['successes']}/{best['trials']}"
+        if "selection" in best:
+            chosen = best["selection"]
+            counts += f" in its fresh trials ({chosen['successes']}/{chosen['trials']} exploring)"
+        said = (
+            f"No set is certified: the pick so far, {where}, went {counts}, so its certified "
+            "lower bound is 0: it is no best set."
+        )
+    wanted = _too_small(result, sets)
+    if wanted is not None:
+        said += (
+            f" The budget, {plural(budget, 'trial')}, is too small for {plural(sets, 'set')} "
+            f"({tried} tried): the default, {DEFAULT_BUDGET} trials for the paper's "
+            f"{PAPER_SETS} sets, came within 0.05 of the best set in 238 of 240 runs on the "
+            f"default simulator; at that 1.25 trials a set (and at least {MIN_ROUNDS} rounds) "
+            f"this grid takes --budget {wanted}."
+        )
+    else:
+        said += (
+            f" The budget ({budget} trials, {tried} of {plural(sets, 'set')} tried) was not "
+            "what fell short: no set tried succeeded often enough, so the scene may allow "
+            "little success on this grid (piflog record sim --grid ... shows where it does)."
+        )
+    return said
 
 
 def _meaning(result: dict[str, Any]) -> str:
@@ -307,8 +457,9 @@ def _meaning(result: dict[str, Any]) -> str:
     best = result["best"]
     where = f"x={best['x_mm']:g},phi={best['phi_deg']:g}"
     level = f"{result['confidence'] * 100:g} %"
+    lower = bound_text(best["lower_bound"], best["upper_bound"], 3)[0]
     said = (
-        f"The success probability of {where} is at least {best['lower_bound']:.3f}, at "
+        f"The success probability of {where} is at least {lower}, at "
         f"{level}, however long the run went"
     )
     if "selection" in best:

@@ -113,17 +113,32 @@ class LearnSession:
 
 @dataclass(frozen=True)
 class LearnSummary:
+    """What a run did. Its trials on disk (:attr:`kept`) are the recorded ones and the ones
+    run now; ``result["trials_used"]`` counts only the complete rounds', so after an
+    interruption mid-round :attr:`in_round` more are kept (a resume tells them again)."""
+
     out_dir: Path
     result: dict[str, Any]  # learn.json's content (``stopped`` None: interrupted)
     ran: int  # trials run now
-    already_done: int  # trials recorded before (a resume)
+    already_done: int  # trials recorded before (a resume), complete rounds' or not
     elapsed_s: float
     workers: int
     stopped_by: Any = None  # the signal that interrupted the run, if one did
+    sets_tried: int = 0  # distinct parameter sets with at least one trial
 
     @property
     def finished(self) -> bool:
         return self.result.get("stopped") is not None
+
+    @property
+    def kept(self) -> int:
+        """Trials of this session on disk: recorded before and run now."""
+        return self.already_done + self.ran
+
+    @property
+    def in_round(self) -> int:
+        """Trials kept of the round in progress (0 once it is complete)."""
+        return self.kept - int(self.result["trials_used"])
 
 
 def resume_session(out_dir: str | Path, **requested: Any) -> LearnSession:
@@ -190,6 +205,7 @@ class LearnPlanner:
         self.on_round = on_round
         self.live = False
         self._final_asked = False
+        self.sets: set[tuple[float, float]] = set()  # the sets with a trial told
 
     def ask(self) -> Batch | None:
         if self._final_asked:
@@ -200,6 +216,7 @@ class LearnPlanner:
         return Batch(trials, record=plan.record)
 
     def tell(self, rows: Sequence[Row]) -> None:
+        self.sets.update((float(row["x_mm"]), float(row["phi_deg"])) for row in rows)
         plan = self.learner.pending
         self.learner.update([_observation(row, self.config) for row in rows])
         if plan is None or self.learner.pending is not None:
@@ -215,13 +232,15 @@ def run_learning(
     workers: int | None = None,
     resume: bool = False,
     backend: str = "local",
-    on_start: Callable[[Learner], None] | None = None,
+    on_start: Callable[[Learner, RunStart], None] | None = None,
     on_trial: Callable[[dict[str, Any]], None] | None = None,
     on_round: Callable[[Round, Learner], None] | None = None,
     stop: StopFlag | None = None,
 ) -> LearnSummary:
-    """Run (or resume) a learning session into ``out_dir``. ``on_start(learner)`` once
-    before the first trial (a resumed learner holds the recorded trials); ``on_trial(row)``
+    """Run (or resume) a learning session into ``out_dir``. ``on_start(learner, start)`` once
+    before the first trial: a resumed learner holds the recorded trials of complete rounds,
+    ``start.recorded`` counts every recorded trial (those of the round in progress too) and
+    ``start.to_run`` that round's trials still to run; ``on_trial(row)``
     after each trial; ``on_round(round, learner)`` once a round's trials are all in (and for
     the final, empty round). SIGINT and SIGTERM stop cleanly (shards and the rounds file
     closed; ``stopped_by`` names the signal); a caller that handles the signals passes its own
@@ -231,10 +250,10 @@ def run_learning(
     config = session.sweep_config()
     planner = LearnPlanner(learner, config, on_round)
 
-    def started(_start: RunStart) -> None:
+    def started(start: RunStart) -> None:
         planner.live = True
         if on_start is not None:
-            on_start(learner)
+            on_start(learner, start)
 
     run = run_planner(
         planner, config, folder, workers=workers, resume=resume, backend=backend,
@@ -253,6 +272,7 @@ def run_learning(
         elapsed_s=run.elapsed_s,
         workers=run.workers,
         stopped_by=run.stopped_by,
+        sets_tried=len(planner.sets),
     )
 
 

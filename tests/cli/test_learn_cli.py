@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -14,6 +15,7 @@ import jsonschema
 import polars as pl
 import pytest
 
+from piflog.cli.verify import bound_text
 from piflog.learn.run import read_rounds
 from piflog.model import Grid
 from piflog.recording import open_dataset
@@ -30,7 +32,7 @@ def piflog(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]
     return subprocess.run(
         [sys.executable, "-m", "piflog.cli.main", *args],
         capture_output=True, text=True, cwd=ROOT, timeout=timeout,
-        env={**os.environ, "CI": "true"},
+        env={**os.environ, "CI": "true", "COLUMNS": "200"},  # table rows unwrapped
     )  # fmt: skip
 
 
@@ -178,3 +180,127 @@ def test_an_existing_folder_needs_resume_and_resume_keeps_its_settings(
     r = piflog("record", "sim", "--resume", "-o", str(reference))
     assert r.returncode == 2 and "piflog learn --resume" in r.stderr, r.stderr
     assert sorted(p.name for p in reference.iterdir()) == before
+
+
+def table_row(stdout: str) -> list[str]:
+    """The cells of the result table's one row."""
+    (row,) = [line for line in stdout.splitlines() if line.startswith("│")]
+    return [cell.strip() for cell in row.strip("│").split("│")]
+
+
+@pytest.fixture
+def here(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch):
+    """``piflog ARGS`` in this process (no interpreter to start): exit code, stdout, stderr;
+    a wide console, so that table rows do not wrap."""
+    from piflog.cli.main import main
+
+    monkeypatch.setenv("COLUMNS", "200")
+
+    def run(*args: str) -> tuple[int, str, str]:
+        capsys.readouterr()
+        code = main(list(args))
+        out = capsys.readouterr()
+        return code, out.out, out.err
+
+    return run
+
+
+@pytest.mark.parametrize(
+    ("target", "stopped", "met", "said"),
+    [
+        ("0.2", "target", True, "the target 0.2 is met."),
+        ("0.5", "budget", None, "the target 0.5 is not decided within the budget."),
+    ],
+)
+def test_the_table_says_whether_the_target_was_met(
+    here, tmp_path: Path, target: str, stopped: str, met: bool | None, said: str
+) -> None:
+    out = tmp_path / "run"
+    code, stdout, err = here("learn", "--grid", GRID, "--budget", "10", "--seed", "3",
+                             "--workers", "1", "--target", target, "-o", str(out))  # fmt: skip
+    assert code == 0, err
+    result = json.loads((out / "learn.json").read_text())
+    assert result["stopped"] == stopped and result["target_met"] is met
+    verdict = f"target {target} {'met' if met else 'not decided'}"
+    assert f"learn: the best set ({verdict})" in stdout
+    assert stdout.rstrip().splitlines()[-2].endswith(said)
+    assert f"stopped: {stopped}, {verdict}; the bound" in stdout.rstrip().splitlines()[-1]
+
+
+def test_a_budget_too_small_certifies_no_set_and_says_what_it_would_take(
+    here, tmp_path: Path
+) -> None:
+    """The paper grid on 10 trials: the pick went 0/2, which is no best set; --json says
+    the same as the table, number for number."""
+    args = ["learn", "--budget", "10", "--seed", "3", "--workers", "1"]
+    code, stdout, err = here(*args, "-o", str(tmp_path / "table"))
+    assert code == 0, err
+    assert "learn: the best set" not in stdout
+    assert "learn: no set certified, the pick so far" in stdout
+    sentence = stdout.rstrip().splitlines()[-2]
+    assert sentence.startswith("No set is certified: the pick so far, x=")
+    assert "went 0/2 in its fresh trials" in sentence and "it is no best set" in sentence
+    assert "The budget, 10 trials, is too small for 585 sets" in sentence
+    assert sentence.endswith("this grid takes --budget 731.")
+
+    code, stdout_json, err = here(*args, "-o", str(tmp_path / "json"), "--json")
+    assert code == 0, err
+    document = json.loads(stdout_json)  # stdout is the document alone
+    result = json.loads((tmp_path / "json" / "learn.json").read_text())
+    assert {k: document[k] for k in result} == result
+    assert document["certified"] is False and document["suggested_budget"] == 731
+    assert document["meaning"] == sentence
+    assert (document["sets"], document["trials_kept"], document["ran"]) == (585, 10, 10)
+    best = document["best"]
+    assert table_row(stdout) == [
+        f"{best['x_mm']:g}", f"{best['phi_deg']:g}", str(best["trials"]), str(best["successes"]),
+        f"{best['selection']['successes']}/{best['selection']['trials']}",
+        f"{best['success_rate']:.3f}",
+        "[" + ", ".join(bound_text(best["lower_bound"], best["upper_bound"], 3)) + "]",
+        f"{best['mean_force_n']:.0f}",
+    ]  # fmt: skip
+    final = stdout.rstrip().splitlines()[-1]
+    assert final.startswith(f"{document['trials_used']} trials in {document['rounds']} rounds ")
+
+
+def test_ctrl_c_keeps_counts_that_add_up_with_the_resume(tmp_path: Path) -> None:
+    """Ctrl-C mid-run: the trials kept are the ones on disk (the round in progress too), and
+    a resume reports them recorded and runs exactly the rest of the budget."""
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "piflog.cli.main", "learn", "--grid", GRID, "--budget", "24",
+         "--seed", "3", "--workers", "2", "-o", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True, env={**os.environ, "CI": "true"},
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            shards = list(out.glob("shard-*.mcap")) if out.is_dir() else []
+            if shards and sum(f.stat().st_size for f in shards) > 150_000:  # ~8 trials: round 2
+                break
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the whole foreground group
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    (line,) = [x for x in err.splitlines() if x.startswith("piflog: interrupted: ")]
+    found = re.search(
+        r"interrupted: (\d+) trials kept \((\d+) in (\d+) complete rounds?"
+        r"(?:, (\d+) of the round in progress)?; 0 recorded before, (\d+) run now\), every "
+        r"shard closed; the budget of 24 leaves at most (\d+) to run; resume with: "
+        r"piflog learn --resume -o ",
+        line,
+    )
+    assert found, line
+    kept, told, _, in_round, ran, left = (int(g or 0) for g in found.groups())
+    on_disk = open_dataset(out).trials().height
+    assert kept == on_disk == told + in_round == ran and left == 24 - kept and 0 < kept < 24
+    assert in_round > 0, line  # stopped mid-round: the case the old count got wrong
+    r = piflog("learn", "--resume", "--workers", "2", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert f"resuming {out}: {kept} trials recorded ({told} in " in r.stdout
+    final = r.stdout.rstrip().splitlines()[-1]
+    assert final.startswith("24 trials in ")
+    assert f"({kept} recorded before, {24 - kept} run now, " in final
