@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
 import subprocess
+import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -29,6 +33,7 @@ from piflog.viz.replay import (
 from .common import (
     console,
     err_console,
+    interrupted,
     parse_params,
     plural,
     progress,
@@ -190,9 +195,17 @@ def _flagged(selection: Selection, exc: InputError) -> str:
     return f"--failed: {message}" if selection.failed else message
 
 
+#: The signals that stop serving: Ctrl-C, a service manager's stop, a closed terminal.
+STOP_SERVING = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 def _serve_web(out: Path, *, web_port: int, grpc_port: int) -> None:
-    """Serve ``out`` on loopback until interrupted: the web viewer over HTTP, the data over
-    gRPC (`rerun --serve-web`)."""
+    """Serve ``out`` on loopback until a signal stops it: the web viewer over HTTP, the data
+    over gRPC (`rerun --serve-web`). The server runs in a session of its own, so a signal to
+    this command's process group (Ctrl-C at a terminal, a service manager's stop) reaches this
+    process alone, which stops the server (its ports free) and exits 128 + the signal; SIGINT
+    stops it also where it was started with SIGINT ignored (a background job without a
+    terminal). Should this process die, Linux ends the server too."""
     url = f"http://{LOOPBACK}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOOPBACK}%3A{grpc_port}%2Fproxy"
     args = _rerun(
         "--serve-web",
@@ -206,20 +219,62 @@ def _serve_web(out: Path, *, web_port: int, grpc_port: int) -> None:
     )
     # CI: no telemetry from the server either; RUST_LOG: only its warnings reach the terminal
     env = {**os.environ, "CI": os.environ.get("CI", "1"), "RUST_LOG": "warn"}
-    server = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL)
-    try:  # from here on, Ctrl-C is how serving ends
-        console.print(f"serving {out}: open {url}  (Ctrl-C to stop)", soft_wrap=True)
-        # polled, not one blocking wait: the signal may reach one of Rerun's threads, and a
-        # blocking waitpid in this one would then never see it
-        while (code := server.poll()) is None:
-            time.sleep(0.2)
-    except KeyboardInterrupt:
-        server.terminate()
-        server.wait(timeout=10)
-        return
+    stopped: list[int] = []
+    previous = {
+        s: signal.signal(s, lambda signum, _frame: stopped.append(signum)) for s in STOP_SERVING
+    }
+    try:
+        server = subprocess.Popen(
+            args,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_die_with_parent(),
+        )
+        try:
+            console.print(f"serving {out}: open {url}  (Ctrl-C to stop)", soft_wrap=True)
+            # polled, not one blocking wait: a signal only sets ``stopped``
+            while not stopped and (code := server.poll()) is None:
+                time.sleep(0.1)
+        finally:
+            _stop(server)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if stopped:
+        raise interrupted(stopped[0], f"stopped serving {out} (the view is kept)")
     err_console.print(
         f"piflog: error: the Rerun web server stopped (exit code {code}; is port {web_port} or "
         f"{grpc_port} in use? see --web-port, --grpc-port)",
         markup=False,
     )
     raise typer.Exit(1)
+
+
+def _stop(server: subprocess.Popen[bytes]) -> None:
+    """End the server and wait for it (its ports are free once it has exited)."""
+    if server.poll() is None:
+        server.terminate()
+        try:
+            server.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.wait()
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """On Linux: what makes a child get SIGTERM when this process dies (prctl
+    PR_SET_PDEATHSIG), run in the child before it starts; elsewhere None. Bound here, in the
+    parent: the child only calls it."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    pr_set_pdeathsig = 1
+
+    def set_death_signal() -> None:
+        prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+
+    return set_death_signal

@@ -84,7 +84,7 @@ def test_readme_tour_runs_as_printed(tmp_path: Path) -> None:
             else:
                 pytest.fail(f"{view}: no 'serving' line; {server.stderr.read()}")  # type: ignore[union-attr]
             server.send_signal(signal.SIGINT)  # Ctrl-C: the server stops, the view stays
-            assert server.wait(timeout=30) == 0
+            assert server.wait(timeout=30) == 130  # 128 + SIGINT, as every interrupted command
         finally:
             if server.poll() is None:
                 server.kill()
