@@ -285,3 +285,44 @@ def test_docs_cite_only_files_in_the_repository():
     ]
     assert not missing, missing
     assert "shared/" not in (ROOT / "docs" / "ARCHITECTURE.md").read_text()
+
+
+def test_the_readmes_re_test_example_is_a_set_the_simulator_does_well():
+    """The README re-tested x = 3.5, phi = 5, the paper's best, which succeeds 17 of 100 in the
+    simulator, with the reason only in docs/parts/fidelity.md. Its re-test and path examples
+    now take a set of the simulator's best region (its measured truth, 40 trials a cell:
+    tests/bench/data/sim_truth.json), and the paper's set is named with the reason beside."""
+    import json
+
+    readme = (ROOT / "README.md").read_text()
+    retest = re.search(r"piflog record sim --grid x=([-\d.]+),phi=([-\d.]+) --reps 100", readme)
+    assert retest, "no one-set re-test in the README"
+    x, phi = float(retest.group(1)), float(retest.group(2))
+    assert f"piflog path --x {retest.group(1)} --phi {retest.group(2)} --json" in readme
+    truth = json.loads((ROOT / "tests" / "bench" / "data" / "sim_truth.json").read_text())
+    cell = next(c for c in truth["grid"] if (c["x_mm"], c["phi_deg"]) == (x, phi))
+    assert cell["successes"] / cell["trials"] >= 0.85, cell
+    paper = next(c for c in truth["grid"] if (c["x_mm"], c["phi_deg"]) == (5.0, 4.0))
+    assert paper["successes"] / paper["trials"] < 0.3  # the paper's set's neighbour cell
+    said = readme[retest.start() : retest.start() + 1200]
+    assert "x = 3.5" in said and "docs/parts/fidelity.md" in said
+
+
+def test_the_readme_names_the_python_to_use_and_what_the_browser_test_needs():
+    """The README hard-coded python3.11 and its test command did not say that the web-viewer
+    test needs a browser. The two first commands stay as they are (runnable where python3.11
+    is); beside them, what to use where the binary is named otherwise, and the install script
+    of the browser."""
+    readme = (ROOT / "README.md").read_text()
+    first = re.findall(r"```bash\n(python3\.11 -m venv .*)\n```", readme)
+    assert first[:2] == [
+        "python3.11 -m venv .venv && . .venv/bin/activate && pip install . && piflog record sim "
+        "-o recordings/demo && piflog analyze recordings/demo",
+        "python3.11 -m venv .venv && . .venv/bin/activate && pip install -q -e '.[test,ray]' "
+        "&& pytest",
+    ]
+    tests_at = readme.index("pip install -q -e '.[test,ray]' && pytest")
+    assert "where it is named otherwise" in readme[:tests_at]
+    after = readme[tests_at : tests_at + 600]
+    assert "bash .ci/install-system-deps" in after and "chromium" in after
+    assert (ROOT / ".ci" / "install-system-deps").exists()
