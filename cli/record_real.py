@@ -159,7 +159,9 @@ def command(
     (CLAHE + sub-pixel corners + IPPE_SQUARE) and the operator's outcome d (0..5).
 
     Interactive by default: shows the next set, starts on Enter, stops on Enter, asks for d.
-    Ctrl-C ends the session cleanly, keeping every finished trial.
+    A video or an image folder stands still while you are asked: it plays only while a trial
+    records (a camera, or any source beside --wrench rtde:..., runs on). Ctrl-C ends the session
+    cleanly, keeping every finished trial.
 
     With --target P, each label is followed by its set's bound at 95 % and the decision
     (certified, refuted, or continue with about how many more trials), counted over this
