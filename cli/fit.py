@@ -167,10 +167,11 @@ def report(fitted: SceneFit) -> None:
     title = f"fit: {plural(int(obs.trials.sum()), 'labelled trial')} at {plural(obs.sets, 'set')}"
     keys = Table(title=title)
     for name in ("key", "base", "fitted", "95 % interval", "identified"):
-        keys.add_column(escape(name), justify="left" if name == "key" else "right")
+        keys.add_column(escape(name), justify="left" if name == "key" else "right", no_wrap=True)
     for k in result.keys:
-        lower = ("<= " if k.lower <= k.low_edge else "") + _value(k.lower)
-        upper = _value(k.upper) + (" (range end)" if k.upper >= k.high_edge else "")
+        # an end at the search range's edge is censored there: the labels allow farther
+        lower = ("<=" if k.lower <= k.low_edge else "") + _value(k.lower)
+        upper = (">=" if k.upper >= k.high_edge else "") + _value(k.upper)
         keys.add_row(
             k.key,
             _value(k.start),
