@@ -274,6 +274,8 @@ def command(
         warn(live.warnings)
     if as_json:
         console.print_json(json.dumps(_document(summary, session.grid), allow_nan=False))
+    if summary.stopped_by is not None and not out.exists():
+        raise interrupted(summary.stopped_by, "stopped before the first trial: nothing recorded")
     if summary.stopped_by is not None:
         command_line = f"piflog learn --resume -o {shlex.quote(str(out))}"
         raise interrupted(summary.stopped_by, f"{_kept_text(summary)}; resume with: {command_line}")
