@@ -213,6 +213,9 @@ def command(
         default_out = Path("recordings") / time.strftime("learn-%Y%m%dT%H%M%SZ", time.gmtime())
         out = new_run_folder(out, default_out, "continues")
 
+    out_of_range = session.scene.geometry.grid_out_of_range(session.grid)
+    warn([out_of_range] if out_of_range else [])
+
     def open_live(spawn: bool, url: str | None) -> LiveLearn:
         from piflog.viz.live import LiveLearn
 

@@ -190,12 +190,15 @@ def command(
         )
         out = new_run_folder(out, default_out_dir(), "finishes")
 
+    out_of_range = config.scene.geometry.grid_out_of_range(config.grid)
+    warn([out_of_range] if out_of_range else [])
+
     def open_live(spawn: bool, url: str | None) -> LiveSweep:
         from piflog.viz.live import LiveSweep
 
         return LiveSweep(config.grid, spawn=spawn, connect=url)
 
-    bar = progress()
+    bar = progress(unit="trials")
     task = bar.add_task("sweep", total=None, rate="")
     state = {"done": 0}
 

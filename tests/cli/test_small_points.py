@@ -326,3 +326,14 @@ def test_the_readme_names_the_python_to_use_and_what_the_browser_test_needs():
     after = readme[tests_at : tests_at + 600]
     assert "bash .ci/install-system-deps" in after and "chromium" in after
     assert (ROOT / ".ci" / "install-system-deps").exists()
+
+
+def test_record_sim_warns_of_a_grid_outside_the_geometry(capsys, tmp_path):
+    """`record sim --grid x=300,phi=0` runs (the user asked), but says the set is outside."""
+    out = tmp_path / "far"
+    args = ["record", "sim", "--grid", "x=300,phi=0", "--reps", "1", "--workers", "1",
+            "--seed", "1", "-o", str(out)]  # fmt: skip
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "x = 300 mm" in err and "37.5" in err
+    assert list(out.glob("shard-*.mcap"))
