@@ -44,6 +44,9 @@ from piflog.analysis.maps import (
 )
 
 LABELS = tuple(range(6))
+#: The note of real trials analysed without simulated ones (`piflog compare` analyses a real
+#: run alone on purpose, and leaves it out).
+NO_SIMULATION_NOTE = "agreement: no simulated trials in the input; nothing to compare with"
 
 
 def real_sets(real: pl.DataFrame, *, by_blind: bool = False) -> pl.DataFrame:
@@ -161,9 +164,16 @@ SIM_COLUMNS = (
 )
 
 
+def intervals_disjoint(lo_a: float, hi_a: float, lo_b: float, hi_b: float) -> bool:
+    """Two intervals do not overlap: the house's test of "they disagree" for two counts (the
+    simulator's and the robot's here, two runs' in :mod:`piflog.analysis.compare`)."""
+    return bool(hi_a < lo_b or lo_a > hi_b)
+
+
 def sets_beside_sim(sets: pl.DataFrame, cells: CellMaps | None) -> pl.DataFrame:
     """Per row of ``sets`` (:func:`real_sets` by blind): x_mm, phi_deg, blind, the robot's
-    trials, successes and Clopper-Pearson lower_bound / upper_bound, the simulator's tested cell
+    trials, successes and Clopper-Pearson lower_bound / upper_bound, its mean label d, the
+    simulator's tested cell
     nearest to the set (sim_x_mm, sim_phi_deg, sim_trials, sim_successes, sim_success, sim_lower,
     sim_upper; null without simulation), ``at_cell``: that cell is the set itself, and
     ``disagree``: the two intervals do not overlap (null without simulation)."""
@@ -186,7 +196,7 @@ def sets_beside_sim(sets: pl.DataFrame, cells: CellMaps | None) -> pl.DataFrame:
         values = (at["x_mm"], at["phi_deg"], n, s, at["success_rate"], sim_lo, sim_hi)
         for key, value in zip(SIM_COLUMNS, values, strict=True):
             sim[key].append(value)
-        disagree.append(bool(hi < float(sim_lo or 0) or lo > float(sim_hi or 1)))
+        disagree.append(intervals_disjoint(lo, hi, float(sim_lo or 0), float(sim_hi or 1)))
         at_cell.append(
             abs(float(at["x_mm"] or 0) - x) <= CELL_TOLERANCE
             and abs(float(at["phi_deg"] or 0) - p) <= CELL_TOLERANCE
@@ -200,6 +210,9 @@ def sets_beside_sim(sets: pl.DataFrame, cells: CellMaps | None) -> pl.DataFrame:
             "successes": sets["successes"],
             "lower_bound": lower,
             "upper_bound": upper,
+            "mean_d": sets["mean_d"].cast(pl.Float64)
+            if "mean_d" in sets.columns
+            else pl.Series([None] * len(sets), dtype=pl.Float64),
             "sim_x_mm": pl.Series(sim["sim_x_mm"], dtype=pl.Float64),
             "sim_phi_deg": pl.Series(sim["sim_phi_deg"], dtype=pl.Float64),
             "sim_trials": pl.Series(sim["sim_trials"], dtype=pl.Int64),
@@ -239,10 +252,12 @@ def analyze_real(
     sim_at: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] | None,
     sim_cells: CellMaps | None = None,
     lattice_fallback: bool = True,
+    label_maps: bool = True,
 ) -> RealAnalysis:
-    """The labelled real trials: per-set table, label KDEs, agreement with ``sim_at`` (map name
-    -> interpolator over (x_mm, phi_deg); None without simulated trials), the robot beside the
-    simulator's cells ``sim_cells`` per set (:func:`sets_beside_sim`)."""
+    """The labelled real trials: per-set table, label KDEs (none with ``label_maps=False``:
+    sets that span no map, ``piflog.analysis.run.Design``), agreement with ``sim_at`` (map
+    name -> interpolator over (x_mm, phi_deg); None without simulated maps), the robot beside
+    the simulator's cells ``sim_cells`` per set (:func:`sets_beside_sim`)."""
     labelled = real.filter(pl.col("d").is_not_null())
     notes: list[str] = []
     fallbacks: list[str] = []
@@ -252,7 +267,7 @@ def analyze_real(
     if blind.any() and not blind.all():
         subsets["real_labels_not_blind"] = labelled.filter(~blind)
         subsets["real_labels_blind"] = labelled.filter(blind)
-    for name, part in subsets.items():
+    for name, part in subsets.items() if label_maps else ():
         points = part.select("x_mm", "phi_deg").to_numpy().astype(float)
         d = part["d"].to_numpy().astype(float)
         chosen = label_bandwidth(
@@ -302,6 +317,6 @@ def analyze_real(
             entry = spearman(sim_at["product"](fx, fp), mean_d)
             entry["rho_sum"] = spearman(sim_at["sum"](fx, fp), mean_d)["rho"]
             agreement[split] = entry
-    elif sim_at is None:
-        notes.append("agreement: no simulated trials in the input; nothing to compare with")
+    elif sim_at is None and sim_cells is None:
+        notes.append(NO_SIMULATION_NOTE)
     return RealAnalysis(sets, beside, kdes, agreement, tuple(fallbacks), tuple(notes))

@@ -273,6 +273,16 @@ def resolves_single_cells(k: KDE2D, box: SearchBox) -> bool:
     return any(h < s / 2 for h, s in zip(k.bandwidth, box.steps, strict=True))
 
 
+def spike_warning(what: str, steps: str) -> str:
+    """The one plain line for a map that cannot smooth between the tested sets (the numbers of
+    the bandwidth choice are in the fallbacks and ``summary.json`` ``kde``)."""
+    return (
+        f"{what}: too few trials between the tested sets to smooth across them (the kernel is "
+        f"narrower than {steps}), so the map shows a spike on each tested set; read the "
+        f"per-cell rates instead"
+    )
+
+
 @dataclass(frozen=True)
 class Bandwidth:
     """The KDE whose bandwidth a map uses, with what its reader should know about the choice:
@@ -283,13 +293,17 @@ class Bandwidth:
     warnings: tuple[str, ...] = ()
 
 
-def _samples(k: KDE2D) -> str:
-    """The fixed point's sample size in words: a count, or (design-corrected weights, module
-    docstring) a weighted one to three digits, not 11.6415 "samples"."""
+def _samples(k: KDE2D, trials: int) -> str:
+    """The fixed point's sample size in words, counted in trials first: ``N = 40 trials`` when
+    every trial weighs 1, else the trials and the sum of their weights (successes, scores,
+    labels d: 4 trials labelled 5, 4, 4, 0 give N = 13), to three digits for design-corrected
+    weights (module docstring), not 11.6415 "samples"."""
     n = k.sample_size
+    if n == trials:
+        return f"N = {trials} trials"
     if float(n).is_integer():
-        return f"N = {n:g} samples"
-    return f"N = {n:.3g} samples (weighted to an even design)"
+        return f"{trials} trials (weights summing to N = {n:g})"
+    return f"{trials} trials (weights summing to N = {n:.3g}, weighted to an even design)"
 
 
 def choose_bandwidth(
@@ -315,6 +329,7 @@ def choose_bandwidth(
     if points.shape[0] == 0 or not positive.any():
         return Bandwidth(None, (f"{what}: no sample with a positive weight; the map is zero",))
     k = kde2d(points, weights, grid_size=grid_size, limits=box.limits, exact=True)
+    trials = int(points.shape[0])
     spiky = resolves_single_cells(k, box)
     locations = len(np.unique(points[positive], axis=0))
     steps = f"half a cell step ({box.steps[0]:g} mm, {box.steps[1]:g} deg)"
@@ -328,7 +343,7 @@ def choose_bandwidth(
             exact=True,
         )
         message = (
-            f"{what}: with {_samples(k)} {_describe(k)}, under {steps}, which "
+            f"{what}: with {_samples(k, trials)} {_describe(k)}, under {steps}, which "
             f"would put a spike on each tested set; chosen again with N = {locations} distinct "
             f"set{'' if locations == 1 else 's'} as the sample size: {_describe(redone)}"
         )
@@ -337,22 +352,14 @@ def choose_bandwidth(
         return Bandwidth(
             redone,
             (message,),
-            (
-                f"{what}: the bandwidth is still under {steps}: the map has a spike on each tested "
-                f"set; read the cell maps beside it",
-            ),
+            (spike_warning(what, steps),),
         )
     fallbacks = (
-        (f"{what}: with {_samples(k)} {_describe(k)}",) if k.rule == NORMAL_REFERENCE else ()
-    )
-    notes = (
-        (
-            f"{what}: {_describe(k)} ({_samples(k)}), under {steps}: the map has a spike "
-            f"on each tested set; read the cell maps beside it",
-        )
-        if spiky
+        (f"{what}: with {_samples(k, trials)} {_describe(k)}",)
+        if k.rule == NORMAL_REFERENCE
         else ()
     )
+    notes = (spike_warning(what, steps),) if spiky else ()
     return Bandwidth(k, fallbacks, notes)
 
 

@@ -19,8 +19,12 @@ or writes files.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import hashlib
+import json
+import os
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,6 +35,7 @@ from piflog.analysis.agreement import (
     SIM_INTERVAL_TEXT,
     RealAnalysis,
     analyze_real,
+    real_sets,
 )
 from piflog.analysis.displacement import (
     K_SIGMA,
@@ -49,8 +54,11 @@ from piflog.analysis.maps import (
     INTERVAL,
     METHOD,
     METHOD_TEXT,
+    CellMaps,
     SearchBox,
     SimMaps,
+    cell_maps,
+    clopper_pearson,
     sim_maps,
 )
 from piflog.analysis.peaks import (
@@ -76,6 +84,325 @@ TRACKING_NOTE = (
 )
 
 
+# --------------------------------------------------------------------------- sessions, scenes
+
+
+#: ``extra.format`` of a `piflog learn` session starts with this (``piflog.learn.run``'s
+#: ``LEARN_FORMAT``, ``piflog.learn/1``; not imported: learn sits above analysis).
+LEARN_FORMAT_PREFIX = "piflog.learn/"
+
+
+@dataclass(frozen=True)
+class SessionEntry:
+    """One session of the input (summary.json ``sessions``): its kind (``sim``: a sweep or any
+    other simulated run, ``learn``: a `piflog learn` run, ``real``), the digest of the scene
+    it recorded (None for a real session, or a simulated one that recorded none), its
+    complete trials in the analysis, its seed, and its files."""
+
+    session_id: str
+    kind: str
+    scene_digest: str | None
+    trials: int
+    seed: int | None
+    files: tuple[str, ...]
+
+    @property
+    def simulated(self) -> bool:
+        return self.kind != "real"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "session_id": self.session_id,
+            "kind": self.kind,
+            "scene_digest": self.scene_digest,
+            "trials": self.trials,
+            "seed": self.seed,
+            "files": list(self.files),
+        }
+
+
+def session_kind(session: Mapping[str, Any]) -> str:
+    """``real``, ``learn`` or ``sim`` for a session record."""
+    if session.get("source") == "real":
+        return "real"
+    extra = session.get("extra") or {}
+    fmt = extra.get("format") if isinstance(extra, Mapping) else None
+    return "learn" if str(fmt or "").startswith(LEARN_FORMAT_PREFIX) else "sim"
+
+
+def scene_digest(scene: Mapping[str, Any] | None) -> str | None:
+    """A short digest (12 hex digits of SHA-256 over the canonical JSON) of a recorded scene:
+    equal for equal scenes, whatever the key order; None for no scene."""
+    if not scene:
+        return None
+    text = json.dumps(scene, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested mapping as ``part.key`` -> value."""
+    if not isinstance(value, Mapping):
+        return {prefix: value}
+    out: dict[str, Any] = {}
+    for key, item in value.items():
+        out.update(_flat(item, f"{prefix}.{key}" if prefix else str(key)))
+    return out
+
+
+def scene_differences(a: Mapping[str, Any] | None, b: Mapping[str, Any] | None) -> list[str]:
+    """``part.key: A -> B`` for every value that differs between two recorded scenes, in A's
+    key order (then B's keys A lacks); one entry when one of them recorded no scene."""
+    if not a or not b:
+        return [] if not a and not b else ["one records no scene"]
+    fa, fb = _flat(a), _flat(b)
+    keys = list(fa) + [k for k in fb if k not in fa]
+    missing = "(none)"
+    return [
+        f"{k}: {fa.get(k, missing)!r} -> {fb.get(k, missing)!r}"
+        for k in keys
+        if fa.get(k, missing) != fb.get(k, missing)
+    ]
+
+
+def list_sessions(dataset: Dataset, table: pl.DataFrame) -> list[SessionEntry]:
+    """Every session of ``dataset`` in file order with its trials in ``table``."""
+    files: dict[str, list[str]] = {}
+    records: dict[str, Mapping[str, Any]] = {}
+    for f in dataset.files:
+        session = dataset.index(f).session or {}
+        sid = str(session.get("session_id"))
+        records.setdefault(sid, session)
+        files.setdefault(sid, []).append(str(f))
+    counts = dict(table.group_by("session").len().rows()) if table.height else {}
+    return [
+        SessionEntry(
+            session_id=sid,
+            kind=session_kind(record),
+            scene_digest=scene_digest(record.get("scene")),
+            trials=int(counts.get(sid, 0)),
+            seed=record.get("seed") if isinstance(record.get("seed"), int) else None,
+            files=tuple(files[sid]),
+        )
+        for sid, record in records.items()
+    ]
+
+
+def _where(files: list[str]) -> str:
+    """Where some files are, in few characters: the folder they share (a sweep's shards), else
+    the file; relative to the working directory when below it."""
+    parents = {str(Path(f).parent) for f in files}
+    place = parents.pop() if len(files) > 1 and len(parents) == 1 else files[0]
+    rel = os.path.relpath(place)
+    return place if rel.startswith("..") else rel
+
+
+@dataclass(frozen=True)
+class SceneGroup:
+    """The simulated sessions that recorded one scene."""
+
+    digest: str | None
+    sessions: tuple[SessionEntry, ...]
+    scene: Mapping[str, Any] | None
+
+    @property
+    def trials(self) -> int:
+        return sum(s.trials for s in self.sessions)
+
+    @property
+    def name(self) -> str:
+        return f"scene {self.digest}" if self.digest else "a scene not recorded"
+
+    def text(self) -> str:
+        kinds = sorted({s.kind for s in self.sessions})
+        files = [f for s in self.sessions for f in s.files]
+        sessions = len(self.sessions)
+        return (
+            f"{self.name} ({_where(files)}: {sessions} {'/'.join(kinds)} "
+            f"session{'' if sessions == 1 else 's'}, {self.trials} trials)"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "scene_digest": self.digest,
+            "sessions": [s.session_id for s in self.sessions],
+            "trials": self.trials,
+        }
+
+
+def scene_groups(dataset: Dataset, sessions: list[SessionEntry]) -> list[SceneGroup]:
+    """The simulated sessions grouped by the scene they recorded, in file order (real sessions
+    record no simulator scene and join every group)."""
+    scenes: dict[str, Mapping[str, Any] | None] = {}
+    for f in dataset.files:
+        record = dataset.index(f).session or {}
+        scenes.setdefault(str(record.get("session_id")), record.get("scene"))
+    groups: dict[str | None, list[SessionEntry]] = {}
+    for s in sessions:
+        if s.simulated:
+            groups.setdefault(s.scene_digest, []).append(s)
+    return [
+        SceneGroup(digest, tuple(members), scenes.get(members[0].session_id))
+        for digest, members in groups.items()
+    ]
+
+
+def _differ_text(groups: list[SceneGroup], limit: int = 4) -> str:
+    """What the scenes differ in, against the first: the keys and values, a few of them."""
+    first = groups[0]
+    parts = []
+    for other in groups[1:]:
+        diffs = scene_differences(first.scene, other.scene)
+        shown = "; ".join(diffs[:limit]) + (f"; {len(diffs) - limit} more" if diffs[limit:] else "")
+        parts.append(f"{other.name} differs from {first.name} in {shown or 'nothing listed'}")
+    return ", ".join(parts)
+
+
+class ScenesDiffer(InputError):
+    """Simulated recordings of different scenes were given together: pooling their trials into
+    one map would mix two simulators. ``groups``: the sessions per scene."""
+
+    def __init__(self, groups: list[SceneGroup]) -> None:
+        self.groups = groups
+        super().__init__(
+            f"the simulated recordings hold {len(groups)} different scenes, not pooled into "
+            f"one map: {', '.join(g.text() for g in groups)}; {_differ_text(groups)}"
+        )
+
+
+def pooled_text(groups: list[SceneGroup]) -> str:
+    """What pooling different scenes pooled, in one line."""
+    return (
+        f"pooled {len(groups)} different scenes into one map: "
+        f"{', '.join(g.text() for g in groups)}; {_differ_text(groups)}"
+    )
+
+
+# --------------------------------------------------------------------------- the design
+
+
+#: A map smooths between tested sets on both axes: with fewer sets, or all on one line, the
+#: analysis reports the sets' own counts (and a curve along the line) instead.
+MIN_MAP_SETS = 3
+
+
+@dataclass(frozen=True)
+class Design:
+    """What the tested sets of one source span (summary.json ``design``): ``map`` (sets on
+    both axes: the 2-D maps), ``line`` (one tested x or one tested phi, at least
+    :data:`MIN_MAP_SETS` sets: the curve along the other axis, ``axis``, at ``at`` on the
+    fixed one) or ``sets`` (one or two sets: their counts alone)."""
+
+    kind: str
+    sets: int
+    axis: str | None = None
+    at: float | None = None
+
+    @property
+    def maps(self) -> bool:
+        return self.kind == "map"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "sets": self.sets, "axis": self.axis, "at": self.at}
+
+    def note(self, what: str) -> str | None:
+        """Why there are no maps of ``what``, in one line (None for a map)."""
+        if self.kind == "map":
+            return None
+        if self.kind == "sets":
+            return (
+                f"{what}: {self.sets} tested set{'' if self.sets == 1 else 's'}, so no maps "
+                f"(a map smooths between sets on both axes, which needs at least "
+                f"{MIN_MAP_SETS} sets not on one line); the per-set counts with exact 95 % "
+                f"intervals instead"
+            )
+        fixed, unit = ("x", "mm") if self.axis == "phi_deg" else ("phi", "deg")
+        along = "phi" if self.axis == "phi_deg" else "x"
+        return (
+            f"{what}: {self.sets} sets at one {fixed} ({self.at:g} {unit}), so no 2-D maps; "
+            f"success along {along} per set with exact 95 % intervals instead"
+        )
+
+
+def design_of(frame: pl.DataFrame) -> Design | None:
+    """The design of the trials in ``frame`` (x_mm, phi_deg); None without trials."""
+    if not frame.height:
+        return None
+    sets = frame.select("x_mm", "phi_deg").unique()
+    xs, ps = sets["x_mm"].unique(), sets["phi_deg"].unique()
+    if sets.height < MIN_MAP_SETS:
+        return Design("sets", sets.height)
+    if xs.len() == 1:
+        return Design("line", sets.height, "phi_deg", float(xs[0]))
+    if ps.len() == 1:
+        return Design("line", sets.height, "x_mm", float(ps[0]))
+    return Design("map", sets.height)
+
+
+def tested_sets(cells: CellMaps, axis: str | None = None) -> list[dict[str, Any]]:
+    """The tested cells' own counts (:meth:`CellMaps.at_cell`), x-major, or sorted along
+    ``axis`` (a line's)."""
+    a, b = np.nonzero(cells.trials > 0)
+    rows = [cells.at_cell(int(i), int(j)) for i, j in zip(a, b, strict=True)]
+    if axis is not None:
+        rows.sort(key=lambda r: float(r[axis] or 0.0))
+    return rows
+
+
+@dataclass(frozen=True)
+class Curve:
+    """Success along a line design's axis (``x_mm`` or ``phi_deg``, the other one fixed at
+    ``at``), one source's (``sim`` or ``real``): per tested set in order along the axis, its
+    position, successes, trials, rate and 95 % Clopper-Pearson interval."""
+
+    source: str
+    axis: str
+    at: float
+    position: np.ndarray
+    successes: np.ndarray
+    trials: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @property
+    def rate(self) -> np.ndarray:
+        return np.asarray(self.successes / np.maximum(self.trials, 1))
+
+
+def curves(result: Analysis) -> list[Curve]:
+    """The curves of a line design: the simulated cells along the line, and the labelled real
+    sets when they lie on a line too (on the simulated one, when there is one)."""
+    out: list[Curve] = []
+    sim, real = result.design.get("sim"), result.design.get("real")
+    if result.cells is not None and sim is not None and sim.kind == "line" and sim.axis:
+        rows = tested_sets(result.cells, sim.axis)
+        n = np.array([int(r["trials"] or 0) for r in rows])
+        k = np.array([int(r["successes"] or 0) for r in rows])
+        lo, hi = clopper_pearson(k, n)
+        pos = np.array([float(r[sim.axis] or 0.0) for r in rows])
+        out.append(Curve("sim", sim.axis, float(sim.at or 0.0), pos, k, n, lo, hi))
+    on_sim_line = sim is None or (
+        real is not None and (sim.kind, sim.axis, sim.at) == ("line", real.axis, real.at)
+    )
+    if result.real is not None and real is not None and real.kind == "line" and on_sim_line:
+        sets = real_sets(result.real_trials).sort(real.axis or "phi_deg")
+        n, k = sets["trials"].to_numpy(), sets["successes"].to_numpy()
+        lo, hi = clopper_pearson(k, n)
+        pos = sets[real.axis or "phi_deg"].to_numpy().astype(float)
+        out.append(Curve("real", real.axis or "phi_deg", float(real.at or 0.0), pos, k, n, lo, hi))
+    return out
+
+
+def best_tested(cells: CellMaps) -> Peak | None:
+    """Without a map: the tested set with the highest success rate (ties: the higher lower
+    bound, then more trials), its value its own rate; None without a success."""
+    rows = [r for r in tested_sets(cells) if r["successes"]]
+    if not rows:
+        return None
+    top = max(rows, key=lambda r: (r["success_rate"] or 0.0, r["lower_bound"], r["trials"]))
+    return Peak(1, float(top["x_mm"] or 0.0), float(top["phi_deg"] or 0.0),
+                float(top["success_rate"] or 0.0), top, False)  # fmt: skip
+
+
 @dataclass
 class Analysis:
     """Everything `piflog analyze` computes (``piflog.outputs.analysis`` writes it).
@@ -96,6 +423,16 @@ class Analysis:
     tested: Range | None = None
     forces: ForceAnalysis | None = None  # real trials with a measured force
     undecided: Undecided | None = None  # the trials do not tell the two best peaks apart
+    #: the simulated trials' per-cell counts (also without maps: ``sim`` is None then)
+    cells: CellMaps | None = None
+    sessions: list[SessionEntry] = field(default_factory=list)
+    #: the simulated sessions per recorded scene (one group unless pooled)
+    scenes: list[SceneGroup] = field(default_factory=list)
+    pooled: list[SceneGroup] = field(default_factory=list)  # --pool: the scenes pooled
+    #: what the tested sets span, per source ("sim", "real"): maps, a line, or a few sets
+    design: dict[str, Design | None] = field(default_factory=dict)
+    #: what a reader should know that is no warning: why maps were skipped, what was pooled
+    notes: list[str] = field(default_factory=list)
 
     @property
     def best(self) -> Peak | None:
@@ -135,13 +472,22 @@ def analyze(
     lattice_fallback: bool = True,
     table: pl.DataFrame | None = None,
     on_file: Callable[[str, int], None] | None = None,
+    pool: bool = False,
 ) -> Analysis:
     """Analyse every complete trial of ``dataset`` (``table``: its trial table, if already
     read); ``on_file(file, trials)`` reports the progress of the marker reads;
-    ``lattice_fallback``: see :func:`piflog.analysis.maps.weighted_kde`. Raises
+    ``lattice_fallback``: see :func:`piflog.analysis.maps.weighted_kde`. Simulated sessions
+    of different scenes raise :class:`ScenesDiffer` unless ``pool``. Sets that span no map
+    (:class:`Design`) get their own counts (and the line's curve) instead of the maps. Raises
     :class:`InputError` on input it cannot analyse."""
     table = dataset.trials() if table is None else table
     check_inputs(dataset, table)
+    sessions = list_sessions(dataset, table)
+    groups = scene_groups(dataset, sessions)
+    if len(groups) > 1 and not pool:
+        raise ScenesDiffer(groups)
+    pooled = groups if len(groups) > 1 else []
+    notes = [pooled_text(pooled)] if pooled else []
     warnings = list(dataset.warnings)
     fallbacks: list[str] = []
 
@@ -155,12 +501,21 @@ def analyze(
     if unlabelled:
         warnings.append(f"{unlabelled} real trials without a label d left out of the real maps")
 
+    labelled = real.filter(pl.col("d").is_not_null())
+    design = {"sim": design_of(sim), "real": design_of(labelled)}
+    for source, what in (("sim", "simulated trials"), ("real", "real trials")):
+        d = design[source]
+        note = None if d is None else d.note(what)
+        if note is not None:
+            notes.append(note)
     box = _search_box(dataset, sim, real)
+    sim_design = design["sim"]
     maps = (
         sim_maps(sim, box, grid_size=grid_size, lattice_fallback=lattice_fallback)
-        if sim.height
+        if sim_design is not None and sim_design.maps
         else None
     )
+    cells = maps.cells if maps is not None else (cell_maps(sim, box) if sim.height else None)
     peaks: list[Peak] = []
     tested: Range | None = None
     tie: Undecided | None = None
@@ -174,9 +529,13 @@ def analyze(
         tie = undecided(peaks, maps)
         if tie is not None:
             warnings.append(tie.text())
+    elif cells is not None:
+        tested = range_of_tested_values(cells)
+        top = best_tested(cells)
+        peaks = [] if top is None else [top]
 
     real_result = None
-    if real.filter(pl.col("d").is_not_null()).height:
+    if labelled.height:
         sim_at = None
         if maps is not None:
             product, summed, xs, ys = maps.product, maps.sum, maps.x, maps.y
@@ -184,13 +543,15 @@ def analyze(
                 "product": lambda x, p: bilinear(product, xs, ys, x, p),
                 "sum": lambda x, p: bilinear(summed, xs, ys, x, p),
             }
+        real_design = design["real"]
         real_result = analyze_real(
             real,
             box,
             grid_size=grid_size,
             sim_at=sim_at,
-            sim_cells=None if maps is None else maps.cells,
+            sim_cells=cells,
             lattice_fallback=lattice_fallback,
+            label_maps=real_design is not None and real_design.maps,
         )
         fallbacks.extend(real_result.fallbacks)
         warnings.extend(real_result.notes)
@@ -226,6 +587,12 @@ def analyze(
         tested=tested,
         forces=forces,
         undecided=tie,
+        cells=cells,
+        sessions=sessions,
+        scenes=groups,
+        pooled=pooled,
+        design=design,
+        notes=notes,
     )
 
 
@@ -267,17 +634,17 @@ def _search_box(dataset: Dataset, sim: pl.DataFrame, real: pl.DataFrame) -> Sear
 
 def sim_at_set(result: Analysis, x_mm: float, phi_deg: float) -> dict[str, Any] | None:
     """What the simulated analysis estimates at one set: ``success_map`` (the kernel
-    regression, bilinear at the set; no interval) and ``cell`` (the tested cell nearest to
-    the set, as for the peaks, as :meth:`~piflog.analysis.maps.CellMaps.at_cell` gives it,
-    with its Clopper-Pearson interval). None without simulated trials."""
-    m = result.sim
-    if m is None:
+    regression, bilinear at the set; no interval; None without maps) and ``cell`` (the tested
+    cell nearest to the set, as for the peaks, as :meth:`~piflog.analysis.maps.CellMaps.at_cell`
+    gives it, with its Clopper-Pearson interval). None without simulated trials."""
+    m, cells = result.sim, result.cells
+    if cells is None:
         return None
-    success = m.success.values
     value = None
-    if success is not None:
-        value = float(bilinear(success, m.x, m.y, np.array([x_mm]), np.array([phi_deg]))[0])
-    return {"success_map": value, "cell": m.cells.at_cell(*m.cells.nearest_tested(x_mm, phi_deg))}
+    if m is not None and m.success.values is not None:
+        at = bilinear(m.success.values, m.x, m.y, np.array([x_mm]), np.array([phi_deg]))
+        value = float(at[0])
+    return {"success_map": value, "cell": cells.at_cell(*cells.nearest_tested(x_mm, phi_deg))}
 
 
 # --------------------------------------------------------------------------- summary
@@ -332,15 +699,18 @@ def drawn_maps(result: Analysis) -> dict[str, np.ndarray | None]:
 def cells_table(result: Analysis) -> pl.DataFrame:
     """One row per cell of the search box (x-major): the raw counts, the 95 % Clopper-Pearson
     interval of the success rate, mean force, and the smoothed maps at the cell's centre
-    (bilinear on the fine grid). Empty without simulated trials."""
-    if result.sim is None:
+    (bilinear on the fine grid; null for a design without maps). Empty without simulated
+    trials."""
+    c = result.cells
+    if c is None:
         return pl.DataFrame()
     m = result.sim
-    c = m.cells
     xs = np.repeat(c.box.x_cells, c.box.shape[1])
     ps = np.tile(c.box.phi_cells, c.box.shape[0])
 
     def at(values: np.ndarray | None) -> np.ndarray:
+        if m is None:
+            return np.full(xs.size, np.nan)
         if values is None:
             return np.zeros(xs.size)
         return bilinear(values, m.x, m.y, xs, ps)
@@ -360,11 +730,14 @@ def cells_table(result: Analysis) -> pl.DataFrame:
             "force_trials": c.force_trials.ravel(),
             "mean_force_n": finite_or_null(c.mean_force_n),
             "over_limit": c.over_limit.ravel(),
-            "success_map": at(m.success.values),
-            "force_score_map": at(m.force.values),
-            "product": at(m.product),
+            "success_map": finite_or_null(at(None if m is None else m.success.values)),
+            "force_score_map": finite_or_null(at(None if m is None else m.force.values)),
+            "product": finite_or_null(at(None if m is None else m.product)),
         },
-        schema_overrides={"success_rate": pl.Float64, "mean_force_n": pl.Float64},
+        schema_overrides=dict.fromkeys(
+            ("success_rate", "mean_force_n", "success_map", "force_score_map", "product"),
+            pl.Float64,
+        ),
     )
 
 
@@ -382,6 +755,7 @@ def beside_sim_entries(result: Analysis) -> list[dict[str, Any]]:
             "successes": row["successes"],
             "lower_bound": row["lower_bound"],
             "upper_bound": row["upper_bound"],
+            "mean_d": _num(row["mean_d"]),
             "sim_success": _num(row["sim_success"]),
             "sim_lower": _num(row["sim_lower"]),
             "sim_upper": _num(row["sim_upper"]),
@@ -396,7 +770,7 @@ def summary(result: Analysis, *, learn: dict[str, Any] | None = None) -> dict[st
     ``learn``: the ``learn`` part, learn's certificate beside this analysis (composed above
     analysis, which does not read piflog.learn's files: ``piflog.outputs.analysis``)."""
     sim, real = result.sim_trials, result.real_trials
-    cells = result.sim.cells if result.sim is not None else None
+    cells = result.cells
     best = result.best
     every = kdes(result)
     real_sets: list[dict[str, Any]] = []
@@ -438,9 +812,17 @@ def summary(result: Analysis, *, learn: dict[str, Any] | None = None) -> dict[st
         }
     (x0, x1), (p0, p1) = result.box.limits
     real_kdes = result.real.kdes if result.real is not None else {}
+    sim_design = result.design.get("sim")
     return {
         "piflog_version": piflog.__version__,
         "inputs": result.inputs,
+        "sessions": [s.to_dict() for s in result.sessions],
+        "pooled": [g.to_dict() for g in result.pooled] or None,
+        "design": {k: None if d is None else d.to_dict() for k, d in design_parts(result).items()},
+        "sets": []
+        if cells is None or sim_design is None or sim_design.maps
+        else tested_sets(cells, sim_design.axis),
+        "notes": list(result.notes),
         "method": {
             "success": METHOD if result.sim is not None else None,
             "force_score": METHOD if result.sim is not None else None,
@@ -506,6 +888,11 @@ def summary(result: Analysis, *, learn: dict[str, Any] | None = None) -> dict[st
         "fallbacks": list(result.fallbacks),
         "warnings": list(result.warnings),
     }
+
+
+def design_parts(result: Analysis) -> dict[str, Design | None]:
+    """The design of the simulated and of the labelled real trials (None: no such trials)."""
+    return {"sim": result.design.get("sim"), "real": result.design.get("real")}
 
 
 def forces_summary(forces: ForceAnalysis | None) -> dict[str, Any] | None:

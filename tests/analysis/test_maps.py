@@ -149,7 +149,8 @@ def test_few_successes_on_a_lattice_fall_back_to_distinct_sets() -> None:
     assert maps.success.numerator.bandwidth == kde.bandwidth  # the map uses that bandwidth
     (message,) = [f for f in maps.fallbacks if f.startswith("success map")]
     wins = int(table["success"].sum())
-    assert f"with N = {wins} samples the diffusion fixed point gave" in message
+    trials = table.height  # counted in trials, then the weights' sum (the successes)
+    assert f"with {trials} trials (weights summing to N = {wins}) the diffusion fixed" in message
     assert "chosen again with N = 8 distinct sets" in message
     assert not any(w.startswith("success map") for w in maps.warnings)
 
@@ -172,7 +173,10 @@ def test_an_uneven_design_names_its_weighted_sample_size_in_three_digits() -> No
     assert not weighted.is_integer()
     maps = sim_maps(table, box, grid_size=128)
     (message,) = [f for f in maps.fallbacks if f.startswith("success map")]
-    assert f"with N = {weighted:.3g} samples (weighted to an even design) the diffusion" in message
+    assert (
+        f"with {table.height} trials (weights summing to N = {weighted:.3g}, weighted to an "
+        "even design) the diffusion" in message
+    )
 
 
 def test_real_sets_and_agreement() -> None:

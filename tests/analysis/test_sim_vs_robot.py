@@ -35,7 +35,7 @@ PLAN = [(5.0, 4.0, (5, 5, 3, 0)), (-20.0, 20.0, (5, 2, 4, 5)), (3.5, 5.0, (5,))]
 BLIND_PLAN = [(5.0, 4.0, (0, 1, 0, 0))]  # blind: the robot fails where the simulator succeeds
 FRAMES_PER_TRIAL = 2
 FIELDS = ["x_mm", "phi_deg", "blind", "trials", "successes", "lower_bound", "upper_bound",
-          "sim_success", "sim_lower", "sim_upper", "disagree"]  # fmt: skip
+          "mean_d", "sim_success", "sim_lower", "sim_upper", "disagree"]  # fmt: skip
 
 
 def exact_interval(successes: int, trials: int) -> tuple[float, float]:
@@ -168,8 +168,8 @@ def test_cli_prints_the_table_and_writes_it_to_summary_and_rrd(
     chunks = rrd_chunks(out / "analysis.rrd")
     (table,) = column(chunks, "/real/sim_vs_robot", "TextDocument:text")
     table = table[0] if isinstance(table, list) else table
-    assert "| -20 | 20 | no | 4/4 | 0.40-1.00 | 0.00 | 0.00-0.31 | **disagree** |" in table
-    assert "| 5 | 4 | no | 3/4 | 0.19-0.99 | 1.00 | 0.69-1.00 |  |" in table
+    assert "| -20 | 20 | no | 4/4 | 0.40-1.00 | 4.0 | 0.00 | 0.00-0.31 | **disagree** |" in table
+    assert "| 5 | 4 | no | 3/4 | 0.19-0.99 | 3.2 | 1.00 | 0.69-1.00 |  |" in table
     assert "differ at 2 sets" in table
     assert "simulator and robot per set" in view_names(out / "analysis.rrd")
 
