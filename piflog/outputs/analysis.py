@@ -24,6 +24,7 @@ import json
 import os
 import shutil
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +36,23 @@ from piflog.errors import InputError
 from piflog.outputs.figures import write_images
 from piflog.recording.channels import json_schema
 from piflog.recording.reader import TRIAL_SCHEMA
-from piflog.viz.analysis import APPLICATION_ID, PATHS, displacement_tabs, log_analysis
+from piflog.viz.analysis import (
+    APPLICATION_ID,
+    PATHS,
+    displacement_tabs,
+    has_curve,
+    log_analysis,
+)
 from piflog.viz.blueprints import analysis_blueprint
+
+
+def run_name(paths: list[str] | list[Path] | list[str | Path]) -> str:
+    """A run's name for titles, from the paths it was given as: a folder's or a file's name
+    (``sweep``, ``real-1``), a few of them joined, or the first and how many more."""
+    names = [Path(p).name.removesuffix(".mcap") or str(p) for p in paths]
+    if len(names) <= 2:
+        return " + ".join(names)
+    return f"{names[0]} + {len(names) - 1} more"
 
 
 def default_outdir(paths: list[str | Path]) -> Path:
@@ -47,8 +63,9 @@ def default_outdir(paths: list[str | Path]) -> Path:
     return first.with_name(first.stem + ".analysis")
 
 
-def check_outdir(outdir: Path) -> None:
-    """An existing OUTDIR may only be an earlier analysis (or empty): never a user's folder."""
+def check_outdir(outdir: Path, *, marker: str = "summary.json", what: str = "analysis") -> None:
+    """An existing OUTDIR may only be an earlier piflog ``what`` (its ``marker`` file written
+    by piflog) or empty: never a user's folder."""
     if not outdir.exists():
         if not outdir.parent.is_dir():
             raise InputError(f"{outdir}: folder {outdir.parent} does not exist")
@@ -58,20 +75,52 @@ def check_outdir(outdir: Path) -> None:
     entries = list(outdir.iterdir())
     if not entries:
         return
-    if _earlier_summary(outdir) is None:
+    if _earlier_summary(outdir, marker) is None:
         raise InputError(
-            f"{outdir}: exists and is not a piflog analysis folder (no summary.json of "
+            f"{outdir}: exists and is not a piflog {what} folder (no {marker} of "
             f"piflog); choose another -o OUTDIR"
         )
 
 
-def _earlier_summary(outdir: Path) -> dict[str, Any] | None:
-    """The summary.json of an earlier piflog analysis in ``outdir``, else None."""
+def _earlier_summary(outdir: Path, marker: str = "summary.json") -> dict[str, Any] | None:
+    """The ``marker`` JSON (summary.json) of an earlier piflog output in ``outdir``, else
+    None."""
     try:
-        data = json.loads((outdir / "summary.json").read_text("utf-8"))
+        data = json.loads((outdir / marker).read_text("utf-8"))
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) and "piflog_version" in data else None
+
+
+def replace_folder(
+    outdir: Path,
+    fill: Callable[[Path], dict[str, Path]],
+    *,
+    marker: str = "summary.json",
+    what: str = "analysis",
+) -> dict[str, Path]:
+    """``fill(tmp)`` writes every file into a temporary folder beside ``outdir``, which then
+    takes the place of ``outdir`` as a whole (:func:`check_outdir` first). On any failure
+    nothing is left behind and an earlier ``outdir`` is untouched. Returns file name -> path
+    in ``outdir``."""
+    outdir = Path(outdir)
+    check_outdir(outdir, marker=marker, what=what)
+    parent = outdir.parent
+    tmp = parent / f".{outdir.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        files = fill(tmp)
+        old = None
+        if outdir.exists():
+            old = parent / f".{outdir.name}.old-{uuid.uuid4().hex[:8]}"
+            os.replace(outdir, old)
+        os.replace(tmp, outdir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {key: outdir / path.name for key, path in files.items()}
 
 
 def earlier_inputs(outdir: Path, inputs: list[str]) -> list[str] | None:
@@ -161,18 +210,20 @@ def learn_beside_analysis(result: Analysis, path: Path) -> tuple[dict[str, Any] 
 
 
 def write_outputs(
-    result: Analysis, outdir: Path, *, learn: dict[str, Any] | None = None
+    result: Analysis,
+    outdir: Path,
+    *,
+    learn: dict[str, Any] | None = None,
+    name: str = "",
+    auto_scale: bool = False,
 ) -> dict[str, Path]:
     """Write every file of the analysis folder into a temporary folder beside ``outdir``, then
     put it in place of ``outdir`` as a whole (``learn``: summary.json's ``learn`` part,
-    :func:`learn_beside_analysis`). On any failure nothing is left behind and an earlier
-    ``outdir`` is untouched. Returns file name -> path."""
-    outdir = Path(outdir)
-    check_outdir(outdir)
-    parent = outdir.parent
-    tmp = parent / f".{outdir.name}.tmp-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
+    :func:`learn_beside_analysis`; ``name``: the run's, in the images' titles; ``auto_scale``:
+    each image and map its own colour range instead of the fixed ones). On any failure nothing
+    is left behind and an earlier ``outdir`` is untouched. Returns file name -> path."""
+
+    def fill(tmp: Path) -> dict[str, Path]:
         data = summary(result, learn=learn)
         validate_summary(data)
         files = {
@@ -198,36 +249,31 @@ def write_outputs(
             result.forces.sets.write_parquet(files["forces_sets"])
             files["forces_trials"] = tmp / "forces_trials.parquet"
             result.forces.trials.write_parquet(files["forces_trials"])
-        write_rrd(result, files["rrd"], summary=data)
-        for name, path in write_images(result, tmp).items():
-            files[name] = path
-        old = None
-        if outdir.exists():
-            old = parent / f".{outdir.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(outdir, old)
-        os.replace(tmp, outdir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return {name: outdir / path.name for name, path in files.items()}
+        write_rrd(result, files["rrd"], summary=data, auto_scale=auto_scale)
+        files.update(write_images(result, tmp, name=name, auto_scale=auto_scale))
+        return files
+
+    return replace_folder(Path(outdir), fill)
 
 
-def write_rrd(result: Analysis, path: Path, *, summary: dict[str, Any]) -> None:
+def write_rrd(
+    result: Analysis, path: Path, *, summary: dict[str, Any], auto_scale: bool = False
+) -> None:
     """Write the analysis recording (:func:`~piflog.viz.analysis.log_analysis`) with its
     blueprint to ``path``."""
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
     blueprint = analysis_blueprint(
         PATHS,
         has_sim=result.sim is not None,
+        curve=has_curve(result),
+        sets=bool(summary.get("sets")),
         forces=result.forces is not None,
         real_kdes=list(result.real.kdes) if result.real is not None else [],
         displacement_sets=displacement_tabs(result),
         sim_vs_robot=result.real is not None,
     )
     rec.save(path, default_blueprint=blueprint)
-    log_analysis(rec, result, summary)
+    log_analysis(rec, result, summary, auto_scale=auto_scale)
     rec.flush()
     rec.disconnect()
 

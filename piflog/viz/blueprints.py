@@ -14,7 +14,7 @@ from typing import Literal
 
 import rerun.blueprint as rrb
 
-from piflog.viz.analysis import AnalysisPaths
+from piflog.viz.analysis import COMPARED_MAP_TITLES, AnalysisPaths, ComparePaths
 from piflog.viz.trial import TRIALS_ROOT, TrialPaths
 
 # =========================================================================== piflog view
@@ -240,6 +240,11 @@ def analysis_map_view(origin: str, name: str) -> rrb.Spatial2DView:
     return rrb.Spatial2DView(origin=origin, name=name)
 
 
+def curve_view(origin: str, name: str) -> rrb.Spatial2DView:
+    """Success along a line (x: the position, up: the rate; points labelled with counts)."""
+    return rrb.Spatial2DView(origin=origin, name=name)
+
+
 def analysis_blueprint(
     paths: AnalysisPaths,
     *,
@@ -248,14 +253,26 @@ def analysis_blueprint(
     displacement_sets: Sequence[str] = (),
     forces: bool = False,
     sim_vs_robot: bool = False,
+    curve: bool = False,
+    sets: bool = False,
 ) -> rrb.Blueprint:
     """The blueprint `piflog analyze` writes: tabs for the simulated maps (cell maps, KDEs,
-    product and sum with the peaks), the real-label KDEs, the simulator and the robot per real
-    set (a table, ``sim_vs_robot``), the measured forces (real and
+    product and sum with the peaks), or for a design without maps the per-set counts
+    (``sets``) and a line's curve (``curve``), the real-label KDEs, the simulator and the robot
+    per real set (a table, ``sim_vs_robot``), the measured forces (real and
     simulated force maps, M3 displacement against the measured force), the crate displacement
     (every trial, then one tab per listed set, the per-set peak histograms and per-cell
     peaks), the summary."""
     tabs: list[rrb.Container | rrb.View] = []
+    if curve or sets:
+        tabs.append(
+            rrb.Horizontal(
+                *([curve_view(paths.curve, "success per set along the line")] if curve else []),
+                *([rrb.TextDocumentView(origin=paths.sets, name="per set")] if sets else []),
+                rrb.TextDocumentView(origin=paths.summary, name="summary"),
+                name="per set",
+            )
+        )
     if has_sim:
         tabs.append(
             rrb.Horizontal(
@@ -331,4 +348,50 @@ def analysis_blueprint(
         rrb.TimePanel(timeline="trial_time", state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+# =========================================================================== piflog compare
+
+
+def compare_blueprint(
+    paths: ComparePaths,
+    names: tuple[str, str],
+    *,
+    maps: Sequence[str] = (),
+    single: str | None = None,
+    curve: bool = False,
+) -> rrb.Blueprint:
+    """The blueprint `piflog compare` writes: a tab per compared map with run A, run B and
+    their difference side by side (one colour scale for A and B, a diverging one for B - A),
+    or, when only one run has maps (``single``: its side), that run's success map with the
+    other run's sets; the curves of line designs; the per-set table; the summary."""
+    tabs: list[rrb.Container | rrb.View] = []
+    for name in maps:
+        title = COMPARED_MAP_TITLES[name][0]
+        tabs.append(
+            rrb.Horizontal(
+                analysis_map_view(paths.map("a", name), f"A: {names[0]} · {title}"),
+                analysis_map_view(paths.map("b", name), f"B: {names[1]} · {title}"),
+                analysis_map_view(paths.map("difference", name), f"B - A · {title}"),
+                name=title.split(" (")[0],
+            )
+        )
+    if single is not None:
+        run = names[0] if single == "a" else names[1]
+        other = names[1] if single == "a" else names[0]
+        tabs.append(
+            analysis_map_view(
+                paths.map(single, "success"), f"{run} · success map, {other}'s sets over it"
+            )
+        )
+    if curve:
+        tabs.append(curve_view(paths.curve, "success per set along the line (A and B)"))
+    tabs.append(rrb.TextDocumentView(origin=paths.sets, name="per set"))
+    tabs.append(rrb.TextDocumentView(origin=paths.summary, name="summary"))
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
     )
