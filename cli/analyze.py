@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import json
+import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -11,7 +13,9 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from .common import console, err_console, progress, spawn_option, spawn_viewer, warn
+from piflog.errors import InputError
+
+from .common import console, err_console, plural, progress, spawn_option, spawn_viewer, warn
 
 if TYPE_CHECKING:
     from piflog.analysis.run import Analysis
@@ -57,6 +61,36 @@ def command(
             "of redoing it with N = the number of distinct sets.",
         ),
     ] = False,
+    pool: Annotated[
+        bool,
+        typer.Option(
+            "--pool",
+            help="Pool simulated recordings of different scenes into one map (refused "
+            "without it; piflog compare A B sets two runs side by side instead).",
+        ),
+    ] = False,
+    auto_scale: Annotated[
+        bool,
+        typer.Option(
+            "--auto-scale",
+            help="Colour each map over its own range instead of the fixed scales (success "
+            "0-1, force 0-150 N, combined 0-1) that make images comparable.",
+        ),
+    ] = False,
+    as_json: Annotated[
+        bool,
+        typer.Option(
+            "--json",
+            help="Print the numbers of the tables (sessions, best set and peaks, per-set "
+            "counts, real sets) as one JSON document on stdout instead of the tables.",
+        ),
+    ] = False,
+    verbose: Annotated[
+        bool,
+        typer.Option(
+            "-v", "--verbose", help="Also print how each map's bandwidth was chosen (details)."
+        ),
+    ] = False,
 ) -> None:
     """Rebuild the paper's maps from logs and show them in Rerun.
 
@@ -79,6 +113,12 @@ def command(
     measured force map beside the simulated one, their Spearman agreement
     per set, and M3 displacement against the measured force per trial.
 
+    Sets that span no map get their own counts instead: one or two tested
+    sets (a re-test) their successes with exact 95 % intervals, one tested x
+    or phi the success curve along the other axis. Simulated recordings of
+    different scenes are refused unless --pool (piflog compare sets two runs
+    side by side).
+
     Writes analysis.rrd (with its layout), summary.json, trials.parquet,
     cells.parquet (per cell), displacement.parquet (per trial),
     displacement_sets.parquet (per set), forces_sets.parquet and
@@ -88,21 +128,22 @@ def command(
     # imported here, not at start-up: every other piflog command loads this module too
     import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
 
-    from piflog.analysis.run import analyze
+    from piflog.analysis.run import ScenesDiffer, analyze, summary
     from piflog.outputs.analysis import (
         check_outdir,
         default_outdir,
         earlier_inputs,
         find_learn_result,
         learn_beside_analysis,
+        run_name,
         write_outputs,
     )
     from piflog.recording.reader import open_dataset
 
     start = time.perf_counter()
+    seen: set[str] = set()  # each warning once, however many parts report it
     dataset = open_dataset(paths)
-    warn(dataset.warnings)
-    printed = len(dataset.warnings)
+    warn(dataset.warnings, seen)
     target = outdir if outdir is not None else default_outdir(list(paths))
     check_outdir(target)  # before the work: refuse a folder that is not an earlier analysis
     table = dataset.trials()
@@ -119,45 +160,96 @@ def command(
             if bar is not None and task is not None:
                 bar.advance(task, trials)
 
-        result = analyze(
-            dataset,
-            grid_size=grid_size,
-            displacement=not no_displacement,
-            lattice_fallback=not no_lattice_fallback,
-            table=table,
-            on_file=on_file,
-        )
-    warn(dataset.warnings[printed:])  # damage met while reading the marker poses
-    warn(result.fallbacks)
-    warn(result.warnings)
-    warn([h for h in (widen_hint(result), retest_hint(result)) if h])
+        try:
+            result = analyze(
+                dataset,
+                grid_size=grid_size,
+                displacement=not no_displacement,
+                lattice_fallback=not no_lattice_fallback,
+                table=table,
+                on_file=on_file,
+                pool=pool,
+            )
+        except ScenesDiffer as exc:
+            raise InputError(f"{exc}; {SCENES_HINT}") from None
+    warn(dataset.warnings, seen)  # damage met while reading the marker poses
+    warn(result.warnings, seen)
+    if verbose:
+        warn(result.fallbacks, seen, kind="detail")
+    warn([h for h in (widen_hint(result), retest_hint(result)) if h], seen)
     learn_file, problems = find_learn_result(result.inputs)
     learn = None
     if learn_file is not None:
         learn, more = learn_beside_analysis(result, learn_file)
         problems += more
-    warn(problems)
+    warn(problems, seen)
     replaced = earlier_inputs(target, result.inputs)
-    files = write_outputs(result, target, learn=learn)
+    files = write_outputs(
+        result, target, learn=learn, name=run_name(list(paths)), auto_scale=auto_scale
+    )
     if replaced is not None:
         warn(
             [
                 f"{target}: replaced the earlier analysis there, made from other inputs "
                 f"({_files_text(replaced)}; now {_files_text(result.inputs)}); "
                 "give -o OUTDIR to keep both"
-            ]
+            ],
+            seen,
         )
-    _print_peaks(result)
-    _print_sim_vs_robot(result)
-    _print_learn(result, learn)
-    console.print(
-        f"wrote {target}/ ({', '.join(sorted(p.name for p in files.values()))}) "
-        f"in {time.perf_counter() - start:.1f} s",
-        markup=False,
-        soft_wrap=True,
-    )
+    if as_json:
+        data = json_report(summary(result, learn=learn), target, files)
+        sys.stdout.write(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    else:
+        for note in result.notes:
+            console.print(note, markup=False, soft_wrap=True)
+        _print_sets(result)
+        _print_peaks(result)
+        _print_sim_vs_robot(result)
+        _print_learn(result, learn)
+        console.print(
+            f"wrote {target}/ ({', '.join(sorted(p.name for p in files.values()))}) "
+            f"in {time.perf_counter() - start:.1f} s",
+            markup=False,
+            soft_wrap=True,
+        )
     if spawn:
         spawn_viewer(files["rrd"])
+
+
+#: What the command adds to the library's refusal of different scenes: the options.
+SCENES_HINT = (
+    "analyze each scene's recordings alone, or give --pool to pool them anyway, or set two "
+    "runs side by side with piflog compare A B"
+)
+
+#: The keys of summary.json that ``--json`` prints (the numbers of the tables), with
+#: ``outdir`` and ``files``.
+JSON_KEYS = (
+    "inputs",
+    "sessions",
+    "pooled",
+    "design",
+    "notes",
+    "best",
+    "peaks",
+    "undecided",
+    "sets",
+    "real",
+    "agreement",
+    "learn",
+    "counts",
+    "warnings",
+)
+
+
+def json_report(data: dict[str, Any], outdir: Path, files: dict[str, Path]) -> dict[str, Any]:
+    """``--json``: the table's numbers from summary.json, where they were written, and the
+    files."""
+    return {
+        "outdir": str(outdir),
+        "files": sorted(p.name for p in files.values()),
+        **{key: data[key] for key in JSON_KEYS},
+    }
 
 
 def _files_text(paths: list[str]) -> str:
@@ -192,16 +284,50 @@ def widen_hint(result: Analysis) -> str | None:
 
 def retest_hint(result: Analysis) -> str | None:
     """How to tell the two best peaks apart when the trials do not: re-test the nearest cells
-    of both with more repetitions, or let ``piflog learn`` spend the trials; None otherwise."""
+    of both with more repetitions, or (unless the trials are a learn run's already) let
+    ``piflog learn`` spend the trials; None otherwise."""
     if result.undecided is None:  # there is one only with two peaks
         return None
     cells = [p.cell for p in result.peaks[:2]]
     xs = "|".join(f"{v:g}" for v in sorted({c["x_mm"] for c in cells}))
     phis = "|".join(f"{v:g}" for v in sorted({c["phi_deg"] for c in cells}))
-    return (
+    hint = (
         "to tell them apart, re-test both with more repetitions and analyze the recordings "
-        f"together, e.g. piflog record sim --grid 'x={xs},phi={phis}' --reps 100 -o DIR, or "
-        "let piflog learn spend the trials where the decision is made"
+        f"together, e.g. piflog record sim --grid 'x={xs},phi={phis}' --reps 100 -o DIR"
+    )
+    if any(s.kind == "learn" for s in result.sessions):  # learn spent these trials already
+        return hint
+    return f"{hint}, or let piflog learn spend the trials where the decision is made"
+
+
+def _print_sets(result: Analysis) -> None:
+    """A design without maps: each tested simulated set's own counts (a line's in order along
+    it), with the exact interval and the mean force."""
+    if result.sim is not None or result.cells is None:
+        return
+    sim_design = result.design.get("sim")
+    from piflog.analysis.run import tested_sets
+
+    rows = tested_sets(result.cells, None if sim_design is None else sim_design.axis)
+    table = Table(title="simulated trials per set (exact 95 % CI)")
+    for name in ("x [mm]", "phi [°]", "wins", "rate", "95 % CI", "F [N]"):
+        table.add_column(escape(name), justify="right", no_wrap=True)
+    for c in rows:
+        force = c["mean_force_n"]
+        table.add_row(
+            f"{c['x_mm']:g}",
+            f"{c['phi_deg']:g}",
+            f"{c['successes']}/{c['trials']}",
+            f"{c['success_rate']:.2f}",
+            f"{c['lower_bound']:.2f}-{c['upper_bound']:.2f}",
+            "-" if force is None else f"{force:.0f}",
+        )
+    console.print(table)
+    console.print(
+        "F: mean max contact force. The intervals are each set's own (not adjusted for "
+        "comparing several)",
+        markup=False,
+        soft_wrap=True,
     )
 
 
@@ -209,8 +335,14 @@ def _print_peaks(result: Analysis) -> None:
     from piflog.analysis.agreement import correlation_text
     from piflog.analysis.maps import counts_text
 
+    if result.sim is None:  # no maps: the per-set counts (_print_sets) or real trials alone
+        if result.cells is not None and not result.peaks:
+            console.print("no simulated trial succeeded")
+        _print_forces(result)
+        return
     if not result.peaks:
-        console.print("no best set: no simulated trial succeeded (or none was given)")
+        console.print("no best set: no simulated trial succeeded")
+        _print_forces(result)
         return
     table = Table(title="best set and peaks of the combined (product) map")
     columns = ("rank", "x [mm]", "phi [°]", "value", "cell", "wins", "95 % CI", "F [N]")
@@ -237,8 +369,10 @@ def _print_peaks(result: Analysis) -> None:
         markup=False,
         soft_wrap=True,
     )
-    if result.real is not None and result.real.agreement:
-        entry = result.real.agreement["all"]
+    agreement = None if result.real is None or not result.real.agreement else result.real.agreement
+    entry = None if agreement is None else agreement["all"]
+    # a correlation of fewer than 3 sets says nothing: the per-set table says it all
+    if entry is not None and entry["n_sets"] >= 3:
         console.print(
             f"sim vs real (product map vs mean d per set): Spearman {correlation_text(entry)}",
             markup=False,
@@ -267,33 +401,56 @@ def _print_forces(result: Analysis) -> None:
 
 
 def _print_sim_vs_robot(result: Analysis) -> None:
-    """The robot's counts beside the simulator's per real set, ``!`` where the two 95 %
-    intervals do not overlap (the one-character mark keeps the table within 80 columns), and
-    one line naming those sets."""
+    """The real trials per set: the robot's counts, interval and mean label d, beside the
+    simulator's (when there are simulated trials), ``!`` where the two 95 % intervals do not
+    overlap (the one-character mark keeps the table within 80 columns), and one line naming
+    those sets."""
     from piflog.viz.analysis import disagreement_text
 
     if result.real is None:
         return
     rows = list(result.real.beside_sim.iter_rows(named=True))
-    table = Table(title="simulator and robot per set (95 % Clopper-Pearson intervals)")
-    for name in ("x [mm]", "phi [°]", "blind", "robot", "robot CI", "sim cell", "sim CI", ""):
+    with_sim = result.cells is not None
+    trials = sum(int(r["trials"]) for r in rows)
+    title = (
+        "simulator and robot per set" if with_sim else "real trials per set"
+    ) + " (95 % Clopper-Pearson intervals)"
+    table = Table(title=title)
+    names = ["x", "phi", "blind", "robot", "robot CI", "mean d"]
+    names += ["sim", "sim CI", ""] if with_sim else []
+    for name in names:
         table.add_column(escape(name), justify="right", no_wrap=True)
     nearby = False
     for row in rows:
         has_sim = row["sim_trials"] is not None
         own = bool(row["at_cell"])
         nearby = nearby or (has_sim and not own)
-        table.add_row(
+        cells = [
             f"{row['x_mm']:g}",
             f"{row['phi_deg']:g}",
             "yes" if row["blind"] else "no",
             f"{row['successes']}/{row['trials']}",
             f"{row['lower_bound']:.2f}-{row['upper_bound']:.2f}",
-            f"{row['sim_successes']}/{row['sim_trials']}{'' if own else '*'}" if has_sim else "-",
-            f"{row['sim_lower']:.2f}-{row['sim_upper']:.2f}" if has_sim else "-",
-            "!" if row["disagree"] else "",
-        )
+            "-" if row["mean_d"] is None else f"{row['mean_d']:.1f}",
+        ]
+        if with_sim:
+            cells += [
+                f"{row['sim_successes']}/{row['sim_trials']}{'' if own else '*'}"
+                if has_sim
+                else "-",
+                f"{row['sim_lower']:.2f}-{row['sim_upper']:.2f}" if has_sim else "-",
+                "!" if row["disagree"] else "",
+            ]
+        table.add_row(*cells)
     console.print(table)
+    console.print(
+        f"x [mm], phi [deg]; robot: successes (d 2..5) / labelled trials, "
+        f"{plural(trials, 'trial')} in {plural(len(rows), 'set')}; mean d: of the labels (0 "
+        "fell, 1 failure, 2..5 success)"
+        + ("; sim: the simulated cell's successes / trials" if with_sim else ""),
+        markup=False,
+        soft_wrap=True,
+    )
     if nearby:
         console.print(
             "*: the set is no simulated cell; the nearest tested cell's counts (the warnings "

@@ -34,16 +34,24 @@ console = Console(highlight=False)
 err_console = Console(stderr=True, highlight=False)
 
 
-def warn(messages: Iterable[str]) -> None:
-    """Print library warnings on stderr, one line each; a recording that was not closed gets
-    the command that repairs it."""
+def warn(messages: Iterable[str], seen: set[str] | None = None, *, kind: str = "warning") -> None:
+    """Print library warnings on stderr, one line each and each once: a message repeated in
+    ``messages`` is printed once, and with ``seen`` (a set the command keeps across calls,
+    filled here) one printed before is not printed again. A recording that was not closed
+    gets the command that repairs it. ``kind``: the word after ``piflog:`` (``detail`` for
+    what only ``-v`` shows)."""
     # imported here: every command loads this module, and the reader loads polars and mcap
     from piflog.recording.reader import NotClosed
 
+    printed: set[str] = set() if seen is None else seen
     for message in messages:
+        text = " ".join(str(message).split())  # one line, whatever the message holds
+        if text in printed:
+            continue
+        printed.add(text)
         if isinstance(message, NotClosed):
-            message = f"{message} (piflog doctor --recover repairs it)"
-        err_console.print(f"piflog: warning: {message}", markup=False, soft_wrap=True)
+            text = f"{text} (piflog doctor --recover repairs it)"
+        err_console.print(f"piflog: {kind}: {text}", markup=False, soft_wrap=True)
 
 
 #: Without a terminal (a log file, ``| tee``), a progress bar is one line every this many seconds.

@@ -27,6 +27,7 @@ COMMANDS: dict[str, str | dict[str, str]] = {
     "verify": "piflog.cli.verify",
     "fit": "piflog.cli.fit",
     "analyze": "piflog.cli.analyze",
+    "compare": "piflog.cli.compare",
     "view": "piflog.cli.view",
     "info": "piflog.cli.info",
     "doctor": "piflog.cli.doctor",

@@ -8,6 +8,7 @@ for a failed trial, SMALL_MM / SMALL_DEG for a successful one, at 60 % of the tr
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -55,11 +56,16 @@ def write_sim_sweep(
     poses_per_trial: int = 21,
     other_frames: bool = False,
     start_ns: int = 1_700_000_000_000_000_000,
+    scene: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+    rate: float = 1.0,
 ) -> int:
     """A simulated sweep: per cell, round(reps * p) successes; force falls where success is
     likely. Ground-truth M3 poses on /world/tf, with ``other_frames`` also the simulator's
     other bodies in each message (crate, hole, bottle, gripper, M1, M2), as piflog.sim logs
-    them. Returns the number of trials."""
+    them. ``scene`` and ``extra``: the session record's (a scene as ``SceneConfig.to_dict()``
+    records it; ``extra.format`` as a learn run's); ``rate`` scales every cell's success
+    probability (a second run that succeeds less). Returns the number of trials."""
     others = (
         {
             name: Pose((0.1 * i, 0.2, 0.7), (0.0, 0.0, 0.0, 1.0))
@@ -72,9 +78,12 @@ def write_sim_sweep(
     )
     rng = np.random.default_rng(seed)
     count = 0
-    with Recorder(path, SessionInfo(source="sim", seed=seed, grid=grid, reps=reps)) as rec:
+    info = SessionInfo(
+        source="sim", seed=seed, grid=grid, reps=reps, scene=scene, extra=extra or {}
+    )
+    with Recorder(path, info) as rec:
         for cell in grid.cells():
-            p = float(success_probability(cell.x_mm, cell.phi_deg))
+            p = rate * float(success_probability(cell.x_mm, cell.phi_deg))
             wins = round(reps * p)
             for rep in range(1, reps + 1):
                 t0 = start_ns + count * TRIAL_NS

@@ -170,7 +170,12 @@ def test_a_chain_of_fallbacks_is_one_consistent_message() -> None:
     table = table.with_columns(two.alias("success"))
     maps = sim_maps(table, SearchBox.from_values(table["x_mm"], table["phi_deg"]))
     (message,) = [f for f in maps.fallbacks if f.startswith("success map")]
-    assert message.startswith("success map: with N = 10 samples the diffusion fixed point gave")
+    # the sample size counted in trials first, then the weights' sum the fixed point used
+    trials = table.height
+    assert message.startswith(
+        f"success map: with {trials} trials (weights summing to N = 10) the diffusion fixed "
+        "point gave"
+    )
     assert "chosen again with N = 2 distinct sets" in message
     assert message.endswith(
         "the diffusion fixed point had no solution, so the normal-reference (Scott) rule gave "
@@ -248,13 +253,18 @@ def test_two_peaks_the_trials_do_not_tell_apart_are_said_to_be_undecided() -> No
 def test_the_cli_says_how_to_tell_undecided_peaks_apart() -> None:
     from types import SimpleNamespace
 
+    from piflog.analysis.run import SessionEntry
     from piflog.cli.analyze import retest_hint
 
     peaks, tie = two_peak_verdict(0.9)
-    hint = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks))  # type: ignore[arg-type]
+    hint = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks, sessions=[]))  # type: ignore[arg-type]
     assert hint is not None and "piflog learn" in hint
+    # a learn folder's trials are learn's already: no advice to let learn spend them
+    learn = SessionEntry("s1", "learn", None, 100, 1, ("learn/shard-000.mcap",))
+    told = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks, sessions=[learn]))  # type: ignore[arg-type]
+    assert told is not None and "--reps 100" in told and "piflog learn" not in told
     spec = hint.split("--grid '")[1].split("'")[0]  # a grid the command accepts, with both
     grid = Grid.parse(spec)
     for p in peaks[:2]:
         assert p.cell["x_mm"] in grid.x_mm and p.cell["phi_deg"] in grid.phi_deg
-    assert retest_hint(SimpleNamespace(undecided=None, peaks=peaks)) is None  # type: ignore[arg-type]
+    assert retest_hint(SimpleNamespace(undecided=None, peaks=peaks, sessions=[])) is None  # type: ignore[arg-type]
