@@ -102,3 +102,34 @@ def test_readme_tour_runs_as_printed(tmp_path: Path) -> None:
     assert len(r.stderr.strip().splitlines()) == 1
     path = [c for c in commands if c.startswith("piflog path")]
     assert path and run(as_run_here(path[0], tmp_path)).returncode == 0
+
+
+def test_readme_compare_runs_as_printed(tmp_path: Path) -> None:
+    """The tour's `compare` of recordings/sweep and recordings/lab, and its `analyze` of both
+    that is refused, run as printed. The two runs stand in for the tour's paper-grid sweeps
+    (2925 trials each): small sweeps of the default scene and of an edited lab scene, written
+    with the real recorder, each recording its scene as `record sim` does."""
+    from synthetic_sweep import write_sim_sweep
+
+    from piflog.model import Grid
+    from piflog.scene import SceneConfig
+
+    commands = readme_commands()
+    (compare,) = [c for c in commands if c.startswith("piflog compare")]
+    (refused,) = [
+        c for c in commands if c.startswith("piflog analyze") and "recordings/lab" in c.split()
+    ]
+    lab = SceneConfig.from_dict({"geometry": {"hole_clearance_mm": 3.0}})
+    for name, scene, rate in (("sweep", SceneConfig(), 1.0), ("lab", lab, 0.6)):
+        folder = tmp_path / "recordings" / name
+        folder.mkdir(parents=True)
+        write_sim_sweep(folder / "shard-000.mcap", Grid.parse("x=-5:10:5,phi=0:8:4"), reps=5,
+                        poses_per_trial=0, scene=scene.to_dict(), rate=rate)  # fmt: skip
+    r = run(as_run_here(compare, tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "scenes differ" in r.stdout and "geometry.hole_clearance_mm: 1.8 -> 3.0" in r.stdout
+    out = tmp_path / "recordings" / "sweep-vs-lab"  # where the README says it lands
+    assert {"compare.json", "compare.rrd", "compare_success.png"} <= {p.name for p in out.iterdir()}
+    r = run(as_run_here(refused, tmp_path))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "2 different scenes" in r.stderr and "--pool" in r.stderr
