@@ -21,16 +21,29 @@ or drops the task it holds (``handle`` checks the flag between trials), every wo
 and :meth:`WorkerPool.run` returns. A second SIGINT in the parent stops at once (the workers
 are killed, as by ``kill -9``: their files stay readable and ``piflog doctor --recover``
 repairs them).
+
+Workers die with their parent. Should the parent die without closing them (``kill -9``, the
+OOM killer, a crash), each worker notices at once and ends within
+:data:`PARENT_GONE_EXIT_S` seconds: the parent holds the only copies of its ends of the
+workers' pipes (each worker closes the copies a fork gave it), so an idle worker's ``recv``
+sees EOF; on Linux each worker also asks the kernel for a SIGTERM when its parent dies
+(``prctl(PR_SET_PDEATHSIG)``), which stops a busy one as a SIGTERM does (the trial in hand is
+finished and recorded, the shard closed). An alarm set when the death is seen kills a worker
+that is not gone by then (its shard is then left without a summary, as after its own
+``kill -9``: read by the linear scan, repaired by ``piflog doctor --recover``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import multiprocessing as mp
+import os
 import signal
+import sys
 import threading
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from typing import Any, Protocol
@@ -41,6 +54,10 @@ from piflog.errors import PiflogError, RecordingError
 IN_FLIGHT = 2
 #: Seconds a worker may take to close (its shard's summary) before it is killed.
 CLOSE_TIMEOUT_S = 120.0
+#: Seconds an orphaned worker (its parent died without closing it) has to finish the trial in
+#: hand and close its shard before SIGALRM ends it.
+PARENT_GONE_EXIT_S = 3
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 class StopFlag:
@@ -103,15 +120,29 @@ class Worker(Protocol):
     def close(self) -> None: ...
 
 
-def _worker_main(make_worker: Callable[[], Worker], conn: Connection, stop: StopFlag) -> None:
+def _worker_main(
+    make_worker: Callable[[], Worker],
+    conn: Connection,
+    stop: StopFlag,
+    parent: int,
+    inherited: Sequence[Connection],
+) -> None:
     """A worker process: build the worker, handle tasks until told to close (None) or the
-    parent is gone, close. Errors go back to the parent as ("error", exception, traceback)."""
+    parent is gone, close. Errors go back to the parent as ("error", exception, traceback).
+    ``parent`` is the parent's pid; ``inherited`` the parent's ends of the pipes, which the fork
+    copied into this process and which only the parent may hold (see :func:`_die_with_parent`).
+    """
+    for end in inherited:
+        end.close()
 
     def on_signal(signum: int, _frame: Any) -> None:
         stop.set(signum)  # finish or drop the trial in hand; the parent then closes us
+        if os.getppid() != parent:  # no parent to close us: the death signal, or one like it
+            _parent_gone(stop)
 
     for s in STOP_SIGNALS:
         signal.signal(s, on_signal)
+    _die_with_parent(parent, stop)
     worker: Worker | None = None
     try:
         worker = make_worker()
@@ -120,11 +151,16 @@ def _worker_main(make_worker: Callable[[], Worker], conn: Connection, stop: Stop
             try:
                 task = conn.recv()
             except (EOFError, OSError):  # the parent is gone
+                _parent_gone(stop)
                 break
             if task is None:
                 break
             result = None if stop.is_set() else worker.handle(task, stop)
-            conn.send(("done", result))
+            try:
+                conn.send(("done", result))
+            except OSError:  # the parent is gone (EPIPE): nobody to take the rows
+                _parent_gone(stop)
+                break
     except BaseException as exc:  # the parent re-raises it
         _send_error(conn, exc)
     finally:
@@ -134,6 +170,30 @@ def _worker_main(make_worker: Callable[[], Worker], conn: Connection, stop: Stop
             except BaseException as exc:
                 _send_error(conn, exc)
         conn.close()
+
+
+def _die_with_parent(parent: int, stop: StopFlag) -> None:
+    """On Linux: SIGTERM this process when its parent dies (``prctl(PR_SET_PDEATHSIG)``, kept
+    by the kernel for the life of the process; it fires when the parent's thread that forked
+    ends, which :class:`WorkerPool`'s outlives its workers: it joins them before it returns).
+    The parent may have died before the call: then ``parent`` is no longer our parent. Elsewhere
+    EOF on the pipe alone tells a worker its parent is gone."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() != parent:
+        _parent_gone(stop)
+
+
+def _parent_gone(stop: StopFlag) -> None:
+    """The parent died without closing this worker: stop (nothing more is handed out, the trial
+    in hand is finished) and end the process within :data:`PARENT_GONE_EXIT_S` seconds of the
+    first notice, closed or not (SIGALRM's default action ends it)."""
+    stop.set(signal.SIGTERM)
+    earlier = signal.alarm(PARENT_GONE_EXIT_S)
+    if earlier:  # noticed before (the death signal, then EOF): that deadline holds
+        signal.alarm(earlier)
 
 
 def _send_error(conn: Connection, exc: BaseException) -> None:
@@ -169,9 +229,12 @@ class WorkerPool:
         self._slots: list[_Slot] = []
         for k in range(workers):
             parent_end, child_end = ctx.Pipe()
+            # the fork copies the parent's ends of every pipe so far into the worker, which
+            # closes them: held by the parent alone, they tell a worker when the parent is gone
+            ours = [slot.conn for slot in self._slots] + [parent_end]
             process = ctx.Process(
                 target=_worker_main,
-                args=(make_worker, child_end, stop),
+                args=(make_worker, child_end, stop, os.getpid(), ours),
                 name=f"piflog-worker-{k}",
                 daemon=True,
             )
