@@ -26,10 +26,14 @@ def command(
         str,
         typer.Argument(
             help="Run A: a folder (a sweep's or a learn run's shards), an .mcap file or a glob.",
+            metavar="A",
             show_default=False,
         ),
     ],
-    b: Annotated[str, typer.Argument(help="Run B, the same kinds as A.", show_default=False)],
+    b: Annotated[
+        str,
+        typer.Argument(help="Run B: any of the kinds A may be.", metavar="B", show_default=False),
+    ],
     outdir: Annotated[
         Path | None,
         typer.Option(

@@ -435,10 +435,14 @@ def write_images(
     if curves:
         line = designs["sim"] if designs["sim"] is not None else designs["real"]
         axis = None if line is None else line.axis
+        fixed = "x" if axis == "phi_deg" else "phi"
+        unit = "mm" if axis == "phi_deg" else "deg"
+        at = "" if line is None or line.at is None else f" at {fixed} = {line.at:g} {unit}"
         n = sum(len(s.position) for s in curves)
+        what = f"success per tested set{at} ({n} sets, 95 % intervals)"
         image = render_curve(
             curves,
-            title=run_title(name, result.table.height, f"success per tested set ({n} sets)"),
+            title=run_title(name, result.table.height, what),
             axis=axis_text(axis),
             scale=scale(SUCCESS_SCALE),
         )
