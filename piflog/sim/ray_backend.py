@@ -7,6 +7,12 @@ the local backend's, so the same seed gives the same trial table. SIGINT / SIGTE
 goes out, the actors finish the ones they hold and close their shards. Connects to the
 cluster in ``RAY_ADDRESS`` when set, else starts a local Ray instance on 127.0.0.1 with one CPU
 per worker (and stops it afterwards).
+
+A ``kill -9`` of the command (the driver) needs nothing of ours: Ray starts the local
+instance's gcs_server and raylet with ``PR_SET_PDEATHSIG`` (SIGKILL), so they die with the
+driver and the actors with the raylet, within seconds; Ray's two agents follow ~60 s later
+(``tests/sim/test_orphans.py``, ``docs/parts/sim.md``). On a cluster an actor dies with its
+owner, the driver.
 """
 
 from __future__ import annotations
