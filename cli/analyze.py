@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -460,8 +461,11 @@ def _print_sim_vs_robot(result: Analysis) -> None:
         )
     differ = [row for row in rows if row["disagree"]]
     if differ:
+        real_paths = sorted({shlex.quote(f) for f in result.real_trials["file"].to_list()})
         console.print(
-            f"! {disagreement_text(differ)}; the simulator does not predict the robot there",
+            f"! {disagreement_text(differ)}; the simulator does not predict the robot there "
+            f"(`piflog fit {' '.join(real_paths)}` fits the simulator's scene to the robot's "
+            f"labels)",
             markup=False,
             soft_wrap=True,
         )

@@ -144,6 +144,10 @@ def test_cli_prints_the_table_and_writes_it_to_summary_and_rrd(
     assert len(marked) == 2 and all("/10" in s for s in marked)
     line = next(s for s in printed.splitlines() if s.startswith("! the simulator and the robot"))
     assert "differ at 2 sets ([-20 mm, 20 deg], [5 mm, 4 deg, blind])" in line
+    # and points to the fit, naming the robot's recordings (not the sweep)
+    fit_command = line.split("`")[1]
+    assert fit_command.startswith("piflog fit ") and "real" in fit_command
+    assert "sweep" not in fit_command
     assert "0/10" in printed and "10/10" in printed and "4/4" in printed
 
     summary = json.loads((out / "summary.json").read_text())
