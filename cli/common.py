@@ -25,6 +25,7 @@ from rich.progress import (
 )
 
 from piflog.errors import InputError, RecordingExistsError
+from piflog.files import check_new_out_dir
 from piflog.model import ActionParams
 
 #: A live view (viz.live's LiveSweep, LiveLearn, LiveCamera): a context that closes it.
@@ -265,8 +266,6 @@ def new_run_folder(out: Path | None, default: Path, resume: str) -> Path:
     """The folder of a new simulated run: ``-o``, else ``default`` (its parent made). One that
     exists is refused, saying what ``--resume`` does with it (``resume``: finishes,
     continues)."""
-    from piflog.sim.sweep import check_new_out_dir  # pybullet loads only for the simulator
-
     if out is None:
         out = default
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -13,6 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from piflog.errors import InputError
+from piflog.files import replacing
 
 from .common import console, output_option, plural, seed_option, warn
 
@@ -173,13 +172,8 @@ def _write_plan(rows: pl.DataFrame, output: Path) -> None:
     """The plan CSV, put in place whole (a temporary file beside it, then renamed)."""
     import polars as pl
 
-    tmp = output.with_name(f".{output.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
+    with replacing(output) as tmp:
         rows.with_columns(pl.col("sim_success", "sim_lower", "sim_upper").round(4)).write_csv(tmp)
-        os.replace(tmp, output)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _print_plan(chosen: list[PlanSet], tested: int) -> None:

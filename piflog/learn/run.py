@@ -33,7 +33,6 @@ Layer: above sim and analysis (it drives the simulator; its learner is built on 
 from __future__ import annotations
 
 import json
-import os
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -42,6 +41,7 @@ from typing import Any
 
 import piflog
 from piflog.errors import InputError
+from piflog.files import replacing
 from piflog.learn.learner import LearnConfig, Learner, Round, TrialObservation
 from piflog.model import ActionParams, Grid
 from piflog.recording import channels as ch
@@ -286,9 +286,8 @@ def _write_result(path: Path, result: dict[str, Any]) -> None:
     text = json.dumps(result, indent=2, allow_nan=False) + "\n"
     if path.exists() and path.read_text("utf-8") == text:
         return  # a resume of a finished run: the same result
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    tmp.write_text(text, "utf-8")
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        tmp.write_text(text, "utf-8")
 
 
 def read_rounds(out_dir: str | Path) -> list[dict[str, Any]]:

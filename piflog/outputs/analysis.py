@@ -21,8 +21,6 @@ does not know piflog.learn's files.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -33,6 +31,7 @@ import rerun as rr
 from piflog.analysis.agreement import CELL_TOLERANCE
 from piflog.analysis.run import SUMMARY_SCHEMA, Analysis, cells_table, sim_at_set, summary
 from piflog.errors import InputError
+from piflog.files import replacing_folder
 from piflog.outputs.figures import write_images
 from piflog.recording.channels import json_schema
 from piflog.recording.reader import TRIAL_SCHEMA
@@ -105,21 +104,8 @@ def replace_folder(
     in ``outdir``."""
     outdir = Path(outdir)
     check_outdir(outdir, marker=marker, what=what)
-    parent = outdir.parent
-    tmp = parent / f".{outdir.name}.tmp-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    try:
+    with replacing_folder(outdir) as tmp:
         files = fill(tmp)
-        old = None
-        if outdir.exists():
-            old = parent / f".{outdir.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(outdir, old)
-        os.replace(tmp, outdir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return {key: outdir / path.name for key, path in files.items()}
 
 

@@ -55,7 +55,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from piflog.errors import InputError, RecordingExistsError
+from piflog.errors import InputError
+from piflog.files import check_new_out_dir
 from piflog.model import ActionParams, Grid, Perturbation, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording.channels import Channel
@@ -376,20 +377,6 @@ class ShardScheduler:
         return stolen
 
 
-def check_new_out_dir(folder: Path) -> None:
-    """A new run's folder must not exist (piflog never overwrites) and needs its parent."""
-    if folder.is_dir():
-        raise RecordingExistsError(
-            f"{folder}: already exists; piflog never overwrites a recording folder"
-        )
-    if folder.exists():
-        raise RecordingExistsError(
-            f"{folder}: is a file; a run writes a new folder of shards, and piflog never overwrites"
-        )
-    if not folder.parent.is_dir():
-        raise InputError(f"{folder}: folder {folder.parent} does not exist")
-
-
 def existing_shards(out_dir: Path) -> list[int]:
     return sorted(int(m.group(1)) for f in out_dir.iterdir() if (m := SHARD_PATTERN.match(f.name)))
 
@@ -447,12 +434,6 @@ def batch_size(config: SweepConfig, trials: int, workers: int) -> int:
     would wait in memory for the batch."""
     frames = config.image_rate_hz > 0 or config.servo
     return 1 if frames else max(1, min(8, trials // (workers * 16)))
-
-
-def batches(config: SweepConfig, todo: Sequence[TrialSpec], workers: int) -> list[list[TrialSpec]]:
-    """The trials in batches of :func:`batch_size`, in order."""
-    size = batch_size(config, len(todo), workers)
-    return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
 
 
 # --------------------------------------------------------------------------- the planner

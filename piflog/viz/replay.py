@@ -24,6 +24,7 @@ import polars as pl
 import rerun as rr
 
 from piflog.errors import InputError, RecordingExistsError
+from piflog.files import replacing
 from piflog.model import ActionParams, OutcomeLabel
 from piflog.recording.reader import Dataset
 from piflog.viz.blueprints import MAX_SIDE_BY_SIDE, TrialLayout, TrialView, view_blueprint
@@ -298,10 +299,9 @@ def write_view(
     chosen_layout = layout or default_layout(len(selected))
     blueprint = view_blueprint([s.view for s in selected], chosen_layout)
     sessions = {str(f): ds.index(f).session or {} for f in ds.files}
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     rec = new_stream()
     summaries: list[TrialSummary] = []
-    try:
+    with replacing(out) as tmp:
         rec.save(tmp, default_blueprint=blueprint)
         rec.send_recording_name(out.name.removesuffix(".rrd"))
         rec.send_property(VIEW_PROPERTY, rr.AnyValues(selection=shown, inputs=inputs))
@@ -323,8 +323,4 @@ def write_view(
                 on_trial(sel, summary)
         rec.flush()
         rec.disconnect()  # finishes the file (footer) before it is moved into place
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return summaries

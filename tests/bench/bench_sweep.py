@@ -34,7 +34,7 @@ from typing import Any
 
 from piflog.model import Grid
 from piflog.recording.mcapio import read_summary
-from piflog.sim.sweep import SweepConfig, SweepWorker, batches, plan_trials, run_sweep
+from piflog.sim.sweep import SweepConfig, SweepWorker, batch_size, plan_trials, run_sweep
 from piflog.sim.trial import TrialSpec
 
 
@@ -86,7 +86,9 @@ def interleaved_overhead(config: SweepConfig, folder: Path, workers: int) -> flo
     ctx = mp.get_context("fork")
     counter = ctx.Value("i", 0)
     folder.mkdir()
-    work = batches(config, plan_trials(config), workers)
+    todo = plan_trials(config)
+    size = batch_size(config, len(todo), workers)  # as the runner's tasks
+    work = [todo[i : i + size] for i in range(0, len(todo), size)]
     with ctx.Pool(workers, _init_pair, (config, str(folder), counter)) as pool:
         pairs = pool.map(_run_pair, work, chunksize=1)
         pool.close()

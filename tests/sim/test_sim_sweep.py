@@ -24,7 +24,7 @@ from piflog.model import Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig, NoiseModel, SceneConfig
-from piflog.sim.sweep import ShardScheduler, SweepConfig, batches, plan_trials, run_sweep
+from piflog.sim.sweep import ShardScheduler, SweepConfig, batch_size, plan_trials, run_sweep
 from piflog.sim.trial import TRIAL_SLOT_NS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -312,20 +312,18 @@ def test_kill_9_and_resume_gives_the_same_table(reference: Path, tmp_path: Path)
     assert table(out).equals(table(reference))
 
 
-def test_batches_cover_every_trial_once_in_order() -> None:
+def test_batch_size() -> None:
     config = SweepConfig.new(Grid.paper(), reps=5, seed=1)
     todo = plan_trials(config)
-    work = batches(config, todo, 2)
-    assert [spec for batch in work for spec in batch] == todo
-    assert max(len(b) for b in work) == 8 and len(work) >= 2 * 16
-    small = todo[:20]  # few trials: smaller batches, so both workers get work
-    assert max(len(b) for b in batches(config, small, 2)) == 1
+    assert batch_size(config, len(todo), 2) == 8 and len(todo) / 8 >= 2 * 16
+    # few trials: smaller batches, so both workers get work
+    assert batch_size(config, 20, 2) == 1
     # frames of a batch would wait in memory: one trial a batch
     for framed in (
         SweepConfig.new(Grid.paper(), reps=5, seed=1, image_rate_hz=5.0),
         SweepConfig.new(Grid.paper(), reps=5, seed=1, servo=True),
     ):
-        assert {len(b) for b in batches(framed, todo, 2)} == {1}
+        assert batch_size(framed, len(todo), 2) == 1
 
 
 def test_existing_folder_is_refused(reference: Path) -> None:
