@@ -74,6 +74,20 @@ def axis_angle(axis: Axis | Sequence[float], angle_rad: float) -> Quat:
     return (vec[0] * s, vec[1] * s, vec[2] * s, math.cos(angle_rad / 2))
 
 
+def quat_from_rotation_vector(rv: Sequence[float] | np.ndarray) -> Quat:
+    """The unit quaternion of a rotation vector (axis times angle, rad: OpenCV's ``rvec``, UR's
+    ``rx, ry, rz``). Below 1e-3 rad the half-angle sine's series, as SciPy's ``from_rotvec``
+    (to the last bit)."""
+    rx, ry, rz = (float(v) for v in rv)
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        s = 0.5 - a2 / 48 + a2 * a2 / 3840
+    else:
+        s = math.sin(angle / 2) / angle
+    return (rx * s, ry * s, rz * s, math.cos(angle / 2))
+
+
 def angle_between(a: Sequence[float], b: Sequence[float]) -> float:
     """The rotation angle (rad) between two orientations."""
     d = abs(sum(x * y for x, y in zip(a, b, strict=True)))

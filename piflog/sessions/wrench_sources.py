@@ -34,6 +34,7 @@ import numpy as np
 from piflog.csvfiles import CsvRow, follow_csv_rows, read_csv_header, read_csv_rows
 from piflog.errors import InputError, PiflogError
 from piflog.model import Pose
+from piflog.transforms import quat_from_rotation_vector
 
 Clock = Literal["unix", "frames"]
 
@@ -77,17 +78,6 @@ class WrenchSource(Protocol):
 # --------------------------------------------------------------------------- UR RTDE
 
 
-def quaternion_from_rotation_vector(rv: Sequence[float]) -> tuple[float, float, float, float]:
-    """A unit quaternion (x, y, z, w) from a rotation vector (axis times angle, rad: UR's
-    ``rx, ry, rz``)."""
-    rx, ry, rz = (float(v) for v in rv)
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if angle < 1e-12:
-        return (0.0, 0.0, 0.0, 1.0)
-    s = math.sin(angle / 2) / angle
-    return (rx * s, ry * s, rz * s, math.cos(angle / 2))
-
-
 def rtde_sample(
     time_ns: int,
     tcp_force: Sequence[float],
@@ -105,7 +95,7 @@ def rtde_sample(
         if len(tcp_pose) != 6:
             raise WrenchSourceError(f"RTDE TCP pose has {len(tcp_pose)} values, expected 6")
         p = tuple(float(v) for v in tcp_pose)
-        tcp = Pose((p[0], p[1], p[2]), quaternion_from_rotation_vector(p[3:]))
+        tcp = Pose((p[0], p[1], p[2]), quat_from_rotation_vector(p[3:]))
     return WrenchSample(
         int(time_ns),
         (f[0], f[1], f[2]),

@@ -14,11 +14,11 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from piflog.errors import InputError
 from piflog.model import CameraIntrinsics, Pose
 from piflog.scene import MarkerConfig
+from piflog.transforms import quat_from_rotation_vector
 from piflog.vision.markers import aruco_dictionary
 
 CornerRefinement = Literal["apriltag", "subpix", "contour", "none"]
@@ -81,11 +81,10 @@ def marker_object_points(size_m: float) -> np.ndarray:
 
 
 def rvec_tvec_pose(rvec: np.ndarray, tvec: np.ndarray) -> Pose:
-    q = Rotation.from_rotvec(np.asarray(rvec, float).ravel()).as_quat()  # x, y, z, w
     t = np.asarray(tvec, float).ravel()
     return Pose(
         (float(t[0]), float(t[1]), float(t[2])),
-        (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+        quat_from_rotation_vector(np.asarray(rvec, float).ravel()),
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from piflog import transforms as tf
 from piflog.model import Pose
@@ -49,3 +50,16 @@ def test_angle_between_n_equals_angle_between() -> None:
     expected = [tf.angle_between(row, reference) for row in q]
     np.testing.assert_allclose(angles, expected, atol=1e-12)
     assert angles[0] == angles[1] and angles[0] < 1e-7
+
+
+def test_quat_from_rotation_vector() -> None:
+    """OpenCV's rvec and UR's rx, ry, rz: pi about x is (1, 0, 0, 0), none the identity, and
+    every quaternion is SciPy's ``from_rotvec`` to the last bit (small angles too)."""
+    from scipy.spatial.transform import Rotation
+
+    assert tf.quat_from_rotation_vector((np.pi, 0, 0)) == pytest.approx((1, 0, 0, 0), abs=1e-12)
+    assert tf.quat_from_rotation_vector((0, 0, 0)) == (0.0, 0.0, 0.0, 1.0)
+    rng = np.random.default_rng(3)
+    for scale in (1e-6, 5e-4, 0.3, 2.5):
+        for rv in rng.normal(0, scale, (200, 3)):
+            assert tf.quat_from_rotation_vector(rv) == tuple(Rotation.from_rotvec(rv).as_quat())

@@ -33,7 +33,6 @@ from piflog.sessions.wrench_sources import (
     WrenchSample,
     WrenchSourceError,
     open_wrench,
-    quaternion_from_rotation_vector,
     rtde_sample,
 )
 from piflog.sessions.wrench_stream import WrenchStream
@@ -116,11 +115,6 @@ def test_rtde_sample_conversion():
     h = math.sqrt(0.5)
     assert s.tcp.quaternion_xyzw == pytest.approx((0.0, 0.0, h, h))
     assert s.joints_rad == (0.0, -1.57, 1.57, 0.0, 1.57, 0.0)
-    # a rotation vector of pi about x: (1, 0, 0, 0); none: identity
-    assert quaternion_from_rotation_vector((math.pi, 0, 0)) == pytest.approx(
-        (1, 0, 0, 0), abs=1e-12
-    )
-    assert quaternion_from_rotation_vector((0, 0, 0)) == (0.0, 0.0, 0.0, 1.0)
     assert rtde_sample(1, [0.0] * 6).tcp is None
     with pytest.raises(WrenchSourceError, match="6"):
         rtde_sample(1, [])  # what a disconnected interface returns
