@@ -12,7 +12,8 @@ from piflog.cli import common
 from piflog.cli.main import main
 
 LINE = re.compile(
-    r"^sweep: (\d+)/(\d+) \((\d+) %\), [\d.]+/s, elapsed \d+:\d\d, ETA \d+:\d\d$", re.M
+    r"^sweep: (\d+)/(\d+) trials \((\d+) %\), [\d.]+ trials/s, elapsed \d+:\d\d, ETA \d+:\d\d$",
+    re.M,
 )
 
 
