@@ -161,12 +161,27 @@ class Grid:
         """All cells, x-major (every phi of the first x, then the next x)."""
         return [ActionParams(x, phi) for x in self.x_mm for phi in self.phi_deg]
 
+    def cell(self, params: ActionParams) -> tuple[int, int] | None:
+        """(x index, phi index) of the grid's cell at ``params``, None when it is no cell of
+        the grid: the values equal to the thousandth (of a mm, of a degree), as
+        :func:`trial_seed` keys a cell. The flat x-major index (:meth:`cells`) is
+        ``a * len(phi_deg) + b``."""
+        a = _position(self.x_mm, params.x_mm)
+        b = _position(self.phi_deg, params.phi_deg)
+        return None if a is None or b is None else (a, b)
+
     def to_dict(self) -> dict[str, list[float]]:
         return {"x_mm": list(self.x_mm), "phi_deg": list(self.phi_deg)}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Grid:
         return cls(x_mm=tuple(data["x_mm"]), phi_deg=tuple(data["phi_deg"]))
+
+
+def _position(axis: tuple[float, ...], value: float) -> int | None:
+    """The index of ``value`` on a grid axis (to the thousandth), else None."""
+    key = round(value * 1000)
+    return next((i for i, v in enumerate(axis) if round(v * 1000) == key), None)
 
 
 # --------------------------------------------------------------------------- noise

@@ -388,7 +388,6 @@ class Learner:
         self.size = len(grid)
         self._x = np.asarray(grid.x_mm, dtype=float)
         self._phi = np.asarray(grid.phi_deg, dtype=float)
-        self._index = {self._key(p): i for i, p in enumerate(grid.cells())}
         self._pooling = Pooling.for_axes(self._x, self._phi, self.config.bandwidth)
         wide = tuple(PRIOR_WIDTH * h for h in self.config.bandwidth)
         self._prior_pooling = Pooling.for_axes(self._x, self._phi, (wide[0], wide[1]))
@@ -409,16 +408,12 @@ class Learner:
 
     # ----------------------------------------------------------------- bookkeeping
 
-    @staticmethod
-    def _key(p: ActionParams) -> tuple[int, int]:
-        return (round(p.x_mm * 1000), round(p.phi_deg * 1000))
-
     def cell_of(self, params: ActionParams) -> int:
         """The flat (x-major) index of a set of the grid."""
-        try:
-            return self._index[self._key(params)]
-        except KeyError:
-            raise InputError(f"trial {params}: not a cell of the learner's grid") from None
+        cell = self.grid.cell(params)
+        if cell is None:
+            raise InputError(f"trial {params}: not a cell of the learner's grid")
+        return cell[0] * self.shape[1] + cell[1]
 
     def params(self, flat: int) -> ActionParams:
         a, b = divmod(int(flat), self.shape[1])

@@ -203,8 +203,6 @@ class LiveSweep:
         self._successes = np.zeros(shape, dtype=np.int64)
         self._force_sum = np.zeros(shape, dtype=np.float64)
         self._force_count = np.zeros(shape, dtype=np.int64)
-        self._x_index = {round(x, 6): i for i, x in enumerate(grid.x_mm)}
-        self._phi_index = {round(p, 6): i for i, p in enumerate(grid.phi_deg)}
         self.trials = 0
         self.stream.log(
             f"{root}/progress/trials", rr.SeriesLines(names=["trials done"]), static=True
@@ -238,9 +236,9 @@ class LiveSweep:
     def trial_done(self, params: ActionParams, rep: int, outcome: TrialOutcome) -> None:
         """Count a finished trial and redraw both maps. A cell outside the grid only counts."""
         self.trials += 1
-        col = self._x_index.get(round(params.x_mm, 6))
-        row = self._phi_index.get(round(params.phi_deg, 6))
-        if row is not None and col is not None:
+        cell = self.grid.cell(params)
+        if cell is not None:
+            col, row = cell  # the maps' rows are phi, their columns x
             self._done[row, col] += 1
             self._successes[row, col] += bool(outcome.success)
             if outcome.max_contact_force_n is not None:
@@ -303,8 +301,6 @@ class LiveLearn:
             save=save,
             blueprint=blueprints.live_learn_blueprint(root),
         )
-        self._x = {round(x, 6): i for i, x in enumerate(grid.x_mm)}
-        self._phi = {round(p, 6): i for i, p in enumerate(grid.phi_deg)}
         for name, color in (("estimate", (30, 120, 220)), ("lower_bound", (30, 170, 60))):
             self.stream.log(
                 f"{root}/leader/{name}",
@@ -324,10 +320,10 @@ class LiveLearn:
         self.close()
 
     def _centre(self, cell: Mapping[str, Any]) -> tuple[float, float] | None:
-        col = self._x.get(round(float(cell["x_mm"]), 6))
-        row = self._phi.get(round(float(cell["phi_deg"]), 6))
-        if col is None or row is None:
+        at = self.grid.cell(ActionParams(float(cell["x_mm"]), float(cell["phi_deg"])))
+        if at is None:
             return None
+        col, row = at  # the map's rows are phi, its columns x
         return ((col + 0.5) * CELL_PX, (row + 0.5) * CELL_PX)
 
     def round_done(self, record: Mapping[str, Any], posterior_mean: np.ndarray) -> None:

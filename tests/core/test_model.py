@@ -60,6 +60,16 @@ def test_grid_spec_forms():
     assert mixed.cells()[:2] == [ActionParams(-10.0, -30.0), ActionParams(-10.0, -20.0)]
 
 
+def test_grid_cell_of_a_set():
+    grid = Grid.parse("x=-10|0|3.5,phi=-30:30:10")
+    assert grid.cell(ActionParams(3.5, -20.0)) == (2, 1)
+    assert grid.cell(ActionParams(3.5004, -20.0)) == (2, 1)  # to the thousandth, as trial_seed
+    assert grid.cell(ActionParams(3.501, -20.0)) is None
+    assert grid.cell(ActionParams(0.0, 35.0)) is None
+    a, b = grid.cell(ActionParams(0.0, 30.0)) or (-1, -1)
+    assert grid.cells()[a * len(grid.phi_deg) + b] == ActionParams(0.0, 30.0)  # x-major
+
+
 def test_grid_range_includes_stop_only_when_a_step_lands_on_it():
     assert Grid.parse("x=0:10:5,phi=0").x_mm == (0.0, 5.0, 10.0)
     assert Grid.parse("x=0:9:5,phi=0").x_mm == (0.0, 5.0)  # never past STOP
