@@ -9,7 +9,7 @@ import signal
 import threading
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -28,6 +28,9 @@ from piflog.errors import InputError, RecordingExistsError
 from piflog.files import check_new_out_dir
 from piflog.model import ActionParams
 
+if TYPE_CHECKING:
+    from piflog.recording.warnings import PiflogWarning
+
 #: A live view (viz.live's LiveSweep, LiveLearn, LiveCamera): a context that closes it.
 View = TypeVar("View", bound=contextlib.AbstractContextManager[Any])
 
@@ -35,22 +38,26 @@ console = Console(highlight=False)
 err_console = Console(stderr=True, highlight=False)
 
 
-def warn(messages: Iterable[str], seen: set[str] | None = None, *, kind: str = "warning") -> None:
-    """Print library warnings on stderr, one line each and each once: a message repeated in
-    ``messages`` is printed once, and with ``seen`` (a set the command keeps across calls,
-    filled here) one printed before is not printed again. A recording that was not closed
-    gets the command that repairs it. ``kind``: the word after ``piflog:`` (``detail`` for
-    what only ``-v`` shows)."""
+def warn(
+    messages: Iterable[PiflogWarning | str], seen: set[str] | None = None, *, kind: str = "warning"
+) -> None:
+    """Print library warnings on stderr, one line each and each once: a typed warning (the
+    recording layer's :class:`PiflogWarning`) as its ``text``, a note of the analysis as it
+    is. One whose text is repeated in ``messages`` is printed once, and with ``seen`` (a set
+    the command keeps across calls, filled here) one printed before is not printed again. A
+    recording that was not closed gets the command that repairs it. ``kind``: the word after
+    ``piflog:`` (``detail`` for what only ``-v`` shows)."""
     # imported here: every command loads this module, and the reader loads polars and mcap
-    from piflog.recording.reader import NotClosed
+    from piflog.recording.warnings import NotClosedWarning, PiflogWarning
 
     printed: set[str] = set() if seen is None else seen
     for message in messages:
-        text = " ".join(str(message).split())  # one line, whatever the message holds
+        line = message.text if isinstance(message, PiflogWarning) else message
+        text = " ".join(line.split())  # one line, whatever the message holds
         if text in printed:
             continue
         printed.add(text)
-        if isinstance(message, NotClosed):
+        if isinstance(message, NotClosedWarning):
             text = f"{text} (piflog doctor --recover repairs it)"
         err_console.print(f"piflog: {kind}: {text}", markup=False, soft_wrap=True)
 

@@ -488,7 +488,7 @@ def analyze(
         raise ScenesDiffer(groups)
     pooled = groups if len(groups) > 1 else []
     notes = [pooled_text(pooled)] if pooled else []
-    warnings = list(dataset.warnings)
+    warnings = [w.text for w in dataset.warnings]  # the analysis's words are lines
     fallbacks: list[str] = []
 
     sim = table.filter(pl.col("source") == "sim")

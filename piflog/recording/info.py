@@ -17,6 +17,7 @@ from typing import Any
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar
 from piflog.recording.mcapio import open_reader
 from piflog.recording.reader import Dataset, expand_paths, open_dataset, torn_warning
+from piflog.recording.warnings import PiflogWarning, SidecarDamageWarning
 
 
 @dataclass(frozen=True)
@@ -88,7 +89,7 @@ class Info:
     sessions: tuple[str, ...]
     #: rows of the trial table: complete trials, a resumed trial counted once
     trials_in_table: int
-    warnings: tuple[str, ...] = field(default_factory=tuple)
+    warnings: tuple[PiflogWarning, ...] = field(default_factory=tuple)
     #: label sidecars given by themselves (``piflog info NAME.labels.mcap``)
     sidecars: tuple[LabelsInfo, ...] = field(default_factory=tuple)
     #: each session's record (source, seed, grid, noise, the whole scene of a sim session, ...)
@@ -151,7 +152,7 @@ class Info:
                 "end_ns": self.end_ns,
                 "channels": [asdict(c) for c in self.channels()],
             },
-            "warnings": list(self.warnings),
+            "warnings": [w.text for w in self.warnings],
         }
 
 
@@ -162,6 +163,7 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
     with open_reader(index.path, summary=index.summary) as rec:
         contents = rec.contents()
     sidecar = dataset.sidecar(index.path)
+    torn = torn_warning(index)
     return FileInfo(
         path=str(path),
         bytes=index.path.stat().st_size,
@@ -174,7 +176,7 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
         start_ns=contents.start_ns,
         end_ns=contents.end_ns,
         chunks=contents.chunks,
-        warning=torn_warning(index),
+        warning=None if torn is None else torn.text,
         labels=LabelsInfo.of(sidecar, index.path) if sidecar.path.exists() else None,
     )
 
@@ -195,7 +197,9 @@ def recording_info(paths: Iterable[str | Path] | str | Path) -> Info:
         recording = Path(item).with_name(Path(item).name.removesuffix(SIDECAR_SUFFIX) + ".mcap")
         sidecars.append(LabelsInfo.of(sidecar, recording))
     rest = [i for i in items if not _is_sidecar(i)]
-    warnings = tuple(s.damage for s in sidecars if s.damage is not None)
+    warnings = tuple(
+        SidecarDamageWarning(Path(s.sidecar), s.damage) for s in sidecars if s.damage is not None
+    )
     if not rest:
         expand_paths(items)  # the same errors for what does not exist
         return Info(files=(), sessions=(), trials_in_table=0, warnings=warnings,

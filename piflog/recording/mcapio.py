@@ -12,7 +12,10 @@ indexes: chunks that hold none of the topics asked for are never read. A file wi
 summary (its writer was killed, or the summary is damaged) is read by a linear scan, which
 skips a damaged record and resynchronises on the next chunk whose framing and CRC check out.
 Damage never raises: every chunk or byte range skipped becomes a :class:`Damage` in
-``rec.damage``, and the reader above says what it cost. The work is bounded: no length field
+``rec.damage``, and the reader above says what it cost. Damage is a decoding failure of a named
+cause, a :class:`DamageError` subclass raised where it is found (a bad CRC, length, opcode or
+field, a decompression error, ...: :data:`DAMAGE_CAUSES`); any other exception met reading a
+file is a bug and propagates as one. The work is bounded: no length field
 is trusted beyond the file's size, no chunk is decompressed beyond :data:`MAX_CHUNK_BYTES`,
 and the resynchronising scan checks at most a few times the file's bytes.
 
@@ -33,13 +36,13 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, NamedTuple
+from typing import IO, Any, ClassVar, NamedTuple
 
 import lz4.frame
 import zstandard
 from isal.isal_zlib import crc32
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
@@ -72,22 +75,88 @@ class UnreadableRecordingError(NotARecordingError):
 
 
 class DamageError(PiflogError):
-    """Bytes of a recording that cannot be read: a CRC mismatch, a record cut short or running
-    past its chunk, a decompression error. The reader turns it into a :class:`Damage`."""
+    """Bytes of a recording that do not decode, raised where the decoding fails; the reader
+    turns it into a :class:`Damage` (its :attr:`kind` becomes the damage's ``cause``).
+
+    Only these are damage: any other exception met while reading a file is a bug of piflog's
+    and propagates as one. The subclasses below are the ways a file's bytes can be wrong."""
+
+    #: what failed to decode (one of :data:`DAMAGE_CAUSES`)
+    kind: ClassVar[str] = "damage"
+
+    def __init__(self, problem: str, offset: int | None = None) -> None:
+        super().__init__(problem)
+        self.problem = problem
+        #: the byte offset in the file where it was found (None: not known where it is raised)
+        self.offset = offset
 
 
-#: What mcap's record classes and the codecs raise on damaged bytes.
-_DAMAGE: tuple[type[Exception], ...] = (
-    DamageError,
-    McapError,
-    struct.error,
-    ValueError,  # also UnicodeDecodeError
-    EOFError,
-    KeyError,
-    IndexError,
-    OverflowError,
-    zstandard.ZstdError,
-    RuntimeError,  # lz4.frame on corrupt data
+class CrcMismatch(DamageError):
+    """A chunk's (or the summary's) CRC does not match its bytes."""
+
+    kind = "crc"
+
+
+class BadLength(DamageError):
+    """A length field that does not fit: a record running past its chunk, its summary or the
+    file, one its fields do not fill, a chunk whose size disagrees with its head."""
+
+    kind = "length"
+
+
+class BadOpcode(DamageError):
+    """No record of the kind expected where one must begin (an opcode MCAP does not know, or
+    not a chunk where an index points)."""
+
+    kind = "opcode"
+
+
+class DecompressionFailed(DamageError):
+    """A chunk whose compressed records do not decompress (zstd or lz4 fails, an unknown
+    compression name)."""
+
+    kind = "compression"
+
+
+class BadField(DamageError):
+    """A record's field that does not decode or cannot hold: text that is not UTF-8, a map
+    whose length is not a whole number of entries, an offset outside the file."""
+
+    kind = "field"
+
+
+class BadMagic(DamageError):
+    """The leading MCAP magic is damaged (the file is read on)."""
+
+    kind = "magic"
+
+
+class MissingIndex(DamageError):
+    """A summary that lacks the chunk indexes its statistics count."""
+
+    kind = "index"
+
+
+class SchemaDecodeFailed(DamageError):
+    """A message whose payload does not decode by its schema (JSON or protobuf), or lacks what
+    its channel promises (raised by the reader above, at the chunk holding it)."""
+
+    kind = "schema"
+
+
+#: Every ``cause`` a :class:`Damage` can have.
+DAMAGE_CAUSES = frozenset(
+    cls.kind
+    for cls in (
+        CrcMismatch,
+        BadLength,
+        BadOpcode,
+        DecompressionFailed,
+        BadField,
+        BadMagic,
+        MissingIndex,
+        SchemaDecodeFailed,
+    )
 )
 
 
@@ -105,6 +174,14 @@ class Damage:
     #: the chunk's time span, from its index (None when not known)
     start_ns: int | None = None
     end_ns: int | None = None
+    #: what failed to decode there: the :attr:`DamageError.kind` (one of
+    #: :data:`DAMAGE_CAUSES`; "" for a byte range that is only a span to cost, not damage)
+    cause: str = ""
+
+    @classmethod
+    def of(cls, exc: DamageError, offset: int, length: int, kind: str, **where: Any) -> Damage:
+        """The damage ``exc`` found in the byte range ``[offset, offset + length)``."""
+        return cls(offset, length, exc.problem, kind, cause=exc.kind, **where)
 
 
 class RawMessage(NamedTuple):
@@ -254,15 +331,29 @@ _FIXED_LENGTH: dict[int, int] = {Opcode.DATA_END: 4, Opcode.FOOTER: _FOOTER.size
 
 def _mcap_record(cls: Any, data: bytes | memoryview, start: int, end: int) -> Any:
     """A record parsed by the mcap package (for the records that are not hot)."""
-    return cls.read(ReadDataStream(io.BytesIO(data[start:end])))
+    return _parsed(cls, ReadDataStream(io.BytesIO(data[start:end])))
 
 
-def _problem(exc: BaseException) -> str:
-    """One line for what went wrong in a damaged record."""
-    if isinstance(exc, DamageError):
-        return str(exc)
-    text = str(exc).splitlines()[0] if str(exc) else ""
-    return f"{type(exc).__name__}: {text}".rstrip(": ")
+def _parsed(cls: Any, stream: ReadDataStream, *args: int) -> Any:
+    """``cls.read(stream, *args)``, its failures on damaged bytes raised as damage: the mcap
+    package's stream raises :class:`EndOfFile` (or ``struct`` an error on a short read) where
+    a field runs past the record, and ``str(..., "utf-8")`` a :class:`UnicodeDecodeError` on
+    text that is not UTF-8. Anything else it raises is a bug and propagates."""
+    name = cls.__name__
+    try:
+        return cls.read(stream, *args)
+    except (EndOfFile, struct.error):
+        raise BadLength(f"{name} record: a field runs past its length") from None
+    except UnicodeDecodeError:
+        raise BadField(f"{name} record: text that is not UTF-8") from None
+
+
+def _head(data: bytes | memoryview, pos: int, size: int, where: str) -> tuple[int, int]:
+    """The opcode and length of the record at ``pos`` of ``data`` (of ``size`` bytes)."""
+    if pos + _RECORD.size > size:
+        raise BadLength(f"{where} record at {pos} cut short: {size - pos} bytes left")
+    opcode, length = _RECORD.unpack_from(data, pos)
+    return int(opcode), int(length)
 
 
 def parse_summary(data: bytes) -> Summary:
@@ -275,11 +366,11 @@ def parse_summary(data: bytes) -> Summary:
     summary = Summary()
     pos, size = 0, len(data)
     while pos < size:
-        opcode, length = _RECORD.unpack_from(data, pos)
+        opcode, length = _head(data, pos, size, "summary")
         start = pos + _RECORD.size
         end = start + length
         if end > size:
-            raise DamageError(f"summary record at {pos} runs past the summary")
+            raise BadLength(f"summary record at {pos} runs past the summary")
         if opcode == Opcode.CHUNK_INDEX:
             summary.chunk_indexes.append(_chunk_index(data, start, end))
         elif opcode in _SUMMARY_RECORDS:
@@ -299,18 +390,25 @@ def parse_summary(data: bytes) -> Summary:
 
 
 def _chunk_index(data: bytes, pos: int, end: int) -> ChunkIndex:
+    if pos + _CHUNK_INDEX_HEAD.size > end:
+        raise BadLength("chunk index cut short")
     start_time, end_time, offset, length, map_bytes = _CHUNK_INDEX_HEAD.unpack_from(data, pos)
     pos += _CHUNK_INDEX_HEAD.size
     if pos + map_bytes + 12 > end:
-        raise DamageError("chunk index runs past its record")
+        raise BadLength("chunk index runs past its record")
+    if map_bytes % 10:
+        raise BadField(f"chunk index with a message index map of {map_bytes} bytes")
     offsets = dict(struct.iter_unpack("<HQ", data[pos : pos + map_bytes]))
     pos += map_bytes
     (index_length,) = _U64.unpack_from(data, pos)
     (name_length,) = struct.unpack_from("<I", data, pos + 8)
     pos += 12
     if pos + name_length + 16 > end:
-        raise DamageError("chunk index runs past its record")
-    compression = data[pos : pos + name_length].decode()
+        raise BadLength("chunk index runs past its record")
+    try:
+        compression = data[pos : pos + name_length].decode()
+    except UnicodeDecodeError:
+        raise BadField("chunk index: compression name not UTF-8") from None
     compressed, uncompressed = struct.unpack_from("<QQ", data, pos + name_length)
     return ChunkIndex(
         message_start_time=start_time,
@@ -329,7 +427,7 @@ def _chunk_index(data: bytes, pos: int, end: int) -> ChunkIndex:
 class _SummaryRead:
     summary: Summary | None = None  # intact (its CRC checks out, every record parses)
     damaged: Summary | None = None  # parsed, but its CRC does not check out
-    problem: str | None = None
+    error: DamageError | None = None  # what is damaged about it
     offset: int = 0
     length: int = 0
 
@@ -346,14 +444,16 @@ def _read_summary(stream: IO[bytes], size: int) -> _SummaryRead:
     footer = tail[: _FOOTER.size]
     opcode, length, summary_start, _offsets, crc = _FOOTER.unpack(footer)
     if opcode != Opcode.FOOTER or length != _FOOTER.size - 9:
-        return _SummaryRead(problem="footer damaged", offset=footer_at, length=_FOOTER.size)
+        bad = BadOpcode if opcode != Opcode.FOOTER else BadLength
+        return _SummaryRead(
+            error=bad("footer damaged", footer_at), offset=footer_at, length=_FOOTER.size
+        )
     if summary_start == 0:
         return _SummaryRead()  # a writer may leave the summary out
     if not len(MAGIC) <= summary_start <= footer_at:
+        problem = f"footer points at a summary at byte {summary_start}, outside the file"
         return _SummaryRead(
-            problem=f"footer points at a summary at byte {summary_start}, outside the file",
-            offset=footer_at,
-            length=_FOOTER.size,
+            error=BadField(problem, footer_at), offset=footer_at, length=_FOOTER.size
         )
     stream.seek(summary_start)
     data = stream.read(footer_at - summary_start)
@@ -361,13 +461,13 @@ def _read_summary(stream: IO[bytes], size: int) -> _SummaryRead:
     intact = crc == 0 or crc32(footer[:-4], crc32(data)) == crc
     try:
         summary = parse_summary(data)
-    except _DAMAGE as exc:
-        return _SummaryRead(problem=f"summary damaged ({_problem(exc)})", offset=at, length=length)
+    except DamageError as exc:
+        error = type(exc)(f"summary damaged ({exc.problem})", at)
+        return _SummaryRead(error=error, offset=at, length=length)
     if not intact:
         damaged = _piflog_channels(summary)
-        return _SummaryRead(
-            damaged=damaged, problem="summary CRC mismatch", offset=at, length=length
-        )
+        error = CrcMismatch("summary CRC mismatch", at)
+        return _SummaryRead(damaged=damaged, error=error, offset=at, length=length)
     return _SummaryRead(summary=summary)
 
 
@@ -429,45 +529,66 @@ def _chunk_data(
     end = len(record)
     pos = _RECORD.size + _CHUNK_HEAD.size
     if end < pos + 8:
-        raise DamageError("chunk record cut short")
+        raise BadLength("chunk record cut short")
     start_time, end_time, size, crc, name_length = _CHUNK_HEAD.unpack_from(record, _RECORD.size)
     if name_length > 8 or pos + name_length + 8 > end:
-        raise DamageError("chunk head damaged (compression name)")
+        raise BadLength("chunk head damaged (compression name)")
     compression = record[pos : pos + name_length]
     pos += name_length
     (records_length,) = _U64.unpack_from(record, pos)
     pos += _U64.size
     if records_length != end - pos:
-        raise DamageError(
+        raise BadLength(
             f"chunk records of {records_length} bytes do not fit its record of {end} bytes"
         )
     if size > MAX_CHUNK_BYTES:
-        raise DamageError(
+        raise BadLength(
             f"chunk claims {size} bytes uncompressed, more than piflog reads ({MAX_CHUNK_BYTES})"
         )
     if require_crc and crc == 0:
-        raise DamageError("chunk without CRC")
+        raise CrcMismatch("chunk without CRC")
     if compression == _ZSTD:
-        stored = memoryview(record)[pos:]
-        claimed = zstandard.frame_content_size(stored)
-        if claimed != size and claimed not in _UNKNOWN_SIZE:
-            raise DamageError(f"zstd frame of {claimed} bytes in a chunk of {size} bytes")
-        data = _zstd().decompress(stored, max_output_size=size)
+        data = _unzstd(memoryview(record)[pos:], size)
     elif not compression:
         data = record[pos:]
     elif compression == _LZ4:
-        decompressor = lz4.frame.LZ4FrameDecompressor()
-        data = decompressor.decompress(record[pos:], max_length=size)
-        if not decompressor.eof:
-            raise DamageError(f"lz4 frame longer than the chunk's {size} bytes")
+        data = _unlz4(record[pos:], size)
     else:
         name = compression.decode("ascii", "replace")
-        raise DamageError(f"unknown chunk compression {name!r}")
+        raise DecompressionFailed(f"unknown chunk compression {name!r}")
     if len(data) != size:
-        raise DamageError(f"chunk decompressed to {len(data)} bytes, its head says {size}")
+        raise BadLength(f"chunk decompressed to {len(data)} bytes, its head says {size}")
     if validate_crc and crc and crc32(data) != crc:
-        raise DamageError(f"chunk CRC mismatch: recorded {crc:#010x}, computed {crc32(data):#010x}")
+        raise CrcMismatch(f"chunk CRC mismatch: recorded {crc:#010x}, computed {crc32(data):#010x}")
     return data, start_time, end_time
+
+
+def _unzstd(stored: memoryview, size: int) -> bytes:
+    """A chunk's zstd frame decompressed (at most ``size`` bytes, its head's size)."""
+    try:
+        claimed = zstandard.frame_content_size(stored)
+        if claimed != size and claimed not in _UNKNOWN_SIZE:
+            raise BadLength(f"zstd frame of {claimed} bytes in a chunk of {size} bytes")
+        return _zstd().decompress(stored, max_output_size=size)
+    except zstandard.ZstdError as exc:
+        raise DecompressionFailed(f"zstd: {_first_line(exc)}") from None
+
+
+def _unlz4(stored: bytes, size: int) -> bytes:
+    """A chunk's lz4 frame decompressed (at most ``size`` bytes, its head's size)."""
+    decompressor = lz4.frame.LZ4FrameDecompressor()
+    try:
+        data: bytes = decompressor.decompress(stored, max_length=size)
+    except RuntimeError as exc:  # what lz4.frame raises on a frame that does not decode
+        raise DecompressionFailed(f"lz4: {_first_line(exc)}") from None
+    if not decompressor.eof:
+        raise BadLength(f"lz4 frame longer than the chunk's {size} bytes")
+    return data
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc)
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def read_chunk(
@@ -487,18 +608,16 @@ def read_chunk(
     if size is None:
         size = stream.seek(0, os.SEEK_END)
     if length < _RECORD.size or offset + length > size:
-        raise DamageError(f"the chunk index points past the end of the file ({offset}+{length})")
+        problem = f"the chunk index points past the end of the file ({offset}+{length})"
+        raise BadLength(problem, offset)
     stream.seek(offset)
     raw = stream.read(length)
-    opcode, body_length = _RECORD.unpack_from(raw, 0)
-    if opcode != Opcode.CHUNK or _RECORD.size + body_length != len(raw):
-        raise DamageError(f"no chunk at byte {offset}")
-    try:
-        return parse_chunk_records(_chunk_data(raw, validate_crc=validate_crc)[0])
-    except DamageError:
-        raise
-    except _DAMAGE as exc:
-        raise DamageError(_problem(exc)) from None
+    opcode, body_length = _head(raw, 0, len(raw), "chunk")
+    if opcode != Opcode.CHUNK:
+        raise BadOpcode(f"no chunk at byte {offset} (opcode {opcode:#04x})", offset)
+    if _RECORD.size + body_length != len(raw):
+        raise BadLength(f"no chunk at byte {offset} (its length is not its index's)", offset)
+    return parse_chunk_records(_chunk_data(raw, validate_crc=validate_crc)[0])
 
 
 def parse_chunk_records(data: bytes) -> list[McapRecord]:
@@ -506,14 +625,14 @@ def parse_chunk_records(data: bytes) -> list[McapRecord]:
     out: list[McapRecord] = []
     pos, size = 0, len(data)
     while pos < size:
-        opcode, length = _RECORD.unpack_from(data, pos)
+        opcode, length = _head(data, pos, size, "chunk")
         start = pos + _RECORD.size
         end = start + length
         if end > size:
-            raise DamageError(f"chunk record at {pos} runs past the chunk")
+            raise BadLength(f"chunk record at {pos} runs past the chunk")
         if opcode == Opcode.MESSAGE:
             if length < _MESSAGE_HEAD.size:
-                raise DamageError(f"message record at {pos} of the chunk is cut short")
+                raise BadLength(f"message record at {pos} of the chunk is cut short")
             channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, start)
             out.append(
                 Message(
@@ -569,20 +688,21 @@ class RecordingReader:
         self._metadata: dict[str, dict[str, str]] = {}
         self._stream.seek(0)
         if self._stream.read(len(MAGIC)) != MAGIC:
-            self._note(Damage(0, len(MAGIC), "leading magic damaged", "magic"))
+            self._note(Damage.of(BadMagic("leading magic damaged", 0), 0, len(MAGIC), "magic"))
         if summary is not None:
             self.summary: Summary | None = summary
         else:
             read = _read_summary(self._stream, self.size)
             self.summary = read.summary
             self.fallback = read.damaged
-            if read.problem is not None:
-                problem = f"{read.problem}: read by linear scan instead"
-                self._note(Damage(read.offset, read.length, problem, "summary"))
+            if read.error is not None:
+                error = type(read.error)(f"{read.error.problem}: read by linear scan instead")
+                self._note(Damage.of(error, read.offset, read.length, "summary"))
             elif self.summary is not None and not self.summary.chunk_indexes:
                 stats = self.summary.statistics
                 if stats is not None and stats.chunk_count:
-                    self._note(Damage(self.size, 0, "summary without chunk indexes: read linearly"))
+                    error = MissingIndex("summary without chunk indexes: read linearly")
+                    self._note(Damage.of(error, self.size, 0, "chunk"))
                     self.fallback, self.summary = self.summary, None
 
     # -- life cycle
@@ -613,6 +733,7 @@ class RecordingReader:
         return self.size >= 2 * len(MAGIC) and self._read_at(self.size - len(MAGIC), 8) == MAGIC
 
     def _note(self, damage: Damage) -> None:
+        assert damage.cause in DAMAGE_CAUSES, damage  # damage is a decoding failure, named
         key = (damage.offset, damage.kind)
         if key not in self._seen:
             self._seen.add(key)
@@ -703,14 +824,14 @@ class RecordingReader:
         except DamageError as exc:
             assert self.summary is not None
             self._note(
-                Damage(
+                Damage.of(
+                    exc,
                     ci.chunk_start_offset,
                     ci.chunk_length,
-                    str(exc),
                     "chunk",
-                    frozenset(chunk_topics(self.summary, ci)),
-                    ci.message_start_time,
-                    ci.message_end_time,
+                    topics=frozenset(chunk_topics(self.summary, ci)),
+                    start_ns=ci.message_start_time,
+                    end_ns=ci.message_end_time,
                 )
             )
             return []
@@ -739,12 +860,12 @@ class RecordingReader:
                     continue
                 raw = self._read_at(index.offset, index.length)
                 try:
-                    opcode, length = _RECORD.unpack_from(raw, 0)
+                    opcode, length = _head(raw, 0, len(raw), "metadata")
                     if opcode == Opcode.METADATA and _RECORD.size + length == len(raw):
                         record = _mcap_record(Metadata, raw, _RECORD.size, len(raw))
                         if record.name == name:
                             return dict(record.metadata)
-                except _DAMAGE:
+                except DamageError:
                     continue
         return None
 
@@ -839,24 +960,25 @@ class RecordingReader:
         budget = [2 * self.size + (64 << 20)]  # bytes the resynchronising scan may check
         pos = len(MAGIC)
         while pos < self.size:
-            problem: str | None = None
+            error: DamageError | None = None
             head = self._read_at(pos, _RECORD.size)
             length = 0
             if len(head) < _RECORD.size:
-                problem = f"record at byte {pos} cut short"
+                error = BadLength(f"record at byte {pos} cut short", pos)
             else:
                 opcode, length = _RECORD.unpack(head)
                 if length > self.size - pos - _RECORD.size:
                     problem = f"record at byte {pos} claims {length} bytes, past the end"
+                    error = BadLength(problem, pos)
                 elif not (Opcode.HEADER <= opcode <= Opcode.DATA_END or opcode >= 0x80):
-                    problem = f"no record at byte {pos} (opcode {opcode:#04x})"
+                    error = BadOpcode(f"no record at byte {pos} (opcode {opcode:#04x})", pos)
             records: list[McapRecord] = []
-            if problem is None:
+            if error is None:
                 try:
                     records = self._lone_record(opcode, pos, length)
-                except _DAMAGE as exc:
-                    problem = f"record at byte {pos}: {_problem(exc)}"
-            if problem is None:
+                except DamageError as exc:
+                    error = type(exc)(f"record at byte {pos}: {exc.problem}", pos)
+            if error is None:
                 end = pos + _RECORD.size + length
                 report.end_of_complete = end
                 report.chunks += opcode == Opcode.CHUNK
@@ -871,13 +993,13 @@ class RecordingReader:
                 continue
             found = self._resync(pos + 1, budget)
             if found is None:
-                report.error = problem
+                report.error = error.problem
                 report.end_of_complete = pos
                 report.torn_bytes = self.size - pos
                 if report.footer:  # a closed file: damage, not a torn tail
-                    self._note(Damage(pos, self.size - pos, problem, "bytes"))
+                    self._note(Damage.of(error, pos, self.size - pos, "bytes"))
                 return
-            self._note(Damage(pos, found - pos, problem, "bytes"))
+            self._note(Damage.of(error, pos, found - pos, "bytes"))
             pos = found
 
     def _lone_record(self, opcode: int, pos: int, length: int) -> list[McapRecord]:
@@ -894,26 +1016,28 @@ class RecordingReader:
         if end + _RECORD.size <= self.size:
             next_opcode, next_length = _RECORD.unpack(self._read_at(end, _RECORD.size))
             valid = Opcode.HEADER <= next_opcode <= Opcode.DATA_END or next_opcode >= 0x80
-            if not valid or next_length > self.size - end - _RECORD.size:
-                raise DamageError(f"no record follows it at byte {end}")
+            if not valid:
+                raise BadOpcode(f"no record follows it at byte {end}", end)
+            if next_length > self.size - end - _RECORD.size:
+                raise BadLength(f"no record follows it at byte {end}", end)
         if opcode in (Opcode.DATA_END, Opcode.FOOTER) and length != _FIXED_LENGTH[opcode]:
-            raise DamageError(f"{Opcode(opcode).name} record of {length} bytes")
+            raise BadLength(f"{Opcode(opcode).name} record of {length} bytes", pos)
         if opcode == Opcode.MESSAGE_INDEX:
             head = self._read_at(pos + _RECORD.size, 6)
             entries = struct.unpack_from("<I", head, 2)[0] if len(head) == 6 else -1
             if entries != length - 6 or entries % 16:
-                raise DamageError("message index damaged")
+                raise BadLength("message index damaged", pos)
             return []
         if opcode in _SKIPPED or opcode >= 0x80:
             return []
         body = self._read_at(pos + _RECORD.size, length)
         stream = ReadDataStream(io.BytesIO(body))
         if opcode == Opcode.MESSAGE:
-            record = Message.read(stream, length)
+            record = _parsed(Message, stream, length)
         else:
-            record = _LONE_RECORDS[opcode].read(stream)
+            record = _parsed(_LONE_RECORDS[opcode], stream)
         if stream.count != length:
-            raise DamageError(f"{type(record).__name__} record does not fill its length")
+            raise BadLength(f"{type(record).__name__} record does not fill its length", pos)
         return [record]
 
     def _resync(self, start: int, budget: list[int]) -> int | None:
@@ -932,6 +1056,8 @@ class RecordingReader:
                 _s, _e, size, crc, name_length = _CHUNK_HEAD.unpack_from(head, 0)
                 if crc == 0 or name_length > 4 or size > MAX_CHUNK_BYTES:
                     continue
+                if _CHUNK_HEAD.size + name_length + 8 > length:
+                    continue  # (head holds at least ``length`` bytes, or 52)
                 (records_length,) = _U64.unpack_from(head, _CHUNK_HEAD.size + name_length)
                 if _CHUNK_HEAD.size + name_length + 8 + records_length != length:
                     continue
@@ -941,7 +1067,7 @@ class RecordingReader:
                 try:
                     record = self._read_at(at, _RECORD.size + length)
                     _chunk_data(record, validate_crc=True, require_crc=True)
-                except _DAMAGE:
+                except DamageError:
                     continue
                 return at
             pos += _RESYNC_BLOCK

@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 import glob
 import json
+import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +29,7 @@ import polars as pl
 from google.protobuf.message import DecodeError
 from mcap.summary import Summary
 
-from piflog.errors import InputError, NotARecordingError, PiflogError
+from piflog.errors import InputError, NotARecordingError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
@@ -37,10 +38,21 @@ from piflog.recording.mcapio import (
     RawMessage,
     ReadStats,
     ScanReport,
+    SchemaDecodeFailed,
     UnreadableRecordingError,
     open_reader,
 )
 from piflog.recording.session import SESSION_METADATA, session_from_copy
+from piflog.recording.warnings import (
+    DamageWarning,
+    NotClosedWarning,
+    PiflogWarning,
+    SessionCopyWarning,
+    SidecarDamageWarning,
+    TrialLeftOutWarning,
+    UndecodableWarning,
+    UnreadableFileWarning,
+)
 from piflog.recording.wire import protobuf_class
 
 _NOISE_BODIES = ("crate", "bottle")
@@ -103,7 +115,7 @@ class DecodedMessage:
     data: Any
 
 
-class Undecodable(PiflogError):
+class Undecodable(SchemaDecodeFailed):
     """A message whose payload does not decode (or lacks what its channel promises)."""
 
 
@@ -216,18 +228,11 @@ class RecordingIndex:
     def incomplete_trials(self) -> int:
         return len(self.starts) - self.complete_trials
 
-    def damage_warning(self, damage: Damage) -> str:
-        """The one-line warning for a skipped byte range of this file."""
-        if damage.kind == "magic":
-            return f"{self.path}: leading MCAP magic damaged; read on"
-        if damage.kind == "summary":
-            return f"{self.path}: {damage.problem}"
-        what = (
-            f"damaged chunk at byte {damage.offset}"
-            if damage.kind == "chunk"
-            else f"{damage.length} damaged bytes at byte {damage.offset}"
-        )
-        return f"{self.path}: {what} skipped ({damage.problem}): {self.layout.cost(damage)}"
+    def damage_warning(self, damage: Damage) -> DamageWarning:
+        """The warning for a skipped byte range of this file, with what it cost."""
+        if damage.kind in ("magic", "summary"):
+            return DamageWarning(self.path, damage)  # costs no trial: read on, or linearly
+        return DamageWarning(self.path, damage, self.layout.cost(damage))
 
 
 def decode(raw: RawMessage) -> Any:
@@ -290,9 +295,29 @@ def _table_record(raw: RawMessage) -> dict[str, Any]:
     if topic == ch.TRIAL_START.topic:
         if type(data.get("start_ns")) is not int or type(data.get("key")) is not str:
             raise Undecodable(f"{topic} message without a valid start_ns and key")
+        _check_start(topic, data)
     elif topic == ch.OUTCOME.topic and type(data.get("end_ns")) not in (int, type(None)):
         raise Undecodable(f"{topic} message with end_ns {data.get('end_ns')!r}")
     return data
+
+
+def _number(value: Any) -> bool:
+    return type(value) in (int, float) and math.isfinite(value)
+
+
+def _check_start(topic: str, data: dict[str, Any]) -> None:
+    """The fields of a trial start that its row of the trial table converts (the rest are
+    checked by the table's types): so that a damaged record is told apart here, and the row
+    is made without a guard that would take a bug for damage."""
+    if not (_number(data.get("x_mm")) and _number(data.get("phi_deg"))):
+        raise Undecodable(f"{topic} message without a valid x_mm and phi_deg")
+    if type(data.get("rep")) is not int:
+        raise Undecodable(f"{topic} message without a valid rep")
+    noise = data.get("perturbation")
+    if noise and not (
+        type(noise) is dict and all(not v or type(v) is dict for v in noise.values())
+    ):
+        raise Undecodable(f"{topic} message with a perturbation that is not an object")
 
 
 def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
@@ -366,46 +391,26 @@ def _no_session(path: Path, index: RecordingIndex) -> NotARecordingError:
     return NotARecordingError(f"{path}: MCAP file without a piflog session record")
 
 
-class NotClosed(str):
-    """The warning about a recording that was not closed (see :func:`torn_warning`): a line
-    like every other warning; its type lets the command line add how to repair the file."""
-
-
-def torn_warning(index: RecordingIndex) -> NotClosed | None:
-    """The one-line warning for a file whose writer was killed (read by linear scan, its torn
-    tail dropped), or None for a closed file."""
+def torn_warning(index: RecordingIndex) -> NotClosedWarning | None:
+    """The warning for a file whose writer was killed (read by linear scan, its torn tail
+    dropped), or None for a closed file."""
     scan = index.scan
     if scan is None or scan.footer:
         return None
-    lost = (
-        f"{scan.torn_bytes} bytes at the torn tail dropped" if scan.torn_bytes else "no tail lost"
-    )
-    incomplete = index.incomplete_trials
-    unfinished = f", {incomplete} unfinished trial{'s' * (incomplete != 1)} left out" * bool(
-        incomplete
-    )
-    complete = index.complete_trials
-    return NotClosed(
-        f"{index.path}: recording was not closed (no summary; writer killed?): read by linear "
-        f"scan, {complete} complete trial{'s' * (complete != 1)} kept{unfinished}, {lost}"
+    return NotClosedWarning(
+        index.path, index.complete_trials, index.incomplete_trials, scan.torn_bytes
     )
 
 
-def file_warnings(index: RecordingIndex) -> list[str]:
+def file_warnings(index: RecordingIndex) -> list[PiflogWarning]:
     """Every warning about one file's table read: torn tail, damage, undecodable messages."""
-    out = [index.damage_warning(d) for d in index.damage]
+    out: list[PiflogWarning] = [index.damage_warning(d) for d in index.damage]
     if index.session_from_copy:
-        out.append(
-            f"{index.path}: the session record in the file is damaged; read its copy "
-            "from the summary"
-        )
+        out.append(SessionCopyWarning(index.path))
     for offset, trial, problem in index.undecodable:
         damage = Damage(offset, 1, problem)
         what = "no trial's messages" if trial == 0 else index.layout.cost(damage)
-        out.append(
-            f"{index.path}: undecodable message in the chunk at byte {offset} skipped "
-            f"({problem}): {what}"
-        )
+        out.append(UndecodableWarning(index.path, offset, problem, what))
     torn = torn_warning(index)
     if torn:
         out.append(torn)
@@ -444,19 +449,19 @@ class Dataset:
 
     def __init__(self, files: list[Path]) -> None:
         self.files = tuple(files)
-        #: one line each: torn tails, damaged chunks skipped (with the trials they held),
-        #: damaged label sidecars; reads of trials add to it as they meet damage
-        self.warnings: list[str] = []
+        #: torn tails, damaged chunks skipped (with the trials they held), damaged label
+        #: sidecars, ... (each once); reads of trials add to it as they meet damage
+        self.warnings: list[PiflogWarning] = []
         #: chunks and bytes the indexed reads of the trial table fetched (images: none)
         self.read_stats = ReadStats()
         self._indexes: dict[Path, RecordingIndex] = {}
         self._warned: set[str] = set()
         self._sidecars: dict[Path, Sidecar] = {}
 
-    def _warn(self, message: str) -> None:
-        if message not in self._warned:
-            self._warned.add(message)
-            self.warnings.append(message)
+    def _warn(self, warning: PiflogWarning) -> None:
+        if warning.text not in self._warned:
+            self._warned.add(warning.text)
+            self.warnings.append(warning)
 
     def index(self, file: str | Path) -> RecordingIndex:
         """What the table channels of ``file`` (one of :attr:`files`) say; read once."""
@@ -486,7 +491,7 @@ class Dataset:
         if path not in self._sidecars:
             sidecar = read_sidecar(sidecar_path(path))
             if sidecar.damage is not None:
-                self._warn(sidecar.damage)
+                self._warn(SidecarDamageWarning(sidecar.path, sidecar.damage))
             self._sidecars[path] = sidecar
         return self._sidecars[path]
 
@@ -523,12 +528,7 @@ class Dataset:
             idx = self.index(f)
             assert idx.session is not None
             for number, start in sorted(idx.starts.items()):
-                try:
-                    row = _trial_row(idx, number, start, idx.outcomes.get(number))
-                except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a damaged record
-                    self._warn(f"{idx.path}: trial {number} left out: its records are damaged "
-                               f"({type(exc).__name__}: {exc})")  # fmt: skip
-                    continue
+                row = _trial_row(idx, number, start, idx.outcomes.get(number))
                 label = latest.get((str(idx.path), number))
                 if label is not None:
                     row["label_d"], row["label_note"], row["labels"] = label
@@ -557,8 +557,7 @@ class Dataset:
             try:
                 pl.DataFrame([row], schema=TRIAL_SCHEMA)
             except (pl.exceptions.PolarsError, TypeError, ValueError, OverflowError):
-                self._warn(f"{row['file']}: trial {row['trial']} left out: its records hold "
-                           "values of the wrong type (damaged?)")  # fmt: skip
+                self._warn(TrialLeftOutWarning(Path(row["file"]), row["trial"]))
                 continue
             out.append(row)
         return out
@@ -622,10 +621,8 @@ class Dataset:
                 data = decode(raw)
             except Undecodable as exc:
                 what = f"trial {trial}" if trial else "outside any trial"
-                self._warn(
-                    f"{idx.path}: undecodable message(s) in the chunk at byte {raw.chunk_offset} "
-                    f"skipped ({exc}): {what}"
-                )
+                offset = raw.chunk_offset
+                self._warn(UndecodableWarning(idx.path, offset, str(exc), what, "message(s)"))
                 continue
             yield DecodedMessage(raw.topic, raw.schema_name, raw.log_time, raw.sequence, data)
 
@@ -695,19 +692,21 @@ def open_dataset(paths: Iterable[str | Path] | str | Path) -> Dataset:
     if not files:
         raise InputError("no recordings given")
     probe = Dataset(files)
-    unreadable: list[UnreadableRecordingError] = []
+    unreadable: list[tuple[UnreadableRecordingError, Path]] = []
     for f in files:
         try:
             probe.index(f)  # fail early on a bad file, collect warnings
         except UnreadableRecordingError as exc:
-            unreadable.append(exc)
+            unreadable.append((exc, f))
     if not unreadable:
         return probe
     if len(unreadable) == len(files):
-        raise unreadable[0]
+        raise unreadable[0][0]
     dataset = Dataset([f for f in files if f in probe._indexes])
     dataset._indexes = probe._indexes
     dataset.read_stats = probe.read_stats
-    for warning in [*probe.warnings, *(f"{exc}; left out" for exc in unreadable)]:
+    for warning in probe.warnings:
         dataset._warn(warning)
+    for error, path in unreadable:
+        dataset._warn(UnreadableFileWarning(path, str(error).removeprefix(f"{path}: ")))
     return dataset

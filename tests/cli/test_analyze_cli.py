@@ -182,7 +182,7 @@ def test_warnings_are_quiet_and_printed_once(
 
     torn = tmp_path / "torn.mcap"
     killed_recording(torn, "torn-session", after=3)
-    assert any("was not closed" in w for w in open_dataset(torn).warnings)
+    assert any("was not closed" in w.text for w in open_dataset(torn).warnings)
     coarse = tmp_path / "coarse.mcap"  # few trials a cell: the bandwidth falls back
     write_sim_sweep(coarse, Grid.parse("x=0|5|10,phi=0|4|8"), reps=5, poses_per_trial=0)
     code, _, err = analyze(torn, "-o", tmp_path / "a", capsys=capsys)

@@ -24,6 +24,13 @@ from piflog.recording import channels as ch
 from piflog.recording.doctor import check_recording, recover_recording
 from piflog.recording.labels import read_sidecar
 from piflog.recording.mcapio import MAX_CHUNK_BYTES, chunk_topics, open_reader
+from piflog.recording.warnings import (
+    DamageWarning,
+    NotClosedWarning,
+    SessionCopyWarning,
+    SidecarDamageWarning,
+    UnreadableFileWarning,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -72,11 +79,14 @@ def test_a_damaged_table_chunk_costs_its_trial_and_names_it(rec, tmp_path, capsy
     assert ds.trials()["trial"].to_list() == [1, 2, 4]
     assert ds.trials().drop("file").equals(pristine.filter(pl.col("trial") != 3))
     (warning,) = ds.warnings
-    assert warning.startswith(f"{rec.resolve()}: damaged chunk at byte {offset} skipped (")
-    assert warning.endswith("): trial 3 lost")
+    assert isinstance(warning, DamageWarning) and warning.path == rec.resolve()
+    assert warning.damage.offset == offset and warning.cost == "trial 3 lost"
+    assert warning.cause in ("crc", "compression")  # a byte of its zstd frame flipped
+    assert warning.text.startswith(f"{rec.resolve()}: damaged chunk at byte {offset} skipped (")
+    assert warning.text.endswith("): trial 3 lost")
     code, out, err = piflog(capsys, "info", str(rec))
     assert code == 0 and "trials: 3 complete" in out
-    assert err.strip() == f"piflog: warning: {warning}"
+    assert err.strip() == f"piflog: warning: {warning.text}"
     report = check_recording(rec)
     (finding,) = report.findings
     assert finding.offset == offset and finding.cost == "trial 3 lost"
@@ -94,8 +104,9 @@ def test_a_damaged_image_chunk_costs_some_messages_of_its_trial(rec, tmp_path):
     topics = [m.topic for m in ds.messages(rec, 2)]
     assert ch.CAMERA_IMAGE.topic not in topics and ch.OUTCOME.topic in topics
     (warning,) = ds.warnings
-    assert f"damaged chunk at byte {offset} skipped" in warning
-    assert warning.endswith("trial 2 kept in the trial table, some of its messages lost")
+    assert isinstance(warning, DamageWarning) and warning.cause == "crc"  # uncompressed JPEG
+    assert f"damaged chunk at byte {offset} skipped" in warning.text
+    assert warning.text.endswith("trial 2 kept in the trial table, some of its messages lost")
     assert len([m for m in ds.messages(rec, 3) if m.topic == ch.CAMERA_IMAGE.topic]) == 2
     out = tmp_path / "fixed.mcap"
     report, _ = recover_recording(rec, out)
@@ -114,8 +125,10 @@ def test_a_damaged_first_chunk_reads_the_session_from_its_copy(rec, tmp_path, ca
     rec.write_bytes(bytes(data))
     ds = open_dataset(rec)
     assert ds.sessions() == session and ds.trials().drop("file").equals(pristine)
-    assert any("the session record in the file is damaged; read its copy" in w for w in ds.warnings)
-    assert any(w.endswith(": the session record") for w in ds.warnings)
+    texts = [w.text for w in ds.warnings]
+    assert any("the session record in the file is damaged; read its copy" in w for w in texts)
+    assert any(isinstance(w, SessionCopyWarning) for w in ds.warnings)
+    assert any(w.endswith(": the session record") for w in texts)
     out = tmp_path / "fixed.mcap"
     report, _ = recover_recording(rec, out)
     assert any("copy in the summary is intact" in f.problem for f in report.findings)
@@ -132,7 +145,9 @@ def test_a_damaged_summary_falls_back_to_the_linear_scan(rec):
     damage(rec, lay.summary_start + 100)
     ds = open_dataset(rec)
     assert ds.trials().drop("file").equals(pristine)
-    assert ds.warnings == [f"{rec.resolve()}: summary CRC mismatch: read by linear scan instead"]
+    (warning,) = ds.warnings
+    assert isinstance(warning, DamageWarning) and warning.cause == "crc"
+    assert warning.text == f"{rec.resolve()}: summary CRC mismatch: read by linear scan instead"
     assert not ds.index(rec).indexed
 
 
@@ -148,12 +163,13 @@ def test_the_linear_scan_resynchronises_after_a_bad_record(rec, tmp_path):
     ds = open_dataset(rec)
     assert ds.trials().drop("file").equals(pristine)
     damaged, torn = ds.warnings
+    assert isinstance(damaged, DamageWarning) and isinstance(torn, NotClosedWarning)
     # the scan finds the damage at the record before it (no record head follows that one)
-    at = int(damaged.split(" damaged bytes at byte ")[1].split()[0])
-    length = int(damaged.split(": ")[1].split()[0])
-    assert at <= offset < at + length
-    assert damaged.endswith("trial 2 kept in the trial table, may miss some of its data")
-    assert "recording was not closed" in torn
+    at, length = damaged.damage.offset, damaged.damage.length
+    assert f"{length} damaged bytes at byte {at}" in damaged.text
+    assert at <= offset < at + length and damaged.cause == "length"
+    assert damaged.text.endswith("trial 2 kept in the trial table, may miss some of its data")
+    assert "recording was not closed" in torn.text and torn.complete == 4
     assert ch.CONTACT_FORCE.topic not in {m.topic for m in ds.messages(rec, 2)}
     assert ch.CONTACT_FORCE.topic in {m.topic for m in ds.messages(rec, 3)}
     out = tmp_path / "fixed.mcap"
@@ -174,7 +190,7 @@ def test_huge_length_fields_are_bounded_work(tmp_path):
     start = time.perf_counter()
     ds = open_dataset(path)
     assert ds.trials()["trial"].to_list() == [2]
-    assert f"more than piflog reads ({MAX_CHUNK_BYTES})" in ds.warnings[0]
+    assert f"more than piflog reads ({MAX_CHUNK_BYTES})" in ds.warnings[0].text
     assert time.perf_counter() - start < 5
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss < 200_000  # KiB
 
@@ -200,7 +216,9 @@ def test_nothing_readable_is_one_line_and_exit_2(tmp_path, capsys):
     write_pristine(other, trials=2, images=0)
     ds = open_dataset([path, other])
     assert ds.files == (other.resolve(),) and ds.trials().height == 2
-    assert any("damaged beyond reading" in w and w.endswith("left out") for w in ds.warnings)
+    (warning,) = [w for w in ds.warnings if isinstance(w, UnreadableFileWarning)]
+    assert warning.path == path.resolve() and "damaged beyond reading" in warning.text
+    assert warning.text.startswith(f"{path.resolve()}: ") and warning.text.endswith("left out")
 
 
 def test_a_damaged_sidecar_is_kept_and_the_recording_reads(rec, capsys):
@@ -213,12 +231,14 @@ def test_a_damaged_sidecar_is_kept_and_the_recording_reads(rec, capsys):
     ds = open_dataset(rec)
     assert ds.trials().height == 4 and ds.labels().height == 0
     (warning,) = ds.warnings
-    assert warning.startswith(f"{sidecar}: labels sidecar damaged") and "0 labels read" in warning
+    assert isinstance(warning, SidecarDamageWarning) and warning.path == sidecar
+    assert warning.text.startswith(f"{sidecar}: labels sidecar damaged")
+    assert "0 labels read" in warning.text
     code, out, err = piflog(capsys, "label", str(rec), "--trial", "3", "--d", "5")
     assert code == 0
     (copy,) = sidecar.parent.glob("s.labels.mcap.damaged-*")
     assert copy.read_bytes() == damaged
-    assert err.strip() == f"piflog: warning: {warning}; kept it as {copy}"
+    assert err.strip() == f"piflog: warning: {warning.text}; kept it as {copy}"
     assert "1 in its history" in out
     assert read_sidecar(sidecar).damage is None and open_dataset(rec).warnings == []
     written = label_trials(rec, [Label(4, OutcomeLabel(2))])
@@ -311,7 +331,7 @@ def test_a_full_disk_keeps_every_ended_trial_and_resume_completes(tmp_path):
     assert "Traceback" not in r.stderr
     ds = open_dataset(full)
     kept = ds.trials().height
-    assert 0 < kept < 27 and len(ds.warnings) == 1 and "not closed" in ds.warnings[0]
+    assert 0 < kept < 27 and len(ds.warnings) == 1 and "not closed" in ds.warnings[0].text
     r = sweep(full, "--resume")
     assert r.returncode == 0, r.stderr
     reference = tmp_path / "reference"
@@ -388,7 +408,7 @@ def test_a_shard_just_created_leaves_its_folder_readable(tmp_path, capsys, start
     new.write_bytes(start)
     ds = open_dataset(folder)
     assert ds.trials().height == 3
-    (warning,) = [w for w in ds.warnings if "shard-001" in w]
+    (warning,) = [w.text for w in ds.warnings if "shard-001" in w.text]
     assert f"{len(start)} bytes, no record yet (a recording being created" in warning
     code, out, _ = piflog(capsys, "info", str(folder))
     assert code == 0 and "3 trials" in out.replace("\n", " ")
@@ -408,5 +428,5 @@ def test_a_shard_before_its_session_record_leaves_its_folder_readable(tmp_path) 
         Writer(f).start(profile="", library="piflog")  # never finished: no footer
     ds = open_dataset(folder)
     assert ds.trials().height == 2
-    (warning,) = [w for w in ds.warnings if "shard-001" in w]
+    (warning,) = [w.text for w in ds.warnings if "shard-001" in w.text]
     assert "no piflog session record yet (a recording being created" in warning

@@ -8,6 +8,13 @@ each, ``analyze`` and ``view`` on every twentieth). Asserted: no exception but p
 errors; exit codes 0, 1 or 2; every trial the damage did not touch (worked out from the
 pristine file's chunk byte ranges) reads as in the pristine file and is recovered; the
 recovered file passes doctor and mcap's own reader reads it.
+
+Damage and bugs are told apart (issue 28): every warning is a typed
+:class:`~piflog.recording.warnings.PiflogWarning`, every damaged byte range a full read reports
+is of a known cause (:data:`~piflog.recording.mcapio.DAMAGE_CAUSES`: a bad CRC, length, opcode,
+field, a decompression error, ...), and where the test knows what was hit, the cause fits it: a
+chunk read through its index fails its CRC, its decompression or its framing; a truncated file
+is torn, not damaged; a hit on the leading magic says so. Any other exception fails the test.
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ import random
 from pathlib import Path
 
 import pytest
-from damage_samples import KINDS, layout, mutate, touched_trials, write_pristine
+from damage_samples import KINDS, Layout, Mutation, layout, mutate, touched_trials, write_pristine
 from mcap.reader import make_reader
 
 from piflog.cli.main import main
@@ -25,6 +32,8 @@ from piflog.model import OutcomeLabel
 from piflog.recording import Label, add_labels, open_dataset, sidecar_path
 from piflog.recording.doctor import check_recording, recover_recording
 from piflog.recording.labels import read_sidecar
+from piflog.recording.mcapio import DAMAGE_CAUSES, Damage, open_reader
+from piflog.recording.warnings import DamageWarning, PiflogWarning
 
 SEED = 12
 FILES_PER_KIND = 55  # 4 kinds x 55 = 220 damaged recordings
@@ -55,6 +64,40 @@ def pristine(tmp_path_factory):
     return out
 
 
+#: what a chunk read through its index can fail on (the summary and the magic intact)
+CHUNK_CAUSES = frozenset({"crc", "compression", "length", "opcode"})
+
+
+def full_read(path: Path) -> list[Damage]:
+    """Every damaged byte range a read of all the file's messages meets."""
+    with open_reader(path) as rec:
+        for _ in rec.messages():
+            pass
+        return list(rec.damage)
+
+
+def check_causes(lay: Layout, m: Mutation, damage: list[Damage], why: str) -> None:
+    """Every damage of a known cause; where the test knows what the mutation hit, the right
+    one."""
+    assert all(d.cause in DAMAGE_CAUSES for d in damage), (why, damage)
+
+    def within(start: int, end: int) -> bool:
+        return all(start <= a and b <= end for a, b in m.ranges)
+
+    if m.kind == "truncate":
+        assert damage == [], (why, damage)  # a torn tail, not damage
+    elif any(a < 8 for a, _ in m.ranges):
+        assert any(d.cause == "magic" and d.kind == "magic" for d in damage), (why, damage)
+    elif within(lay.summary_start, lay.size - 8):  # the summary or footer, the magic intact
+        assert all(d.kind == "summary" or d.cause == "index" for d in damage), (why, damage)
+    else:
+        for start, end, _trials, _session in lay.chunks:
+            if m.ranges and within(start, end):  # one chunk, read through its index
+                assert damage, why
+                assert all(d.offset == start and d.kind == "chunk" for d in damage), (why, damage)
+                assert all(d.cause in CHUNK_CAUSES for d in damage), (why, damage)
+
+
 def run(capsys, *argv: str) -> tuple[int, str]:
     capsys.readouterr()
     code = main(list(argv))
@@ -65,6 +108,7 @@ def test_damaged_recordings_lose_only_what_is_damaged(pristine, tmp_path, capsys
     rng = random.Random(SEED)
     checked = 0
     seen = {"trials read": 0, "files warned": 0, "files unreadable": 0, "trials lost": 0}
+    causes: dict[str, int] = {}
     for n in range(FILES_PER_KIND * len(KINDS)):
         kind = KINDS[n % len(KINDS)]
         source, lay, rows, messages = pristine[n % len(pristine)]
@@ -73,6 +117,16 @@ def test_damaged_recordings_lose_only_what_is_damaged(pristine, tmp_path, capsys
         path.write_bytes(data)
         untouched = sorted(lay.trials - touched_trials(lay, mutation))
         why = f"file {n}: {mutation}"
+
+        # the damage: each of a known cause, the one that fits where the test knows it
+        try:
+            damage = full_read(path)
+        except PiflogError:  # not MCAP any more (its magic), or not begun
+            pass
+        else:
+            check_causes(lay, mutation, damage, why)
+            for d in damage:
+                causes[d.cause] = causes.get(d.cause, 0) + 1
 
         # the library: no exception but piflog's own, every untouched trial as it was
         try:
@@ -93,7 +147,11 @@ def test_damaged_recordings_lose_only_what_is_damaged(pristine, tmp_path, capsys
                 assert read == messages[t], f"{why}: messages of trial {t}"
             for t in got:
                 list(ds.messages(path, t))  # touched ones too: no exception
-            assert all(w.startswith(f"{path.resolve()}: ") for w in ds.warnings), why
+            assert all(isinstance(w, PiflogWarning) for w in ds.warnings), why
+            assert all(w.path == path.resolve() for w in ds.warnings), why
+            assert all(w.text.startswith(f"{path.resolve()}: ") for w in ds.warnings), why
+            warned = [w.cause for w in ds.warnings if isinstance(w, DamageWarning)]
+            assert all(c in DAMAGE_CAUSES for c in warned), (why, warned)
 
         # doctor and --recover: at least what the reader reads, and a clean, readable file
         out = tmp_path / f"recovered{n:03d}.mcap"
@@ -131,6 +189,8 @@ def test_damaged_recordings_lose_only_what_is_damaged(pristine, tmp_path, capsys
     assert checked >= 200
     # the damage was real, and so was what survived it
     assert seen["files warned"] > 100 and seen["files unreadable"] > 5, seen
+    # and of several causes: the checks that find it are each met
+    assert {"crc", "length", "opcode", "compression"} <= set(causes), causes
     # (how many trials the seeded damage costs depends on the pristine files' bytes, which
     # move with the JPEG encoder's version: OpenCV 5.1 gives 50 of 509; the point is that the
     # damage costs trials and leaves most of them readable)
@@ -155,7 +215,7 @@ def test_damaged_sidecars_never_stop_the_recording_and_are_never_lost(pristine, 
         ds = open_dataset(rec)
         table = ds.trials()
         assert set(table["trial"]) == set(rows)  # the recording reads whatever the sidecar
-        assert (damage is not None) == any(str(sidecar) in w for w in ds.warnings), mutation
+        assert (damage is not None) == any(w.path == sidecar for w in ds.warnings), mutation
 
         code, err = run(capsys, "label", str(rec), "--trial", "3", "--d", "5")
         assert code == 0, err

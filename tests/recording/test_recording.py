@@ -245,7 +245,7 @@ def test_a_killed_writer_keeps_every_ended_trial(tmp_path):
     full = ds.trials(include_incomplete=True)
     assert full["trial"].to_list() == list(range(1, ended + 1))
     assert full["complete"].to_list() == [n != 2 for n in range(1, ended + 1)]
-    (warning,) = ds.warnings
+    (warning,) = (w.text for w in ds.warnings)
     assert "not closed" in warning and f"{ended - 1} complete trials kept" in warning
     assert "1 unfinished trial left out" in warning
     # the library says what is wrong; the command line adds how to repair it
