@@ -30,7 +30,7 @@ from pathlib import Path
 import jsonschema
 from google.protobuf.message import DecodeError
 from mcap.records import Channel, McapRecord, Message, Schema
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 from mcap_protobuf.schema import build_file_descriptor_set
 
 import piflog
@@ -39,7 +39,7 @@ from piflog.recording import channels as ch
 from piflog.recording.channels import ChunkClass
 from piflog.recording.filewriter import CHUNK_COMPRESSION
 from piflog.recording.mcapio import ChunkRead, Damage, check_magic, open_reader
-from piflog.recording.mcapwrite import set_compression
+from piflog.recording.mcapwrite import ChunkMessage, McapWriter
 from piflog.recording.reader import TrialLayout
 from piflog.recording.session import SESSION_METADATA, session_copy, session_from_copy
 from piflog.recording.wire import protobuf_class
@@ -334,24 +334,27 @@ def recover_recording(
     counts = {"chunks": 0, "messages": 0}
     try:
         with open(out, "xb") as stream:
-            writer = Writer(stream, compression=CompressionType.ZSTD)
-            writer.start(profile="", library=f"piflog {piflog.__version__} (doctor --recover)")
+            writer = McapWriter(stream, library=f"piflog {piflog.__version__} (doctor --recover)")
             schema_ids: dict[tuple[str, str, bytes], int] = {}
             channel_ids: dict[int, tuple[Channel, int]] = {}
 
             checker = walk.checker
 
             def copy(chunk: ChunkRead, messages: list[Message]) -> None:
-                if not messages:
-                    return
-                set_compression(writer, _compression(checker, messages))
+                batch: list[ChunkMessage] = []
+                publish_times: list[int] = []
                 for m in messages:
                     cid = _channel_id(writer, checker, m.channel_id, schema_ids, channel_ids)
                     if cid is None:
                         continue
-                    writer.add_message(cid, m.log_time, m.data, m.publish_time, m.sequence)
-                    counts["messages"] += 1
-                writer.flush()  # one chunk out for each chunk in: the layout stays as it was
+                    batch.append((cid, m.log_time, (m.data,), m.sequence))
+                    publish_times.append(m.publish_time)
+                if not batch:
+                    return
+                # one chunk out for each chunk in: the layout stays as it was
+                compression = _compression(checker, messages)
+                writer.write_chunk(batch, compression, publish_times=publish_times)
+                counts["messages"] += len(batch)
                 counts["chunks"] += 1
 
             walk.run(copy)
@@ -426,7 +429,7 @@ def _own_schema(channel: ch.Channel) -> Schema:
 
 
 def _channel_id(
-    writer: Writer,
+    writer: McapWriter,
     checker: _MessageChecker,
     old_id: int,
     schema_ids: dict[tuple[str, str, bytes], int],
@@ -450,9 +453,9 @@ def _channel_id(
             return None
         key = (schema.name, schema.encoding, bytes(schema.data))
         if key not in schema_ids:
-            schema_ids[key] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            schema_ids[key] = writer.add_schema(schema.name, schema.encoding, schema.data)
         sid = schema_ids[key]
-    new_id = writer.register_channel(
+    new_id = writer.add_channel(
         channel.topic, channel.message_encoding, sid, dict(channel.metadata)
     )
     channel_ids[old_id] = (channel, new_id)

@@ -2,10 +2,10 @@
 chunk class is compressed, and when the file is flushed and fsynced.
 
 A trial's table and bulk messages are held until it ends and then written in chunks of their
-own, each ended with ``flush()``, so a process killed with SIGKILL keeps every trial that had
-ended. ``fsync`` runs at most once per ``fsync_interval_s`` (and at close), which survives a
-power cut without paying one fsync per trial. Only the first chunk (the session record's) goes
-through the mcap writer; every other chunk is written by :func:`mcapwrite.write_chunk`.
+own, each in the operating system once written, so a process killed with SIGKILL keeps every
+trial that had ended. ``fsync`` runs at most once per ``fsync_interval_s`` (and at close),
+which survives a power cut without paying one fsync per trial. The bytes are written by
+:class:`mcapwrite.McapWriter`, piflog's one MCAP writer.
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ import os
 import time
 from typing import IO
 
-from mcap.writer import CompressionType, Writer
-from mcap_protobuf.schema import register_schema
+from mcap.writer import CompressionType
+from mcap_protobuf.schema import build_file_descriptor_set
 
 import piflog
 from piflog.recording import channels as ch
 from piflog.recording.channels import Channel, ChunkClass
-from piflog.recording.mcapwrite import set_compression, write_chunk
+from piflog.recording.mcapwrite import ChunkMessage, McapWriter
 from piflog.recording.session import SESSION_METADATA, session_copy
 from piflog.recording.wire import protobuf_class
 
@@ -41,12 +41,11 @@ ImageItem = tuple[Channel, int, tuple[bytes, ...], int]
 
 
 class FileWriter:
-    """Owns the MCAP ``Writer`` of one file; one thread at a time uses it."""
+    """Owns the :class:`McapWriter` of one file; one thread at a time uses it."""
 
     def __init__(self, stream: IO[bytes], chunk_size: int, fsync_interval_s: float) -> None:
         self._stream = stream
-        self._writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.NONE)
-        self._writer.start(profile="", library=f"piflog {piflog.__version__}")
+        self._writer = McapWriter(stream, library=f"piflog {piflog.__version__}")
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._held: dict[ChunkClass, list[Item]] = {"table": [], "bulk": []}
@@ -55,13 +54,11 @@ class FileWriter:
         self._fsync_interval_s = fsync_interval_s
         self._last_fsync = time.monotonic()
         # Every channel is registered up front: its schema and channel records then go into
-        # the first chunk (with the session record), before any image chunk, which this
-        # writer writes itself (see write_chunk) and which a linear scan of a torn file can
-        # only read if it knows the channel already.
+        # the first chunk written (the session record's, or a first image chunk), which a
+        # linear scan of a torn file needs before any message.
         for channel in ch.ALL:
             if channel is not ch.LABEL:
                 self._channel_id(channel)
-        self._records_written = False  # see _write_held
         self._session_copy: bytes | None = None  # see finish
 
     def _channel_id(self, channel: Channel) -> int:
@@ -71,26 +68,26 @@ class FileWriter:
         sid = self._schema_ids.get(channel.schema)
         if sid is None:
             if channel.is_json:
-                sid = self._writer.register_schema(
+                sid = self._writer.add_schema(
                     channel.schema, "jsonschema", ch.json_schema_bytes(channel.schema)
                 )
             else:
-                sid = register_schema(self._writer, protobuf_class(channel.schema))
+                message_class = protobuf_class(channel.schema)
+                sid = self._writer.add_schema(
+                    message_class.DESCRIPTOR.full_name,
+                    "protobuf",
+                    build_file_descriptor_set(message_class).SerializeToString(),
+                )
             self._schema_ids[channel.schema] = sid
         encoding = "json" if channel.is_json else "protobuf"
-        cid = self._writer.register_channel(channel.topic, encoding, sid)
+        cid = self._writer.add_channel(channel.topic, encoding, sid)
         self._channel_ids[channel.topic] = cid
         return cid
-
-    def _add(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
-        self._writer.add_message(
-            self._channel_id(channel), log_time, payload, publish_time=log_time, sequence=sequence
-        )
 
     def image_chunk(self, frames: list[ImageItem]) -> None:
         """Write camera frames as one image chunk, at once (the recorder batches them)."""
         messages = [(self._channel_id(c), t, parts, seq) for c, t, parts, seq in frames]
-        write_chunk(self._writer, self._stream, messages, CHUNK_COMPRESSION["image"])
+        self._writer.write_chunk(messages, CHUNK_COMPRESSION["image"])
 
     def message(self, channel: Channel, log_time: int, payload: bytes, sequence: int) -> None:
         """Hold a table or bulk message for its trial's chunks."""
@@ -105,22 +102,10 @@ class FileWriter:
         held = self._held[chunk]
         if not held:
             return
-        if self._records_written:
-            # one chunk straight to the file, as for images: the mcap writer's per-message
-            # Python was most of the recording's time per simulated trial
-            messages: list[tuple[int, int, tuple[bytes, ...], int]] = [
-                (self._channel_id(c), t, (payload,), seq) for c, t, payload, seq in held
-            ]
-            write_chunk(self._writer, self._stream, messages, CHUNK_COMPRESSION[chunk])
-        else:
-            # the first chunk (the session record's) goes through the mcap writer: it also
-            # carries the schema and channel records registered at open, which a linear scan
-            # needs before any message
-            set_compression(self._writer, CHUNK_COMPRESSION[chunk])
-            for item in held:
-                self._add(*item)
-            self._writer.flush()
-            self._records_written = True
+        messages: list[ChunkMessage] = [
+            (self._channel_id(c), t, (payload,), seq) for c, t, payload, seq in held
+        ]
+        self._writer.write_chunk(messages, CHUNK_COMPRESSION[chunk])
         self._held_bytes -= sum(len(item[2]) for item in held)
         held.clear()
 
@@ -131,7 +116,7 @@ class FileWriter:
         self._write_held("table")
         now = time.monotonic()
         if force_sync or now - self._last_fsync >= self._fsync_interval_s:
-            self._writer.flush()
+            self._stream.flush()
             os.fsync(self._stream.fileno())
             self._last_fsync = now
 

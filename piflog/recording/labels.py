@@ -19,13 +19,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
+import piflog
 from piflog.csvfiles import read_csv_rows
 from piflog.errors import InputError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import open_reader
+from piflog.recording.mcapwrite import McapWriter
 
 SIDECAR_SUFFIX = ".labels.mcap"
 
@@ -136,15 +138,16 @@ def add_labels(recording: str | os.PathLike[str], labels: Iterable[Label]) -> La
     ]
     tmp = sidecar.with_name(f".{sidecar.name}.{os.getpid()}.tmp")
     with open(tmp, "xb") as stream:
-        writer = Writer(stream, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="piflog")
-        sid = writer.register_schema(
+        writer = McapWriter(stream, library=f"piflog {piflog.__version__}")
+        sid = writer.add_schema(
             ch.LABEL.schema, "jsonschema", ch.json_schema_bytes(ch.LABEL.schema)
         )
-        cid = writer.register_channel(ch.LABEL.topic, "json", sid)
-        for label in [*history, *new]:
-            t = int(label["labelled_ns"])
-            writer.add_message(cid, t, json.dumps(label).encode(), t, sequence=int(label["trial"]))
+        cid = writer.add_channel(ch.LABEL.topic, "json", sid)
+        messages = [
+            (cid, int(label["labelled_ns"]), (json.dumps(label).encode(),), int(label["trial"]))
+            for label in [*history, *new]
+        ]
+        writer.write_chunk(messages, CompressionType.ZSTD)  # one small chunk: the whole history
         writer.finish()
         stream.flush()
         os.fsync(stream.fileno())
