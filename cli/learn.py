@@ -373,12 +373,12 @@ def _print_result(summary: LearnSummary, sets: int) -> None:
     target = _target_text(result)
     title = "learn: the best set" if certified else "learn: no set certified, the pick so far"
     table = Table(title=title + (f" ({target})" if target else ""))
-    columns = ["x [mm]", "phi [deg]", "trials", "successes", "rate", "certified", "force [N]"]
+    # successes/trials in one column each: the table fits 80 columns (a log, a narrow terminal)
+    columns = ["x [mm]", "phi [°]", "trials", "rate", "certified", "force [N]"]
     if verified:
-        columns[2:4] = ["fresh trials", "successes"]
-        columns.insert(4, "explored")
+        columns[2:3] = ["fresh", "explored"]
     for name in columns:
-        table.add_column(escape(name), justify="right")
+        table.add_column(escape(name), justify="right", no_wrap=True)
     if best is not None:
         force = best["mean_force_n"]
         rate = best["success_rate"]
@@ -386,15 +386,14 @@ def _print_result(summary: LearnSummary, sets: int) -> None:
         cells = [
             f"{best['x_mm']:g}",
             f"{best['phi_deg']:g}",
-            str(best["trials"]),
-            str(best["successes"]),
+            f"{best['successes']}/{best['trials']}",
             "-" if rate is None else f"{rate:.3f}",
             escape(f"[{lower}, {upper}]"),
             "-" if force is None else f"{force:.0f}",
         ]
         if verified:
             chosen = best["selection"]
-            cells.insert(4, f"{chosen['successes']}/{chosen['trials']}")
+            cells.insert(3, f"{chosen['successes']}/{chosen['trials']}")
         table.add_row(*cells)
     console.print(table)
     for step in result.get("refuted") or []:

@@ -183,7 +183,7 @@ def test_an_existing_folder_needs_resume_and_resume_keeps_its_settings(
 
 
 def table_row(stdout: str) -> list[str]:
-    """The cells of the result table's one row."""
+    """The cells of the result table's one row (the table fits 80 columns: no row wraps)."""
     (row,) = [line for line in stdout.splitlines() if line.startswith("│")]
     return [cell.strip() for cell in row.strip("│").split("│")]
 
@@ -253,7 +253,7 @@ def test_a_budget_too_small_certifies_no_set_and_says_what_it_would_take(
     assert (document["sets"], document["trials_kept"], document["ran"]) == (585, 10, 10)
     best = document["best"]
     assert table_row(stdout) == [
-        f"{best['x_mm']:g}", f"{best['phi_deg']:g}", str(best["trials"]), str(best["successes"]),
+        f"{best['x_mm']:g}", f"{best['phi_deg']:g}", f"{best['successes']}/{best['trials']}",
         f"{best['selection']['successes']}/{best['selection']['trials']}",
         f"{best['success_rate']:.3f}",
         "[" + ", ".join(bound_text(best["lower_bound"], best["upper_bound"], 3)) + "]",
