@@ -40,6 +40,9 @@ def test_serve_web_screenshot_shows_the_trial(tmp_path: Path) -> None:
         grpc,
         out,
         wait_s=10,
+        # a loaded machine (the suite runs on every core) may take minutes to draw: the
+        # screenshot is retaken every 3 s until it is drawn, so waiting costs nothing when fast
+        patience_s=240,
         ready=lambda png: _near(cv2.imread(str(png)), FRAME_BGR) > 20_000,  # else wait longer
     )
     assert f"{tmp_path / 'sweep.trial2.view.rrd'}: open http://127.0.0.1:{web}/" in log
