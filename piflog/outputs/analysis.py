@@ -21,12 +21,9 @@ does not know piflog.learn's files.
 from __future__ import annotations
 
 import json
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
-
-import rerun as rr
 
 from piflog.analysis.agreement import CELL_TOLERANCE
 from piflog.analysis.run import SUMMARY_SCHEMA, Analysis, cells_table, sim_at_set, summary
@@ -43,6 +40,7 @@ from piflog.viz.analysis import (
     log_analysis,
 )
 from piflog.viz.blueprints import analysis_blueprint
+from piflog.viz.stream import new_stream
 
 
 def run_name(paths: list[str] | list[Path] | list[str | Path]) -> str:
@@ -247,7 +245,7 @@ def write_rrd(
 ) -> None:
     """Write the analysis recording (:func:`~piflog.viz.analysis.log_analysis`) with its
     blueprint to ``path``."""
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+    rec = new_stream(APPLICATION_ID)
     blueprint = analysis_blueprint(
         PATHS,
         has_sim=result.sim is not None,

@@ -20,12 +20,10 @@ after success; an existing folder is replaced only if it is an earlier compariso
 from __future__ import annotations
 
 import json
-import uuid
 from pathlib import Path
 from typing import Any
 
 import cv2
-import rerun as rr
 
 from piflog.analysis.compare import SCHEMA, Comparison, comparison_summary, on_grid
 from piflog.outputs.analysis import check_outdir, replace_folder, run_name
@@ -55,6 +53,7 @@ from piflog.viz.analysis import (
     single_map,
 )
 from piflog.viz.blueprints import compare_blueprint
+from piflog.viz.stream import new_stream
 
 MARKER = "compare.json"
 WHITE = (255, 255, 255)
@@ -105,7 +104,7 @@ def write_compare_rrd(
     result: Comparison, path: Path, summary: dict[str, Any], *, auto_scale: bool = False
 ) -> None:
     """The comparison recording with its one blueprint."""
-    rec = rr.RecordingStream(COMPARE_APPLICATION_ID, recording_id=uuid.uuid4())
+    rec = new_stream(COMPARE_APPLICATION_ID)
     blueprint = compare_blueprint(
         COMPARE_PATHS,
         result.names,

@@ -34,7 +34,6 @@ from __future__ import annotations
 import os
 import socket
 import sys
-import uuid
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
@@ -46,6 +45,7 @@ import rerun as rr
 from piflog.errors import PiflogError
 from piflog.model import FORCE_LIMIT_N, ActionParams, CameraIntrinsics, Grid, Pose, TrialOutcome
 from piflog.viz import blueprints
+from piflog.viz.stream import new_stream
 from piflog.viz.trial import DETECTION_COLOR
 
 LIVE_ROOT = "/live"
@@ -117,9 +117,7 @@ def live_stream(
         )
     if connect:
         check_reachable(connect)
-    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
-    rec.set_log_time_enabled(False)  # piflog sets log_time itself: the recording's clock
-    rec.set_log_tick_enabled(False)
+    rec = new_stream(application_id)
     sinks: list[Any] = []
     if spawn:
         rec.spawn(port=spawn_port, connect=False)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import re
-import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ from piflog.files import replacing
 from piflog.model import ActionParams, OutcomeLabel
 from piflog.recording.reader import Dataset
 from piflog.viz.blueprints import MAX_SIDE_BY_SIDE, TrialLayout, TrialView, view_blueprint
+from piflog.viz.stream import new_stream
 from piflog.viz.trial import TrialPaths, TrialSummary, log_trial
 
 #: Without a selection, a dataset with at most this many trials is shown whole.
@@ -267,15 +267,6 @@ def rerun_binary() -> Path:
     return binary
 
 
-def new_stream(application_id: str = APPLICATION_ID) -> rr.RecordingStream:
-    """A stream of its own (no global state), with Rerun's wall-clock timelines off: piflog
-    names its own ``log_time`` (the recording's clock)."""
-    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
-    rec.set_log_time_enabled(False)
-    rec.set_log_tick_enabled(False)
-    return rec
-
-
 def write_view(
     ds: Dataset,
     selected: Sequence[SelectedTrial],
@@ -299,7 +290,7 @@ def write_view(
     chosen_layout = layout or default_layout(len(selected))
     blueprint = view_blueprint([s.view for s in selected], chosen_layout)
     sessions = {str(f): ds.index(f).session or {} for f in ds.files}
-    rec = new_stream()
+    rec = new_stream(APPLICATION_ID)
     summaries: list[TrialSummary] = []
     with replacing(out) as tmp:
         rec.save(tmp, default_blueprint=blueprint)
