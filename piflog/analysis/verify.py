@@ -54,6 +54,7 @@ import numpy as np
 import polars as pl
 from scipy.special import betainc, betaln
 
+from piflog.analysis.sets import at_set, nearest_sets
 from piflog.errors import InputError
 from piflog.model import ActionParams
 
@@ -69,8 +70,6 @@ AROUND_STRENGTH = 100.0
 #: in sight.
 HORIZON = 5000
 _BISECTIONS = 48
-#: Two sets closer than this (mm, deg) are the same set (the table's floats are parsed text).
-SAME_SET = 1e-6
 
 
 @dataclass(frozen=True)
@@ -341,20 +340,13 @@ def set_outcomes(table: pl.DataFrame, params: ActionParams) -> np.ndarray:
     are), when a real trial there has no label (naming it and the ``piflog label`` command
     that gives one), or when simulated and real trials are mixed there (one bound is about
     one kind of trial)."""
-    at = table.filter(
-        ((pl.col("x_mm") - params.x_mm).abs() < SAME_SET)
-        & ((pl.col("phi_deg") - params.phi_deg).abs() < SAME_SET)
-    ).sort(["start_ns", "trial", "file"])
+    at = table.filter(at_set(params)).sort(["start_ns", "trial", "file"])
     if at.is_empty():
         if table.is_empty():
             raise InputError(f"set {params}: the recordings hold no complete trial")
-        sets = table.select("x_mm", "phi_deg").unique()
-        near = sets.with_columns(
-            dist=(pl.col("x_mm") - params.x_mm) ** 2 + (pl.col("phi_deg") - params.phi_deg) ** 2
-        ).sort("dist", "x_mm", "phi_deg")
-        nearest = near.head(4).select("x_mm", "phi_deg").iter_rows()
-        shown = ", ".join(str(ActionParams(x, phi)) for x, phi in nearest)
-        more = f" (of {sets.height})" if sets.height > 4 else ""
+        tested = table.select("x_mm", "phi_deg").unique().height
+        shown = ", ".join(str(p) for p in nearest_sets(table, params, 4))
+        more = f" (of {tested})" if tested > 4 else ""
         raise InputError(
             f"set {params}: no trial at it in the recordings; the nearest sets there: {shown}{more}"
         )

@@ -22,6 +22,7 @@ from typing import Any
 import polars as pl
 import rerun as rr
 
+from piflog.analysis.sets import at_set, nearest_sets
 from piflog.errors import InputError, RecordingExistsError
 from piflog.files import replacing
 from piflog.model import ActionParams, OutcomeLabel
@@ -108,7 +109,7 @@ def _by_key(table: pl.DataFrame, key: str, what: str) -> pl.DataFrame:
     base, sep, rep = key.replace(" ", "").rpartition(",rep=")
     if chosen.is_empty() and sep and rep.isdigit():
         params = ActionParams.parse(base)
-        chosen = table.filter(_at(params) & (pl.col("rep") == int(rep)))
+        chosen = table.filter(at_set(params) & (pl.col("rep") == int(rep)))
     if chosen.is_empty():
         example = table["key"][0]
         raise InputError(
@@ -120,20 +121,6 @@ def _by_key(table: pl.DataFrame, key: str, what: str) -> pl.DataFrame:
             "choose one file"
         )
     return chosen
-
-
-def _at(params: ActionParams) -> pl.Expr:
-    return ((pl.col("x_mm") - params.x_mm).abs() < 1e-6) & (
-        (pl.col("phi_deg") - params.phi_deg).abs() < 1e-6
-    )
-
-
-def nearest_sets(table: pl.DataFrame, params: ActionParams, count: int = 3) -> list[ActionParams]:
-    """The tested parameter sets nearest to ``params`` (mm and degrees weighed alike)."""
-    cells = table.select("x_mm", "phi_deg").unique()
-    dist = (cells["x_mm"] - params.x_mm) ** 2 + (cells["phi_deg"] - params.phi_deg) ** 2
-    ordered = cells.with_columns(dist=dist).sort("dist", "x_mm", "phi_deg").head(count)
-    return [ActionParams(x, phi) for x, phi in ordered.select("x_mm", "phi_deg").iter_rows()]
 
 
 def select_trials(
@@ -168,7 +155,7 @@ def select_trials(
     elif key is not None:
         chosen = _by_key(table, key, what)
     elif params is not None:
-        chosen = table.filter(_at(params))
+        chosen = table.filter(at_set(params))
         if chosen.is_empty():
             near = "; ".join(str(p) for p in nearest_sets(table, params))
             raise InputError(
