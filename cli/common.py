@@ -243,6 +243,26 @@ def seed_option(help: str) -> Any:
     return typer.Option("--seed", help=help, show_default=False)
 
 
+def target_option(help: str) -> Any:
+    """``--target P``: the success probability a bound is to certify (checked by
+    :func:`check_probabilities`)."""
+    return typer.Option("--target", help=help, show_default=False)
+
+
+def confidence_option(help: str) -> Any:
+    """``--confidence C``: the confidence of a certified bound (checked by
+    :func:`check_probabilities`)."""
+    return typer.Option("--confidence", help=help, show_default=False)
+
+
+def check_probabilities(target: float | None = None, confidence: float | None = None) -> None:
+    """``--target`` and ``--confidence``, each when given: strictly between 0 and 1."""
+    if target is not None and not 0 < target < 1:
+        raise InputError(f"--target {target:g}: expected a success probability, 0 < P < 1")
+    if confidence is not None and not 0 < confidence < 1:
+        raise InputError(f"--confidence {confidence:g}: expected a probability, 0 < C < 1")
+
+
 def workers_option(help: str) -> Any:
     """``--workers N``: the simulator's worker processes (checked by :func:`check_run_options`)."""
     return typer.Option("--workers", help=help, show_default=False)

@@ -24,7 +24,9 @@ from .common import (
     ConnectOption,
     RerunOption,
     backend_option,
+    check_probabilities,
     check_run_options,
+    confidence_option,
     console,
     err_console,
     grid_option,
@@ -36,6 +38,7 @@ from .common import (
     progress,
     scene_option,
     seed_option,
+    target_option,
     warn,
     workers_option,
 )
@@ -85,20 +88,16 @@ def command(
     ] = None,
     target: Annotated[
         float | None,
-        typer.Option(
-            "--target",
-            help="Stop once the chosen set's certified lower bound reaches this success "
+        target_option(
+            "Stop once the chosen set's certified lower bound reaches this success "
             "probability (0 < P < 1), or once verification refutes it for this target and "
             "its runner-up. Default: none (verify to the end of the budget).",
-            show_default=False,
         ),
     ] = None,
     confidence: Annotated[
         float | None,
-        typer.Option(
-            "--confidence",
-            help="Confidence of each certified bound (one-sided). Default: 0.95.",
-            show_default=False,
+        confidence_option(
+            "Confidence of each certified bound (one-sided). Default: 0.95.",
         ),
     ] = None,
     seed: Annotated[
@@ -177,10 +176,7 @@ def command(
     check_run_options(workers, backend)
     if budget is not None and budget < 1:
         raise InputError(f"--budget {budget}: expected a whole number of trials >= 1")
-    if target is not None and not 0 < target < 1:
-        raise InputError(f"--target {target:g}: expected a success probability, 0 < P < 1")
-    if confidence is not None and not 0 < confidence < 1:
-        raise InputError(f"--confidence {confidence:g}: expected a probability, 0 < C < 1")
+    check_probabilities(target, confidence)
     parsed_grid = Grid.parse(grid) if grid is not None else None
     scene_config = SceneConfig.load(scene) if scene is not None else None
     if resume:

@@ -13,7 +13,16 @@ from rich.table import Table
 from piflog.errors import InputError
 from piflog.files import replacing
 
-from .common import console, output_option, plural, seed_option, warn
+from .common import (
+    check_probabilities,
+    confidence_option,
+    console,
+    output_option,
+    plural,
+    seed_option,
+    target_option,
+    warn,
+)
 
 if TYPE_CHECKING:
     import polars as pl
@@ -58,18 +67,14 @@ def command(
     ] = False,
     target: Annotated[
         float | None,
-        typer.Option(
-            "--target",
-            help="With --verify: the success probability to certify (0 < P < 1). Default: 0.9.",
-            show_default=False,
+        target_option(
+            "With --verify: the success probability to certify (0 < P < 1). Default: 0.9.",
         ),
     ] = None,
     confidence: Annotated[
         float | None,
-        typer.Option(
-            "--confidence",
-            help="With --verify: the certificate's confidence. Default: 0.95.",
-            show_default=False,
+        confidence_option(
+            "With --verify: the certificate's confidence. Default: 0.95.",
         ),
     ] = None,
     force: Annotated[
@@ -102,10 +107,7 @@ def command(
         raise InputError(f"--sets {sets}: expected a number of sets >= 1")
     if trials is not None and trials < 1:
         raise InputError(f"--trials {trials}: expected a number of trials per set >= 1")
-    if target is not None and not 0 < target < 1:
-        raise InputError(f"--target {target:g}: expected a success probability, 0 < P < 1")
-    if confidence is not None and not 0 < confidence < 1:
-        raise InputError(f"--confidence {confidence:g}: expected a probability, 0 < C < 1")
+    check_probabilities(target, confidence)
     if verify and (sets is not None or trials is not None):
         raise InputError(
             "--verify plans the best set alone with the trials its certificate needs: "

@@ -29,12 +29,14 @@ from .common import (
     RecordingOutputOption,
     RerunOption,
     check_new_recording,
+    check_probabilities,
     console,
     err_console,
     interrupted,
     live_view,
     plural,
     progress_counter,
+    target_option,
     warn,
 )
 from .verify import DEFAULT_CONFIDENCE, bound_text
@@ -144,12 +146,10 @@ def command(
     ] = None,
     target: Annotated[
         float | None,
-        typer.Option(
-            "--target",
-            help="The stop rule live (as `piflog verify`): after each label, the set's "
+        target_option(
+            "The stop rule live (as `piflog verify`): after each label, the set's "
             "anytime-valid bound and its decision against this success probability (0 < P < 1; "
             "needs --plan). Default: none.",
-            show_default=False,
         ),
     ] = None,
     rerun: RerunOption = False,
@@ -178,8 +178,7 @@ def command(
         raise InputError("--clahe-tiles must be >= 1 and --clahe-clip > 0")
     if fps <= 0:
         raise InputError(f"--fps {fps}: expected a rate > 0")
-    if target is not None and not 0 < target < 1:
-        raise InputError(f"--target {target:g}: expected a success probability, 0 < P < 1")
+    check_probabilities(target)
     prompt = labels is None and not no_prompt
     if prompt and (frames_per_trial is not None or segments is not None):
         raise InputError("--frames-per-trial and --segments need --no-prompt or --labels")

@@ -11,10 +11,17 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from piflog.errors import InputError
 from piflog.model import ActionParams
 
-from .common import console, parse_params, plural, warn
+from .common import (
+    check_probabilities,
+    confidence_option,
+    console,
+    parse_params,
+    plural,
+    target_option,
+    warn,
+)
 
 if TYPE_CHECKING:
     from piflog.analysis.verify import Verdict
@@ -54,18 +61,14 @@ def command(
     ],
     target: Annotated[
         float,
-        typer.Option(
-            "--target",
-            help="The success probability to certify (0 < P < 1). Default: 0.9.",
-            show_default=False,
+        target_option(
+            "The success probability to certify (0 < P < 1). Default: 0.9.",
         ),
     ] = DEFAULT_TARGET,
     confidence: Annotated[
         float,
-        typer.Option(
-            "--confidence",
-            help="Confidence of each end of the bound (0 < C < 1). Default: 0.95.",
-            show_default=False,
+        confidence_option(
+            "Confidence of each end of the bound (0 < C < 1). Default: 0.95.",
         ),
     ] = DEFAULT_CONFIDENCE,
     as_json: Annotated[
@@ -99,10 +102,7 @@ def command(
     from piflog.analysis.verify import BOUND, set_outcomes, verify_sequence
     from piflog.recording import open_dataset
 
-    if not 0 < target < 1:
-        raise InputError(f"--target {target:g}: expected a success probability, 0 < P < 1")
-    if not 0 < confidence < 1:
-        raise InputError(f"--confidence {confidence:g}: expected a probability, 0 < C < 1")
+    check_probabilities(target, confidence)
     ds = open_dataset(paths)
     table = ds.trials()
     warn(ds.warnings)
