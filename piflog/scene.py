@@ -3,7 +3,7 @@
 Five parts, each a frozen dataclass with its unit in every field name and its source in the
 field's metadata: :class:`SceneGeometry` (bottle, crate, holes, friction, the action's
 distances), :class:`DriveConfig` (the arm's compliant drive, physics step, recording rates),
-:class:`~piflog.model.NoiseModel` (the paper's pose noise and what the crate's rotation turns
+:class:`NoiseModel` (the paper's pose noise and what the crate's rotation turns
 about), :class:`MarkerConfig` (the ArUco markers M1-M3) and :class:`CameraConfig` (the scene
 camera). :class:`SceneConfig` holds all five; its text form is the scene file (YAML)::
 

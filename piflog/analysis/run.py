@@ -476,7 +476,7 @@ def analyze(
 ) -> Analysis:
     """Analyse every complete trial of ``dataset`` (``table``: its trial table, if already
     read); ``on_file(file, trials)`` reports the progress of the marker reads;
-    ``lattice_fallback``: see :func:`piflog.analysis.maps.weighted_kde`. Simulated sessions
+    ``lattice_fallback``: see :func:`piflog.analysis.maps.choose_bandwidth`. Simulated sessions
     of different scenes raise :class:`ScenesDiffer` unless ``pool``. Sets that span no map
     (:class:`Design`) get their own counts (and the line's curve) instead of the maps. Raises
     :class:`InputError` on input it cannot analyse."""

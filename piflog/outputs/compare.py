@@ -28,6 +28,7 @@ import cv2
 from piflog.analysis.compare import SCHEMA, Comparison, comparison_summary, on_grid
 from piflog.outputs.analysis import check_outdir, replace_folder, run_name
 from piflog.outputs.figures import (
+    WHITE,
     Legend,
     Mark,
     Series,
@@ -56,7 +57,6 @@ from piflog.viz.blueprints import compare_blueprint
 from piflog.viz.stream import new_stream
 
 MARKER = "compare.json"
-WHITE = (255, 255, 255)
 
 
 def default_compare_outdir(a: str | Path, b: str | Path) -> Path:

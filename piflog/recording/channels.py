@@ -70,21 +70,6 @@ BY_TOPIC: dict[str, Channel] = {c.topic: c for c in ALL}
 #: What the trial table reads: nothing else is decoded to build it.
 TABLE_TOPICS: tuple[str, ...] = (SESSION.topic, TRIAL_START.topic, OUTCOME.topic)
 
-#: Frame names used on the transform channels.
-FRAMES = (
-    "world",
-    "camera",
-    "crate",
-    "hole",
-    "bottle",
-    "gripper",
-    "marker_m1",
-    "marker_m2",
-    "marker_m3",
-    "base",
-    "tcp",
-)
-
 
 @cache
 def json_schema(name: str) -> dict[str, Any]:
