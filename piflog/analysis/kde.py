@@ -51,6 +51,8 @@ import numpy as np
 from scipy.fft import dct, dctn, idct, idctn
 from scipy.optimize import brentq, minimize_scalar
 
+from piflog.errors import InputError
+
 _BLAS: Any = None
 
 
@@ -162,7 +164,7 @@ def bilinear(
 
 def _grid_size(n: int) -> int:
     if n < 2:
-        raise ValueError(f"grid_size {n}: expected at least 2")
+        raise InputError(f"grid_size {n}: expected at least 2")
     return int(2 ** math.ceil(math.log2(n)))
 
 
@@ -171,9 +173,9 @@ def _weights(n_points: int, weights: np.ndarray | None) -> np.ndarray:
         return np.ones(n_points)
     w = np.asarray(weights, dtype=float).reshape(-1)
     if w.shape[0] != n_points:
-        raise ValueError(f"weights: {w.shape[0]} values for {n_points} points")
+        raise InputError(f"weights: {w.shape[0]} values for {n_points} points")
     if not np.isfinite(w).all() or (w < 0).any():
-        raise ValueError("weights: expected finite non-negative values")
+        raise InputError("weights: expected finite non-negative values")
     return w
 
 
@@ -181,14 +183,14 @@ def _default_limits(values: np.ndarray, pad: float) -> tuple[float, float]:
     lo, hi = float(values.min()), float(values.max())
     delta = hi - lo
     if delta <= 0:
-        raise ValueError(f"kde: every point has the same coordinate {lo:g}; give explicit limits")
+        raise InputError(f"kde: every point has the same coordinate {lo:g}; give explicit limits")
     return lo - delta * pad, hi + delta * pad
 
 
 def _check_limits(lo: float, hi: float, axis: str) -> tuple[float, float]:
     lo, hi = float(lo), float(hi)
     if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
-        raise ValueError(f"limits of {axis}: expected finite min < max, got ({lo}, {hi})")
+        raise InputError(f"limits of {axis}: expected finite min < max, got ({lo}, {hi})")
     return lo, hi
 
 
@@ -421,12 +423,12 @@ def kde2d(
     (:func:`_exact_transform`)."""
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] == 0:
-        raise ValueError(f"points: expected an (N, 2) array with N >= 1, got shape {pts.shape}")
+        raise InputError(f"points: expected an (N, 2) array with N >= 1, got shape {pts.shape}")
     if not np.isfinite(pts).all():
-        raise ValueError("points: expected finite coordinates")
+        raise InputError("points: expected finite coordinates")
     w = _weights(pts.shape[0], weights)
     if w.sum() <= 0:
-        raise ValueError("weights: sum to zero; no density to estimate")
+        raise InputError("weights: sum to zero; no density to estimate")
     n = _grid_size(grid_size)
     positive = pts[w > 0]
     if limits is None:
@@ -438,11 +440,11 @@ def kde2d(
     dx, dy = lim_x[1] - lim_x[0], lim_y[1] - lim_y[0]
     n_eff = float(w.sum()) if sample_size is None else float(sample_size)
     if n_eff <= 0:
-        raise ValueError(f"sample_size {sample_size}: expected > 0")
+        raise InputError(f"sample_size {sample_size}: expected > 0")
 
     binned = _histogram2d(pts, w, n, lim_x, lim_y)
     if binned.sum() <= 0:
-        raise ValueError("points: no weighted point inside the limits")
+        raise InputError("points: no weighted point inside the limits")
     if exact:
         transformed = _exact_transform(pts, w, n, lim_x, lim_y)
     else:
@@ -456,7 +458,7 @@ def kde2d(
     if bandwidth is not None:
         hx, hy = (float(v) for v in bandwidth)
         if not (math.isfinite(hx) and math.isfinite(hy) and hx > 0 and hy > 0):
-            raise ValueError(f"bandwidth {bandwidth}: expected two finite values > 0")
+            raise InputError(f"bandwidth {bandwidth}: expected two finite values > 0")
         t_x, t_y, rule = (hx / dx) ** 2, (hy / dy) ** 2, GIVEN
     else:
         t_star, roots, found = _diffusion_times(transformed, n_eff)
@@ -609,21 +611,21 @@ def kde1d(
     the range padded by a tenth on each side). Weights, roots, fallback as :func:`kde2d`."""
     v = np.asarray(values, dtype=float).reshape(-1)
     if v.size == 0 or not np.isfinite(v).all():
-        raise ValueError("values: expected at least one finite value")
+        raise InputError("values: expected at least one finite value")
     w = _weights(v.size, weights)
     if w.sum() <= 0:
-        raise ValueError("weights: sum to zero; no density to estimate")
+        raise InputError("weights: sum to zero; no density to estimate")
     n = _grid_size(grid_size)
     lim = _default_limits(v[w > 0], 0.1) if limits is None else _check_limits(*limits, "x")
     span = lim[1] - lim[0]
     n_eff = float(w.sum()) if sample_size is None else float(sample_size)
     if n_eff <= 0:
-        raise ValueError(f"sample_size {sample_size}: expected > 0")
+        raise InputError(f"sample_size {sample_size}: expected > 0")
     idx = _bin_index(v, n, lim)
     keep = (idx >= 0) & (idx < n)
     binned = np.bincount(idx[keep], weights=w[keep], minlength=n).astype(float)
     if binned.sum() <= 0:
-        raise ValueError("values: no weighted value inside the limits")
+        raise InputError("values: no weighted value inside the limits")
     transformed = dct(binned / binned.sum())
     transformed[0] /= 2
     k = np.arange(n, dtype=float)

@@ -222,7 +222,7 @@ def choose_sets(sim: SimResult, sets: int = SETS, trials: int = TRIALS) -> list[
     """The paper's design over ``sets`` sets of ``trials`` trials each (module docstring):
     best, peak, then contrast sets from the promising and the non-promising tested cells."""
     if sets < 1 or trials < 1:
-        raise ValueError(f"sets {sets}, trials {trials}: expected both >= 1")
+        raise InputError(f"sets {sets}, trials {trials}: expected both >= 1")
     if sets > sim.tested:
         raise InputError(
             f"{sets} sets asked, but the simulated map has {sim.tested} tested "

@@ -29,6 +29,8 @@ import math
 import numpy as np
 from scipy.special import betaln
 
+from piflog.errors import InputError
+
 #: The bound's name (learn.json ``bound``, the round records).
 BOUND = "robbins-beta-binomial-mixture"
 PRIOR = (1.0, 1.0)
@@ -60,7 +62,7 @@ def confidence_sequence(
     with log M_n(p) < log(1 / alpha); [0, 1] without trials. With the uniform prior the upper
     end for (S, F) failures is 1 - the lower end for (F, S), so one solver serves both."""
     if not 0 < alpha < 1:
-        raise ValueError(f"alpha {alpha}: expected 0 < alpha < 1")
+        raise InputError(f"alpha {alpha}: expected 0 < alpha < 1")
     s = np.atleast_1d(np.asarray(successes, dtype=float))
     n = np.atleast_1d(np.asarray(trials, dtype=float))
     s, n = np.broadcast_arrays(s, n)
@@ -94,5 +96,5 @@ def certified_bounds(
     probability >= ``confidence``: each set's confidence sequence at level (1 - confidence) /
     sets, from its own raw counts."""
     if sets < 1:
-        raise ValueError(f"sets {sets}: expected >= 1")
+        raise InputError(f"sets {sets}: expected >= 1")
     return confidence_sequence(successes, trials, (1 - confidence) / sets)

@@ -218,8 +218,8 @@ class Board:
                 dictionary = parts[4] if len(parts) == 5 else "DICT_4X4_50"
                 board = cls("charuco", cols, rows, float(parts[2]), float(parts[3]), dictionary)
             else:
-                raise ValueError
-        except ValueError:
+                raise InputError(f"board {spec!r}: {expected}")
+        except ValueError:  # int() or float() of a part that is not a number
             raise InputError(f"board {spec!r}: {expected}") from None
         if board.cols < 2 or board.rows < 2 or not board.square_m > 0:
             raise InputError(f"board {spec!r}: at least 2x2 and a square size > 0; {expected}")

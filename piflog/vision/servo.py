@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from piflog import transforms as tf
+from piflog.errors import InputError
 from piflog.model import Pose
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
@@ -39,9 +40,9 @@ class ServoConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.gain <= 1:
-            raise ValueError(f"servo gain {self.gain}: expected 0 < gain <= 1")
+            raise InputError(f"servo gain {self.gain}: expected 0 < gain <= 1")
         if self.threshold_m <= 0 or self.max_step_m <= 0:
-            raise ValueError("servo threshold_m and max_step_m must be > 0")
+            raise InputError("servo threshold_m and max_step_m must be > 0")
 
 
 @dataclass(frozen=True)

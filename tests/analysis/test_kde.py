@@ -11,6 +11,7 @@ from scipy.optimize import minimize
 from scipy.stats import multivariate_normal
 
 from piflog.analysis.kde import kde1d, kde2d
+from piflog.errors import InputError
 
 # A two-component mixture: weights, means, diagonal standard deviations.
 MIX_W = np.array([0.6, 0.4])
@@ -151,9 +152,9 @@ def test_no_root_falls_back_with_a_warning() -> None:
 
 
 def test_bad_input_is_refused() -> None:
-    with pytest.raises(ValueError, match="sum to zero"):
+    with pytest.raises(InputError, match="sum to zero"):
         kde2d(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]), np.zeros(3))
-    with pytest.raises(ValueError, match="non-negative"):
+    with pytest.raises(InputError, match="non-negative"):
         kde2d(np.ones((2, 2)), np.array([1.0, -1.0]))
-    with pytest.raises(ValueError, match="same coordinate"):
+    with pytest.raises(InputError, match="same coordinate"):
         kde2d(np.array([[1.0, 0.0], [1.0, 2.0]]))
