@@ -149,9 +149,9 @@ def find_learn_result(inputs: list[str]) -> tuple[Path | None, list[str]]:
 
 
 def _learn_best(data: Any) -> dict[str, Any] | None:
-    """learn.json's ``best`` (None when learn chose none); ValueError when it is not one."""
+    """learn.json's ``best`` (None when learn chose none); InputError when it is not one."""
     if not isinstance(data, dict):
-        raise ValueError("not a JSON object")
+        raise InputError("not a JSON object")
     best = data.get("best")
     if best is None:
         return None
@@ -159,7 +159,7 @@ def _learn_best(data: Any) -> dict[str, Any] | None:
     if not isinstance(best, dict) or not all(
         isinstance(best.get(k), int | float) and not isinstance(best.get(k), bool) for k in numbers
     ):
-        raise ValueError(f"best without the numbers {', '.join(numbers)}")
+        raise InputError(f"best without the numbers {', '.join(numbers)}")
     return best
 
 
@@ -171,7 +171,7 @@ def learn_beside_analysis(result: Analysis, path: Path) -> tuple[dict[str, Any] 
     try:
         data = json.loads(Path(path).read_text("utf-8"))
         best = _learn_best(data)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, InputError) as exc:  # ValueError: not JSON
         return None, [f"{path}: not a learn result ({exc}); learn's part left out"]
     at_best = None if best is None else sim_at_set(result, best["x_mm"], best["phi_deg"])
     ours = result.best
