@@ -23,24 +23,27 @@ import functools
 import json
 import os
 import shutil
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import jsonschema
 from google.protobuf.message import DecodeError
-from mcap.records import Channel, McapRecord, Message, Schema
+from mcap.records import Channel, McapRecord, Message, Metadata, Schema
 from mcap.writer import CompressionType
 from mcap_protobuf.schema import build_file_descriptor_set
 
 import piflog
 from piflog.errors import InputError, NotARecordingError, RecordingExistsError
 from piflog.recording import channels as ch
+from piflog.recording import recordcheck
 from piflog.recording.channels import ChunkClass
 from piflog.recording.filewriter import CHUNK_COMPRESSION
-from piflog.recording.mcapio import ChunkRead, Damage, check_magic, open_reader
+from piflog.recording.mcapio import ChunkRead, Damage, RecordingReader, check_magic, open_reader
 from piflog.recording.mcapwrite import ChunkMessage, McapWriter
 from piflog.recording.reader import TrialLayout
+from piflog.recording.recordcheck import NO_TRIAL_LOST, Counted, Problem
 from piflog.recording.session import SESSION_METADATA, session_copy, session_from_copy
 from piflog.recording.wire import protobuf_class
 
@@ -228,8 +231,9 @@ def _problem_findings(damage: list[Damage], layout: TrialLayout) -> list[Finding
     for d in damage:
         if d.kind == "magic":
             out.append(Finding("byte 0", d.problem, offset=0))
-        elif d.kind == "summary":
-            out.append(Finding(f"summary at byte {d.offset}", d.problem, offset=d.offset))
+        elif d.kind == "summary":  # read by linear scan instead: every chunk is still read
+            where = f"summary at byte {d.offset}"
+            out.append(Finding(where, d.problem, NO_TRIAL_LOST, d.offset))
         elif d.kind == "chunk":
             where = f"chunk at byte {d.offset}"
             out.append(Finding(where, f"damaged ({d.problem})", layout.cost(d), d.offset))
@@ -249,6 +253,10 @@ class _Walk:
         self.path, self.report, self.checker, self.progress = path, report, checker, progress
         #: the session record's copy from the Metadata record (None: none readable)
         self.session_copy: dict[str, str] | None = None
+        #: what the intact chunks hold (for the statistics)
+        self.counted = Counted(Counter())
+        #: Metadata records the linear scan met, with their offsets
+        self.lone_metadata: list[tuple[int, Metadata]] = []
 
     def run(self, on_chunk: Callable[[ChunkRead, list[Message]], None] | None = None) -> None:
         report, checker = self.report, self.checker
@@ -264,9 +272,14 @@ class _Walk:
                     checker.learn(record, trusted=summary is rec.summary)
             for chunk in rec.chunks():
                 report.chunks_checked += chunk.chunk
+                self.counted.chunks += chunk.chunk
                 checker.offset = chunk.offset
                 for record in chunk.records:
                     checker.learn(record)
+                    if isinstance(record, Message):
+                        self.counted.add(record.channel_id, record.log_time)
+                    elif isinstance(record, Metadata) and not chunk.chunk:
+                        self.lone_metadata.append((chunk.offset, record))
                 intact = [r for r in chunk.records if isinstance(r, Message) and checker.check(r)]
                 if on_chunk is not None:
                     on_chunk(chunk, intact)
@@ -286,6 +299,7 @@ class _Walk:
                     )
                 )
             self.session_copy = rec.metadata(SESSION_METADATA)
+            report.findings += [Finding(*p) for p in self._record_problems(rec)]
         if checker.session is None and session_from_copy(self.session_copy) is not None:
             report.findings.append(
                 Finding("file", "the session record is damaged; its copy in the summary is intact")
@@ -297,6 +311,40 @@ class _Walk:
             report.notes.append(
                 f"{len(unfinished)} trial(s) began and have no outcome (incomplete): {shown}"
             )
+
+    def _record_problems(self, rec: RecordingReader) -> list[Problem]:
+        """The records outside chunks: the summary's CRC and offsets and its statistics
+        against the messages counted (when the summary is intact), the session copy against
+        the session message."""
+        problems: list[Problem] = []
+        session = self.checker.session.data if self.checker.session is not None else None
+        summary = rec.summary
+        if summary is not None:
+            layout = recordcheck.summary_layout(self.path)
+            if layout is not None:
+                problems += recordcheck.check_crc(layout)
+                problems += recordcheck.check_offsets(layout)
+                stats_at = recordcheck.statistics_offset(layout)
+                every_chunk_read = not rec.damage
+                if summary.statistics is not None and stats_at is not None and every_chunk_read:
+                    problems += recordcheck.check_statistics(
+                        summary.statistics,
+                        self.counted,
+                        offset=stats_at,
+                        schemas=len(summary.schemas),
+                        channels=len(summary.channels),
+                        metadata=len(summary.metadata_indexes),
+                    )
+            copies = [
+                (index.offset, recordcheck.read_metadata(self.path, index.offset, index.length))
+                for index in summary.metadata_indexes
+                if index.name == SESSION_METADATA
+            ]
+        else:
+            copies = [(at, m) for at, m in self.lone_metadata if m.name == SESSION_METADATA]
+        if session is not None or copies:
+            problems += recordcheck.check_session_copy(list(copies), session)
+        return problems
 
 
 def check_recording(path: str | os.PathLike[str], progress: Progress | None = None) -> DoctorReport:

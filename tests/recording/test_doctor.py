@@ -3,16 +3,25 @@
 from __future__ import annotations
 
 import hashlib
+import io
+import struct
+import zlib
 from pathlib import Path
 
 import pytest
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Footer, SummaryOffset
+from mcap.stream_reader import StreamReader
 from recording_samples import SECOND, killed_recording, session, write_recording
 
 from piflog.errors import NotARecordingError, RecordingExistsError
-from piflog.recording import Recorder, open_dataset
+from piflog.recording import Label, Recorder, add_labels, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.doctor import check_recording, recover_recording
+from piflog.recording.doctor import Finding, check_recording, recover_recording
+from piflog.recording.labels import sidecar_path
 from piflog.recording.mcapio import chunk_topics, read_summary
+from piflog.recording.session import SESSION_METADATA
 
 
 def digest(path: Path) -> str:
@@ -229,3 +238,209 @@ def test_doctor_folder_bad_input(capsys, killed_sweep: Path, tmp_path: Path) -> 
     taken.write_text("keep")
     code, _, err = doctor(capsys, str(killed_sweep), "--recover", str(taken))
     assert code == 2 and "already exists" in err and taken.read_text() == "keep"
+
+
+# --------------------------------------------------------------- the records outside chunks
+# Each test damages exactly one record outside the chunks, found through the mcap package's
+# reader (the metadata index, the summary offsets, the footer); where the damage would fail
+# the summary's CRC and hide the record behind it, the CRC is made right again, as a writer's
+# bug would leave it.
+
+FIXTURE = Path(__file__).resolve().parents[1] / "data" / "recording-v1"
+FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offset start, crc
+
+
+def layout(data: bytes) -> tuple[int, Footer, list[SummaryOffset]]:
+    """The footer's offset, the footer, and the summary offset records (in file order)."""
+    records = list(StreamReader(io.BytesIO(data), emit_chunks=True).records)
+    footer = records[-1]
+    assert isinstance(footer, Footer)
+    return len(data) - 8 - FOOTER.size, footer, [r for r in records if isinstance(r, SummaryOffset)]
+
+
+def fix_crc(data: bytearray) -> None:
+    """The summary's CRC made right for the summary as it now is."""
+    at, footer, _ = layout(bytes(data))
+    crc = zlib.crc32(bytes(data[footer.summary_start : at + FOOTER.size - 4]))
+    struct.pack_into("<I", data, at + FOOTER.size - 4, crc)
+
+
+def group(offsets: list[SummaryOffset], opcode: int) -> SummaryOffset:
+    return next(o for o in offsets if o.group_opcode == opcode)
+
+
+@pytest.fixture
+def recording(tmp_path: Path) -> Path:
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=3, images=2)
+    return path
+
+
+def damaged(path: Path, data: bytearray) -> Path:
+    out = path.with_name("damaged.mcap")
+    out.write_bytes(bytes(data))
+    return out
+
+
+def only_finding(path: Path) -> Finding:
+    report = check_recording(path)
+    assert report.damaged and len(report.findings) == 1, [str(f) for f in report.findings]
+    return report.findings[0]
+
+
+def session_copy_at(path: Path) -> tuple[int, int]:
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    (index,) = [m for m in summary.metadata_indexes if m.name == SESSION_METADATA]
+    return index.offset, index.length
+
+
+@pytest.mark.parametrize("made", ["now", "by the mcap library's writer"])
+def test_a_zeroed_session_copy_is_named_with_its_offset(
+    recording: Path, tmp_path: Path, made: str
+) -> None:
+    """The issue's case: 1,357 zeroed bytes inside the copy's JSON (of a simulated sweep's
+    shard: tests/data/recording-v1) read clean before."""
+    if made != "now":
+        recording = tmp_path / "shard-000.mcap"
+        recording.write_bytes((FIXTURE / "sim" / "shard-000.mcap").read_bytes())
+    data = bytearray(recording.read_bytes())
+    offset, length = session_copy_at(recording)
+    start = data.index(b'{"', offset)  # the JSON of the copy, inside the record
+    end = offset + length - 30  # short of the CRC's key and value at the record's end
+    n = 1357 if made != "now" else min(1357, end - start - 2)
+    assert start + 1 + n < end
+    data[start + 1 : start + 1 + n] = bytes(n)
+    path = damaged(recording, data)
+    finding = only_finding(path)
+    assert finding.where == f"metadata at byte {offset}" and finding.offset == offset
+    assert "copy (piflog.session) is damaged: its CRC32 does not match" in finding.problem
+    assert finding.cost == "no trial lost"
+    assert same_table(recording, path)
+
+
+def test_a_session_copy_unlike_the_session_message_is_named(recording: Path) -> None:
+    data = bytearray(recording.read_bytes())
+    offset, length = session_copy_at(recording)
+    record = bytes(data[offset : offset + length])
+    old_json = record[record.index(b'{"') : record.index(b"}\x05\x00\x00\x00crc32") + 1]
+    new_json = old_json.replace(b"test session", b"test sessiom")
+    assert new_json != old_json
+    old_crc = f"{zlib.crc32(old_json):08x}".encode()
+    new_crc = f"{zlib.crc32(new_json):08x}".encode()
+    data[offset : offset + length] = record.replace(old_json, new_json).replace(old_crc, new_crc)
+    finding = only_finding(damaged(recording, data))
+    assert finding.offset == offset and finding.cost == "no trial lost"
+    assert "differs from the /piflog/session message" in finding.problem
+
+
+def test_a_copy_that_does_not_parse_is_named(recording: Path) -> None:
+    data = bytearray(recording.read_bytes())
+    offset, _ = session_copy_at(recording)
+    struct.pack_into("<I", data, offset + 9, 1 << 30)  # the name's length, past the record
+    finding = only_finding(damaged(recording, data))
+    assert finding.offset == offset and "does not parse" in finding.problem
+
+
+def test_a_summary_crc_mismatch_is_named_at_the_summary(recording: Path) -> None:
+    data = bytearray(recording.read_bytes())
+    at, footer, _ = layout(bytes(data))
+    data[at + FOOTER.size - 4] ^= 0x01  # the CRC field itself
+    path = damaged(recording, data)
+    finding = only_finding(path)
+    assert finding.where == f"summary at byte {footer.summary_start}"
+    assert finding.offset == footer.summary_start and "CRC" in finding.problem
+    assert finding.cost == "no trial lost"
+    assert not check_recording(path).indexed and same_table(recording, path)
+
+
+def test_a_summary_without_crc_is_named_at_the_footer(recording: Path) -> None:
+    data = bytearray(recording.read_bytes())
+    at, _, _ = layout(bytes(data))
+    struct.pack_into("<I", data, at + FOOTER.size - 4, 0)
+    finding = only_finding(damaged(recording, data))
+    assert finding.offset == at and "no summary CRC" in finding.problem
+
+
+@pytest.mark.parametrize(
+    ("field", "where", "said"),
+    [
+        (0, "Q", "messages, the chunks hold"),  # message_count
+        (22, "I", "chunks, the file holds"),  # chunk_count
+        (26, "Q", "messages from"),  # message_start_time
+        (8, "H", "schemas, the summary lists"),  # schema_count
+    ],
+)
+def test_statistics_unlike_the_counted_messages_are_named(
+    recording: Path, field: int, where: str, said: str
+) -> None:
+    data = bytearray(recording.read_bytes())
+    _, _, offsets = layout(bytes(data))
+    stats_at = group(offsets, Opcode.STATISTICS).group_start
+    at = stats_at + 9 + field
+    (value,) = struct.unpack_from("<" + where, data, at)
+    struct.pack_into("<" + where, data, at, value + 1)
+    fix_crc(data)
+    path = damaged(recording, data)
+    finding = only_finding(path)
+    assert finding.where == f"statistics at byte {stats_at}" and finding.offset == stats_at
+    assert said in finding.problem and finding.cost == "no trial lost"
+    assert check_recording(path).indexed and same_table(recording, path)
+
+
+def test_a_channel_count_unlike_the_chunks_is_named(recording: Path) -> None:
+    data = bytearray(recording.read_bytes())
+    _, _, offsets = layout(bytes(data))
+    stats_at = group(offsets, Opcode.STATISTICS).group_start
+    count_at = stats_at + 9 + 46 + 4 + 8  # the first channel's message count
+    (value,) = struct.unpack_from("<Q", data, count_at)
+    struct.pack_into("<Q", data, count_at, value + 1)
+    struct.pack_into(
+        "<Q", data, count_at + 10, struct.unpack_from("<Q", data, count_at + 10)[0] - 1
+    )
+    fix_crc(data)
+    finding = only_finding(damaged(recording, data))
+    assert finding.offset == stats_at and "messages on channel" in finding.problem
+
+
+@pytest.mark.parametrize(
+    ("change", "said"),
+    [
+        ("start+1", "not on a record"),
+        ("length+1", "inside a record"),
+        ("opcode", "holds another record"),
+        ("outside", "outside the summary"),
+    ],
+)
+def test_a_damaged_summary_offset_is_named(recording: Path, change: str, said: str) -> None:
+    data = bytearray(recording.read_bytes())
+    _, footer, offsets = layout(bytes(data))
+    i = [o.group_opcode for o in offsets].index(Opcode.CHANNEL)
+    at = footer.summary_offset_start + i * (9 + 17)  # the channel group's summary offset
+    body = at + 9
+    if change == "start+1":
+        struct.pack_into("<Q", data, body + 1, offsets[i].group_start + 1)
+    elif change == "length+1":
+        struct.pack_into("<Q", data, body + 9, offsets[i].group_length + 1)
+    elif change == "opcode":
+        data[body] = Opcode.SCHEMA
+    else:
+        struct.pack_into("<Q", data, body + 1, len(data))
+    fix_crc(data)
+    finding = only_finding(damaged(recording, data))
+    assert finding.where == f"summary offset at byte {at}" and finding.offset == at
+    assert said in finding.problem and finding.cost == "no trial lost"
+
+
+def test_every_file_piflog_writes_is_clean_with_every_record_checked(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=2, images=2)
+    add_labels(path, [Label(1, 4)])
+    recovered = tmp_path / "recovered.mcap"
+    recover_recording(path, recovered)
+    files = [*sorted(FIXTURE.rglob("*.mcap")), path, sidecar_path(path), recovered]
+    assert len(files) == 6
+    for file in files:
+        report = check_recording(file)
+        assert not report.damaged, (file, [str(f) for f in report.findings])
