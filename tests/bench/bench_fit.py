@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from piflog.fit.likelihood import NOISE_KEYS, Model, Observed, SimBatch, fit
 from piflog.fit.run import FitSettings, run_batch
@@ -179,6 +180,26 @@ def main() -> None:
             }
         )
         print(json.dumps(rows[-1]))
+    # the method's own noise: the first repeat's counts fitted on each batch (each its own
+    # draws); its spread against the interval's width says how much the simulation adds
+    robot0 = truth[:n_fit, :ROBOT_TRIALS].sum(axis=1)
+    on_each = []
+    for batch, _ in batches:
+        result = fit(Model(batch, _observed(PLAN_SETS, robot0), keys, values))
+        k = next((f for f in result.keys if f.key == key), None)
+        if k is not None:
+            on_each.append((k.fitted, k.upper - k.lower))
+    # the labels' own limit (Cramer-Rao): the Fisher information of 10 trials a set about
+    # the differing key at its true value, from the first batch's predictions
+    probe = Model(batches[0][0], _observed(PLAN_SETS, np.zeros(n_fit)), keys, values)
+    step = 0.05 * truth_value
+    p_at, _ = probe.predict({**values, key: truth_value})
+    slope = (
+        probe.predict({**values, key: truth_value + step})[0]
+        - probe.predict({**values, key: truth_value - step})[0]
+    ) / (2 * step)
+    information = ROBOT_TRIALS * float(np.sum(slope**2 / (p_at * (1 - p_at))))
+    bound_se = 1 / np.sqrt(information) if information > 0 else float("inf")
     within = [
         row["fitted"] is not None and abs(row["fitted"] / truth_value - 1) <= 0.3 for row in rows
     ]
@@ -201,6 +222,10 @@ def main() -> None:
         "null_rejections_at_5pct": float(np.mean([row["null_p_value"] < 0.05 for row in rows])),
         "standin_rejections_at_5pct": float(np.mean([row["p_value"] < 0.05 for row in rows])),
         "batch_seconds": [round(s, 1) for _, s in batches],
+        "cramer_rao_se": bound_se,
+        "cramer_rao_within_30pct": float(2 * stats.norm.cdf(0.3 * truth_value / bound_se) - 1),
+        "mle_across_batches": [round(v, 3) for v, _ in on_each],
+        "interval_width_across_batches": [round(w, 3) for _, w in on_each],
         "fit_seconds_median": float(np.median(fit_seconds)),
         "truth_rates": [round(float(v), 3) for v in true_rate],
     }
