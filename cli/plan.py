@@ -148,7 +148,7 @@ def _read_source(sources: list[str]) -> SimResult:
     """The simulated result of SOURCE: an analysis folder as written, a learn folder's trials
     analysed with learn.json's best set, or recordings analysed."""
     from piflog.analysis.plan import from_analysis, read_analysis_folder, with_best
-    from piflog.analysis.run import analyze
+    from piflog.analysis.run import ScenesDiffer, analyze
     from piflog.learn.run import RESULT_FILE
     from piflog.recording.reader import open_dataset
 
@@ -157,7 +157,13 @@ def _read_source(sources: list[str]) -> SimResult:
         return read_analysis_folder(folder)
     dataset = open_dataset(sources)
     warn(dataset.warnings)
-    sim = from_analysis(analyze(dataset, displacement=False))
+    try:
+        sim = from_analysis(analyze(dataset, displacement=False))
+    except ScenesDiffer as exc:
+        raise InputError(
+            f"{exc}; plan from one scene's recordings, or pool them with piflog analyze --pool "
+            f"and plan from its analysis folder"
+        ) from None
     learned = folder / RESULT_FILE
     if len(sources) == 1 and learned.is_file():
         try:

@@ -62,6 +62,17 @@ def test_runs_of_different_scenes_are_not_pooled(runs: Path, run_cli, tmp_path: 
     assert not out.exists() and not list(tmp_path.iterdir())  # nothing written
 
 
+def test_plan_from_different_scenes_is_refused_with_the_way_out(
+    runs: Path, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    capsys.readouterr()
+    plan = tmp_path / "plan.csv"
+    assert main(["plan", str(runs / "sweep"), str(runs / "wide"), "-o", str(plan)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "2 different scenes" in err
+    assert "analyze --pool" in err and not plan.exists()
+
+
 def test_pool_pools_different_scenes_and_says_what_it_pooled(
     runs: Path, capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
