@@ -167,7 +167,10 @@ def check_keys(base: SceneConfig, settings: FitSettings) -> dict[str, np.ndarray
         axes[key] = values
     for key in settings.ranges:
         if key not in settings.keys or key in NOISE_KEYS:
-            raise InputError(f"--params {key}: a range is only for a fitted key that is no sigma")
+            raise InputError(
+                f"--params {key}: a search range is for a fitted key that is not a noise "
+                f"sigma (sigmas search 0.2-2x their base)"
+            )
     return axes
 
 
@@ -309,7 +312,7 @@ def summary(fitted: SceneFit, sources: Sequence[str]) -> dict[str, Any]:
             for k in result.keys
         },
         "pivot": fitted.pivot,
-        "pivots": {f.pivot: f.result.loglik_fitted for f in fitted.fits},
+        "pivots": {f.pivot: f.result.loglik_max for f in fitted.fits},  # the likelier is kept
         "trials": int(fitted.observed.trials.sum()),
         "sets": fitted.observed.sets,
         "loglik_base": result.loglik_base,
