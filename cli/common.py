@@ -83,10 +83,31 @@ def progress(transient: bool = False, unit: str = "") -> Progress:
     )
     if not err_console.is_terminal:
         return _LineProgress(*columns, console=err_console, unit=unit)
-    return Progress(*columns, console=err_console, transient=transient)
+    return _Progress(*columns, console=err_console, transient=transient)
 
 
-class _LineProgress(Progress):
+#: The signals a command stops on; the threads it starts never take them.
+STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
+class _Progress(Progress):
+    """A progress bar whose threads start with SIGINT and SIGTERM blocked (threads inherit the
+    mask): a signal to the process then always reaches the main thread. Had the bar's refresh
+    thread taken a Ctrl-C, a main thread blocked in a system call (a read from a pipe that
+    never comes) would never have seen it."""
+
+    def start(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            super().start()
+            return
+        before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            super().start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+class _LineProgress(_Progress):
     """A progress bar for a log: the live display off, a thread printing one line per task
     every :data:`PROGRESS_LINE_S` seconds while it runs (nothing at the end: the command says
     what it did)."""
@@ -102,7 +123,11 @@ class _LineProgress(Progress):
         if self._ticker is None:
             self._halt.clear()
             self._ticker = threading.Thread(target=self._tick, name="piflog-progress", daemon=True)
-            self._ticker.start()
+            before = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+            try:
+                self._ticker.start()
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
     def stop(self) -> None:
         self._halt.set()

@@ -33,3 +33,25 @@ def run_cli():
         )
 
     return run
+
+
+#: The slowest test files (tens of seconds each), run first: the suite is spread over the
+#: cores a file at a time (pyproject: --dist loadfile), and a long file handed out last kept
+#: one worker busy while the others sat idle (the web viewer's, ~85 s, came last).
+SLOW_FIRST = (
+    "tests/viz/test_web_viewer.py",
+    "tests/recording/test_fuzz_reader.py",
+    "tests/learn/test_learn.py",
+    "tests/sim/test_sim_sweep.py",
+    "tests/sim/test_sim_ray.py",
+    "tests/sim/test_sim_ray_stop.py",
+    "tests/sim/test_orphans.py",
+    "tests/learn/test_verification.py",
+    "tests/vision/test_vision_detect.py",
+    "tests/cli/test_learn_cli.py",
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))  # stable
