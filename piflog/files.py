@@ -1,4 +1,5 @@
-"""Files on disk: a file or a folder replaced as a whole, and a new run's folder checked.
+"""Files on disk: a file or a folder replaced as a whole, a new run's folder checked, and a
+file read so that Ctrl-C interrupts the wait for a pipe.
 
 One way to put a result in place, for every writer of piflog (learn.json, a plan CSV, a view
 ``.rrd``, the labels sidecar, the analysis and comparison folders): write it beside its place
@@ -16,7 +17,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import shutil
+import stat
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -84,3 +88,38 @@ def check_new_out_dir(folder: Path) -> None:
         )
     if not folder.parent.is_dir():
         raise InputError(f"{folder}: folder {folder.parent} does not exist")
+
+
+#: How long a read from a pipe or a device waits at a time before it lets Python run its
+#: signal handlers (Ctrl-C) and waits again.
+PIPE_WAIT_S = 0.1
+
+
+def read_bytes(path: str | os.PathLike[str]) -> bytes:
+    """A file's bytes. A regular file is read at once. A pipe or a device, where a read may
+    wait without end for a writer, is read in short waits: a Ctrl-C may be taken by one of the
+    threads libraries start (numpy's, polars', OpenCV's), and then only the main thread's next
+    Python step raises it, never a system call it is blocked in."""
+    p = Path(path)
+    mode = os.stat(p).st_mode
+    if not (stat.S_ISFIFO(mode) or stat.S_ISCHR(mode)):
+        return p.read_bytes()
+    fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        chunks: list[bytes] = []
+        while True:
+            ready, _, _ = select.select([fd], [], [], PIPE_WAIT_S)
+            if not ready:
+                continue
+            try:
+                chunk = os.read(fd, 1 << 16)
+            except BlockingIOError:
+                continue
+            if chunk:
+                chunks.append(chunk)
+            elif chunks:  # the writer closed: the end
+                return b"".join(chunks)
+            else:  # no writer yet (a FIFO opened without blocking reads as at its end)
+                time.sleep(PIPE_WAIT_S)
+    finally:
+        os.close(fd)

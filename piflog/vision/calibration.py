@@ -30,6 +30,7 @@ import numpy as np
 import yaml
 
 from piflog.errors import InputError
+from piflog.files import read_bytes
 from piflog.model import CameraIntrinsics
 
 #: The camera's frame id in every recording (``CompressedImage.frame_id``, the parent of
@@ -254,7 +255,7 @@ def _read_gray(path: str | os.PathLike[str]) -> np.ndarray:
     """A calibration image, gray. Read here and decoded from memory: cv2.imread logs a warning
     of its own on stderr for a file it cannot open, before the error that says so."""
     try:
-        data = Path(path).read_bytes()
+        data = read_bytes(path)  # a pipe that never delivers still takes Ctrl-C
     except FileNotFoundError:
         raise InputError(f"calibration image {path}: no such file") from None
     except OSError as exc:

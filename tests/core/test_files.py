@@ -56,3 +56,32 @@ def test_check_new_out_dir(tmp_path: Path) -> None:
         check_new_out_dir(tmp_path / "file")
     with pytest.raises(InputError, match="does not exist"):
         check_new_out_dir(tmp_path / "no" / "such")
+
+
+def test_read_bytes_waits_for_a_pipe_in_steps_and_reads_it_to_its_end(tmp_path) -> None:
+    """A FIFO's writer comes late and writes in two parts: all of it is read, and the wait
+    ran in Python steps (a Ctrl-C between them is raised on the main thread)."""
+    import os
+    import threading
+    import time
+
+    from piflog.files import read_bytes
+
+    fifo = tmp_path / "shot.png"
+    os.mkfifo(fifo)
+    regular = tmp_path / "plain.bin"
+    regular.write_bytes(b"abc")
+    assert read_bytes(regular) == b"abc"
+
+    def writer() -> None:
+        time.sleep(0.3)
+        with open(fifo, "wb") as f:
+            f.write(b"first ")
+            f.flush()
+            time.sleep(0.2)
+            f.write(b"second")
+
+    thread = threading.Thread(target=writer)
+    thread.start()
+    assert read_bytes(fifo) == b"first second"
+    thread.join()
