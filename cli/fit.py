@@ -103,8 +103,10 @@ def command(
     reweights that batch (importance sampling on the same draws), so the likelihood is smooth
     and one batch serves them all. Keys that are not sigmas are simulated on a grid of their
     values, with the same draws. A key whose interval reaches its search range's edge is not
-    identified by the labels: it is reported with its interval and the fitted scene keeps its
-    base value. The likelihood-ratio test says whether the base scene is rejected.
+    identified by the labels: it is reported with its interval, and the fitted scene keeps its
+    base value unless that interval leaves the base out (bounded on one side: the fitted value
+    is taken, the base would contradict the labels). The likelihood-ratio test says whether
+    the base scene is rejected.
 
     The lab's loop (docs/parts/robot.md): learn in simulation, plan, record real, fit, learn
     again on the fitted scene (`--scene FITTED.yaml`), verify at the robot.
@@ -175,21 +177,26 @@ def report(fitted: SceneFit) -> None:
         keys.add_row(
             k.key,
             _value(k.start),
-            _value(k.fitted) if k.identified else f"{_value(k.start)} (kept)",
+            _value(k.fitted) if k.changed else f"{_value(k.start)} (kept)",
             f"{lower} - {upper}",
-            "yes" if k.identified else "no",
+            "yes" if k.identified else ("bounded" if k.changed else "no"),
         )
     console.print(keys)
     for k in result.keys:
-        if not k.identified:
-            console.print(
-                f"{k.key}: not identified by these labels (95 % interval "
-                f"{_value(k.lower)}-{_value(k.upper)} reaches the search range "
-                f"{_value(k.low_edge)}-{_value(k.high_edge)}); the fitted scene keeps the base "
-                f"value {_value(k.start)}",
-                markup=False,
-                soft_wrap=True,
-            )
+        if k.identified:
+            continue
+        reach = (
+            f"95 % interval {_value(k.lower)}-{_value(k.upper)} reaches the search range "
+            f"{_value(k.low_edge)}-{_value(k.high_edge)}"
+        )
+        said = (
+            f"{k.key}: bounded on one side only ({reach}), but the interval leaves the base "
+            f"{_value(k.start)} out: the fitted scene takes {_value(k.fitted)}"
+            if k.changed
+            else f"{k.key}: not identified by these labels ({reach}); the fitted scene keeps "
+            f"the base value {_value(k.start)}"
+        )
+        console.print(said, markup=False, soft_wrap=True)
     if len(fitted.fits) > 1:
         pivots = ", ".join(
             f"{f.pivot}: log-likelihood {f.result.loglik_max:.2f}" for f in fitted.fits
@@ -229,6 +236,11 @@ def fitted_comments(
         interval = f"95 % interval {_value(k.lower)}-{_value(k.upper)}"
         if k.identified:
             comments[k.key] = f"fitted ({interval}; base {_value(k.start)}) to {sources}"
+        elif k.changed:
+            comments[k.key] = (
+                f"fitted, bounded on one side ({interval}, the search range's edge; base "
+                f"{_value(k.start)} left out) to {sources}"
+            )
         else:
             comments[k.key] = f"not identified ({interval}, the search range's edge): base kept"
     if len(fitted.fits) > 1:

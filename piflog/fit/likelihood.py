@@ -24,8 +24,10 @@ The fit (:func:`fit`) maximises the binomial log-likelihood of the robot's count
 keys in their search ranges, profiles each key for its 95 % interval (the keys not profiled
 re-maximised at every point), calls a key *not identified* when its interval reaches either
 end of its range, and keeps such a key at its base value in the fitted scene (the labels did
-not pin it down, so it is not changed). The likelihood-ratio test of the base scene against
-the joint maximum has one degree of freedom per key.
+not pin it down, so it is not changed) unless the interval leaves the base out: a one-sided
+interval that rejects the base takes the fitted value, since the base would contradict the
+labels. The likelihood-ratio test of the base scene against the joint maximum has one degree
+of freedom per key.
 """
 
 from __future__ import annotations
@@ -208,7 +210,8 @@ class Model:
 class KeyFit:
     """One fitted key: its base value, the maximum-likelihood value, its 95 % profile interval
     (an end at the search range's edge is censored there), whether the labels pin it down,
-    and the value the fitted scene takes (the base when not identified)."""
+    and the value the fitted scene takes (the base when not identified, unless the interval
+    leaves the base out)."""
 
     key: str
     start: float
@@ -220,8 +223,20 @@ class KeyFit:
     high_edge: float
 
     @property
+    def base_rejected(self) -> bool:
+        """The interval leaves out the base value: the labels say it is wrong, even where
+        they bound the key on one side only."""
+        return not self.lower <= self.start <= self.upper
+
+    @property
+    def changed(self) -> bool:
+        """Whether the fitted scene takes the fitted value: the key is identified, or its
+        one-sided interval rejects the base (then the base would contradict the labels)."""
+        return self.identified or self.base_rejected
+
+    @property
     def scene_value(self) -> float:
-        return self.fitted if self.identified else self.start
+        return self.fitted if self.changed else self.start
 
 
 @dataclass(frozen=True)
@@ -344,12 +359,12 @@ def fit(model: Model) -> FitResult:
         lower, upper = _crossings(points, np.array(drops), limit)
         identified = lower > lo and upper < hi
         key_fits.append(KeyFit(key, base[key], joint[key], lower, upper, identified, lo, hi))
-    # The fitted scene: identified keys re-fitted with the others at base.
-    kept = {k.key: k.start for k in key_fits if not k.identified}
-    refit = _Objective(model, [k.key for k in key_fits if k.identified], kept)
+    # The fitted scene: the changed keys re-fitted with the others at base.
+    kept = {k.key: k.start for k in key_fits if not k.changed}
+    refit = _Objective(model, [k.key for k in key_fits if k.changed], kept)
     scene, loglik_fitted = refit.maximise([joint])
     key_fits = [
-        KeyFit(**{**k.__dict__, "fitted": scene[k.key]}) if k.identified else k for k in key_fits
+        KeyFit(**{**k.__dict__, "fitted": scene[k.key]}) if k.changed else k for k in key_fits
     ]
     statistic = max(0.0, 2 * (loglik_max - loglik_base))
     p_value = float(stats.chi2.sf(statistic, len(model.keys))) if model.keys else 1.0

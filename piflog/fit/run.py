@@ -307,6 +307,7 @@ def summary(fitted: SceneFit, sources: Sequence[str]) -> dict[str, Any]:
                 "lower": k.lower,
                 "upper": k.upper,
                 "identified": k.identified,
+                "changed": k.changed,
                 "range": [k.low_edge, k.high_edge],
             }
             for k in result.keys

@@ -76,11 +76,12 @@ def test_fit_writes_a_scene_file_the_simulator_reads(robot: Path, tmp_path: Path
     assert 0 <= doc["p_value"] <= 1
     # the file is an ordinary scene: the fitted value (or the base, not identified), commented
     scene = SceneConfig.load(fitted)
-    expected = key["fitted"] if key["identified"] else key["start"]
+    expected = key["fitted"] if key["changed"] else key["start"]
     assert scene.noise.crate_pos_sigma_mm == pytest.approx(expected)
     text = fitted.read_text()
     line = next(x for x in text.splitlines() if x.strip().startswith("crate_pos_sigma_mm"))
-    assert ("fitted (95 % interval" in line) or ("not identified" in line)
+    assert line.split("#")[1].strip().startswith(("fitted (95 % interval", "fitted, bounded",
+                                                  "not identified"))  # fmt: skip
     assert str(robot) in text  # where the labels came from
     # the same fit as a table
     assert main(["fit", str(robot), "--params", CRATE, "--sim-trials", "80"]) == 0

@@ -140,3 +140,15 @@ def test_a_key_on_a_grid_is_interpolated_between_its_points() -> None:
     (fitted,) = result.keys
     assert fitted.identified and fitted.lower < 0.8 < fitted.upper
     assert abs(fitted.fitted - 0.8) < 0.15
+
+
+def test_a_one_sided_interval_that_leaves_the_base_out_takes_the_fitted_value() -> None:
+    """A robot at sigma 0.75, next to the search range's low end (0.7): the interval reaches
+    that end, so the key is not identified, but it leaves the base 3.5 out, and keeping the
+    base would contradict the labels: the fitted scene takes the fitted value."""
+    batch = toy_batch(800, (CRATE,), seed=11)
+    result = fit(Model(batch, robot(0.75, 17, np.random.default_rng(12)), (CRATE,), BASE))
+    (key,) = result.keys
+    assert key.lower == pytest.approx(key.low_edge) and not key.identified
+    assert key.upper < BASE[CRATE] and key.base_rejected and key.changed
+    assert result.scene_values()[CRATE] == key.fitted < 1.5
