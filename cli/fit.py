@@ -104,9 +104,9 @@ def command(
     and one batch serves them all. Keys that are not sigmas are simulated on a grid of their
     values, with the same draws. A key whose interval reaches its search range's edge is not
     identified by the labels: it is reported with its interval, and the fitted scene keeps its
-    base value unless that interval leaves the base out (bounded on one side: the fitted value
-    is taken, the base would contradict the labels). The likelihood-ratio test says whether
-    the base scene is rejected.
+    base value, unless that interval leaves the base out and the likelihood-ratio test rejects
+    the base scene (bounded on one side: the fitted value is taken, the base would contradict
+    the labels). The likelihood-ratio test says whether the base scene is rejected.
 
     The lab's loop (docs/parts/robot.md): learn in simulation, plan, record real, fit, learn
     again on the fitted scene (`--scene FITTED.yaml`), verify at the robot.

@@ -24,17 +24,17 @@ The fit (:func:`fit`) maximises the binomial log-likelihood of the robot's count
 keys in their search ranges, profiles each key for its 95 % interval (the keys not profiled
 re-maximised at every point), calls a key *not identified* when its interval reaches either
 end of its range, and keeps such a key at its base value in the fitted scene (the labels did
-not pin it down, so it is not changed) unless the interval leaves the base out: a one-sided
-interval that rejects the base takes the fitted value, since the base would contradict the
-labels. The likelihood-ratio test of the base scene against the joint maximum has one degree
-of freedom per key.
+not pin it down, so it is not changed) unless the interval leaves the base out and the
+likelihood-ratio test rejects the base scene: such a key, bounded on one side, takes the
+fitted value, since the base would contradict the labels. The likelihood-ratio test of the
+base scene against the joint maximum has one degree of freedom per key.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import optimize, stats
@@ -222,17 +222,15 @@ class KeyFit:
     low_edge: float
     high_edge: float
 
-    @property
-    def base_rejected(self) -> bool:
-        """The interval leaves out the base value: the labels say it is wrong, even where
-        they bound the key on one side only."""
-        return not self.lower <= self.start <= self.upper
+    #: whether the fitted scene takes the fitted value (:func:`fit`): the key is identified,
+    #: or its one-sided interval leaves the base out while the likelihood-ratio test rejects
+    #: the base scene (then the base would contradict the labels)
+    changed: bool = False
 
     @property
-    def changed(self) -> bool:
-        """Whether the fitted scene takes the fitted value: the key is identified, or its
-        one-sided interval rejects the base (then the base would contradict the labels)."""
-        return self.identified or self.base_rejected
+    def base_rejected(self) -> bool:
+        """The interval leaves out the base value, even where it bounds one side only."""
+        return not self.lower <= self.start <= self.upper
 
     @property
     def scene_value(self) -> float:
@@ -359,15 +357,17 @@ def fit(model: Model) -> FitResult:
         lower, upper = _crossings(points, np.array(drops), limit)
         identified = lower > lo and upper < hi
         key_fits.append(KeyFit(key, base[key], joint[key], lower, upper, identified, lo, hi))
+    statistic = max(0.0, 2 * (loglik_max - loglik_base))
+    p_value = float(stats.chi2.sf(statistic, len(model.keys))) if model.keys else 1.0
+    rejected = p_value < 1 - CONFIDENCE
+    key_fits = [
+        replace(k, changed=k.identified or (k.base_rejected and rejected)) for k in key_fits
+    ]
     # The fitted scene: the changed keys re-fitted with the others at base.
     kept = {k.key: k.start for k in key_fits if not k.changed}
     refit = _Objective(model, [k.key for k in key_fits if k.changed], kept)
     scene, loglik_fitted = refit.maximise([joint])
-    key_fits = [
-        KeyFit(**{**k.__dict__, "fitted": scene[k.key]}) if k.changed else k for k in key_fits
-    ]
-    statistic = max(0.0, 2 * (loglik_max - loglik_base))
-    p_value = float(stats.chi2.sf(statistic, len(model.keys))) if model.keys else 1.0
+    key_fits = [replace(k, fitted=scene[k.key]) if k.changed else k for k in key_fits]
     sets = _set_table(model, base, scene, region)
     return FitResult(tuple(key_fits), loglik_base, loglik_max, loglik_fitted, p_value, sets)
 
