@@ -118,6 +118,12 @@ def on_terminal(args: list[str], ready: str, timeout: float = 60) -> tuple[int, 
     pid, fd = pty.fork()
     if pid == 0:  # the child: the terminal's session leader
         try:
+            # as a shell starts a foreground job: default dispositions, no signal blocked (the
+            # pytest worker may hold an ignored or blocked SIGINT from an earlier test in it,
+            # and exec keeps both: the full suite's Ctrl-C then never arrived)
+            for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGQUIT):
+                signal.signal(signum, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_SETMASK, set())
             os.chdir(ROOT)
             os.environ["COLUMNS"] = "100"
             os.execv(PYTHON, [PYTHON, *args])
