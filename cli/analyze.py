@@ -16,7 +16,16 @@ from rich.table import Table
 
 from piflog.errors import InputError
 
-from .common import console, err_console, plural, progress, spawn_option, spawn_viewer, warn
+from .common import (
+    console,
+    err_console,
+    plural,
+    print_written,
+    progress,
+    spawn_option,
+    spawn_viewer,
+    warn,
+)
 
 if TYPE_CHECKING:
     from piflog.analysis.run import Analysis
@@ -207,12 +216,7 @@ def command(
         _print_peaks(result)
         _print_sim_vs_robot(result)
         _print_learn(result, learn)
-        console.print(
-            f"wrote {target}/ ({', '.join(sorted(p.name for p in files.values()))}) "
-            f"in {time.perf_counter() - start:.1f} s",
-            markup=False,
-            soft_wrap=True,
-        )
+        print_written(target, files, start)
     if spawn:
         spawn_viewer(files["rrd"])
 

@@ -7,6 +7,7 @@ import contextlib
 import os
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, TypeVar
@@ -398,3 +399,14 @@ def spawn_viewer(path: Path) -> None:
             f"with 'rerun {path}'"
         )
     console.print(f"opened {path} in the Rerun viewer", markup=False, soft_wrap=True)
+
+
+def print_written(target: Path, files: dict[str, Path], start: float) -> None:
+    """The line of a command that wrote a folder of results (analyze, compare): where, which
+    files, how long (``start``: its ``time.perf_counter()``)."""
+    names = ", ".join(sorted(p.name for p in files.values()))
+    console.print(
+        f"wrote {target}/ ({names}) in {time.perf_counter() - start:.1f} s",
+        markup=False,
+        soft_wrap=True,
+    )

@@ -14,7 +14,7 @@ from rich.table import Table
 
 from piflog.errors import InputError
 
-from .common import console, plural, spawn_option, spawn_viewer, warn
+from .common import console, plural, print_written, spawn_option, spawn_viewer, warn
 
 #: At most this many sets go into the terminal's table (those that disagree first); every set
 #: is in compare.json and sets.parquet.
@@ -141,12 +141,7 @@ def command(
         sys.stdout.write(json.dumps(report, indent=2, allow_nan=False) + "\n")
     else:
         _print(data, names)
-        console.print(
-            f"wrote {target}/ ({', '.join(sorted(p.name for p in files.values()))}) "
-            f"in {time.perf_counter() - start:.1f} s",
-            markup=False,
-            soft_wrap=True,
-        )
+        print_written(target, files, start)
     if spawn:
         spawn_viewer(files["rrd"])
 

@@ -60,11 +60,11 @@ from mcap.records import (
     Statistics,
 )
 from mcap.summary import Summary
+from mcap.writer import MCAP0_MAGIC as MAGIC
 
 from piflog.errors import NotARecordingError, PiflogError
 from piflog.recording import channels as ch
 
-MAGIC = b"\x89MCAP0\r\n"
 #: A chunk claiming more uncompressed bytes than this is damage (piflog's chunks hold ~4 MiB).
 MAX_CHUNK_BYTES = 512 * 1024 * 1024
 

@@ -50,11 +50,10 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
+from mcap.writer import MCAP0_MAGIC as MAGIC
 from mcap.writer import CompressionType
 
 from piflog.errors import RecordingError
-
-MAGIC = b"\x89MCAP0\r\n"
 
 # Record framing (opcode u8, length u64) and the fixed heads, little-endian as MCAP is.
 _RECORD = struct.Struct("<BQ")

@@ -22,10 +22,10 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Metadata, Statistics
+from mcap.writer import MCAP0_MAGIC as MAGIC
 
 from piflog.recording.session import SESSION_METADATA, session_from_copy
 
-MAGIC = b"\x89MCAP0\r\n"
 _RECORD = struct.Struct("<BQ")
 _FOOTER = struct.Struct("<BQQQI")  # opcode, length 20, summary start, offsets start, crc
 _SUMMARY_OFFSET = struct.Struct("<BQQ")  # group opcode, group start, group length
