@@ -4,7 +4,7 @@ back up (not even lazily inside a function), and the module import graph has no 
 Read from the source (ast), so an import inside a function counts as much as one at the top.
 The layers, bottom up (docs/ARCHITECTURE.md draws them):
 
-    core       model, errors, transforms, scene, forces, colors, csvfiles, files
+    core       model, errors, transforms, scene, forces, colors, csvfiles, files, displacement
                (no pybullet, mcap, rerun or cv2)
     recording  the MCAP format
     vision     camera sources, calibration, detection, PBVS
@@ -25,7 +25,18 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = {"model", "errors", "transforms", "scene", "forces", "colors", "csvfiles", "files", "py"}
+CORE = {
+    "model",
+    "errors",
+    "transforms",
+    "scene",
+    "forces",
+    "colors",
+    "csvfiles",
+    "files",
+    "displacement",
+    "py",
+}
 RANK = {
     "core": 0,
     "recording": 1,
