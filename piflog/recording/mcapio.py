@@ -1100,3 +1100,104 @@ def _raw(schema: Schema | None, channel: Channel, message: Message, offset: int)
         message.data,
         offset,
     )
+
+
+# -- the summary without its chunk indexes
+
+_SUMMARY_OFFSET = struct.Struct("<BQBQQ")  # opcode, length 17, group opcode, start, length
+
+
+@dataclass(frozen=True)
+class SummaryParts:
+    """What a finished file's summary says besides its chunk indexes: schemas, channels,
+    statistics, attachment and metadata indexes (``summary.chunk_indexes`` stays empty)."""
+
+    path: Path
+    size: int
+    summary: Summary
+
+
+def read_summary_parts(path: Path) -> SummaryParts | None:
+    """A finished file's summary read through its summary offsets, its chunk indexes left out:
+    a recording has two or three chunks a trial, and parsing their indexes is what makes the
+    usual summary read linear in trials. The whole summary is read once for its CRC (cheap:
+    no parsing). None when the file has no intact summary, or no summary offsets: read it the
+    usual way then (:func:`open_reader`), which also tells what is damaged."""
+    with open(path, "rb") as stream:
+        size = stream.seek(0, os.SEEK_END)
+        footer_at = size - len(MAGIC) - _FOOTER.size
+        if footer_at < len(MAGIC):
+            return None
+        stream.seek(footer_at)
+        tail = stream.read(_FOOTER.size + len(MAGIC))
+        if tail[-len(MAGIC) :] != MAGIC:
+            return None
+        opcode, length, summary_start, offsets_start, crc = _FOOTER.unpack(tail[: _FOOTER.size])
+        if (
+            opcode != Opcode.FOOTER
+            or length != _FOOTER.size - 9
+            or not len(MAGIC) <= summary_start <= offsets_start < footer_at
+        ):
+            return None
+        stream.seek(summary_start)
+        data = stream.read(footer_at - summary_start)
+    if crc and crc32(tail[: _FOOTER.size - 4], crc32(data)) != crc:
+        return None
+    summary = Summary()
+    pos, end = offsets_start - summary_start, len(data)
+    try:
+        while pos < end:
+            op, length, group, group_start, group_length = _SUMMARY_OFFSET.unpack_from(data, pos)
+            if op != Opcode.SUMMARY_OFFSET or length != _SUMMARY_OFFSET.size - 9:
+                return None
+            pos += _SUMMARY_OFFSET.size
+            first = group_start - summary_start
+            if group == Opcode.CHUNK_INDEX or group_start < summary_start:
+                continue
+            part = parse_summary(data[first : first + group_length])
+            summary.schemas.update(part.schemas)
+            summary.channels.update(part.channels)
+            summary.statistics = part.statistics or summary.statistics
+            summary.attachment_indexes += part.attachment_indexes
+            summary.metadata_indexes += part.metadata_indexes
+    except (DamageError, struct.error):
+        return None
+    return SummaryParts(path, size, summary)
+
+
+def read_attachment(path: Path, index: AttachmentIndex) -> bytes:
+    """The data of the attachment ``index`` points at, its CRC checked. Raises
+    :class:`DamageError` (a bad opcode, length or CRC) at its offset."""
+    with open(path, "rb") as stream:
+        stream.seek(index.offset)
+        raw = stream.read(index.length)
+    where = index.offset
+    if len(raw) != index.length or index.length < _RECORD.size + 4:
+        raise BadLength(f"attachment {index.name!r} runs past the file", where)
+    opcode, length = _head(raw, 0, len(raw), "attachment")
+    if opcode != Opcode.ATTACHMENT:
+        raise BadOpcode(f"attachment {index.name!r}: opcode {opcode:#04x}", where)
+    if _RECORD.size + length != len(raw):
+        raise BadLength(f"attachment {index.name!r}: length {length}", where)
+    (stored,) = struct.unpack_from("<I", raw, len(raw) - 4)
+    if stored and crc32(memoryview(raw)[_RECORD.size : -4]) != stored:
+        raise CrcMismatch(f"attachment {index.name!r}: CRC mismatch", where)
+    record = _mcap_record(Attachment, raw, _RECORD.size, len(raw))
+    if record.name != index.name or len(record.data) != index.data_size:
+        raise BadField(f"attachment {index.name!r} does not match its index", where)
+    return bytes(record.data)
+
+
+def read_metadata_at(path: Path, index: MetadataIndex) -> dict[str, str] | None:
+    """The Metadata record ``index`` points at, or None when it is damaged."""
+    with open(path, "rb") as stream:
+        stream.seek(index.offset)
+        raw = stream.read(index.length)
+    try:
+        opcode, length = _head(raw, 0, len(raw), "metadata")
+        if opcode != Opcode.METADATA or _RECORD.size + length != len(raw):
+            return None
+        record = _mcap_record(Metadata, raw, _RECORD.size, len(raw))
+    except DamageError:
+        return None
+    return dict(record.metadata) if record.name == index.name else None

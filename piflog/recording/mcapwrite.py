@@ -38,6 +38,8 @@ from isal.isal_zlib import crc32
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
+    Attachment,
+    AttachmentIndex,
     Channel,
     ChunkIndex,
     DataEnd,
@@ -104,9 +106,10 @@ class McapWriter:
     file begins); one thread at a time uses it.
 
     ``add_schema`` / ``add_channel`` return the ids to write messages with, ``write_chunk``
-    writes a chunk at once, ``add_metadata`` a Metadata record (indexed in the summary), and
-    ``finish`` the summary and footer. The stream is flushed after every chunk (a chunk is
-    in the operating system once ``write_chunk`` returns); ``fsync`` is the caller's.
+    writes a chunk at once, ``add_metadata`` / ``add_attachment`` a Metadata or Attachment
+    record (indexed in the summary), and ``finish`` the summary and footer. The stream is
+    flushed after every chunk (a chunk is in the operating system once ``write_chunk``
+    returns); ``fsync`` is the caller's.
     """
 
     def __init__(self, stream: IO[bytes], *, library: str, profile: str = "") -> None:
@@ -117,6 +120,7 @@ class McapWriter:
         self._pending: list[McapRecord] = []  # schemas and channels for the next chunk
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
         self._message_counts: dict[int, int] = {}
         self._message_count = 0
         self._start_time = self._end_time = 0
@@ -155,6 +159,27 @@ class McapWriter:
         """Write a Metadata record now, indexed in the summary."""
         record = _record_bytes(Metadata(name=name, metadata=dict(data)))
         self._metadata_indexes.append(MetadataIndex(self._position, len(record), name))
+        self._write([record])
+
+    def add_attachment(
+        self, name: str, media_type: str, data: bytes, *, log_time: int, create_time: int
+    ) -> None:
+        """Write an Attachment record now (its CRC covers ``data``), indexed in the summary."""
+        record = _record_bytes(
+            Attachment(create_time=create_time, log_time=log_time, name=name,
+                       media_type=media_type, data=data)
+        )  # fmt: skip
+        self._attachment_indexes.append(
+            AttachmentIndex(
+                offset=self._position,
+                length=len(record),
+                log_time=log_time,
+                create_time=create_time,
+                data_size=len(data),
+                name=name,
+                media_type=media_type,
+            )
+        )
         self._write([record])
 
     # -- chunks
@@ -263,7 +288,7 @@ class McapWriter:
             message_count=self._message_count,
             schema_count=len(self._schemas),
             channel_count=len(self._channels),
-            attachment_count=0,
+            attachment_count=len(self._attachment_indexes),
             metadata_count=len(self._metadata_indexes),
             chunk_count=len(self._chunk_indexes),
             message_start_time=self._start_time,
@@ -273,7 +298,8 @@ class McapWriter:
 
     def finish(self) -> None:
         """Write the data end, the summary (schemas, channels, statistics, chunk indexes,
-        metadata indexes), its offsets, the footer and the closing magic; flush the stream."""
+        attachment and metadata indexes), its offsets, the footer and the closing magic; flush
+        the stream."""
         if self._finished:
             return
         self._finished = True
@@ -287,6 +313,7 @@ class McapWriter:
             (Opcode.CHANNEL, self._channels),
             (Opcode.STATISTICS, [self.statistics()]),
             (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
             (Opcode.METADATA_INDEX, self._metadata_indexes),
         ]
         summary = bytearray()
