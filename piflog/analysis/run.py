@@ -38,9 +38,6 @@ from piflog.analysis.agreement import (
     real_sets,
 )
 from piflog.analysis.displacement import (
-    K_SIGMA,
-    MIN_FLOOR,
-    QUIET_FRACTION,
     DisplacementSeries,
     peaks_table,
     read_series,
@@ -69,6 +66,7 @@ from piflog.analysis.peaks import (
     range_of_tested_values,
     undecided,
 )
+from piflog.displacement import K_SIGMA, MIN_FLOOR, QUIET_FRACTION
 from piflog.errors import InputError
 from piflog.model import FORCE_LIMIT_N
 from piflog.recording.reader import Dataset

@@ -13,10 +13,13 @@ it existed, or never closed) is read from its messages as before.
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import polars as pl
 
+from piflog.displacement import DETECTIONS, GROUND_TRUTH, series_from_poses, trial_peaks
 from piflog.recording.mcapio import SchemaDecodeFailed
 
 ATTACHMENT = "piflog.trial_summary"
@@ -106,3 +109,31 @@ def decode(data: bytes, offset: int | None = None) -> pl.DataFrame:
     if dict(frame.schema) != SUMMARY_SCHEMA:
         raise SchemaDecodeFailed("trial summary with other columns than piflog's", offset)
     return frame
+
+
+#: A trial's M3 poses as logged, per source: batches of (times ns, positions m (n, 3),
+#: quaternions xyzw (n, 4)).
+PoseBatches = dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]]
+
+
+def m3_peaks(poses: PoseBatches) -> dict[str, Any]:
+    """The :data:`PEAK_SCHEMA` columns of a trial from its M3 poses, chosen as analysis chooses
+    them: the detections when there are at least two, else the ground truth (null columns
+    when the chosen source has fewer than two poses)."""
+    source = DETECTIONS if _count(poses.get(DETECTIONS, ())) >= 2 else GROUND_TRUTH
+    batches = poses.get(source, [])
+    if _count(batches) < 2:
+        return dict.fromkeys(PEAK_SCHEMA)
+    t_ns = np.concatenate([b[0] for b in batches]).astype(np.int64)
+    pos = np.concatenate([b[1] for b in batches]).astype(float)
+    quat = np.concatenate([b[2] for b in batches]).astype(float)
+    peaks = trial_peaks(series_from_poses("", 0, source, t_ns, pos, quat))
+    return {
+        "m3_source": source,
+        "m3_samples": len(t_ns),
+        **{f"m3_{name}": value for name, value in peaks.__dict__.items()},
+    }
+
+
+def _count(batches: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> int:
+    return sum(len(b[0]) for b in batches)
