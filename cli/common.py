@@ -228,7 +228,8 @@ def live_view(
     from piflog.viz.live import LiveViewUnavailable  # Rerun loads only for a live view
 
     try:
-        return stack.enter_context(open_view(rerun, connect))
+        view: View = stack.enter_context(open_view(rerun, connect))  # a view's with gives itself
+        return view
     except LiveViewUnavailable as exc:
         warn([f"{exc}: {doing} without the live view"])
         return None

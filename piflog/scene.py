@@ -35,13 +35,19 @@ import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import TYPE_CHECKING, Any, Literal, TypeVar, get_args, get_origin
 
 import numpy as np
 import yaml
 
 from piflog.errors import InputError, RecordingExistsError
 from piflog.model import AXES, BodyPerturbation, Grid, Perturbation
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+#: _build's base and result: the same dataclass
+_Built = TypeVar("_Built", bound="DataclassInstance")
 
 
 def _p(default: Any, source: str) -> Any:
@@ -671,7 +677,7 @@ def _check_keys(data: dict[Any, Any], valid: list[str], where: str, prefix: str)
             )
 
 
-def _build(base: Any, data: Any, where: str, prefix: str = "") -> Any:
+def _build(base: _Built, data: Any, where: str, prefix: str = "") -> _Built:
     """``base`` (a dataclass instance: the defaults) with the values of a mapping, checking
     keys, types and ``problems()``."""
     cls = type(base)

@@ -159,13 +159,15 @@ def rotate_n(q: ArrayLike, v: ArrayLike) -> np.ndarray:
     v = np.asarray(v, float)
     u, w = q[..., :3], q[..., 3:4]
     t = 2 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    rotated: np.ndarray = v + w * t + np.cross(u, t)  # numpy's stubs type this Any
+    return rotated
 
 
 def angle_between_n(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     """The rotation angles (rad) between each orientation of ``a`` (N, 4) and ``b`` (4,)."""
     dots = np.clip(np.abs(np.asarray(a, float) @ np.asarray(b, float)), 0.0, 1.0)
-    return 2 * np.arccos(dots)
+    angles: np.ndarray = 2 * np.arccos(dots)  # numpy's stubs type this Any
+    return angles
 
 
 # A unit quaternion q = (x, y, z, w) rotates v by R(q) v, and each entry of R(q) is a quadratic

@@ -370,7 +370,7 @@ class _Functional2D:
             self.levels.append((s, i_idx, s - i_idx, const))
 
     def _k_max(self, tau_min: float) -> int:
-        n = self.a2.shape[0]
+        n: int = self.a2.shape[0]
         if not tau_min > 0:
             return n
         return min(n, math.ceil(math.sqrt(CUTOFF / (np.pi**2 * tau_min))))

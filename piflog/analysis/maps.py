@@ -205,7 +205,8 @@ class CellMaps:
 
 def force_score(force_n: np.ndarray) -> np.ndarray:
     """q = clip(1 - F / 150 N, 0, 1): 1 without contact force, 0 at or above the limit."""
-    return np.clip(1.0 - np.asarray(force_n, dtype=float) / FORCE_LIMIT_N, 0.0, 1.0)
+    score: np.ndarray = np.clip(1.0 - np.asarray(force_n, dtype=float) / FORCE_LIMIT_N, 0.0, 1.0)
+    return score
 
 
 def cell_maps(sim: pl.DataFrame, box: SearchBox) -> CellMaps:

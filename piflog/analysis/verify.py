@@ -159,7 +159,9 @@ def upper_bound(
     """U_n: the lower end's rule mirrored (failures as successes)."""
     s = np.asarray(successes, dtype=float)
     n = np.asarray(trials, dtype=float)
-    return 1 - lower_bound(n - s, n, alpha, prior.mirrored())
+    # numpy's stubs type this Any
+    upper: np.ndarray = 1 - lower_bound(n - s, n, alpha, prior.mirrored())
+    return upper
 
 
 @dataclass(frozen=True)

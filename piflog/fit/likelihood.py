@@ -106,7 +106,9 @@ def draw_noise(rng: np.random.Generator, sigmas: np.ndarray, trials: int) -> np.
     """``trials`` rows of the four noise values, each from its mixture (``sigmas`` (4, S))."""
     pick = rng.integers(sigmas.shape[1], size=(trials, sigmas.shape[0]))
     scale = sigmas[np.arange(sigmas.shape[0])[None, :], pick]
-    return rng.standard_normal((trials, sigmas.shape[0])) * scale
+    # numpy's stubs type this Any
+    noise: np.ndarray = rng.standard_normal((trials, sigmas.shape[0])) * scale
+    return noise
 
 
 def _log_normal(values: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -119,7 +121,9 @@ def _log_normal(values: np.ndarray, sigma: np.ndarray) -> np.ndarray:
 def proposal_log_density(noise: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
     """log q(v) per trial and value (N, 4): the mixture's density of each drawn value."""
     parts = _log_normal(noise[:, :, None], sigmas[None, :, :])  # (N, 4, S)
-    return np.logaddexp.reduce(parts, axis=2) - math.log(sigmas.shape[1])
+    # numpy's stubs type this Any
+    log_q: np.ndarray = np.logaddexp.reduce(parts, axis=2) - math.log(sigmas.shape[1])
+    return log_q
 
 
 class Model:
@@ -167,7 +171,9 @@ class Model:
             axis=1
         )
         top = np.max(log_w)
-        return np.exp(log_w - top) if np.isfinite(top) else np.zeros_like(log_w)
+        # numpy's stubs type this Any
+        w: np.ndarray = np.exp(log_w - top) if np.isfinite(top) else np.zeros_like(log_w)
+        return w
 
     def _grid_weights(self, values: dict[str, float]) -> np.ndarray:
         """Multilinear interpolation weights over the grid points (G,)."""
@@ -301,7 +307,8 @@ class _Objective:
             u.append(
                 math.log(v / lo) / math.log(hi / lo) if key in NOISE_KEYS else (v - lo) / (hi - lo)
             )
-        return np.clip(np.array(u), 0.0, 1.0)
+        unit: np.ndarray = np.clip(np.array(u), 0.0, 1.0)  # numpy's stubs type this Any
+        return unit
 
     def __call__(self, u: np.ndarray) -> float:
         return -self.model.loglik(self.values(u))

@@ -258,7 +258,7 @@ def read_metadata(path: Path, offset: int, length: int) -> Metadata | str:
         return f"no Metadata record there (opcode {opcode:#04x}, {body} bytes)"
     try:
         stream = ReadDataStream(io.BytesIO(raw[_RECORD.size :]))
-        record = Metadata.read(stream)
+        record: Metadata = Metadata.read(stream)  # mcap's read() has no return annotation
     except (McapError, struct.error, UnicodeDecodeError) as exc:
         return f"the Metadata record does not parse ({type(exc).__name__})"
     if stream.count != body:

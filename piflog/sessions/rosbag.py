@@ -181,7 +181,8 @@ def _raw_image(msg: Any) -> np.ndarray:
         return rows[:, :w].copy()
     if enc in ("mono16", "16uc1"):
         img16 = rows[:, : 2 * w].copy().view("<u2" if not msg.is_bigendian else ">u2")
-        return (img16 >> 8).astype(np.uint8)
+        img8: np.ndarray = (img16 >> 8).astype(np.uint8)  # numpy's stubs type this Any
+        return img8
     channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "8uc3": 3}.get(enc)
     if channels is None:
         raise InputError(

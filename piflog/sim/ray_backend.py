@@ -128,7 +128,8 @@ class _Actor:
         self.worker = make_worker()
 
     def handle(self, task: Any) -> list[dict[str, Any]]:
-        return self.worker.handle(task)
+        rows: list[dict[str, Any]] = self.worker.handle(task)  # a worker is Any: say what it gives
+        return rows
 
     def close(self) -> None:
         self.worker.close()

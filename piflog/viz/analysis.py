@@ -687,7 +687,8 @@ def _diverging_lut() -> np.ndarray:
     t = np.linspace(-1.0, 1.0, 256)[:, None]
     blue, white, red = np.array([30, 80, 200]), np.array([250, 250, 250]), np.array([210, 40, 40])
     rows = np.where(t < 0, white + (blue - white) * -t, white + (red - white) * t)
-    return np.clip(rows, 0, 255).astype(np.uint8)
+    lut: np.ndarray = np.clip(rows, 0, 255).astype(np.uint8)  # numpy's stubs type this Any
+    return lut
 
 
 #: The difference maps' colours (RGB), blue below 0, white at 0, red above; the PNGs use it
