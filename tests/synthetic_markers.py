@@ -166,4 +166,6 @@ def hard_lighting(frame: np.ndarray, rng: np.random.Generator, kind: str) -> np.
     else:
         raise ValueError(f"unknown lighting {kind!r}")
     img += rng.normal(0.0, 0.8, img.shape)
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+    # numpy's stubs type this Any
+    image: np.ndarray = np.clip(np.round(img), 0, 255).astype(np.uint8)
+    return image

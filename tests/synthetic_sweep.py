@@ -28,7 +28,8 @@ def success_probability(x: np.ndarray | float, phi: np.ndarray | float) -> np.nd
     x, phi = np.asarray(x, float), np.asarray(phi, float)
     a = 0.98 * np.exp(-(((x - BEST[0]) / 12) ** 2 + ((phi - BEST[1]) / 18) ** 2))
     b = 0.75 * np.exp(-(((x - SECOND[0]) / 10) ** 2 + ((phi - SECOND[1]) / 14) ** 2))
-    return np.maximum(a, b)
+    p: np.ndarray = np.maximum(a, b)  # numpy's stubs type this Any
+    return p
 
 
 def marker_poses(
@@ -152,8 +153,10 @@ def write_real_session(
                         n = 500  # 1 s at 500 Hz, a 0.2 s press in the middle
                         f = np.full(n, 0.3)
                         f[200:300] = measured_force(x, phi, rng)
-                        t = t0 + 1000 + np.arange(n) * 2_000_000
-                        series = WrenchSeries(t, np.stack([0 * f, 0 * f, f], 1), np.zeros((n, 3)))
+                        t_ns = t0 + 1000 + np.arange(n) * 2_000_000
+                        series = WrenchSeries(
+                            t_ns, np.stack([0 * f, 0 * f, f], 1), np.zeros((n, 3))
+                        )
                         peak = record_wrench(trial, series, frame_id="base", rate_hz=500).peak_n
                     trial.set_outcome(
                         TrialOutcome(

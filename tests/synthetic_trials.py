@@ -164,11 +164,13 @@ def _write_trial(
                 channel=ch.MARKER_POSES,
                 time_ns=t,
             )
-        t = t0 + np.arange(force_samples, dtype=np.int64) * (TRIAL_DURATION_NS // force_samples)
+        force_t = t0 + np.arange(force_samples, dtype=np.int64) * (
+            TRIAL_DURATION_NS // force_samples
+        )
         peak = 180.0 if fail else 40.0
         raw = peak * np.exp(-(((np.arange(force_samples) / force_samples) - 0.6) ** 2) / 0.005)
         trial.log_contact_forces(
-            t,
+            force_t,
             hole_n=raw,
             crate_n=raw * 0.3,
             hole_filtered_n=raw * 0.9,

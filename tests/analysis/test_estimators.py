@@ -257,14 +257,14 @@ def test_the_cli_says_how_to_tell_undecided_peaks_apart() -> None:
     from piflog.cli.analyze import retest_hint
 
     peaks, tie = two_peak_verdict(0.9)
-    hint = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks, sessions=[]))  # type: ignore[arg-type]
+    hint = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks, sessions=[]))
     assert hint is not None and "piflog learn" in hint
     # a learn folder's trials are learn's already: no advice to let learn spend them
     learn = SessionEntry("s1", "learn", None, 100, 1, ("learn/shard-000.mcap",))
-    told = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks, sessions=[learn]))  # type: ignore[arg-type]
+    told = retest_hint(SimpleNamespace(undecided=tie, peaks=peaks, sessions=[learn]))
     assert told is not None and "--reps 100" in told and "piflog learn" not in told
     spec = hint.split("--grid '")[1].split("'")[0]  # a grid the command accepts, with both
     grid = Grid.parse(spec)
     for p in peaks[:2]:
         assert p.cell["x_mm"] in grid.x_mm and p.cell["phi_deg"] in grid.phi_deg
-    assert retest_hint(SimpleNamespace(undecided=None, peaks=peaks, sessions=[])) is None  # type: ignore[arg-type]
+    assert retest_hint(SimpleNamespace(undecided=None, peaks=peaks, sessions=[])) is None

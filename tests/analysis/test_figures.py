@@ -92,6 +92,7 @@ def test_titles_name_the_run_and_its_trials(tmp_path: Path) -> None:
     one = write_images(result, tmp_path / "a", name="sweep")
     two = write_images(result, tmp_path / "b", name="lab")
     a, b = cv2.imread(str(one["kde_success"])), cv2.imread(str(two["kde_success"]))
+    assert a is not None and b is not None
     assert (plot(a) == plot(b)).all()  # the same map on the same scale
     assert not (a[:MARGIN_TOP] == b[:MARGIN_TOP]).all()  # another name in the title
 
@@ -128,5 +129,6 @@ def test_cli_images_use_the_fixed_scale_unless_auto(tmp_path: Path, name: str) -
     assert main(auto) == 0
     fixed = cv2.imread(str(tmp_path / "f" / f"{name}.png"))
     own = cv2.imread(str(tmp_path / "g" / f"{name}.png"))
+    assert fixed is not None and own is not None
     assert fixed.shape == own.shape and (fixed[:40] == own[:40]).all()  # the same title
     assert not (plot(fixed) == plot(own)).all()  # the values span less than 0-1 / 0-150 N

@@ -22,14 +22,18 @@ MIX_SD = np.array([[1.0, 1.5], [0.6, 0.8]])
 def mixture_sample(n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     comp = rng.choice(2, size=n, p=MIX_W)
-    return MIX_MU[comp] + rng.normal(size=(n, 2)) * MIX_SD[comp]
+    # numpy's stubs type this Any
+    sample: np.ndarray = MIX_MU[comp] + rng.normal(size=(n, 2)) * MIX_SD[comp]
+    return sample
 
 
 def mixture_pdf(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     xy = np.stack(np.meshgrid(x, y, indexing="ij"), axis=-1)
-    return sum(
-        w * multivariate_normal(mu, np.diag(sd**2)).pdf(xy)
-        for w, mu, sd in zip(MIX_W, MIX_MU, MIX_SD, strict=True)
+    return np.asarray(  # sum() of scipy's (Any) densities: Any | 0 to mypy
+        sum(
+            w * multivariate_normal(mu, np.diag(sd**2)).pdf(xy)
+            for w, mu, sd in zip(MIX_W, MIX_MU, MIX_SD, strict=True)
+        )
     )
 
 

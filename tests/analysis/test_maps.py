@@ -20,7 +20,8 @@ SECOND = (-10.0, -30.0)
 def success_probability(x: np.ndarray, phi: np.ndarray) -> np.ndarray:
     a = 0.98 * np.exp(-(((x - BEST[0]) / 12) ** 2 + ((phi - BEST[1]) / 18) ** 2))
     b = 0.75 * np.exp(-(((x - SECOND[0]) / 10) ** 2 + ((phi - SECOND[1]) / 14) ** 2))
-    return np.maximum(a, b)
+    p: np.ndarray = np.maximum(a, b)  # numpy's stubs type this Any
+    return p
 
 
 def synthetic_table(reps: int = 5) -> pl.DataFrame:

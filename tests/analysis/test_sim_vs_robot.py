@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import jsonschema
@@ -45,7 +47,7 @@ def exact_interval(successes: int, trials: int) -> tuple[float, float]:
 
 
 def record_real(
-    folder: Path, inputs: Path, name: str, plan: list[tuple[float, float, tuple[int, ...]]]
+    folder: Path, inputs: Path, name: str, plan: Sequence[tuple[float, float, tuple[int, ...]]]
 ) -> Path:
     """`piflog record real` over the rendered frames, the trials labelled from a CSV."""
     (folder / f"{name}.plan.csv").write_text(
@@ -201,7 +203,7 @@ def test_the_learn_result_file_name_is_learns() -> None:
     assert LEARN_RESULT_FILE == RESULT_FILE
 
 
-def analyze_learn(folder: Path, capsys: pytest.CaptureFixture[str]) -> tuple[str, dict]:
+def analyze_learn(folder: Path, capsys: pytest.CaptureFixture[str]) -> tuple[str, dict[str, Any]]:
     capsys.readouterr()
     assert main(["analyze", str(folder), "--no-displacement"]) == 0
     printed = capsys.readouterr().out

@@ -11,6 +11,7 @@ sequences of 1,000 trials are integer comparisons. The table is checked against
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -211,7 +212,7 @@ def test_probabilities_outside_zero_one_are_input_errors(bad):
         StopPriors.for_target(bad)
 
 
-def trial_table(rows: list[dict]) -> pl.DataFrame:
+def trial_table(rows: list[dict[str, Any]]) -> pl.DataFrame:
     defaults = {"file": "/r/a.mcap", "session": "s", "source": "real", "complete": True}
     full = [
         {**defaults, "key": f"k{i}", "rep": 1, "start_ns": i, **row} for i, row in enumerate(rows)

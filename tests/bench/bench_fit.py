@@ -30,6 +30,7 @@ import hashlib
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy import stats
@@ -62,7 +63,8 @@ def standin_trials(scene: SceneConfig, sets: list[tuple[float, float]], trials: 
     draws them."""
     path = cache / f"standin-{_cache_key(scene.to_dict(), sets, trials, seed)}.npy"
     if path.is_file():
-        return np.load(path)
+        cached: np.ndarray = np.load(path)  # np.load is typed Any
+        return cached
     config = SweepConfig.new(Grid.paper(), reps=trials, seed=seed, scene=scene, record=False)
     specs, index = [], 0
     for x, phi in sets:
@@ -71,7 +73,7 @@ def standin_trials(scene: SceneConfig, sets: list[tuple[float, float]], trials: 
             index += 1
     out: dict[tuple[float, float, int], bool] = {}
 
-    def collect(row: dict) -> None:
+    def collect(row: dict[str, Any]) -> None:
         out[(row["x_mm"], row["phi_deg"], row["rep"])] = bool(row["success"])
 
     run_trials(config, specs, None, workers, 0, collect, StopFlag())
@@ -95,9 +97,11 @@ def batch_for(base: SceneConfig, sets: list[tuple[float, float]], settings: FitS
     start = time.perf_counter()
     ((_, batch),) = run_batch(base, where, settings, workers=workers)
     seconds = time.perf_counter() - start
+    # Any values: a ** of str keys could be savez's allow_pickle to mypy; these are axis0, ...
+    axis_arrays: dict[str, Any] = {f"axis{i}": a for i, a in enumerate(batch.axes)}
     np.savez(path, set_index=batch.set_index, noise=batch.noise, proposal=batch.proposal_sigmas,
              success=batch.success, axes=len(batch.axes), seconds=seconds,
-             **{f"axis{i}": a for i, a in enumerate(batch.axes)})  # fmt: skip
+             **axis_arrays)  # fmt: skip
     return batch, seconds
 
 

@@ -17,12 +17,18 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 from kde_diffusion import kde2d as reference_kde2d
 from scipy.stats import gaussian_kde
 
 from piflog.analysis.kde import kde2d
+
+
+def reference(pts: np.ndarray) -> object:
+    """The reference implementation on the same points (its columns taken inside the timing)."""
+    return reference_kde2d(pts[:, 0], pts[:, 1], 256)
 
 
 def interleaved(
@@ -61,8 +67,8 @@ def main() -> None:
     for name, pts in (("mixture", mixture), ("paper lattice (13 x 45 x 5)", lattice)):
         got = interleaved(
             {
-                "ours": lambda pts=pts: kde2d(pts),
-                "ref": lambda pts=pts: reference_kde2d(pts[:, 0], pts[:, 1], 256),
+                "ours": partial(kde2d, pts),
+                "ref": partial(reference, pts),
             },
             repeat,
         )

@@ -45,7 +45,9 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import polars as pl
@@ -287,14 +289,14 @@ def main() -> None:
     for landscape in landscapes:
         rows = evaluate(
             landscape,
-            lambda seed, ls=landscape: bernoulli_runner(ls, seed),
+            partial(bernoulli_runner, landscape),
             range(args.seeds),
             methods,
         )
         report(landscape, rows)
         for r in rows:
             if r["method"] == "learn":
-                decision += list(r["decision_s"])  # type: ignore[arg-type]
+                decision += cast("list[tuple[float, float]]", r["decision_s"])  # rows hold objects
     if decision:
         ms = np.array(decision) * 1e3
         for k, what in ((0, "wall"), (1, "CPU")):

@@ -134,10 +134,12 @@ def sim_trial(rec: Recorder, i: int, cell, frames: list[bytes] | None) -> None:
             tt, hole_n=f, crate_n=f / 2, hole_filtered_n=f, crate_filtered_n=f / 2, filter="ma20"
         )
         # the ground truth as the simulator logs it: one series call for the trial's samples
-        k = np.arange(38)
-        positions = np.stack([0.001 * k, np.full(38, 0.002), np.full(38, 0.1)], axis=1)
+        steps = np.arange(38)
+        positions = np.stack([0.001 * steps, np.full(38, 0.002), np.full(38, 0.1)], axis=1)
         identity = np.tile([0.0, 0.0, 0.0, 1.0], (38, 1))
-        t.log_transform_series(start + k * 20_000_000, {b: (positions, identity) for b in BODIES})
+        t.log_transform_series(
+            start + steps * 20_000_000, {b: (positions, identity) for b in BODIES}
+        )
         for k, phase in enumerate(("approach", "contact", "tilt", "insert")):
             t.log_phase(phase, index=k, start_ns=start + k, end_ns=start + k + 1)
         d = OutcomeLabel(i % 6)

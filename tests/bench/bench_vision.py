@@ -100,7 +100,7 @@ def bench_detection() -> None:
 
 def make_video(path: Path, seconds: float) -> int:
     frames = cluttered_frames(90, seed=1)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, (640, 480))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 30, (640, 480))
     n = round(30 * seconds)
     for i in range(n):
         writer.write(frames[i % len(frames)])
@@ -125,8 +125,8 @@ class WriterClock:
             original = getattr(FileWriter, name)
             setattr(FileWriter, name, self._timed(original))
 
-    def _timed(self, fn):  # type: ignore[no-untyped-def]
-        def wrapper(*args, **kwargs):  # type: ignore[no-untyped-def]
+    def _timed(self, fn):
+        def wrapper(*args, **kwargs):
             t0 = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
@@ -197,4 +197,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

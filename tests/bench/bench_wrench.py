@@ -21,6 +21,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -72,7 +73,7 @@ def write_csv(path: Path, seconds: float, rate: float) -> np.ndarray:
 def plain_video(path: Path, seconds: float) -> int:
     rng = np.random.default_rng(1)
     loop = [render(K, random_scene(rng, K, [1, 2, 3]), CONFIG, supersample=2) for _ in range(30)]
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), FPS, (640, 480))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), FPS, (640, 480))
     n = round(FPS * seconds)
     for i in range(n):
         writer.write(cv2.cvtColor(loop[i % len(loop)], cv2.COLOR_GRAY2BGR))
@@ -175,7 +176,8 @@ def main() -> None:
         f"frame: max {max(errors, default=float('nan')):.3f} ms over {len(errors)} "
         f"trials (one sample period {1e3 / args.rate:.1f} ms); "
         f"{int(table['complete'].sum())} of {len(table)} trials complete (a trial that lost a "
-        f"frame stays incomplete), peaks {peaks.min():.1f}..{peaks.max():.1f} N"
+        f"frame stays incomplete), peaks {cast(float, peaks.min()):.1f}.."
+        f"{cast(float, peaks.max()):.1f} N"  # a float column's extremes
     )
     print(
         f"  CPU share of the wall time: wrench thread {cpu.get('piflog-wrench', 0):.3f}, writer "
@@ -191,4 +193,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

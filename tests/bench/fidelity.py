@@ -45,15 +45,15 @@ from sim_truth import load, run_rows
 from piflog.analysis.run import Analysis, analyze
 from piflog.model import ActionParams, BodyPerturbation, Grid, Perturbation
 from piflog.recording import open_dataset
-from piflog.scene import NoiseModel, SceneConfig, SceneGeometry
+from piflog.scene import CratePivot, NoiseModel, SceneConfig, SceneGeometry
 from piflog.sim.scene import Scene
 from piflog.sim.sweep import SweepConfig, run_sweep
 from piflog.sim.trial import TrialSpec, run_trial
 
-PIVOTS = ("hole", "crate")
+PIVOTS: tuple[CratePivot, ...] = ("hole", "crate")
 
 
-def scene_for(pivot: str, **geometry: Any) -> SceneConfig:
+def scene_for(pivot: CratePivot, **geometry: Any) -> SceneConfig:
     return SceneConfig(
         geometry=replace(SceneGeometry(), **geometry), noise=NoiseModel(crate_pivot=pivot)
     )
@@ -77,7 +77,7 @@ def rate_text(rows: list[dict[str, Any]]) -> str:
 # --------------------------------------------------------------------------- rows
 
 
-def tolerance(pivot: str) -> str:
+def tolerance(pivot: CratePivot) -> str:
     def ok(scene: Scene, crate: BodyPerturbation) -> bool:
         spec = TrialSpec(ActionParams(0.0, 0.0), 1, 0, 0, Perturbation(crate=crate))
         return bool(run_trial(scene, spec, start_ns=0, ground_truth=False).outcome.success)
@@ -121,7 +121,7 @@ def tolerance(pivot: str) -> str:
     )
 
 
-def paper_sweep(pivot: str, folder: Path, workers: int, reps: int) -> Analysis:
+def paper_sweep(pivot: CratePivot, folder: Path, workers: int, reps: int) -> Analysis:
     config = SweepConfig.new(Grid.paper(), reps=reps, seed=1, scene=scene_for(pivot))
     run_sweep(config, folder, workers=workers)
     return analyze(open_dataset(folder), displacement=False)
@@ -146,7 +146,7 @@ def regions(result: Analysis) -> tuple[str, int]:
     return (f"{len(found)}: {text}" if found else "none"), len(found)
 
 
-def retest(point: tuple[float, float], pivot: str, reps: int, workers: int, **options: Any):
+def retest(point: tuple[float, float], pivot: CratePivot, reps: int, workers: int, **options: Any):
     return run_rows([point], reps, 3003, scene_for(pivot), workers, **options)
 
 

@@ -101,6 +101,7 @@ def test_two_sweeps_of_different_scenes_side_by_side(
 
     # the PNGs: A | B | B - A in one image per map, the figure code of analyze
     image = cv2.imread(str(out / "compare_success.png"))
+    assert image is not None
     panel = MARGIN_LEFT + PLOT_PX + MARGIN_RIGHT
     assert image.shape[1] == 3 * panel + 2 * 12
     assert {p.name for p in out.glob("*.png")} == {

@@ -33,11 +33,12 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def record(lab: Path, markers: Path, out: Path) -> int:
-    return main(
+    code: int = main(  # piflog.cli is Any to mypy (pyproject's [tool.mypy])
         ["record", "real", "--source", str(lab / "frames"), "--calib", str(lab / "camera.yaml"),
          "--markers", str(markers), "--plan", str(lab / "plan.csv"), "-o", str(out),
          "--no-prompt", "--frames-per-trial", "1", "--fast"]
     )  # fmt: skip
+    return code
 
 
 @pytest.mark.parametrize("kind", ["markers file", "scene file"])

@@ -8,6 +8,7 @@ import json
 import re
 import shutil
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,7 +38,7 @@ def piflog_here(capsys, *args: str) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def sim_sweep(tmp_path_factory) -> Path:
+def sim_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("sim") / "sweep"
     args = ["record", "sim", "--grid", SET, "--reps", "12", "--seed", "3", "--workers", "1"]
     assert main([*args, "-o", str(out)]) == 0
@@ -45,7 +46,7 @@ def sim_sweep(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def real_session(tmp_path_factory) -> Path:
+def real_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real session recorded from an image folder, one frame per trial, labelled from a CSV
     that leaves trial 3 out."""
     d = tmp_path_factory.mktemp("real")
@@ -78,7 +79,9 @@ def labelled_copy(session: Path, tmp_path: Path) -> Path:
     return copy
 
 
-def check_json(document: dict, outcomes: list[bool], target: float, confidence: float) -> None:
+def check_json(
+    document: dict[str, Any], outcomes: list[bool], target: float, confidence: float
+) -> None:
     """The document is the stop rule's verdict: the table's numbers and its sentence."""
     v = verify_sequence(outcomes, target, confidence)
     assert document == {
@@ -99,8 +102,8 @@ def check_json(document: dict, outcomes: list[bool], target: float, confidence: 
 
 
 def test_json_of_a_simulated_sweep_is_verify_sequence_of_its_verdicts(sim_sweep, capsys):
-    table = open_dataset(sim_sweep).trials().sort("start_ns", "trial")
-    outcomes = table["success"].to_list()
+    trials = open_dataset(sim_sweep).trials().sort("start_ns", "trial")
+    outcomes = trials["success"].to_list()
     assert len(outcomes) == 12 and 0 < sum(outcomes) < 12
     for target, confidence in ((0.9, 0.95), (0.3, 0.9), (0.5, 0.99)):
         code, out, err = piflog_here(

@@ -7,6 +7,7 @@ import pytest
 
 from piflog.errors import InputError
 from piflog.model import (
+    AXES,
     D_THRESHOLDS_N,
     ActionParams,
     Grid,
@@ -116,7 +117,7 @@ def test_noise_draws_are_reproducible_and_follow_the_sigmas():
     assert abs(crate_pos.std() - 3.5) < 0.25
     assert abs(bottle_rot.std() - 0.5) < 0.04
     axes = [d.crate.pos_axis for d in draws]
-    assert {ax: axes.count(ax) > 550 for ax in "xyz"} == {"x": True, "y": True, "z": True}
+    assert {ax: axes.count(ax) > 550 for ax in AXES} == {"x": True, "y": True, "z": True}
     none = NoiseModel.none().sample(np.random.default_rng(1))
     assert none.crate.pos_mm == 0 and none.bottle.rot_deg == 0
 

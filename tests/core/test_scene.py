@@ -7,6 +7,7 @@ import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -14,7 +15,7 @@ import yaml
 from piflog import transforms as tf
 from piflog.errors import InputError
 from piflog.model import BodyPerturbation, Pose
-from piflog.scene import MarkerConfig, NoiseModel, SceneConfig, SceneGeometry
+from piflog.scene import CratePivot, MarkerConfig, NoiseModel, SceneConfig, SceneGeometry
 from piflog.sim.trial import believed_crate_pose
 
 
@@ -250,14 +251,15 @@ def test_markers_file_refuses_unknown_roles_and_sizes_in_centimetres(tmp_path: P
 
 
 @pytest.mark.parametrize("pivot", ["hole", "crate"])
-def test_crate_noise_turns_about_the_chosen_pivot(pivot: str) -> None:
+def test_crate_noise_turns_about_the_chosen_pivot(pivot: CratePivot) -> None:
     """A 3 deg yaw error: about the hole the believed hole stays put (only turned); about the
     crate origin, 187.5 mm away, the corner hole moves ~9.8 mm."""
     geom = SceneGeometry()
     crate = Pose((0.1, 0.2, 0.15))
-    hole_in_crate = Pose(tuple(v * 1e-3 for v in geom.target_hole_mm))
+    x, y, z = geom.target_hole_mm
+    hole_in_crate = Pose((x * 1e-3, y * 1e-3, z * 1e-3))
     noise = BodyPerturbation(rot_axis="z", rot_deg=3.0)
-    believed = believed_crate_pose(crate, hole_in_crate, noise, pivot)  # type: ignore[arg-type]
+    believed = believed_crate_pose(crate, hole_in_crate, noise, pivot)
     true_hole = tf.compose(crate, hole_in_crate).position_m
     believed_hole = tf.compose(believed, hole_in_crate).position_m
     moved_mm = math.dist(true_hole, believed_hole) * 1e3
@@ -303,7 +305,7 @@ def test_a_wider_hole_succeeds_more_often_where_the_default_jams() -> None:
     from piflog.sim.sweep import SweepConfig, run_sweep
 
     def rates(scene: SceneConfig) -> dict[float, float]:
-        rows: list[dict] = []
+        rows: list[dict[str, Any]] = []
         config = SweepConfig.new(Grid.parse("x=5,phi=0|4"), reps=60, seed=4004, scene=scene)
         run_sweep(replace(config, record=False), None, workers=2, on_result=rows.append)
         return {

@@ -11,7 +11,8 @@ from piflog.model import Pose
 
 def _unit_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
     q = rng.normal(size=(n, 4))
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    unit: np.ndarray = q / np.linalg.norm(q, axis=1, keepdims=True)  # numpy's stubs type this Any
+    return unit
 
 
 def test_compose_n_equals_compose_pose_by_pose() -> None:

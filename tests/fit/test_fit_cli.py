@@ -90,7 +90,7 @@ def test_fit_writes_a_scene_file_the_simulator_reads(robot: Path, tmp_path: Path
     assert "6/6" in out and "2/6" in out
 
 
-def run_bad(args: list[str], capsys) -> str:
+def run_bad(args: list[str], capsys: pytest.CaptureFixture[str]) -> str:
     capsys.readouterr()
     assert main(args) == 2
     err = capsys.readouterr().err.strip()

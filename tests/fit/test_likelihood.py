@@ -31,7 +31,8 @@ TOLERANCE = np.array([1.0, 2.0, 3.0, 4.0, 6.0, 8.0])
 
 
 def true_success(sigma: float) -> np.ndarray:
-    return 2 * stats.norm.cdf(TOLERANCE / sigma) - 1
+    p: np.ndarray = 2 * stats.norm.cdf(TOLERANCE / sigma) - 1  # scipy is Any to mypy
+    return p
 
 
 def toy_batch(per_set: int, keys: tuple[str, ...], seed: int) -> SimBatch:

@@ -87,7 +87,7 @@ def test_too_few_trials_or_failures_leave_the_counts_raw() -> None:
 
 def observations(seed: int, reps: int, with_noise: bool) -> list[TrialObservation]:
     cells, perts, y = trials(seed, reps)
-    rep = {}
+    rep: dict[ActionParams, int] = {}
     out = []
     for c, p, ok in zip(cells, perts, y, strict=True):
         rep[c] = rep.get(c, 0) + 1

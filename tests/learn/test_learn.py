@@ -8,6 +8,7 @@ import ast
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 import numpy as np
@@ -51,7 +52,8 @@ def test_the_confidence_sequence_solves_its_defining_equation() -> None:
             if 0 < end < 1:
                 assert log_mixture(end, s[k], n[k]) == pytest.approx(math.log(1 / alpha), 1e-9)
     # no trials: nothing known; more trials at the same rate: narrower
-    assert confidence_sequence(0, 0, 0.05) == (0.0, 1.0)
+    lower0, upper0 = confidence_sequence(0, 0, 0.05)
+    assert lower0 == 0.0 and upper0 == 1.0
     lo_small, _ = confidence_sequence(9, 10, alpha)
     lo_big, _ = confidence_sequence(90, 100, alpha)
     assert lo_big[0] > lo_small[0]
@@ -299,7 +301,8 @@ def test_the_endgame_race_spends_on_the_leaders_region_and_a_far_rivals() -> Non
     learner = run_to_stop(Learner(GRID, seed=4, config=config), landscape, 4)
     hx, hp = config.bandwidth
 
-    def within_a_step(c: dict, centre: dict) -> bool:  # the tests' grid steps: 5 mm, 4 deg
+    # the tests' grid steps: 5 mm, 4 deg
+    def within_a_step(c: dict[str, float], centre: dict[str, float]) -> bool:
         return abs(c["x_mm"] - centre["x_mm"]) <= 5 and abs(c["phi_deg"] - centre["phi_deg"]) <= 4
 
     raced = 0
@@ -344,7 +347,7 @@ def test_the_endgame_race_spends_on_the_leaders_region_and_a_far_rivals() -> Non
         ({"race_share": -0.1}, "race share -0.1: expected a share of the budget, 0..1"),
     ],
 )
-def test_bad_settings_are_one_line_input_errors(settings: dict, words: str) -> None:
+def test_bad_settings_are_one_line_input_errors(settings: dict[str, Any], words: str) -> None:
     with pytest.raises(InputError) as err:
         LearnConfig(**settings)
     assert str(err.value).startswith(words) and "\n" not in str(err.value)

@@ -30,7 +30,8 @@ def run(learner: Learner, landscape: Landscape, seed: int) -> Learner:
 
 def explored(learner: Learner) -> int:
     """The trials run before the choice: the first verifying round's count."""
-    return next(r["trials"] for r in learner.records if r["phase"] == "verify")
+    trials: int = next(r["trials"] for r in learner.records if r["phase"] == "verify")
+    return trials
 
 
 def test_the_certificate_covers_the_pick_at_its_level() -> None:

@@ -226,7 +226,6 @@ def test_a_damaged_sidecar_is_kept_and_the_recording_reads(rec, capsys):
     sidecar = sidecar_path(rec)
     damaged = bytearray(sidecar.read_bytes())
     damaged[100:110] = bytes(10)  # inside its one chunk
-    damaged = bytes(damaged)
     sidecar.write_bytes(damaged)
     ds = open_dataset(rec)
     assert ds.trials().height == 4 and ds.labels().height == 0

@@ -16,6 +16,7 @@ from mcap.stream_reader import StreamReader
 from recording_samples import SECOND, killed_recording, session, write_recording
 
 from piflog.errors import NotARecordingError, RecordingExistsError
+from piflog.model import OutcomeLabel
 from piflog.recording import Label, Recorder, add_labels, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.doctor import Finding, check_recording, recover_recording
@@ -436,7 +437,7 @@ def test_a_damaged_summary_offset_is_named(recording: Path, change: str, said: s
 def test_every_file_piflog_writes_is_clean_with_every_record_checked(tmp_path: Path) -> None:
     path = tmp_path / "s.mcap"
     write_recording(path, trials=2, images=2)
-    add_labels(path, [Label(1, 4)])
+    add_labels(path, [Label(1, OutcomeLabel(4))])
     recovered = tmp_path / "recovered.mcap"
     recover_recording(path, recovered)
     files = [*sorted(FIXTURE.rglob("*.mcap")), path, sidecar_path(path), recovered]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import random
 from pathlib import Path
+from typing import Any
 
 import pytest
 from damage_samples import KINDS, Layout, Mutation, layout, mutate, touched_trials, write_pristine
@@ -40,12 +41,12 @@ FILES_PER_KIND = 55  # 4 kinds x 55 = 220 damaged recordings
 SIDECARS = 24
 
 
-def trial_rows(path: Path) -> dict[int, dict]:
+def trial_rows(path: Path) -> dict[int, dict[str, Any]]:
     table = open_dataset(path).trials().drop("file")
     return {row["trial"]: row for row in table.iter_rows(named=True)}
 
 
-def trial_messages(path: Path, trials) -> dict[int, list[tuple]]:
+def trial_messages(path: Path, trials) -> dict[int, list[tuple[str, int, str]]]:
     ds = open_dataset(path)
     return {
         t: [(m.topic, m.log_time_ns, str(m.data)) for m in ds.messages(path, t)] for t in trials

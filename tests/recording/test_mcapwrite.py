@@ -20,10 +20,12 @@ from pathlib import Path
 import pytest
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import Footer, Message, MessageIndex, SummaryOffset
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType
 from recording_samples import write_recording
 
+from piflog.model import OutcomeLabel
 from piflog.recording import Label, add_labels
 from piflog.recording.doctor import check_recording, recover_recording
 from piflog.recording.labels import sidecar_path
@@ -85,7 +87,7 @@ def test_the_mcap_package_reads_what_the_writer_writes() -> None:
     for ci in summary.chunk_indexes:
         for cid, offset in ci.message_index_offsets.items():
             records = list(StreamReader(io.BytesIO(data[offset:]), skip_magic=True).records)
-            assert type(records[0]).__name__ == "MessageIndex"
+            assert isinstance(records[0], MessageIndex)
             assert records[0].channel_id == cid
     # linearly, CRCs validated: the schema and channels inside the first chunks
     stream = StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True)
@@ -100,7 +102,7 @@ def test_the_mcap_package_reads_what_the_writer_writes() -> None:
 def test_the_summary_offsets_and_crc_are_what_the_spec_says() -> None:
     data = small_file()
     records = list(StreamReader(io.BytesIO(data), validate_crcs=True).records)
-    offsets = [r for r in records if type(r).__name__ == "SummaryOffset"]
+    offsets = [r for r in records if isinstance(r, SummaryOffset)]
     assert [o.group_opcode for o in offsets] == [
         Opcode.SCHEMA,
         Opcode.CHANNEL,
@@ -116,7 +118,7 @@ def test_the_summary_offsets_and_crc_are_what_the_spec_says() -> None:
             pos += 9 + length
         assert pos == end
     footer = records[-1]
-    assert type(footer).__name__ == "Footer"
+    assert isinstance(footer, Footer)
     assert footer.summary_start == offsets[0].group_start
     assert footer.summary_offset_start == offsets[-1].group_start + offsets[-1].group_length
     footer_at = len(data) - 8 - (9 + 20)
@@ -143,7 +145,7 @@ def piflog_files(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     folder = tmp_path_factory.mktemp("written")
     recording = folder / "rec.mcap"
     write_recording(recording, 3, images=3)
-    add_labels(recording, [Label(2, 3, "note"), Label(1, 5)])
+    add_labels(recording, [Label(2, OutcomeLabel(3), "note"), Label(1, OutcomeLabel(5))])
     recovered = folder / "recovered.mcap"
     recover_recording(recording, recovered)
     return [recording, sidecar_path(recording), recovered]
@@ -168,7 +170,7 @@ def test_piflog_files_read_the_same_through_the_mcap_package(piflog_files: list[
         with open(path, "rb") as f:
             linear = [(r.channel_id, r.log_time, r.sequence, r.data)
                       for r in StreamReader(f, validate_crcs=True).records
-                      if type(r).__name__ == "Message"]  # fmt: skip
+                      if isinstance(r, Message)]  # fmt: skip
         assert sorted(linear) == sorted(indexed), path
         if path.name != "rec.labels.mcap":
             assert [m.name for m in summary.metadata_indexes] == [SESSION_METADATA], path

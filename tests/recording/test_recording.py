@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import cv2
 import jsonschema
@@ -78,7 +79,7 @@ def test_every_channel_round_trips(tmp_path):
     times = [m.log_time_ns for m in messages]
     assert times == sorted(times) and all(m.trial == 2 for m in messages)
     assert times[0] >= 2 * SECOND and times[-1] < 3 * SECOND
-    by_topic: dict[str, list] = {}
+    by_topic: dict[str, list[Any]] = {}
     for m in messages:
         by_topic.setdefault(m.topic, []).append(m.data)
 
@@ -88,7 +89,7 @@ def test_every_channel_round_trips(tmp_path):
     decoded = cv2.imdecode(np.frombuffer(images[1].data, np.uint8), cv2.IMREAD_COLOR)
     expected = cv2.imencode(".jpg", frame(21))[1]
     assert images[1].data == expected.tobytes()  # encoded bytes are kept as given
-    assert decoded.shape == (48, 64, 3)
+    assert decoded is not None and decoded.shape == (48, 64, 3)
     assert np.abs(decoded.astype(int) - frame(21)).mean() < 8  # arrays are JPEG-encoded
     assert images[0].timestamp.seconds == 2 and images[0].timestamp.nanos == 1000
 

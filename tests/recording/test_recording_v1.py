@@ -79,7 +79,8 @@ def observed(folder: Path) -> dict[str, Any]:
 
 @pytest.fixture(scope="module")
 def expected() -> dict[str, Any]:
-    return json.loads(EXPECTED.read_text())
+    document: dict[str, Any] = json.loads(EXPECTED.read_text())
+    return document
 
 
 def test_the_fixture_is_small() -> None:

@@ -33,13 +33,13 @@ def inputs(tmp_path_factory):
     """A 30 fps MJPG video of 120 frames (three markers each), calibration, markers, plan."""
     d = tmp_path_factory.mktemp("real")
     rng = np.random.default_rng(5)
-    writer = cv2.VideoWriter(str(d / "video.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 30, (640, 480))
+    writer = cv2.VideoWriter(str(d / "video.avi"), cv2.VideoWriter.fourcc(*"MJPG"), 30, (640, 480))
     for _ in range(120):
         frame = render(K, random_scene(rng, K, [1, 2, 3]), CONFIG, supersample=2)
         writer.write(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
     writer.release()
     # a 15 s video for the operator tests: the source runs from the start, prompts or not
-    writer = cv2.VideoWriter(str(d / "long.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 30, (640, 480))
+    writer = cv2.VideoWriter(str(d / "long.avi"), cv2.VideoWriter.fourcc(*"MJPG"), 30, (640, 480))
     loop = [render(K, random_scene(rng, K, [1, 2, 3]), CONFIG, supersample=2) for _ in range(15)]
     for i in range(450):
         writer.write(cv2.cvtColor(loop[i % len(loop)], cv2.COLOR_GRAY2BGR))
@@ -342,7 +342,7 @@ def test_live_view_streams_frames_and_maps(inputs, tmp_path, run_cli):
 
 
 def write_video(path: Path, frames: list[np.ndarray], size: tuple[int, int] = (640, 480)) -> Path:
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, size)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 30, size)
     for frame in frames:
         writer.write(frame if frame.ndim == 3 else cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
     writer.release()

@@ -19,7 +19,7 @@ from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real
 from piflog.vision.calibration import write_ros_yaml
 from piflog.vision.detect import MarkerDetector
-from piflog.vision.sources import ImageFolderSource, VideoSource
+from piflog.vision.sources import FrameSource, ImageFolderSource, VideoSource
 
 K = default_intrinsics()
 FPS = 20.0
@@ -56,13 +56,16 @@ def test_a_file_stands_still_while_the_operator_is_asked(tmp_path, kind):
     prompts in all): the file plays only while a trial records, so all three are recorded,
     back to back on the file's own clock."""
     frames = gray_frames(tmp_path / "frames", 30)
+    source: FrameSource
     if kind == "folder":
         source = ImageFolderSource(frames, fps=FPS, realtime=True)
     else:
         video = tmp_path / "clip.avi"
-        writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), FPS, (640, 480))
+        writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), FPS, (640, 480))
         for f in sorted(frames.iterdir()):
-            writer.write(cv2.imread(str(f)))
+            image = cv2.imread(str(f))
+            assert image is not None, f
+            writer.write(image)
         writer.release()
         source = VideoSource(video, realtime=True)
     out = tmp_path / "s.mcap"

@@ -256,6 +256,7 @@ def test_import_ros1_bag_with_raw_images(tmp_path, run_cli):
     images = list(ds.messages(out, 1, ["/camera/image"]))
     assert len(images) == 10
     decoded = cv2.imdecode(np.frombuffer(images[0].data.data, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded is not None
     assert abs(int(decoded[24, 32, 2]) - 200) <= 3 and int(decoded[24, 32, 0]) <= 3  # BGR: red
     xs = [
         tf.translation.x
@@ -280,7 +281,9 @@ def test_session_and_calibration_are_at_the_bags_time(bag, tmp_path, run_cli):
     assert r.returncode == 0, r.stderr
     with open(out, "rb") as f:
         reader = make_reader(f)
-        stats = reader.get_summary().statistics
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        stats = summary.statistics
         times = {
             channel.topic: message.log_time
             for _, channel, message in reader.iter_messages(

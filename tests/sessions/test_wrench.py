@@ -10,6 +10,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import jsonschema
@@ -28,6 +29,7 @@ from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real
 from piflog.sessions.wrench_record import suggest_label
 from piflog.sessions.wrench_sources import (
+    Clock,
     CsvWrenchSource,
     RtdeSource,
     WrenchSample,
@@ -66,7 +68,7 @@ def inputs(tmp_path_factory):
     d = tmp_path_factory.mktemp("wrench")
     rng = np.random.default_rng(3)
     loop = [render(K, random_scene(rng, K, [1, 2, 3]), CONFIG, supersample=2) for _ in range(6)]
-    writer = cv2.VideoWriter(str(d / "video.avi"), cv2.VideoWriter_fourcc(*"MJPG"), FPS, (640, 480))
+    writer = cv2.VideoWriter(str(d / "video.avi"), cv2.VideoWriter.fourcc(*"MJPG"), FPS, (640, 480))
     for i in range(90):
         writer.write(cv2.cvtColor(loop[i % len(loop)], cv2.COLOR_GRAY2BGR))
     writer.release()
@@ -226,7 +228,7 @@ def test_record_real_with_a_csv_wrench_aligned_to_the_frames(inputs, tmp_path, r
     raw = np.concatenate([b["contact_n"] for b in batches])
     assert abs(int(t[np.argmax(raw)]) - frame75) <= 1e9 / RATE
     # every JSON message is valid against its schema
-    validators = {}
+    validators: dict[str, Any] = {}
     for raw_msg in iter_file(out):
         if raw_msg.message_encoding == "json":
             name = raw_msg.schema_name.removeprefix("piflog.")
@@ -269,10 +271,10 @@ class StoppingRobot:
     """A live source (as a robot's stream is) that delivers ``seconds`` of 500 Hz samples on
     the UNIX clock and then goes silent without ending: a cable pulled mid-session."""
 
-    clock = "unix"
+    clock: Clock = "unix"  # typed as WrenchSource's attributes, which a source must match
     live = True
     frame_id = "base"
-    rate_hz = float(RATE)
+    rate_hz: float | None = float(RATE)
     name = "robot that stops"
 
     def __init__(self, seconds: float, force_n: float = 12.0) -> None:
@@ -358,7 +360,7 @@ def test_operator_takes_or_overrides_the_suggested_label(inputs, tmp_path):
 def test_one_filter_and_one_threshold_table_for_sim_and_real():
     import piflog.sim.trial as sim_trial
 
-    assert sim_trial.moving_average is moving_average
+    assert vars(sim_trial)["moving_average"] is moving_average  # imported there, not exported
     assert [suggest_label(f) for f in (0.5, 5.0, 20.0, 60.0, None)] == [5, 4, 3, 2, None]
     x = np.array([0.0, 10.0, 10.0, 10.0])
     assert moving_average(x, 2).tolist() == [0.0, 5.0, 10.0, 10.0]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import polars as pl
 
@@ -51,7 +52,7 @@ def config() -> SweepConfig:
     return SweepConfig.new(grid, reps=1, seed=5, session_format="test.rounds/1", notes="test")
 
 
-def rounds_in(folder: Path) -> list[dict]:
+def rounds_in(folder: Path) -> list[dict[str, Any]]:
     ds = open_dataset(folder)
     return [
         m.data

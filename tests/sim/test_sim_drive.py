@@ -46,7 +46,8 @@ def wrench(**state: object) -> Wrench:
 
 def spring_force(w: Wrench) -> np.ndarray:
     """The drive's force without the weight it carries."""
-    return np.array(w.force_n) - WEIGHT
+    force: np.ndarray = np.array(w.force_n) - WEIGHT  # numpy's stubs type this Any
+    return force
 
 
 def test_zero_at_rest_but_the_weight():

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from piflog.model import ActionParams, BodyPerturbation, OutcomeLabel, Perturbation
+from piflog.model import ActionParams, Axis, BodyPerturbation, OutcomeLabel, Perturbation
 from piflog.scene import NoiseModel, SceneConfig
 from piflog.sim.path import interference_mm, plan
 from piflog.sim.scene import Scene
@@ -30,6 +31,13 @@ def run(scene: Scene, x: float, phi: float, crate: BodyPerturbation | None = Non
     pert = Perturbation(crate=crate or BodyPerturbation())
     spec = TrialSpec(ActionParams(x, phi), rep=1, seed=0, index=0, perturbation=pert)
     return run_trial(scene, spec, start_ns=0, ground_truth=False)
+
+
+def peak_n(result: TrialResult) -> float:
+    """The hole's peak force, which every simulated trial has."""
+    force = result.outcome.max_hole_force_n
+    assert force is not None, result.outcome
+    return force
 
 
 def geometric_verdict(x: float, phi: float, scene: Scene) -> bool | None:
@@ -65,13 +73,16 @@ CELLS = [
 def test_noise_free_success_band_matches_geometry(scene: Scene) -> None:
     verdicts = {cell: geometric_verdict(*cell, scene) for cell in CELLS}
     assert None not in verdicts.values(), verdicts  # the chosen cells are clear-cut
-    assert sum(verdicts.values()) >= 4 and sum(not v for v in verdicts.values()) >= 4
+    assert sum(bool(v) for v in verdicts.values()) >= 4
+    assert sum(not v for v in verdicts.values()) >= 4
     for (x, phi), expected in verdicts.items():
         outcome = run(scene, x, phi).outcome
         assert outcome.success is expected, (x, phi, outcome)
 
 
-def jam_threshold(scene: Scene, values: list[float], make: callable) -> float:
+def jam_threshold(
+    scene: Scene, values: list[float], make: Callable[[float], BodyPerturbation]
+) -> float:
     """The first value at which the straight insertion fails; every value below succeeds."""
     results = [(v, bool(run(scene, 0.0, 0.0, make(v)).outcome.success)) for v in values]
     failing = [v for v, ok in results if not ok]
@@ -85,15 +96,17 @@ def jam_threshold(scene: Scene, values: list[float], make: callable) -> float:
 def test_straight_insertion_jams_at_about_2_5_mm_lateral(scene: Scene) -> None:
     values = [2.0 + 0.125 * i for i in range(10)]  # 2.0 .. 3.125 mm
     for sign in (1, -1):
-        t = jam_threshold(
-            scene, values, lambda v, s=sign: BodyPerturbation(pos_axis="x", pos_mm=s * v)
-        )
+
+        def lateral(v: float, s: int = sign) -> BodyPerturbation:  # mypy types no lambda default
+            return BodyPerturbation(pos_axis="x", pos_mm=s * v)
+
+        t = jam_threshold(scene, values, lateral)
         assert abs(t - 2.5) <= 0.2 * 2.5, t
 
 
 @pytest.mark.parametrize("axis", ["y", "z"])  # pitch and yaw about the crate's own origin
 def test_straight_insertion_jams_at_about_0_8_deg_pitch_yaw_about_the_crate_origin(
-    crate_pivot_scene: Scene, axis: str
+    crate_pivot_scene: Scene, axis: Axis
 ) -> None:
     """Turned about the crate origin, 187.5 mm away, the corner hole also moves sideways: the
     paper's 0.8 deg sensitivity (measured 0.8-1.0 deg; docs/parts/fidelity.md)."""
@@ -124,12 +137,10 @@ def test_forces_grade_failure_above_scraping_above_clean(scene: Scene) -> None:
     for s in scraping:  # the tilted path ends with the bottle against the far wall
         o = s.outcome
         assert o.success
-        assert (
-            clean.outcome.max_hole_force_n < o.max_hole_force_n < failing.outcome.max_hole_force_n
-        )
+        assert peak_n(clean) < peak_n(s) < peak_n(failing)
         assert o.d in (OutcomeLabel.SUCCESS_SMALL_FORCE, OutcomeLabel.SUCCESS_MEDIUM_FORCE)
     # newtons from the contact reports, finite and near the drive's press (not 0-or-limit)
-    f = failing.outcome.max_hole_force_n
+    f = peak_n(failing)
     assert 60.0 < f < 200.0
     for r in [clean, failing, *scraping]:
         assert np.isfinite(r.hole_n).all() and np.isfinite(r.crate_n).all()
@@ -143,7 +154,7 @@ def test_force_grades_with_how_far_the_path_presses(scene: Scene) -> None:
     # the crate 15 mm lower than the robot believes: the path presses 15 mm less past the rim
     shallow = run(scene, 5.0, 0.0, BodyPerturbation(pos_axis="z", pos_mm=-15.0))
     assert not deep.outcome.success and not shallow.outcome.success
-    assert 20.0 < shallow.outcome.max_hole_force_n < 0.8 * deep.outcome.max_hole_force_n
+    assert 20.0 < peak_n(shallow) < 0.8 * peak_n(deep)
 
 
 def test_the_filter_and_the_raw_series(scene: Scene) -> None:
@@ -154,7 +165,7 @@ def test_the_filter_and_the_raw_series(scene: Scene) -> None:
     assert r.hole_filtered_n[k] == pytest.approx(r.hole_n[lo : k + 1].mean())
     assert r.outcome.max_hole_force_n == pytest.approx(r.hole_filtered_n.max(), abs=1e-3)
     assert "moving_average_20ms" in r.filter
-    assert math.isfinite(r.outcome.crate_disp_mm)
+    assert r.outcome.crate_disp_mm is not None and math.isfinite(r.outcome.crate_disp_mm)
 
 
 def test_hooks_for_servoing(scene: Scene) -> None:

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import jsonschema
@@ -64,7 +65,9 @@ def shard_spans(folder: Path) -> dict[str, tuple[int, int]]:
     for f in sorted(folder.glob("shard-*.mcap")):
         with open(f, "rb") as stream:
             reader = make_reader(stream)
-            stats = reader.get_summary().statistics
+            summary = reader.get_summary()
+            assert summary is not None and summary.statistics is not None, f
+            stats = summary.statistics
             assert sum(1 for _ in reader.iter_messages()) == stats.message_count
         spans[f.name] = (stats.message_start_time, stats.message_end_time)
     return spans
@@ -100,7 +103,7 @@ def cli_here(capsys, *args: str) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> Path:
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The uninterrupted sweep, 2 workers, through the CLI."""
     out = tmp_path_factory.mktemp("ref") / "sweep"
     t0 = time.time_ns()
@@ -149,7 +152,7 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
     ds = open_dataset(reference)
     row = ds.trials().filter(pl.col("key") == "x=0,phi=10,rep=1").row(0, named=True)
     msgs = list(ds.messages(row["file"], row["trial"]))
-    by_topic: dict[str, list] = {}
+    by_topic: dict[str, list[Any]] = {}
     for m in msgs:
         by_topic.setdefault(m.topic, []).append(m)
         assert row["start_ns"] <= m.log_time_ns <= row["end_ns"]
@@ -402,7 +405,7 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
     frames = [m for m in ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic])]
     assert len(frames) >= 4
     img = cv2.imdecode(np.frombuffer(frames[0].data.data, np.uint8), cv2.IMREAD_COLOR)
-    assert img.shape == (480, 640, 3)
+    assert img is not None and img.shape == (480, 640, 3)
     detector = cv2.aruco.ArucoDetector(
         cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), cv2.aruco.DetectorParameters()
     )

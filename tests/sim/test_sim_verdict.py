@@ -13,9 +13,10 @@ QUIET = np.zeros(10)
 
 
 def outcome(bottom_mm: tuple[float, float, float], forces=QUIET, *, gripped: bool = True):
+    x, y, z = bottom_mm
     return verdict(
         GEOM,
-        Pose(tuple(v * 1e-3 for v in bottom_mm)),
+        Pose((x * 1e-3, y * 1e-3, z * 1e-3)),
         gripped=gripped,
         hole_filtered_n=forces,
         crate_filtered_n=np.zeros_like(forces),

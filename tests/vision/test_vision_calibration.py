@@ -24,11 +24,11 @@ def board_poses(rng: np.random.Generator, n: int) -> list[Pose]:
             * Rotation.from_euler("x", 180, degrees=True)
             * Rotation.from_euler("z", rng.uniform(-20, 20), degrees=True)
         )
-        q = rot.as_quat()
+        qx, qy, qz, qw = (float(v) for v in rot.as_quat())
         poses.append(
             Pose(
                 (rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.02), rng.uniform(0.45, 0.6)),
-                tuple(float(v) for v in q),
+                (qx, qy, qz, qw),
             )
         )
     return poses

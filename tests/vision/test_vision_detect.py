@@ -22,7 +22,8 @@ K = default_intrinsics(640, 480, 600.0)
 
 
 def normal(q: tuple[float, ...]) -> np.ndarray:
-    return Rotation.from_quat(q).as_matrix()[:, 2]
+    z_axis: np.ndarray = Rotation.from_quat(q).as_matrix()[:, 2]  # scipy is Any to mypy
+    return z_axis
 
 
 def errors(scenes: list[list[PlacedMarker]], frames: list[np.ndarray], detector: MarkerDetector):

@@ -39,7 +39,7 @@ def textured_quad(cid: int, half: float, png: str, z: float = 0.0) -> int:
         normals=[[0, 0, 1]] * 4,
         physicsClientId=cid,
     )
-    body = p.createMultiBody(0, -1, vis, (0, 0, -5), physicsClientId=cid)
+    body: int = p.createMultiBody(0, -1, vis, (0, 0, -5), physicsClientId=cid)  # pybullet: Any
     tex = p.loadTexture(png, physicsClientId=cid)
     p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=(1, 1, 1, 1), physicsClientId=cid)
     return body

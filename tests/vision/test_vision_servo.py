@@ -26,7 +26,8 @@ def facing(tilt_xyz_deg=(0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
     rot = Rotation.from_euler("xyz", tilt_xyz_deg, degrees=True) * Rotation.from_euler(
         "x", 180, degrees=True
     )
-    return tuple(float(v) for v in rot.as_quat())
+    qx, qy, qz, qw = (float(v) for v in rot.as_quat())
+    return qx, qy, qz, qw
 
 
 def noisy(pose: Pose, rng: np.random.Generator, pos_sigma: float, rot_sigma_deg: float) -> Pose:

@@ -305,6 +305,7 @@ def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     ds = open_dataset(path)
     data = read_trial(ds, str(path), 20)
     assert data.start["trial"] == 20 and len(data.image_blobs) == 2
+    assert data.outcome is not None
     stats = ReadStats()
     with open_reader(path) as rec:
         summary = rec.summary

@@ -25,6 +25,12 @@ pytestmark = [
 ]
 
 
+def _read(png: Path) -> np.ndarray:
+    img = cv2.imread(str(png))
+    assert img is not None, png
+    return img
+
+
 def _near(img: np.ndarray, bgr: tuple[int, int, int], tol: int = 40) -> int:
     """How many pixels are within ``tol`` of colour ``bgr`` on every channel."""
     return int(np.all(np.abs(img.astype(int) - np.array(bgr)) <= tol, axis=-1).sum())
@@ -43,7 +49,7 @@ def test_serve_web_screenshot_shows_the_trial(tmp_path: Path) -> None:
         # a loaded machine (the suite runs on every core) may take minutes to draw: the
         # screenshot is retaken every 3 s until it is drawn, so waiting costs nothing when fast
         patience_s=240,
-        ready=lambda png: _near(cv2.imread(str(png)), FRAME_BGR) > 20_000,  # else wait longer
+        ready=lambda png: _near(_read(png), FRAME_BGR) > 20_000,  # else wait longer
     )
     assert f"{tmp_path / 'sweep.trial2.view.rrd'}: open http://127.0.0.1:{web}/" in log
     img = cv2.imread(str(out))
