@@ -37,12 +37,7 @@ from piflog.analysis.agreement import (
     analyze_real,
     real_sets,
 )
-from piflog.analysis.displacement import (
-    DisplacementSeries,
-    peaks_table,
-    read_series,
-    set_distribution,
-)
+from piflog.analysis.displacement import peaks_table, read_series, set_distribution
 from piflog.analysis.forces import ForceAnalysis, analyze_forces
 from piflog.analysis.kde import KDE2D, bilinear
 from piflog.analysis.maps import (
@@ -66,7 +61,7 @@ from piflog.analysis.peaks import (
     range_of_tested_values,
     undecided,
 )
-from piflog.displacement import K_SIGMA, MIN_FLOOR, QUIET_FRACTION
+from piflog.displacement import K_SIGMA, MIN_FLOOR, QUIET_FRACTION, DisplacementSeries
 from piflog.errors import InputError
 from piflog.model import FORCE_LIMIT_N
 from piflog.recording.reader import Dataset

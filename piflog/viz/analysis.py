@@ -29,9 +29,9 @@ from piflog.model import FORCE_LIMIT_N
 
 if TYPE_CHECKING:
     from piflog.analysis.compare import Comparison
-    from piflog.analysis.displacement import DisplacementSeries
     from piflog.analysis.kde import Limits2D
     from piflog.analysis.run import Analysis
+    from piflog.displacement import DisplacementSeries
 
 APPLICATION_ID = "piflog_analysis"
 

@@ -42,8 +42,8 @@ import numpy as np
 import polars as pl
 import rerun as rr
 
-from piflog.analysis.displacement import DETECTIONS, GROUND_TRUTH, MARKER, series_from_poses
 from piflog.colors import rgb8
+from piflog.displacement import DETECTIONS, GROUND_TRUTH, MARKER, series_from_poses
 from piflog.model import FORCE_LIMIT_N, CameraIntrinsics, OutcomeLabel
 from piflog.recording.reader import Dataset
 from piflog.scene import SceneGeometry

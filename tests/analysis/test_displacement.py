@@ -14,15 +14,8 @@ from synthetic_sweep import (
     write_sim_sweep,
 )
 
-from piflog.analysis.displacement import (
-    DETECTIONS,
-    GROUND_TRUTH,
-    peaks_table,
-    read_series,
-    series_from_poses,
-    set_distribution,
-    trial_peaks,
-)
+from piflog.analysis.displacement import peaks_table, read_series, set_distribution
+from piflog.displacement import DETECTIONS, GROUND_TRUTH, series_from_poses, trial_peaks
 from piflog.model import Grid
 from piflog.recording import open_dataset
 
