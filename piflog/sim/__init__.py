@@ -5,7 +5,7 @@
 - :mod:`piflog.sim.meshes`: the crate's prisms and the one OBJ writer (no pybullet).
 - :mod:`piflog.sim.drive`: the compliant drive's law, a pure function (no pybullet).
 - :mod:`piflog.sim.camera`: the scene camera's model, pose and rendering.
-- :mod:`piflog.sim.scene`: the pybullet scene: builds the world, drives the bottle, renders.
+- :mod:`piflog.sim.world`: the pybullet scene: builds the world, drives the bottle, renders.
 - :mod:`piflog.sim.trial`: one trial (noise, drive, forces, verdict) and its recording.
 - :mod:`piflog.sim.sweep`: the sweep over a grid with a process pool, shards, resume.
 - :mod:`piflog.sim.ray_backend`: the same trials as Ray tasks.

@@ -1,6 +1,6 @@
 """The scene camera: its pinhole model, where it stands, and a frame rendered with pybullet's
-tiny renderer. The scene (:mod:`piflog.sim.scene`) places the markers and the gripper before
-it renders (:meth:`~piflog.sim.scene.Scene.render`).
+tiny renderer. The scene (:mod:`piflog.sim.world`) places the markers and the gripper before
+it renders (:meth:`~piflog.sim.world.Scene.render`).
 """
 
 from __future__ import annotations

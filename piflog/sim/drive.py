@@ -1,6 +1,6 @@
 """The compliant drive's law, as a pure function: the spring-damper wrench the arm puts on the
 bottle at the grip point, from the commanded and the current pose and velocity (no pybullet:
-the scene applies it each physics step, :meth:`piflog.sim.scene.Scene.drive_step`).
+the scene applies it each physics step, :meth:`piflog.sim.world.Scene.drive_step`).
 
 Plain float arithmetic on 3-tuples, not numpy: it runs once per physics step, where numpy's
 per-call cost on 3-vectors would be most of a step's time.

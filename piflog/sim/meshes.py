@@ -1,6 +1,6 @@
 """The crate's meshes as prisms, and the one OBJ writer for them: the deck's convex collision
 pieces and the crate's and the target hole's visuals. Geometry only (no pybullet): the scene
-(:mod:`piflog.sim.scene`) loads the files.
+(:mod:`piflog.sim.world`) loads the files.
 """
 
 from __future__ import annotations

@@ -64,8 +64,8 @@ from piflog.recording.session import encode_json
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag, WorkerPool, catch_stop_signals
 from piflog.sim.ray_backend import serve_on_ray
-from piflog.sim.scene import Scene
 from piflog.sim.trial import TRIAL_SLOT_NS, TrialResult, TrialSpec, record_trial, run_trial
+from piflog.sim.world import Scene
 
 SHARD_PATTERN = re.compile(r"^shard-(\d+)\.mcap$")
 ROUNDS_PATTERN = re.compile(r"^rounds-(\d+)\.mcap$")

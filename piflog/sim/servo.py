@@ -20,7 +20,7 @@ from piflog import transforms as tf
 from piflog.model import Pose
 from piflog.recording import TrialLog
 from piflog.recording import channels as ch
-from piflog.sim.scene import Scene
+from piflog.sim.world import Scene
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.servo import (
     ServoConfig,

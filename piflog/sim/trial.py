@@ -32,7 +32,7 @@ from piflog.scene import CratePivot, SceneGeometry
 from piflog.sim._pybullet import p
 from piflog.sim.meshes import MM
 from piflog.sim.path import PHASES, ActionPath, Trajectory, plan, trajectory
-from piflog.sim.scene import Scene
+from piflog.sim.world import Scene
 
 #: Virtual clock: trial i of a sweep starts at base + i * TRIAL_SLOT_NS (a trial lasts < 5 s).
 TRIAL_SLOT_NS = 10_000_000_000

@@ -77,7 +77,7 @@ def bench_detection() -> None:
         f"{w_off:.0f}; {n_off:.2f}); ratio {f_on / f_off:.2f}"
     )
     try:
-        from piflog.sim.scene import Scene
+        from piflog.sim.world import Scene
     except ImportError:
         return
     with Scene() as scene:

@@ -46,9 +46,9 @@ from piflog.analysis.run import Analysis, analyze
 from piflog.model import ActionParams, BodyPerturbation, Grid, Perturbation
 from piflog.recording import open_dataset
 from piflog.scene import NoiseModel, SceneConfig, SceneGeometry
-from piflog.sim.scene import Scene
 from piflog.sim.sweep import SweepConfig, run_sweep
 from piflog.sim.trial import TrialSpec, run_trial
+from piflog.sim.world import Scene
 
 PIVOTS = ("hole", "crate")
 

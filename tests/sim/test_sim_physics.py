@@ -10,8 +10,8 @@ import pytest
 from piflog.model import ActionParams, BodyPerturbation, OutcomeLabel, Perturbation
 from piflog.scene import NoiseModel, SceneConfig
 from piflog.sim.path import interference_mm, plan
-from piflog.sim.scene import Scene
 from piflog.sim.trial import TrialResult, TrialSpec, run_trial
+from piflog.sim.world import Scene
 
 
 @pytest.fixture(scope="module")

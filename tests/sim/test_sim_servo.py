@@ -12,9 +12,9 @@ import pytest
 from piflog.model import ActionParams, Perturbation
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.scene import MarkerConfig
-from piflog.sim.scene import Scene
 from piflog.sim.servo import SimServoResult, log_servo, run_sim_servo
 from piflog.sim.trial import TrialResult, TrialSpec, record_trial, run_trial
+from piflog.sim.world import Scene
 from piflog.vision.detect import MarkerDetector
 
 MARKERS = MarkerConfig(sizes_m={"m3": 0.06})  # the scene's markers file

@@ -13,7 +13,7 @@ from synthetic_markers import default_intrinsics, random_scene
 from piflog import transforms as tf
 from piflog.model import Pose
 from piflog.scene import MarkerConfig, SceneConfig
-from piflog.sim.scene import Scene
+from piflog.sim.world import Scene
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.markers import aruco_dictionary
 

@@ -95,7 +95,7 @@ def test_image_folder_sorted_by_name(tmp_path):
 
 
 def test_sim_camera_source():
-    from piflog.sim.scene import Scene
+    from piflog.sim.world import Scene
 
     clock = itertools.count(0, 33_333_333)
     with Scene() as scene:
