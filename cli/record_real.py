@@ -18,8 +18,8 @@ from piflog.scene import MarkerConfig
 from piflog.sessions.accounting import RealSessionResult, TrialReport, numbers
 from piflog.sessions.plan import PlannedTrial, read_plan, read_segments
 from piflog.sessions.real import AfterLabel, LiveObserver, record_real
-from piflog.sessions.wrench_record import FILTER_MS
-from piflog.sessions.wrench_sources import WrenchSource, open_wrench
+from piflog.sessions.wrench.record import FILTER_MS
+from piflog.sessions.wrench.sources import WrenchSource, open_wrench
 from piflog.vision.calibration import load_intrinsics
 from piflog.vision.detect import DetectorSettings, MarkerDetector
 from piflog.vision.sources import CameraSource, FrameSource, open_source

@@ -2,7 +2,7 @@
 behind every ``*_filtered_n`` series and the peak force a trial is judged by.
 
 Core layer (numpy only): ``piflog.sim.trial`` filters the simulated contact forces with it and
-``piflog.sessions.wrench_record`` the measured wrench, both with the scene's ``force_filter_ms``
+``piflog.sessions.wrench.record`` the measured wrench, both with the scene's ``force_filter_ms``
 (20 ms) and the window rule of :func:`filter_window`, so a real peak and a simulated one mean
 the same thing.
 """

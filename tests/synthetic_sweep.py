@@ -147,7 +147,7 @@ def write_real_session(
                     label = OutcomeLabel(d) if labelled else None
                     peak = None
                     if wrench:
-                        from piflog.sessions.wrench_record import WrenchSeries, record_wrench
+                        from piflog.sessions.wrench.record import WrenchSeries, record_wrench
 
                         n = 500  # 1 s at 500 Hz, a 0.2 s press in the middle
                         f = np.full(n, 0.3)

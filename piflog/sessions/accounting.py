@@ -17,7 +17,7 @@ from typing import Any
 from piflog.model import ActionParams, OutcomeLabel
 from piflog.recording.labels import Label
 from piflog.sessions.plan import PlannedTrial
-from piflog.sessions.wrench_stream import WrenchStream
+from piflog.sessions.wrench.stream import WrenchStream
 
 
 @dataclass

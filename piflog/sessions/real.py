@@ -7,7 +7,7 @@ the consumer detects markers and logs each frame into the open trial; the Record
 writes the file. The main thread only prompts. What was recorded is counted and checked at the
 end by :mod:`piflog.sessions.accounting`.
 
-With a wrench source, a :class:`~piflog.sessions.wrench_stream.WrenchStream` thread reads it
+With a wrench source, a :class:`~piflog.sessions.wrench.stream.WrenchStream` thread reads it
 beside the frames; when a trial ends, its samples are taken (once the stream covers the trial's
 span), recorded, and their filtered peak fills the outcome's ``max_contact_force_n`` and
 suggests d.
@@ -40,9 +40,9 @@ from piflog.sessions.accounting import (
 )
 from piflog.sessions.plan import PlannedTrial, trial_cuts
 from piflog.sessions.pump import FramePump
-from piflog.sessions.wrench_record import record_wrench, suggest_label
-from piflog.sessions.wrench_sources import WrenchSource
-from piflog.sessions.wrench_stream import STALL_S, WrenchStream
+from piflog.sessions.wrench.record import record_wrench, suggest_label
+from piflog.sessions.wrench.sources import WrenchSource
+from piflog.sessions.wrench.stream import STALL_S, WrenchStream
 from piflog.vision.calibration import CAMERA_FRAME
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import Frame, FrameSource, ImageFolderSource

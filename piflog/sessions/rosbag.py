@@ -30,7 +30,7 @@ from piflog.model import ActionParams, CameraIntrinsics, OutcomeLabel, Pose, Tri
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
 from piflog.scene import role_problem
-from piflog.sessions.wrench_record import WrenchSeries, log_tcp_poses, record_wrench, suggest_label
+from piflog.sessions.wrench.record import WrenchSeries, log_tcp_poses, record_wrench, suggest_label
 from piflog.vision.calibration import CAMERA_FRAME
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")

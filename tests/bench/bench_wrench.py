@@ -36,7 +36,7 @@ from piflog.recording import channels as ch
 from piflog.sessions.accounting import RealSessionResult
 from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real
-from piflog.sessions.wrench_sources import CsvWrenchSource
+from piflog.sessions.wrench.sources import CsvWrenchSource
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource
 

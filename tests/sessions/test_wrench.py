@@ -26,8 +26,8 @@ from piflog.recording.reader import iter_file
 from piflog.scene import MarkerConfig
 from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real
-from piflog.sessions.wrench_record import suggest_label
-from piflog.sessions.wrench_sources import (
+from piflog.sessions.wrench.record import suggest_label
+from piflog.sessions.wrench.sources import (
     CsvWrenchSource,
     RtdeSource,
     WrenchSample,
@@ -35,7 +35,7 @@ from piflog.sessions.wrench_sources import (
     open_wrench,
     rtde_sample,
 )
-from piflog.sessions.wrench_stream import WrenchStream
+from piflog.sessions.wrench.stream import WrenchStream
 from piflog.vision.calibration import write_ros_yaml
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.sources import VideoSource

@@ -415,7 +415,7 @@ def test_view_real_trial_shows_its_measured_wrench_with_the_limit(tmp_path: Path
 
     from piflog.model import ActionParams, TrialOutcome
     from piflog.recording import Recorder, SessionInfo
-    from piflog.sessions.wrench_record import WrenchSeries, record_wrench, suggest_label
+    from piflog.sessions.wrench.record import WrenchSeries, record_wrench, suggest_label
 
     path = tmp_path / "real.mcap"
     n = 400  # 0.8 s at 500 Hz, a 40 N press in the middle

@@ -20,7 +20,7 @@ from piflog.model import OutcomeLabel, label_for
 from piflog.recording import TrialLog
 from piflog.recording import channels as ch
 from piflog.scene import DriveConfig
-from piflog.sessions.wrench_sources import WrenchSample
+from piflog.sessions.wrench.sources import WrenchSample
 
 #: The simulator's force filter (the scene's default ``force_filter_ms``): real peaks are
 #: filtered alike, so that a real peak and a simulated one mean the same.

@@ -14,8 +14,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from piflog.sessions.wrench_record import BATCH_SAMPLES, WrenchSeries
-from piflog.sessions.wrench_sources import WrenchSample, WrenchSource
+from piflog.sessions.wrench.record import BATCH_SAMPLES, WrenchSeries
+from piflog.sessions.wrench.sources import WrenchSample, WrenchSource
 
 #: A file replayed at its own pace hands its samples over at most this often (they keep
 #: their own times; a trial waits at most this long more for its last ones).

@@ -13,7 +13,7 @@ the source's ``frame_id``, optionally the TCP pose and the joint positions):
 Clocks: a source's sample times are on its own clock. ``unix`` (RTDE; a CSV beside a live
 camera: t_s in UNIX seconds) is the recording's clock already. ``frames`` (a CSV beside a video
 or an image folder) counts from the first frame on the frames' own clock:
-:class:`~piflog.sessions.wrench_stream.WrenchStream` adds the first frame's recording time.
+:class:`~piflog.sessions.wrench.stream.WrenchStream` adds the first frame's recording time.
 """
 
 from __future__ import annotations
