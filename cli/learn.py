@@ -45,7 +45,8 @@ from .common import (
 from .verify import bound_text
 
 if TYPE_CHECKING:
-    from piflog.learn.learner import Learner, Round
+    from piflog.learn.learner import Learner
+    from piflog.learn.rounds import Round
     from piflog.learn.run import LearnSummary
     from piflog.sim.runner import RunStart
     from piflog.viz.live import LiveLearn
@@ -170,7 +171,7 @@ def command(
     no best set, and the line under it says what budget it would take. Ctrl-C stops cleanly,
     keeping every trial run (those of the round in progress too); --resume continues.
     """
-    from piflog.learn.learner import LearnConfig
+    from piflog.learn.config import LearnConfig
     from piflog.learn.run import LearnSession, ResumeMismatchError, resume_session, run_learning
 
     check_run_options(workers, backend)

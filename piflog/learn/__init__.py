@@ -9,15 +9,9 @@ posterior), :mod:`piflog.learn.bounds` (the certificate) and :mod:`piflog.learn.
 (true landscapes and a runner for tests and benchmarks); docs/parts/learn.md.
 """
 
-from piflog.learn.learner import (
-    DEFAULT_BUDGET,
-    LearnConfig,
-    Learner,
-    Round,
-    TrialObservation,
-    TrialRequest,
-    learn,
-)
+from piflog.learn.config import DEFAULT_BUDGET, LearnConfig
+from piflog.learn.learner import Learner, learn
+from piflog.learn.rounds import Round, TrialObservation, TrialRequest
 
 __all__ = [
     "DEFAULT_BUDGET",

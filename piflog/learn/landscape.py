@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from piflog.learn.learner import TrialObservation, TrialRequest
+from piflog.learn.rounds import TrialObservation, TrialRequest
 from piflog.model import FORCE_LIMIT_N, ActionParams, Grid
 
 

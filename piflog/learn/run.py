@@ -42,7 +42,9 @@ from typing import Any
 import piflog
 from piflog.errors import InputError
 from piflog.files import replacing
-from piflog.learn.learner import LearnConfig, Learner, Round, TrialObservation
+from piflog.learn.config import LearnConfig
+from piflog.learn.learner import Learner
+from piflog.learn.rounds import Round, TrialObservation
 from piflog.model import ActionParams, Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset

@@ -185,7 +185,7 @@ LEARN_GRID = "x=-5:5:5,phi=-40:-28:4"  # 3 x 4 cells, the tests' tiny learn grid
 
 @pytest.fixture(scope="module")
 def learn_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from piflog.learn.learner import LearnConfig
+    from piflog.learn.config import LearnConfig
     from piflog.learn.run import LearnSession, run_learning
 
     out = tmp_path_factory.mktemp("learn") / "run"

@@ -59,7 +59,9 @@ from sim_truth import REFINE_REPS, SEEDS, Truth, load, retest, run_points, truth
 from piflog.analysis.maps import clopper_pearson
 from piflog.analysis.run import analyze
 from piflog.learn.bounds import certified_bounds
-from piflog.learn.learner import LearnConfig, Learner, Round, TrialObservation
+from piflog.learn.config import LearnConfig
+from piflog.learn.learner import Learner
+from piflog.learn.rounds import Round, TrialObservation
 from piflog.learn.run import LearnSession, run_learning
 from piflog.model import ActionParams, Grid
 from piflog.recording import open_dataset

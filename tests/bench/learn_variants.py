@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from piflog.learn.learner import LearnConfig, Learner
+from piflog.learn.config import LearnConfig
+from piflog.learn.learner import Learner
 from piflog.learn.posterior import PRIOR_WIDTH, Pooling, Posterior, posterior
 from piflog.model import Grid
 

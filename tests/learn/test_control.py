@@ -14,7 +14,7 @@ from scipy.special import ndtr
 from piflog.learn import LearnConfig, Learner, TrialObservation
 from piflog.learn.control import MIN_FAILURES, MIN_TRIALS, corrected_counts, perturbation_vector
 from piflog.learn.landscape import Runner
-from piflog.learn.learner import TrialRequest
+from piflog.learn.rounds import TrialRequest
 from piflog.model import ActionParams, Grid, Perturbation, trial_seed
 from piflog.scene import NoiseModel
 

@@ -15,9 +15,10 @@ import pytest
 
 from piflog.errors import InputError
 from piflog.learn import LearnConfig, Learner, TrialObservation, learn
+from piflog.learn.acquisition import initial_design
 from piflog.learn.bounds import certified_bounds, confidence_sequence, log_mixture
+from piflog.learn.decision import RACE_FAR
 from piflog.learn.landscape import Landscape, bernoulli_runner, synthetic
-from piflog.learn.learner import RACE_FAR, initial_design
 from piflog.model import ActionParams, Grid
 
 SCHEMAS = Path(__file__).parents[2] / "schemas"
