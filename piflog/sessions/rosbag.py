@@ -196,6 +196,28 @@ def _raw_image(msg: Any) -> np.ndarray:
     return cv2.cvtColor(img, conversion[enc]) if enc in conversion else img.copy()
 
 
+@dataclass(frozen=True)
+class _Topics:
+    """The bag's connections to import: images, marker poses (connection id -> marker name),
+    wrench, TCP (with its TF child frame), and the CameraInfo ones to read the calibration
+    from."""
+
+    image: Any
+    poses: dict[int, str]
+    wrench: Any
+    tcp: Any
+    tcp_child: str | None
+    info: list[Any]
+
+    def wanted(self, reader: Any) -> list[Any]:
+        """The connections whose messages go into the trials, in the bag's order of poses."""
+        return (
+            ([self.image] if self.image is not None else [])
+            + [c for c in reader.connections if c.id in self.poses]
+            + [c for c in (self.wrench, self.tcp) if c is not None]
+        )
+
+
 def import_rosbag(
     bag: str | os.PathLike[str],
     output: str | os.PathLike[str],
@@ -213,8 +235,6 @@ def import_rosbag(
     """Write the bag's trials into ``output``; ``on_progress(done, total)`` counts messages.
     ``wrench_topic``: WrenchStamped samples; ``tcp_topic``: the TCP pose (PoseStamped, or the
     transform to ``tcp_child`` on a TFMessage topic)."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
-
     bag_path = Path(bag)
     if not bag_path.exists():
         raise InputError(f"bag {bag_path}: not found (a ROS 1 .bag file or a ROS 2 bag folder)")
@@ -223,70 +243,21 @@ def import_rosbag(
         result.warnings.append(
             "the trials CSV has no x_mm,phi_deg columns: trials recorded with x=0, phi=0"
         )
+    reader = _open_bag(bag_path)
     try:
-        reader = AnyReader([bag_path])
-        reader.open()
-    except (AnyReaderError, OSError, ValueError) as exc:
-        raise InputError(f"bag {bag_path}: not a readable ROS 1 or ROS 2 bag ({exc})") from None
-    try:
-        by_topic = {c.topic: c for c in reader.connections}
-
-        def connection(topic: str, types: Sequence[str], what: str) -> Any:
-            conn = by_topic.get(topic)
-            if conn is None:
-                raise TopicError(
-                    what, f"{topic}: not in the bag (topics: {', '.join(sorted(by_topic))})"
-                )
-            if conn.msgtype not in types:
-                raise TopicError(
-                    what, f"{topic}: type {conn.msgtype}, expected {' or '.join(types)}"
-                )
-            return conn
-
-        image_conn = connection(image_topic, IMAGE_TYPES, "image") if image_topic else None
-        pose_conns = {
-            connection(t, (POSE_TYPE,), "pose").id: name for t, name in pose_topics.items()
-        }
-        wrench_conn = connection(wrench_topic, (WRENCH_TYPE,), "wrench") if wrench_topic else None
-        tcp_conn = None
-        if tcp_topic:
-            tcp_conn = connection(tcp_topic, (POSE_TYPE, TF_TYPE), "tcp")
-            if tcp_conn.msgtype == TF_TYPE and not tcp_child:
-                raise TopicError(
-                    "tcp", f"{tcp_topic}: a TF topic: name the TCP's child frame, {tcp_topic}=tool0"
-                )
-            if tcp_conn.msgtype == POSE_TYPE and tcp_child:
-                raise TopicError(
-                    "tcp", f"{tcp_topic}={tcp_child}: a PoseStamped topic has no child frames"
-                )
-        if camera_info_topic:
-            info_conns = [connection(camera_info_topic, (CAMERA_INFO_TYPE,), "camera_info")]
-        else:
-            info_conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE][:1]
-        # (rosbags reads every connection when given none: a bag without CameraInfo)
-        for _, _, raw in reader.messages(connections=info_conns) if info_conns else ():
-            result.camera = _intrinsics(reader.deserialize(raw, info_conns[0].msgtype))
-            break
+        topics = _topics(
+            reader, image_topic, pose_topics, wrench_topic, tcp_topic, tcp_child, camera_info_topic
+        )
+        result.camera = _first_camera(reader, topics.info)
         if result.camera is None:
             result.warnings.append("the bag has no sensor_msgs/CameraInfo: no calibration recorded")
-        wanted = (
-            ([image_conn] if image_conn is not None else [])
-            + [c for c in reader.connections if c.id in pose_conns]
-            + [c for c in (wrench_conn, tcp_conn) if c is not None]
-        )
+        wanted = topics.wanted(reader)
         if not wanted:
             raise InputError(
                 "nothing to import: give an image topic, marker pose topics or a wrench topic"
             )
         t0 = int(reader.start_time)
-        duration_s = (int(reader.end_time) - t0) / 1e9
-        for span in trials:
-            if span.start_s > duration_s:
-                raise InputError(
-                    f"trials: trial {span.trial} ({span.start_s:g}..{span.end_s:g} s) starts after "
-                    f"the bag ends ({duration_s:.3f} s after its first message; times are seconds "
-                    "from the bag's start)"
-                )
+        _check_spans(trials, (int(reader.end_time) - t0) / 1e9)
         session = SessionInfo(
             source="real",
             created_ns=t0,  # the session record and calibration at the bag's start, not now
@@ -296,131 +267,243 @@ def import_rosbag(
                 "imported_from": str(bag_path),
                 "image_topic": image_topic,
                 "pose_topics": dict(pose_topics),
-                **({} if wrench_conn is None else {"wrench_topic": wrench_topic}),
-                **({} if tcp_conn is None else {"tcp_topic": tcp_topic, "tcp_child": tcp_child}),
+                **({} if topics.wrench is None else {"wrench_topic": wrench_topic}),
+                **({} if topics.tcp is None else {"tcp_topic": tcp_topic, "tcp_child": tcp_child}),
             },
         )
-        spans = [(t0 + round(s.start_s * 1e9), t0 + round(s.end_s * 1e9), s) for s in trials]
         with Recorder(output, session) as rec:
-            k = 0
-            trial: TrialLog | None = None
-            forces = _TrialForces()
-            wrench_frame = "sensor"
-
-            def close(span: TrialSpan, end_ns: int) -> None:
-                nonlocal trial, forces
-                assert trial is not None
-                d = span.d
-                peak, suggested = None, None
-                if wrench_conn is not None:
-                    summary = record_wrench(trial, forces.series(), frame_id=wrench_frame)
-                    peak, suggested = summary.peak_n, suggest_label(summary.peak_n)
-                    result.wrench[span.trial] = summary.samples
-                    if peak is not None:
-                        result.peak_force_n[span.trial] = peak
-                if forces.tcp:
-                    poses = np.array([p for _, p in forces.tcp], dtype=float)
-                    times = np.array([t for t, _ in forces.tcp], dtype=np.int64)
-                    log_tcp_poses(trial, times, poses[:, :3], poses[:, 3:])
-                    result.tcp[span.trial] = len(times)
-                forces = _TrialForces()
-                trial.set_outcome(
-                    TrialOutcome(
-                        success=None if d is None else d.is_success,
-                        d=d,
-                        max_contact_force_n=peak,
-                        reason=span.note,
-                        d_suggested=suggested,
-                    ),
-                    end_ns=end_ns,
-                )
-                trial.close()
-                trial = None
-                result.trials += 1
-
-            total = sum(c.msgcount for c in wanted)
-            done = 0
+            writer = _BagTrials(rec, reader, topics, trials, t0, result)
             try:
-                for conn, t, raw in reader.messages(connections=wanted):
-                    done += 1
+                total = sum(c.msgcount for c in wanted)
+                for done, (conn, t, raw) in enumerate(reader.messages(connections=wanted), 1):
                     if on_progress is not None and (done % 100 == 0 or done == total):
                         on_progress(done, total)
-                    while k < len(spans) and t > spans[k][1]:
-                        if trial is None:  # a trial with no message: still a trial
-                            trial = rec.trial(
-                                spans[k][2].params,
-                                rep=_rep(trials, spans[k][2]),
-                                time_ns=spans[k][0],
-                            )
-                        close(spans[k][2], spans[k][1])
-                        k += 1
-                    if k >= len(spans) or t < spans[k][0]:
-                        result.outside += 1
-                        continue
-                    start_ns, _, span = spans[k]
-                    if trial is None:
-                        trial = rec.trial(span.params, rep=_rep(trials, span), time_ns=start_ns)
-                    msg: Any = reader.deserialize(raw, conn.msgtype)
-                    if image_conn is not None and conn.id == image_conn.id:
-                        _log_image(trial, msg, conn.msgtype, t)
-                        result.images[span.trial] = result.images.get(span.trial, 0) + 1
-                    elif wrench_conn is not None and conn.id == wrench_conn.id:
-                        f, tau = msg.wrench.force, msg.wrench.torque
-                        forces.wrench.append((t, (f.x, f.y, f.z), (tau.x, tau.y, tau.z)))
-                        wrench_frame = str(msg.header.frame_id) or wrench_frame
-                    elif tcp_conn is not None and conn.id == tcp_conn.id:
-                        forces.tcp.extend(_tcp_poses(msg, t, tcp_child))
-                    else:
-                        p, q = msg.pose.position, msg.pose.orientation
-                        pose = Pose((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
-                        trial.log_transforms(
-                            {pose_conns[conn.id]: pose},
-                            parent=CAMERA_FRAME,
-                            channel=ch.MARKER_POSES,
-                            time_ns=t,
-                        )
-                        result.poses[span.trial] = result.poses.get(span.trial, 0) + 1
-                while k < len(spans):  # trials after the last message
-                    if trial is None:
-                        trial = rec.trial(
-                            spans[k][2].params, rep=_rep(trials, spans[k][2]), time_ns=spans[k][0]
-                        )
-                    close(spans[k][2], spans[k][1])
-                    k += 1
-                if wrench_conn is not None:
-                    no_force = [s.trial for s in trials if not result.wrench.get(s.trial)]
-                    if no_force:
-                        result.warnings.append(
-                            f"{wrench_topic}: no wrench sample in the window of "
-                            f"{'trial' if len(no_force) == 1 else 'trials'} "
-                            f"{', '.join(map(str, no_force))}: no force recorded"
-                        )
-                if tcp_conn is not None and not result.tcp:
-                    what = f"a transform to {tcp_child}" if tcp_child else "a pose"
-                    result.warnings.append(
-                        f"{tcp_topic}: no trial window holds {what}: no TCP pose recorded"
-                    )
-                empty = [
-                    s.trial
-                    for s in trials
-                    if not result.images.get(s.trial)
-                    and not result.poses.get(s.trial)
-                    and not result.wrench.get(s.trial)
-                ]
-                if empty:
-                    result.warnings.append(
-                        f"trials {', '.join(map(str, empty))}: no image or marker pose in their "
-                        "window (recorded empty)"
-                        if len(empty) > 1
-                        else f"trial {empty[0]}: no image or marker pose in its window "
-                        "(recorded empty)"
-                    )
+                    writer.take(conn, t, raw)
+                writer.finish()
+                result.warnings.extend(_gaps(result, trials, topics, wrench_topic, tcp_topic))
             finally:
-                if trial is not None:
-                    trial.close()
+                writer.drop()
     finally:
         reader.close()
     return result
+
+
+def _open_bag(bag_path: Path) -> Any:
+    from rosbags.highlevel import AnyReader, AnyReaderError
+
+    try:
+        reader = AnyReader([bag_path])
+        reader.open()
+    except (AnyReaderError, OSError, ValueError) as exc:
+        raise InputError(f"bag {bag_path}: not a readable ROS 1 or ROS 2 bag ({exc})") from None
+    return reader
+
+
+def _topics(
+    reader: Any,
+    image_topic: str | None,
+    pose_topics: Mapping[str, str],
+    wrench_topic: str | None,
+    tcp_topic: str | None,
+    tcp_child: str | None,
+    camera_info_topic: str | None,
+) -> _Topics:
+    """The named topics' connections, each checked to be in the bag with the expected type."""
+    by_topic = {c.topic: c for c in reader.connections}
+
+    def connection(topic: str, types: Sequence[str], what: str) -> Any:
+        conn = by_topic.get(topic)
+        if conn is None:
+            raise TopicError(
+                what, f"{topic}: not in the bag (topics: {', '.join(sorted(by_topic))})"
+            )
+        if conn.msgtype not in types:
+            raise TopicError(what, f"{topic}: type {conn.msgtype}, expected {' or '.join(types)}")
+        return conn
+
+    image_conn = connection(image_topic, IMAGE_TYPES, "image") if image_topic else None
+    pose_conns = {connection(t, (POSE_TYPE,), "pose").id: name for t, name in pose_topics.items()}
+    wrench_conn = connection(wrench_topic, (WRENCH_TYPE,), "wrench") if wrench_topic else None
+    tcp_conn = None
+    if tcp_topic:
+        tcp_conn = connection(tcp_topic, (POSE_TYPE, TF_TYPE), "tcp")
+        if tcp_conn.msgtype == TF_TYPE and not tcp_child:
+            raise TopicError(
+                "tcp", f"{tcp_topic}: a TF topic: name the TCP's child frame, {tcp_topic}=tool0"
+            )
+        if tcp_conn.msgtype == POSE_TYPE and tcp_child:
+            raise TopicError(
+                "tcp", f"{tcp_topic}={tcp_child}: a PoseStamped topic has no child frames"
+            )
+    if camera_info_topic:
+        info_conns = [connection(camera_info_topic, (CAMERA_INFO_TYPE,), "camera_info")]
+    else:
+        info_conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE][:1]
+    return _Topics(image_conn, pose_conns, wrench_conn, tcp_conn, tcp_child, info_conns)
+
+
+def _first_camera(reader: Any, info_conns: list[Any]) -> CameraIntrinsics | None:
+    """The first CameraInfo's intrinsics (None without one)."""
+    # (rosbags reads every connection when given none: a bag without CameraInfo)
+    for _, _, raw in reader.messages(connections=info_conns) if info_conns else ():
+        return _intrinsics(reader.deserialize(raw, info_conns[0].msgtype))
+    return None
+
+
+def _check_spans(trials: Sequence[TrialSpan], duration_s: float) -> None:
+    for span in trials:
+        if span.start_s > duration_s:
+            raise InputError(
+                f"trials: trial {span.trial} ({span.start_s:g}..{span.end_s:g} s) starts after "
+                f"the bag ends ({duration_s:.3f} s after its first message; times are seconds "
+                "from the bag's start)"
+            )
+
+
+class _BagTrials:
+    """The bag's messages, in time order, into the recording's trials: a message inside a
+    trial's window goes to that trial, one outside every window is counted in
+    ``result.outside``; a trial ends once a message comes after its window (or at the end),
+    a trial with no message still recorded."""
+
+    def __init__(
+        self,
+        rec: Recorder,
+        reader: Any,
+        topics: _Topics,
+        trials: Sequence[TrialSpan],
+        t0: int,
+        result: ImportResult,
+    ) -> None:
+        self.rec = rec
+        self.reader = reader
+        self.topics = topics
+        self.trials = trials
+        self.spans = [(t0 + round(s.start_s * 1e9), t0 + round(s.end_s * 1e9), s) for s in trials]
+        self.result = result
+        self.k = 0  # the window the next message may fall in
+        self.trial: TrialLog | None = None
+        self.forces = _TrialForces()
+        self.wrench_frame = "sensor"
+
+    def take(self, conn: Any, t: int, raw: bytes) -> None:
+        """One message of ``conn`` at ``t`` (``raw``: as the bag holds it)."""
+        spans = self.spans
+        while self.k < len(spans) and t > spans[self.k][1]:
+            self._close_next()
+        if self.k >= len(spans) or t < spans[self.k][0]:
+            self.result.outside += 1
+            return
+        start_ns, _, span = spans[self.k]
+        if self.trial is None:
+            self.trial = self.rec.trial(span.params, rep=_rep(self.trials, span), time_ns=start_ns)
+        self._log(self.trial, span, conn, t, self.reader.deserialize(raw, conn.msgtype))
+
+    def finish(self) -> None:
+        """The trials after the last message."""
+        while self.k < len(self.spans):
+            self._close_next()
+
+    def drop(self) -> None:
+        """Close a trial left open by an error."""
+        if self.trial is not None:
+            self.trial.close()
+
+    def _log(self, trial: TrialLog, span: TrialSpan, conn: Any, t: int, msg: Any) -> None:
+        topics, result = self.topics, self.result
+        if topics.image is not None and conn.id == topics.image.id:
+            _log_image(trial, msg, conn.msgtype, t)
+            result.images[span.trial] = result.images.get(span.trial, 0) + 1
+        elif topics.wrench is not None and conn.id == topics.wrench.id:
+            f, tau = msg.wrench.force, msg.wrench.torque
+            self.forces.wrench.append((t, (f.x, f.y, f.z), (tau.x, tau.y, tau.z)))
+            self.wrench_frame = str(msg.header.frame_id) or self.wrench_frame
+        elif topics.tcp is not None and conn.id == topics.tcp.id:
+            self.forces.tcp.extend(_tcp_poses(msg, t, topics.tcp_child))
+        else:
+            p, q = msg.pose.position, msg.pose.orientation
+            pose = Pose((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+            trial.log_transforms(
+                {topics.poses[conn.id]: pose},
+                parent=CAMERA_FRAME,
+                channel=ch.MARKER_POSES,
+                time_ns=t,
+            )
+            result.poses[span.trial] = result.poses.get(span.trial, 0) + 1
+
+    def _close_next(self) -> None:
+        """End the window ``k``'s trial (opened now if no message fell in it)."""
+        start_ns, end_ns, span = self.spans[self.k]
+        if self.trial is None:  # a trial with no message: still a trial
+            self.trial = self.rec.trial(span.params, rep=_rep(self.trials, span), time_ns=start_ns)
+        trial, result, forces = self.trial, self.result, self.forces
+        d = span.d
+        peak, suggested = None, None
+        if self.topics.wrench is not None:
+            summary = record_wrench(trial, forces.series(), frame_id=self.wrench_frame)
+            peak, suggested = summary.peak_n, suggest_label(summary.peak_n)
+            result.wrench[span.trial] = summary.samples
+            if peak is not None:
+                result.peak_force_n[span.trial] = peak
+        if forces.tcp:
+            poses = np.array([p for _, p in forces.tcp], dtype=float)
+            times = np.array([t for t, _ in forces.tcp], dtype=np.int64)
+            log_tcp_poses(trial, times, poses[:, :3], poses[:, 3:])
+            result.tcp[span.trial] = len(times)
+        self.forces = _TrialForces()
+        trial.set_outcome(
+            TrialOutcome(
+                success=None if d is None else d.is_success,
+                d=d,
+                max_contact_force_n=peak,
+                reason=span.note,
+                d_suggested=suggested,
+            ),
+            end_ns=end_ns,
+        )
+        trial.close()
+        self.trial = None
+        result.trials += 1
+        self.k += 1
+
+
+def _gaps(
+    result: ImportResult,
+    trials: Sequence[TrialSpan],
+    topics: _Topics,
+    wrench_topic: str | None,
+    tcp_topic: str | None,
+) -> list[str]:
+    """The warnings for what the trials' windows missed: wrench samples, TCP poses, or any
+    message at all."""
+    warnings = []
+    if topics.wrench is not None:
+        no_force = [s.trial for s in trials if not result.wrench.get(s.trial)]
+        if no_force:
+            warnings.append(
+                f"{wrench_topic}: no wrench sample in the window of "
+                f"{'trial' if len(no_force) == 1 else 'trials'} "
+                f"{', '.join(map(str, no_force))}: no force recorded"
+            )
+    if topics.tcp is not None and not result.tcp:
+        child = topics.tcp_child
+        what = f"a transform to {child}" if child else "a pose"
+        warnings.append(f"{tcp_topic}: no trial window holds {what}: no TCP pose recorded")
+    empty = [
+        s.trial
+        for s in trials
+        if not result.images.get(s.trial)
+        and not result.poses.get(s.trial)
+        and not result.wrench.get(s.trial)
+    ]
+    if empty:
+        warnings.append(
+            f"trials {', '.join(map(str, empty))}: no image or marker pose in their "
+            "window (recorded empty)"
+            if len(empty) > 1
+            else f"trial {empty[0]}: no image or marker pose in its window (recorded empty)"
+        )
+    return warnings
 
 
 def _tcp_poses(msg: Any, t: int, child: str | None) -> list[tuple[int, tuple[float, ...]]]:
