@@ -183,6 +183,20 @@ class SceneGeometry:
             "(at 90 the bottle lies on its side)"
         )
 
+    def _unit_problems(self) -> list[tuple[str, str]]:
+        """(key, what is wrong) for every mass, length or friction out of its range (by the
+        field's unit; the clearance, which may not be 0 either, is checked on its own)."""
+        out: list[tuple[str, str]] = []
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name.endswith("_kg") and value <= 0:
+                out.append((f.name, f"{value:g} kg: a mass must be > 0"))
+            elif f.name.endswith("_mm") and f.name != "hole_clearance_mm" and value <= 0:
+                out.append((f.name, f"{value:g} mm: expected a length > 0"))
+            elif f.name.endswith("_friction") and value < 0:
+                out.append((f.name, f"{value:g}: a friction coefficient must be >= 0"))
+        return out
+
     def problems(self) -> list[tuple[str, str]]:
         """(key, what is wrong) for every impossible combination; empty when it can be built."""
         out: list[tuple[str, str]] = []
@@ -194,14 +208,7 @@ class SceneGeometry:
                     "(expected a radial clearance > 0 mm)",
                 )
             )
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name.endswith("_kg") and value <= 0:
-                out.append((f.name, f"{value:g} kg: a mass must be > 0"))
-            elif f.name.endswith("_mm") and f.name != "hole_clearance_mm" and value <= 0:
-                out.append((f.name, f"{value:g} mm: expected a length > 0"))
-            elif f.name.endswith("_friction") and value < 0:
-                out.append((f.name, f"{value:g}: a friction coefficient must be >= 0"))
+        out.extend(self._unit_problems())
         if self.hole_segments < 8 or self.hole_segments % 4:
             out.append(("hole_segments", f"{self.hole_segments}: expected a multiple of 4, >= 8"))
         if self.hole_pitch_mm <= 2 * self.hole_radius_mm:
@@ -705,24 +712,11 @@ def _typed(value: Any, hint: Any, where: str, key: str) -> Any:
         return InputError(f"{where}: {key}: {value!r} is not {expected}")
 
     origin = get_origin(hint)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise wrong("true or false")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise wrong("an integer")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise wrong("a number")
-        if not math.isfinite(value):
-            raise wrong("a finite number")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise wrong("text")
-        return value
+    if hint in (bool, int, float, str):
+        expected = _scalar_problem(value, hint)
+        if expected is not None:
+            raise wrong(expected)
+        return float(value) if hint is float else value
     if origin is Literal:
         choices = get_args(hint)
         if value not in choices:
@@ -747,6 +741,21 @@ def _typed(value: Any, hint: Any, where: str, key: str) -> Any:
     if isinstance(hint, types.UnionType):  # pragma: no cover - no such field today
         raise TypeError(f"scene: no rule for the type of {key}")
     raise TypeError(f"scene: no rule for the type {hint!r} of {key}")  # pragma: no cover
+
+
+def _scalar_problem(value: Any, hint: type) -> str | None:
+    """What a bool, int, float or str field expects, when ``value`` is not one (None: it is;
+    true and false are no numbers)."""
+    if hint is bool:
+        return None if isinstance(value, bool) else "true or false"
+    if hint is str:
+        return None if isinstance(value, str) else "text"
+    number = (int, float) if hint is float else int
+    if isinstance(value, bool) or not isinstance(value, number):
+        return "an integer" if hint is int else "a number"
+    if hint is float and not math.isfinite(value):
+        return "a finite number"
+    return None
 
 
 @dataclass(frozen=True)
