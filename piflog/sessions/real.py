@@ -373,23 +373,8 @@ def _scripted(
     def finish(end_ns: int) -> None:
         nonlocal trial, report, stop
         assert trial is not None and report is not None
-        label = labels.get(trial.number)
-        report.d = None if label is None else label.d
-        report.dropped = sum(1 for i in pump.dropped_indices if cuts[k][0] <= i <= cuts[k][1])
-        result.warnings.extend(_trial_wrench(stream, trial, report, end_ns))
-        if report.frames == report.expected_frames:
-            outcome = _outcome(report.d, "" if label is None else label.note, report)
-            trial.set_outcome(outcome, end_ns=end_ns)
-            report.complete = True
-            if live is not None:
-                live.trial_done(trial.params, trial.rep, outcome)
+        if _finish_cut(trial, report, labels, pump, cuts[k], stream, end_ns, result, live):
             stop = after_label is not None and report.d is not None and after_label(report)
-        else:
-            result.warnings.append(
-                f"trial {trial.number}: {report.frames} of {report.expected_frames} frames "
-                "(source ended or frames dropped): kept incomplete"
-            )
-        trial.close()
         trial, report = None, None
 
     try:
@@ -398,10 +383,7 @@ def _scripted(
             if frame is None:
                 result.source_ended = True
                 break
-            if result.frames_logged + result.frames_idle == 0:
-                _restore_sigint()
-            if on_progress is not None and frame.index % 10 == 0:
-                on_progress(frame.index, last_frame)
+            _frame_came(frame, result, on_progress, last_frame)
             while k < len(cuts) and frame.index > cuts[k][1]:  # the cut's last frame was dropped
                 if trial is not None:
                     finish(last_ns)
@@ -416,22 +398,9 @@ def _scripted(
                     stream.discard_before(frame.time_ns)
                 continue
             if trial is None:
-                planned = plan[k]
-                trial = rec.trial(planned.params, rep=planned.rep, time_ns=frame.time_ns)
-                report = TrialReport(
-                    trial.number, planned.params, planned.rep, expected_frames=end - start + 1
-                )
-                result.trials.append(report)
+                trial, report = _open_cut(rec, plan[k], frame.time_ns, end - start + 1, result)
             assert report is not None
-            t0 = time.perf_counter()
-            try:
-                found = log_frame(trial, frame, detector, live)
-            except InputError as exc:
-                raise InputError(f"{_frame_name(pump.source, frame)}: {exc}") from None
-            result.detect_s += time.perf_counter() - t0
-            result.frames_logged += 1
-            report.frames += 1
-            report.frames_with_markers += found > 0
+            _log_counted(trial, report, frame, detector, live, pump.source, result)
             last_ns = frame.time_ns
             if frame.index == end:
                 finish(frame.time_ns)
@@ -444,6 +413,83 @@ def _scripted(
     finally:
         if trial is not None:  # interrupted: left incomplete
             trial.close()
+
+
+def _frame_came(
+    frame: Frame,
+    result: RealSessionResult,
+    on_progress: Callable[[int, int], None] | None,
+    last_frame: int,
+) -> None:
+    """A frame came: Python's SIGINT handler re-installed at the first, progress every 10th."""
+    if result.frames_logged + result.frames_idle == 0:
+        _restore_sigint()
+    if on_progress is not None and frame.index % 10 == 0:
+        on_progress(frame.index, last_frame)
+
+
+def _open_cut(
+    rec: Recorder, planned: PlannedTrial, time_ns: int, frames: int, result: RealSessionResult
+) -> tuple[TrialLog, TrialReport]:
+    """A cut's trial, opened at its first frame (``frames``: the cut's), and its report."""
+    trial = rec.trial(planned.params, rep=planned.rep, time_ns=time_ns)
+    report = TrialReport(trial.number, planned.params, planned.rep, expected_frames=frames)
+    result.trials.append(report)
+    return trial, report
+
+
+def _finish_cut(
+    trial: TrialLog,
+    report: TrialReport,
+    labels: dict[int, Label],
+    pump: FramePump,
+    cut: tuple[int, int],
+    stream: WrenchStream | None,
+    end_ns: int,
+    result: RealSessionResult,
+    live: LiveObserver | None,
+) -> bool:
+    """Close a cut's trial: its label, dropped frames and wrench; complete (its outcome set)
+    when every frame came, else kept incomplete with a warning. True when it got its outcome
+    complete."""
+    label = labels.get(trial.number)
+    report.d = None if label is None else label.d
+    report.dropped = sum(1 for i in pump.dropped_indices if cut[0] <= i <= cut[1])
+    result.warnings.extend(_trial_wrench(stream, trial, report, end_ns))
+    if report.frames == report.expected_frames:
+        outcome = _outcome(report.d, "" if label is None else label.note, report)
+        trial.set_outcome(outcome, end_ns=end_ns)
+        report.complete = True
+        if live is not None:
+            live.trial_done(trial.params, trial.rep, outcome)
+    else:
+        result.warnings.append(
+            f"trial {trial.number}: {report.frames} of {report.expected_frames} frames "
+            "(source ended or frames dropped): kept incomplete"
+        )
+    trial.close()
+    return report.complete
+
+
+def _log_counted(
+    trial: TrialLog,
+    report: TrialReport,
+    frame: Frame,
+    detector: MarkerDetector,
+    live: LiveObserver | None,
+    source: FrameSource,
+    result: RealSessionResult,
+) -> None:
+    """Log ``frame`` into ``trial`` and count it: its detection time, the frame, its markers."""
+    t0 = time.perf_counter()
+    try:
+        found = log_frame(trial, frame, detector, live)
+    except InputError as exc:
+        raise InputError(f"{_frame_name(source, frame)}: {exc}") from None
+    result.detect_s += time.perf_counter() - t0
+    result.frames_logged += 1
+    report.frames += 1
+    report.frames_with_markers += found > 0
 
 
 class _Live:
@@ -498,15 +544,7 @@ class _Live:
             if trial is None and self.stream is not None:
                 self.stream.discard_before(frame.time_ns)
             return
-        t0 = time.perf_counter()
-        try:
-            found = log_frame(trial, frame, self.detector, self.live)
-        except InputError as exc:
-            raise InputError(f"{_frame_name(self.pump.source, frame)}: {exc}") from None
-        self.result.detect_s += time.perf_counter() - t0
-        self.result.frames_logged += 1
-        report.frames += 1
-        report.frames_with_markers += found > 0
+        _log_counted(trial, report, frame, self.detector, self.live, self.pump.source, self.result)
 
     def wait_handled(self, count: int, timeout: float = 5.0) -> None:
         """Wait until ``count`` frames are handled (or the consumer ended)."""
