@@ -47,7 +47,7 @@ from .verify import bound_text
 if TYPE_CHECKING:
     from piflog.learn.learner import Learner
     from piflog.learn.rounds import Round
-    from piflog.learn.run import LearnSummary
+    from piflog.learn.run import LearnSession, LearnSummary
     from piflog.sim.runner import RunStart
     from piflog.viz.live import LiveLearn
 
@@ -171,8 +171,7 @@ def command(
     no best set, and the line under it says what budget it would take. Ctrl-C stops cleanly,
     keeping every trial run (those of the round in progress too); --resume continues.
     """
-    from piflog.learn.config import LearnConfig
-    from piflog.learn.run import LearnSession, ResumeMismatchError, resume_session, run_learning
+    from piflog.learn.run import run_learning
 
     check_run_options(workers, backend)
     if budget is not None and budget < 1:
@@ -180,35 +179,9 @@ def command(
     check_probabilities(target, confidence)
     parsed_grid = Grid.parse(grid) if grid is not None else None
     scene_config = SceneConfig.load(scene) if scene is not None else None
-    if resume:
-        if out is None:
-            raise InputError("--resume needs -o DIR: the learning folder to continue")
-        try:
-            session = resume_session(
-                out,
-                grid=parsed_grid,
-                seed=seed,
-                scene=scene_config,
-                budget=budget,
-                target=target,
-                confidence=confidence,
-            )
-        except ResumeMismatchError as exc:
-            raise InputError(f"--{exc.name} {exc}; leave it out to resume") from None
-    else:
-        defaults = LearnConfig()
-        session = LearnSession.new(
-            parsed_grid or Grid.paper(),
-            seed=secrets.randbelow(2**31) if seed is None else seed,
-            config=LearnConfig(
-                budget=defaults.budget if budget is None else budget,
-                target=target,
-                confidence=defaults.confidence if confidence is None else confidence,
-            ),
-            scene=scene_config or SceneConfig(),
-        )
-        default_out = Path("recordings") / time.strftime("learn-%Y%m%dT%H%M%SZ", time.gmtime())
-        out = new_run_folder(out, default_out, "continues")
+    session, out = _session(
+        out, parsed_grid, seed, scene_config, budget, target, confidence, resume=resume
+    )
 
     out_of_range = session.scene.geometry.grid_out_of_range(session.grid)
     warn([out_of_range] if out_of_range else [])
@@ -222,25 +195,8 @@ def command(
     task = bar.add_task("learn", total=session.config.budget, rate="")
     said = err_console if as_json else console  # with --json, stdout holds the document only
 
-    def leader_text(learner: Learner) -> str:
-        record = learner.records[-1] if learner.records else None
-        lead = record["leader"] if record is not None else None
-        checked = record.get("verification") if record is not None else None
-        if checked is not None:
-            return (
-                f"verifying x={checked['x_mm']:g},phi={checked['phi_deg']:g} "
-                f"{checked['successes']}/{checked['trials']}, at least "
-                f"{checked['lower_bound']:.3f}"
-            )
-        if lead is None:
-            return "initial design"
-        return (
-            f"leader x={lead['x_mm']:g},phi={lead['phi_deg']:g} "
-            f"{lead['successes']}/{lead['trials']}, certified >= {lead['lower_bound']:.2f}"
-        )
-
     def on_start(learner: Learner, start: RunStart) -> None:
-        bar.update(task, completed=start.recorded, rate=leader_text(learner))
+        bar.update(task, completed=start.recorded, rate=_leader_text(learner))
         if start.recorded:
             said.print(
                 f"resuming {out}: {plural(start.recorded, 'trial')} recorded "
@@ -253,7 +209,7 @@ def command(
         bar.advance(task)
 
     def on_round(plan: Round, learner: Learner) -> None:
-        bar.update(task, rate=leader_text(learner))
+        bar.update(task, rate=_leader_text(learner))
         if live is not None:
             live.round_done(learner.records[-1], learner.posterior().mean)
 
@@ -281,6 +237,73 @@ def command(
         raise interrupted(summary.stopped_by, f"{_kept_text(summary)}; resume with: {command_line}")
     if not as_json:
         _print_result(summary, len(session.grid))
+
+
+def _session(
+    out: Path | None,
+    grid: Grid | None,
+    seed: int | None,
+    scene: SceneConfig | None,
+    budget: int | None,
+    target: float | None,
+    confidence: float | None,
+    *,
+    resume: bool,
+) -> tuple[LearnSession, Path]:
+    """The learning session the options ask for and its folder: the one in -o DIR resumed
+    (options given must match it), else a new one."""
+    from piflog.learn.config import LearnConfig
+    from piflog.learn.run import LearnSession, ResumeMismatchError, resume_session
+
+    if resume:
+        if out is None:
+            raise InputError("--resume needs -o DIR: the learning folder to continue")
+        try:
+            session = resume_session(
+                out,
+                grid=grid,
+                seed=seed,
+                scene=scene,
+                budget=budget,
+                target=target,
+                confidence=confidence,
+            )
+        except ResumeMismatchError as exc:
+            raise InputError(f"--{exc.name} {exc}; leave it out to resume") from None
+    else:
+        defaults = LearnConfig()
+        session = LearnSession.new(
+            grid or Grid.paper(),
+            seed=secrets.randbelow(2**31) if seed is None else seed,
+            config=LearnConfig(
+                budget=defaults.budget if budget is None else budget,
+                target=target,
+                confidence=defaults.confidence if confidence is None else confidence,
+            ),
+            scene=scene or SceneConfig(),
+        )
+        default_out = Path("recordings") / time.strftime("learn-%Y%m%dT%H%M%SZ", time.gmtime())
+        out = new_run_folder(out, default_out, "continues")
+    return session, out
+
+
+def _leader_text(learner: Learner) -> str:
+    """The progress bar's words for where the learner stands."""
+    record = learner.records[-1] if learner.records else None
+    lead = record["leader"] if record is not None else None
+    checked = record.get("verification") if record is not None else None
+    if checked is not None:
+        return (
+            f"verifying x={checked['x_mm']:g},phi={checked['phi_deg']:g} "
+            f"{checked['successes']}/{checked['trials']}, at least "
+            f"{checked['lower_bound']:.3f}"
+        )
+    if lead is None:
+        return "initial design"
+    return (
+        f"leader x={lead['x_mm']:g},phi={lead['phi_deg']:g} "
+        f"{lead['successes']}/{lead['trials']}, certified >= {lead['lower_bound']:.2f}"
+    )
 
 
 def _rounds_text(told: int, rounds: int, kept: int) -> str:

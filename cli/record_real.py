@@ -180,20 +180,7 @@ def command(
         raise InputError(f"--fps {fps}: expected a rate > 0")
     check_probabilities(target)
     prompt = labels is None and not no_prompt
-    if prompt and (frames_per_trial is not None or segments is not None):
-        raise InputError("--frames-per-trial and --segments need --no-prompt or --labels")
-    if not prompt and (frames_per_trial is None) == (segments is None):
-        raise InputError(
-            "without prompts (--no-prompt, --labels), trials are cut by --frames-per-trial N "
-            "or by --segments CSV (one of them)"
-        )
-    if frames_per_trial is not None and frames_per_trial < 1:
-        raise InputError(f"--frames-per-trial {frames_per_trial}: expected an integer >= 1")
-    if prompt and not realtime:
-        raise InputError(
-            "--fast replays without pacing, which an operator cannot follow: use it with "
-            "--no-prompt or --labels"
-        )
+    _check_cutting(prompt, frames_per_trial, segments, realtime=realtime)
     intrinsics = load_intrinsics(calib)
     marker_config = MarkerConfig.load(markers)
     trials = read_plan(plan, shuffle_seed=shuffle)
@@ -296,6 +283,27 @@ def command(
         err_console.print(line, markup=False, highlight=False, soft_wrap=True)
     if result.interrupted:
         raise interrupted(signal.SIGINT, "every finished trial is kept")
+
+
+def _check_cutting(
+    prompt: bool, frames_per_trial: int | None, segments: Path | None, *, realtime: bool
+) -> None:
+    """How the trials are cut fits how they are labelled: an operator's prompts cut them,
+    a scripted session needs --frames-per-trial or --segments; an operator needs --realtime."""
+    if prompt and (frames_per_trial is not None or segments is not None):
+        raise InputError("--frames-per-trial and --segments need --no-prompt or --labels")
+    if not prompt and (frames_per_trial is None) == (segments is None):
+        raise InputError(
+            "without prompts (--no-prompt, --labels), trials are cut by --frames-per-trial N "
+            "or by --segments CSV (one of them)"
+        )
+    if frames_per_trial is not None and frames_per_trial < 1:
+        raise InputError(f"--frames-per-trial {frames_per_trial}: expected an integer >= 1")
+    if prompt and not realtime:
+        raise InputError(
+            "--fast replays without pacing, which an operator cannot follow: use it with "
+            "--no-prompt or --labels"
+        )
 
 
 def summary_lines(output: Path, result: RealSessionResult) -> list[str]:

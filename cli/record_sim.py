@@ -34,7 +34,7 @@ from .common import (
 )
 
 if TYPE_CHECKING:
-    from piflog.sim.sweep import SweepSummary
+    from piflog.sim.sweep import SweepConfig, SweepSummary
     from piflog.viz.live import LiveSweep
 
 
@@ -130,14 +130,7 @@ def command(
     closes its shard, and the command prints how to resume (exit code 130, or 143 on SIGTERM).
     """
     # imported here: pybullet (which prints a banner) loads only for this command
-    from piflog.sim.sweep import (
-        NotASweepError,
-        ResumeConflictError,
-        SweepConfig,
-        default_out_dir,
-        resume_config,
-        run_sweep,
-    )
+    from piflog.sim.sweep import SweepConfig, default_out_dir, run_sweep
 
     check_run_options(workers, backend)
     if reps is not None and reps < 1:
@@ -154,30 +147,7 @@ def command(
     if resume:
         if out is None:
             raise InputError("--resume needs -o DIR: the sweep folder to finish")
-        try:
-            config = resume_config(
-                out,
-                scene=scene_config,
-                grid=parsed_grid,
-                reps=reps,
-                seed=seed,
-                image_rate_hz=rate,
-            )
-        except ResumeConflictError as exc:
-            flag = {"image_rate_hz": "--fps"}.get(exc.name, f"--{exc.name}")
-            raise InputError(
-                f"{flag} conflicts with {out} (recorded with {exc.recorded}); leave it out "
-                "to resume"
-            ) from None
-        except NotASweepError as exc:
-            from piflog.learn.run import LEARN_FORMAT
-
-            if exc.recorded_format != LEARN_FORMAT:
-                raise
-            raise InputError(
-                f"{out}: recording is a learning session, not a sweep; resume it with "
-                f"piflog learn --resume -o {out}"
-            ) from None
+        config = _resumed_config(out, scene_config, parsed_grid, reps, seed, rate)
     else:
         config = SweepConfig.new(
             parsed_grid or Grid.paper(),
@@ -262,3 +232,40 @@ def summary_line(summary: SweepSummary) -> str:
         f"{summary.elapsed_s:.1f} s ({summary.rate:.1f} trials/s, "
         f"{plural(summary.workers, 'worker')}), seed {summary.seed}{where}"
     )
+
+
+def _resumed_config(
+    out: Path,
+    scene: SceneConfig | None,
+    grid: Grid | None,
+    reps: int | None,
+    seed: int | None,
+    rate: float | None,
+) -> SweepConfig:
+    """The sweep in ``out`` to finish; an option given must match what it recorded."""
+    from piflog.sim.sweep import NotASweepError, ResumeConflictError, resume_config
+
+    try:
+        config = resume_config(
+            out,
+            scene=scene,
+            grid=grid,
+            reps=reps,
+            seed=seed,
+            image_rate_hz=rate,
+        )
+    except ResumeConflictError as exc:
+        flag = {"image_rate_hz": "--fps"}.get(exc.name, f"--{exc.name}")
+        raise InputError(
+            f"{flag} conflicts with {out} (recorded with {exc.recorded}); leave it out to resume"
+        ) from None
+    except NotASweepError as exc:
+        from piflog.learn.run import LEARN_FORMAT
+
+        if exc.recorded_format != LEARN_FORMAT:
+            raise
+        raise InputError(
+            f"{out}: recording is a learning session, not a sweep; resume it with "
+            f"piflog learn --resume -o {out}"
+        ) from None
+    return config
