@@ -138,7 +138,9 @@ def command(
     # imported here, not at start-up: every other piflog command loads this module too
     import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
 
-    from piflog.analysis.run import ScenesDiffer, analyze, summary
+    from piflog.analysis.run import analyze
+    from piflog.analysis.session_groups import ScenesDiffer
+    from piflog.analysis.summary import summary
     from piflog.outputs.analysis import (
         check_outdir,
         default_outdir,
@@ -311,7 +313,7 @@ def _print_sets(result: Analysis) -> None:
     if result.sim is not None or result.cells is None:
         return
     sim_design = result.design.get("sim")
-    from piflog.analysis.run import tested_sets
+    from piflog.analysis.design import tested_sets
 
     rows = tested_sets(result.cells, None if sim_design is None else sim_design.axis)
     table = Table(title="simulated trials per set (exact 95 % CI)")
@@ -410,7 +412,7 @@ def _print_sim_vs_robot(result: Analysis) -> None:
     simulator's (when there are simulated trials), ``!`` where the two 95 % intervals do not
     overlap (the one-character mark keeps the table within 80 columns), and one line naming
     those sets."""
-    from piflog.viz.analysis import disagreement_text
+    from piflog.viz.summary_text import disagreement_text
 
     if result.real is None:
         return
@@ -477,8 +479,8 @@ def _print_sim_vs_robot(result: Analysis) -> None:
 
 def _print_learn(result: Analysis, learn: dict[str, Any] | None) -> None:
     """learn's certificate beside this analysis's estimate, and why the two may differ."""
-    from piflog.analysis.run import peak_dict
-    from piflog.viz.analysis import learn_lines
+    from piflog.analysis.summary import peak_dict
+    from piflog.viz.summary_text import learn_lines
 
     if learn is None:
         return

@@ -88,7 +88,8 @@ def command(
     import scipy.stats  # noqa: F401 - the start-up of this command, not part of its work time
 
     from piflog.analysis.compare import compare, run_kind
-    from piflog.analysis.run import ScenesDiffer, analyze
+    from piflog.analysis.run import analyze
+    from piflog.analysis.session_groups import ScenesDiffer
     from piflog.outputs.analysis import run_name
     from piflog.outputs.compare import (
         check_compare_outdir,
@@ -160,7 +161,7 @@ def _run_line(label: str, run: dict[str, Any]) -> str:
 
 
 def _print(data: dict[str, Any], names: tuple[str, str]) -> None:
-    from piflog.viz.analysis import agreement_text, scenes_text
+    from piflog.viz.summary_text import agreement_text, scenes_text
 
     console.print(_run_line("A", data["a"]), markup=False, soft_wrap=True)
     console.print(_run_line("B", data["b"]), markup=False, soft_wrap=True)

@@ -148,7 +148,8 @@ def _read_source(sources: list[str]) -> SimResult:
     """The simulated result of SOURCE: an analysis folder as written, a learn folder's trials
     analysed with learn.json's best set, or recordings analysed."""
     from piflog.analysis.plan import from_analysis, read_analysis_folder, with_best
-    from piflog.analysis.run import ScenesDiffer, analyze
+    from piflog.analysis.run import analyze
+    from piflog.analysis.session_groups import ScenesDiffer
     from piflog.learn.run import RESULT_FILE
     from piflog.recording.reader import open_dataset
 

@@ -255,7 +255,7 @@ def analyze_real(
     label_maps: bool = True,
 ) -> RealAnalysis:
     """The labelled real trials: per-set table, label KDEs (none with ``label_maps=False``:
-    sets that span no map, ``piflog.analysis.run.Design``), agreement with ``sim_at`` (map
+    sets that span no map, ``piflog.analysis.design.Design``), agreement with ``sim_at`` (map
     name -> interpolator over (x_mm, phi_deg); None without simulated maps), the robot beside
     the simulator's cells ``sim_cells`` per set (:func:`sets_beside_sim`)."""
     labelled = real.filter(pl.col("d").is_not_null())

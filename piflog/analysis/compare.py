@@ -51,6 +51,7 @@ from piflog.analysis.agreement import (
     intervals_disjoint,
     real_sets,
 )
+from piflog.analysis.design import Curve, tested_sets
 from piflog.analysis.kde import Limits2D, bilinear
 from piflog.analysis.maps import (
     CONFIDENCE,
@@ -60,15 +61,9 @@ from piflog.analysis.maps import (
     clopper_pearson,
     fine_axes,
 )
-from piflog.analysis.run import (
-    Analysis,
-    Curve,
-    curves,
-    design_parts,
-    peak_dict,
-    scene_differences,
-    tested_sets,
-)
+from piflog.analysis.run import Analysis, curves, design_parts
+from piflog.analysis.session_groups import scene_differences
+from piflog.analysis.summary import peak_dict
 from piflog.errors import InputError
 
 SCHEMA = "CompareSummary"

@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from piflog.analysis.agreement import CELL_TOLERANCE
-from piflog.analysis.run import SUMMARY_SCHEMA, Analysis, cells_table, sim_at_set, summary
+from piflog.analysis.run import Analysis, cells_table, sim_at_set
+from piflog.analysis.summary import SUMMARY_SCHEMA, summary
 from piflog.errors import InputError
 from piflog.files import replacing_folder
 from piflog.outputs.figures import write_images

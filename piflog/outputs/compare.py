@@ -40,20 +40,17 @@ from piflog.outputs.figures import (
     side_by_side,
 )
 from piflog.recording.channels import json_schema
-from piflog.viz.analysis import (
+from piflog.viz.blueprints import compare_blueprint
+from piflog.viz.compare import (
     COMPARE_APPLICATION_ID,
     COMPARE_PATHS,
     COMPARED_MAP_TITLES,
     RUN_COLORS,
-    SUCCESS_SCALE,
-    UNIT_SCALE,
-    common_scale,
-    difference_scale,
     log_compare,
     other_sets,
     single_map,
 )
-from piflog.viz.blueprints import compare_blueprint
+from piflog.viz.scales import SUCCESS_SCALE, UNIT_SCALE, common_scale, difference_scale
 from piflog.viz.stream import new_stream
 
 MARKER = "compare.json"

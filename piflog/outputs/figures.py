@@ -9,7 +9,7 @@ crosses are, and a colour bar with round ticks.
 
 Colour scales are fixed by default so that two images, of one run or of two, compare: success
 rates and probabilities 0-1, forces 0-150 N, the combined maps 0-1, a difference of two runs
--1..1 on a diverging scale, white at 0 (the scales and colours of ``piflog.viz.analysis``,
+-1..1 on a diverging scale, white at 0 (the scales and colours of ``piflog.viz.scales``,
 shared with the Rerun recordings). ``auto_scale`` gives each image the range of its own values
 instead (the real labels' KDE density, which has no natural scale, always has its own). A line
 design (one tested x or phi) is drawn as a curve of the sets' rates along the other axis, with
@@ -31,7 +31,7 @@ import numpy as np
 from piflog.analysis.kde import Limits2D
 from piflog.analysis.run import curves, design_parts, drawn_maps
 from piflog.model import FORCE_LIMIT_N
-from piflog.viz.analysis import (
+from piflog.viz.scales import (
     DIVERGING_RGB,
     FORCE_SCALE,
     SUCCESS_SCALE,

@@ -14,7 +14,8 @@ from typing import Literal
 
 import rerun.blueprint as rrb
 
-from piflog.viz.analysis import COMPARED_MAP_TITLES, AnalysisPaths, ComparePaths
+from piflog.viz.analysis import AnalysisPaths
+from piflog.viz.compare import COMPARED_MAP_TITLES, ComparePaths
 from piflog.viz.trial import TRIALS_ROOT, TrialPaths
 
 # =========================================================================== piflog view

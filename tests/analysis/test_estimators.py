@@ -253,7 +253,7 @@ def test_two_peaks_the_trials_do_not_tell_apart_are_said_to_be_undecided() -> No
 def test_the_cli_says_how_to_tell_undecided_peaks_apart() -> None:
     from types import SimpleNamespace
 
-    from piflog.analysis.run import SessionEntry
+    from piflog.analysis.session_groups import SessionEntry
     from piflog.cli.analyze import retest_hint
 
     peaks, tie = two_peak_verdict(0.9)

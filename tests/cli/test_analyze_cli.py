@@ -13,7 +13,7 @@ import jsonschema
 import pytest
 from synthetic_sweep import write_real_session, write_sim_sweep
 
-from piflog.analysis.run import scene_digest
+from piflog.analysis.session_groups import scene_digest
 from piflog.cli.main import main
 from piflog.model import Grid
 from piflog.scene import SceneConfig

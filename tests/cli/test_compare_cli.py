@@ -16,7 +16,7 @@ from rerun.chunk import RrdReader
 from rrd_helpers import column, rrd_chunks
 from synthetic_sweep import write_real_session, write_sim_sweep
 
-from piflog.analysis.run import scene_digest
+from piflog.analysis.session_groups import scene_digest
 from piflog.cli.main import main
 from piflog.model import Grid
 from piflog.outputs.figures import MARGIN_LEFT, MARGIN_RIGHT, PLOT_PX
