@@ -2,7 +2,7 @@
 
 Change a layout here and both `piflog view` and `piflog analyze` (and the live views of
 `piflog record ... --rerun`) follow. Views take the entity paths from the modules that write the
-data (:class:`piflog.viz.trial.TrialPaths`, :mod:`piflog.viz.live`), never string literals of
+data (:class:`piflog.viz.trial_layout.TrialPaths`, :mod:`piflog.viz.live`), never string literals of
 their own.
 """
 
@@ -16,7 +16,7 @@ import rerun.blueprint as rrb
 
 from piflog.viz.analysis import AnalysisPaths
 from piflog.viz.compare import COMPARED_MAP_TITLES, ComparePaths
-from piflog.viz.trial import TRIALS_ROOT, TrialPaths
+from piflog.viz.trial_layout import TRIALS_ROOT, TrialPaths
 
 # =========================================================================== piflog view
 

@@ -46,7 +46,7 @@ from piflog.errors import PiflogError
 from piflog.model import FORCE_LIMIT_N, ActionParams, CameraIntrinsics, Grid, Pose, TrialOutcome
 from piflog.viz import blueprints
 from piflog.viz.stream import new_stream
-from piflog.viz.trial import DETECTION_COLOR
+from piflog.viz.trial_colors import DETECTION_COLOR
 
 LIVE_ROOT = "/live"
 

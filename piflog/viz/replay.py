@@ -29,7 +29,8 @@ from piflog.model import ActionParams, OutcomeLabel
 from piflog.recording.reader import Dataset
 from piflog.viz.blueprints import MAX_SIDE_BY_SIDE, TrialLayout, TrialView, view_blueprint
 from piflog.viz.stream import new_stream
-from piflog.viz.trial import TrialPaths, TrialSummary, log_trial
+from piflog.viz.trial import TrialSummary, log_trial
+from piflog.viz.trial_layout import TrialPaths
 
 #: Without a selection, a dataset with at most this many trials is shown whole.
 DEFAULT_ALL_LIMIT = MAX_SIDE_BY_SIDE
