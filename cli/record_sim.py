@@ -34,7 +34,8 @@ from .common import (
 )
 
 if TYPE_CHECKING:
-    from piflog.sim.sweep import SweepConfig, SweepSummary
+    from piflog.sim.run_config import SweepConfig
+    from piflog.sim.sweep import SweepSummary
     from piflog.viz.live import LiveSweep
 
 
@@ -130,7 +131,8 @@ def command(
     closes its shard, and the command prints how to resume (exit code 130, or 143 on SIGTERM).
     """
     # imported here: pybullet (which prints a banner) loads only for this command
-    from piflog.sim.sweep import SweepConfig, default_out_dir, run_sweep
+    from piflog.sim.run_config import SweepConfig
+    from piflog.sim.sweep import default_out_dir, run_sweep
 
     check_run_options(workers, backend)
     if reps is not None and reps < 1:

@@ -40,8 +40,9 @@ from piflog.fit.likelihood import (
 from piflog.model import AXES, ActionParams, BodyPerturbation, Grid, Perturbation
 from piflog.scene import CratePivot, SceneConfig
 from piflog.sim.pool import StopFlag
-from piflog.sim.runner import Row, SweepConfig, run_trials
+from piflog.sim.run_config import Row, SweepConfig
 from piflog.sim.trial import TrialSpec
+from piflog.sim.worker import run_trials
 
 #: Simulated trials a fit runs by default, over all sets, grid points and pivots: ~2.5 minutes
 #: on 2 cores (docs/parts/robot.md).

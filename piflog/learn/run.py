@@ -50,17 +50,9 @@ from piflog.recording import channels as ch
 from piflog.recording import open_dataset
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag
-from piflog.sim.runner import (
-    ROUNDS_PATTERN,
-    Batch,
-    Row,
-    RunStart,
-    SweepConfig,
-    Trial,
-    clock_origin,
-    run_planner,
-    trial_perturbation,
-)
+from piflog.sim.run_config import Row, SweepConfig, clock_origin, trial_perturbation
+from piflog.sim.runner import Batch, RunStart, Trial, run_planner
+from piflog.sim.shards import ROUNDS_PATTERN
 
 #: A learning session's shards (``piflog learn``): the same trials, chosen round by round.
 LEARN_FORMAT = "piflog.learn/1"

@@ -1,6 +1,6 @@
 """``--backend ray``: the sweep's trials as Ray tasks on actors (extra ``piflog[ray]``).
 
-Each actor is a :class:`~piflog.sim.sweep.SweepWorker`: it builds the scene once and writes its
+Each actor is a :class:`~piflog.sim.worker.SweepWorker`: it builds the scene once and writes its
 shards into the output folder (which must be on a filesystem every node sees). The trial
 function, seeds, virtual clock, saved start state and the scheduling of trials into shards are
 the local backend's, so the same seed gives the same trial table. SIGINT / SIGTERM: no new task

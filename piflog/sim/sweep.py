@@ -12,7 +12,7 @@ virtual time slot ``base_ns + i * TRIAL_SLOT_NS``, whatever the number of worker
 
 The virtual clock ends where the sweep started (``base_ns`` = the start minus the sweep's
 length), so no log time lies in the future. Each shard holds one unbroken run of trial slots
-(:class:`~piflog.sim.runner.ShardScheduler`), so shards never overlap in time: opened together
+(:class:`~piflog.sim.shards.ShardScheduler`), so shards never overlap in time: opened together
 (Foxglove), they make one timeline.
 
 Resume: the session record holds everything a run needs (grid, reps, seed, noise, scene, the
@@ -39,51 +39,10 @@ from piflog.model import Grid
 from piflog.recording import open_dataset
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag
-from piflog.sim.runner import (
-    SHARD_PATTERN,
-    SWEEP_FORMAT,
-    Batch,
-    Row,
-    RunStart,
-    ShardScheduler,
-    ShardTask,
-    SweepConfig,
-    SweepWorker,
-    Trial,
-    batch_size,
-    clock_origin,
-    existing_shards,
-    run_planner,
-    run_trials,
-    shard_name,
-    trial_perturbation,
-    trial_spec,
-)
+from piflog.sim.run_config import SWEEP_FORMAT, Row, SweepConfig, trial_spec
+from piflog.sim.runner import Batch, RunStart, Trial, run_planner
+from piflog.sim.shards import existing_shards
 from piflog.sim.trial import TrialSpec
-
-__all__ = [  # the sweep's own, and what its callers import from here
-    "SHARD_PATTERN",
-    "SWEEP_FORMAT",
-    "NotASweepError",
-    "ResumeConflictError",
-    "ShardScheduler",
-    "ShardTask",
-    "SweepConfig",
-    "SweepPlanner",
-    "SweepSummary",
-    "SweepWorker",
-    "batch_size",
-    "clock_origin",
-    "default_out_dir",
-    "existing_shards",
-    "plan_trials",
-    "resume_config",
-    "run_sweep",
-    "run_trials",
-    "shard_name",
-    "trial_perturbation",
-    "trial_spec",
-]
 
 
 def sweep_trials(config: SweepConfig) -> list[Trial]:

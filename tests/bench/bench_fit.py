@@ -39,7 +39,8 @@ from piflog.fit.run import FitSettings, run_batch
 from piflog.model import ActionParams, Grid
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag
-from piflog.sim.runner import SweepConfig, run_trials, trial_spec
+from piflog.sim.run_config import SweepConfig, trial_spec
+from piflog.sim.worker import run_trials
 
 #: The ten sets `piflog plan` chose from the README's default sweep (2925 trials).
 PLAN_SETS = [

@@ -66,7 +66,9 @@ from piflog.learn.run import LearnSession, run_learning
 from piflog.model import ActionParams, Grid
 from piflog.recording import open_dataset
 from piflog.sim.pool import StopFlag
-from piflog.sim.sweep import SweepConfig, SweepWorker, run_sweep, run_trials, trial_spec
+from piflog.sim.run_config import SweepConfig, trial_spec
+from piflog.sim.sweep import run_sweep
+from piflog.sim.worker import SweepWorker, run_trials
 
 CONFIDENCE = 0.95
 CELLS = len(Grid.paper())

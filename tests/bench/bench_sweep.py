@@ -34,8 +34,10 @@ from typing import Any
 
 from piflog.model import Grid
 from piflog.recording.mcapio import read_summary
-from piflog.sim.sweep import SweepConfig, SweepWorker, batch_size, plan_trials, run_sweep
+from piflog.sim.run_config import SweepConfig
+from piflog.sim.sweep import plan_trials, run_sweep
 from piflog.sim.trial import TrialSpec
+from piflog.sim.worker import SweepWorker, batch_size
 
 
 def children_cpu_s() -> float:

@@ -46,7 +46,8 @@ from piflog.analysis.run import Analysis, analyze
 from piflog.model import ActionParams, BodyPerturbation, Grid, Perturbation
 from piflog.recording import open_dataset
 from piflog.scene import NoiseModel, SceneConfig, SceneGeometry
-from piflog.sim.sweep import SweepConfig, run_sweep
+from piflog.sim.run_config import SweepConfig
+from piflog.sim.sweep import run_sweep
 from piflog.sim.trial import TrialSpec, run_trial
 from piflog.sim.world import Scene
 

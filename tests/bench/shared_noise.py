@@ -21,7 +21,8 @@ import sys
 import numpy as np
 
 from piflog.model import ActionParams, Grid
-from piflog.sim.sweep import SweepConfig, SweepWorker, trial_spec
+from piflog.sim.run_config import SweepConfig, trial_spec
+from piflog.sim.worker import SweepWorker
 
 GRID = Grid.paper()
 SETS = "0,-38;0,30;-5,-44;0,-24"  # plateau, second ridge, the best cell, the plateau's far end

@@ -40,7 +40,9 @@ import numpy as np
 from piflog.model import ActionParams, Grid
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag
-from piflog.sim.sweep import SweepConfig, plan_trials, run_trials
+from piflog.sim.run_config import SweepConfig
+from piflog.sim.sweep import plan_trials
+from piflog.sim.worker import run_trials
 
 CACHE = Path(__file__).parent / "data" / "sim_truth.json"
 GRID_REPS = 40

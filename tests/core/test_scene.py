@@ -300,7 +300,8 @@ def test_a_wider_hole_succeeds_more_often_where_the_default_jams() -> None:
     """Issue 10's target: hole_clearance_mm 4.0 succeeds >= 0.15 more often than the default
     at x = 5, phi = 0 and 4 (60 trials each; measured +0.28 and +0.23)."""
     from piflog.model import Grid
-    from piflog.sim.sweep import SweepConfig, run_sweep
+    from piflog.sim.run_config import SweepConfig
+    from piflog.sim.sweep import run_sweep
 
     def rates(scene: SceneConfig) -> dict[float, float]:
         rows: list[dict] = []

@@ -13,7 +13,8 @@ from piflog.model import ActionParams, Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
 from piflog.sim.pool import StopFlag
-from piflog.sim.runner import Batch, Row, RunStart, SweepConfig, Trial, run_planner
+from piflog.sim.run_config import Row, SweepConfig
+from piflog.sim.runner import Batch, RunStart, Trial, run_planner
 from piflog.sim.trial import TRIAL_SLOT_NS
 
 SETS = (ActionParams(0.0, -36.0), ActionParams(5.0, 20.0))

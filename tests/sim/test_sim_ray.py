@@ -12,7 +12,8 @@ ray = pytest.importorskip("ray", reason="Ray is not installed (extra piflog[ray]
 
 from piflog.model import Grid  # noqa: E402
 from piflog.recording import open_dataset  # noqa: E402
-from piflog.sim.sweep import SweepConfig, run_sweep  # noqa: E402
+from piflog.sim.run_config import SweepConfig  # noqa: E402
+from piflog.sim.sweep import run_sweep  # noqa: E402
 
 COLUMNS = [
     "key",

@@ -24,8 +24,11 @@ from piflog.model import Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
 from piflog.scene import MarkerConfig, NoiseModel, SceneConfig
-from piflog.sim.sweep import ShardScheduler, SweepConfig, batch_size, plan_trials, run_sweep
+from piflog.sim.run_config import SweepConfig
+from piflog.sim.shards import ShardScheduler
+from piflog.sim.sweep import plan_trials, run_sweep
 from piflog.sim.trial import TRIAL_SLOT_NS
+from piflog.sim.worker import batch_size
 
 ROOT = Path(__file__).resolve().parents[2]
 GRID = "x=-10:10:5,phi=-20:20:10"  # 5 x 5 cells
