@@ -21,9 +21,9 @@ The runner (:func:`run_planner`) owns everything else:
   table does not depend on the number of workers or their order;
 - the shards (``shard-NNN.mcap``, every one with the session id and its ``shard`` number),
   written by worker processes (:mod:`piflog.sim.pool`) or Ray actors: within a batch every
-  shard holds one unbroken run of slots (:class:`~piflog.sim.shards.ShardScheduler`); a worker's shard goes on
-  into its first run of the next batch, so a planner asking round by round writes a shard per
-  worker, not one per round;
+  shard holds one unbroken run of slots (:class:`~piflog.sim.shards.ShardScheduler`); a
+  worker's shard goes on into its first run of the next batch, so a planner asking round by
+  round writes a shard per worker, not one per round;
 - the planner's decision records, one message each on the channel it names
   (:attr:`Planner.record_channel`), in ``rounds-NNN.mcap`` of the same session, each on disk
   before its trials run (logged at the slot of the batch's first trial);
@@ -192,8 +192,8 @@ def run_planner(
 
 class _Engine:
     """Asks the planner, gives each trial its slot, answers recorded trials from the folder,
-    hands the rest to the workers (:class:`~piflog.sim.shards.ShardScheduler`), tells the planner the rows, and
-    records its decisions."""
+    hands the rest to the workers (:class:`~piflog.sim.shards.ShardScheduler`), tells the
+    planner the rows, and records its decisions."""
 
     def __init__(
         self,
