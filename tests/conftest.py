@@ -41,13 +41,13 @@ def run_cli():
 SLOW_FIRST = (
     "tests/viz/test_web_viewer.py",
     "tests/recording/test_fuzz_reader.py",
-    "tests/learn/test_learn.py",
-    "tests/sim/test_sim_sweep.py",
-    "tests/sim/test_sim_ray.py",
-    "tests/sim/test_sim_ray_stop.py",
-    "tests/sim/test_orphans.py",
+    "tests/learn/test_learner.py",
+    "tests/sim/test_sweep.py",
+    "tests/sim/test_ray_backend.py",
+    "tests/sim/test_ray_backend_stop.py",
+    "tests/sim/test_pool.py",
     "tests/learn/test_verification.py",
-    "tests/vision/test_vision_detect.py",
+    "tests/vision/test_detect.py",
     "tests/cli/test_learn_cli.py",
 )
 

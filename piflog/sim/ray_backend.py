@@ -11,7 +11,7 @@ per worker (and stops it afterwards).
 A ``kill -9`` of the command (the driver) needs nothing of ours: Ray starts the local
 instance's gcs_server and raylet with ``PR_SET_PDEATHSIG`` (SIGKILL), so they die with the
 driver and the actors with the raylet, within seconds; Ray's two agents follow ~60 s later
-(``tests/sim/test_orphans.py``, ``docs/parts/sim.md``). On a cluster an actor dies with its
+(``tests/sim/test_pool.py``, ``docs/parts/sim.md``). On a cluster an actor dies with its
 owner, the driver.
 """
 

@@ -105,7 +105,7 @@ class MarkerDetector:
             cv2.aruco, f"CORNER_REFINE_{self.settings.corner_refinement.upper()}"
         )
         # The default (3 px) lost 2-3 % of fully visible markers on rendered frames (OpenCV 5.1,
-        # tests/vision/test_vision_detect.py); 0 found every one, with no duplicate.
+        # tests/vision/test_detect.py); 0 found every one, with no duplicate.
         params.minDistanceToBorder = 0
         self._detector = cv2.aruco.ArucoDetector(aruco_dictionary(markers), params)
         self._clahe = (

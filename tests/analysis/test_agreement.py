@@ -16,7 +16,7 @@ from rrd_helpers import column, rrd_chunks
 from scipy.stats import binomtest
 from synthetic_markers import default_intrinsics, random_scene, render
 from synthetic_sweep import success_probability, write_sim_sweep
-from test_analyze import view_names
+from test_run import view_names
 
 from piflog.analysis.run import analyze
 from piflog.cli.main import main
