@@ -20,7 +20,7 @@ from synthetic_sweep import MARKER_P0, SMALL_MM, SPIKE_MM, success_probability
 
 from piflog.model import ActionParams, Grid, OutcomeLabel, TrialOutcome
 from piflog.recording import Recorder
-from piflog.sim.runner import SweepConfig, trial_spec
+from piflog.sim.run_config import SweepConfig, trial_spec
 
 PHASES = ("approach", "tilt", "insert", "release")
 SLOT_NS = 2_000_000_000

@@ -1,6 +1,6 @@
 """``--backend ray``: the sweep's trials as Ray tasks on actors (extra ``piflog[ray]``).
 
-Each actor is a :class:`~piflog.sim.sweep.SweepWorker`: it builds the scene once and writes its
+Each actor is a :class:`~piflog.sim.worker.SweepWorker`: it builds the scene once and writes its
 shards into the output folder (which must be on a filesystem every node sees). The trial
 function, seeds, virtual clock, saved start state and the scheduling of trials into shards are
 the local backend's, so the same seed gives the same trial table. SIGINT / SIGTERM: no new task
@@ -11,7 +11,7 @@ per worker (and stops it afterwards).
 A ``kill -9`` of the command (the driver) needs nothing of ours: Ray starts the local
 instance's gcs_server and raylet with ``PR_SET_PDEATHSIG`` (SIGKILL), so they die with the
 driver and the actors with the raylet, within seconds; Ray's two agents follow ~60 s later
-(``tests/sim/test_orphans.py``, ``docs/parts/sim.md``). On a cluster an actor dies with its
+(``tests/sim/test_pool.py``, ``docs/parts/sim.md``). On a cluster an actor dies with its
 owner, the driver.
 """
 

@@ -18,7 +18,7 @@ from rrd_helpers import column, rrd_chunks
 from scipy.stats import binomtest
 from synthetic_markers import default_intrinsics, random_scene, render
 from synthetic_sweep import success_probability, write_sim_sweep
-from test_analyze import view_names
+from test_run import view_names
 
 from piflog.analysis.run import analyze
 from piflog.cli.main import main
@@ -187,7 +187,7 @@ LEARN_GRID = "x=-5:5:5,phi=-40:-28:4"  # 3 x 4 cells, the tests' tiny learn grid
 
 @pytest.fixture(scope="module")
 def learn_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from piflog.learn.learner import LearnConfig
+    from piflog.learn.config import LearnConfig
     from piflog.learn.run import LearnSession, run_learning
 
     out = tmp_path_factory.mktemp("learn") / "run"
