@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import json
 from datetime import UTC, datetime
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
 from piflog.recording.info import ChannelInfo, LabelsInfo, recording_info
+from piflog.recording.messages import SessionRecord
 
 from .common import console, plural, warn
 
@@ -81,34 +82,33 @@ def _print_labels(labels: LabelsInfo, shown: int = 10) -> None:
     if len(labels.history) > shown:
         _line(f"  ... {len(labels.history) - shown} earlier labels")
     for h in history:
-        note = f"  {h['note']}" if h.get("note") else ""
-        stamp = _stamp(int(h["labelled_ns"]))
-        _line(f"    {stamp} UTC  trial {h['trial']}  d={h['d']}{note}")
+        note = f"  {h.note}" if h.note else ""
+        stamp = _stamp(h.labelled_ns)
+        _line(f"    {stamp} UTC  trial {h.trial}  d={h.d}{note}")
 
 
-def _session_line(session: dict[str, Any]) -> str:
+def _session_line(session: SessionRecord) -> str:
     """One line per session: what it is, its grid and its noise (a sim session's scene)."""
-    parts = [f"session {session.get('session_id', '')} ({session.get('source', '')})"]
-    grid, reps = session.get("grid"), session.get("reps")
-    learn = (session.get("extra") or {}).get("learn")
+    parts = [f"session {session.session_id} ({session.source})"]
+    grid, reps = session.grid, session.reps
+    learn = session.extra.get("learn")
     if grid:
-        cells = f"grid {len(grid['x_mm'])} x {len(grid['phi_deg'])} cells"
+        cells = f"grid {len(grid.x_mm)} x {len(grid.phi_deg)} cells"
         if learn:  # a learning run chooses its trials round by round: no reps, a budget
             budget = learn.get("config", {}).get("budget")
             parts.append(f"{cells}, learning run (budget {budget} trials)")
         else:
             parts.append(f"{cells}, {reps} reps")
-    if session.get("seed") is not None:
-        parts.append(f"seed {session['seed']}")
-    noise = session.get("noise")
-    if noise:
-        pivot = noise.get("crate_pivot", "crate")  # recorded before the pivot existed: crate
+    if session.seed is not None:
+        parts.append(f"seed {session.seed}")
+    noise = session.noise
+    if noise:  # (recorded before the pivot existed: read as crate)
         parts.append(
-            f"noise crate {noise['crate_pos_sigma_mm']:g} mm / {noise['crate_rot_sigma_deg']:g}° "
-            f"about the {pivot}, bottle {noise['bottle_pos_sigma_mm']:g} mm / "
-            f"{noise['bottle_rot_sigma_deg']:g}°"
+            f"noise crate {noise.crate_pos_sigma_mm:g} mm / {noise.crate_rot_sigma_deg:g}° "
+            f"about the {noise.crate_pivot}, bottle {noise.bottle_pos_sigma_mm:g} mm / "
+            f"{noise.bottle_rot_sigma_deg:g}°"
         )
-    if session.get("scene"):
+    if session.scene:
         parts.append("scene recorded (--json shows it)")
     return ": ".join(parts[:1]) + (": " + "; ".join(parts[1:]) if len(parts) > 1 else "")
 

@@ -64,6 +64,7 @@ from piflog.analysis.peaks import (
 from piflog.displacement import K_SIGMA, MIN_FLOOR, QUIET_FRACTION, DisplacementSeries
 from piflog.errors import InputError
 from piflog.model import FORCE_LIMIT_N
+from piflog.recording.messages import SessionRecord
 from piflog.recording.reader import Dataset
 
 SUMMARY_SCHEMA = "AnalysisSummary"
@@ -114,12 +115,11 @@ class SessionEntry:
         }
 
 
-def session_kind(session: Mapping[str, Any]) -> str:
+def session_kind(session: SessionRecord) -> str:
     """``real``, ``learn`` or ``sim`` for a session record."""
-    if session.get("source") == "real":
+    if session.source == "real":
         return "real"
-    extra = session.get("extra") or {}
-    fmt = extra.get("format") if isinstance(extra, Mapping) else None
+    fmt = session.extra.get("format")
     return "learn" if str(fmt or "").startswith(LEARN_FORMAT_PREFIX) else "sim"
 
 
@@ -160,10 +160,11 @@ def scene_differences(a: Mapping[str, Any] | None, b: Mapping[str, Any] | None) 
 def list_sessions(dataset: Dataset, table: pl.DataFrame) -> list[SessionEntry]:
     """Every session of ``dataset`` in file order with its trials in ``table``."""
     files: dict[str, list[str]] = {}
-    records: dict[str, Mapping[str, Any]] = {}
+    records: dict[str, SessionRecord] = {}
     for f in dataset.files:
-        session = dataset.index(f).session or {}
-        sid = str(session.get("session_id"))
+        session = dataset.index(f).session
+        assert session is not None  # read_index raises without one
+        sid = session.session_id
         records.setdefault(sid, session)
         files.setdefault(sid, []).append(str(f))
     counts = dict(table.group_by("session").len().rows()) if table.height else {}
@@ -171,9 +172,9 @@ def list_sessions(dataset: Dataset, table: pl.DataFrame) -> list[SessionEntry]:
         SessionEntry(
             session_id=sid,
             kind=session_kind(record),
-            scene_digest=scene_digest(record.get("scene")),
+            scene_digest=scene_digest(record.scene),
             trials=int(counts.get(sid, 0)),
-            seed=record.get("seed") if isinstance(record.get("seed"), int) else None,
+            seed=record.seed,
             files=tuple(files[sid]),
         )
         for sid, record in records.items()
@@ -227,8 +228,9 @@ def scene_groups(dataset: Dataset, sessions: list[SessionEntry]) -> list[SceneGr
     record no simulator scene and join every group)."""
     scenes: dict[str, Mapping[str, Any] | None] = {}
     for f in dataset.files:
-        record = dataset.index(f).session or {}
-        scenes.setdefault(str(record.get("session_id")), record.get("scene"))
+        record = dataset.index(f).session
+        assert record is not None  # read_index raises without one
+        scenes.setdefault(record.session_id, record.scene)
     groups: dict[str | None, list[SessionEntry]] = {}
     for s in sessions:
         if s.simulated:
@@ -607,10 +609,10 @@ def _search_box(dataset: Dataset, sim: pl.DataFrame, real: pl.DataFrame) -> Sear
     if sim.height:
         sim_sessions = set(sim["session"].unique().to_list())
         for session in dataset.sessions():
-            grid = session.get("grid")
-            if session.get("session_id") in sim_sessions and grid:
-                xs += list(grid.get("x_mm", []))
-                ps += list(grid.get("phi_deg", []))
+            grid = session.grid
+            if session.session_id in sim_sessions and grid:
+                xs += list(grid.x_mm)
+                ps += list(grid.phi_deg)
     box = SearchBox.from_values(xs, ps)
     if sim.height and real.height:
         (x0, x1), (p0, p1) = box.limits

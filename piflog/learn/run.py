@@ -46,6 +46,7 @@ from piflog.learn.learner import LearnConfig, Learner, Round, TrialObservation
 from piflog.model import ActionParams, Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
+from piflog.recording.messages import LearnRoundRecord, SessionRecord, plain_json
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag
 from piflog.sim.runner import (
@@ -96,17 +97,17 @@ class LearnSession:
         )
 
     @classmethod
-    def from_session(cls, record: dict[str, Any]) -> LearnSession:
+    def from_session(cls, record: SessionRecord) -> LearnSession:
         """The session a learning run's record describes (for a resume)."""
-        extra = record.get("extra") or {}
-        if extra.get("format") != LEARN_FORMAT:
+        extra = record.extra
+        if extra.get("format") != LEARN_FORMAT or record.grid is None or record.seed is None:
             raise InputError("recording is not a piflog learning session")
         return cls(
-            grid=Grid.from_dict(record["grid"]),
-            seed=int(record["seed"]),
+            grid=record.grid,
+            seed=record.seed,
             config=LearnConfig.from_dict(extra["learn"]["config"]),
-            scene=SceneConfig.from_dict(record.get("scene"), where="the recorded scene"),
-            session_id=str(record["session_id"]),
+            scene=SceneConfig.from_dict(record.scene, where="the recorded scene"),
+            session_id=record.session_id,
             base_ns=int(extra["base_ns"]),
         )
 
@@ -186,6 +187,12 @@ def _observation(row: Row, config: SweepConfig) -> TrialObservation:
     )
 
 
+def round_record(record: dict[str, Any]) -> LearnRoundRecord:
+    """The learner's decision (:meth:`Learner.propose`'s plain record) as the record logged;
+    through its JSON, so that numpy values read as the JSON numbers they are written as."""
+    return LearnRoundRecord.decode(json.dumps(plain_json(record), allow_nan=False))
+
+
 class LearnPlanner:
     """The learner as a planner (:class:`piflog.sim.runner.Planner`): a batch per round, its
     decision record on ``/piflog/learn/round``, then the final, empty round, then None.
@@ -213,7 +220,7 @@ class LearnPlanner:
         plan = self.learner.propose()
         self._final_asked = not plan.requests
         trials = tuple(Trial(r.params, r.rep) for r in plan.requests)
-        return Batch(trials, record=plan.record)
+        return Batch(trials, record=round_record(plan.record))
 
     def tell(self, rows: Sequence[Row]) -> None:
         self.sets.update((float(row["x_mm"]), float(row["phi_deg"])) for row in rows)
@@ -298,5 +305,6 @@ def read_rounds(out_dir: str | Path) -> list[dict[str, Any]]:
     for f in dataset.files:
         if ROUNDS_PATTERN.match(f.name):
             for msg in dataset.messages(f, 0, [ch.LEARN_ROUND.topic]):
-                rounds[int(msg.data["round"])] = msg.data
+                if isinstance(msg.data, LearnRoundRecord):
+                    rounds[msg.data.round] = msg.data.to_json()
     return [rounds[k] for k in sorted(rounds)]

@@ -16,7 +16,12 @@ import json
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
-from typing import Any, Literal
+from typing import Any, Literal, TypeAlias
+
+#: A free-form JSON object as :func:`json.loads` returns it: a JSON Schema; in a record
+#: (:mod:`piflog.recording.messages`) the session's scene, markers and extra, and the
+#: learner's own entries in a round record. Everything else in a record is a typed field.
+JsonObject: TypeAlias = dict[str, Any]
 
 ChunkClass = Literal["table", "bulk", "image"]
 
@@ -72,11 +77,11 @@ TABLE_TOPICS: tuple[str, ...] = (SESSION.topic, TRIAL_START.topic, OUTCOME.topic
 
 
 @cache
-def json_schema(name: str) -> dict[str, Any]:
+def json_schema(name: str) -> JsonObject:
     """The JSON Schema of a piflog channel, ``name`` as ``piflog.Outcome`` or ``Outcome``."""
     short = name.removeprefix("piflog.")
     text = resources.files("piflog").joinpath("schemas", f"{short}.json").read_text("utf-8")
-    schema: dict[str, Any] = json.loads(text)
+    schema: JsonObject = json.loads(text)
     return schema
 
 

@@ -42,7 +42,7 @@ from piflog.recording.channels import ChunkClass
 from piflog.recording.filewriter import CHUNK_COMPRESSION
 from piflog.recording.mcapio import ChunkRead, Damage, RecordingReader, check_magic, open_reader
 from piflog.recording.mcapwrite import ChunkMessage, McapWriter
-from piflog.recording.reader import TrialLayout
+from piflog.recording.reader import TrialPlacement
 from piflog.recording.recordcheck import NO_TRIAL_LOST, Counted, Problem
 from piflog.recording.session import SESSION_METADATA, session_copy, session_from_copy
 from piflog.recording.wire import protobuf_class
@@ -105,7 +105,7 @@ class _MessageChecker:
         self._per_channel: dict[int, int] = {}
         self.starts: set[int] = set()
         self.outcomes: set[int] = set()
-        self.layout = TrialLayout()
+        self.placement = TrialPlacement()
         self.offset = 0  # of the chunk being checked
         self.session: Message | None = None  # the first session record met
         self._unknown_channel = 0  # messages on channels no intact record describes
@@ -200,17 +200,17 @@ class _MessageChecker:
         trial = data["trial"]
         assert isinstance(trial, int)
         start_ns, end_ns = data.get("start_ns"), data.get("end_ns")
-        span = self.layout.spans.get(trial, (0, None))
+        span = self.placement.spans.get(trial, (0, None))
         if topic == ch.TRIAL_START.topic:
             self.starts.add(trial)
-            self.layout.offsets[trial] = self.offset
+            self.placement.offsets[trial] = self.offset
             if isinstance(start_ns, int):
-                self.layout.spans[trial] = (start_ns, span[1])
+                self.placement.spans[trial] = (start_ns, span[1])
         elif topic == ch.OUTCOME.topic:
             self.outcomes.add(trial)
-            self.layout.complete.add(trial)
+            self.placement.complete.add(trial)
             if isinstance(end_ns, int):
-                self.layout.spans[trial] = (span[0], end_ns)
+                self.placement.spans[trial] = (span[0], end_ns)
 
     def finish(self) -> None:
         if self._unknown_channel:
@@ -225,7 +225,7 @@ class _MessageChecker:
                 )
 
 
-def _problem_findings(damage: list[Damage], layout: TrialLayout) -> list[Finding]:
+def _problem_findings(damage: list[Damage], placement: TrialPlacement) -> list[Finding]:
     """One finding per damaged byte range, with what it cost."""
     out = []
     for d in damage:
@@ -236,10 +236,10 @@ def _problem_findings(damage: list[Damage], layout: TrialLayout) -> list[Finding
             out.append(Finding(where, d.problem, NO_TRIAL_LOST, d.offset))
         elif d.kind == "chunk":
             where = f"chunk at byte {d.offset}"
-            out.append(Finding(where, f"damaged ({d.problem})", layout.cost(d), d.offset))
+            out.append(Finding(where, f"damaged ({d.problem})", placement.cost(d), d.offset))
         else:
             where = f"bytes {d.offset}..{d.offset + d.length}"
-            out.append(Finding(where, f"damaged ({d.problem})", layout.cost(d), d.offset))
+            out.append(Finding(where, f"damaged ({d.problem})", placement.cost(d), d.offset))
     return out
 
 
@@ -285,7 +285,7 @@ class _Walk:
                     on_chunk(chunk, intact)
                 if self.progress is not None:
                     self.progress(chunk.offset + chunk.length)
-            report.findings += _problem_findings(rec.damage, checker.layout)
+            report.findings += _problem_findings(rec.damage, checker.placement)
             scan = rec.scan
             if scan is not None and not scan.footer and scan.torn_bytes:
                 why = f" ({scan.error})" if scan.error else ""
@@ -294,7 +294,7 @@ class _Walk:
                         f"byte {scan.end_of_complete}",
                         f"{scan.torn_bytes} bytes torn at the tail{why}; "
                         "everything before it is intact",
-                        checker.layout.cost(Damage(scan.end_of_complete, scan.torn_bytes, "")),
+                        checker.placement.cost(Damage(scan.end_of_complete, scan.torn_bytes, "")),
                         scan.end_of_complete,
                     )
                 )

@@ -12,10 +12,11 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
+from piflog.recording.channels import JsonObject
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar
 from piflog.recording.mcapio import open_reader
+from piflog.recording.messages import LabelRecord, SessionRecord
 from piflog.recording.reader import Dataset, expand_paths, open_dataset, torn_warning
 from piflog.recording.warnings import PiflogWarning, SidecarDamageWarning
 
@@ -28,20 +29,17 @@ class LabelsInfo:
     recording: str
     labels: int
     trials: int
-    history: tuple[dict[str, Any], ...]
+    history: tuple[LabelRecord, ...]
     damage: str | None = None
 
     @staticmethod
     def of(sidecar: Sidecar, recording: Path) -> LabelsInfo:
-        history = tuple(
-            {k: label.get(k) for k in ("trial", "d", "note", "labelled_ns")}
-            for label in sidecar.labels
-        )
+        history = tuple(sidecar.labels)
         return LabelsInfo(
             sidecar=str(sidecar.path),
             recording=str(recording),
             labels=len(history),
-            trials=len({h["trial"] for h in history}),
+            trials=len({h.trial for h in history}),
             history=history,
             damage=sidecar.damage,
         )
@@ -93,7 +91,7 @@ class Info:
     #: label sidecars given by themselves (``piflog info NAME.labels.mcap``)
     sidecars: tuple[LabelsInfo, ...] = field(default_factory=tuple)
     #: each session's record (source, seed, grid, noise, the whole scene of a sim session, ...)
-    session_records: tuple[dict[str, Any], ...] = field(default_factory=tuple)
+    session_records: tuple[SessionRecord, ...] = field(default_factory=tuple)
 
     @property
     def bytes(self) -> int:
@@ -126,19 +124,21 @@ class Info:
                 merged[k] = merged.get(k, 0) + c.messages
         return [ChannelInfo(*k, messages=n) for k, n in sorted(merged.items())]
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> JsonObject:
         """Plain JSON types, for ``piflog info --json``."""
 
-        def file_dict(f: FileInfo) -> dict[str, Any]:
+        def file_dict(f: FileInfo) -> JsonObject:
             d = asdict(f)
+            if f.labels is not None:
+                d["labels"] = _sidecar_dict(f.labels)
             d["messages"] = f.messages
             d["duration_s"] = f.duration_s
             return d
 
         return {
             "files": [file_dict(f) for f in self.files],
-            "sessions": [dict(s) for s in self.session_records],
-            "sidecars": [asdict(s) for s in self.sidecars],
+            "sessions": [s.to_json() for s in self.session_records],
+            "sidecars": [_sidecar_dict(s) for s in self.sidecars],
             "total": {
                 "files": len(self.files),
                 "bytes": self.bytes,
@@ -156,10 +156,21 @@ class Info:
         }
 
 
+def _sidecar_dict(labels: LabelsInfo) -> JsonObject:
+    """A sidecar's summary as plain JSON: each label of the history without its recording's
+    name (the sidecar's ``recording`` says it)."""
+    d = asdict(labels)
+    d["history"] = [
+        {"trial": h.trial, "d": h.d, "note": h.note, "labelled_ns": h.labelled_ns}
+        for h in labels.history
+    ]
+    return d
+
+
 def file_info(dataset: Dataset, path: Path) -> FileInfo:
     """The summary of one file of ``dataset``."""
     index = dataset.index(path)
-    session = index.session or {}
+    session = index.session
     with open_reader(index.path, summary=index.summary) as rec:
         contents = rec.contents()
     sidecar = dataset.sidecar(index.path)
@@ -168,8 +179,8 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
         path=str(path),
         bytes=index.path.stat().st_size,
         indexed=index.indexed,
-        session=str(session.get("session_id", "")),
-        source=str(session.get("source", "")),
+        session="" if session is None else session.session_id,
+        source="" if session is None else session.source,
         trials_complete=index.complete_trials,
         trials_incomplete=index.incomplete_trials,
         channels=tuple(ChannelInfo(*c) for c in contents.channels),
@@ -210,7 +221,7 @@ def recording_info(paths: Iterable[str | Path] | str | Path) -> Info:
     sessions = dataset.sessions()
     return Info(
         files=files,
-        sessions=tuple(s["session_id"] for s in sessions),
+        sessions=tuple(s.session_id for s in sessions),
         session_records=tuple(sessions),
         trials_in_table=table.height,
         warnings=(*warnings, *dataset.warnings),

@@ -47,7 +47,7 @@ def label_recording(recording: str | os.PathLike[str], labels: Sequence[Label]) 
 
 def is_simulated(index: RecordingIndex) -> bool:
     """Whether the file's session is the simulator's (its trials keep the simulator's d)."""
-    return index.session is not None and index.session.get("source") == "sim"
+    return index.session is not None and index.session.source == "sim"
 
 
 def _check_trials(recording: Path, index: RecordingIndex, labels: Sequence[Label]) -> None:
@@ -61,8 +61,9 @@ def _check_trials(recording: Path, index: RecordingIndex, labels: Sequence[Label
 
 
 def _recorded_d(index: RecordingIndex, trial: int) -> OutcomeLabel | None:
-    d = index.outcomes.get(trial, {}).get("d")
+    outcome = index.outcomes.get(trial)
+    d = None if outcome is None else outcome.d
     try:
-        return None if d is None else OutcomeLabel(int(d))
-    except (TypeError, ValueError):
+        return None if d is None else OutcomeLabel(d)
+    except ValueError:  # a recorded d outside 0..5
         return None

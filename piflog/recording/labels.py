@@ -9,7 +9,6 @@ damaged file is kept beside the new one.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import time
@@ -17,17 +16,18 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
 
 from mcap.writer import CompressionType
 
 import piflog
 from piflog.csvfiles import read_csv_rows
 from piflog.errors import InputError
+from piflog.files import replacing
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import open_reader
 from piflog.recording.mcapwrite import McapWriter
+from piflog.recording.messages import LabelRecord, Undecodable
 
 SIDECAR_SUFFIX = ".labels.mcap"
 
@@ -50,20 +50,8 @@ class Sidecar:
     saying so (the labels are then those that could still be read)."""
 
     path: Path
-    labels: list[dict[str, Any]]
+    labels: list[LabelRecord]
     damage: str | None = None
-
-
-def _label(data: Any) -> dict[str, Any] | None:
-    """A label message's content, or None when it is not a well-formed label."""
-    if not isinstance(data, dict):
-        return None
-    for name in ("trial", "d", "labelled_ns"):
-        if not isinstance(data.get(name), int) or isinstance(data.get(name), bool):
-            return None
-    if not 0 <= data["d"] <= 5 or not isinstance(data.get("note", ""), str):
-        return None
-    return data
 
 
 def read_sidecar(sidecar: Path) -> Sidecar:
@@ -71,25 +59,21 @@ def read_sidecar(sidecar: Path) -> Sidecar:
     gives the labels that can still be read and a ``damage`` line; it never raises."""
     if not sidecar.exists():
         return Sidecar(sidecar, [])
-    labels: list[dict[str, Any]] = []
+    labels: list[LabelRecord] = []
     problems: list[str] = []
     try:
         with open_reader(sidecar) as rec:
             for raw in rec.messages([ch.LABEL.topic]):
                 try:
-                    label = _label(json.loads(raw.data))
-                except (ValueError, RecursionError):
-                    label = None
-                if label is None:
+                    labels.append(LabelRecord.decode(raw.data))
+                except Undecodable:
                     problems.append(f"a label at byte {raw.chunk_offset} does not decode")
-                else:
-                    labels.append(label)
             problems += [f"{d.problem} at byte {d.offset}" for d in rec.damage]
             if rec.scan is not None and rec.scan.torn_bytes and not rec.scan.footer:
                 problems.append(f"{rec.scan.torn_bytes} bytes torn at its tail")
     except InputError as exc:  # not MCAP at all
         problems.append(str(exc).removeprefix(f"{sidecar}: "))
-    labels.sort(key=lambda label: int(label["labelled_ns"]))
+    labels.sort(key=lambda label: label.labelled_ns)
     damage = None
     if problems:
         damage = (
@@ -124,35 +108,32 @@ def add_labels(recording: str | os.PathLike[str], labels: Iterable[Label]) -> La
     history = earlier.labels
     now = time.time_ns()
     new = [
-        {
-            "trial": int(label.trial),
-            "d": int(label.d),
-            "note": label.note,
-            "recording": recording.name,
+        LabelRecord(
+            trial=int(label.trial),
+            d=int(label.d),
+            note=label.note,
+            recording=recording.name,
             # strictly increasing, so labels given in one call keep their order
-            "labelled_ns": max(
-                now + i, (int(history[-1]["labelled_ns"]) + 1 + i) if history else 0
-            ),
-        }
+            labelled_ns=max(now + i, (history[-1].labelled_ns + 1 + i) if history else 0),
+        )
         for i, label in enumerate(labels)
     ]
-    tmp = sidecar.with_name(f".{sidecar.name}.{os.getpid()}.tmp")
-    with open(tmp, "xb") as stream:
-        writer = McapWriter(stream, library=f"piflog {piflog.__version__}")
-        sid = writer.add_schema(
-            ch.LABEL.schema, "jsonschema", ch.json_schema_bytes(ch.LABEL.schema)
-        )
-        cid = writer.add_channel(ch.LABEL.topic, "json", sid)
-        messages = [
-            (cid, int(label["labelled_ns"]), (json.dumps(label).encode(),), int(label["trial"]))
-            for label in [*history, *new]
-        ]
-        writer.write_chunk(messages, CompressionType.ZSTD)  # one small chunk: the whole history
-        writer.finish()
-        stream.flush()
-        os.fsync(stream.fileno())
-    copy = _keep_damaged(sidecar) if earlier.damage is not None else None
-    os.replace(tmp, sidecar)
+    copy = None
+    with replacing(sidecar) as tmp:
+        with open(tmp, "xb") as stream:
+            writer = McapWriter(stream, library=f"piflog {piflog.__version__}")
+            sid = writer.add_schema(
+                ch.LABEL.schema, "jsonschema", ch.json_schema_bytes(ch.LABEL.schema)
+            )
+            cid = writer.add_channel(ch.LABEL.topic, "json", sid)
+            messages = [
+                (cid, label.labelled_ns, (label.encode(),), label.trial)
+                for label in [*history, *new]
+            ]
+            writer.write_chunk(messages, CompressionType.ZSTD)  # one chunk: the whole history
+            writer.finish()
+        # kept before the new sidecar takes its place
+        copy = _keep_damaged(sidecar) if earlier.damage is not None else None
     return LabelsWritten(sidecar, len(history) + len(new), copy, earlier.damage)
 
 

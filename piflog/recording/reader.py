@@ -18,15 +18,14 @@ from __future__ import annotations
 
 import functools
 import glob
-import json
-import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
 import polars as pl
 from google.protobuf.message import DecodeError
+from google.protobuf.message import Message as ProtobufMessage
 from mcap.summary import Summary
 
 from piflog.errors import InputError, NotARecordingError
@@ -38,9 +37,16 @@ from piflog.recording.mcapio import (
     RawMessage,
     ReadStats,
     ScanReport,
-    SchemaDecodeFailed,
     UnreadableRecordingError,
     open_reader,
+)
+from piflog.recording.messages import (
+    RECORD_BY_TOPIC,
+    JsonRecord,
+    OutcomeRecord,
+    SessionRecord,
+    TrialStartRecord,
+    Undecodable,
 )
 from piflog.recording.session import SESSION_METADATA, session_from_copy
 from piflog.recording.warnings import (
@@ -103,20 +109,24 @@ LABEL_SCHEMA: dict[str, pl.DataType | type[pl.DataType]] = {
 }
 
 
+#: A decoded message's content: piflog's record for its JSON channels
+#: (:mod:`piflog.recording.messages`), the Foxglove protobuf message for the others, the
+#: payload's bytes for a channel piflog does not know.
+MessageData: TypeAlias = JsonRecord | ProtobufMessage | bytes
+
+#: A row of the trial table as polars takes it (:data:`TRIAL_SCHEMA`'s columns).
+TrialRow: TypeAlias = dict[str, Any]
+
+
 @dataclass(frozen=True)
 class DecodedMessage:
-    """One message of a recording, decoded: a dict for piflog's JSON channels, a protobuf
-    message for the Foxglove ones."""
+    """One message of a recording, decoded (:data:`MessageData`)."""
 
     topic: str
     schema: str
     log_time_ns: int
     trial: int
-    data: Any
-
-
-class Undecodable(SchemaDecodeFailed):
-    """A message whose payload does not decode (or lacks what its channel promises)."""
+    data: MessageData
 
 
 def _trials_text(numbers: list[int]) -> str:
@@ -129,9 +139,9 @@ def _trials_text(numbers: list[int]) -> str:
 
 
 @dataclass
-class TrialLayout:
-    """Where a file's known trials lie: the byte offset of the chunk holding each trial's start
-    (its table chunk, written when the trial ended, after all its other chunks) and each
+class TrialPlacement:
+    """Where a file's known trials lie in it: the byte offset of the chunk holding each trial's
+    start (its table chunk, written when the trial ended, after all its other chunks) and each
     trial's time span. What a damaged byte range cost is read off it."""
 
     offsets: dict[int, int] = field(default_factory=dict)
@@ -194,9 +204,9 @@ class RecordingIndex:
 
     path: Path
     indexed: bool
-    session: dict[str, Any] | None = None
-    starts: dict[int, dict[str, Any]] = field(default_factory=dict)
-    outcomes: dict[int, dict[str, Any]] = field(default_factory=dict)
+    session: SessionRecord | None = None
+    starts: dict[int, TrialStartRecord] = field(default_factory=dict)
+    outcomes: dict[int, OutcomeRecord] = field(default_factory=dict)
     scan: ScanReport | None = None
     #: the file's intact summary (None: read linearly), kept for later reads of its trials:
     #: parsing it again was most of the time of reading one trial of a 2925-trial shard
@@ -211,14 +221,14 @@ class RecordingIndex:
     undecodable: list[tuple[int, int, str]] = field(default_factory=list)
 
     @functools.cached_property
-    def layout(self) -> TrialLayout:
+    def placement(self) -> TrialPlacement:
         """Where the trials lie, for what damage costs (made when damage is met)."""
-        spans = {
-            n: (int(start["start_ns"]), self.outcomes.get(n, {}).get("end_ns"))
-            for n, start in self.starts.items()
-        }
+        spans: dict[int, tuple[int, int | None]] = {}
+        for n, start in self.starts.items():
+            outcome = self.outcomes.get(n)
+            spans[n] = (start.start_ns, None if outcome is None else outcome.end_ns)
         complete = {n for n in self.starts if n in self.outcomes}
-        return TrialLayout(dict(self.start_offsets), spans, complete)
+        return TrialPlacement(dict(self.start_offsets), spans, complete)
 
     @property
     def complete_trials(self) -> int:
@@ -232,17 +242,15 @@ class RecordingIndex:
         """The warning for a skipped byte range of this file, with what it cost."""
         if damage.kind in ("magic", "summary"):
             return DamageWarning(self.path, damage)  # costs no trial: read on, or linearly
-        return DamageWarning(self.path, damage, self.layout.cost(damage))
+        return DamageWarning(self.path, damage, self.placement.cost(damage))
 
 
-def decode(raw: RawMessage) -> Any:
-    """Decode a message's payload: JSON to a dict, protobuf to its Foxglove message class.
-    Raises :class:`Undecodable` when the payload does not decode."""
+def decode(raw: RawMessage) -> MessageData:
+    """Decode a message's payload: a piflog JSON channel's to its record, protobuf to its
+    Foxglove message class. Raises :class:`Undecodable` when the payload does not decode."""
     if raw.message_encoding == "json":
-        try:
-            return json.loads(raw.data)
-        except (ValueError, RecursionError) as exc:
-            raise Undecodable(f"{raw.topic} message is not JSON ({exc})") from None
+        record_type = RECORD_BY_TOPIC.get(raw.topic)
+        return raw.data if record_type is None else record_type.decode(raw.data)
     if raw.message_encoding == "protobuf":
         try:
             cls = protobuf_class(raw.schema_name)
@@ -258,68 +266,6 @@ def decode(raw: RawMessage) -> Any:
     return raw.data
 
 
-def iter_file(
-    path: Path,
-    topics: Iterable[str] | None = None,
-    *,
-    start_ns: int | None = None,
-    end_ns: int | None = None,
-    report: ScanReport | None = None,
-    summary: Summary | None = None,
-) -> Iterator[RawMessage]:
-    """Raw messages of one file in log time order (``summary``: its intact summary read
-    before, else it is looked for here); ``report`` says what a linear scan lost at the tail.
-    Damaged chunks are skipped."""
-    with open_reader(path, summary=summary) as rec:
-        yield from rec.messages(topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True)
-        if report is not None and rec.scan is not None:
-            report.__dict__.update(rec.scan.__dict__)
-
-
-def _table_record(raw: RawMessage) -> dict[str, Any]:
-    """A table channel's message, decoded and checked for the fields the reader itself uses
-    (the rest of a trial's row is checked when the trial table is built)."""
-    try:
-        data = json.loads(raw.data)
-    except (ValueError, RecursionError) as exc:
-        raise Undecodable(f"{raw.topic} message is not JSON ({exc})") from None
-    if type(data) is not dict:
-        raise Undecodable(f"{raw.topic} message is not a JSON object")
-    topic = raw.topic
-    if topic == ch.SESSION.topic:
-        if type(data.get("session_id")) is not str:
-            raise Undecodable(f"{topic} message without a session_id")
-        return data
-    if type(data.get("trial")) is not int:
-        raise Undecodable(f"{topic} message without a valid trial number")
-    if topic == ch.TRIAL_START.topic:
-        if type(data.get("start_ns")) is not int or type(data.get("key")) is not str:
-            raise Undecodable(f"{topic} message without a valid start_ns and key")
-        _check_start(topic, data)
-    elif topic == ch.OUTCOME.topic and type(data.get("end_ns")) not in (int, type(None)):
-        raise Undecodable(f"{topic} message with end_ns {data.get('end_ns')!r}")
-    return data
-
-
-def _number(value: Any) -> bool:
-    return type(value) in (int, float) and math.isfinite(value)
-
-
-def _check_start(topic: str, data: dict[str, Any]) -> None:
-    """The fields of a trial start that its row of the trial table converts (the rest are
-    checked by the table's types): so that a damaged record is told apart here, and the row
-    is made without a guard that would take a bug for damage."""
-    if not (_number(data.get("x_mm")) and _number(data.get("phi_deg"))):
-        raise Undecodable(f"{topic} message without a valid x_mm and phi_deg")
-    if type(data.get("rep")) is not int:
-        raise Undecodable(f"{topic} message without a valid rep")
-    noise = data.get("perturbation")
-    if noise and not (
-        type(noise) is dict and all(not v or type(v) is dict for v in noise.values())
-    ):
-        raise Undecodable(f"{topic} message with a perturbation that is not an object")
-
-
 def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
     """Read a file's table channels (session, trial starts, outcomes); ``stats`` counts the
     chunks an indexed read fetched. Damaged chunks are skipped (see ``damage``); raises
@@ -333,26 +279,26 @@ def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
         index = RecordingIndex(path=path, indexed=rec.indexed, summary=rec.summary)
         starts, outcomes, offsets = index.starts, index.outcomes, index.start_offsets
         for raw in rec.messages(ch.TABLE_TOPICS, stats=stats):
+            topic = raw.topic
             try:
-                data = _table_record(raw)
+                if topic == start_topic:
+                    start = TrialStartRecord.decode(raw.data)
+                    starts[start.trial] = start
+                    offsets[start.trial] = raw.chunk_offset
+                elif topic == outcome_topic:
+                    outcome = OutcomeRecord.decode(raw.data)
+                    outcomes[outcome.trial] = outcome
+                elif topic == session_topic and index.session is None:
+                    index.session = SessionRecord.decode(raw.data)
             except Undecodable as exc:
                 index.undecodable.append((raw.chunk_offset, raw.sequence, str(exc)))
-                continue
-            topic = raw.topic
-            if topic == start_topic:
-                starts[data["trial"]] = data
-                offsets[data["trial"]] = raw.chunk_offset
-            elif topic == outcome_topic:
-                outcomes[data["trial"]] = data
-            elif topic == session_topic and index.session is None:
-                index.session = data
         if index.session is None:
             copy = session_from_copy(rec.metadata(SESSION_METADATA))
             try:
-                session = json.loads(copy) if copy is not None else None
-            except (ValueError, RecursionError):
+                session = SessionRecord.decode(copy) if copy is not None else None
+            except Undecodable:
                 session = None
-            if isinstance(session, dict) and isinstance(session.get("session_id"), str):
+            if session is not None:
                 index.session, index.session_from_copy = session, True
         index.damage = list(rec.damage)
         index.scan = rec.scan
@@ -409,7 +355,7 @@ def file_warnings(index: RecordingIndex) -> list[PiflogWarning]:
         out.append(SessionCopyWarning(index.path))
     for offset, trial, problem in index.undecodable:
         damage = Damage(offset, 1, problem)
-        what = "no trial's messages" if trial == 0 else index.layout.cost(damage)
+        what = "no trial's messages" if trial == 0 else index.placement.cost(damage)
         out.append(UndecodableWarning(index.path, offset, problem, what))
     torn = torn_warning(index)
     if torn:
@@ -476,13 +422,13 @@ class Dataset:
             self._indexes[path] = idx
         return self._indexes[path]
 
-    def sessions(self) -> list[dict[str, Any]]:
+    def sessions(self) -> list[SessionRecord]:
         """The session record of each distinct session, in file order."""
-        seen: dict[str, dict[str, Any]] = {}
+        seen: dict[str, SessionRecord] = {}
         for f in self.files:
             session = self.index(f).session
             assert session is not None
-            seen.setdefault(session["session_id"], session)
+            seen.setdefault(session.session_id, session)
         return list(seen.values())
 
     def sidecar(self, file: str | Path) -> Sidecar:
@@ -497,16 +443,16 @@ class Dataset:
 
     def labels(self) -> pl.DataFrame:
         """Every label ever given (the history), oldest first, from the sidecar files."""
-        rows: list[dict[str, Any]] = []
+        rows: list[TrialRow] = []
         for f in self.files:
             for label in self.sidecar(f).labels:
                 rows.append(
                     {
                         "file": str(f),
-                        "trial": int(label["trial"]),
-                        "d": int(label["d"]),
-                        "note": label.get("note", ""),
-                        "labelled_ns": int(label["labelled_ns"]),
+                        "trial": label.trial,
+                        "d": label.d,
+                        "note": label.note,
+                        "labelled_ns": label.labelled_ns,
                     }
                 )
         return pl.DataFrame(rows, schema=LABEL_SCHEMA).sort(["file", "trial", "labelled_ns"])
@@ -522,13 +468,15 @@ class Dataset:
         never completed anywhere are added with ``complete`` false.
         """
         latest = _latest_labels(self.labels())
-        complete: dict[tuple[str, str], dict[str, Any]] = {}
-        incomplete: list[dict[str, Any]] = []
+        complete: dict[tuple[str, str], TrialRow] = {}
+        incomplete: list[TrialRow] = []
         for f in self.files:
             idx = self.index(f)
-            assert idx.session is not None
+            session = idx.session
+            assert session is not None
+            file = str(idx.path)
             for number, start in sorted(idx.starts.items()):
-                row = _trial_row(idx, number, start, idx.outcomes.get(number))
+                row = _trial_row(file, session, number, start, idx.outcomes.get(number))
                 label = latest.get((str(idx.path), number))
                 if label is not None:
                     row["label_d"], row["label_note"], row["labels"] = label
@@ -549,7 +497,7 @@ class Dataset:
             table = pl.DataFrame(self._rows_that_fit(rows), schema=TRIAL_SCHEMA)
         return table.sort(["file", "trial"])
 
-    def _rows_that_fit(self, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    def _rows_that_fit(self, rows: list[TrialRow]) -> list[TrialRow]:
         """The rows whose values fit the trial table's types; a warning for each other one (a
         record that decodes as JSON but holds values of the wrong type)."""
         out = []
@@ -564,7 +512,7 @@ class Dataset:
 
     def trial_index(
         self, file: str | Path, trial: int
-    ) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    ) -> tuple[TrialStartRecord, OutcomeRecord | None]:
         """The start and outcome records of trial ``trial`` (1-based) of ``file``."""
         idx = self.index(file)
         if trial not in idx.starts:
@@ -606,10 +554,8 @@ class Dataset:
             start_ns, end_ns = None, None
         else:
             start, outcome = self.trial_index(file, trial)
-            start_ns = int(start["start_ns"])
-            end_ns = None if outcome is None or outcome.get("end_ns") is None else (
-                int(outcome["end_ns"]) + 1
-            )  # fmt: skip
+            start_ns = start.start_ns
+            end_ns = None if outcome is None else outcome.end_ns + 1
         idx = self.index(file)
         raws = self.raw_messages(
             idx.path, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
@@ -639,44 +585,78 @@ def _latest_labels(labels: pl.DataFrame) -> dict[tuple[str, int], tuple[int, str
 
 
 def _trial_row(
-    idx: RecordingIndex, number: int, start: dict[str, Any], outcome: dict[str, Any] | None
-) -> dict[str, Any]:
-    session = idx.session or {}
-    o = outcome or {}
-    row: dict[str, Any] = {
-        "file": str(idx.path),
-        "session": session.get("session_id"),
-        "source": session.get("source"),
+    file: str,
+    session: SessionRecord,
+    number: int,
+    start: TrialStartRecord,
+    outcome: OutcomeRecord | None,
+) -> TrialRow:
+    """A trial's row of the trial table: its start, its outcome (None: incomplete) and its
+    file's session record."""
+    row: TrialRow = {
+        "file": file,
+        "session": session.session_id,
+        "source": session.source,
         "trial": number,
-        "key": start["key"],
-        "x_mm": float(start["x_mm"]),
-        "phi_deg": float(start["phi_deg"]),
-        "rep": int(start["rep"]),
-        "seed": start.get("seed"),
-        "blind": bool(start.get("blind", session.get("blind", False))),
+        "key": start.key,
+        "x_mm": float(start.x_mm),
+        "phi_deg": float(start.phi_deg),
+        "rep": start.rep,
+        "seed": start.seed,
+        "blind": start.blind,
         "complete": outcome is not None,
-        "success": o.get("success"),
-        "d": o.get("d"),
-        "d_recorded": o.get("d"),
-        "d_suggested": o.get("d_suggested"),
-        "label_d": None,
-        "labels": 0,
-        "label_note": "",
-        "max_hole_force_n": o.get("max_hole_force_n"),
-        "max_crate_force_n": o.get("max_crate_force_n"),
-        "max_contact_force_n": o.get("max_contact_force_n"),
-        "crate_disp_mm": o.get("crate_disp_mm"),
-        "crate_rot_deg": o.get("crate_rot_deg"),
-        "reason": o.get("reason", ""),
-        "start_ns": int(start["start_ns"]),
-        "end_ns": o.get("end_ns"),
     }
-    noise = start.get("perturbation") or {}
-    for body in _NOISE_BODIES:
-        values = noise.get(body) or {}
-        for name, _ in _NOISE_FIELDS:
-            row[f"{body}_noise_{name}"] = values.get(name)
+    if outcome is None:
+        row.update(_NO_OUTCOME)
+    else:
+        row.update(
+            success=outcome.success,
+            d=outcome.d,
+            d_recorded=outcome.d,
+            d_suggested=outcome.d_suggested,
+            label_d=None,
+            labels=0,
+            label_note="",
+            max_hole_force_n=outcome.max_hole_force_n,
+            max_crate_force_n=outcome.max_crate_force_n,
+            max_contact_force_n=outcome.max_contact_force_n,
+            crate_disp_mm=outcome.crate_disp_mm,
+            crate_rot_deg=outcome.crate_rot_deg,
+            reason=outcome.reason,
+        )
+    row["start_ns"] = start.start_ns
+    row["end_ns"] = None if outcome is None else outcome.end_ns
+    noise = start.perturbation
+    if noise is None:
+        row.update(_NO_NOISE)
+    else:
+        for body, values in (("crate", noise.crate), ("bottle", noise.bottle)):
+            row[f"{body}_noise_pos_axis"] = values.pos_axis
+            row[f"{body}_noise_pos_mm"] = values.pos_mm
+            row[f"{body}_noise_rot_axis"] = values.rot_axis
+            row[f"{body}_noise_rot_deg"] = values.rot_deg
     return row
+
+
+#: the columns of an incomplete trial's row that its outcome would fill
+_NO_OUTCOME: TrialRow = {
+    "success": None,
+    "d": None,
+    "d_recorded": None,
+    "d_suggested": None,
+    "label_d": None,
+    "labels": 0,
+    "label_note": "",
+    "max_hole_force_n": None,
+    "max_crate_force_n": None,
+    "max_contact_force_n": None,
+    "crate_disp_mm": None,
+    "crate_rot_deg": None,
+    "reason": "",
+}
+_NO_NOISE: TrialRow = {
+    f"{body}_noise_{name}": None for body in _NOISE_BODIES for name, _ in _NOISE_FIELDS
+}
 
 
 def open_dataset(paths: Iterable[str | Path] | str | Path) -> Dataset:

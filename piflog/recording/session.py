@@ -1,24 +1,22 @@
-"""The session record: what it holds (:class:`SessionInfo`), its JSON, and its copy in a
-Metadata record at the end of the file.
-
-The same JSON encoding (:func:`encode_json`) serves every JSON channel piflog writes.
+"""The session record: what a recorder is given (:class:`SessionInfo`), the record it writes
+(:class:`~piflog.recording.messages.SessionRecord`), and its copy in a Metadata record at the
+end of the file.
 """
 
 from __future__ import annotations
 
-import json
 import time
 import uuid
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Literal, cast
 
-import numpy as np
 from isal.isal_zlib import crc32
 
 import piflog
 from piflog.errors import InputError
 from piflog.model import CameraIntrinsics, Grid
+from piflog.recording.messages import SessionRecord, plain_json
 from piflog.scene import NoiseModel
 
 #: The name of the Metadata record that keeps a copy of the session record (written at close,
@@ -49,44 +47,25 @@ class SessionInfo:
         if self.source not in ("sim", "real"):
             raise InputError(f"session source {self.source!r}: expected 'sim' or 'real'")
 
-    def to_message(self) -> dict[str, Any]:
-        return {
-            "session_id": self.session_id,
-            "piflog_version": piflog.__version__,
-            "source": self.source,
-            "created_ns": self.created_ns,
-            "seed": self.seed,
-            "grid": None if self.grid is None else self.grid.to_dict(),
-            "reps": self.reps,
-            "noise": None if self.noise is None else self.noise.to_dict(),
-            "scene": None if self.scene is None else _jsonable(dict(self.scene)),
-            "markers": None if self.markers is None else _jsonable(dict(self.markers)),
-            "camera": None if self.camera is None else self.camera.to_dict(),
-            "blind": self.blind,
-            "notes": self.notes,
-            "shard": self.shard,
-            "extra": _jsonable(dict(self.extra)),
-        }
-
-
-def _jsonable(value: Any) -> Any:
-    """Plain JSON types from numpy values, tuples and dataclasses."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if hasattr(value, "__dataclass_fields__"):
-        return _jsonable(asdict(value))
-    return value
-
-
-def encode_json(payload: Mapping[str, Any]) -> bytes:
-    """A JSON channel's message: compact, numpy values and dataclasses as plain JSON."""
-    return json.dumps(_jsonable(dict(payload)), separators=(",", ":"), allow_nan=False).encode()
+    def to_record(self) -> SessionRecord:
+        """The session record as written (this version of piflog writes it)."""
+        return SessionRecord(
+            session_id=self.session_id,
+            piflog_version=piflog.__version__,
+            source=cast(Literal["sim", "real"], self.source),
+            created_ns=self.created_ns,
+            seed=self.seed,
+            grid=self.grid,
+            reps=self.reps,
+            noise=self.noise,
+            scene=None if self.scene is None else plain_json(dict(self.scene)),
+            markers=None if self.markers is None else plain_json(dict(self.markers)),
+            camera=self.camera,
+            blind=self.blind,
+            notes=self.notes,
+            shard=self.shard,
+            extra=plain_json(dict(self.extra)),
+        )
 
 
 def session_copy(payload: bytes) -> dict[str, str]:

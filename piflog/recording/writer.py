@@ -23,17 +23,27 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO
 
 import numpy as np
-import orjson
 
 from piflog.errors import InputError, RecordingError, RecordingExistsError
 from piflog.model import ActionParams, CameraIntrinsics, Perturbation, Pose, TrialOutcome
 from piflog.recording import channels as ch
 from piflog.recording.channels import Channel
 from piflog.recording.filewriter import FileWriter, ImageItem, Item
-from piflog.recording.session import SessionInfo, encode_json
+from piflog.recording.messages import (
+    ContactForceRecord,
+    DetectedMarker,
+    MarkerDetectionsRecord,
+    OutcomeRecord,
+    PathPoint,
+    PhaseRecord,
+    ServoStepRecord,
+    TrialStartRecord,
+    WrenchRecord,
+)
+from piflog.recording.session import SessionInfo
 from piflog.recording.wire import (
     camera_calibration,
     compressed_image_parts,
@@ -129,7 +139,7 @@ class Recorder:
         self._thread.daemon = True
         self._thread.start()
         now = self.session.created_ns
-        self._put((ch.SESSION, now, encode_json(self.session.to_message()), 0))
+        self._put((ch.SESSION, now, self.session.to_record().encode(), 0))
         if self.session.camera is not None:
             self.log_calibration(self.session.camera, time_ns=now)
         self._put(_Marker("trial_end"))  # the session record reaches the disk at once
@@ -253,7 +263,7 @@ class Recorder:
         key: str | None = None,
         blind: bool | None = None,
         perturbation: Perturbation | None = None,
-        path: Sequence[Mapping[str, Any]] | None = None,
+        path: Sequence[PathPoint] | None = None,
         time_ns: int | None = None,
     ) -> TrialLog:
         """Begin the next trial. ``key`` identifies it within the session (default
@@ -274,19 +284,19 @@ class Recorder:
                 start_ns=start,
             )
             self._open_trial = log
-        start_msg = {
-            "trial": log.number,
-            "key": key or f"{params},rep={rep}",
-            "x_mm": float(params.x_mm),
-            "phi_deg": float(params.phi_deg),
-            "rep": int(rep),
-            "seed": seed,
-            "blind": self.session.blind if blind is None else bool(blind),
-            "perturbation": None if perturbation is None else perturbation.to_dict(),
-            "path": None if path is None else list(path),
-            "start_ns": start,
-        }
-        log._log(ch.TRIAL_START, encode_json(start_msg), start)
+        start_record = TrialStartRecord(
+            trial=log.number,
+            key=key or f"{params},rep={rep}",
+            x_mm=float(params.x_mm),
+            phi_deg=float(params.phi_deg),
+            rep=int(rep),
+            seed=seed,
+            blind=self.session.blind if blind is None else bool(blind),
+            perturbation=perturbation,
+            path=None if path is None else tuple(path),
+            start_ns=start,
+        )
+        log._log(ch.TRIAL_START, start_record.encode(), start)
         return log
 
     def _trial_closed(self, log: TrialLog, held: list[Item]) -> None:
@@ -381,9 +391,6 @@ class TrialLog:
             self._held.append((channel, t, payload, self.number))
         return t
 
-    def _json(self, channel: Channel, payload: Mapping[str, Any], time_ns: int | None) -> int:
-        return self._log(channel, encode_json({"trial": self.number, **payload}), time_ns)
-
     def log_image(
         self,
         image: bytes | np.ndarray,
@@ -472,20 +479,18 @@ class TrialLog:
             raise InputError("contact forces: every series must be 1-D and as long as t_ns")
         if not all(np.isfinite(s).all() for s in series):
             raise InputError("contact forces: values must be finite")
-        payload = {
-            "trial": self.number,
-            "t_ns": times,
-            "hole_n": series[0],
-            "crate_n": series[1],
-            "hole_filtered_n": series[2],
-            "crate_filtered_n": series[3],
-            "filter": str(filter),
-        }
-        if len(series) == 6:
-            payload["contact_n"] = series[4]
-            payload["contact_filtered_n"] = series[5]
-        data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
-        return self._log(ch.CONTACT_FORCE, data, int(times[0]) if len(times) else None)
+        record = ContactForceRecord(
+            trial=self.number,
+            t_ns=times,
+            hole_n=series[0],
+            crate_n=series[1],
+            hole_filtered_n=series[2],
+            crate_filtered_n=series[3],
+            filter=str(filter),
+            contact_n=series[4] if len(series) == 6 else None,
+            contact_filtered_n=series[5] if len(series) == 6 else None,
+        )
+        return self._log(ch.CONTACT_FORCE, record.encode(), int(times[0]) if len(times) else None)
 
     def log_wrench(
         self,
@@ -520,56 +525,60 @@ class TrialLog:
         arrays = [force, torque, filtered, *([] if joints is None else [joints])]
         if not all(np.isfinite(a).all() for a in arrays):
             raise InputError("wrench: values must be finite")
-        payload: dict[str, Any] = {
-            "trial": self.number,
-            "t_ns": times,
-            "fx_n": np.round(force[:, 0], 4),
-            "fy_n": np.round(force[:, 1], 4),
-            "fz_n": np.round(force[:, 2], 4),
-            "tx_nm": np.round(torque[:, 0], 4),
-            "ty_nm": np.round(torque[:, 1], 4),
-            "tz_nm": np.round(torque[:, 2], 4),
-            "contact_n": np.round(np.linalg.norm(force, axis=1), 4),
-            "contact_filtered_n": np.round(filtered, 4),
-            "frame_id": str(frame_id),
-            "filter": str(filter),
-        }
-        if joints is not None:
-            payload["joint_positions_rad"] = np.round(joints, 6)
-        data = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
-        return self._log(ch.WRENCH, data, int(times[0]) if n else None)
+        record = WrenchRecord(
+            trial=self.number,
+            t_ns=times,
+            fx_n=np.round(force[:, 0], 4),
+            fy_n=np.round(force[:, 1], 4),
+            fz_n=np.round(force[:, 2], 4),
+            tx_nm=np.round(torque[:, 0], 4),
+            ty_nm=np.round(torque[:, 1], 4),
+            tz_nm=np.round(torque[:, 2], 4),
+            contact_n=np.round(np.linalg.norm(force, axis=1), 4),
+            contact_filtered_n=np.round(filtered, 4),
+            frame_id=str(frame_id),
+            filter=str(filter),
+            joint_positions_rad=None if joints is None else np.round(joints, 6),
+        )
+        return self._log(ch.WRENCH, record.encode(), int(times[0]) if n else None)
 
     def log_phase(self, phase: str, *, index: int, start_ns: int, end_ns: int) -> int:
-        payload = {"phase": phase, "index": index, "start_ns": start_ns, "end_ns": end_ns}
-        return self._json(ch.PHASE, payload, start_ns)
+        record = PhaseRecord(
+            trial=self.number, phase=phase, index=index, start_ns=start_ns, end_ns=end_ns
+        )
+        return self._log(ch.PHASE, record.encode(), start_ns)
 
     def log_detections(
         self,
         *,
         frame: int,
         image_ns: int,
-        detections: Iterable[Mapping[str, Any]],
+        detections: Iterable[DetectedMarker],
         clahe: bool = True,
     ) -> int:
         """Log one frame's ArUco detections (JSON; log their poses with :meth:`log_transforms`
         on ``/markers/poses`` as well). A frame with no detection is logged too."""
-        payload = {
-            "frame": frame,
-            "image_ns": image_ns,
-            "clahe": clahe,
-            "detections": [dict(d) for d in detections],
-        }
-        return self._json(ch.MARKER_DETECTIONS, payload, image_ns)
+        record = MarkerDetectionsRecord(
+            trial=self.number,
+            frame=frame,
+            image_ns=image_ns,
+            clahe=clahe,
+            detections=tuple(detections),
+        )
+        return self._log(ch.MARKER_DETECTIONS, record.encode(), image_ns)
 
-    def log_servo_step(self, step: Mapping[str, Any], *, time_ns: int | None = None) -> int:
-        return self._json(ch.SERVO, step, time_ns)
+    def log_servo_step(self, step: ServoStepRecord, *, time_ns: int | None = None) -> int:
+        """Log one servo iteration; ``step.trial`` must be this trial's number."""
+        if step.trial != self.number:
+            raise InputError(f"servo step of trial {step.trial} logged in trial {self.number}")
+        return self._log(ch.SERVO, step.encode(), time_ns)
 
     def set_outcome(self, outcome: TrialOutcome, *, end_ns: int | None = None) -> int:
         """Write the outcome: the trial is complete. Call it once, last."""
         if self._outcome_written:
             raise RecordingError(f"trial {self.number}: outcome already written")
         end = time.time_ns() if end_ns is None else int(end_ns)
-        payload = {**outcome.to_dict(), "start_ns": self.start_ns, "end_ns": end}
-        t = self._json(ch.OUTCOME, payload, end)
+        record = OutcomeRecord.of(self.number, outcome, start_ns=self.start_ns, end_ns=end)
+        t = self._log(ch.OUTCOME, record.encode(), end)
         self._outcome_written = True
         return t

@@ -89,7 +89,7 @@ def log_frame(
     trial.log_detections(
         frame=frame.index,
         image_ns=frame.time_ns,
-        detections=[d.to_json() for d in detections],
+        detections=[d.to_record() for d in detections],
         clahe=detector.settings.clahe,
     )
     return len(detections)

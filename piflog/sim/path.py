@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from piflog.model import ActionParams
+from piflog.recording.messages import PathPoint
 from piflog.scene import DriveConfig, SceneGeometry
 
 PHASES = ("approach", "first_linear", "circular", "second_linear")
@@ -70,6 +71,12 @@ class Waypoint:
             "quaternion_xyzw": [round(v, 12) for v in self.quaternion_xyzw],
         }
 
+    def to_record(self) -> PathPoint:
+        """The waypoint as a trial start records it (metres, to the nanometre)."""
+        x, y, z = (round(v / 1000, 9) for v in self.position_mm)
+        qx, qy, qz, qw = (round(v, 12) for v in self.quaternion_xyzw)
+        return PathPoint(phase=self.phase, position_m=(x, y, z), quaternion_xyzw=(qx, qy, qz, qw))
+
 
 @dataclass(frozen=True)
 class ActionPath:
@@ -84,6 +91,9 @@ class ActionPath:
 
     def to_dicts(self) -> list[dict[str, object]]:
         return [w.to_dict() for w in self.waypoints]
+
+    def to_records(self) -> tuple[PathPoint, ...]:
+        return tuple(w.to_record() for w in self.waypoints)
 
 
 def _rot_y(x: float, z: float, angle_rad: float) -> tuple[float, float]:

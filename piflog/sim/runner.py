@@ -60,7 +60,7 @@ from piflog.files import check_new_out_dir
 from piflog.model import ActionParams, Grid, Perturbation, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording.channels import Channel
-from piflog.recording.session import encode_json
+from piflog.recording.messages import JsonRecord
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag, WorkerPool, catch_stop_signals
 from piflog.sim.ray_backend import serve_on_ray
@@ -458,7 +458,7 @@ class Batch:
     without trials may still carry a record (a final decision)."""
 
     trials: tuple[Trial, ...]
-    record: dict[str, Any] | None = None
+    record: JsonRecord | None = None
 
 
 class Planner(Protocol):
@@ -659,7 +659,7 @@ class _Engine:
                 "by this run's planner: the recording is from another run"
             )
 
-    def _record(self, record: dict[str, Any], slot: int) -> None:
+    def _record(self, record: JsonRecord, slot: int) -> None:
         """Log a decision, unless a resume finds it on disk; synced before its trials run."""
         self.decisions += 1
         if self.decisions <= self.recorded_decisions or self.channel is None or self.folder is None:
@@ -676,7 +676,7 @@ class _Engine:
             self.rounds = Recorder(self.folder / f"rounds-{number + 1:03d}.mcap", info)
             self.rounds.open()
         time_ns = self.config.base_ns + slot * TRIAL_SLOT_NS
-        self.rounds.log(self.channel, encode_json(record), time_ns=time_ns)
+        self.rounds.log(self.channel, record.encode(), time_ns=time_ns)
         self.rounds.sync()
 
     def next_task(self, worker: int) -> ShardTask | None:

@@ -12,7 +12,6 @@ would be taught once. The loop itself only sees detections.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
 
@@ -20,6 +19,7 @@ from piflog import transforms as tf
 from piflog.model import Pose
 from piflog.recording import TrialLog
 from piflog.recording import channels as ch
+from piflog.recording.messages import DetectedMarker
 from piflog.sim.scene import Scene
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.servo import (
@@ -36,7 +36,7 @@ class SimServoResult:
     steps: list[ServoStep] = field(default_factory=list)
     step_times_ns: list[int] = field(default_factory=list)
     frames: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (time_ns, BGR)
-    detections: list[tuple[int, list[dict[str, Any]], dict[str, Pose]]] = field(
+    detections: list[tuple[int, list[DetectedMarker], dict[str, Pose]]] = field(
         default_factory=list
     )
     converged: bool = False
@@ -102,7 +102,7 @@ def run_sim_servo(
         found = detector.detect(frame)
         poses = {d.name: d.pose for d in found}
         out.frames.append((t, frame))
-        out.detections.append((t, [d.to_json() for d in found], poses))
+        out.detections.append((t, [d.to_record() for d in found], poses))
         m1, m2 = poses.get("marker_m1"), poses.get("marker_m2")
         if m1 is None or m2 is None:
             t += step_ns
@@ -139,4 +139,4 @@ def log_servo(trial: TrialLog, result: SimServoResult, *, clahe: bool = True) ->
             trial.log_transforms(poses, parent="camera", channel=ch.MARKER_POSES, time_ns=t)
         trial.log_detections(frame=index, image_ns=t, detections=dets, clahe=clahe)
     for t, step in zip(result.step_times_ns, result.steps, strict=True):
-        trial.log_servo_step(step.to_message(), time_ns=t)
+        trial.log_servo_step(step.to_record(trial.number), time_ns=t)

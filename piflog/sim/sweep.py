@@ -35,8 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from piflog.errors import InputError
-from piflog.model import Grid
 from piflog.recording import open_dataset
+from piflog.recording.messages import SessionRecord
 from piflog.scene import SceneConfig
 from piflog.sim.pool import StopFlag
 from piflog.sim.runner import (
@@ -118,25 +118,27 @@ class SweepPlanner:
         """Nothing to decide: the sweep's plan is fixed."""
 
 
-def session_config(session: dict[str, Any]) -> SweepConfig:
+def session_config(session: SessionRecord) -> SweepConfig:
     """The config a sweep's session record describes (for ``--resume``)."""
-    extra = session.get("extra") or {}
-    if session.get("source") == "sim" and extra.get("format") not in (None, SWEEP_FORMAT):
+    extra = session.extra
+    if session.source == "sim" and extra.get("format") not in (None, SWEEP_FORMAT):
         raise NotASweepError(
             f"recording is a {extra['format']} session, not a sweep",
             recorded_format=extra["format"],
         )
-    if extra.get("format") != SWEEP_FORMAT or session.get("source") != "sim":
+    if extra.get("format") != SWEEP_FORMAT or session.source != "sim":
         raise NotASweepError("recording is not a piflog sim sweep (no sweep record to resume)")
+    if session.grid is None or session.reps is None or session.seed is None:
+        raise NotASweepError("recording's sweep record lacks its grid, reps or seed")
     return SweepConfig(
-        grid=Grid.from_dict(session["grid"]),
-        reps=int(session["reps"]),
-        seed=int(session["seed"]),
-        scene=SceneConfig.from_dict(session.get("scene"), where="the recorded scene"),
+        grid=session.grid,
+        reps=session.reps,
+        seed=session.seed,
+        scene=SceneConfig.from_dict(session.scene, where="the recorded scene"),
         image_rate_hz=float(extra.get("image_rate_hz", 0.0)),
         servo=bool(extra.get("servo", False)),
-        blind=bool(session.get("blind", False)),
-        session_id=str(session["session_id"]),
+        blind=session.blind,
+        session_id=session.session_id,
         base_ns=int(extra["base_ns"]),
     )
 

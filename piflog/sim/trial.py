@@ -424,7 +424,7 @@ def record_trial(
         seed=spec.seed,
         key=spec.key,
         perturbation=spec.perturbation,
-        path=result.path.to_dicts(),
+        path=result.path.to_records(),
         time_ns=result.start_ns if start_ns is None else start_ns,
     ) as trial:
         if prelude is not None:

@@ -17,6 +17,7 @@ import numpy as np
 
 from piflog.errors import InputError
 from piflog.model import CameraIntrinsics, Pose
+from piflog.recording.messages import DetectedMarker
 from piflog.scene import MarkerConfig
 from piflog.transforms import quat_from_rotation_vector
 from piflog.vision.markers import aruco_dictionary
@@ -55,8 +56,25 @@ class MarkerDetection:
     alt_reprojection_error_px: float | None
     ambiguity_ratio: float | None
 
-    def to_json(self) -> dict[str, Any]:
+    def to_record(self) -> DetectedMarker:
         """The entry of the ``piflog.MarkerDetections`` message."""
+        x, y, z = (float(v) for v in self.pose.position_m)
+        qx, qy, qz, qw = (float(v) for v in self.pose.quaternion_xyzw)
+        alt, ratio = self.alt_reprojection_error_px, self.ambiguity_ratio
+        return DetectedMarker(
+            id=self.id,
+            name=self.name,
+            corners_px=tuple((round(float(x), 3), round(float(y), 3)) for x, y in self.corners_px),
+            size_m=self.size_m,
+            position_m=(x, y, z),
+            quaternion_xyzw=(qx, qy, qz, qw),
+            reprojection_error_px=round(self.reprojection_error_px, 5),
+            alt_reprojection_error_px=None if alt is None else round(alt, 5),
+            ambiguity_ratio=None if ratio is None else round(ratio, 5),
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        """The entry as JSON (what the live view shows)."""
         return {
             "id": self.id,
             "name": self.name,

@@ -17,13 +17,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from piflog import transforms as tf
 from piflog.errors import InputError
 from piflog.model import Pose
+from piflog.recording.messages import ServoStepRecord
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
@@ -58,17 +58,18 @@ class ServoStep:
     gain: float
     converged: bool
 
-    def to_message(self) -> dict[str, Any]:
-        """The ``piflog.ServoStep`` payload (``trial`` is added by the recorder)."""
-        return {
-            "iteration": self.iteration,
-            "distance_m": self.distance_m,
-            "error_position_m": list(self.error_position_m),
-            "error_angle_deg": self.error_angle_deg,
-            "step_position_m": list(self.step_position_m),
-            "gain": self.gain,
-            "converged": self.converged,
-        }
+    def to_record(self, trial: int) -> ServoStepRecord:
+        """The ``piflog.ServoStep`` record of trial ``trial``."""
+        return ServoStepRecord(
+            trial=trial,
+            iteration=self.iteration,
+            distance_m=self.distance_m,
+            error_position_m=self.error_position_m,
+            error_angle_deg=self.error_angle_deg,
+            step_position_m=self.step_position_m,
+            gain=self.gain,
+            converged=self.converged,
+        )
 
 
 def goal_pose(m2: Pose, config: ServoConfig) -> Pose:

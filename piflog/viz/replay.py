@@ -26,6 +26,7 @@ from piflog.analysis.sets import at_set, nearest_sets
 from piflog.errors import InputError, RecordingExistsError
 from piflog.files import replacing
 from piflog.model import ActionParams, OutcomeLabel
+from piflog.recording.messages import SessionRecord
 from piflog.recording.reader import Dataset
 from piflog.viz.blueprints import MAX_SIDE_BY_SIDE, TrialLayout, TrialView, view_blueprint
 from piflog.viz.stream import new_stream
@@ -235,6 +236,12 @@ def _check_replace(out: Path, selection: str, inputs: str) -> None:
         )
 
 
+def _session(ds: Dataset, file: str) -> SessionRecord:
+    session = ds.index(file).session
+    assert session is not None  # read_index raises without one
+    return session
+
+
 def default_layout(count: int) -> TrialLayout:
     return "side" if count <= MAX_SIDE_BY_SIDE else "overlay"
 
@@ -276,7 +283,6 @@ def write_view(
     _check_replace(out, shown, inputs)
     chosen_layout = layout or default_layout(len(selected))
     blueprint = view_blueprint([s.view for s in selected], chosen_layout)
-    sessions = {str(f): ds.index(f).session or {} for f in ds.files}
     rec = new_stream(APPLICATION_ID)
     summaries: list[TrialSummary] = []
     with replacing(out) as tmp:
@@ -292,7 +298,7 @@ def write_view(
                 sel.trial,
                 sel.view.paths,
                 row=sel.row,
-                session=sessions.get(sel.file, {}),
+                session=_session(ds, sel.file),
                 index=index,
                 series_prefix=f"{sel.short}: " if len(selected) > 1 else "",
             )

@@ -45,6 +45,7 @@ import rerun as rr
 from piflog.colors import rgb8
 from piflog.displacement import DETECTIONS, GROUND_TRUTH, MARKER, series_from_poses
 from piflog.model import FORCE_LIMIT_N, CameraIntrinsics, OutcomeLabel
+from piflog.recording.messages import SessionRecord
 from piflog.recording.reader import Dataset
 from piflog.scene import SceneGeometry
 from piflog.viz.trial_data import Poses, TrialData, outside_calibration, read_trial, scene_geometry
@@ -250,7 +251,7 @@ def _log_poses(rec: rr.RecordingStream, entity: str, poses: Poses, start_ns: int
 def _log_scene(
     rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, geo: SceneGeometry
 ) -> None:
-    start_ns = int(data.start["start_ns"])
+    start_ns = data.start.start_ns
     scene = paths.scene
     if not data.world:
         # no ground truth (a real session): the scene is the camera's frame, bodies unknown
@@ -272,14 +273,14 @@ def _log_scene(
 
 
 def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> None:
-    waypoints = data.start.get("path") or []
+    waypoints = data.start.path or ()
     strips: list[list[tuple[float, float, float]]] = []
     colors: list[tuple[int, int, int]] = []
     labels: list[str] = []
     last: tuple[float, float, float] | None = None
     for wp in waypoints:
-        phase = str(wp.get("phase", "path"))
-        x, y, z = (float(v) for v in wp["position_m"])
+        phase = wp.phase
+        x, y, z = (float(v) for v in wp.position_m)
         p3 = (x, y, z)
         # a strip per run of one phase, starting where the previous one ended
         if not labels or labels[-1] != phase:
@@ -319,7 +320,7 @@ def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> N
 def _log_camera(
     rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, camera: CameraIntrinsics | None
 ) -> None:
-    start_ns = int(data.start["start_ns"])
+    start_ns = data.start.start_ns
     intrinsics = camera or data.calibration
     if intrinsics is not None:
         rec.log(
@@ -339,10 +340,10 @@ def _log_camera(
             columns=rr.EncodedImage.columns(blob=data.image_blobs, media_type=data.image_media),
         )
     for det in data.detections:
-        _set_time(rec, int(det["image_ns"]), start_ns)
-        found = det.get("detections") or []
-        outlines = [[*d["corners_px"], d["corners_px"][0]] for d in found]
-        names = [f"{d.get('name') or 'marker'} (id {d['id']})" for d in found]
+        _set_time(rec, det.image_ns, start_ns)
+        found = det.detections
+        outlines = [[*d.corners_px, d.corners_px[0]] for d in found]
+        names = [f"{d.name or 'marker'} (id {d.id})" for d in found]
         rec.log(
             paths.detections,
             rr.LineStrips2D(outlines, colors=[DETECTION_COLOR], labels=names, radii=[1.5]),
@@ -350,7 +351,7 @@ def _log_camera(
         rec.log(  # each marker's corner 0 (ArUco's top-left): shows how the marker is turned
             f"{paths.detections}/corners",
             rr.Points2D(
-                [c for d in found for c in d["corners_px"][:1]],
+                [c for d in found for c in d.corners_px[:1]],
                 colors=[(255, 0, 0)],
                 radii=[3.0],
             ),
@@ -361,22 +362,21 @@ def _log_camera(
 def _log_forces(
     rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, index: int, prefix: str
 ) -> None:
-    start_ns = int(data.start["start_ns"])
+    start_ns = data.start.start_ns
     series: dict[str, list[np.ndarray]] = {name: [] for name in FORCE_COLORS}
     times: list[np.ndarray] = []
     # the total bottle-crate force (the maps' force) is in recordings made since it existed
-    has_total = bool(data.forces) and all("contact_filtered_n" in b for b in data.forces)
+    has_total = bool(data.forces) and all(b.contact_filtered_n is not None for b in data.forces)
     if not has_total:
         del series["contact_filtered"]
     for batch in data.forces:
-        times.append(np.asarray(batch["t_ns"], dtype=np.int64))
-        series["hole_raw"].append(np.asarray(batch["hole_n"], dtype=np.float64))
-        series["hole_filtered"].append(np.asarray(batch["hole_filtered_n"], dtype=np.float64))
-        series["crate_raw"].append(np.asarray(batch["crate_n"], dtype=np.float64))
-        series["crate_filtered"].append(np.asarray(batch["crate_filtered_n"], dtype=np.float64))
-        if has_total:
-            total = np.asarray(batch["contact_filtered_n"], dtype=np.float64)
-            series["contact_filtered"].append(total)
+        times.append(batch.t_ns)
+        series["hole_raw"].append(batch.hole_n)
+        series["hole_filtered"].append(batch.hole_filtered_n)
+        series["crate_raw"].append(batch.crate_n)
+        series["crate_filtered"].append(batch.crate_filtered_n)
+        if batch.contact_filtered_n is not None and has_total:
+            series["contact_filtered"].append(batch.contact_filtered_n)
     names = {
         "hole_raw": "hole (raw)",
         "hole_filtered": "hole (filtered)",
@@ -429,10 +429,10 @@ def _log_wrench(
     Returns whether there was any."""
     if not data.wrench:
         return False
-    start_ns = int(data.start["start_ns"])
-    t = np.concatenate([np.asarray(b["t_ns"], dtype=np.int64) for b in data.wrench])
+    start_ns = data.start.start_ns
+    t = np.concatenate([b.t_ns for b in data.wrench])
     order = np.argsort(t, kind="stable")
-    frame = data.wrench[0].get("frame_id", "")
+    frame = data.wrench[0].frame_id
     columns = {
         "measured_raw": ("contact_n", "measured |F| (raw)"),
         "measured_filtered": ("contact_filtered_n", "measured |F| (filtered)"),
@@ -441,7 +441,7 @@ def _log_wrench(
         "fz": ("fz_n", f"Fz ({frame})"),
     }
     for name, (key, label) in columns.items():
-        values = np.concatenate([np.asarray(b[key], dtype=np.float64) for b in data.wrench])
+        values = np.concatenate([getattr(b, key) for b in data.wrench])
         color = WRENCH_COLORS[name]
         if name == "measured_filtered" and index > 0:
             tints = _TRIAL_TINTS["contact_filtered"]
@@ -467,9 +467,9 @@ def _log_wrench(
 def _log_phases(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> None:
     if not data.phases:
         return
-    start_ns = int(data.start["start_ns"])
-    phases = sorted(data.phases, key=lambda p: (int(p["start_ns"]), int(p["index"])))
-    names = list(dict.fromkeys(str(p["phase"]) for p in phases))
+    start_ns = data.start.start_ns
+    phases = sorted(data.phases, key=lambda p: (p.start_ns, p.index))
+    names = list(dict.fromkeys(p.phase for p in phases))
     rec.log(
         paths.phase,
         rr.StateConfiguration(
@@ -481,12 +481,12 @@ def _log_phases(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> 
     states: list[str] = []
     for p in phases:
         # a gap between phases shows as no state: reset at an end not met by the next start
-        if t_ns and states[-1] == "" and t_ns[-1] == int(p["start_ns"]):
+        if t_ns and states[-1] == "" and t_ns[-1] == p.start_ns:
             t_ns.pop()
             states.pop()
-        t_ns.append(int(p["start_ns"]))
-        states.append(str(p["phase"]))
-        t_ns.append(int(p["end_ns"]))
+        t_ns.append(p.start_ns)
+        states.append(p.phase)
+        t_ns.append(p.end_ns)
         states.append("")
     rec.send_columns(
         paths.phase,
@@ -501,7 +501,7 @@ def _log_displacement(
     """Marker M3's displacement as the analysis defines it
     (:func:`piflog.analysis.displacement.series_from_poses`): detected, and ground truth where
     the simulator logged the marker's true pose."""
-    start_ns = int(data.start["start_ns"])
+    start_ns = data.start.start_ns
     sources = (
         (data.markers.get(MARKER), DETECTIONS, "M3", ((255, 99, 71), (65, 105, 225))),
         (data.world.get(MARKER), GROUND_TRUTH, "M3 ground truth", ((150, 150, 150), (80, 80, 80))),
@@ -546,8 +546,7 @@ def outcome_markdown(
     data: TrialData, row: Mapping[str, Any], labels: pl.DataFrame, file_name: str
 ) -> str:
     """The trial's card: parameters, outcome, forces, displacement, perturbation, labels."""
-    s = data.start
-    o = data.outcome or {}
+    s, o = data.start, data.outcome
     d = row.get("d")
     verdict = (
         "incomplete (no outcome)"
@@ -560,39 +559,38 @@ def outcome_markdown(
         )
     )
     lines = [
-        f"## Trial {s['trial']} of `{file_name}`",
+        f"## Trial {s.trial} of `{file_name}`",
         "",
-        f"**x = {s['x_mm']:g} mm, φ = {s['phi_deg']:g}°, rep {s['rep']}** — {verdict}",
+        f"**x = {s.x_mm:g} mm, φ = {s.phi_deg:g}°, rep {s.rep}** — {verdict}",
         "",
         "| | |",
         "|---|---|",
-        f"| key | `{s['key']}` |",
-        f"| seed | {_fmt(s.get('seed'))} |",
-        f"| blind | {s.get('blind', False)} |",
-        f"| recorded d | {_fmt(o.get('d'))} |",
+        f"| key | `{s.key}` |",
+        f"| seed | {_fmt(s.seed)} |",
+        f"| blind | {s.blind} |",
+        f"| recorded d | {_fmt(None if o is None else o.d)} |",
         *(
-            [f"| suggested d (from the peak force) | {o['d_suggested']} |"]
-            if o.get("d_suggested") is not None
+            [f"| suggested d (from the peak force) | {o.d_suggested} |"]
+            if o is not None and o.d_suggested is not None
             else []
         ),
-        f"| max contact force | {_fmt(o.get('max_contact_force_n'), ' N')} "
+        f"| max contact force | {_fmt(None if o is None else o.max_contact_force_n, ' N')} "
         f"(limit {FORCE_LIMIT_N:g} N) |",
-        f"| max hole force | {_fmt(o.get('max_hole_force_n'), ' N')} |",
-        f"| max crate force | {_fmt(o.get('max_crate_force_n'), ' N')} |",
-        f"| crate displacement | {_fmt(o.get('crate_disp_mm'), ' mm', 2)} |",
-        f"| crate rotation | {_fmt(o.get('crate_rot_deg'), '°', 2)} |",
-        f"| reason | {o.get('reason') or '–'} |",
-        f"| duration | {_fmt((data.end_ns() - int(s['start_ns'])) / 1e9, ' s', 2)} |",
+        f"| max hole force | {_fmt(None if o is None else o.max_hole_force_n, ' N')} |",
+        f"| max crate force | {_fmt(None if o is None else o.max_crate_force_n, ' N')} |",
+        f"| crate displacement | {_fmt(None if o is None else o.crate_disp_mm, ' mm', 2)} |",
+        f"| crate rotation | {_fmt(None if o is None else o.crate_rot_deg, '°', 2)} |",
+        f"| reason | {(None if o is None else o.reason) or '–'} |",
+        f"| duration | {_fmt((data.end_ns() - s.start_ns) / 1e9, ' s', 2)} |",
         f"| frames | {len(data.image_blobs)} |",
     ]
-    noise = s.get("perturbation")
+    noise = s.perturbation
     if noise:
         lines += ["", "**Perturbation**", ""]
-        for body in ("crate", "bottle"):
-            b = noise.get(body) or {}
+        for body, b in (("crate", noise.crate), ("bottle", noise.bottle)):
             lines.append(
-                f"- {body}: {b.get('pos_mm', 0):+.2f} mm along {b.get('pos_axis', '?')}, "
-                f"{b.get('rot_deg', 0):+.2f}° about {b.get('rot_axis', '?')}"
+                f"- {body}: {b.pos_mm:+.2f} mm along {b.pos_axis}, "
+                f"{b.rot_deg:+.2f}° about {b.rot_axis}"
             )
     lines += ["", "**Label history**", ""]
     if labels.is_empty():
@@ -632,7 +630,7 @@ def log_trial(
     paths: TrialPaths,
     *,
     row: Mapping[str, Any],
-    session: Mapping[str, Any],
+    session: SessionRecord,
     index: int = 0,
     series_prefix: str = "",
 ) -> TrialSummary:
@@ -641,8 +639,8 @@ def log_trial(
     ``index`` (the trial's place among those shown) tints its filtered force curves so that
     overlaid trials differ; ``series_prefix`` goes before each curve's legend name."""
     data = read_trial(ds, file, trial)
-    geo, from_record = scene_geometry(session.get("scene"))
-    camera = CameraIntrinsics.from_dict(session["camera"]) if session.get("camera") else None
+    geo, from_record = scene_geometry(session.scene)
+    camera = session.camera
     if camera is None and data.calibration is None:
         data.calibration = outside_calibration(ds, file)
     _log_scene(rec, paths, data, geo)
@@ -661,7 +659,7 @@ def log_trial(
     return TrialSummary(
         messages=data.messages,
         frames=len(data.image_blobs),
-        force_samples=sum(len(b["t_ns"]) for b in data.forces),
-        wrench_samples=sum(len(b["t_ns"]) for b in data.wrench),
+        force_samples=sum(len(b.t_ns) for b in data.forces),
+        wrench_samples=sum(len(b.t_ns) for b in data.wrench),
         shapes_from_record=from_record,
     )

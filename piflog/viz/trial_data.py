@@ -12,6 +12,14 @@ from typing import Any
 
 from piflog.model import CameraIntrinsics
 from piflog.recording import channels as ch
+from piflog.recording.messages import (
+    ContactForceRecord,
+    MarkerDetectionsRecord,
+    OutcomeRecord,
+    PhaseRecord,
+    TrialStartRecord,
+    WrenchRecord,
+)
 from piflog.recording.reader import Dataset
 from piflog.scene import SceneGeometry
 
@@ -53,26 +61,26 @@ class Poses:
 class TrialData:
     """One trial's messages, gathered by channel (the read is one pass in log-time order)."""
 
-    start: dict[str, Any]
-    outcome: dict[str, Any] | None
+    start: TrialStartRecord
+    outcome: OutcomeRecord | None
     image_t_ns: list[int] = field(default_factory=list)
     image_blobs: list[bytes] = field(default_factory=list)
     image_media: list[str] = field(default_factory=list)
-    detections: list[dict[str, Any]] = field(default_factory=list)
+    detections: list[MarkerDetectionsRecord] = field(default_factory=list)
     world: dict[str, Poses] = field(default_factory=dict)
     markers: dict[str, Poses] = field(default_factory=dict)
-    forces: list[dict[str, Any]] = field(default_factory=list)
-    wrench: list[dict[str, Any]] = field(default_factory=list)
-    phases: list[dict[str, Any]] = field(default_factory=list)
+    forces: list[ContactForceRecord] = field(default_factory=list)
+    wrench: list[WrenchRecord] = field(default_factory=list)
+    phases: list[PhaseRecord] = field(default_factory=list)
     calibration: CameraIntrinsics | None = None
     messages: int = 0
 
     def end_ns(self) -> int:
         """The trial's end: its outcome's, else the last image or phase end logged."""
         if self.outcome is not None:
-            return int(self.outcome["end_ns"])
-        candidates = [int(self.start["start_ns"]) + 1, *self.image_t_ns]
-        candidates += [int(p["end_ns"]) for p in self.phases]
+            return self.outcome.end_ns
+        candidates = [self.start.start_ns + 1, *self.image_t_ns]
+        candidates += [p.end_ns for p in self.phases]
         return max(candidates)
 
 
@@ -114,24 +122,27 @@ def read_trial(ds: Dataset, file: str, trial: int) -> TrialData:
     data = TrialData(start=start, outcome=outcome)
     for msg in ds.messages(file, trial, REPLAY_TOPICS):
         data.messages += 1
-        if msg.topic == ch.CAMERA_IMAGE.topic:
-            data.image_t_ns.append(msg.log_time_ns)
-            data.image_blobs.append(bytes(msg.data.data))
-            data.image_media.append(_MEDIA_TYPES.get(msg.data.format.lower(), "image/jpeg"))
-        elif msg.topic == ch.WORLD_TF.topic:
-            _add_transforms(data.world, msg.data, msg.log_time_ns)
-        elif msg.topic == ch.MARKER_POSES.topic:
-            _add_transforms(data.markers, msg.data, msg.log_time_ns)
-        elif msg.topic == ch.CONTACT_FORCE.topic:
-            data.forces.append(msg.data)
-        elif msg.topic == ch.WRENCH.topic:
-            data.wrench.append(msg.data)
-        elif msg.topic == ch.MARKER_DETECTIONS.topic:
-            data.detections.append(msg.data)
-        elif msg.topic == ch.PHASE.topic:
-            data.phases.append(msg.data)
-        elif msg.topic == ch.CAMERA_CALIBRATION.topic:
-            data.calibration = _intrinsics(msg.data)
+        record = msg.data
+        if isinstance(record, ContactForceRecord):
+            data.forces.append(record)
+        elif isinstance(record, WrenchRecord):
+            data.wrench.append(record)
+        elif isinstance(record, MarkerDetectionsRecord):
+            data.detections.append(record)
+        elif isinstance(record, PhaseRecord):
+            data.phases.append(record)
+        else:
+            foxglove: Any = record  # a Foxglove protobuf message (untyped)
+            if msg.topic == ch.CAMERA_IMAGE.topic:
+                data.image_t_ns.append(msg.log_time_ns)
+                data.image_blobs.append(bytes(foxglove.data))
+                data.image_media.append(_MEDIA_TYPES.get(foxglove.format.lower(), "image/jpeg"))
+            elif msg.topic == ch.WORLD_TF.topic:
+                _add_transforms(data.world, foxglove, msg.log_time_ns)
+            elif msg.topic == ch.MARKER_POSES.topic:
+                _add_transforms(data.markers, foxglove, msg.log_time_ns)
+            elif msg.topic == ch.CAMERA_CALIBRATION.topic:
+                data.calibration = _intrinsics(foxglove)
     return data
 
 
