@@ -18,6 +18,7 @@ from piflog.model import (
 )
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
+from piflog.recording.messages import DetectedMarker, PathPoint, ServoStepRecord
 from piflog.scene import NoiseModel
 
 CAMERA = CameraIntrinsics(
@@ -103,17 +104,18 @@ def log_trial(
         frame=k,
         image_ns=t0 + 4000,
         detections=[
-            {"id": 1, "name": "m1", "corners_px": [[1, 2], [3, 2], [3, 4], [1, 4]]},
+            DetectedMarker(id=1, name="m1", corners_px=((1, 2), (3, 2), (3, 4), (1, 4))),
         ],
     )
     t.log_servo_step(
-        {
-            "iteration": 1,
-            "distance_m": 0.1,
-            "error_position_m": [0.001, 0.0, 0.002],
-            "error_angle_deg": 0.2,
-            "converged": False,
-        },
+        ServoStepRecord(
+            trial=t.number,
+            iteration=1,
+            distance_m=0.1,
+            error_position_m=(0.001, 0.0, 0.002),
+            error_angle_deg=0.2,
+            converged=False,
+        ),
         time_ns=t0 + 5000,
     )
     for k, phase in enumerate(("approach", "tilt", "insert")):
@@ -153,11 +155,9 @@ def write_recording(
                 seed=trial_seed(seed, cell, 1),
                 perturbation=NoiseModel().sample(np.random.default_rng(trial_seed(seed, cell, 1))),
                 path=[
-                    {
-                        "phase": "approach",
-                        "position_m": [0, 0, 0.1],
-                        "quaternion_xyzw": [0, 0, 0, 1],
-                    }
+                    PathPoint(
+                        phase="approach", position_m=(0, 0, 0.1), quaternion_xyzw=(0, 0, 0, 1)
+                    )
                 ],
                 time_ns=(first + i + 1) * SECOND,
             ) as t:

@@ -17,6 +17,7 @@ import numpy as np
 from piflog.model import ActionParams, CameraIntrinsics, Grid, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo
 from piflog.recording import channels as ch
+from piflog.recording.messages import DetectedMarker
 from piflog.scene import SceneGeometry
 
 BASE_NS = 1_800_000_000_000_000_000
@@ -151,12 +152,9 @@ def _write_trial(
         for f in range(frames):
             t = t0 + f * TRIAL_DURATION_NS // max(frames, 1)
             trial.log_image(jpeg, time_ns=t)
-            corners = [[107.0, 80.0], [160.0, 80.0], [160.0, 120.0], [107.0, 120.0]]
-            trial.log_detections(
-                frame=f,
-                image_ns=t,
-                detections=[{"id": 3, "name": "marker_m3", "corners_px": corners, "size_m": 0.05}],
-            )
+            corners = ((107.0, 80.0), (160.0, 80.0), (160.0, 120.0), (107.0, 120.0))
+            marker = DetectedMarker(id=3, name="marker_m3", corners_px=corners, size_m=0.05)
+            trial.log_detections(frame=f, image_ns=t, detections=[marker])
             shift = (0.004 if fail else 0.0002) * f / max(frames, 1)
             trial.log_transforms(
                 {"marker_m3": Pose((0.02, 0.05, 0.8 + shift), (0.0, 0.0, 0.01 * f, 1.0))},

@@ -497,12 +497,6 @@ def _piflog_channels(summary: Summary) -> Summary:
     return out
 
 
-def read_summary(path: Path, stream: IO[bytes]) -> Summary | None:
-    """The intact summary of a finished file, or None (none, or damaged)."""
-    size = stream.seek(0, os.SEEK_END)
-    return _read_summary(stream, size).summary
-
-
 _local = threading.local()
 
 

@@ -27,7 +27,7 @@ from mcap.writer import CompressionType
 from piflog.model import Grid, OutcomeLabel, TrialOutcome, trial_seed
 from piflog.recording import Recorder, SessionInfo, filewriter, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import chunk_topics, read_chunk, read_summary
+from piflog.recording.mcapio import chunk_topics, open_reader, read_chunk
 from piflog.scene import NoiseModel
 
 SECOND = 1_000_000_000
@@ -196,8 +196,9 @@ def bench_table(folder: Path, frames: list[bytes]) -> dict[str, float]:
 def bench_compression(folder: Path) -> list[tuple[str, str, float, float, float]]:
     """zstd / lz4 on the uncompressed content of real chunks of the sweep with images."""
     path = folder / "sweep-images.mcap"
+    with open_reader(path) as rec:
+        summary = rec.summary
     with open(path, "rb") as f:
-        summary = read_summary(path, f)
         assert summary is not None
         samples: dict[str, list[bytes]] = {"image": [], "bulk": [], "table": []}
         for ci in summary.chunk_indexes[1:200]:

@@ -33,7 +33,7 @@ from statistics import median
 from typing import Any
 
 from piflog.model import Grid
-from piflog.recording.mcapio import read_summary
+from piflog.recording.mcapio import open_reader
 from piflog.sim.sweep import SweepConfig, SweepWorker, batch_size, plan_trials, run_sweep
 from piflog.sim.trial import TrialSpec
 
@@ -100,8 +100,8 @@ def compression(folder: Path) -> str:
     """The zstd chunks' compression in a recorded sweep (bulk: > 4 KB, table: smaller)."""
     sizes = {"bulk": [0, 0], "table": [0, 0]}
     for shard in sorted(folder.glob("shard-*.mcap")):
-        with open(shard, "rb") as f:
-            summary = read_summary(shard, f)
+        with open_reader(shard) as rec:
+            summary = rec.summary
         assert summary is not None, shard
         for ci in summary.chunk_indexes:
             if ci.compression == "zstd":

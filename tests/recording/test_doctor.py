@@ -21,7 +21,7 @@ from piflog.recording import Label, Recorder, add_labels, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.doctor import Finding, check_recording, recover_recording
 from piflog.recording.labels import sidecar_path
-from piflog.recording.mcapio import chunk_topics, read_summary
+from piflog.recording.mcapio import chunk_topics, open_reader
 from piflog.recording.session import SESSION_METADATA
 
 
@@ -36,8 +36,8 @@ def same_table(a: Path, b: Path, **kw: bool) -> bool:
 
 
 def summary_of(path: Path):
-    with open(path, "rb") as f:
-        summary = read_summary(path, f)
+    with open_reader(path) as rec:
+        summary = rec.summary
     assert summary is not None
     return summary
 

@@ -22,6 +22,8 @@ from piflog.recording import (
     sidecar_path,
 )
 from piflog.recording.labels import read_sidecar
+from piflog.recording.mcapio import open_reader
+from piflog.recording.messages import LabelRecord
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -97,10 +99,13 @@ def test_sidecar_labels_validate_against_the_label_schema(recording):
     label_trials(recording, [Label(1, OutcomeLabel(3), "ok"), Label(3, OutcomeLabel(0))])
     schema = json.loads((ROOT / "schemas" / "Label.json").read_text())
     labels = read_sidecar(sidecar_path(recording)).labels
-    assert len(labels) == 2
-    for label in labels:
+    assert len(labels) == 2 and {label.recording for label in labels} == {"s.mcap"}
+    with open_reader(sidecar_path(recording)) as rec:
+        written = [json.loads(raw.data) for raw in rec.messages()]
+    assert len(written) == 2
+    for label in written:  # as written, and as read
         jsonschema.validate(label, schema)
-        assert label["recording"] == "s.mcap"
+    assert [LabelRecord.from_json(w) for w in written] == labels
 
 
 def test_unknown_trial_writes_nothing(recording):

@@ -30,8 +30,9 @@ from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams, Grid, OutcomeLabel, TrialOutcome, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import chunk_topics, open_reader, read_summary
-from piflog.recording.reader import TRIAL_SCHEMA, iter_file
+from piflog.recording.mcapio import chunk_topics, open_reader
+from piflog.recording.messages import ServoStepRecord
+from piflog.recording.reader import TRIAL_SCHEMA
 from piflog.scene import NoiseModel
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -70,8 +71,8 @@ def test_every_channel_round_trips(tmp_path):
     assert table["crate_disp_mm"].to_list() == [0.4] * 3
 
     (sess,) = ds.sessions()
-    assert sess["grid"] == Grid.coarse().to_dict() and sess["camera"]["k"] == list(CAMERA.k)
-    assert sess["noise"]["crate_pos_sigma_mm"] == 3.5 and sess["notes"] == "test session"
+    assert sess.grid == Grid.coarse() and sess.camera == CAMERA
+    assert sess.noise == NoiseModel() and sess.notes == "test session"
 
     messages = list(ds.messages(path, 2))
     assert {m.topic for m in messages} == TRIAL_TOPICS
@@ -95,9 +96,9 @@ def test_every_channel_round_trips(tmp_path):
 
     forces = by_topic[ch.CONTACT_FORCE.topic][0]
     expected_force = np.abs(np.sin(np.arange(50) / 7.0 + 2)) * 30
-    np.testing.assert_allclose(forces["hole_n"], expected_force, atol=1e-4)
-    assert forces["t_ns"][1] - forces["t_ns"][0] == 4_166_666
-    assert forces["filter"] == "moving_average_20"
+    np.testing.assert_allclose(forces.hole_n, expected_force, atol=1e-4)
+    assert forces.t_ns[1] - forces.t_ns[0] == 4_166_666
+    assert forces.filter == "moving_average_20"
 
     tfs = by_topic[ch.WORLD_TF.topic]
     assert len(tfs) == 3
@@ -109,14 +110,14 @@ def test_every_channel_round_trips(tmp_path):
     (markers,) = by_topic[ch.MARKER_POSES.topic]
     assert {t.child_frame_id for t in markers.transforms} == {"marker_m1", "marker_m3"}
     assert {t.parent_frame_id for t in markers.transforms} == {"camera"}
-    assert by_topic[ch.MARKER_DETECTIONS.topic][0]["detections"][0]["name"] == "m1"
-    assert by_topic[ch.SERVO.topic][0]["error_position_m"] == [0.001, 0.0, 0.002]
-    assert [p["phase"] for p in by_topic[ch.PHASE.topic]] == ["approach", "tilt", "insert"]
-    outcome = TrialOutcome.from_dict(by_topic[ch.OUTCOME.topic][0])
-    assert outcome.d is OutcomeLabel.SUCCESS_BIG_FORCE and outcome.success
+    assert by_topic[ch.MARKER_DETECTIONS.topic][0].detections[0].name == "m1"
+    assert by_topic[ch.SERVO.topic][0].error_position_m == (0.001, 0.0, 0.002)
+    assert [p.phase for p in by_topic[ch.PHASE.topic]] == ["approach", "tilt", "insert"]
+    outcome = by_topic[ch.OUTCOME.topic][0]
+    assert outcome.d == OutcomeLabel.SUCCESS_BIG_FORCE and outcome.success
     assert outcome.max_hole_force_n == pytest.approx(expected_force.max())
     start = by_topic[ch.TRIAL_START.topic][0]
-    assert start["key"] == f"{cells[1]},rep=1" and start["path"][0]["phase"] == "approach"
+    assert start.key == f"{cells[1]},rep=1" and start.path[0].phase == "approach"
 
     outside = list(ds.messages(path, 0))  # messages outside any trial
     assert [m.topic for m in outside] == [ch.SESSION.topic, ch.CAMERA_CALIBRATION.topic]
@@ -135,7 +136,9 @@ def test_every_json_message_validates_against_its_schema_file(tmp_path):
     write_recording(path, trials=2, images=1)
     seen: set[str] = set()
     validators: dict[str, jsonschema.protocols.Validator] = {}
-    for raw in iter_file(path):
+    with open_reader(path) as rec:
+        raws = list(rec.messages())
+    for raw in raws:
         if raw.message_encoding != "json":
             assert raw.message_encoding == "protobuf" and raw.schema_name.startswith("foxglove.")
             continue
@@ -156,8 +159,8 @@ def test_every_json_message_validates_against_its_schema_file(tmp_path):
 def test_schemas_registered_in_the_file_are_the_schema_files(tmp_path):
     path = tmp_path / "s.mcap"
     write_recording(path, trials=1, images=1)
-    with open(path, "rb") as f:
-        summary = read_summary(path, f)
+    with open_reader(path) as rec:
+        summary = rec.summary
     assert summary is not None
     names = set()
     for schema in summary.schemas.values():
@@ -180,8 +183,8 @@ def test_schemas_registered_in_the_file_are_the_schema_files(tmp_path):
 def test_trial_table_reads_only_the_table_chunks(tmp_path):
     path = tmp_path / "s.mcap"
     write_recording(path, trials=6, images=8)
-    with open(path, "rb") as f:
-        summary = read_summary(path, f)
+    with open_reader(path) as rec:
+        summary = rec.summary
     assert summary is not None
     table_chunks = [
         ci for ci in summary.chunk_indexes if chunk_topics(summary, ci) & set(ch.TABLE_TOPICS)
@@ -301,7 +304,7 @@ def test_a_camera_thread_and_the_main_thread_log_at_once(tmp_path):
         thread.start()
         for k in range(200):
             t.log_servo_step(
-                {"iteration": k, "distance_m": 0.1, "converged": False},
+                ServoStepRecord(trial=t.number, iteration=k, distance_m=0.1, converged=False),
                 time_ns=SECOND + 10 + k,
             )
         thread.join()
@@ -405,9 +408,9 @@ def test_fast_summary_and_chunk_parsing_match_the_mcap_package(tmp_path):
 
     path = tmp_path / "s.mcap"
     write_recording(path, trials=3, images=2)
+    with open_reader(path) as rec:
+        ours = rec.summary
     with open(path, "rb") as f:
-        ours = read_summary(path, f)
-        f.seek(0)
         theirs = SeekingReader(f).get_summary()
         assert ours is not None and theirs is not None
         assert ours.chunk_indexes == theirs.chunk_indexes and len(ours.chunk_indexes) >= 8

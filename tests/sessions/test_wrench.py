@@ -23,7 +23,7 @@ from piflog.forces import moving_average
 from piflog.model import ActionParams, OutcomeLabel
 from piflog.recording import SessionInfo, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.reader import iter_file
+from piflog.recording.mcapio import open_reader
 from piflog.scene import MarkerConfig
 from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real
@@ -229,7 +229,9 @@ def test_record_real_with_a_csv_wrench_aligned_to_the_frames(inputs, tmp_path, r
     assert abs(int(t[np.argmax(raw)]) - frame75) <= 1e9 / RATE
     # every JSON message is valid against its schema
     validators: dict[str, Any] = {}
-    for raw_msg in iter_file(out):
+    with open_reader(out) as rec:
+        raws = list(rec.messages())
+    for raw_msg in raws:
         if raw_msg.message_encoding == "json":
             name = raw_msg.schema_name.removeprefix("piflog.")
             schema = json.loads((ROOT / "schemas" / f"{name}.json").read_text())
