@@ -272,8 +272,9 @@ def _camera(value: Any, what: str) -> CameraIntrinsics:
     return CameraIntrinsics(
         width=_int(data, "width", what),
         height=_int(data, "height", what),
-        k=tuple(float(v) for v in _numbers(data["k"], "camera.k", what)),
-        d=tuple(float(v) for v in _numbers(data.get("d", []), "camera.d", what)),
+        # the numbers as written (an int stays one), so that the record encodes as it was
+        k=_numbers(data["k"], "camera.k", what),
+        d=_numbers(data.get("d", []), "camera.d", what),
         distortion_model=_str(data, "distortion_model", what, "plumb_bob"),
         frame_id=_str(data, "frame_id", what, "camera"),
     )
