@@ -58,9 +58,7 @@ def view_one(path: Path, trial: int, out: Path) -> dict[str, float]:
     t2 = time.perf_counter()
     start, outcome = ds.trial_index(path, trial)
     assert outcome is not None
-    fetched, fetched_bytes, total = chunks_read(
-        path, int(start["start_ns"]), int(outcome["end_ns"]) + 1
-    )
+    fetched, fetched_bytes, total = chunks_read(path, start.start_ns, outcome.end_ns + 1)
     return {
         "open_s": t1 - t0,
         "convert_s": t2 - t1,

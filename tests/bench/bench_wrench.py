@@ -164,8 +164,8 @@ def main() -> None:
         msgs = list(ds.messages(path, trial, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
         images = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic]
         batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
-        t = np.concatenate([b["t_ns"] for b in batches])
-        raw = np.concatenate([b["contact_n"] for b in batches])
+        t = np.concatenate([b.t_ns for b in batches])
+        raw = np.concatenate([b.contact_n for b in batches])
         lo, hi = (trial - 1) * PER_TRIAL / FPS, ((trial - 1) * PER_TRIAL + PER_TRIAL - 1) / FPS
         expected += int(((rows[:, 0] >= lo - 1e-9) & (rows[:, 0] <= hi + 1e-9)).sum())
         recorded += len(t)

@@ -45,7 +45,7 @@ def table(out: Path) -> pl.DataFrame:
     """The trial table, start times as clock slots (a run's clock starts when it does)."""
     ds = open_dataset(out)
     (session,) = ds.sessions()
-    slot = (pl.col("start_ns") - session["extra"]["base_ns"]) // 10_000_000_000
+    slot = (pl.col("start_ns") - session.extra["base_ns"]) // 10_000_000_000
     return ds.trials().select(COLUMNS).with_columns(slot.alias("start_ns")).sort("key")
 
 
@@ -68,8 +68,8 @@ def test_learn_records_every_trial_round_and_its_result(reference: Path) -> None
     assert 0 <= best["lower_bound"] <= best["success_rate"] <= best["upper_bound"] <= 1
     ds = open_dataset(reference)
     (session,) = ds.sessions()
-    assert session["extra"]["format"] == "piflog.learn/1"
-    assert session["extra"]["learn"]["config"]["budget"] == 40
+    assert session.extra["format"] == "piflog.learn/1"
+    assert session.extra["learn"]["config"]["budget"] == 40
     trials = ds.trials()
     assert trials.height == 40 and trials["key"].n_unique() == 40
     # the pick's counts in learn.json, exploring and fresh, are its raw counts in the table

@@ -53,7 +53,7 @@ def test_record_real_takes_a_markers_file_or_a_scene_file(
     out = tmp_path / "real.mcap"
     assert record(lab, given, out) == 0
     (session,) = open_dataset(out).sessions()
-    assert MarkerConfig.from_dict(session["markers"]) == SceneConfig().markers
+    assert MarkerConfig.from_dict(session.markers) == SceneConfig().markers
     assert open_dataset(out).trials().height == 2
 
 

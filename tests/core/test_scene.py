@@ -286,8 +286,8 @@ def test_record_sim_runs_and_records_the_scene_file_and_resume_keeps_it(tmp_path
     r = piflog("record", "sim", "--scene", str(wide), *common, "-o", str(out))
     assert r.returncode == 0, r.stderr
     (session,) = open_dataset(out).sessions()
-    assert SceneConfig.from_dict(session["scene"]) == SceneConfig.load(wide)  # write-read-record
-    assert session["noise"]["crate_pivot"] == "crate"
+    assert SceneConfig.from_dict(session.scene) == SceneConfig.load(wide)  # write-read-record
+    assert session.noise is not None and session.noise.crate_pivot == "crate"
 
     other = tmp_path / "other.yaml"
     SceneConfig().write(other)
@@ -329,7 +329,7 @@ def test_info_shows_each_sessions_scene(tmp_path: Path) -> None:
     r = piflog("info", str(out), "--json")
     assert r.returncode == 0, r.stderr
     (session,) = json.loads(r.stdout)["sessions"]
-    assert session["scene"]["noise"]["crate_pivot"] == "crate"
-    assert SceneConfig.from_dict(session["scene"]) == SceneConfig.load(scene)
+    assert session.scene is not None and session.scene["noise"]["crate_pivot"] == "crate"
+    assert SceneConfig.from_dict(session.scene) == SceneConfig.load(scene)
     r = piflog("info", str(out))
     assert "noise crate 3.5 mm / 3° about the crate" in r.stdout, r.stdout

@@ -104,8 +104,8 @@ def test_scripted_session_with_labels_and_segments(inputs, tmp_path, run_cli):
     children = {tf.child_frame_id for m in poses for tf in m.data.transforms}
     assert children == {"marker_m1", "marker_m2", "marker_m3"}
     assert {tf.parent_frame_id for m in poses for tf in m.data.transforms} == {"camera"}
-    assert [m.data["frame"] for m in dets] == list(range(40, 60))
-    assert all(len(m.data["detections"]) == 3 for m in dets)
+    assert [m.data.frame for m in dets] == list(range(40, 60))
+    assert all(len(m.data.detections) == 3 for m in dets)
     # the video's own JPEG bytes are logged, not re-encoded
     image = next(ds.messages(out, 1, ["/camera/image"])).data
     cap = cv2.VideoCapture(str(inputs / "video.avi"))
@@ -113,8 +113,8 @@ def test_scripted_session_with_labels_and_segments(inputs, tmp_path, run_cli):
     ok, raw = cap.read()
     assert ok and image.data == raw.tobytes() and image.format == "jpeg"
     session = ds.sessions()[0]
-    assert session["markers"]["ids"] == {"m1": 1, "m2": 2, "m3": 3}
-    assert session["camera"]["k"][0] == 600.0 and session["blind"] is False
+    assert session.markers is not None and session.markers["ids"] == {"m1": 1, "m2": 2, "m3": 3}
+    assert session.camera is not None and session.camera.k[0] == 600.0 and not session.blind
 
 
 def test_realtime_frames_per_trial_drops_nothing(inputs, tmp_path, run_cli):
@@ -307,8 +307,8 @@ def test_image_folder_source_keeps_jpeg_bytes_and_messages_match_schemas(inputs,
     schema = json.loads((ROOT / "schemas" / "MarkerDetections.json").read_text())
     dets = [m.data for m in ds.messages(out, 2, ["/piflog/markers/detections"])]
     for message in dets:
-        jsonschema.validate(message, schema)
-    assert [d["name"] for d in dets[0]["detections"]] == ["marker_m1", "marker_m2"]
+        jsonschema.validate(message.to_json(), schema)
+    assert [d.name for d in dets[0].detections] == ["marker_m1", "marker_m2"]
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # a server's --save stream has none

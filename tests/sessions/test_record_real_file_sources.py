@@ -94,7 +94,7 @@ def test_a_file_stands_still_while_the_operator_is_asked(tmp_path, kind):
         spans = table.filter(table["trial"] == trial).row(0, named=True)
         for m in ds.messages(out, trial, ["/piflog/markers/detections"]):
             assert spans["start_ns"] <= m.log_time_ns <= spans["end_ns"]
-            indices.append(m.data["frame"])
+            indices.append(m.data.frame)
     assert indices == list(range(indices[0], indices[0] + len(indices))), indices
     assert indices[0] <= 1 and result.frames_idle <= 2, (indices, result.frames_idle)
 

@@ -121,8 +121,9 @@ def test_import_ros2_bag_gives_the_poses(bag, tmp_path, run_cli):
     assert table["trial"].to_list() == [1, 2]
     assert table["x_mm"].to_list() == [3.5, -10.0] and table["phi_deg"].to_list() == [5.0, -30.0]
     assert table["d"].to_list() == [5, None] and table["success"].to_list() == [True, None]
-    camera = ds.sessions()[0]["camera"]
-    assert camera["width"] == 64 and camera["k"][0] == 500.0 and camera["d"][0] == 0.1
+    camera = ds.sessions()[0].camera
+    assert camera is not None
+    assert camera.width == 64 and camera.k[0] == 500.0 and camera.d[0] == 0.1
     # trial 1 = messages 5..14 (0.5 .. 1.4 s), trial 2 = 20..30 (2.0 .. 3.0 s, cut at 3.05 s)
     for trial, frames in ((1, range(5, 15)), (2, range(20, 31))):
         images = list(ds.messages(out, trial, ["/camera/image"]))
@@ -252,7 +253,7 @@ def test_import_ros1_bag_with_raw_images(tmp_path, run_cli):
     assert "no x_mm,phi_deg" in r.stderr  # said, not silently zero
     ds = open_dataset([out])
     assert ds.trials()["d"].to_list() == [3]
-    assert ds.sessions()[0]["camera"]["k"][0] == 400.0
+    assert ds.sessions()[0].camera.k[0] == 400.0
     images = list(ds.messages(out, 1, ["/camera/image"]))
     assert len(images) == 10
     decoded = cv2.imdecode(np.frombuffer(images[0].data.data, np.uint8), cv2.IMREAD_COLOR)
@@ -293,7 +294,7 @@ def test_session_and_calibration_are_at_the_bags_time(bag, tmp_path, run_cli):
     assert times == {"/piflog/session": T0, "/camera/calibration": T0}
     assert stats.message_start_time == T0
     assert stats.message_end_time <= T0 + 1_450_000_000
-    assert open_dataset([out]).sessions()[0]["created_ns"] == T0
+    assert open_dataset([out]).sessions()[0].created_ns == T0
 
 
 def test_trial_window_outside_the_bag_is_an_error(bag, tmp_path, run_cli):

@@ -111,11 +111,11 @@ def test_wrench_and_tcp_come_in_from_a_bag(tmp_path, trials_csv, run_cli, store,
     assert table["d"].to_list() == [4, None]  # the trials CSV's label stays the label
     for trial, (lo, hi) in ((1, (0.5, 1.8)), (2, (2.0, 3.5))):
         batches = [m.data for m in ds.messages(out, trial, [ch.WRENCH.topic])]
-        t = (np.concatenate([b["t_ns"] for b in batches]) - T0) / 1e9
+        t = (np.concatenate([b.t_ns for b in batches]) - T0) / 1e9
         assert t.min() == pytest.approx(lo) and t.max() == pytest.approx(hi)
         assert len(t) == round((hi - lo) * RATE) + 1
-        assert {b["frame_id"] for b in batches} == {"ft_sensor"}
-        fz = np.concatenate([b["fz_n"] for b in batches])
+        assert {b.frame_id for b in batches} == {"ft_sensor"}
+        fz = np.concatenate([b.fz_n for b in batches])
         assert fz.max() == pytest.approx(0.8 * (25.0 if trial == 1 else 60.0))
         poses = list(ds.messages(out, trial, [ch.TCP_POSES.topic]))
         assert len(poses) == round((hi - lo) * RATE / 4) + 1

@@ -204,17 +204,17 @@ def test_record_real_with_a_csv_wrench_aligned_to_the_frames(inputs, tmp_path, r
         msgs = list(ds.messages(out, trial, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
         images = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic]
         batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
-        t = np.concatenate([b["t_ns"] for b in batches])
-        assert all(len(b["t_ns"]) <= 100 for b in batches)
+        t = np.concatenate([b.t_ns for b in batches])
+        assert all(len(b.t_ns) <= 100 for b in batches)
         assert images[0] <= t.min() and t.max() <= images[-1]
         # every CSV row within the trial's frames' own time span is there, nothing else
         lo, hi = first_frame / FPS, (first_frame + 29) / FPS
         expected = samples[(samples[:, 0] >= lo - 1e-9) & (samples[:, 0] <= hi + 1e-9)]
         assert len(t) == len(expected)
-        fz = np.concatenate([b["fz_n"] for b in batches])
+        fz = np.concatenate([b.fz_n for b in batches])
         assert fz == pytest.approx(expected[:, 3], abs=1e-4)
-        assert {b["frame_id"] for b in batches} == {"sensor"}
-        assert {b["filter"] for b in batches} == {"moving_average_20ms_causal"}
+        assert {b.frame_id for b in batches} == {"sensor"}
+        assert {b.filter for b in batches} == {"moving_average_20ms_causal"}
         tcp = list(ds.messages(out, trial, [ch.TCP_POSES.topic]))
         assert len(tcp) == len(t)
         tf = tcp[0].data.transforms[0]
@@ -224,8 +224,8 @@ def test_record_real_with_a_csv_wrench_aligned_to_the_frames(inputs, tmp_path, r
     msgs = list(ds.messages(out, 3, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
     frame75 = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic][15]
     batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
-    t = np.concatenate([b["t_ns"] for b in batches])
-    raw = np.concatenate([b["contact_n"] for b in batches])
+    t = np.concatenate([b.t_ns for b in batches])
+    raw = np.concatenate([b.contact_n for b in batches])
     assert abs(int(t[np.argmax(raw)]) - frame75) <= 1e9 / RATE
     # every JSON message is valid against its schema
     validators: dict[str, Any] = {}
@@ -239,8 +239,8 @@ def test_record_real_with_a_csv_wrench_aligned_to_the_frames(inputs, tmp_path, r
             validators[name].validate(json.loads(raw_msg.data))
     assert "Wrench" in validators
     session = ds.sessions()[0]
-    assert session["extra"]["wrench"]["clock"] == "frames"
-    assert session["extra"]["wrench"]["rate_hz"] == pytest.approx(RATE)
+    assert session.extra["wrench"]["clock"] == "frames"
+    assert session.extra["wrench"]["rate_hz"] == pytest.approx(RATE)
 
 
 def test_realtime_replay_aligns_samples_with_frames(inputs, tmp_path):
@@ -263,8 +263,8 @@ def test_realtime_replay_aligns_samples_with_frames(inputs, tmp_path):
     msgs = list(ds.messages(out, 1, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
     images = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic]
     batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
-    t = np.concatenate([b["t_ns"] for b in batches])
-    raw = np.concatenate([b["contact_n"] for b in batches])
+    t = np.concatenate([b.t_ns for b in batches])
+    raw = np.concatenate([b.contact_n for b in batches])
     assert len(t) == result.wrench["logged"] == round(89 / FPS * RATE) + 1
     assert abs(int(t[np.argmax(raw)]) - images[75]) <= 1e9 / RATE
 

@@ -13,6 +13,7 @@ import polars as pl
 from piflog.model import ActionParams, Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
+from piflog.recording.messages import LearnRoundRecord
 from piflog.sim.pool import StopFlag
 from piflog.sim.runner import Batch, Row, RunStart, SweepConfig, Trial, run_planner
 from piflog.sim.trial import TRIAL_SLOT_NS
@@ -38,7 +39,7 @@ class RoundsOfEach:
             return None
         first = self.round * PER_ROUND + 1
         trials = tuple(Trial(p, rep) for p in SETS for rep in range(first, first + PER_ROUND))
-        record = {"round": self.round, "successes_before": self.successes}
+        record = round_record(self.round, self.successes)
         self.round += 1
         return Batch(trials, record=record)
 
@@ -52,7 +53,16 @@ def config() -> SweepConfig:
     return SweepConfig.new(grid, reps=1, seed=5, session_format="test.rounds/1", notes="test")
 
 
-def rounds_in(folder: Path) -> list[dict[str, Any]]:
+def round_record(number: int, successes: int) -> LearnRoundRecord:
+    """A decision record (the successes so far in its ``trials``): the runner logs it as given."""
+    return LearnRoundRecord(
+        round=number, trials=successes, budget=1, leader=None, rivals=(), separation=None,
+        chosen=(), stop=None, acquisition="ttts", bound="b", confidence=0.9, epsilon=0.0,
+        target=None, seed=0,
+    )  # fmt: skip
+
+
+def rounds_in(folder: Path) -> list[LearnRoundRecord]:
     ds = open_dataset(folder)
     return [
         m.data
@@ -82,7 +92,7 @@ def test_a_planner_runs_records_stops_and_resumes(tmp_path: Path) -> None:
     kept = ds.trials()
     assert kept.height == summary.ran and sorted(kept["key"]) == sorted(first.told)
     (session,) = ds.sessions()
-    assert session["extra"]["format"] == "test.rounds/1" and session["reps"] is None
+    assert session.extra["format"] == "test.rounds/1" and session.reps is None
 
     # the resume: the recorded trials are told, not run; only the missing ones run
     again = RoundsOfEach()
@@ -107,12 +117,9 @@ def test_a_planner_runs_records_stops_and_resumes(tmp_path: Path) -> None:
 
     # one decision record per round, written once (the resume found the first two on disk)
     records = rounds_in(out)
-    assert [r["round"] for r in records] == list(range(ROUNDS))
+    assert [r.round for r in records] == list(range(ROUNDS))
     before = {t.key for b in range(ROUNDS - 1) for t in _batch(b).trials}
-    assert (
-        records[-1]["successes_before"]
-        == table.filter(pl.col("key").is_in(before))["success"].sum()
-    )
+    assert records[-1].trials == table.filter(pl.col("key").is_in(before))["success"].sum()
     names = sorted(f.name for f in out.iterdir())
     assert [n for n in names if n.startswith("rounds-")] == ["rounds-000.mcap", "rounds-001.mcap"]
     assert len([n for n in names if n.startswith("shard-")]) >= 3  # the resume's shards new

@@ -95,7 +95,7 @@ def test_servo_then_action_recorded_in_one_trial(scene, tmp_path):
         "marker_m1",
         "marker_m2",
     }
-    phases = [m.data["phase"] for m in ds.messages(path, 1, ["/piflog/trial/phase"])]
+    phases = [m.data.phase for m in ds.messages(path, 1, ["/piflog/trial/phase"])]
     assert phases == ["approach", "first_linear", "circular", "second_linear"]
     every = list(ds.messages(path, 1))
     assert all(start <= m.log_time_ns <= end for m in every)

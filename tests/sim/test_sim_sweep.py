@@ -160,15 +160,15 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
             jsonschema.validate(m.data, ch.json_schema(m.schema))
     start = by_topic[ch.TRIAL_START.topic][0].data
     assert start["perturbation"]["crate"]["pos_axis"] in "xyz" and len(start["path"]) == 4
-    phases = [m.data["phase"] for m in by_topic[ch.PHASE.topic]]
+    phases = [m.data.phase for m in by_topic[ch.PHASE.topic]]
     assert phases == ["approach", "first_linear", "circular", "second_linear"]
     forces = by_topic[ch.CONTACT_FORCE.topic]
     assert 1 <= len(forces) <= 4  # batched: one message per phase, not one per step
-    t = np.concatenate([f.data["t_ns"] for f in forces])
+    t = np.concatenate([f.data.t_ns for f in forces])
     dt = np.diff(t)
     assert np.all(np.abs(dt - 1e9 / 240) <= 1)  # every physics step
-    assert forces[0].data["filter"].startswith("moving_average_20ms")
-    hole = np.concatenate([f.data["hole_filtered_n"] for f in forces])
+    assert forces[0].data.filter.startswith("moving_average_20ms")
+    hole = np.concatenate([f.data.hole_filtered_n for f in forces])
     assert max(hole) == pytest.approx(row["max_hole_force_n"], abs=1e-3)
     tfs = by_topic[ch.WORLD_TF.topic]
     times = np.array([m.log_time_ns for m in tfs])
@@ -182,7 +182,7 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
 
 def slots(folder: Path) -> pl.DataFrame:
     """Each trial's start on the virtual clock, as a slot number from the clock's origin."""
-    base = open_dataset(folder).sessions()[0]["extra"]["base_ns"]
+    base = open_dataset(folder).sessions()[0].extra["base_ns"]
     t = open_dataset(folder).trials().sort("key")
     return t.select("key", slot=(pl.col("start_ns") - base) / TRIAL_SLOT_NS)
 
@@ -399,8 +399,9 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     ds = open_dataset(out)
     session = ds.sessions()[0]
-    k = np.array(session["camera"]["k"]).reshape(3, 3)
-    assert k[0, 0] > 0 and session["extra"]["image_rate_hz"] == 4
+    assert session.camera is not None
+    k = session.camera.matrix
+    assert k[0, 0] > 0 and session.extra["image_rate_hz"] == 4
     row = ds.trials().row(0, named=True)
     frames = [m for m in ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic])]
     assert len(frames) >= 4
@@ -425,12 +426,12 @@ def test_servo_before_the_action(tmp_path: Path) -> None:
             "--workers", "1", "-o", str(out))  # fmt: skip
     assert r.returncode == 0, r.stderr
     ds = open_dataset(out)
-    assert ds.sessions()[0]["extra"]["servo"] is True
+    assert ds.sessions()[0].extra["servo"] is True
     row = ds.trials().row(0, named=True)
     steps = list(ds.messages(row["file"], row["trial"], topics=[ch.SERVO.topic]))
     frames = list(ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic]))
-    assert steps and steps[-1].data["converged"] and len(frames) >= len(steps)
-    phases = [m.data["phase"] for m in ds.messages(row["file"], row["trial"], [ch.PHASE.topic])]
+    assert steps and steps[-1].data.converged and len(frames) >= len(steps)
+    phases = [m.data.phase for m in ds.messages(row["file"], row["trial"], [ch.PHASE.topic])]
     assert phases[-4:] == ["approach", "first_linear", "circular", "second_linear"]
     # not blind: the path is planned in the crate pose measured from M2, so the drawn crate
     # noise is gone and the cell inside the geometric band succeeds

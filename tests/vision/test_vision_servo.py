@@ -9,6 +9,7 @@ from synthetic_markers import PlacedMarker, default_intrinsics, render
 
 from piflog import transforms as tf
 from piflog.model import Pose
+from piflog.recording.messages import ServoStepRecord
 from piflog.scene import MarkerConfig
 from piflog.vision.detect import MarkerDetector
 from piflog.vision.servo import (
@@ -96,16 +97,10 @@ def test_step_is_a_fraction_of_the_error_and_stops_under_threshold():
         Pose((1.0, 0.0, 0.9), facing()), m2, ServoConfig(max_step_m=0.05, offset=config.offset)
     )
     assert np.linalg.norm(capped.step_position_m) == pytest.approx(0.05)
-    message = step.to_message()
-    assert set(message) == {
-        "iteration",
-        "distance_m",
-        "error_position_m",
-        "error_angle_deg",
-        "step_position_m",
-        "gain",
-        "converged",
-    }
+    record = step.to_record(3)
+    assert record.trial == 3 and record.iteration == step.iteration
+    written = set(record.to_json())  # every field of the schema written
+    assert written == set(ServoStepRecord.schema()["properties"])
 
 
 def test_crate_update_from_final_m2_and_blind_mode():
