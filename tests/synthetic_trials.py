@@ -17,7 +17,7 @@ import numpy as np
 from piflog.model import ActionParams, CameraIntrinsics, Grid, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo
 from piflog.recording import channels as ch
-from piflog.recording.messages import DetectedMarker
+from piflog.recording.messages import DetectedMarker, PathPoint
 from piflog.scene import SceneGeometry
 
 BASE_NS = 1_800_000_000_000_000_000
@@ -121,12 +121,9 @@ def _write_trial(
     for i, phase in enumerate(PHASES):
         for k in range(3):
             s = i + k / 2
+            position = (x * (1 - s / 4), 0.0, 0.05 * (1 - s / 4))
             path.append(
-                {
-                    "phase": phase,
-                    "position_m": [x * (1 - s / 4), 0.0, 0.05 * (1 - s / 4)],
-                    "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0],
-                }
+                PathPoint(phase=phase, position_m=position, quaternion_xyzw=(0.0, 0.0, 0.0, 1.0))
             )
     with rec.trial(params, rep=rep, seed=n, path=path, time_ns=t0) as trial:
         for i, phase in enumerate(PHASES):

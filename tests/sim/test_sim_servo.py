@@ -79,17 +79,17 @@ def test_servo_then_action_recorded_in_one_trial(scene, tmp_path):
     start, end = int(table["start_ns"][0]), int(table["end_ns"][0])
     assert start == servo.start_ns
     steps = [m.data for m in ds.messages(path, 1, ["/piflog/servo"])]
-    assert len(steps) == servo.iterations and steps[-1]["converged"] and not steps[0]["converged"]
+    assert len(steps) == servo.iterations and steps[-1].converged and not steps[0].converged
     schemas = Path(__file__).resolve().parents[2] / "schemas"
     schema = json.loads((schemas / "ServoStep.json").read_text())
     for message in steps:
-        jsonschema.validate(message, schema)
+        jsonschema.validate(message.to_json(), schema)
     images = list(ds.messages(path, 1, ["/camera/image"]))
     dets = list(ds.messages(path, 1, ["/piflog/markers/detections"]))
     assert len(images) == len(dets) == len(servo.frames)
     schema = json.loads((schemas / "MarkerDetections.json").read_text())
     for message in dets:
-        jsonschema.validate(message.data, schema)
+        jsonschema.validate(message.data.to_json(), schema)
     poses = list(ds.messages(path, 1, ["/markers/poses"]))
     assert {tf.child_frame_id for m in poses for tf in m.data.transforms} >= {
         "marker_m1",

@@ -304,13 +304,13 @@ def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     path = write_recording(tmp_path / "many.mcap", Grid.parse("x=-30:30:5,phi=0|4|8"), frames=2)
     ds = open_dataset(path)
     data = read_trial(ds, str(path), 20)
-    assert data.start["trial"] == 20 and len(data.image_blobs) == 2
+    assert data.start.trial == 20 and len(data.image_blobs) == 2
     assert data.outcome is not None
     stats = ReadStats()
     with open_reader(path) as rec:
         summary = rec.summary
         assert summary is not None
-        start, end = int(data.start["start_ns"]), int(data.outcome["end_ns"]) + 1
+        start, end = data.start.start_ns, data.outcome.end_ns + 1
         got = list(
             rec.messages(
                 REPLAY_TOPICS,
