@@ -329,7 +329,7 @@ def test_info_shows_each_sessions_scene(tmp_path: Path) -> None:
     r = piflog("info", str(out), "--json")
     assert r.returncode == 0, r.stderr
     (session,) = json.loads(r.stdout)["sessions"]
-    assert session.scene is not None and session.scene["noise"]["crate_pivot"] == "crate"
-    assert SceneConfig.from_dict(session.scene) == SceneConfig.load(scene)
+    assert session["scene"]["noise"]["crate_pivot"] == "crate"
+    assert SceneConfig.from_dict(session["scene"]) == SceneConfig.load(scene)
     r = piflog("info", str(out))
     assert "noise crate 3.5 mm / 3° about the crate" in r.stdout, r.stdout

@@ -137,12 +137,12 @@ def test_reference_sweep_records_every_trial(reference: Path) -> None:
     sessions = ds.sessions()
     assert len(sessions) == 1  # both shards share one session id
     s = sessions[0]
-    assert s["source"] == "sim" and s["seed"] == SEED and s["reps"] == REPS
-    assert Grid.from_dict(s["grid"]) == Grid.parse(GRID)
-    assert s["noise"] == NoiseModel().to_dict()
-    assert SceneConfig.from_dict(s["scene"]) == SceneConfig()  # the whole scene, as run
-    assert s["noise"]["crate_pivot"] == "hole" and s["camera"]["width"] == 640
-    assert s["markers"]["ids"] == {"m1": 1, "m2": 2, "m3": 3}
+    assert s.source == "sim" and s.seed == SEED and s.reps == REPS
+    assert s.grid == Grid.parse(GRID)
+    assert s.noise == NoiseModel()
+    assert SceneConfig.from_dict(s.scene) == SceneConfig()  # the whole scene, as run
+    assert s.noise.crate_pivot == "hole" and s.camera is not None and s.camera.width == 640
+    assert s.markers is not None and s.markers["ids"] == {"m1": 1, "m2": 2, "m3": 3}
     t = ds.trials()
     assert t.height == 50 and t["key"].n_unique() == 50
     assert t["success"].sum() > 0 and (~t["success"]).sum() > 0
@@ -157,9 +157,9 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
         by_topic.setdefault(m.topic, []).append(m)
         assert row["start_ns"] <= m.log_time_ns <= row["end_ns"]
         if m.schema.startswith("piflog."):
-            jsonschema.validate(m.data, ch.json_schema(m.schema))
+            jsonschema.validate(json.loads(m.data.encode()), ch.json_schema(m.schema))
     start = by_topic[ch.TRIAL_START.topic][0].data
-    assert start["perturbation"]["crate"]["pos_axis"] in "xyz" and len(start["path"]) == 4
+    assert start.perturbation.crate.pos_axis in "xyz" and len(start.path) == 4
     phases = [m.data.phase for m in by_topic[ch.PHASE.topic]]
     assert phases == ["approach", "first_linear", "circular", "second_linear"]
     forces = by_topic[ch.CONTACT_FORCE.topic]
@@ -177,7 +177,7 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
     assert frames >= {"bottle", "crate", "hole", "gripper", "marker_m1", "marker_m2", "marker_m3"}
     assert {tr.parent_frame_id for tr in tfs[1].data.transforms} == {"world"}
     outcome = by_topic[ch.OUTCOME.topic][0].data
-    assert outcome["success"] is True and outcome["d"] in (3, 4, 5)
+    assert outcome.success is True and outcome.d in (3, 4, 5)
 
 
 def slots(folder: Path) -> pl.DataFrame:
@@ -416,7 +416,7 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
         open_dataset(out).messages(row["file"], row["trial"], topics=[ch.CAMERA_CALIBRATION.topic])
     )
     assert calib == [] or calib[0].data.width == 640
-    info = json.dumps(session)
+    info = session.encode().decode()
     assert "image_rate_hz" in info
 
 
