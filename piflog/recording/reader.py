@@ -21,7 +21,7 @@ import glob
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeAlias
+from typing import Any, TypeAlias, TypeVar
 
 import polars as pl
 from google.protobuf.message import DecodeError
@@ -42,6 +42,7 @@ from piflog.recording.mcapio import (
 )
 from piflog.recording.messages import (
     RECORD_BY_TOPIC,
+    RECORD_TYPES,
     JsonRecord,
     OutcomeRecord,
     SessionRecord,
@@ -117,6 +118,8 @@ MessageData: TypeAlias = JsonRecord | ProtobufMessage | bytes
 #: A row of the trial table as polars takes it (:data:`TRIAL_SCHEMA`'s columns).
 TrialRow: TypeAlias = dict[str, Any]
 
+R = TypeVar("R", bound=JsonRecord)
+
 
 @dataclass(frozen=True)
 class DecodedMessage:
@@ -127,6 +130,14 @@ class DecodedMessage:
     log_time_ns: int
     trial: int
     data: MessageData
+
+    @property
+    def foxglove(self) -> Any:
+        """``data`` as the Foxglove protobuf message it is (protobuf's classes are untyped
+        here); a TypeError for a piflog record or raw bytes."""
+        if isinstance(self.data, (*RECORD_TYPES, bytes)):
+            raise TypeError(f"{self.topic} message is not a Foxglove protobuf message")
+        return self.data
 
 
 def _trials_text(numbers: list[int]) -> str:
@@ -571,6 +582,13 @@ class Dataset:
                 self._warn(UndecodableWarning(idx.path, offset, str(exc), what, "message(s)"))
                 continue
             yield DecodedMessage(raw.topic, raw.schema_name, raw.log_time, raw.sequence, data)
+
+    def records(self, file: str | Path, trial: int, record_type: type[R]) -> Iterator[R]:
+        """One trial's records of one JSON channel (``record_type``'s), in time order: as
+        :meth:`messages` reads them, typed."""
+        for msg in self.messages(file, trial, [record_type.CHANNEL.topic]):
+            if isinstance(msg.data, record_type):
+                yield msg.data
 
 
 def _latest_labels(labels: pl.DataFrame) -> dict[tuple[str, int], tuple[int, str, int]]:

@@ -132,7 +132,7 @@ def read_trial(ds: Dataset, file: str, trial: int) -> TrialData:
         elif isinstance(record, PhaseRecord):
             data.phases.append(record)
         else:
-            foxglove: Any = record  # a Foxglove protobuf message (untyped)
+            foxglove = msg.foxglove  # untyped, as protobuf's classes are
             if msg.topic == ch.CAMERA_IMAGE.topic:
                 data.image_t_ns.append(msg.log_time_ns)
                 data.image_blobs.append(bytes(foxglove.data))

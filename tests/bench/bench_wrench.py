@@ -34,6 +34,7 @@ from synthetic_markers import random_scene, render
 from piflog.model import ActionParams
 from piflog.recording import SessionInfo, open_dataset
 from piflog.recording import channels as ch
+from piflog.recording.messages import WrenchRecord
 from piflog.sessions.accounting import RealSessionResult
 from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real
@@ -163,7 +164,7 @@ def main() -> None:
     for trial in table["trial"].to_list():
         msgs = list(ds.messages(path, trial, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
         images = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic]
-        batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
+        batches = [m.data for m in msgs if isinstance(m.data, WrenchRecord)]
         t = np.concatenate([b.t_ns for b in batches])
         raw = np.concatenate([b.contact_n for b in batches])
         lo, hi = (trial - 1) * PER_TRIAL / FPS, ((trial - 1) * PER_TRIAL + PER_TRIAL - 1) / FPS

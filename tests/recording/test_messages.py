@@ -211,7 +211,8 @@ def test_the_bytes_are_those_written_before() -> None:
     assert record.encode() == _old_json(
         {"trial": 4, **outcome.to_dict(), "start_ns": 1, "end_ns": 2}
     )
-    label = {"trial": 1, "d": 3, "note": "é", "recording": "s.mcap", "labelled_ns": 5}
+    label: dict[str, Any] = {"trial": 1, "d": 3, "note": "é", "recording": "s.mcap",
+                             "labelled_ns": 5}  # fmt: skip
     assert m.LabelRecord(**label).encode() == json.dumps(label).encode()  # the sidecar's own
     wrench = next(r for r in EXAMPLES if isinstance(r, m.WrenchRecord))
     old_wrench = {name: getattr(wrench, name) for name in (

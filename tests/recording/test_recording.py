@@ -121,7 +121,7 @@ def test_every_channel_round_trips(tmp_path):
 
     outside = list(ds.messages(path, 0))  # messages outside any trial
     assert [m.topic for m in outside] == [ch.SESSION.topic, ch.CAMERA_CALIBRATION.topic]
-    calib = outside[1].data
+    calib = outside[1].foxglove
     assert (calib.width, calib.height) == (640, 480) and list(calib.K) == list(CAMERA.k)
     assert list(calib.D) == list(CAMERA.d) and calib.distortion_model == "plumb_bob"
 
@@ -392,7 +392,7 @@ def test_a_transform_series_writes_what_protobuf_writes(tmp_path):
     ):
         trial.log_transform_series(times + 10, frames, static={"camera": camera})
     messages = list(open_dataset(path).messages(path, 1, ["/world/tf"]))
-    children = [[tf.child_frame_id for tf in m.data.transforms] for m in messages]
+    children = [[tf.child_frame_id for tf in m.foxglove.transforms] for m in messages]
     assert children == [["a", "bb", "camera"], ["a", "bb"], ["a", "bb"], ["a", "bb"]]
     assert [m.log_time_ns for m in messages] == (times + 10).tolist()
     assert isinstance(messages[0].data, FrameTransforms)

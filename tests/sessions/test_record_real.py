@@ -19,6 +19,7 @@ import pytest
 from synthetic_markers import default_intrinsics, random_scene, render
 
 from piflog.recording import open_dataset
+from piflog.recording.messages import MarkerDetectionsRecord
 from piflog.scene import MarkerConfig
 from piflog.sessions.plan import read_plan
 from piflog.vision.calibration import write_ros_yaml
@@ -101,13 +102,14 @@ def test_scripted_session_with_labels_and_segments(inputs, tmp_path, run_cli):
     poses = list(ds.messages(out, 2, ["/markers/poses"]))
     dets = list(ds.messages(out, 2, ["/piflog/markers/detections"]))
     assert len(poses) == len(dets) == 20
-    children = {tf.child_frame_id for m in poses for tf in m.data.transforms}
+    children = {tf.child_frame_id for m in poses for tf in m.foxglove.transforms}
     assert children == {"marker_m1", "marker_m2", "marker_m3"}
-    assert {tf.parent_frame_id for m in poses for tf in m.data.transforms} == {"camera"}
-    assert [m.data.frame for m in dets] == list(range(40, 60))
-    assert all(len(m.data.detections) == 3 for m in dets)
+    assert {tf.parent_frame_id for m in poses for tf in m.foxglove.transforms} == {"camera"}
+    found = list(ds.records(out, 2, MarkerDetectionsRecord))
+    assert [d.frame for d in found] == list(range(40, 60))
+    assert all(len(d.detections) == 3 for d in found)
     # the video's own JPEG bytes are logged, not re-encoded
-    image = next(ds.messages(out, 1, ["/camera/image"])).data
+    image = next(ds.messages(out, 1, ["/camera/image"])).foxglove
     cap = cv2.VideoCapture(str(inputs / "video.avi"))
     cap.set(cv2.CAP_PROP_FORMAT, -1)
     ok, raw = cap.read()
@@ -302,10 +304,10 @@ def test_image_folder_source_keeps_jpeg_bytes_and_messages_match_schemas(inputs,
     assert r.returncode == 0, r.stderr
     assert frames_per_trial(out) == {1: 4, 2: 4, 3: 4}
     ds = open_dataset([out])
-    first = next(ds.messages(out, 1, ["/camera/image"])).data
+    first = next(ds.messages(out, 1, ["/camera/image"])).foxglove
     assert first.data == (folder / "f000.jpg").read_bytes()
     schema = json.loads((ROOT / "schemas" / "MarkerDetections.json").read_text())
-    dets = [m.data for m in ds.messages(out, 2, ["/piflog/markers/detections"])]
+    dets = list(ds.records(out, 2, MarkerDetectionsRecord))
     for message in dets:
         jsonschema.validate(message.to_json(), schema)
     assert [d.name for d in dets[0].detections] == ["marker_m1", "marker_m2"]

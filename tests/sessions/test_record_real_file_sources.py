@@ -14,6 +14,7 @@ from synthetic_markers import default_intrinsics
 
 from piflog.model import ActionParams
 from piflog.recording import SessionInfo, open_dataset
+from piflog.recording.messages import MarkerDetectionsRecord
 from piflog.scene import MarkerConfig
 from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real
@@ -94,7 +95,7 @@ def test_a_file_stands_still_while_the_operator_is_asked(tmp_path, kind):
         spans = table.filter(table["trial"] == trial).row(0, named=True)
         for m in ds.messages(out, trial, ["/piflog/markers/detections"]):
             assert spans["start_ns"] <= m.log_time_ns <= spans["end_ns"]
-            indices.append(m.data.frame)
+            indices.append(m.data.frame if isinstance(m.data, MarkerDetectionsRecord) else -1)
     assert indices == list(range(indices[0], indices[0] + len(indices))), indices
     assert indices[0] <= 1 and result.frames_idle <= 2, (indices, result.frames_idle)
 

@@ -127,10 +127,10 @@ def test_import_ros2_bag_gives_the_poses(bag, tmp_path, run_cli):
     # trial 1 = messages 5..14 (0.5 .. 1.4 s), trial 2 = 20..30 (2.0 .. 3.0 s, cut at 3.05 s)
     for trial, frames in ((1, range(5, 15)), (2, range(20, 31))):
         images = list(ds.messages(out, trial, ["/camera/image"]))
-        assert len(images) == len(frames) and all(m.data.data == jpeg for m in images)
+        assert len(images) == len(frames) and all(m.foxglove.data == jpeg for m in images)
         poses = list(ds.messages(out, trial, ["/markers/poses"]))
-        m1 = [tf for m in poses for tf in m.data.transforms if tf.child_frame_id == "marker_m1"]
-        m2 = [tf for m in poses for tf in m.data.transforms if tf.child_frame_id == "marker_m2"]
+        m1 = [tf for m in poses for tf in m.foxglove.transforms if tf.child_frame_id == "marker_m1"]
+        m2 = [tf for m in poses for tf in m.foxglove.transforms if tf.child_frame_id == "marker_m2"]
         assert len(m1) == len(m2) == len(frames)
         for tf, i in zip(m1, frames, strict=True):
             (x, y, z), quaternion = m1_pose(i)
@@ -253,16 +253,17 @@ def test_import_ros1_bag_with_raw_images(tmp_path, run_cli):
     assert "no x_mm,phi_deg" in r.stderr  # said, not silently zero
     ds = open_dataset([out])
     assert ds.trials()["d"].to_list() == [3]
-    assert ds.sessions()[0].camera.k[0] == 400.0
+    camera = ds.sessions()[0].camera
+    assert camera is not None and camera.k[0] == 400.0
     images = list(ds.messages(out, 1, ["/camera/image"]))
     assert len(images) == 10
-    decoded = cv2.imdecode(np.frombuffer(images[0].data.data, np.uint8), cv2.IMREAD_COLOR)
+    decoded = cv2.imdecode(np.frombuffer(images[0].foxglove.data, np.uint8), cv2.IMREAD_COLOR)
     assert decoded is not None
     assert abs(int(decoded[24, 32, 2]) - 200) <= 3 and int(decoded[24, 32, 0]) <= 3  # BGR: red
     xs = [
         tf.translation.x
         for m in ds.messages(out, 1, ["/markers/poses"])
-        for tf in m.data.transforms
+        for tf in m.foxglove.transforms
         if tf.child_frame_id == "marker_m3"
     ]
     assert xs == pytest.approx([0.01 * i for i in range(10)])

@@ -11,6 +11,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
+from piflog.recording.messages import WrenchRecord
 
 T0 = 1_700_000_000_000_000_000
 RATE = 200
@@ -110,7 +111,7 @@ def test_wrench_and_tcp_come_in_from_a_bag(tmp_path, trials_csv, run_cli, store,
     assert table["d_suggested"].to_list() == [3, 2]
     assert table["d"].to_list() == [4, None]  # the trials CSV's label stays the label
     for trial, (lo, hi) in ((1, (0.5, 1.8)), (2, (2.0, 3.5))):
-        batches = [m.data for m in ds.messages(out, trial, [ch.WRENCH.topic])]
+        batches = list(ds.records(out, trial, WrenchRecord))
         t = (np.concatenate([b.t_ns for b in batches]) - T0) / 1e9
         assert t.min() == pytest.approx(lo) and t.max() == pytest.approx(hi)
         assert len(t) == round((hi - lo) * RATE) + 1
@@ -119,7 +120,7 @@ def test_wrench_and_tcp_come_in_from_a_bag(tmp_path, trials_csv, run_cli, store,
         assert fz.max() == pytest.approx(0.8 * (25.0 if trial == 1 else 60.0))
         poses = list(ds.messages(out, trial, [ch.TCP_POSES.topic]))
         assert len(poses) == round((hi - lo) * RATE / 4) + 1
-        (transform,) = poses[0].data.transforms
+        (transform,) = poses[0].foxglove.transforms
         assert (transform.parent_frame_id, transform.child_frame_id) == ("base", "tcp")
         assert transform.translation.x == pytest.approx(0.4)
         assert transform.rotation.z == pytest.approx(np.sin(np.radians(15)))

@@ -24,6 +24,7 @@ from piflog.model import ActionParams, OutcomeLabel
 from piflog.recording import SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import open_reader
+from piflog.recording.messages import WrenchRecord
 from piflog.scene import MarkerConfig
 from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real
@@ -203,7 +204,7 @@ def test_record_real_with_a_csv_wrench_aligned_to_the_frames(inputs, tmp_path, r
     for trial, first_frame in ((1, 0), (2, 30), (3, 60)):
         msgs = list(ds.messages(out, trial, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
         images = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic]
-        batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
+        batches = [m.data for m in msgs if isinstance(m.data, WrenchRecord)]
         t = np.concatenate([b.t_ns for b in batches])
         assert all(len(b.t_ns) <= 100 for b in batches)
         assert images[0] <= t.min() and t.max() <= images[-1]
@@ -217,13 +218,13 @@ def test_record_real_with_a_csv_wrench_aligned_to_the_frames(inputs, tmp_path, r
         assert {b.filter for b in batches} == {"moving_average_20ms_causal"}
         tcp = list(ds.messages(out, trial, [ch.TCP_POSES.topic]))
         assert len(tcp) == len(t)
-        tf = tcp[0].data.transforms[0]
+        tf = tcp[0].foxglove.transforms[0]
         assert (tf.parent_frame_id, tf.child_frame_id) == ("base", "tcp")
         assert tf.rotation.z == pytest.approx(0.3826834, abs=1e-6)
     # the alignment probe: the 80 N sample sits at frame 75's image within one sample period
     msgs = list(ds.messages(out, 3, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
     frame75 = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic][15]
-    batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
+    batches = [m.data for m in msgs if isinstance(m.data, WrenchRecord)]
     t = np.concatenate([b.t_ns for b in batches])
     raw = np.concatenate([b.contact_n for b in batches])
     assert abs(int(t[np.argmax(raw)]) - frame75) <= 1e9 / RATE
@@ -262,7 +263,7 @@ def test_realtime_replay_aligns_samples_with_frames(inputs, tmp_path):
     ds = open_dataset(out)
     msgs = list(ds.messages(out, 1, [ch.WRENCH.topic, ch.CAMERA_IMAGE.topic]))
     images = [m.log_time_ns for m in msgs if m.topic == ch.CAMERA_IMAGE.topic]
-    batches = [m.data for m in msgs if m.topic == ch.WRENCH.topic]
+    batches = [m.data for m in msgs if isinstance(m.data, WrenchRecord)]
     t = np.concatenate([b.t_ns for b in batches])
     raw = np.concatenate([b.contact_n for b in batches])
     assert len(t) == result.wrench["logged"] == round(89 / FPS * RATE) + 1

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import polars as pl
 
@@ -65,10 +64,10 @@ def round_record(number: int, successes: int) -> LearnRoundRecord:
 def rounds_in(folder: Path) -> list[LearnRoundRecord]:
     ds = open_dataset(folder)
     return [
-        m.data
+        record
         for f in ds.files
         if f.name.startswith("rounds-")
-        for m in ds.messages(f, 0, [ch.LEARN_ROUND.topic])
+        for record in ds.records(f, 0, LearnRoundRecord)
     ]
 
 

@@ -11,6 +11,7 @@ import pytest
 
 from piflog.model import ActionParams, Perturbation
 from piflog.recording import Recorder, SessionInfo, open_dataset
+from piflog.recording.messages import MarkerDetectionsRecord, PhaseRecord, ServoStepRecord
 from piflog.scene import MarkerConfig
 from piflog.sim.scene import Scene
 from piflog.sim.servo import SimServoResult, log_servo, run_sim_servo
@@ -78,7 +79,7 @@ def test_servo_then_action_recorded_in_one_trial(scene, tmp_path):
     ]
     start, end = int(table["start_ns"][0]), int(table["end_ns"][0])
     assert start == servo.start_ns
-    steps = [m.data for m in ds.messages(path, 1, ["/piflog/servo"])]
+    steps = list(ds.records(path, 1, ServoStepRecord))
     assert len(steps) == servo.iterations and steps[-1].converged and not steps[0].converged
     schemas = Path(__file__).resolve().parents[2] / "schemas"
     schema = json.loads((schemas / "ServoStep.json").read_text())
@@ -88,14 +89,14 @@ def test_servo_then_action_recorded_in_one_trial(scene, tmp_path):
     dets = list(ds.messages(path, 1, ["/piflog/markers/detections"]))
     assert len(images) == len(dets) == len(servo.frames)
     schema = json.loads((schemas / "MarkerDetections.json").read_text())
-    for message in dets:
-        jsonschema.validate(message.data.to_json(), schema)
+    for record in ds.records(path, 1, MarkerDetectionsRecord):
+        jsonschema.validate(record.to_json(), schema)
     poses = list(ds.messages(path, 1, ["/markers/poses"]))
-    assert {tf.child_frame_id for m in poses for tf in m.data.transforms} >= {
+    assert {tf.child_frame_id for m in poses for tf in m.foxglove.transforms} >= {
         "marker_m1",
         "marker_m2",
     }
-    phases = [m.data.phase for m in ds.messages(path, 1, ["/piflog/trial/phase"])]
+    phases = [p.phase for p in ds.records(path, 1, PhaseRecord)]
     assert phases == ["approach", "first_linear", "circular", "second_linear"]
     every = list(ds.messages(path, 1))
     assert all(start <= m.log_time_ns <= end for m in every)

@@ -24,6 +24,7 @@ import yaml
 from piflog.model import Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
+from piflog.recording.messages import PhaseRecord, ServoStepRecord
 from piflog.scene import MarkerConfig, NoiseModel, SceneConfig
 from piflog.sim.sweep import ShardScheduler, SweepConfig, batch_size, plan_trials, run_sweep
 from piflog.sim.trial import TRIAL_SLOT_NS
@@ -157,6 +158,7 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
         by_topic.setdefault(m.topic, []).append(m)
         assert row["start_ns"] <= m.log_time_ns <= row["end_ns"]
         if m.schema.startswith("piflog."):
+            assert not isinstance(m.data, bytes)
             jsonschema.validate(json.loads(m.data.encode()), ch.json_schema(m.schema))
     start = by_topic[ch.TRIAL_START.topic][0].data
     assert start.perturbation.crate.pos_axis in "xyz" and len(start.path) == 4
@@ -405,7 +407,7 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
     row = ds.trials().row(0, named=True)
     frames = [m for m in ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic])]
     assert len(frames) >= 4
-    img = cv2.imdecode(np.frombuffer(frames[0].data.data, np.uint8), cv2.IMREAD_COLOR)
+    img = cv2.imdecode(np.frombuffer(frames[0].foxglove.data, np.uint8), cv2.IMREAD_COLOR)
     assert img is not None and img.shape == (480, 640, 3)
     detector = cv2.aruco.ArucoDetector(
         cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), cv2.aruco.DetectorParameters()
@@ -415,7 +417,7 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
     calib = list(
         open_dataset(out).messages(row["file"], row["trial"], topics=[ch.CAMERA_CALIBRATION.topic])
     )
-    assert calib == [] or calib[0].data.width == 640
+    assert calib == [] or calib[0].foxglove.width == 640
     info = session.encode().decode()
     assert "image_rate_hz" in info
 
@@ -430,8 +432,9 @@ def test_servo_before_the_action(tmp_path: Path) -> None:
     row = ds.trials().row(0, named=True)
     steps = list(ds.messages(row["file"], row["trial"], topics=[ch.SERVO.topic]))
     frames = list(ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic]))
-    assert steps and steps[-1].data.converged and len(frames) >= len(steps)
-    phases = [m.data.phase for m in ds.messages(row["file"], row["trial"], [ch.PHASE.topic])]
+    servo_steps = list(ds.records(row["file"], row["trial"], ServoStepRecord))
+    assert servo_steps and servo_steps[-1].converged and len(frames) >= len(steps)
+    phases = [p.phase for p in ds.records(row["file"], row["trial"], PhaseRecord)]
     assert phases[-4:] == ["approach", "first_linear", "circular", "second_linear"]
     # not blind: the path is planned in the crate pose measured from M2, so the drawn crate
     # noise is gone and the cell inside the geometric band succeeds
