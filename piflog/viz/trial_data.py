@@ -131,18 +131,17 @@ def read_trial(ds: Dataset, file: str, trial: int) -> TrialData:
             data.detections.append(record)
         elif isinstance(record, PhaseRecord):
             data.phases.append(record)
-        else:
-            foxglove = msg.foxglove  # untyped, as protobuf's classes are
-            if msg.topic == ch.CAMERA_IMAGE.topic:
-                data.image_t_ns.append(msg.log_time_ns)
-                data.image_blobs.append(bytes(foxglove.data))
-                data.image_media.append(_MEDIA_TYPES.get(foxglove.format.lower(), "image/jpeg"))
-            elif msg.topic == ch.WORLD_TF.topic:
-                _add_transforms(data.world, foxglove, msg.log_time_ns)
-            elif msg.topic == ch.MARKER_POSES.topic:
-                _add_transforms(data.markers, foxglove, msg.log_time_ns)
-            elif msg.topic == ch.CAMERA_CALIBRATION.topic:
-                data.calibration = _intrinsics(foxglove)
+        elif msg.topic == ch.CAMERA_IMAGE.topic:
+            image = msg.foxglove  # the Foxglove messages: untyped, as protobuf's classes are
+            data.image_t_ns.append(msg.log_time_ns)
+            data.image_blobs.append(bytes(image.data))
+            data.image_media.append(_MEDIA_TYPES.get(image.format.lower(), "image/jpeg"))
+        elif msg.topic == ch.WORLD_TF.topic:
+            _add_transforms(data.world, msg.foxglove, msg.log_time_ns)
+        elif msg.topic == ch.MARKER_POSES.topic:
+            _add_transforms(data.markers, msg.foxglove, msg.log_time_ns)
+        elif msg.topic == ch.CAMERA_CALIBRATION.topic:
+            data.calibration = _intrinsics(msg.foxglove)
     return data
 
 
