@@ -277,10 +277,10 @@ def _search_box(dataset: Dataset, sim: pl.DataFrame, real: pl.DataFrame) -> Sear
     if sim.height:
         sim_sessions = set(sim["session"].unique().to_list())
         for session in dataset.sessions():
-            grid = session.get("grid")
-            if session.get("session_id") in sim_sessions and grid:
-                xs += list(grid.get("x_mm", []))
-                ps += list(grid.get("phi_deg", []))
+            grid = session.grid
+            if session.session_id in sim_sessions and grid:
+                xs += list(grid.x_mm)
+                ps += list(grid.phi_deg)
     box = SearchBox.from_values(xs, ps)
     if sim.height and real.height:
         (x0, x1), (p0, p1) = box.limits

@@ -47,14 +47,14 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
 from piflog.errors import InputError
 from piflog.files import check_new_out_dir
 from piflog.model import ActionParams
 from piflog.recording import Recorder, open_dataset
 from piflog.recording.channels import Channel
-from piflog.recording.session import encode_json
+from piflog.recording.messages import JsonRecord
 from piflog.sim.pool import StopFlag, catch_stop_signals
 from piflog.sim.run_config import Row, SweepConfig, trial_spec
 from piflog.sim.shards import ROUNDS_PATTERN, ShardScheduler, ShardTask, existing_shards
@@ -83,7 +83,7 @@ class Batch:
     without trials may still carry a record (a final decision)."""
 
     trials: tuple[Trial, ...]
-    record: dict[str, Any] | None = None
+    record: JsonRecord | None = None
 
 
 class Planner(Protocol):
@@ -284,7 +284,7 @@ class _Engine:
                 "by this run's planner: the recording is from another run"
             )
 
-    def _record(self, record: dict[str, Any], slot: int) -> None:
+    def _record(self, record: JsonRecord, slot: int) -> None:
         """Log a decision, unless a resume finds it on disk; synced before its trials run."""
         self.decisions += 1
         if self.decisions <= self.recorded_decisions or self.channel is None or self.folder is None:
@@ -301,7 +301,7 @@ class _Engine:
             self.rounds = Recorder(self.folder / f"rounds-{number + 1:03d}.mcap", info)
             self.rounds.open()
         time_ns = self.config.base_ns + slot * TRIAL_SLOT_NS
-        self.rounds.log(self.channel, encode_json(record), time_ns=time_ns)
+        self.rounds.log(self.channel, record.encode(), time_ns=time_ns)
         self.rounds.sync()
 
     def next_task(self, worker: int) -> ShardTask | None:

@@ -45,7 +45,7 @@ from typing import Any
 import polars as pl
 import rerun as rr
 
-from piflog.model import CameraIntrinsics
+from piflog.recording.messages import SessionRecord
 from piflog.recording.reader import Dataset
 from piflog.viz.trial_data import outside_calibration, read_trial, scene_geometry
 from piflog.viz.trial_layout import TrialPaths
@@ -73,7 +73,7 @@ def log_trial(
     paths: TrialPaths,
     *,
     row: Mapping[str, Any],
-    session: Mapping[str, Any],
+    session: SessionRecord,
     index: int = 0,
     series_prefix: str = "",
 ) -> TrialSummary:
@@ -82,8 +82,8 @@ def log_trial(
     ``index`` (the trial's place among those shown) tints its filtered force curves so that
     overlaid trials differ; ``series_prefix`` goes before each curve's legend name."""
     data = read_trial(ds, file, trial)
-    geo, from_record = scene_geometry(session.get("scene"))
-    camera = CameraIntrinsics.from_dict(session["camera"]) if session.get("camera") else None
+    geo, from_record = scene_geometry(session.scene)
+    camera = session.camera
     if camera is None and data.calibration is None:
         data.calibration = outside_calibration(ds, file)
     log_scene(rec, paths, data, geo)
@@ -102,7 +102,7 @@ def log_trial(
     return TrialSummary(
         messages=data.messages,
         frames=len(data.image_blobs),
-        force_samples=sum(len(b["t_ns"]) for b in data.forces),
-        wrench_samples=sum(len(b["t_ns"]) for b in data.wrench),
+        force_samples=sum(len(b.t_ns) for b in data.forces),
+        wrench_samples=sum(len(b.t_ns) for b in data.wrench),
         shapes_from_record=from_record,
     )

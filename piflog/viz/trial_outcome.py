@@ -29,8 +29,7 @@ def outcome_markdown(
     data: TrialData, row: Mapping[str, Any], labels: pl.DataFrame, file_name: str
 ) -> str:
     """The trial's card: parameters, outcome, forces, displacement, perturbation, labels."""
-    s = data.start
-    o = data.outcome or {}
+    s, o = data.start, data.outcome
     d = row.get("d")
     verdict = (
         "incomplete (no outcome)"
@@ -43,39 +42,38 @@ def outcome_markdown(
         )
     )
     lines = [
-        f"## Trial {s['trial']} of `{file_name}`",
+        f"## Trial {s.trial} of `{file_name}`",
         "",
-        f"**x = {s['x_mm']:g} mm, φ = {s['phi_deg']:g}°, rep {s['rep']}** — {verdict}",
+        f"**x = {s.x_mm:g} mm, φ = {s.phi_deg:g}°, rep {s.rep}** — {verdict}",
         "",
         "| | |",
         "|---|---|",
-        f"| key | `{s['key']}` |",
-        f"| seed | {_fmt(s.get('seed'))} |",
-        f"| blind | {s.get('blind', False)} |",
-        f"| recorded d | {_fmt(o.get('d'))} |",
+        f"| key | `{s.key}` |",
+        f"| seed | {_fmt(s.seed)} |",
+        f"| blind | {s.blind} |",
+        f"| recorded d | {_fmt(None if o is None else o.d)} |",
         *(
-            [f"| suggested d (from the peak force) | {o['d_suggested']} |"]
-            if o.get("d_suggested") is not None
+            [f"| suggested d (from the peak force) | {o.d_suggested} |"]
+            if o is not None and o.d_suggested is not None
             else []
         ),
-        f"| max contact force | {_fmt(o.get('max_contact_force_n'), ' N')} "
+        f"| max contact force | {_fmt(None if o is None else o.max_contact_force_n, ' N')} "
         f"(limit {FORCE_LIMIT_N:g} N) |",
-        f"| max hole force | {_fmt(o.get('max_hole_force_n'), ' N')} |",
-        f"| max crate force | {_fmt(o.get('max_crate_force_n'), ' N')} |",
-        f"| crate displacement | {_fmt(o.get('crate_disp_mm'), ' mm', 2)} |",
-        f"| crate rotation | {_fmt(o.get('crate_rot_deg'), '°', 2)} |",
-        f"| reason | {o.get('reason') or '–'} |",
-        f"| duration | {_fmt((data.end_ns() - int(s['start_ns'])) / 1e9, ' s', 2)} |",
+        f"| max hole force | {_fmt(None if o is None else o.max_hole_force_n, ' N')} |",
+        f"| max crate force | {_fmt(None if o is None else o.max_crate_force_n, ' N')} |",
+        f"| crate displacement | {_fmt(None if o is None else o.crate_disp_mm, ' mm', 2)} |",
+        f"| crate rotation | {_fmt(None if o is None else o.crate_rot_deg, '°', 2)} |",
+        f"| reason | {(None if o is None else o.reason) or '–'} |",
+        f"| duration | {_fmt((data.end_ns() - s.start_ns) / 1e9, ' s', 2)} |",
         f"| frames | {len(data.image_blobs)} |",
     ]
-    noise = s.get("perturbation")
+    noise = s.perturbation
     if noise:
         lines += ["", "**Perturbation**", ""]
-        for body in ("crate", "bottle"):
-            b = noise.get(body) or {}
+        for body, b in (("crate", noise.crate), ("bottle", noise.bottle)):
             lines.append(
-                f"- {body}: {b.get('pos_mm', 0):+.2f} mm along {b.get('pos_axis', '?')}, "
-                f"{b.get('rot_deg', 0):+.2f}° about {b.get('rot_axis', '?')}"
+                f"- {body}: {b.pos_mm:+.2f} mm along {b.pos_axis}, "
+                f"{b.rot_deg:+.2f}° about {b.rot_axis}"
             )
     lines += ["", "**Label history**", ""]
     if labels.is_empty():

@@ -107,7 +107,7 @@ def _log_poses(rec: rr.RecordingStream, entity: str, poses: Poses, start_ns: int
 def log_scene(
     rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, geo: SceneGeometry
 ) -> None:
-    start_ns = int(data.start["start_ns"])
+    start_ns = data.start.start_ns
     scene = paths.scene
     if not data.world:
         # no ground truth (a real session): the scene is the camera's frame, bodies unknown
@@ -129,14 +129,14 @@ def log_scene(
 
 
 def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> None:
-    waypoints = data.start.get("path") or []
+    waypoints = data.start.path or ()
     strips: list[list[tuple[float, float, float]]] = []
     colors: list[tuple[int, int, int]] = []
     labels: list[str] = []
     last: tuple[float, float, float] | None = None
     for wp in waypoints:
-        phase = str(wp.get("phase", "path"))
-        x, y, z = (float(v) for v in wp["position_m"])
+        phase = wp.phase
+        x, y, z = (float(v) for v in wp.position_m)
         p3 = (x, y, z)
         # a strip per run of one phase, starting where the previous one ended
         if not labels or labels[-1] != phase:
@@ -176,7 +176,7 @@ def _log_paths(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> N
 def log_camera(
     rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, camera: CameraIntrinsics | None
 ) -> None:
-    start_ns = int(data.start["start_ns"])
+    start_ns = data.start.start_ns
     intrinsics = camera or data.calibration
     if intrinsics is not None:
         rec.log(
@@ -196,10 +196,10 @@ def log_camera(
             columns=rr.EncodedImage.columns(blob=data.image_blobs, media_type=data.image_media),
         )
     for det in data.detections:
-        set_time(rec, int(det["image_ns"]), start_ns)
-        found = det.get("detections") or []
-        outlines = [[*d["corners_px"], d["corners_px"][0]] for d in found]
-        names = [f"{d.get('name') or 'marker'} (id {d['id']})" for d in found]
+        set_time(rec, det.image_ns, start_ns)
+        found = det.detections
+        outlines = [[*d.corners_px, d.corners_px[0]] for d in found]
+        names = [f"{d.name or 'marker'} (id {d.id})" for d in found]
         rec.log(
             paths.detections,
             rr.LineStrips2D(outlines, colors=[DETECTION_COLOR], labels=names, radii=[1.5]),
@@ -207,7 +207,7 @@ def log_camera(
         rec.log(  # each marker's corner 0 (ArUco's top-left): shows how the marker is turned
             f"{paths.detections}/corners",
             rr.Points2D(
-                [c for d in found for c in d["corners_px"][:1]],
+                [c for d in found for c in d.corners_px[:1]],
                 colors=[(255, 0, 0)],
                 radii=[3.0],
             ),

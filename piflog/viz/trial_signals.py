@@ -24,22 +24,21 @@ from piflog.viz.trial_layout import TrialPaths, time_columns
 def log_forces(
     rec: rr.RecordingStream, paths: TrialPaths, data: TrialData, index: int, prefix: str
 ) -> None:
-    start_ns = int(data.start["start_ns"])
+    start_ns = data.start.start_ns
     series: dict[str, list[np.ndarray]] = {name: [] for name in FORCE_COLORS}
     times: list[np.ndarray] = []
     # the total bottle-crate force (the maps' force) is in recordings made since it existed
-    has_total = bool(data.forces) and all("contact_filtered_n" in b for b in data.forces)
+    has_total = bool(data.forces) and all(b.contact_filtered_n is not None for b in data.forces)
     if not has_total:
         del series["contact_filtered"]
     for batch in data.forces:
-        times.append(np.asarray(batch["t_ns"], dtype=np.int64))
-        series["hole_raw"].append(np.asarray(batch["hole_n"], dtype=np.float64))
-        series["hole_filtered"].append(np.asarray(batch["hole_filtered_n"], dtype=np.float64))
-        series["crate_raw"].append(np.asarray(batch["crate_n"], dtype=np.float64))
-        series["crate_filtered"].append(np.asarray(batch["crate_filtered_n"], dtype=np.float64))
-        if has_total:
-            total = np.asarray(batch["contact_filtered_n"], dtype=np.float64)
-            series["contact_filtered"].append(total)
+        times.append(batch.t_ns)
+        series["hole_raw"].append(batch.hole_n)
+        series["hole_filtered"].append(batch.hole_filtered_n)
+        series["crate_raw"].append(batch.crate_n)
+        series["crate_filtered"].append(batch.crate_filtered_n)
+        if batch.contact_filtered_n is not None and has_total:
+            series["contact_filtered"].append(batch.contact_filtered_n)
     names = {
         "hole_raw": "hole (raw)",
         "hole_filtered": "hole (filtered)",
@@ -92,10 +91,10 @@ def _log_wrench(
     Returns whether there was any."""
     if not data.wrench:
         return False
-    start_ns = int(data.start["start_ns"])
-    t = np.concatenate([np.asarray(b["t_ns"], dtype=np.int64) for b in data.wrench])
+    start_ns = data.start.start_ns
+    t = np.concatenate([b.t_ns for b in data.wrench])
     order = np.argsort(t, kind="stable")
-    frame = data.wrench[0].get("frame_id", "")
+    frame = data.wrench[0].frame_id
     columns = {
         "measured_raw": ("contact_n", "measured |F| (raw)"),
         "measured_filtered": ("contact_filtered_n", "measured |F| (filtered)"),
@@ -104,7 +103,7 @@ def _log_wrench(
         "fz": ("fz_n", f"Fz ({frame})"),
     }
     for name, (key, label) in columns.items():
-        values = np.concatenate([np.asarray(b[key], dtype=np.float64) for b in data.wrench])
+        values = np.concatenate([getattr(b, key) for b in data.wrench])
         color = WRENCH_COLORS[name]
         if name == "measured_filtered" and index > 0:
             tints = TRIAL_TINTS["contact_filtered"]
@@ -130,9 +129,9 @@ def _log_wrench(
 def log_phases(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> None:
     if not data.phases:
         return
-    start_ns = int(data.start["start_ns"])
-    phases = sorted(data.phases, key=lambda p: (int(p["start_ns"]), int(p["index"])))
-    names = list(dict.fromkeys(str(p["phase"]) for p in phases))
+    start_ns = data.start.start_ns
+    phases = sorted(data.phases, key=lambda p: (p.start_ns, p.index))
+    names = list(dict.fromkeys(p.phase for p in phases))
     rec.log(
         paths.phase,
         rr.StateConfiguration(
@@ -144,12 +143,12 @@ def log_phases(rec: rr.RecordingStream, paths: TrialPaths, data: TrialData) -> N
     states: list[str] = []
     for p in phases:
         # a gap between phases shows as no state: reset at an end not met by the next start
-        if t_ns and states[-1] == "" and t_ns[-1] == int(p["start_ns"]):
+        if t_ns and states[-1] == "" and t_ns[-1] == p.start_ns:
             t_ns.pop()
             states.pop()
-        t_ns.append(int(p["start_ns"]))
-        states.append(str(p["phase"]))
-        t_ns.append(int(p["end_ns"]))
+        t_ns.append(p.start_ns)
+        states.append(p.phase)
+        t_ns.append(p.end_ns)
         states.append("")
     rec.send_columns(
         paths.phase,
@@ -164,7 +163,7 @@ def log_displacement(
     """Marker M3's displacement as the analysis defines it
     (:func:`piflog.analysis.displacement.series_from_poses`): detected, and ground truth where
     the simulator logged the marker's true pose."""
-    start_ns = int(data.start["start_ns"])
+    start_ns = data.start.start_ns
     sources = (
         (data.markers.get(MARKER), DETECTIONS, "M3", ((255, 99, 71), (65, 105, 225))),
         (data.world.get(MARKER), GROUND_TRUTH, "M3 ground truth", ((150, 150, 150), (80, 80, 80))),

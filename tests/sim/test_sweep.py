@@ -24,6 +24,7 @@ import yaml
 from piflog.model import Grid
 from piflog.recording import channels as ch
 from piflog.recording import open_dataset
+from piflog.recording.messages import PhaseRecord, ServoStepRecord
 from piflog.scene import MarkerConfig, NoiseModel, SceneConfig
 from piflog.sim.run_config import SweepConfig
 from piflog.sim.shards import ShardScheduler
@@ -140,12 +141,12 @@ def test_reference_sweep_records_every_trial(reference: Path) -> None:
     sessions = ds.sessions()
     assert len(sessions) == 1  # both shards share one session id
     s = sessions[0]
-    assert s["source"] == "sim" and s["seed"] == SEED and s["reps"] == REPS
-    assert Grid.from_dict(s["grid"]) == Grid.parse(GRID)
-    assert s["noise"] == NoiseModel().to_dict()
-    assert SceneConfig.from_dict(s["scene"]) == SceneConfig()  # the whole scene, as run
-    assert s["noise"]["crate_pivot"] == "hole" and s["camera"]["width"] == 640
-    assert s["markers"]["ids"] == {"m1": 1, "m2": 2, "m3": 3}
+    assert s.source == "sim" and s.seed == SEED and s.reps == REPS
+    assert s.grid == Grid.parse(GRID)
+    assert s.noise == NoiseModel()
+    assert SceneConfig.from_dict(s.scene) == SceneConfig()  # the whole scene, as run
+    assert s.noise.crate_pivot == "hole" and s.camera is not None and s.camera.width == 640
+    assert s.markers is not None and s.markers["ids"] == {"m1": 1, "m2": 2, "m3": 3}
     t = ds.trials()
     assert t.height == 50 and t["key"].n_unique() == 50
     assert t["success"].sum() > 0 and (~t["success"]).sum() > 0
@@ -160,18 +161,19 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
         by_topic.setdefault(m.topic, []).append(m)
         assert row["start_ns"] <= m.log_time_ns <= row["end_ns"]
         if m.schema.startswith("piflog."):
-            jsonschema.validate(m.data, ch.json_schema(m.schema))
+            assert not isinstance(m.data, bytes)
+            jsonschema.validate(json.loads(m.data.encode()), ch.json_schema(m.schema))
     start = by_topic[ch.TRIAL_START.topic][0].data
-    assert start["perturbation"]["crate"]["pos_axis"] in "xyz" and len(start["path"]) == 4
-    phases = [m.data["phase"] for m in by_topic[ch.PHASE.topic]]
+    assert start.perturbation.crate.pos_axis in "xyz" and len(start.path) == 4
+    phases = [m.data.phase for m in by_topic[ch.PHASE.topic]]
     assert phases == ["approach", "first_linear", "circular", "second_linear"]
     forces = by_topic[ch.CONTACT_FORCE.topic]
     assert 1 <= len(forces) <= 4  # batched: one message per phase, not one per step
-    t = np.concatenate([f.data["t_ns"] for f in forces])
+    t = np.concatenate([f.data.t_ns for f in forces])
     dt = np.diff(t)
     assert np.all(np.abs(dt - 1e9 / 240) <= 1)  # every physics step
-    assert forces[0].data["filter"].startswith("moving_average_20ms")
-    hole = np.concatenate([f.data["hole_filtered_n"] for f in forces])
+    assert forces[0].data.filter.startswith("moving_average_20ms")
+    hole = np.concatenate([f.data.hole_filtered_n for f in forces])
     assert max(hole) == pytest.approx(row["max_hole_force_n"], abs=1e-3)
     tfs = by_topic[ch.WORLD_TF.topic]
     times = np.array([m.log_time_ns for m in tfs])
@@ -180,12 +182,12 @@ def test_one_trial_holds_forces_ground_truth_phases_outcome(reference: Path) -> 
     assert frames >= {"bottle", "crate", "hole", "gripper", "marker_m1", "marker_m2", "marker_m3"}
     assert {tr.parent_frame_id for tr in tfs[1].data.transforms} == {"world"}
     outcome = by_topic[ch.OUTCOME.topic][0].data
-    assert outcome["success"] is True and outcome["d"] in (3, 4, 5)
+    assert outcome.success is True and outcome.d in (3, 4, 5)
 
 
 def slots(folder: Path) -> pl.DataFrame:
     """Each trial's start on the virtual clock, as a slot number from the clock's origin."""
-    base = open_dataset(folder).sessions()[0]["extra"]["base_ns"]
+    base = open_dataset(folder).sessions()[0].extra["base_ns"]
     t = open_dataset(folder).trials().sort("key")
     return t.select("key", slot=(pl.col("start_ns") - base) / TRIAL_SLOT_NS)
 
@@ -402,12 +404,13 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     ds = open_dataset(out)
     session = ds.sessions()[0]
-    k = np.array(session["camera"]["k"]).reshape(3, 3)
-    assert k[0, 0] > 0 and session["extra"]["image_rate_hz"] == 4
+    assert session.camera is not None
+    k = session.camera.matrix
+    assert k[0, 0] > 0 and session.extra["image_rate_hz"] == 4
     row = ds.trials().row(0, named=True)
     frames = [m for m in ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic])]
     assert len(frames) >= 4
-    img = cv2.imdecode(np.frombuffer(frames[0].data.data, np.uint8), cv2.IMREAD_COLOR)
+    img = cv2.imdecode(np.frombuffer(frames[0].foxglove.data, np.uint8), cv2.IMREAD_COLOR)
     assert img is not None and img.shape == (480, 640, 3)
     detector = cv2.aruco.ArucoDetector(
         cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), cv2.aruco.DetectorParameters()
@@ -417,8 +420,8 @@ def test_images_show_the_three_markers(tmp_path: Path) -> None:
     calib = list(
         open_dataset(out).messages(row["file"], row["trial"], topics=[ch.CAMERA_CALIBRATION.topic])
     )
-    assert calib == [] or calib[0].data.width == 640
-    info = json.dumps(session)
+    assert calib == [] or calib[0].foxglove.width == 640
+    info = session.encode().decode()
     assert "image_rate_hz" in info
 
 
@@ -428,12 +431,13 @@ def test_servo_before_the_action(tmp_path: Path) -> None:
             "--workers", "1", "-o", str(out))  # fmt: skip
     assert r.returncode == 0, r.stderr
     ds = open_dataset(out)
-    assert ds.sessions()[0]["extra"]["servo"] is True
+    assert ds.sessions()[0].extra["servo"] is True
     row = ds.trials().row(0, named=True)
     steps = list(ds.messages(row["file"], row["trial"], topics=[ch.SERVO.topic]))
     frames = list(ds.messages(row["file"], row["trial"], topics=[ch.CAMERA_IMAGE.topic]))
-    assert steps and steps[-1].data["converged"] and len(frames) >= len(steps)
-    phases = [m.data["phase"] for m in ds.messages(row["file"], row["trial"], [ch.PHASE.topic])]
+    servo_steps = list(ds.records(row["file"], row["trial"], ServoStepRecord))
+    assert servo_steps and servo_steps[-1].converged and len(frames) >= len(steps)
+    phases = [p.phase for p in ds.records(row["file"], row["trial"], PhaseRecord)]
     assert phases[-4:] == ["approach", "first_linear", "circular", "second_linear"]
     # not blind: the path is planned in the crate pose measured from M2, so the drawn crate
     # noise is gone and the cell inside the geometric band succeeds
