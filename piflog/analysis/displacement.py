@@ -15,8 +15,6 @@ from typing import Any
 
 import numpy as np
 import polars as pl
-from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-from google.protobuf.message import DecodeError
 
 from piflog.displacement import (
     DETECTIONS,
@@ -26,11 +24,8 @@ from piflog.displacement import (
     series_from_poses,
     trial_peaks,
 )
-from piflog.recording import channels as ch
 from piflog.recording.reader import Dataset, open_dataset
-from piflog.recording.wire import written_pose
-
-_TOPIC_SOURCE = {ch.MARKER_POSES.topic: DETECTIONS, ch.WORLD_TF.topic: GROUND_TRUTH}
+from piflog.recording.trialsummary import POSE_SOURCES, m3_pose
 
 
 def read_series(
@@ -86,31 +81,12 @@ def _read_file_poses(
     if dataset is None:
         dataset = open_dataset(path)
     found: dict[int, dict[str, list[tuple[float, ...]]]] = defaultdict(lambda: defaultdict(list))
-    msg = FrameTransforms()  # one message object, parsed into again and again: no allocations
-    for raw in dataset.raw_messages(path, list(_TOPIC_SOURCE), log_time_order=False):
+    for raw in dataset.raw_messages(path, list(POSE_SOURCES), log_time_order=False):
         if raw.sequence not in wanted:
             continue
-        # as piflog writes it, read straight from the bytes; anything else parsed by protobuf
-        fast = written_pose(raw.data, MARKER)
-        if fast is not None:
-            found[raw.sequence][_TOPIC_SOURCE[raw.topic]].append((raw.log_time, *fast))
-            continue
-        if _MARKER_NAME not in raw.data:
-            continue
-        try:
-            msg.ParseFromString(raw.data)
-        except DecodeError:
-            continue  # undecodable: the reader's warning names its chunk
-
-        for tf in msg.transforms:
-            if tf.child_frame_id != MARKER:
-                continue
-            t, r = tf.translation, tf.rotation
-            stamp = tf.timestamp.seconds * 1_000_000_000 + tf.timestamp.nanos or raw.log_time
-            found[raw.sequence][_TOPIC_SOURCE[raw.topic]].append(
-                (stamp, t.x, t.y, t.z, r.x, r.y, r.z, r.w)
-            )
-            break
+        pose = m3_pose(raw.data, raw.log_time)
+        if pose is not None:
+            found[raw.sequence][POSE_SOURCES[raw.topic]].append(pose)
     return found
 
 

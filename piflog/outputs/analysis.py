@@ -32,7 +32,7 @@ from piflog.errors import InputError
 from piflog.files import replacing_folder
 from piflog.outputs.figures import write_images
 from piflog.recording.channels import json_schema
-from piflog.recording.reader import TRIAL_SCHEMA
+from piflog.recording.trialsummary import TRIAL_SCHEMA
 from piflog.viz.analysis import (
     APPLICATION_ID,
     PATHS,

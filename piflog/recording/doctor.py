@@ -23,6 +23,7 @@ import functools
 import json
 import os
 import shutil
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,20 +32,31 @@ from pathlib import Path
 import jsonschema
 from google.protobuf.message import DecodeError
 from mcap.records import Channel, McapRecord, Message, Metadata, Schema
+from mcap.summary import Summary
 from mcap.writer import CompressionType
 from mcap_protobuf.schema import build_file_descriptor_set
 
 import piflog
 from piflog.errors import InputError, NotARecordingError, RecordingExistsError
 from piflog.recording import channels as ch
-from piflog.recording import recordcheck
+from piflog.recording import recordcheck, trialsummary
 from piflog.recording.channels import ChunkClass
 from piflog.recording.filewriter import CHUNK_COMPRESSION
-from piflog.recording.mcapio import ChunkRead, Damage, RecordingReader, check_magic, open_reader
+from piflog.recording.mcapio import (
+    ChunkRead,
+    Damage,
+    DamageError,
+    RecordingReader,
+    check_magic,
+    open_reader,
+    read_attachment,
+)
 from piflog.recording.mcapwrite import ChunkMessage, McapWriter
+from piflog.recording.messages import SessionRecord, Undecodable
 from piflog.recording.reader import TrialPlacement
 from piflog.recording.recordcheck import NO_TRIAL_LOST, Counted, Problem
 from piflog.recording.session import SESSION_METADATA, session_copy, session_from_copy
+from piflog.recording.trialsummary import SummaryBuilder
 from piflog.recording.wire import protobuf_class
 
 #: At most this many schema findings per channel are listed; the rest are counted.
@@ -257,6 +269,8 @@ class _Walk:
         self.counted = Counted(Counter())
         #: Metadata records the linear scan met, with their offsets
         self.lone_metadata: list[tuple[int, Metadata]] = []
+        #: the trial summary as the intact messages say it
+        self.trial_rows = SummaryBuilder()
 
     def run(self, on_chunk: Callable[[ChunkRead, list[Message]], None] | None = None) -> None:
         report, checker = self.report, self.checker
@@ -281,6 +295,9 @@ class _Walk:
                     elif isinstance(record, Metadata) and not chunk.chunk:
                         self.lone_metadata.append((chunk.offset, record))
                 intact = [r for r in chunk.records if isinstance(r, Message) and checker.check(r)]
+                for m in intact:
+                    topic = checker.channels[m.channel_id].topic
+                    self.trial_rows.add(topic, m.sequence, m.log_time, m.data, chunk.offset)
                 if on_chunk is not None:
                     on_chunk(chunk, intact)
                 if self.progress is not None:
@@ -344,7 +361,35 @@ class _Walk:
             copies = [(at, m) for at, m in self.lone_metadata if m.name == SESSION_METADATA]
         if session is not None or copies:
             problems += recordcheck.check_session_copy(list(copies), session)
+        if summary is not None:
+            problems += self._trial_summary_problems(summary, every_chunk_read=not rec.damage)
         return problems
+
+    def _trial_summary_problems(self, summary: Summary, *, every_chunk_read: bool) -> list[Problem]:
+        """The trial summary against the messages (when every chunk could be read)."""
+        index = next(
+            (a for a in summary.attachment_indexes if a.name == trialsummary.ATTACHMENT), None
+        )
+        if index is None:
+            return []
+        where = f"trial summary at byte {index.offset}"
+        try:
+            recorded = trialsummary.decode(read_attachment(self.path, index), index.offset)
+        except DamageError as exc:
+            why = f"{exc.problem}; the trial table is read from the messages"
+            return [Problem(where, why, recordcheck.NO_TRIAL_LOST, index.offset)]
+        session = self.checker.session
+        if session is None or not every_chunk_read:
+            return []
+        try:
+            rebuilt = self.trial_rows.rows(SessionRecord.decode(session.data))
+        except Undecodable:
+            return []
+        return [
+            Problem(where, f"disagrees with the messages: {text}", recordcheck.NO_TRIAL_LOST,
+                    index.offset)
+            for text in trialsummary.disagreements(recorded, rebuilt)
+        ]  # fmt: skip
 
 
 def check_recording(path: str | os.PathLike[str], progress: Progress | None = None) -> DoctorReport:
@@ -387,6 +432,7 @@ def recover_recording(
             channel_ids: dict[int, tuple[Channel, int]] = {}
 
             checker = walk.checker
+            rows = SummaryBuilder()  # the recovered file's trial summary, its own offsets
 
             def copy(chunk: ChunkRead, messages: list[Message]) -> None:
                 batch: list[ChunkMessage] = []
@@ -401,7 +447,11 @@ def recover_recording(
                     return
                 # one chunk out for each chunk in: the layout stays as it was
                 compression = _compression(checker, messages)
-                writer.write_chunk(batch, compression, publish_times=publish_times)
+                offset = writer.write_chunk(batch, compression, publish_times=publish_times)
+                for m in messages:
+                    if offset is not None and m.channel_id in checker.channels:
+                        topic = checker.channels[m.channel_id].topic
+                        rows.add(topic, m.sequence, m.log_time, m.data, offset)
                 counts["messages"] += len(batch)
                 counts["chunks"] += 1
 
@@ -409,7 +459,8 @@ def recover_recording(
             session = _session_record(checker, walk.session_copy)
             if session is not None and checker.session is None:  # restored from its copy
                 copy(ChunkRead(0, 0, [session]), [session])
-            if session is not None:  # the copy in a recovered file too, as the recorder keeps
+            if session is not None:  # the trial summary and session copy, as the recorder keeps
+                _add_trial_summary(writer, rows, session)
                 writer.add_metadata(SESSION_METADATA, session_copy(session.data))
             writer.finish()
             stream.flush()
@@ -418,6 +469,19 @@ def recover_recording(
         out.unlink(missing_ok=True)
         raise
     return report, Recovery(out, counts["chunks"], counts["messages"])
+
+
+def _add_trial_summary(writer: McapWriter, rows: SummaryBuilder, session: Message) -> None:
+    """A recovered file's trial summary, rebuilt from the messages it keeps."""
+    try:
+        record = SessionRecord.decode(session.data)
+    except Undecodable:
+        return  # its trial table is read from the messages then
+    now = time.time_ns()
+    data = trialsummary.encode(rows.rows(record))
+    writer.add_attachment(
+        trialsummary.ATTACHMENT, trialsummary.MEDIA_TYPE, data, log_time=now, create_time=now
+    )
 
 
 def _session_record(checker: _MessageChecker, copy: dict[str, str] | None) -> Message | None:

@@ -19,9 +19,11 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 import piflog
 from piflog.recording import channels as ch
+from piflog.recording import trialsummary
 from piflog.recording.channels import Channel, ChunkClass
 from piflog.recording.mcapwrite import ChunkMessage, McapWriter
 from piflog.recording.session import SESSION_METADATA, session_copy
+from piflog.recording.trialsummary import TrialRow
 from piflog.recording.wire import protobuf_class
 
 #: Compression per chunk class (zstd at level 1, see mcapwrite._zstd_compressor). A simulated
@@ -60,6 +62,8 @@ class FileWriter:
             if channel is not ch.LABEL:
                 self._channel_id(channel)
         self._session_copy: bytes | None = None  # see finish
+        #: trial -> the byte offsets of its bulk chunks (the trial summary's ``chunks``)
+        self._bulk_chunks: dict[int, list[int]] = {}
 
     def _channel_id(self, channel: Channel) -> int:
         cid = self._channel_ids.get(channel.topic)
@@ -105,7 +109,10 @@ class FileWriter:
         messages: list[ChunkMessage] = [
             (self._channel_id(c), t, (payload,), seq) for c, t, payload, seq in held
         ]
-        self._writer.write_chunk(messages, CHUNK_COMPRESSION[chunk])
+        offset = self._writer.write_chunk(messages, CHUNK_COMPRESSION[chunk])
+        if chunk == "bulk" and offset is not None:
+            for trial in dict.fromkeys(seq for _, _, _, seq in held):
+                self._bulk_chunks.setdefault(trial, []).append(offset)
         self._held_bytes -= sum(len(item[2]) for item in held)
         held.clear()
 
@@ -120,8 +127,21 @@ class FileWriter:
             os.fsync(self._stream.fileno())
             self._last_fsync = now
 
-    def finish(self) -> None:
+    def finish(self, trial_rows: list[TrialRow] | None = None) -> None:
+        """Write what is held, the trial summary of ``trial_rows`` (the recorder's, one per
+        trial; their bulk chunks filled in here), the session copy, the summary and footer."""
         self.end_trial()
+        if trial_rows is not None:
+            for row in trial_rows:
+                row["chunks"] = " ".join(map(str, self._bulk_chunks.get(row["trial"], ())))
+            now = time.time_ns()
+            self._writer.add_attachment(
+                trialsummary.ATTACHMENT,
+                trialsummary.MEDIA_TYPE,
+                trialsummary.encode(trial_rows),
+                log_time=now,
+                create_time=now,
+            )
         if self._session_copy is not None:
             # a copy of the session record in a Metadata record, indexed in the summary: the
             # reader finds it there when the first chunk (which holds the record) is damaged

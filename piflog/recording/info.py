@@ -15,9 +15,15 @@ from pathlib import Path
 
 from piflog.recording.channels import JsonObject
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar
-from piflog.recording.mcapio import open_reader
+from piflog.recording.mcapio import open_reader, summary_contents
 from piflog.recording.messages import LabelRecord, SessionRecord
-from piflog.recording.reader import Dataset, expand_paths, open_dataset, torn_warning
+from piflog.recording.reader import (
+    Dataset,
+    RecordedTrials,
+    expand_paths,
+    open_dataset,
+    torn_warning,
+)
 from piflog.recording.warnings import PiflogWarning, SidecarDamageWarning
 
 
@@ -169,6 +175,9 @@ def _sidecar_dict(labels: LabelsInfo) -> JsonObject:
 
 def file_info(dataset: Dataset, path: Path) -> FileInfo:
     """The summary of one file of ``dataset``."""
+    recorded = dataset.recorded(path)
+    if recorded is not None:  # its trial summary and statistics: no chunk read
+        return _recorded_info(dataset, recorded)
     index = dataset.index(path)
     session = index.session
     with open_reader(index.path, summary=index.summary) as rec:
@@ -189,6 +198,28 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
         chunks=contents.chunks,
         warning=None if torn is None else torn.text,
         labels=LabelsInfo.of(sidecar, index.path) if sidecar.path.exists() else None,
+    )
+
+
+def _recorded_info(dataset: Dataset, recorded: RecordedTrials) -> FileInfo:
+    stats = recorded.parts.summary.statistics
+    contents = summary_contents(recorded.parts.summary, stats.chunk_count if stats else 0)
+    complete = int(recorded.rows["complete"].sum())
+    sidecar = dataset.sidecar(recorded.path)
+    return FileInfo(
+        path=str(recorded.path),
+        bytes=recorded.parts.size,
+        indexed=True,
+        session=recorded.session.session_id,
+        source=recorded.session.source,
+        trials_complete=complete,
+        trials_incomplete=recorded.rows.height - complete,
+        channels=tuple(ChannelInfo(*c) for c in contents.channels),
+        start_ns=contents.start_ns,
+        end_ns=contents.end_ns,
+        chunks=contents.chunks,
+        warning=None,
+        labels=LabelsInfo.of(sidecar, recorded.path) if sidecar.path.exists() else None,
     )
 
 

@@ -663,6 +663,29 @@ _CHUNK_START = re.compile(rb"\x06(?=[\x00-\xff]{5}\x00\x00\x00)", re.DOTALL)
 _RESYNC_BLOCK = 1 << 20
 
 
+def summary_contents(summary: Summary, chunks: int) -> Contents:
+    """What a file holds as its summary's statistics say (``chunks``: how many it has)."""
+    stats = summary.statistics
+    per_channel = stats.channel_message_counts if stats else {}
+    channels = []
+    for cid, channel in sorted(summary.channels.items()):
+        if not per_channel.get(cid):
+            continue  # the recorder registers every channel up front; list used ones
+        schema = summary.schemas.get(channel.schema_id)
+        channels.append(
+            ChannelCount(
+                channel.topic,
+                schema.name if schema else "",
+                schema.encoding if schema else "",
+                channel.message_encoding,
+                int(per_channel[cid]),
+            )
+        )
+    if stats is None or not stats.message_count:
+        return Contents(channels, chunks=chunks)
+    return Contents(channels, stats.message_start_time, stats.message_end_time, chunks)
+
+
 class RecordingReader:
     """An open MCAP file, read through its summary and indexes when they are intact, else by a
     linear scan. Made by :func:`open_reader`; a context manager."""
@@ -880,28 +903,7 @@ class RecordingReader:
             return Contents(
                 [ChannelCount(*key, n) for key, n in counts.items()], start, end, chunks
             )
-        summary = self.summary
-        stats = summary.statistics
-        per_channel = stats.channel_message_counts if stats else {}
-        channels = []
-        for cid, channel in sorted(summary.channels.items()):
-            if not per_channel.get(cid):
-                continue  # the recorder registers every channel up front; list used ones
-            schema = summary.schemas.get(channel.schema_id)
-            channels.append(
-                ChannelCount(
-                    channel.topic,
-                    schema.name if schema else "",
-                    schema.encoding if schema else "",
-                    channel.message_encoding,
-                    int(per_channel[cid]),
-                )
-            )
-        if stats is None or not stats.message_count:
-            return Contents(channels, chunks=len(summary.chunk_indexes))
-        return Contents(
-            channels, stats.message_start_time, stats.message_end_time, len(summary.chunk_indexes)
-        )
+        return summary_contents(self.summary, len(self.summary.chunk_indexes))
 
     @property
     def schemas(self) -> dict[int, Schema]:

@@ -190,15 +190,16 @@ class McapWriter:
         compression: CompressionType,
         *,
         publish_times: Sequence[int] | None = None,
-    ) -> None:
+    ) -> int | None:
         """Write ``messages`` as one chunk (compressed by ``compression``) followed by its
-        message indexes, and enter it in the summary. The schema and channel records
-        registered since the last chunk lead its content. ``publish_times`` (one per
-        message): each message's publish time, else its log time."""
+        message indexes, and enter it in the summary; returns the chunk's byte offset (None:
+        no messages, no chunk). The schema and channel records registered since the last
+        chunk lead its content. ``publish_times`` (one per message): each message's publish
+        time, else its log time."""
         if self._finished:
             raise RecordingError("the MCAP file is finished: no more chunks")
         if not messages:
-            return
+            return None
         n = len(messages)
         ids, times, payloads, sequences = zip(*messages, strict=True)
         channel_ids = np.array(ids, dtype=np.uint16)
@@ -279,6 +280,7 @@ class McapWriter:
         self._start_time = min(start_time, self._start_time) if self._message_count else start_time
         self._end_time = max(end_time, self._end_time)
         self._message_count += n
+        return chunk_start
 
     # -- the end
 

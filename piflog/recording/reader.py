@@ -31,14 +31,20 @@ from mcap.summary import Summary
 from piflog.errors import InputError, NotARecordingError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
+from piflog.recording import trialsummary
 from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
 from piflog.recording.mcapio import (
     Damage,
+    DamageError,
     RawMessage,
     ReadStats,
     ScanReport,
+    SummaryParts,
     UnreadableRecordingError,
     open_reader,
+    read_attachment,
+    read_metadata_at,
+    read_summary_parts,
 )
 from piflog.recording.messages import (
     RECORD_BY_TOPIC,
@@ -50,9 +56,11 @@ from piflog.recording.messages import (
     Undecodable,
 )
 from piflog.recording.session import SESSION_METADATA, session_from_copy
+from piflog.recording.trialsummary import TRIAL_SCHEMA, TrialRow, trial_row
 from piflog.recording.warnings import (
     DamageWarning,
     NotClosedWarning,
+    NoTrialSummaryWarning,
     PiflogWarning,
     SessionCopyWarning,
     SidecarDamageWarning,
@@ -61,45 +69,6 @@ from piflog.recording.warnings import (
     UnreadableFileWarning,
 )
 from piflog.recording.wire import protobuf_class
-
-_NOISE_BODIES = ("crate", "bottle")
-_NOISE_FIELDS = (
-    ("pos_axis", pl.Utf8),
-    ("pos_mm", pl.Float64),
-    ("rot_axis", pl.Utf8),
-    ("rot_deg", pl.Float64),
-)
-
-#: The trial table's columns and types (also the columns of ``trials.parquet``).
-TRIAL_SCHEMA: dict[str, pl.DataType | type[pl.DataType]] = {
-    "file": pl.Utf8,
-    "session": pl.Utf8,
-    "source": pl.Utf8,
-    "trial": pl.Int64,
-    "key": pl.Utf8,
-    "x_mm": pl.Float64,
-    "phi_deg": pl.Float64,
-    "rep": pl.Int64,
-    "seed": pl.Int64,
-    "blind": pl.Boolean,
-    "complete": pl.Boolean,
-    "success": pl.Boolean,
-    "d": pl.Int64,
-    "d_recorded": pl.Int64,
-    "d_suggested": pl.Int64,
-    "label_d": pl.Int64,
-    "labels": pl.Int64,
-    "label_note": pl.Utf8,
-    "max_hole_force_n": pl.Float64,
-    "max_crate_force_n": pl.Float64,
-    "max_contact_force_n": pl.Float64,
-    "crate_disp_mm": pl.Float64,
-    "crate_rot_deg": pl.Float64,
-    "reason": pl.Utf8,
-    "start_ns": pl.Int64,
-    "end_ns": pl.Int64,
-    **{f"{body}_noise_{name}": dtype for body in _NOISE_BODIES for name, dtype in _NOISE_FIELDS},
-}
 
 LABEL_SCHEMA: dict[str, pl.DataType | type[pl.DataType]] = {
     "file": pl.Utf8,
@@ -115,8 +84,6 @@ LABEL_SCHEMA: dict[str, pl.DataType | type[pl.DataType]] = {
 #: payload's bytes for a channel piflog does not know.
 MessageData: TypeAlias = JsonRecord | ProtobufMessage | bytes
 
-#: A row of the trial table as polars takes it (:data:`TRIAL_SCHEMA`'s columns).
-TrialRow: TypeAlias = dict[str, Any]
 
 R = TypeVar("R", bound=JsonRecord)
 
@@ -401,11 +368,67 @@ def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
     return list(unique)
 
 
-class Dataset:
-    """A set of recording files read as one. Made by :func:`open_dataset`."""
+@dataclass(frozen=True)
+class RecordedTrials:
+    """A closed file's trial summary (:mod:`~piflog.recording.trialsummary`): its session
+    record, one row a trial (:data:`~piflog.recording.trialsummary.SUMMARY_SCHEMA`) and its
+    summary section without the chunk indexes; read without touching a chunk."""
 
-    def __init__(self, files: list[Path]) -> None:
+    path: Path
+    session: SessionRecord
+    rows: pl.DataFrame
+    parts: SummaryParts
+
+
+def read_recorded(path: Path) -> RecordedTrials | NoTrialSummaryWarning | None:
+    """The trial summary of ``path``; a warning when the file is closed but has none that can
+    be used (made before piflog wrote it, or damaged); None when the file has no intact
+    summary section at all (not closed, or damaged there: its usual read says what)."""
+    parts = read_summary_parts(path)
+    if parts is None:
+        return None
+    summary = parts.summary
+    index = next((a for a in summary.attachment_indexes if a.name == trialsummary.ATTACHMENT), None)
+    if index is None:
+        return NoTrialSummaryWarning(
+            path, "recorded without a trial summary (made before piflog wrote one)"
+        )
+    try:
+        rows = trialsummary.decode(read_attachment(path, index), index.offset)
+    except DamageError as exc:
+        return NoTrialSummaryWarning(path, f"trial summary damaged at byte {index.offset} ({exc})")
+    copy = next((m for m in summary.metadata_indexes if m.name == SESSION_METADATA), None)
+    payload = session_from_copy(None if copy is None else read_metadata_at(path, copy))
+    try:
+        session = None if payload is None else SessionRecord.decode(payload)
+    except Undecodable:
+        session = None
+    if session is None:
+        return NoTrialSummaryWarning(path, "session copy missing or damaged")
+    return RecordedTrials(path, session, rows, parts)
+
+
+#: The trial table's columns for a file read from its summary: the recording's own, then where
+#: it is and no labels yet (the sidecar's are joined on).
+def _table_from_summary(recorded: RecordedTrials) -> pl.DataFrame:
+    return recorded.rows.with_columns(
+        pl.lit(str(recorded.path)).alias("file"),
+        pl.lit(None, pl.Int64).alias("label_d"),
+        pl.lit(0, pl.Int64).alias("labels"),
+        pl.lit("").alias("label_note"),
+    ).select(list(TRIAL_SCHEMA))
+
+
+class Dataset:
+    """A set of recording files read as one. Made by :func:`open_dataset`.
+
+    ``summaries``: read each closed file's trial table from its trial summary (the default);
+    False reads every file from its messages, as files without one are read."""
+
+    def __init__(self, files: list[Path], *, summaries: bool = True) -> None:
         self.files = tuple(files)
+        self.summaries = summaries
+        self._recorded: dict[Path, RecordedTrials | None] = {}
         #: torn tails, damaged chunks skipped (with the trials they held), damaged label
         #: sidecars, ... (each once); reads of trials add to it as they meet damage
         self.warnings: list[PiflogWarning] = []
@@ -433,12 +456,34 @@ class Dataset:
             self._indexes[path] = idx
         return self._indexes[path]
 
+    def recorded(self, file: str | Path) -> RecordedTrials | None:
+        """The trial summary of ``file`` (read once), or None: the file is read from its
+        messages (a warning says why when it is closed but has no usable summary)."""
+        path = Path(file).resolve()
+        if not self.summaries:
+            return None
+        if path not in self._recorded:
+            found = read_recorded(path)
+            if isinstance(found, NoTrialSummaryWarning):
+                self._warn(found)
+                found = None
+            self._recorded[path] = found
+        return self._recorded[path]
+
+    def session(self, file: str | Path) -> SessionRecord:
+        """The session record of ``file``."""
+        recorded = self.recorded(file)
+        if recorded is not None:
+            return recorded.session
+        session = self.index(file).session
+        assert session is not None  # read_index raises without one
+        return session
+
     def sessions(self) -> list[SessionRecord]:
         """The session record of each distinct session, in file order."""
         seen: dict[str, SessionRecord] = {}
         for f in self.files:
-            session = self.index(f).session
-            assert session is not None
+            session = self.session(f)
             seen.setdefault(session.session_id, session)
         return list(seen.values())
 
@@ -478,35 +523,45 @@ class Dataset:
         once: the first complete copy in file order. With ``include_incomplete``, trials that
         never completed anywhere are added with ``complete`` false.
         """
-        latest = _latest_labels(self.labels())
-        complete: dict[tuple[str, str], TrialRow] = {}
-        incomplete: list[TrialRow] = []
-        for f in self.files:
-            idx = self.index(f)
-            session = idx.session
-            assert session is not None
-            file = str(idx.path)
-            for number, start in sorted(idx.starts.items()):
-                row = _trial_row(file, session, number, start, idx.outcomes.get(number))
-                label = latest.get((str(idx.path), number))
-                if label is not None:
-                    row["label_d"], row["label_note"], row["labels"] = label
-                    if row["source"] != "sim":  # the simulator's verdict stays its own
-                        row["d"] = label[0]
-                        row["success"] = OutcomeLabel(label[0]).is_success
-                identity = (row["session"], row["key"])
-                if row["complete"]:
-                    complete.setdefault(identity, row)
-                else:
-                    incomplete.append(row)
-        rows = list(complete.values())
+        frames = []
+        for order, f in enumerate(self.files):
+            recorded = self.recorded(f)
+            frame = self._message_rows(f) if recorded is None else _table_from_summary(recorded)
+            frames.append(frame.sort("trial").with_columns(pl.lit(order).alias("_order")))
+        table = (
+            pl.concat(frames)
+            if frames
+            else pl.DataFrame(schema={**TRIAL_SCHEMA, "_order": pl.Int32})
+        )
+        table = _with_labels(table.sort("_order", "trial", maintain_order=True), self.labels())
+        complete = table.filter(pl.col("complete")).unique(
+            ["session", "key"], keep="first", maintain_order=True
+        )
         if include_incomplete:
-            rows += [r for r in incomplete if (r["session"], r["key"]) not in complete]
+            never = table.filter(~pl.col("complete")).join(
+                complete.select("session", "key"),
+                on=["session", "key"],
+                how="anti",
+                nulls_equal=True,
+            )
+            complete = pl.concat([complete, never])
+        return complete.drop("_order").sort(["file", "trial"])
+
+    def _message_rows(self, file: Path) -> pl.DataFrame:
+        """The trial table's rows of ``file`` built from its start and outcome messages (a file
+        without a trial summary), no labels yet."""
+        idx = self.index(file)
+        session = idx.session
+        assert session is not None
+        path = str(idx.path)
+        rows = [
+            trial_row(path, session, number, start, idx.outcomes.get(number))
+            for number, start in sorted(idx.starts.items())
+        ]
         try:
-            table = pl.DataFrame(rows, schema=TRIAL_SCHEMA)
+            return pl.DataFrame(rows, schema=TRIAL_SCHEMA)
         except (pl.exceptions.PolarsError, TypeError, ValueError, OverflowError):
-            table = pl.DataFrame(self._rows_that_fit(rows), schema=TRIAL_SCHEMA)
-        return table.sort(["file", "trial"])
+            return pl.DataFrame(self._rows_that_fit(rows), schema=TRIAL_SCHEMA)
 
     def _rows_that_fit(self, rows: list[TrialRow]) -> list[TrialRow]:
         """The rows whose values fit the trial table's types; a warning for each other one (a
@@ -531,6 +586,20 @@ class Dataset:
             span = f"1..{known[-1]}" if known else "none"
             raise InputError(f"{file}: no trial {trial} (the recording has trials {span})")
         return idx.starts[trial], idx.outcomes.get(trial)
+
+    def _span(self, file: str | Path, trial: int) -> tuple[int, int | None]:
+        """[start, end) of trial ``trial``'s log times (end None: it has no outcome)."""
+        recorded = self.recorded(file)
+        if recorded is None:
+            start, outcome = self.trial_index(file, trial)
+            return start.start_ns, None if outcome is None else outcome.end_ns + 1
+        found = recorded.rows.filter(pl.col("trial") == trial).select("start_ns", "end_ns").rows()
+        if not found:
+            known = recorded.rows["trial"]
+            span = f"1..{max(known.to_list())}" if len(known) else "none"
+            raise InputError(f"{file}: no trial {trial} (the recording has trials {span})")
+        start_ns, end_ns = found[0]
+        return start_ns, None if end_ns is None else end_ns + 1
 
     def raw_messages(
         self,
@@ -561,12 +630,7 @@ class Dataset:
         trial's time span and hold the topics asked for. Trial 0 gives the messages logged
         outside any trial (the session record, the camera calibration). A damaged chunk or
         an undecodable message is skipped with a warning (:attr:`warnings`)."""
-        if trial == 0:
-            start_ns, end_ns = None, None
-        else:
-            start, outcome = self.trial_index(file, trial)
-            start_ns = start.start_ns
-            end_ns = None if outcome is None else outcome.end_ns + 1
+        start_ns, end_ns = (None, None) if trial == 0 else self._span(file, trial)
         idx = self.index(file)
         raws = self.raw_messages(
             idx.path, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
@@ -591,94 +655,41 @@ class Dataset:
                 yield msg.data
 
 
-def _latest_labels(labels: pl.DataFrame) -> dict[tuple[str, int], tuple[int, str, int]]:
-    """(file, trial) -> (d, note, number of labels) of the latest label."""
-    out: dict[tuple[str, int], tuple[int, str, int]] = {}
-    counts: dict[tuple[str, int], int] = {}
-    for row in labels.iter_rows(named=True):  # sorted oldest first: the last one wins
-        k = (row["file"], row["trial"])
-        counts[k] = counts.get(k, 0) + 1
-        out[k] = (row["d"], row["note"], counts[k])
-    return out
-
-
-def _trial_row(
-    file: str,
-    session: SessionRecord,
-    number: int,
-    start: TrialStartRecord,
-    outcome: OutcomeRecord | None,
-) -> TrialRow:
-    """A trial's row of the trial table: its start, its outcome (None: incomplete) and its
-    file's session record."""
-    row: TrialRow = {
-        "file": file,
-        "session": session.session_id,
-        "source": session.source,
-        "trial": number,
-        "key": start.key,
-        "x_mm": float(start.x_mm),
-        "phi_deg": float(start.phi_deg),
-        "rep": start.rep,
-        "seed": start.seed,
-        "blind": start.blind,
-        "complete": outcome is not None,
-    }
-    if outcome is None:
-        row.update(_NO_OUTCOME)
-    else:
-        row.update(
-            success=outcome.success,
-            d=outcome.d,
-            d_recorded=outcome.d,
-            d_suggested=outcome.d_suggested,
-            label_d=None,
-            labels=0,
-            label_note="",
-            max_hole_force_n=outcome.max_hole_force_n,
-            max_crate_force_n=outcome.max_crate_force_n,
-            max_contact_force_n=outcome.max_contact_force_n,
-            crate_disp_mm=outcome.crate_disp_mm,
-            crate_rot_deg=outcome.crate_rot_deg,
-            reason=outcome.reason,
+def _with_labels(table: pl.DataFrame, labels: pl.DataFrame) -> pl.DataFrame:
+    """``table`` with the latest label of each trial (``labels``: the history, oldest first) in
+    ``label_d``, ``label_note`` and ``labels`` (how many); a real trial's ``d`` and ``success``
+    follow its latest label, a simulated trial keeps the simulator's verdict."""
+    if labels.is_empty():
+        return table
+    latest = labels.group_by("file", "trial", maintain_order=True).agg(
+        pl.col("d").last().alias("_d"),
+        pl.col("note").last().alias("_note"),
+        pl.len().cast(pl.Int64).alias("_labels"),
+    )
+    labelled = pl.col("_d").is_not_null()
+    relabel = labelled & (pl.col("source") != "sim")
+    return (
+        table.join(latest, on=["file", "trial"], how="left", maintain_order="left")
+        .with_columns(
+            pl.when(labelled).then(pl.col("_d")).otherwise(pl.col("label_d")).alias("label_d"),
+            pl.when(labelled)
+            .then(pl.col("_note"))
+            .otherwise(pl.col("label_note"))
+            .alias("label_note"),
+            pl.when(labelled).then(pl.col("_labels")).otherwise(pl.col("labels")).alias("labels"),
+            pl.when(relabel).then(pl.col("_d")).otherwise(pl.col("d")).alias("d"),
+            pl.when(relabel)
+            .then(pl.col("_d") >= int(OutcomeLabel.SUCCESS_BIG_FORCE))
+            .otherwise(pl.col("success"))
+            .alias("success"),
         )
-    row["start_ns"] = start.start_ns
-    row["end_ns"] = None if outcome is None else outcome.end_ns
-    noise = start.perturbation
-    if noise is None:
-        row.update(_NO_NOISE)
-    else:
-        for body, values in (("crate", noise.crate), ("bottle", noise.bottle)):
-            row[f"{body}_noise_pos_axis"] = values.pos_axis
-            row[f"{body}_noise_pos_mm"] = values.pos_mm
-            row[f"{body}_noise_rot_axis"] = values.rot_axis
-            row[f"{body}_noise_rot_deg"] = values.rot_deg
-    return row
+        .drop("_d", "_note", "_labels")
+    )
 
 
-#: the columns of an incomplete trial's row that its outcome would fill
-_NO_OUTCOME: TrialRow = {
-    "success": None,
-    "d": None,
-    "d_recorded": None,
-    "d_suggested": None,
-    "label_d": None,
-    "labels": 0,
-    "label_note": "",
-    "max_hole_force_n": None,
-    "max_crate_force_n": None,
-    "max_contact_force_n": None,
-    "crate_disp_mm": None,
-    "crate_rot_deg": None,
-    "reason": "",
-}
-_NO_NOISE: TrialRow = {
-    f"{body}_noise_{name}": None for body in _NOISE_BODIES for name, _ in _NOISE_FIELDS
-}
-
-
-def open_dataset(paths: Iterable[str | Path] | str | Path) -> Dataset:
+def open_dataset(paths: Iterable[str | Path] | str | Path, *, summaries: bool = True) -> Dataset:
     """Open recordings: files, folders (every ``*.mcap`` below, label sidecars aside) and globs.
+    ``summaries``: see :class:`Dataset`.
 
     Raises :class:`InputError` when nothing matches, and :class:`NotARecordingError` (an
     ``InputError``) when a file is not a piflog MCAP recording. A file damaged beyond reading
@@ -689,19 +700,22 @@ def open_dataset(paths: Iterable[str | Path] | str | Path) -> Dataset:
     files = expand_paths(paths)
     if not files:
         raise InputError("no recordings given")
-    probe = Dataset(files)
+    probe = Dataset(files, summaries=summaries)
     unreadable: list[tuple[UnreadableRecordingError, Path]] = []
     for f in files:
         try:
-            probe.index(f)  # fail early on a bad file, collect warnings
+            if probe.recorded(f) is None:
+                probe.index(f)  # fail early on a bad file, collect warnings
         except UnreadableRecordingError as exc:
             unreadable.append((exc, f))
     if not unreadable:
         return probe
     if len(unreadable) == len(files):
         raise unreadable[0][0]
-    dataset = Dataset([f for f in files if f in probe._indexes])
+    readable = [f for f in files if f in probe._indexes or probe._recorded.get(f) is not None]
+    dataset = Dataset(readable, summaries=summaries)
     dataset._indexes = probe._indexes
+    dataset._recorded = probe._recorded
     dataset.read_stats = probe.read_stats
     for warning in probe.warnings:
         dataset._warn(warning)

@@ -165,3 +165,15 @@ class UnreadableFileWarning(PiflogWarning):
     @property
     def detail(self) -> str:
         return f"{self.problem}; left out"
+
+
+@dataclass(frozen=True)
+class NoTrialSummaryWarning(PiflogWarning):
+    """A closed recording without a usable trial summary (made before piflog wrote one, or its
+    summary damaged, ``problem`` says which): its trial table is read from its messages."""
+
+    problem: str
+
+    @property
+    def detail(self) -> str:
+        return f"{self.problem}: its trial table is read from the messages (slower)"

@@ -27,6 +27,7 @@ from typing import IO
 
 import numpy as np
 
+from piflog.displacement import MARKER
 from piflog.errors import InputError, RecordingError, RecordingExistsError
 from piflog.model import ActionParams, CameraIntrinsics, Perturbation, Pose, TrialOutcome
 from piflog.recording import channels as ch
@@ -44,6 +45,7 @@ from piflog.recording.messages import (
     WrenchRecord,
 )
 from piflog.recording.session import SessionInfo
+from piflog.recording.trialsummary import POSE_SOURCES, PoseBatches, TrialRow, summary_row
 from piflog.recording.wire import (
     camera_calibration,
     compressed_image_parts,
@@ -94,6 +96,9 @@ class Recorder:
         self._error: BaseException | None = None
         self._trial_count = 0
         self._open_trial: TrialLog | None = None
+        #: one row a trial that ended, for the trial summary written at close
+        self._summary_rows: list[TrialRow] = []
+        self._session_record = session.to_record()
         self._lock = threading.Lock()
         self._closed = False
         # Camera frames are batched here, one image chunk of about ``chunk_size`` a batch,
@@ -139,7 +144,7 @@ class Recorder:
         self._thread.daemon = True
         self._thread.start()
         now = self.session.created_ns
-        self._put((ch.SESSION, now, self.session.to_record().encode(), 0))
+        self._put((ch.SESSION, now, self._session_record.encode(), 0))
         if self.session.camera is not None:
             self.log_calibration(self.session.camera, time_ns=now)
         self._put(_Marker("trial_end"))  # the session record reaches the disk at once
@@ -153,7 +158,7 @@ class Recorder:
                         if item.kind == "abort":  # writing failed elsewhere: just stop
                             return
                         if item.kind == "close":
-                            file_writer.finish()
+                            file_writer.finish(self._summary_rows)
                             return
                         file_writer.end_trial(force_sync=item.kind == "sync")
                         if item.done is not None:
@@ -297,6 +302,7 @@ class Recorder:
             start_ns=start,
         )
         log._log(ch.TRIAL_START, start_record.encode(), start)
+        log.start_record = start_record
         return log
 
     def _trial_closed(self, log: TrialLog, held: list[Item]) -> None:
@@ -307,14 +313,16 @@ class Recorder:
         # ended for the caller, a SIGKILL can no longer lose it. (A sweep keeps every core
         # busy, so overlapping the write with the next trial would gain nothing.)
         self._flush_images()
-        if self._write_now(held):
-            return
-        done = threading.Event()
-        self._put(held)
-        self._put(_Marker("trial_end", done))
-        while not done.wait(0.5):
+        if not self._write_now(held):
+            done = threading.Event()
+            self._put(held)
+            self._put(_Marker("trial_end", done))
+            while not done.wait(0.5):
+                self._check()
             self._check()
-        self._check()
+        if log.start_record is not None:  # its messages are written: it is in the file
+            row = summary_row(self._session_record, log.start_record, log._outcome, log._m3)
+            self._summary_rows.append(row)
 
     def _write_now(self, held: list[Item]) -> bool:
         """Write a closing trial's chunks on the calling thread if the writer thread has
@@ -351,6 +359,10 @@ class TrialLog:
         self.start_ns = start_ns
         self.frames = 0
         self._outcome_written = False
+        self.start_record: TrialStartRecord | None = None  # set by Recorder.trial
+        self._outcome: OutcomeRecord | None = None
+        #: marker M3's poses as logged, per source: the trial summary's M3 peaks
+        self._m3: PoseBatches = {}
         self._closed = False
         # Table and bulk messages wait here until the trial ends (list.append is atomic, so a
         # camera thread may log at the same time); frames go to the recorder's batch at once.
@@ -430,7 +442,15 @@ class TrialLog:
         """Log ``parent -> child`` transforms: ground truth on ``/world/tf`` (parent ``world``),
         marker detections on ``/markers/poses`` (parent ``camera``)."""
         t = time.time_ns() if time_ns is None else int(time_ns)
-        return self._log(channel, frame_transforms_bytes(parent, poses, t), t)
+        logged = self._log(channel, frame_transforms_bytes(parent, poses, t), t)
+        m3 = poses.get(MARKER)
+        if m3 is not None:
+            position, quaternion = (
+                np.array([m3.position_m], float),
+                np.array([m3.quaternion_xyzw], float),
+            )
+            self._note_m3(channel, np.array([t], np.int64), position, quaternion)
+        return logged
 
     def log_transform_series(
         self,
@@ -451,6 +471,20 @@ class TrialLog:
             payloads[0] += frame_transforms_bytes(parent, static, int(t_ns[0]))
         for t, payload in zip(t_ns, payloads, strict=True):
             self._log(channel, payload, int(t))
+        if MARKER in frames:
+            positions, quaternions = frames[MARKER]
+            times = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+            self._note_m3(
+                channel, times, np.asarray(positions, float), np.asarray(quaternions, float)
+            )
+
+    def _note_m3(
+        self, channel: Channel, t_ns: np.ndarray, positions: np.ndarray, quaternions: np.ndarray
+    ) -> None:
+        """Keep marker M3's poses (as written: float64) for the trial's summary."""
+        source = POSE_SOURCES.get(channel.topic)
+        if source is not None:
+            self._m3.setdefault(source, []).append((t_ns, positions, quaternions))
 
     def log_contact_forces(
         self,
@@ -580,5 +614,6 @@ class TrialLog:
         end = time.time_ns() if end_ns is None else int(end_ns)
         record = OutcomeRecord.of(self.number, outcome, start_ns=self.start_ns, end_ns=end)
         t = self._log(ch.OUTCOME, record.encode(), end)
+        self._outcome = record
         self._outcome_written = True
         return t

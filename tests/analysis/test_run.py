@@ -15,7 +15,7 @@ from synthetic_sweep import BEST, SECOND, write_real_session, write_sim_sweep
 
 from piflog.cli.main import main
 from piflog.model import Grid
-from piflog.recording.reader import TRIAL_SCHEMA
+from piflog.recording.trialsummary import TRIAL_SCHEMA
 
 SCHEMA = json.loads((Path(__file__).parents[2] / "schemas" / "AnalysisSummary.json").read_text())
 GRID = Grid.parse("x=-20:15:5,phi=-44:24:4")  # 8 x 18 cells, both success regions inside

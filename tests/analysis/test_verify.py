@@ -30,7 +30,7 @@ from piflog.analysis.verify import (
 )
 from piflog.errors import InputError
 from piflog.model import ActionParams
-from piflog.recording.reader import TRIAL_SCHEMA
+from piflog.recording.trialsummary import TRIAL_SCHEMA
 
 TARGET = 0.90
 CONFIDENCE = 0.95

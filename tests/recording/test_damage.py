@@ -75,7 +75,11 @@ def test_a_damaged_table_chunk_costs_its_trial_and_names_it(rec, tmp_path, capsy
     pristine = table_without_file(rec)
     offset, length = chunks_by_topic(rec)[ch.OUTCOME.topic][2]  # trial 3's table chunk
     damage(rec, offset + length - 30)
-    ds = open_dataset(rec)
+    # the trial summary keeps trial 3's row (the damage is in its table chunk alone) ...
+    kept = open_dataset(rec)
+    assert kept.trials().drop("file").equals(pristine) and kept.warnings == []
+    # ... read from its messages (a file without a summary), trial 3 is lost, and named
+    ds = open_dataset(rec, summaries=False)
     assert ds.trials()["trial"].to_list() == [1, 2, 4]
     assert ds.trials().drop("file").equals(pristine.filter(pl.col("trial") != 3))
     (warning,) = ds.warnings
@@ -85,8 +89,7 @@ def test_a_damaged_table_chunk_costs_its_trial_and_names_it(rec, tmp_path, capsy
     assert warning.text.startswith(f"{rec.resolve()}: damaged chunk at byte {offset} skipped (")
     assert warning.text.endswith("): trial 3 lost")
     code, out, err = piflog(capsys, "info", str(rec))
-    assert code == 0 and "trials: 3 complete" in out
-    assert err.strip() == f"piflog: warning: {warning.text}"
+    assert code == 0 and "trials: 4 complete" in out and "warning" not in err
     report = check_recording(rec)
     (finding,) = report.findings
     assert finding.offset == offset and finding.cost == "trial 3 lost"
@@ -123,7 +126,8 @@ def test_a_damaged_first_chunk_reads_the_session_from_its_copy(rec, tmp_path, ca
     data = bytearray(rec.read_bytes())
     data[8:72] = bytes(range(64))  # the header and the first chunk's head
     rec.write_bytes(bytes(data))
-    ds = open_dataset(rec)
+    assert open_dataset(rec).sessions() == session  # the trial summary has it too
+    ds = open_dataset(rec, summaries=False)  # the message path: the first chunk is met
     assert ds.sessions() == session and ds.trials().drop("file").equals(pristine)
     texts = [w.text for w in ds.warnings]
     assert any("the session record in the file is damaged; read its copy" in w for w in texts)
@@ -188,7 +192,7 @@ def test_huge_length_fields_are_bounded_work(tmp_path):
     path.write_bytes(bytes(data))
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     start = time.perf_counter()
-    ds = open_dataset(path)
+    ds = open_dataset(path, summaries=False)  # the message path meets the chunk
     assert ds.trials()["trial"].to_list() == [2]
     assert f"more than piflog reads ({MAX_CHUNK_BYTES})" in ds.warnings[0].text
     assert time.perf_counter() - start < 5

@@ -72,7 +72,9 @@ def test_a_killed_recording_is_damage_and_recovers_to_the_same_trial_table(tmp_p
     assert same_table(path, out) and same_table(path, out, include_incomplete=True)
     assert open_dataset(out).trials().height == ended - 1
     ds = open_dataset(out)
-    assert ds.warnings == []
+    assert ds.warnings == [] and ds.recorded(out) is not None  # the trial summary rebuilt
+    assert ds.trials().equals(open_dataset(out, summaries=False).trials())
+    ds = open_dataset(out, summaries=False)
     ds.trials()  # read through the indexes: the table chunks only, as in a recorded file
     summary = summary_of(out)
     table_chunks = [

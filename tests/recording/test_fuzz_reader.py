@@ -165,7 +165,10 @@ def test_damaged_recordings_lose_only_what_is_damaged(pristine, tmp_path, capsys
             assert not check_recording(out).damaged, why
             recovered = trial_rows(out)
             assert set(untouched) <= set(recovered), why
-            assert len(recovered) >= (0 if table is None else table.height), why
+            # as many as the messages hold (the trial summary may keep a row more: a trial
+            # whose start or outcome message was damaged)
+            read = 0 if table is None else open_dataset(path, summaries=False).trials().height
+            assert len(recovered) >= read, why
             for t in untouched:
                 assert recovered[t] == rows[t], f"{why}: recovered trial {t}"
             with open(out, "rb") as f:

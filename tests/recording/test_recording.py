@@ -32,7 +32,7 @@ from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.mcapio import chunk_topics, open_reader
 from piflog.recording.messages import ServoStepRecord
-from piflog.recording.reader import TRIAL_SCHEMA
+from piflog.recording.trialsummary import TRIAL_SCHEMA
 from piflog.scene import NoiseModel
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -195,7 +195,12 @@ def test_trial_table_reads_only_the_table_chunks(tmp_path):
     assert len(table_chunks) == 7 and len(image_chunks) >= 6  # session + one per trial
     for ci in table_chunks:  # images and bulk data never share a chunk with the table
         assert chunk_topics(summary, ci) <= {c.topic for c in ch.ALL if c.chunk == "table"}
+    # a closed file's trial table comes from its trial summary: no chunk is read at all
     ds = open_dataset(path)
+    assert ds.trials().height == 6 and ds.recorded(path) is not None
+    assert ds.read_stats.chunks == 0
+    # read from the messages (a file without a summary), only the table chunks are
+    ds = open_dataset(path, summaries=False)
     assert ds.trials().height == 6
     assert ds.read_stats.chunks == len(table_chunks)
     assert ds.read_stats.bytes == sum(ci.chunk_length for ci in table_chunks)
@@ -209,6 +214,7 @@ def test_a_dataset_reads_each_file_summary_once(tmp_path, monkeypatch):
     write_recording(path, trials=3, images=1)
     ds = open_dataset(path)
     ds.trials()
+    list(ds.messages(path, 1))  # the first trial's messages read the summary (the table not)
     expected = [list(open_dataset(path).messages(path, n)) for n in (1, 2, 3)]
 
     def no_second_read(*args, **kwargs):

@@ -93,7 +93,13 @@ def test_recordings_made_before_read_unchanged(expected: dict[str, Any]) -> None
         assert got[name]["trials"] == expected[name]["trials"], name
         assert got[name]["labels"] == expected[name]["labels"], name
         assert got[name]["messages"] == expected[name]["messages"], name
-        assert got[name]["warnings"] == expected[name]["warnings"] == [], name
+        # they predate the trial summary: read from their messages, with one warning saying so
+        assert expected[name]["warnings"] == [], name
+        (warning,) = got[name]["warnings"]
+        assert warning == (
+            f"{DATA / name}: recorded without a trial summary (made before piflog wrote one): "
+            "its trial table is read from the messages (slower)"
+        ), name
 
 
 def test_the_same_seed_gives_the_same_trial_table(tmp_path: Path, expected: dict[str, Any]) -> None:
