@@ -34,7 +34,14 @@ from piflog.analysis.agreement import (
     real_sets,
 )
 from piflog.analysis.design import Curve, Design, best_tested, design_of, tested_sets
-from piflog.analysis.displacement import peaks_table, read_series, set_distribution
+from piflog.analysis.displacement import (
+    SetKey,
+    drawn_trials,
+    read_series,
+    recorded_peaks,
+    set_distribution,
+    tab_sets,
+)
 from piflog.analysis.forces import ForceAnalysis, analyze_forces
 from piflog.analysis.kde import KDE2D, bilinear
 from piflog.analysis.maps import (
@@ -81,6 +88,8 @@ class Analysis:
     series: list[DisplacementSeries]
     displacement: pl.DataFrame
     displacement_sets: pl.DataFrame
+    #: the sets that get a displacement tab (every real set, the cells nearest the peaks)
+    displacement_tabs: list[SetKey] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     fallbacks: list[str] = field(default_factory=list)
     tested: Range | None = None
@@ -219,8 +228,13 @@ def analyze(
         fallbacks.extend(real_result.fallbacks)
         warnings.extend(real_result.notes)
 
-    series = read_series(dataset, table, on_file=on_file) if displacement else []
-    disp = peaks_table(series, table)
+    # the M3 peaks from the trial summaries; the series themselves only of the trials drawn
+    empty = table.clear()
+    disp = recorded_peaks(dataset, table if displacement else empty)
+    disp_sets = set_distribution(disp)
+    tabs = tab_sets(disp_sets, [(p.cell["x_mm"], p.cell["phi_deg"]) for p in peaks])
+    drawn = table.join(drawn_trials(disp, tabs), on=["file", "trial"], how="semi")
+    series = read_series(dataset, drawn, on_file=on_file) if displacement else []
     forces = analyze_forces(
         real,
         sim,
@@ -244,7 +258,8 @@ def analyze(
         real=real_result,
         series=series,
         displacement=disp,
-        displacement_sets=set_distribution(disp),
+        displacement_sets=disp_sets,
+        displacement_tabs=tabs if series else [],
         warnings=warnings,
         fallbacks=fallbacks,
         tested=tested,

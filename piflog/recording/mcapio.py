@@ -1197,3 +1197,33 @@ def read_metadata_at(path: Path, index: MetadataIndex) -> dict[str, str] | None:
     except DamageError:
         return None
     return dict(record.metadata) if record.name == index.name else None
+
+
+_CHUNK_START_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start/end, size, crc, name len
+
+
+def chunk_index_at(stream: IO[bytes], offset: int, channel_ids: Iterable[int]) -> ChunkIndex:
+    """A chunk index for the chunk at byte ``offset``, made from the chunk's own head (for a
+    chunk found through a trial summary: the summary's chunk indexes are not read). It lists
+    ``channel_ids`` as the chunk's (a chunk is then read for any of them; messages are
+    filtered as they are read). Raises :class:`DamageError` when no chunk starts there."""
+    stream.seek(offset)
+    head = stream.read(_CHUNK_START_HEAD.size)
+    if len(head) < _CHUNK_START_HEAD.size:
+        raise BadLength(f"no chunk at byte {offset} (the file ends)", offset)
+    opcode, length, start, end, size, _crc, name_length = _CHUNK_START_HEAD.unpack(head)
+    if opcode != Opcode.CHUNK or name_length > 16:
+        raise BadOpcode(f"no chunk at byte {offset} (opcode {opcode:#04x})", offset)
+    name = stream.read(name_length).decode("ascii", errors="replace")
+    (stored,) = _U64.unpack(stream.read(_U64.size))
+    return ChunkIndex(
+        message_start_time=start,
+        message_end_time=end,
+        chunk_start_offset=offset,
+        chunk_length=_RECORD.size + length,
+        message_index_offsets=dict.fromkeys(channel_ids, 0),
+        message_index_length=0,
+        compression=name,
+        compressed_size=stored,
+        uncompressed_size=size,
+    )

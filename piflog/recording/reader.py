@@ -41,6 +41,7 @@ from piflog.recording.mcapio import (
     ScanReport,
     SummaryParts,
     UnreadableRecordingError,
+    chunk_index_at,
     open_reader,
     read_attachment,
     read_metadata_at,
@@ -622,6 +623,38 @@ class Dataset:
             finally:
                 for damage in rec.damage:
                     self._warn(idx.damage_warning(damage))
+
+    def trial_raw_messages(
+        self, file: str | Path, trials: Iterable[int], topics: Iterable[str]
+    ) -> Iterator[RawMessage]:
+        """The raw messages of ``trials`` of ``file`` on the bulk channels ``topics``, in file
+        order, undecoded: only their chunks are read. Through the trial summary's chunk
+        offsets when the file has one (the summary's chunk indexes are not read), else as
+        :meth:`raw_messages` reads."""
+        wanted = set(trials)
+        recorded = self.recorded(file)
+        if recorded is None:
+            for raw in self.raw_messages(file, topics):
+                if raw.sequence in wanted:
+                    yield raw
+            return
+        rows = recorded.rows.filter(pl.col("trial").is_in(list(wanted)))
+        offsets = sorted({int(o) for text in rows["chunks"] if text for o in text.split()})
+        summary = recorded.parts.summary
+        ids = list(summary.channels)
+        with open(recorded.path, "rb") as stream:
+            indexes = [chunk_index_at(stream, offset, ids) for offset in offsets]
+        part = Summary()
+        part.schemas, part.channels = summary.schemas, summary.channels
+        part.chunk_indexes = indexes
+        with open_reader(recorded.path, summary=part) as rec:
+            try:
+                for raw in rec.messages(topics):
+                    if raw.sequence in wanted:
+                        yield raw
+            finally:
+                for damage in rec.damage:
+                    self._warn(DamageWarning(recorded.path, damage, "some messages lost"))
 
     def messages(
         self, file: str | Path, trial: int, topics: Iterable[str] | None = None

@@ -18,8 +18,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+import polars as pl
 import rerun as rr
 
+from piflog.analysis.displacement import MAX_MEDIAN_CURVES, MAX_SIM_CURVES
 from piflog.viz.scales import FORCE_SCALE, SUCCESS_SCALE, UNIT_SCALE, Scale
 from piflog.viz.summary_text import sets_markdown, sim_vs_robot_markdown, summary_markdown
 
@@ -341,17 +343,6 @@ def _log_forces(rec: rr.RecordingStream, result: Analysis, auto_scale: bool = Fa
         )
 
 
-#: Above this many simulated trials, only the trials of the sets with a tab of their own get a
-#: curve each; every other simulated set gets its median curve (keeps a 2925-trial sweep to
-#: ~1200 series instead of ~5850, and the viewer readable).
-MAX_SIM_CURVES = 600
-
-#: ... and above this many such sets, none gets a median curve either: hundreds of overlaid
-#: medians say nothing a reader can see, and the per-cell maps of the median and 90th
-#: percentile peaks show every set (for the paper sweep this halves the .rrd's writing time).
-MAX_MEDIAN_CURVES = 60
-
-
 def _median_curve(series: list[DisplacementSeries]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The median translation and rotation of a set's trials on the first trial's times."""
     t = series[0].t_s
@@ -375,11 +366,14 @@ def _send_curve(
 def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
     if not result.series:
         return
-    meta = {
+    read = pl.DataFrame(
+        [(s.file, s.trial) for s in result.series], schema=["file", "trial"], orient="row"
+    )
+    meta = {  # the trials drawn only: a large sweep draws a few hundred of them
         (f, t): (x, p, src, bl)
-        for f, t, x, p, src, bl in result.table.select(
-            "file", "trial", "x_mm", "phi_deg", "source", "blind"
-        ).rows()
+        for f, t, x, p, src, bl in result.table.join(read, on=["file", "trial"], how="semi")
+        .select("file", "trial", "x_mm", "phi_deg", "source", "blind")
+        .rows()
     }
     files = {f: i for i, f in enumerate(dict.fromkeys(s.file for s in result.series))}
     tabs = set(displacement_tabs(result))
@@ -425,28 +419,9 @@ def _log_displacement(rec: rr.RecordingStream, result: Analysis) -> None:
             log_map(rec, path, cells.on_grid(grid, result.sim.x, result.sim.y))
 
 
-MAX_SET_TABS = 12
-
-
 def displacement_tabs(result: Analysis) -> list[str]:
-    """The sets that get a displacement tab: every real set, then the sim cells nearest the
-    peaks, at most :data:`MAX_SET_TABS`."""
-    if not result.series:
-        return []
-    names: list[str] = []
-    sets = result.displacement_sets
-    for x, p, src, blind in (
-        sets.filter(sets["session_source"] == "real")
-        .select("x_mm", "phi_deg", "session_source", "blind")
-        .rows()
-    ):
-        names.append(set_name(x, p, blind, src))
-    tested = {
-        (x, p)
-        for x, p in sets.filter(sets["session_source"] == "sim").select("x_mm", "phi_deg").rows()
-    }
-    for peak in result.peaks:
-        cell = (peak.cell["x_mm"], peak.cell["phi_deg"])
-        if cell in tested:
-            names.append(set_name(cell[0], cell[1], False, "sim"))
-    return list(dict.fromkeys(names))[:MAX_SET_TABS]
+    """The sets that get a displacement tab (:func:`piflog.analysis.displacement.tab_sets`),
+    by their entity path names."""
+    return list(
+        dict.fromkeys(set_name(x, p, blind, src) for x, p, blind, src in result.displacement_tabs)
+    )

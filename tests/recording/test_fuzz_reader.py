@@ -167,8 +167,9 @@ def test_damaged_recordings_lose_only_what_is_damaged(pristine, tmp_path, capsys
             assert set(untouched) <= set(recovered), why
             # as many as the messages hold (the trial summary may keep a row more: a trial
             # whose start or outcome message was damaged)
-            read = 0 if table is None else open_dataset(path, summaries=False).trials().height
-            assert len(recovered) >= read, why
+            if table is not None:
+                in_messages = open_dataset(path, summaries=False).trials().height
+                assert len(recovered) >= in_messages, why
             for t in untouched:
                 assert recovered[t] == rows[t], f"{why}: recovered trial {t}"
             with open(out, "rb") as f:
