@@ -53,11 +53,10 @@ def read_series(
             if len(rows) < 2:
                 continue
             arr = np.asarray(rows, dtype=float)
-            out.append(
-                series_from_poses(
-                    file, trial, source, arr[:, 0].astype(np.int64), arr[:, 1:4], arr[:, 4:8]
-                )
-            )
+            # the times as integers: through float64 a time in ns since 1970 loses its last
+            # 8 bits (256 ns), and the peaks' times with them
+            t_ns = np.array([row[0] for row in rows], dtype=np.int64)
+            out.append(series_from_poses(file, trial, source, t_ns, arr[:, 1:4], arr[:, 4:8]))
         if on_file is not None:
             on_file(file, len(trials))
     return out

@@ -46,6 +46,15 @@ def trial_rows(path: Path) -> dict[int, dict[str, Any]]:
     return {row["trial"]: row for row in table.iter_rows(named=True)}
 
 
+def trials_in_messages(path: Path) -> int:
+    """How many trials the messages of ``path`` hold (a file's trial summary may keep a row
+    more: a trial whose start or outcome message was damaged)."""
+    try:
+        return open_dataset(path, summaries=False).trials().height
+    except PiflogError:
+        return 0
+
+
 def trial_messages(path: Path, trials) -> dict[int, list[tuple[str, int, str]]]:
     ds = open_dataset(path)
     return {
@@ -165,11 +174,7 @@ def test_damaged_recordings_lose_only_what_is_damaged(pristine, tmp_path, capsys
             assert not check_recording(out).damaged, why
             recovered = trial_rows(out)
             assert set(untouched) <= set(recovered), why
-            # as many as the messages hold (the trial summary may keep a row more: a trial
-            # whose start or outcome message was damaged)
-            if table is not None:
-                in_messages = open_dataset(path, summaries=False).trials().height
-                assert len(recovered) >= in_messages, why
+            assert len(recovered) >= trials_in_messages(path), why
             for t in untouched:
                 assert recovered[t] == rows[t], f"{why}: recovered trial {t}"
             with open(out, "rb") as f:

@@ -1,0 +1,71 @@
+"""Every recording the tests read holds the trial summary's promise: wherever a trial table is
+read from trial summaries, the same files are read again from their messages (the path of a
+file without one), and the two tables must be equal column by column, and the M3 peaks the
+recorder summed up equal to those computed from the poses. Installed for the whole run by
+``conftest.py``; a file the message path finds damaged is left out (there the summary keeps
+rows the messages lost, by design: ``tests/recording/test_damage.py``).
+
+Each file is checked once per run (by path, size and modification time).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+
+from piflog.analysis.displacement import peaks_table, read_series, recorded_peaks
+from piflog.errors import PiflogError
+from piflog.recording.reader import Dataset
+
+_checked: set[tuple[str, int, int]] = set()
+_trials = Dataset.trials  # the reader's own, unwrapped
+
+
+def _key(path: Path) -> tuple[str, int, int]:
+    stat = path.stat()
+    return (str(path), stat.st_size, stat.st_mtime_ns)
+
+
+def check_files(files: tuple[Path, ...]) -> None:
+    """Raise AssertionError where a file's trial summary and its messages disagree."""
+    todo = [f for f in files if f.exists() and _key(f) not in _checked]
+    summarised = Dataset(todo)
+    todo = [f for f in todo if summarised.recorded(f) is not None]
+    if not todo:
+        return
+    messages = Dataset(todo, summaries=False)
+    try:
+        expected = _trials(messages, include_incomplete=True)
+    except PiflogError:
+        return
+    if messages.warnings:
+        return  # damaged (or torn): the summary may keep more, by design
+    got = _trials(Dataset(todo), include_incomplete=True)
+    _assert_equal(got, expected, f"trial table of {', '.join(map(str, todo))}")
+    complete = expected.filter(pl.col("complete"))
+    from_poses = peaks_table(read_series(messages, complete), complete)
+    _assert_equal(recorded_peaks(Dataset(todo), complete), from_poses, "M3 peaks")
+    _checked.update(_key(f) for f in todo)
+
+
+def _assert_equal(got: pl.DataFrame, expected: pl.DataFrame, what: str) -> None:
+    assert got.columns == expected.columns, f"{what}: columns {got.columns} != {expected.columns}"
+    assert got.height == expected.height, f"{what}: {got.height} rows != {expected.height}"
+    for column in expected.columns:
+        same = got[column].eq_missing(expected[column]).all()
+        assert same, f"{what}: column {column} differs between the summary and the messages"
+
+
+def install() -> None:
+    """Check every trial table a test reads from trial summaries (wraps ``Dataset.trials``)."""
+
+    def trials(self: Dataset, *, include_incomplete: bool = False) -> pl.DataFrame:
+        table = _trials(self, include_incomplete=include_incomplete)
+        if self.summaries:
+            check_files(self.files)
+        return table
+
+    checked: Any = trials
+    Dataset.trials = checked  # type: ignore[method-assign]
