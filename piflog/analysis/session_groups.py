@@ -100,8 +100,7 @@ def list_sessions(dataset: Dataset, table: pl.DataFrame) -> list[SessionEntry]:
     files: dict[str, list[str]] = {}
     records: dict[str, SessionRecord] = {}
     for f in dataset.files:
-        session = dataset.index(f).session
-        assert session is not None  # read_index raises without one
+        session = dataset.session(f)
         sid = session.session_id
         records.setdefault(sid, session)
         files.setdefault(sid, []).append(str(f))
@@ -166,8 +165,7 @@ def scene_groups(dataset: Dataset, sessions: list[SessionEntry]) -> list[SceneGr
     record no simulator scene and join every group)."""
     scenes: dict[str, Mapping[str, Any] | None] = {}
     for f in dataset.files:
-        record = dataset.index(f).session
-        assert record is not None  # read_index raises without one
+        record = dataset.session(f)
         scenes.setdefault(record.session_id, record.scene)
     groups: dict[str | None, list[SessionEntry]] = {}
     for s in sessions:

@@ -286,8 +286,8 @@ def render_map(
 
     if samples is not None and len(samples):
         colors = sample_colors if sample_colors is not None else np.full((len(samples), 3), 255)
-        for (sx, sp), c in zip(samples, colors, strict=True):
-            cv2.circle(canvas, px(sx, sp), 2, tuple(int(v) for v in c), -1, cv2.LINE_AA)
+        for u, v, *c in _distinct_dots(samples, colors, (x0, x1), (p0, p1), top):
+            cv2.circle(canvas, (u, v), 2, tuple(c), -1, cv2.LINE_AA)
     for m in marks:
         u, v = px(m.x_mm, m.phi_deg)
         cv2.drawMarker(canvas, (u, v), BLACK, m.marker, m.size + 2, 4, cv2.LINE_AA)
@@ -298,6 +298,25 @@ def render_map(
     _colour_bar(canvas, top, PLOT_PX, lo, hi, unit, diverging)
     _legend(canvas, legend, top + PLOT_PX + 68)
     return canvas
+
+
+def _distinct_dots(
+    samples: np.ndarray,
+    colors: np.ndarray,
+    xs: tuple[float, float],
+    ps: tuple[float, float],
+    top: int,
+) -> list[list[int]]:
+    """Each sample's dot (pixel u, v and colour) once, in the order of its last appearance: a
+    sweep has many trials per cell, and drawing each of 100,000 trials' dots took seconds for
+    the same picture (the last colour drawn at a place is the one seen)."""
+    (x0, x1), (p0, p1) = xs, ps
+    u = np.round(MARGIN_LEFT + (samples[:, 0] - x0) / (x1 - x0) * PLOT_PX)
+    v = np.round(top + (p1 - samples[:, 1]) / (p1 - p0) * PLOT_PX)
+    dots = np.column_stack([u, v, colors]).astype(np.int64)[::-1]
+    _, first = np.unique(dots, axis=0, return_index=True)
+    out: list[list[int]] = dots[np.sort(first)][::-1].tolist()
+    return out
 
 
 def render_curve(

@@ -26,7 +26,6 @@ from piflog.analysis.sets import at_set, nearest_sets
 from piflog.errors import InputError, RecordingExistsError
 from piflog.files import replacing
 from piflog.model import ActionParams, OutcomeLabel
-from piflog.recording.messages import SessionRecord
 from piflog.recording.reader import Dataset
 from piflog.viz.blueprints import MAX_SIDE_BY_SIDE, TrialLayout, TrialView, view_blueprint
 from piflog.viz.stream import new_stream
@@ -237,12 +236,6 @@ def _check_replace(out: Path, selection: str, inputs: str) -> None:
         )
 
 
-def _session(ds: Dataset, file: str) -> SessionRecord:
-    session = ds.index(file).session
-    assert session is not None  # read_index raises without one
-    return session
-
-
 def default_layout(count: int) -> TrialLayout:
     return "side" if count <= MAX_SIDE_BY_SIDE else "overlay"
 
@@ -299,7 +292,7 @@ def write_view(
                 sel.trial,
                 sel.view.paths,
                 row=sel.row,
-                session=_session(ds, sel.file),
+                session=ds.session(sel.file),
                 index=index,
                 series_prefix=f"{sel.short}: " if len(selected) > 1 else "",
             )
