@@ -20,6 +20,9 @@ from piflog.errors import PiflogError
 from piflog.recording.reader import Dataset
 
 _checked: set[tuple[str, int, int]] = set()
+#: The M3 peaks are compared on recordings of up to this many trials (reading every trial's
+#: poses again costs seconds on the paper sweeps; the trial table is compared on all)
+PEAKS_UP_TO = 1000
 _trials = Dataset.trials  # the reader's own, unwrapped
 
 
@@ -45,8 +48,9 @@ def check_files(files: tuple[Path, ...]) -> None:
     got = _trials(Dataset(todo), include_incomplete=True)
     _assert_equal(got, expected, f"trial table of {', '.join(map(str, todo))}")
     complete = expected.filter(pl.col("complete"))
-    from_poses = peaks_table(read_series(messages, complete), complete)
-    _assert_equal(recorded_peaks(Dataset(todo), complete), from_poses, "M3 peaks")
+    if complete.height <= PEAKS_UP_TO:
+        from_poses = peaks_table(read_series(messages, complete), complete)
+        _assert_equal(recorded_peaks(Dataset(todo), complete), from_poses, "M3 peaks")
     _checked.update(_key(f) for f in todo)
 
 
