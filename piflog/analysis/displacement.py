@@ -19,7 +19,6 @@ import polars as pl
 from piflog.displacement import (
     DETECTIONS,
     GROUND_TRUTH,
-    MARKER,
     DisplacementSeries,
     series_from_poses,
     trial_peaks,
@@ -36,8 +35,9 @@ def read_series(
 ) -> list[DisplacementSeries]:
     """The marker-M3 series of every trial of ``table`` that has at least two M3 poses.
 
-    Each file is read once, both pose channels together, through the MCAP indexes (only the
-    chunks holding them); messages are grouped by trial (the MCAP sequence). ``on_file`` is
+    Each file is read once, both pose channels together, only the chunks of the trials asked
+    for (:meth:`Dataset.trial_raw_messages`: through the trial summary's chunk offsets, else
+    the MCAP indexes); messages are grouped by trial (the MCAP sequence). ``on_file`` is
     called with (file, trials in it) after each file, for progress bars.
     """
     out: list[DisplacementSeries] = []
@@ -62,9 +62,6 @@ def read_series(
     return out
 
 
-_MARKER_NAME = MARKER.encode()
-
-
 def _read_file_poses(
     path: Path, wanted: set[int], dataset: Dataset | None = None
 ) -> dict[int, dict[str, list[tuple[float, ...]]]]:
@@ -73,8 +70,8 @@ def _read_file_poses(
     path takes).
 
     The two pose channels in file order (half the cost of a log-time-ordered read; each
-    trial's poses are sorted by time afterwards), through the dataset's one read path:
-    indexed when the file has a summary, else linear; damaged chunks skipped with a warning.
+    trial's poses are sorted by time afterwards), through the dataset's one read path for a
+    few trials' chunks; damaged chunks skipped with a warning.
     ``dataset``: the one ``path`` belongs to (else it is opened here).
     """
     if dataset is None:

@@ -377,7 +377,7 @@ class _Walk:
             recorded = trialsummary.decode(read_attachment(self.path, index), index.offset)
         except DamageError as exc:
             why = f"{exc.problem}; the trial table is read from the messages"
-            return [Problem(where, why, recordcheck.NO_TRIAL_LOST, index.offset)]
+            return [Problem(where, why, NO_TRIAL_LOST, index.offset)]
         session = self.checker.session
         if session is None or not every_chunk_read:
             return []
@@ -386,7 +386,7 @@ class _Walk:
         except Undecodable:
             return []
         return [
-            Problem(where, f"disagrees with the messages: {text}", recordcheck.NO_TRIAL_LOST,
+            Problem(where, f"disagrees with the messages: {text}", NO_TRIAL_LOST,
                     index.offset)
             for text in trialsummary.disagreements(recorded, rebuilt)
         ]  # fmt: skip

@@ -1184,21 +1184,6 @@ def read_attachment(path: Path, index: AttachmentIndex) -> bytes:
     return bytes(record.data)
 
 
-def read_metadata_at(path: Path, index: MetadataIndex) -> dict[str, str] | None:
-    """The Metadata record ``index`` points at, or None when it is damaged."""
-    with open(path, "rb") as stream:
-        stream.seek(index.offset)
-        raw = stream.read(index.length)
-    try:
-        opcode, length = _head(raw, 0, len(raw), "metadata")
-        if opcode != Opcode.METADATA or _RECORD.size + length != len(raw):
-            return None
-        record = _mcap_record(Metadata, raw, _RECORD.size, len(raw))
-    except DamageError:
-        return None
-    return dict(record.metadata) if record.name == index.name else None
-
-
 _CHUNK_START_HEAD = struct.Struct("<BQQQQII")  # opcode, length, start/end, size, crc, name len
 
 

@@ -26,6 +26,7 @@ from typing import Any, TypeAlias, TypeVar
 import polars as pl
 from google.protobuf.message import DecodeError
 from google.protobuf.message import Message as ProtobufMessage
+from mcap.records import Metadata
 from mcap.summary import Summary
 
 from piflog.errors import InputError, NotARecordingError
@@ -44,7 +45,6 @@ from piflog.recording.mcapio import (
     chunk_index_at,
     open_reader,
     read_attachment,
-    read_metadata_at,
     read_summary_parts,
 )
 from piflog.recording.messages import (
@@ -56,6 +56,7 @@ from piflog.recording.messages import (
     TrialStartRecord,
     Undecodable,
 )
+from piflog.recording.recordcheck import read_metadata
 from piflog.recording.session import SESSION_METADATA, session_from_copy
 from piflog.recording.trialsummary import TRIAL_SCHEMA, TrialRow, trial_row
 from piflog.recording.warnings import (
@@ -399,7 +400,8 @@ def read_recorded(path: Path) -> RecordedTrials | NoTrialSummaryWarning | None:
     except DamageError as exc:
         return NoTrialSummaryWarning(path, f"trial summary damaged at byte {index.offset} ({exc})")
     copy = next((m for m in summary.metadata_indexes if m.name == SESSION_METADATA), None)
-    payload = session_from_copy(None if copy is None else read_metadata_at(path, copy))
+    found = None if copy is None else read_metadata(path, copy.offset, copy.length)
+    payload = session_from_copy(dict(found.metadata) if isinstance(found, Metadata) else None)
     try:
         session = None if payload is None else SessionRecord.decode(payload)
     except Undecodable:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+import zstandard
 from mcap.records import AttachmentIndex
 from recording_samples import write_recording
 from synthetic_scale import write_sweep
@@ -96,6 +97,4 @@ def test_another_writers_attachment_is_schema_damage() -> None:
     with pytest.raises(SchemaDecodeFailed, match="not piflog's columns"):
         ts.decode(b"\x28\xb5\x2f\xfd" + bytes(20))
     with pytest.raises(SchemaDecodeFailed):
-        import zstandard
-
         ts.decode(zstandard.ZstdCompressor().compress(b'{"format": "x", "rows": 1}\n'))
