@@ -6,10 +6,10 @@ Every error the library raises on purpose derives from :class:`PiflogError`:
   for something the user gave: a file, a spec, an option, an argument of a library function
   out of its range, data an estimator cannot use;
 - :class:`RecordingError` for a recording whose writing failed;
-- ``piflog.recording.mcapio.DamageError`` and its kinds for bytes of a recording that do not
-  decode (a bad CRC, length, opcode, ...): :func:`~piflog.recording.mcapio.open_reader`'s
-  reader turns them into reported damage (only mcapio's own parsers, ``read_chunk`` and
-  ``parse_summary``, raise them to a caller).
+- ``piflog.recording.mcap.damage.DamageError`` and its kinds for bytes of a recording that do
+  not decode (a bad CRC, length, opcode, ...): the reader of
+  :func:`~piflog.recording.recordfile.open_reader` turns them into reported damage (only the
+  mcap package's own parsers, ``read_chunk`` and ``parse_summary``, raise them to a caller).
 
 The CLI turns an :class:`InputError` into a one-line message and exit code 2; anything else is
 a bug. A ``ValueError`` left in the library guards an internal invariant (a caller inside

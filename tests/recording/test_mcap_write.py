@@ -1,4 +1,4 @@
-"""piflog's own MCAP writer (piflog/recording/mcapwrite.py) as other readers see its files.
+"""piflog's own MCAP writer (piflog/recording/mcap/write.py) as other readers see its files.
 
 Every file piflog writes (a recording, a labels sidecar, a recovered file) is read back by the
 mcap package's reader (indexed through the summary and linearly, CRCs validated), its summary
@@ -27,10 +27,11 @@ from recording_samples import write_recording
 
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, add_labels
-from piflog.recording.doctor import check_recording, recover_recording
-from piflog.recording.labels import sidecar_path
-from piflog.recording.mcapwrite import McapWriter
+from piflog.recording.doctor import check_recording
+from piflog.recording.mcap.write import McapWriter
+from piflog.recording.recover import recover_recording
 from piflog.recording.session import SESSION_METADATA
+from piflog.recording.sidecar import sidecar_path
 
 RERUN = Path(sys.executable).with_name("rerun")
 

@@ -1,5 +1,5 @@
 """Writing MCAP files: :class:`McapWriter`, the one writer of the recorder, the labels sidecar
-and ``doctor --recover`` (reading is :mod:`piflog.recording.mcapio`).
+and ``doctor --recover`` (reading is :mod:`piflog.recording.mcap.reader`).
 
 piflog writes every record itself, to the MCAP specification (https://mcap.dev/spec): the
 magic, the header, schemas and channels, its chunks with their message indexes, metadata,
@@ -16,7 +16,7 @@ are laid out here, by numpy, because they are the hot path:
 - a simulated trial's ~60 messages: a per-message Python loop was most of its recording time;
   here a chunk's message heads and index entries are laid out by one array fill each.
 
-Each chunk is compressed its own way (piflog's chunk classes, see ``filewriter``). Schema and
+Each chunk is compressed its own way (piflog's chunk classes, see ``shardfile``). Schema and
 channel records added since the last chunk go into the next chunk, before its messages, so a
 linear scan of a file without summary (its writer killed) knows every channel before any of
 its messages. Nothing of any library's private state is used.
@@ -24,15 +24,15 @@ its messages. Nothing of any library's private state is used.
 
 from __future__ import annotations
 
+import functools
 import io
 import os
 import struct
 import threading
 from collections.abc import Sequence
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 import lz4.frame
-import numpy as np
 import zstandard
 from isal.isal_zlib import crc32
 from mcap.data_stream import RecordBuilder
@@ -56,24 +56,32 @@ from mcap.writer import MCAP0_MAGIC as MAGIC
 from mcap.writer import CompressionType
 
 from piflog.errors import RecordingError
+from piflog.recording.mcap.records import CHUNK_HEAD, RECORD, U64
 
-# Record framing (opcode u8, length u64) and the fixed heads, little-endian as MCAP is.
-_RECORD = struct.Struct("<BQ")
-_CHUNK_HEAD = struct.Struct("<QQQII")  # start/end time, uncompressed size/crc, compression len
+if TYPE_CHECKING:
+    import numpy as np
+
 _MESSAGE_HEAD_SIZE = 2 + 4 + 8 + 8  # channel id, sequence, log time, publish time
-_U64 = struct.Struct("<Q")
 _INDEX_HEAD = struct.Struct("<HI")  # a message index: channel id, bytes of entries
 _FOOTER_HEAD = struct.Struct("<BQQQ")  # opcode, length, summary start, summary offset start
 
-# A message record's head (opcode, length, channel id, sequence, log and publish time) and a
-# message index entry (log time, offset in the chunk), packed, as numpy records: a chunk's heads
-# and indexes are laid out by one array fill each, not packed message by message.
-_MESSAGE_RECORD = np.dtype(
-    [("opcode", "u1"), ("length", "<u8"), ("channel_id", "<u2"), ("sequence", "<u4"),
-     ("log_time", "<u8"), ("publish_time", "<u8")]
-)  # fmt: skip
-_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
-assert _MESSAGE_RECORD.itemsize == _RECORD.size + _MESSAGE_HEAD_SIZE
+
+@functools.cache
+def _layouts() -> tuple[np.dtype[np.void], np.dtype[np.void]]:
+    """A message record's head (opcode, length, channel id, sequence, log and publish time)
+    and a message index entry (log time, offset in the chunk), packed, as numpy records: a
+    chunk's heads and indexes are laid out by one array fill each, not packed message by
+    message. (numpy is imported here, not with the module: reading needs none of it.)"""
+    import numpy as np
+
+    message_record = np.dtype(
+        [("opcode", "u1"), ("length", "<u8"), ("channel_id", "<u2"), ("sequence", "<u4"),
+         ("log_time", "<u8"), ("publish_time", "<u8")]
+    )  # fmt: skip
+    index_entry = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+    assert message_record.itemsize == RECORD.size + _MESSAGE_HEAD_SIZE
+    return message_record, index_entry
+
 
 #: A message to write: channel id, log time, its payload in parts (joined only in the file),
 #: sequence.
@@ -200,12 +208,15 @@ class McapWriter:
             raise RecordingError("the MCAP file is finished: no more chunks")
         if not messages:
             return None
+        import numpy as np
+
+        message_record, index_entry = _layouts()
         n = len(messages)
         ids, times, payloads, sequences = zip(*messages, strict=True)
         channel_ids = np.array(ids, dtype=np.uint16)
         log_times = np.array(times, dtype=np.uint64)
         sizes = np.array([sum(map(len, payload)) for payload in payloads], dtype=np.uint64)
-        heads = np.empty(n, dtype=_MESSAGE_RECORD)
+        heads = np.empty(n, dtype=message_record)
         heads["opcode"] = Opcode.MESSAGE
         heads["length"] = sizes + _MESSAGE_HEAD_SIZE
         heads["channel_id"] = channel_ids
@@ -213,10 +224,10 @@ class McapWriter:
         heads["log_time"] = log_times
         heads["publish_time"] = log_times if publish_times is None else publish_times
         lead = _record_bytes(*self._pending) if self._pending else b""
-        record_sizes = sizes + _MESSAGE_RECORD.itemsize
+        record_sizes = sizes + message_record.itemsize
         offsets = np.cumsum(record_sizes) - record_sizes + len(lead)
         uncompressed = int(record_sizes.sum()) + len(lead)
-        head_bytes, h = heads.tobytes(), _MESSAGE_RECORD.itemsize
+        head_bytes, h = heads.tobytes(), message_record.itemsize
         parts: list[bytes] = [lead] if lead else []
         for i, payload in enumerate(payloads):
             parts.append(head_bytes[i * h : (i + 1) * h])
@@ -224,7 +235,7 @@ class McapWriter:
         index: dict[int, bytes] = {}
         for channel_id in dict.fromkeys(channel_ids.tolist()):
             mine = channel_ids == channel_id
-            table = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
+            table = np.empty(int(mine.sum()), dtype=index_entry)
             table["log_time"], table["offset"] = log_times[mine], offsets[mine]
             index[channel_id] = table.tobytes()
             self._message_counts[channel_id] = self._message_counts.get(channel_id, 0) + len(table)
@@ -242,12 +253,12 @@ class McapWriter:
                 name, packed = "lz4", lz4.frame.compress(content)
             stored, stored_size = [packed], len(packed)
         start_time, end_time = int(log_times.min()), int(log_times.max())
-        body_length = _CHUNK_HEAD.size + len(name) + _U64.size + stored_size
+        body_length = CHUNK_HEAD.size + len(name) + U64.size + stored_size
         chunk_head = (
-            _RECORD.pack(Opcode.CHUNK, body_length)
-            + _CHUNK_HEAD.pack(start_time, end_time, uncompressed, crc, len(name))
+            RECORD.pack(Opcode.CHUNK, body_length)
+            + CHUNK_HEAD.pack(start_time, end_time, uncompressed, crc, len(name))
             + name.encode()
-            + _U64.pack(stored_size)
+            + U64.pack(stored_size)
         )
         chunk_start = self._position
         index_start = position = chunk_start + len(chunk_head) + stored_size
@@ -255,7 +266,7 @@ class McapWriter:
         index_offsets: dict[int, int] = {}
         for channel_id, entries in index.items():
             record = (
-                _RECORD.pack(Opcode.MESSAGE_INDEX, _INDEX_HEAD.size + len(entries))
+                RECORD.pack(Opcode.MESSAGE_INDEX, _INDEX_HEAD.size + len(entries))
                 + _INDEX_HEAD.pack(channel_id, len(entries))
                 + entries
             )
@@ -269,7 +280,7 @@ class McapWriter:
                 message_start_time=start_time,
                 message_end_time=end_time,
                 chunk_start_offset=chunk_start,
-                chunk_length=_RECORD.size + body_length,
+                chunk_length=RECORD.size + body_length,
                 message_index_offsets=index_offsets,
                 message_index_length=position - index_start,
                 compression=name,
