@@ -31,7 +31,8 @@ from piflog.model import (
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording import messages as m
-from piflog.recording.mcapio import DamageError, open_reader
+from piflog.recording.mcap.damage import DamageError
+from piflog.recording.recordfile import open_reader
 from piflog.recording.warnings import UndecodableWarning
 from piflog.scene import NoiseModel
 
@@ -369,6 +370,9 @@ def test_a_wrong_typed_record_in_a_recording_is_a_warning_not_an_error(tmp_path:
     phases = [msg.data for msg in ds.messages(path, 2, [ch.PHASE.topic])]
     assert phases == [m.PhaseRecord(trial=2, phase="servo", index=0, start_ns=2 * 10**9 + 1,
                                     end_ns=2 * 10**9 + 2)]  # fmt: skip
+    # each undecodable record is a warning where it is read (the trial table came from the
+    # trial summary, which the recorder wrote with trial 2 incomplete)
+    assert list(ds.messages(path, 2, [ch.OUTCOME.topic])) == []
     undecodable = [w for w in ds.warnings if isinstance(w, UndecodableWarning)]
     assert len(undecodable) == 2
-    assert "success 'yes'" in undecodable[0].text and "phase 7" in undecodable[1].text
+    assert "phase 7" in undecodable[0].text and "success 'yes'" in undecodable[1].text
