@@ -1,4 +1,4 @@
-"""Checking and repairing recordings: the data behind ``piflog doctor``.
+"""Checking recordings: the data behind ``piflog doctor``.
 
 :func:`check_recording` looks at the file's magic, its summary and indexes, the CRC of every
 chunk, and every JSON message against the JSON Schema registered for its channel (protobuf
@@ -6,15 +6,8 @@ messages must parse). A closed file is checked chunk by chunk through its chunk 
 bad chunk does not hide the ones after it; a file without a summary is scanned linearly up to
 its torn tail.
 
-:func:`recover_recording` writes a new, fully indexed file with every message of every intact
-chunk, chunk for chunk (so the trial table stays as quick to read as in the original), and
-never touches the input.
-
-A folder (a sweep's or a learning run's shards, a lab's sessions): :func:`check_folder` checks
-every ``.mcap`` below it, one report each; :func:`recover_folder` writes each into an output
-folder under the same relative name (and copies the folder's other files, such as
-``learn.json`` and ``markers.yaml``), refusing before it writes anything if any of those files
-exists.
+Repairing is :mod:`piflog.recording.recover`; a folder of recordings,
+:mod:`piflog.recording.folders`.
 """
 
 from __future__ import annotations
@@ -22,8 +15,6 @@ from __future__ import annotations
 import functools
 import json
 import os
-import shutil
-import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,29 +24,20 @@ import jsonschema
 from google.protobuf.message import DecodeError
 from mcap.records import Channel, McapRecord, Message, Metadata, Schema
 from mcap.summary import Summary
-from mcap.writer import CompressionType
-from mcap_protobuf.schema import build_file_descriptor_set
 
-import piflog
-from piflog.errors import InputError, NotARecordingError, RecordingExistsError
+from piflog.errors import InputError
 from piflog.recording import channels as ch
-from piflog.recording import recordcheck, trialsummary
-from piflog.recording.channels import ChunkClass
-from piflog.recording.filewriter import CHUNK_COMPRESSION
-from piflog.recording.mcapio import (
-    ChunkRead,
-    Damage,
-    DamageError,
-    RecordingReader,
-    check_magic,
-    open_reader,
-    read_attachment,
-)
-from piflog.recording.mcapwrite import ChunkMessage, McapWriter
+from piflog.recording import recordcheck, trialcolumns, trialsummary
+from piflog.recording.index import TrialPlacement
+from piflog.recording.mcap.chunks import ChunkRead
+from piflog.recording.mcap.damage import Damage, DamageError
+from piflog.recording.mcap.reader import RecordingReader
+from piflog.recording.mcap.records import check_magic
+from piflog.recording.mcap.summary import read_attachment
 from piflog.recording.messages import SessionRecord, Undecodable
-from piflog.recording.reader import TrialPlacement
 from piflog.recording.recordcheck import NO_TRIAL_LOST, Counted, Problem
-from piflog.recording.session import SESSION_METADATA, session_copy, session_from_copy
+from piflog.recording.recordfile import open_reader
+from piflog.recording.session import SESSION_METADATA, session_from_copy
 from piflog.recording.trialsummary import SummaryBuilder
 from piflog.recording.wire import protobuf_class
 
@@ -105,7 +87,7 @@ def _compiled(document: bytes) -> jsonschema.protocols.Validator:
     return cls(schema)
 
 
-class _MessageChecker:
+class MessageChecker:
     """Validates messages against their schemas; one compiled validator per schema."""
 
     def __init__(self, report: DoctorReport) -> None:
@@ -255,12 +237,12 @@ def _problem_findings(damage: list[Damage], placement: TrialPlacement) -> list[F
     return out
 
 
-class _Walk:
+class Walk:
     """Runs the check once, handing each intact chunk to ``on_chunk`` (for recovery) with the
     messages in it that are intact."""
 
     def __init__(
-        self, path: Path, report: DoctorReport, checker: _MessageChecker, progress: Progress | None
+        self, path: Path, report: DoctorReport, checker: MessageChecker, progress: Progress | None
     ) -> None:
         self.path, self.report, self.checker, self.progress = path, report, checker, progress
         #: the session record's copy from the Metadata record (None: none readable)
@@ -368,13 +350,14 @@ class _Walk:
     def _trial_summary_problems(self, summary: Summary, *, every_chunk_read: bool) -> list[Problem]:
         """The trial summary against the messages (when every chunk could be read)."""
         index = next(
-            (a for a in summary.attachment_indexes if a.name == trialsummary.ATTACHMENT), None
+            (a for a in summary.attachment_indexes if a.name == trialcolumns.ATTACHMENT), None
         )
         if index is None:
             return []
         where = f"trial summary at byte {index.offset}"
         try:
-            recorded = trialsummary.decode(read_attachment(self.path, index), index.offset)
+            data = read_attachment(self.path, index)
+            recorded = trialsummary.frame(trialcolumns.decode(data, index.offset))
         except DamageError as exc:
             why = f"{exc.problem}; the trial table is read from the messages"
             return [Problem(where, why, NO_TRIAL_LOST, index.offset)]
@@ -397,296 +380,5 @@ def check_recording(path: str | os.PathLike[str], progress: Progress | None = No
     path = Path(path)
     check_magic(path)
     report = DoctorReport(path=path, size=path.stat().st_size)
-    _Walk(path, report, _MessageChecker(report), progress).run()
+    Walk(path, report, MessageChecker(report), progress).run()
     return report
-
-
-@dataclass(frozen=True)
-class Recovery:
-    out: Path
-    chunks: int
-    messages: int
-
-
-def recover_recording(
-    path: str | os.PathLike[str], out: str | os.PathLike[str], progress: Progress | None = None
-) -> tuple[DoctorReport, Recovery]:
-    """Check ``path`` and write everything intact to ``out``, a new fully indexed MCAP file.
-
-    ``out`` must not exist (piflog never overwrites); the input is only read. A half-written
-    ``out`` is removed if the recovery fails.
-    """
-    path, out = Path(path), Path(out)
-    check_magic(path)
-    if out.exists():
-        raise RecordingExistsError(f"{out}: already exists; piflog never overwrites a file")
-    if not out.parent.is_dir():
-        raise InputError(f"{out}: folder {out.parent} does not exist")
-    report = DoctorReport(path=path, size=path.stat().st_size)
-    walk = _Walk(path, report, _MessageChecker(report), progress)
-    counts = {"chunks": 0, "messages": 0}
-    try:
-        with open(out, "xb") as stream:
-            writer = McapWriter(stream, library=f"piflog {piflog.__version__} (doctor --recover)")
-            schema_ids: dict[tuple[str, str, bytes], int] = {}
-            channel_ids: dict[int, tuple[Channel, int]] = {}
-
-            checker = walk.checker
-            rows = SummaryBuilder()  # the recovered file's trial summary, its own offsets
-
-            def copy(chunk: ChunkRead, messages: list[Message]) -> None:
-                batch: list[ChunkMessage] = []
-                publish_times: list[int] = []
-                for m in messages:
-                    cid = _channel_id(writer, checker, m.channel_id, schema_ids, channel_ids)
-                    if cid is None:
-                        continue
-                    batch.append((cid, m.log_time, (m.data,), m.sequence))
-                    publish_times.append(m.publish_time)
-                if not batch:
-                    return
-                # one chunk out for each chunk in: the layout stays as it was
-                compression = _compression(checker, messages)
-                offset = writer.write_chunk(batch, compression, publish_times=publish_times)
-                for m in messages:
-                    if offset is not None and m.channel_id in checker.channels:
-                        topic = checker.channels[m.channel_id].topic
-                        rows.add(topic, m.sequence, m.log_time, m.data, offset)
-                counts["messages"] += len(batch)
-                counts["chunks"] += 1
-
-            walk.run(copy)
-            session = _session_record(checker, walk.session_copy)
-            if session is not None and checker.session is None:  # restored from its copy
-                copy(ChunkRead(0, 0, [session]), [session])
-            if session is not None:  # the trial summary and session copy, as the recorder keeps
-                _add_trial_summary(writer, rows, session)
-                writer.add_metadata(SESSION_METADATA, session_copy(session.data))
-            writer.finish()
-            stream.flush()
-            os.fsync(stream.fileno())
-    except BaseException:
-        out.unlink(missing_ok=True)
-        raise
-    return report, Recovery(out, counts["chunks"], counts["messages"])
-
-
-def _add_trial_summary(writer: McapWriter, rows: SummaryBuilder, session: Message) -> None:
-    """A recovered file's trial summary, rebuilt from the messages it keeps."""
-    try:
-        record = SessionRecord.decode(session.data)
-    except Undecodable:
-        return  # its trial table is read from the messages then
-    now = time.time_ns()
-    data = trialsummary.encode(rows.rows(record))
-    writer.add_attachment(
-        trialsummary.ATTACHMENT, trialsummary.MEDIA_TYPE, data, log_time=now, create_time=now
-    )
-
-
-def _session_record(checker: _MessageChecker, copy: dict[str, str] | None) -> Message | None:
-    """The session record to keep in a recovered file: the one in the file, else its copy."""
-    if checker.session is not None:
-        return checker.session
-    payload = session_from_copy(copy)
-    try:
-        text = payload.decode() if payload is not None else ""
-        created = json.loads(text).get("created_ns")
-    except (ValueError, AttributeError, RecursionError):
-        return None
-    if not isinstance(created, int) or created < 0:
-        return None
-    channel = next((c for c in checker.channels.values() if c.topic == ch.SESSION.topic), None)
-    if channel is None:  # its channel record is lost with the first chunk: piflog's own
-        free = max(checker.channels, default=0) + 1
-        channel = Channel(id=free, topic=ch.SESSION.topic, message_encoding="json",
-                          schema_id=free, metadata={})  # fmt: skip
-        checker.channels[free] = channel
-        checker.untrusted.add(free)
-    return Message(
-        channel_id=channel.id,
-        sequence=0,
-        log_time=created,
-        publish_time=created,
-        data=text.encode(),
-    )
-
-
-def _compression(checker: _MessageChecker, messages: list[Message]) -> CompressionType:
-    """The recorder's compression for the chunk class these messages belong to."""
-    classes = set()
-    for m in messages:
-        channel = checker.channels.get(m.channel_id)
-        known = ch.BY_TOPIC.get(channel.topic) if channel else None
-        classes.add(known.chunk if known else "bulk")
-    chunk_class: ChunkClass = "image" if "image" in classes else "bulk"
-    if classes == {"table"}:
-        chunk_class = "table"
-    return CHUNK_COMPRESSION[chunk_class]
-
-
-def _own_schema(channel: ch.Channel) -> Schema:
-    """piflog's own schema record for one of its channels."""
-    if channel.is_json:
-        return Schema(
-            id=0,
-            name=channel.schema,
-            encoding="jsonschema",
-            data=ch.json_schema_bytes(channel.schema),
-        )
-    descriptors = build_file_descriptor_set(protobuf_class(channel.schema))
-    return Schema(
-        id=0, name=channel.schema, encoding="protobuf", data=descriptors.SerializeToString()
-    )
-
-
-def _channel_id(
-    writer: McapWriter,
-    checker: _MessageChecker,
-    old_id: int,
-    schema_ids: dict[tuple[str, str, bytes], int],
-    channel_ids: dict[int, tuple[Channel, int]],
-) -> int | None:
-    """The recovered file's id for an input channel, registering it (and its schema) once;
-    again when the input defines the id anew (a damaged file may hold two files' records)."""
-    channel = checker.channels.get(old_id)
-    if channel is None:
-        return None
-    cached = channel_ids.get(old_id)
-    if cached is not None and cached[0] == channel:
-        return cached[1]
-    sid = 0
-    if channel.schema_id:
-        schema = checker.schemas.get(channel.schema_id)
-        known = ch.BY_TOPIC.get(channel.topic)
-        if channel.schema_id in checker.untrusted and known is not None:
-            schema = _own_schema(known)  # the damaged summary's copy may be damaged too
-        if schema is None:
-            return None
-        key = (schema.name, schema.encoding, bytes(schema.data))
-        if key not in schema_ids:
-            schema_ids[key] = writer.add_schema(schema.name, schema.encoding, schema.data)
-        sid = schema_ids[key]
-    new_id = writer.add_channel(
-        channel.topic, channel.message_encoding, sid, dict(channel.metadata)
-    )
-    channel_ids[old_id] = (channel, new_id)
-    return new_id
-
-
-# --------------------------------------------------------------------------- folders
-
-
-@dataclass
-class FolderReport:
-    """:func:`check_folder` / :func:`recover_folder`: a report per recording, in path order;
-    after a recovery what was written (``recoveries``, ``copied``: the folder's other files)
-    and the recordings nothing could be read from (``skipped``: not written)."""
-
-    folder: Path
-    reports: list[DoctorReport] = field(default_factory=list)
-    recoveries: list[Recovery] = field(default_factory=list)
-    copied: list[Path] = field(default_factory=list)
-    skipped: list[Path] = field(default_factory=list)
-
-    @property
-    def damaged(self) -> list[DoctorReport]:
-        return [r for r in self.reports if r.damaged]
-
-    @property
-    def problems(self) -> int:
-        return sum(len(r.findings) for r in self.reports)
-
-
-def folder_recordings(folder: str | os.PathLike[str]) -> list[Path]:
-    """Every ``.mcap`` below ``folder`` (shards, round records, label sidecars), in path
-    order; :class:`InputError` for a folder that holds none."""
-    root = Path(folder)
-    if not root.is_dir():
-        raise InputError(f"{root}: no such folder")
-    found = sorted(p for p in root.rglob("*.mcap") if p.is_file())
-    if not found:
-        raise InputError(f"{root}: folder holds no .mcap recording")
-    return found
-
-
-def _unreadable(path: Path, exc: InputError) -> DoctorReport:
-    """The report of a file in a folder that is no MCAP at all (an empty shard of a killed
-    run, a foreign file): damage, with nothing to recover."""
-    problem = str(exc).removeprefix(f"{path}: ")
-    size = path.stat().st_size if path.is_file() else 0
-    return DoctorReport(path, size, findings=[Finding("file", problem)], readable=False)
-
-
-def _folder_progress(progress: Progress | None, done_before: int) -> Progress | None:
-    if progress is None:
-        return None
-    return lambda done: progress(done_before + done)
-
-
-def check_folder(folder: str | os.PathLike[str], progress: Progress | None = None) -> FolderReport:
-    """Check every recording below ``folder`` (:func:`check_recording`); ``progress`` gets the
-    bytes done over all of them."""
-    root = Path(folder)
-    result = FolderReport(root)
-    done = 0
-    for path in folder_recordings(root):
-        try:
-            result.reports.append(check_recording(path, _folder_progress(progress, done)))
-        except NotARecordingError as exc:
-            result.reports.append(_unreadable(path, exc))
-        done += result.reports[-1].size
-    return result
-
-
-def recover_folder(
-    folder: str | os.PathLike[str],
-    out_dir: str | os.PathLike[str],
-    progress: Progress | None = None,
-) -> FolderReport:
-    """Check every recording below ``folder`` and write everything intact of each to
-    ``out_dir`` under the same relative name (:func:`recover_recording`); the folder's other
-    files are copied as they are. ``out_dir`` may exist, but none of the files to write may:
-    that is refused (:class:`RecordingExistsError`) before anything is written. The input
-    is only read."""
-    root, out = Path(folder), Path(out_dir)
-    recordings = folder_recordings(root)
-    if out.resolve() == root.resolve() or root.resolve() in out.resolve().parents:
-        raise InputError(f"{out}: inside {root}; the repaired copies go to a folder of their own")
-    if out.exists() and not out.is_dir():
-        raise RecordingExistsError(f"{out}: already exists and is not a folder")
-    if not out.exists() and not out.parent.is_dir():
-        raise InputError(f"{out}: folder {out.parent} does not exist")
-    others = sorted(
-        p for p in root.rglob("*") if p.is_file() and p.suffix != ".mcap" and p not in recordings
-    )
-    taken = [out / p.relative_to(root) for p in (*recordings, *others)]
-    taken = [p for p in taken if p.exists()]
-    if taken:
-        more = f" (and {len(taken) - 1} more)" if len(taken) > 1 else ""
-        raise RecordingExistsError(
-            f"{taken[0]}: already exists{more}; piflog never overwrites a file (give another "
-            "--recover folder)"
-        )
-    result = FolderReport(root)
-    done = 0
-    for path in recordings:
-        target = out / path.relative_to(root)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            report, recovery = recover_recording(path, target, _folder_progress(progress, done))
-        except NotARecordingError as exc:
-            result.reports.append(_unreadable(path, exc))
-            result.skipped.append(path)
-        else:
-            result.reports.append(report)
-            result.recoveries.append(recovery)
-        done += result.reports[-1].size
-    for path in others:
-        target = out / path.relative_to(root)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "rb") as source, open(target, "xb") as copy:
-            shutil.copyfileobj(source, copy)
-        shutil.copystat(path, target)
-        result.copied.append(target)
-    return result

@@ -16,7 +16,7 @@ from isal.isal_zlib import crc32
 import piflog
 from piflog.errors import InputError
 from piflog.model import CameraIntrinsics, Grid
-from piflog.recording.messages import SessionRecord, plain_json
+from piflog.recording.messages import SessionRecord, Undecodable, plain_json
 from piflog.scene import NoiseModel
 
 #: The name of the Metadata record that keeps a copy of the session record (written at close,
@@ -80,3 +80,13 @@ def session_from_copy(copy: dict[str, str] | None) -> bytes | None:
         return None
     payload = copy["json"].encode()
     return payload if f"{crc32(payload):08x}" == copy["crc32"] else None
+
+
+def session_record_from_copy(copy: dict[str, str] | None) -> SessionRecord | None:
+    """The session record its copy holds, or None when the copy is missing, damaged or does
+    not decode."""
+    payload = session_from_copy(copy)
+    try:
+        return None if payload is None else SessionRecord.decode(payload)
+    except Undecodable:
+        return None

@@ -4,99 +4,54 @@ closed, so that the trial table is read without touching a single chunk.
 The rows are what the reader would build from the trial's start and outcome messages (the
 trial table without the columns that are not the recording's own: ``file`` and the labels,
 which come from the sidecar), plus the peaks of the crate marker M3
-(:mod:`piflog.displacement`) computed from the trial's poses as it ended. They are stored as
-JSON lines (zstd), an MCAP Attachment named :data:`ATTACHMENT` and indexed in the
+(:mod:`piflog.displacement`) computed from the trial's poses as it ended. They are stored
+column by column (:mod:`piflog.recording.trialcolumns`) in an MCAP Attachment indexed in the
 summary: other MCAP readers skip it, and its CRC covers it. A file without one (recorded before
 it existed, or never closed) is read from its messages as before.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, TypeAlias
 
 import numpy as np
-import orjson
 import polars as pl
-import zstandard
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from google.protobuf.message import DecodeError
 
 from piflog.displacement import DETECTIONS, GROUND_TRUTH, MARKER, series_from_poses, trial_peaks
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import SchemaDecodeFailed
 from piflog.recording.messages import OutcomeRecord, SessionRecord, TrialStartRecord, Undecodable
+from piflog.recording.trialcolumns import (
+    NOISE_BODIES,
+    NOISE_FIELDS,
+    NOT_RECORDED,
+    PEAK_COLUMNS,
+    SUMMARY_COLUMNS,
+    TRIAL_COLUMNS,
+    Column,
+    Kind,
+)
 from piflog.recording.wire import written_pose
 
-ATTACHMENT = "piflog.trial_summary"
-MEDIA_TYPE = "application/vnd.piflog.columns+zstd"
-
-_NOISE_BODIES = ("crate", "bottle")
-_NOISE_FIELDS = (
-    ("pos_axis", pl.Utf8),
-    ("pos_mm", pl.Float64),
-    ("rot_axis", pl.Utf8),
-    ("rot_deg", pl.Float64),
-)
+#: polars' type of each kind of column
+POLARS_TYPE: dict[Kind, type[pl.DataType]] = {
+    "text": pl.Utf8,
+    "float": pl.Float64,
+    "int": pl.Int64,
+    "bool": pl.Boolean,
+}
 
 #: The trial table's columns and types (also the columns of ``trials.parquet``).
-TRIAL_SCHEMA: dict[str, pl.DataType | type[pl.DataType]] = {
-    "file": pl.Utf8,
-    "session": pl.Utf8,
-    "source": pl.Utf8,
-    "trial": pl.Int64,
-    "key": pl.Utf8,
-    "x_mm": pl.Float64,
-    "phi_deg": pl.Float64,
-    "rep": pl.Int64,
-    "seed": pl.Int64,
-    "blind": pl.Boolean,
-    "complete": pl.Boolean,
-    "success": pl.Boolean,
-    "d": pl.Int64,
-    "d_recorded": pl.Int64,
-    "d_suggested": pl.Int64,
-    "label_d": pl.Int64,
-    "labels": pl.Int64,
-    "label_note": pl.Utf8,
-    "max_hole_force_n": pl.Float64,
-    "max_crate_force_n": pl.Float64,
-    "max_contact_force_n": pl.Float64,
-    "crate_disp_mm": pl.Float64,
-    "crate_rot_deg": pl.Float64,
-    "reason": pl.Utf8,
-    "start_ns": pl.Int64,
-    "end_ns": pl.Int64,
-    **{f"{body}_noise_{name}": dtype for body in _NOISE_BODIES for name, dtype in _NOISE_FIELDS},
-}
+TRIAL_SCHEMA: dict[str, type[pl.DataType]] = {k: POLARS_TYPE[v] for k, v in TRIAL_COLUMNS.items()}
 
 #: A row of the trial table as polars takes it (:data:`TRIAL_SCHEMA`'s columns).
 TrialRow: TypeAlias = dict[str, Any]
 
-#: The trial table's columns that come from outside the recording: where it is, and its labels.
-NOT_RECORDED = ("file", "label_d", "labels", "label_note")
-
-#: The M3 peaks of a trial with at least two poses of the marker (null otherwise); the columns of
-#: analysis' displacement table, ``m3_``-prefixed.
-PEAK_SCHEMA: dict[str, pl.DataType | type[pl.DataType]] = {
-    "m3_source": pl.Utf8,
-    "m3_samples": pl.Int64,
-    "m3_peak_mm": pl.Float64,
-    "m3_peak_deg": pl.Float64,
-    "m3_t_peak_mm_s": pl.Float64,
-    "m3_t_peak_deg_s": pl.Float64,
-    "m3_floor_mm": pl.Float64,
-    "m3_floor_deg": pl.Float64,
-    "m3_spikes_mm": pl.Int64,
-    "m3_spikes_deg": pl.Int64,
-}
-
-#: One row a trial: what the recording says of it, and where its bulk chunks (forces, poses) are
-#: (their byte offsets: the M3 series of a few trials are read without the chunk indexes).
-SUMMARY_SCHEMA: dict[str, pl.DataType | type[pl.DataType]] = {
-    **{k: v for k, v in TRIAL_SCHEMA.items() if k not in NOT_RECORDED},
-    **PEAK_SCHEMA,
-    "chunks": pl.Utf8,  # byte offsets, space-separated (parsed only for the trials read)
+#: One row a trial of a trial summary (:data:`~piflog.recording.trialcolumns.SUMMARY_COLUMNS`).
+SUMMARY_SCHEMA: dict[str, type[pl.DataType]] = {
+    k: POLARS_TYPE[v] for k, v in SUMMARY_COLUMNS.items()
 }
 
 
@@ -115,73 +70,18 @@ def summary_row(
     return row
 
 
-#: How each column type is laid out: numbers and booleans as little-endian arrays (a null mask
-#: before them when the column has nulls), text as a JSON array.
-_LAYOUT: dict[Any, str] = {pl.Float64: "<f8", pl.Int64: "<i8", pl.Boolean: "|b1", pl.Utf8: "json"}
-_FORMAT = "piflog.trial_summary/1"
-
-
-def encode(rows: list[TrialRow]) -> bytes:
-    """The attachment's bytes: ``rows`` column by column (:data:`SUMMARY_SCHEMA`), a JSON
-    header line naming each column's layout and size, then the columns' bytes; zstd over it
-    all. Not written by polars: the recorder runs in forked workers, where polars' thread pool
-    (started in the parent by a resume's read) would deadlock; numpy, orjson and zstd start
-    no threads. Read back in a few milliseconds per 10,000 trials (:func:`decode`)."""
-    head: list[dict[str, Any]] = []
-    parts: list[bytes] = []
-    for name, dtype in SUMMARY_SCHEMA.items():
-        values = [row[name] for row in rows]
-        layout = _LAYOUT[dtype]
-        nulls = any(v is None for v in values)
-        if layout == "json":
-            data = orjson.dumps(values)
-        else:
-            filled = [0 if v is None else v for v in values]
-            mask = np.array([v is None for v in values], dtype=np.bool_) if nulls else None
-            data = (b"" if mask is None else mask.tobytes()) + np.array(filled, layout).tobytes()
-        head.append({"name": name, "layout": layout, "nulls": nulls, "size": len(data)})
-        parts.append(data)
-    header = orjson.dumps({"format": _FORMAT, "rows": len(rows), "columns": head})
-    packed: bytes = zstandard.ZstdCompressor(level=3).compress(b"\n".join([header, *parts]))
-    return packed
-
-
-def decode(data: bytes, offset: int | None = None) -> pl.DataFrame:
-    """The rows of an attachment whose CRC checked out. Raises :class:`SchemaDecodeFailed` when
-    they are not :data:`SUMMARY_SCHEMA`'s columns as :func:`encode` lays them out (another
-    writer's, or a later piflog's)."""
-    try:
-        raw = zstandard.ZstdDecompressor().decompress(data)
-        line, _, body = raw.partition(b"\n")
-        header = orjson.loads(line)
-        rows = header["rows"]
-        columns = []
-        at = 0
-        for column, (name, dtype) in zip(header["columns"], SUMMARY_SCHEMA.items(), strict=True):
-            if column["name"] != name or column["layout"] != _LAYOUT[dtype]:
-                raise ValueError(f"column {column['name']!r} where {name!r} was expected")
-            chunk = body[at : at + column["size"]]
-            at += column["size"] + 1  # the separator
-            columns.append(_column(name, dtype, column, chunk, rows))
-    except (zstandard.ZstdError, orjson.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        problem = f"trial summary is not piflog's columns ({exc})"
-        raise SchemaDecodeFailed(problem, offset) from None
-    return pl.DataFrame(columns)
-
-
-def _column(name: str, dtype: Any, column: dict[str, Any], chunk: bytes, rows: int) -> pl.Series:
-    if column["layout"] == "json":
-        values = orjson.loads(chunk)
-        if len(values) != rows:
-            raise ValueError(f"column {name!r} has {len(values)} values for {rows} rows")
-        return pl.Series(name, values, dtype=dtype)
-    mask_size = rows if column["nulls"] else 0
-    array = np.frombuffer(chunk, dtype=column["layout"], offset=mask_size, count=rows)
-    series = pl.Series(name, array, dtype=dtype)
-    if mask_size:
-        mask = pl.Series(np.frombuffer(chunk, dtype=np.bool_, count=rows))
-        series = pl.select(pl.when(mask).then(None).otherwise(series)).to_series().alias(name)
-    return series
+def frame(columns: Mapping[str, Column]) -> pl.DataFrame:
+    """A polars frame of decoded summary columns (:func:`~piflog.recording.trialcolumns.decode`),
+    nulls where they were."""
+    series = []
+    for name, column in columns.items():
+        dtype = POLARS_TYPE[column.kind]
+        values = pl.Series(name, column.values, dtype=dtype)
+        if column.nulls is not None:
+            mask = pl.Series(column.nulls)
+            values = pl.select(pl.when(mask).then(None).otherwise(values)).to_series().alias(name)
+        series.append(values)
+    return pl.DataFrame(series)
 
 
 #: The channels marker M3's poses come from, and which source each is.
@@ -193,13 +93,13 @@ PoseBatches = dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]]
 
 
 def m3_peaks(poses: PoseBatches) -> dict[str, Any]:
-    """The :data:`PEAK_SCHEMA` columns of a trial from its M3 poses, chosen as analysis chooses
-    them: the detections when there are at least two, else the ground truth (null columns
-    when the chosen source has fewer than two poses)."""
+    """The :data:`~piflog.recording.trialcolumns.PEAK_COLUMNS` of a trial from its M3 poses,
+    chosen as analysis chooses them: the detections when there are at least two, else the
+    ground truth (null columns when the chosen source has fewer than two poses)."""
     source = DETECTIONS if _count(poses.get(DETECTIONS, ())) >= 2 else GROUND_TRUTH
     batches = poses.get(source, [])
     if _count(batches) < 2:
-        return dict.fromkeys(PEAK_SCHEMA)
+        return dict.fromkeys(PEAK_COLUMNS)
     t_ns = np.concatenate([b[0] for b in batches]).astype(np.int64)
     pos = np.concatenate([b[1] for b in batches]).astype(float)
     quat = np.concatenate([b[2] for b in batches]).astype(float)
@@ -286,7 +186,7 @@ _NO_OUTCOME: TrialRow = {
     "reason": "",
 }
 _NO_NOISE: TrialRow = {
-    f"{body}_noise_{name}": None for body in _NOISE_BODIES for name, _ in _NOISE_FIELDS
+    f"{body}_noise_{name}": None for body in NOISE_BODIES for name, _ in NOISE_FIELDS
 }
 
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from piflog.recording.mcapio import Damage
+from piflog.recording.mcap.damage import Damage
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class DamageWarning(PiflogWarning):
 
     @property
     def cause(self) -> str:
-        """What failed to decode (one of :data:`~piflog.recording.mcapio.DAMAGE_CAUSES`)."""
+        """What failed to decode (one of :data:`~piflog.recording.mcap.damage.DAMAGE_CAUSES`)."""
         return self.damage.cause
 
     @property

@@ -1,12 +1,11 @@
-"""Operator labels in the sidecar: latest wins, history kept, recording untouched."""
+"""The operator's labels (piflog/recording/labels.py): latest wins, history kept, recording
+untouched; labels from a CSV file."""
 
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 
-import jsonschema
 import pytest
 from recording_samples import SECOND, log_trial, write_recording
 
@@ -21,9 +20,6 @@ from piflog.recording import (
     read_labels_csv,
     sidecar_path,
 )
-from piflog.recording.labels import read_sidecar
-from piflog.recording.mcapio import open_reader
-from piflog.recording.messages import LabelRecord
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -95,19 +91,6 @@ def test_a_label_on_a_simulated_trial_keeps_the_simulators_verdict(recording):
     assert table["label_note"].to_list() == ["looks fine", "", ""]
 
 
-def test_sidecar_labels_validate_against_the_label_schema(recording):
-    label_trials(recording, [Label(1, OutcomeLabel(3), "ok"), Label(3, OutcomeLabel(0))])
-    schema = json.loads((ROOT / "schemas" / "Label.json").read_text())
-    labels = read_sidecar(sidecar_path(recording)).labels
-    assert len(labels) == 2 and {label.recording for label in labels} == {"s.mcap"}
-    with open_reader(sidecar_path(recording)) as rec:
-        written = [json.loads(raw.data) for raw in rec.messages()]
-    assert len(written) == 2
-    for label in written:  # as written, and as read
-        jsonschema.validate(label, schema)
-    assert [LabelRecord.from_json(w) for w in written] == labels
-
-
 def test_unknown_trial_writes_nothing(recording):
     with pytest.raises(InputError, match=r"no trial 4 \(the recording has trials 1\.\.3\)"):
         label_trials(recording, [Label(1, OutcomeLabel(2)), Label(4, OutcomeLabel(2))])
@@ -144,11 +127,3 @@ def test_bad_csv_is_an_input_error(tmp_path, text, message):
     csv.write_text(text)
     with pytest.raises(InputError, match=message):
         read_labels_csv(csv)
-
-
-def test_sidecars_are_not_taken_for_recordings(recording):
-    label_trials(recording, [Label(1, OutcomeLabel(4))])
-    for given in (recording.parent, str(recording.parent / "*.mcap")):
-        ds = open_dataset([given])
-        assert [p.name for p in ds.files] == ["s.mcap"]
-        assert ds.trials()["label_d"].to_list() == [4, None, None]

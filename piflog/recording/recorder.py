@@ -10,7 +10,7 @@
 
 One writer thread owns the file; every ``log_*`` call only encodes and enqueues, so a camera
 thread and the main thread can log into the same trial at once. What goes in which chunk, and
-when it reaches the disk: :mod:`piflog.recording.filewriter`.
+when it reaches the disk: :mod:`piflog.recording.chunkedfile`.
 """
 
 from __future__ import annotations
@@ -22,17 +22,17 @@ import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
-from typing import IO
+from typing import IO, Self
 
 import numpy as np
 
+from piflog.closing import Closing
 from piflog.displacement import MARKER
 from piflog.errors import InputError, RecordingError, RecordingExistsError
 from piflog.model import ActionParams, CameraIntrinsics, Perturbation, Pose, TrialOutcome
 from piflog.recording import channels as ch
 from piflog.recording.channels import Channel
-from piflog.recording.filewriter import FileWriter, ImageItem, Item
+from piflog.recording.chunkedfile import FileWriter, ImageItem, Item
 from piflog.recording.messages import (
     ContactForceRecord,
     DetectedMarker,
@@ -69,7 +69,7 @@ class _Marker:
     done: threading.Event | None = None
 
 
-class Recorder:
+class Recorder(Closing):
     """Writes one MCAP recording. Refuses to overwrite: the file must not exist.
 
     Use as a context manager; closing writes the summary and indexes. ``chunk_size`` bounds the
@@ -115,17 +115,9 @@ class Recorder:
 
     # -- life cycle
 
-    def __enter__(self) -> Recorder:
+    def __enter__(self) -> Self:
         self.open()
         return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def open(self) -> None:
         if not self.path.parent.is_dir():
@@ -342,7 +334,7 @@ class Recorder:
         return True
 
 
-class TrialLog:
+class TrialLog(Closing):
     """Logs one trial. Made by :meth:`Recorder.trial`; a context manager.
 
     Times are MCAP log times in ns; each ``time_ns`` defaults to now. A simulator passes its own
@@ -367,17 +359,6 @@ class TrialLog:
         # Table and bulk messages wait here until the trial ends (list.append is atomic, so a
         # camera thread may log at the same time); frames go to the recorder's batch at once.
         self._held: list[Item] = []
-
-    def __enter__(self) -> TrialLog:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     @property
     def complete(self) -> bool:

@@ -16,37 +16,29 @@ the trials it held; every other trial reads as usual.
 
 from __future__ import annotations
 
-import functools
-import glob
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeAlias, TypeVar
 
 import polars as pl
 from google.protobuf.message import DecodeError
 from google.protobuf.message import Message as ProtobufMessage
-from mcap.records import Metadata
 from mcap.summary import Summary
 
 from piflog.errors import InputError, NotARecordingError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
-from piflog.recording import trialsummary
-from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
-from piflog.recording.mcapio import (
-    Damage,
-    DamageError,
-    RawMessage,
-    ReadStats,
-    ScanReport,
-    SummaryParts,
-    UnreadableRecordingError,
-    chunk_index_at,
-    open_reader,
-    read_attachment,
-    read_summary_parts,
+from piflog.recording.index import (
+    RecordedTrials,
+    RecordingIndex,
+    file_warnings,
+    read_index,
+    read_recorded,
 )
+from piflog.recording.mcap.chunks import chunk_index_at
+from piflog.recording.mcap.damage import UnreadableRecordingError
+from piflog.recording.mcap.reader import RawMessage, ReadStats
 from piflog.recording.messages import (
     RECORD_BY_TOPIC,
     RECORD_TYPES,
@@ -56,15 +48,14 @@ from piflog.recording.messages import (
     TrialStartRecord,
     Undecodable,
 )
-from piflog.recording.recordcheck import read_metadata
-from piflog.recording.session import SESSION_METADATA, session_from_copy
+from piflog.recording.paths import expand_paths
+from piflog.recording.recordfile import open_reader
+from piflog.recording.sidecar import Sidecar, read_sidecar, sidecar_path
 from piflog.recording.trialsummary import TRIAL_SCHEMA, TrialRow, trial_row
 from piflog.recording.warnings import (
     DamageWarning,
-    NotClosedWarning,
     NoTrialSummaryWarning,
     PiflogWarning,
-    SessionCopyWarning,
     SidecarDamageWarning,
     TrialLeftOutWarning,
     UndecodableWarning,
@@ -109,122 +100,6 @@ class DecodedMessage:
         return self.data
 
 
-def _trials_text(numbers: list[int]) -> str:
-    """ "trial 5", "trials 5-7", "trials 2, 5, 9"."""
-    if len(numbers) == 1:
-        return f"trial {numbers[0]}"
-    if numbers == list(range(numbers[0], numbers[-1] + 1)):
-        return f"trials {numbers[0]}-{numbers[-1]}"
-    return "trials " + ", ".join(map(str, numbers))
-
-
-@dataclass
-class TrialPlacement:
-    """Where a file's known trials lie in it: the byte offset of the chunk holding each trial's
-    start (its table chunk, written when the trial ended, after all its other chunks) and each
-    trial's time span. What a damaged byte range cost is read off it."""
-
-    offsets: dict[int, int] = field(default_factory=dict)
-    spans: dict[int, tuple[int, int | None]] = field(default_factory=dict)
-    complete: set[int] = field(default_factory=set)
-
-    def held(self, damage: Damage) -> tuple[list[int], bool]:
-        """The trials whose messages ``damage`` held, and whether trials after them (not
-        known to exist) may have been lost too (damage after the last known trial).
-
-        By position: every chunk of trial N lies after trial N-1's table chunk and up to
-        its own. Through an index the chunk's time span narrows it down to the trials it
-        overlaps, or, when it overlaps none, to the trials not otherwise known (a lost table
-        chunk)."""
-        end = damage.offset + max(damage.length, 1)
-        before = [t for t, off in self.offsets.items() if off < damage.offset]
-        after = [t for t, off in self.offsets.items() if off >= end]
-        first = max(before, default=0) + 1
-        open_ended = not after
-        candidates = list(range(first, min(after) + 1)) if after else [first]
-        first_ns, last_ns = damage.start_ns, damage.end_ns
-        if first_ns is None or last_ns is None:
-            return candidates, open_ended
-        overlapping = []
-        for t in candidates:
-            start_ns, end_ns = self.spans.get(t, (None, None))
-            if (
-                start_ns is not None
-                and start_ns <= last_ns
-                and (end_ns is None or first_ns <= end_ns)
-            ):
-                overlapping.append(t)
-        if overlapping:
-            return overlapping, False
-        unknown = [t for t in candidates if t not in self.offsets]
-        return unknown, open_ended and bool(unknown)
-
-    def cost(self, damage: Damage) -> str:
-        """What the damaged bytes cost, in words: the trials lost, and those kept in the trial
-        table that lost some of their messages."""
-        held, open_ended = self.held(damage)
-        exact = damage.start_ns is not None
-        lost = [t for t in held if t not in self.complete]
-        kept = [t for t in held if t in self.complete]
-        parts = []
-        if ch.SESSION.topic in damage.topics:
-            parts.append("the session record")
-        if lost:
-            parts.append(_trials_text(lost) + " and any after" * open_ended + " lost")
-        if kept:
-            whose = "its" if len(kept) == 1 else "their"
-            miss = f"some of {whose} messages lost" if exact else f"may miss some of {whose} data"
-            parts.append(f"{_trials_text(kept)} kept in the trial table, {miss}")
-        return "; ".join(parts) if parts else "no trial's messages"
-
-
-@dataclass
-class RecordingIndex:
-    """What the table channels of one file say: its session and its trials."""
-
-    path: Path
-    indexed: bool
-    session: SessionRecord | None = None
-    starts: dict[int, TrialStartRecord] = field(default_factory=dict)
-    outcomes: dict[int, OutcomeRecord] = field(default_factory=dict)
-    scan: ScanReport | None = None
-    #: the file's intact summary (None: read linearly), kept for later reads of its trials:
-    #: parsing it again was most of the time of reading one trial of a 2925-trial shard
-    summary: Summary | None = field(default=None, repr=False)
-    #: trial -> byte offset of the chunk holding its start record
-    start_offsets: dict[int, int] = field(default_factory=dict, repr=False)
-    #: the byte ranges skipped while reading the table channels
-    damage: list[Damage] = field(default_factory=list)
-    #: the session record came from its copy in the summary (the first chunk is damaged)
-    session_from_copy: bool = False
-    #: table messages that did not decode: (chunk offset, trial, problem)
-    undecodable: list[tuple[int, int, str]] = field(default_factory=list)
-
-    @functools.cached_property
-    def placement(self) -> TrialPlacement:
-        """Where the trials lie, for what damage costs (made when damage is met)."""
-        spans: dict[int, tuple[int, int | None]] = {}
-        for n, start in self.starts.items():
-            outcome = self.outcomes.get(n)
-            spans[n] = (start.start_ns, None if outcome is None else outcome.end_ns)
-        complete = {n for n in self.starts if n in self.outcomes}
-        return TrialPlacement(dict(self.start_offsets), spans, complete)
-
-    @property
-    def complete_trials(self) -> int:
-        return sum(1 for n in self.starts if n in self.outcomes)
-
-    @property
-    def incomplete_trials(self) -> int:
-        return len(self.starts) - self.complete_trials
-
-    def damage_warning(self, damage: Damage) -> DamageWarning:
-        """The warning for a skipped byte range of this file, with what it cost."""
-        if damage.kind in ("magic", "summary"):
-            return DamageWarning(self.path, damage)  # costs no trial: read on, or linearly
-        return DamageWarning(self.path, damage, self.placement.cost(damage))
-
-
 def decode(raw: RawMessage) -> MessageData:
     """Decode a message's payload: a piflog JSON channel's to its record, protobuf to its
     Foxglove message class. Raises :class:`Undecodable` when the payload does not decode."""
@@ -246,171 +121,6 @@ def decode(raw: RawMessage) -> MessageData:
     return raw.data
 
 
-def read_index(path: Path, stats: ReadStats | None = None) -> RecordingIndex:
-    """Read a file's table channels (session, trial starts, outcomes); ``stats`` counts the
-    chunks an indexed read fetched. Damaged chunks are skipped (see ``damage``); raises
-    :class:`NotARecordingError` when no piflog session record can be read."""
-    session_topic, start_topic, outcome_topic = (
-        ch.SESSION.topic,
-        ch.TRIAL_START.topic,
-        ch.OUTCOME.topic,
-    )
-    with open_reader(path) as rec:
-        index = RecordingIndex(path=path, indexed=rec.indexed, summary=rec.summary)
-        starts, outcomes, offsets = index.starts, index.outcomes, index.start_offsets
-        for raw in rec.messages(ch.TABLE_TOPICS, stats=stats):
-            topic = raw.topic
-            try:
-                if topic == start_topic:
-                    start = TrialStartRecord.decode(raw.data)
-                    starts[start.trial] = start
-                    offsets[start.trial] = raw.chunk_offset
-                elif topic == outcome_topic:
-                    outcome = OutcomeRecord.decode(raw.data)
-                    outcomes[outcome.trial] = outcome
-                elif topic == session_topic and index.session is None:
-                    index.session = SessionRecord.decode(raw.data)
-            except Undecodable as exc:
-                index.undecodable.append((raw.chunk_offset, raw.sequence, str(exc)))
-        if index.session is None:
-            copy = session_from_copy(rec.metadata(SESSION_METADATA))
-            try:
-                session = SessionRecord.decode(copy) if copy is not None else None
-            except Undecodable:
-                session = None
-            if session is not None:
-                index.session, index.session_from_copy = session, True
-        index.damage = list(rec.damage)
-        index.scan = rec.scan
-    if index.session is None:
-        raise _no_session(path, index)
-    damaged = [d for d in index.damage if d.kind not in ("summary", "magic")]
-    if damaged and not index.starts:
-        raise UnreadableRecordingError(
-            f"{path}: damaged beyond reading: no trial can be read (at byte "
-            f"{damaged[0].offset}: {damaged[0].problem})"
-        )
-    return index
-
-
-def _no_session(path: Path, index: RecordingIndex) -> NotARecordingError:
-    """The error for a file without a readable session record: a labels sidecar, a damaged
-    recording, or an MCAP file of some other program."""
-    if path.name.endswith(SIDECAR_SUFFIX):
-        recording = path.name.removesuffix(SIDECAR_SUFFIX) + ".mcap"
-        return NotARecordingError(
-            f"{path}: the labels of {recording} (a labels sidecar), not a recording; "
-            f"give {path.with_name(recording)}"
-        )
-    damage = [d for d in index.damage if d.kind != "summary"]
-    if not index.indexed and not damage and not index.undecodable:
-        # not closed, and no session record in what was written: one being created
-        return UnreadableRecordingError(
-            f"{path}: no piflog session record yet (a recording being created, or one cut "
-            "before its session record)"
-        )
-    if damage or index.undecodable:
-        at = f"at byte {damage[0].offset}: {damage[0].problem}" if damage else "undecodable"
-        return UnreadableRecordingError(
-            f"{path}: damaged beyond reading: no piflog session record can be read ({at})"
-        )
-    return NotARecordingError(f"{path}: MCAP file without a piflog session record")
-
-
-def torn_warning(index: RecordingIndex) -> NotClosedWarning | None:
-    """The warning for a file whose writer was killed (read by linear scan, its torn tail
-    dropped), or None for a closed file."""
-    scan = index.scan
-    if scan is None or scan.footer:
-        return None
-    return NotClosedWarning(
-        index.path, index.complete_trials, index.incomplete_trials, scan.torn_bytes
-    )
-
-
-def file_warnings(index: RecordingIndex) -> list[PiflogWarning]:
-    """Every warning about one file's table read: torn tail, damage, undecodable messages."""
-    out: list[PiflogWarning] = [index.damage_warning(d) for d in index.damage]
-    if index.session_from_copy:
-        out.append(SessionCopyWarning(index.path))
-    for offset, trial, problem in index.undecodable:
-        damage = Damage(offset, 1, problem)
-        what = "no trial's messages" if trial == 0 else index.placement.cost(damage)
-        out.append(UndecodableWarning(index.path, offset, problem, what))
-    torn = torn_warning(index)
-    if torn:
-        out.append(torn)
-    return out
-
-
-def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
-    """Files, folders (their ``*.mcap``, recursively, without label sidecars) and globs."""
-    out: list[Path] = []
-    for item in paths:
-        text = str(item)
-        matches = sorted(glob.glob(text, recursive=True)) if glob.has_magic(text) else [text]
-        if glob.has_magic(text):  # a glob like *.mcap also matches the label sidecars
-            matches = [m for m in matches if not m.endswith(SIDECAR_SUFFIX)]
-        if not matches:
-            raise InputError(f"{text}: no file matches (expected .mcap recordings or a folder)")
-        for match in matches:
-            p = Path(match)
-            if p.is_dir():
-                found = sorted(f for f in p.rglob("*.mcap") if not f.name.endswith(SIDECAR_SUFFIX))
-                if not found:
-                    raise InputError(f"{p}: folder holds no .mcap recording")
-                out.extend(found)
-            elif p.exists():
-                out.append(p)
-            else:
-                raise InputError(f"{p}: no such file or folder")
-    unique: dict[Path, None] = {}
-    for p in out:
-        unique.setdefault(p.resolve(), None)
-    return list(unique)
-
-
-@dataclass(frozen=True)
-class RecordedTrials:
-    """A closed file's trial summary (:mod:`~piflog.recording.trialsummary`): its session
-    record, one row a trial (:data:`~piflog.recording.trialsummary.SUMMARY_SCHEMA`) and its
-    summary section without the chunk indexes; read without touching a chunk."""
-
-    path: Path
-    session: SessionRecord
-    rows: pl.DataFrame
-    parts: SummaryParts
-
-
-def read_recorded(path: Path) -> RecordedTrials | NoTrialSummaryWarning | None:
-    """The trial summary of ``path``; a warning when the file is closed but has none that can
-    be used (made before piflog wrote it, or damaged); None when the file has no intact
-    summary section at all (not closed, or damaged there: its usual read says what)."""
-    parts = read_summary_parts(path)
-    if parts is None:
-        return None
-    summary = parts.summary
-    index = next((a for a in summary.attachment_indexes if a.name == trialsummary.ATTACHMENT), None)
-    if index is None:
-        return NoTrialSummaryWarning(
-            path, "recorded without a trial summary (made before piflog wrote one)"
-        )
-    try:
-        rows = trialsummary.decode(read_attachment(path, index), index.offset)
-    except DamageError as exc:
-        return NoTrialSummaryWarning(path, f"trial summary damaged at byte {index.offset} ({exc})")
-    copy = next((m for m in summary.metadata_indexes if m.name == SESSION_METADATA), None)
-    found = None if copy is None else read_metadata(path, copy.offset, copy.length)
-    payload = session_from_copy(dict(found.metadata) if isinstance(found, Metadata) else None)
-    try:
-        session = None if payload is None else SessionRecord.decode(payload)
-    except Undecodable:
-        session = None
-    if session is None:
-        return NoTrialSummaryWarning(path, "session copy missing or damaged")
-    return RecordedTrials(path, session, rows, parts)
-
-
 #: The trial table's columns for a file read from its summary: the recording's own, then where
 #: it is and no labels yet (the sidecar's are joined on).
 def _table_from_summary(recorded: RecordedTrials) -> pl.DataFrame:
@@ -420,6 +130,12 @@ def _table_from_summary(recorded: RecordedTrials) -> pl.DataFrame:
         pl.lit(0, pl.Int64).alias("labels"),
         pl.lit("").alias("label_note"),
     ).select(list(TRIAL_SCHEMA))
+
+
+def _no_trial(file: str | Path, trial: int, known: Iterable[int]) -> InputError:
+    numbers = sorted(known)
+    span = f"1..{numbers[-1]}" if numbers else "none"
+    return InputError(f"{file}: no trial {trial} (the recording has trials {span})")
 
 
 class Dataset:
@@ -440,6 +156,9 @@ class Dataset:
         self._indexes: dict[Path, RecordingIndex] = {}
         self._warned: set[str] = set()
         self._sidecars: dict[Path, Sidecar] = {}
+        #: a closed file's whole summary (its chunk indexes), read when a trial's messages are
+        #: first asked for: its trial table needed none of it
+        self._summaries: dict[Path, Summary | None] = {}
 
     def _warn(self, warning: PiflogWarning) -> None:
         if warning.text not in self._warned:
@@ -582,13 +301,37 @@ class Dataset:
     def trial_index(
         self, file: str | Path, trial: int
     ) -> tuple[TrialStartRecord, OutcomeRecord | None]:
-        """The start and outcome records of trial ``trial`` (1-based) of ``file``."""
+        """The start and outcome records of trial ``trial`` (1-based) of ``file``: for a file
+        with a trial summary, read from the trial's own table chunk, else from the file's
+        index (every table chunk)."""
+        if self.recorded(file) is not None:
+            start_ns, end_ns = self._span(file, trial)  # an unknown trial raises here
+            found = self._trial_records(file, trial, start_ns, end_ns)
+            if found is not None:
+                return found
         idx = self.index(file)
         if trial not in idx.starts:
-            known = sorted(idx.starts)
-            span = f"1..{known[-1]}" if known else "none"
-            raise InputError(f"{file}: no trial {trial} (the recording has trials {span})")
+            raise _no_trial(file, trial, idx.starts)
         return idx.starts[trial], idx.outcomes.get(trial)
+
+    def _trial_records(
+        self, file: str | Path, trial: int, start_ns: int, end_ns: int | None
+    ) -> tuple[TrialStartRecord, OutcomeRecord | None] | None:
+        """Trial ``trial``'s start and outcome records from the chunks of its time span; None
+        when its start is not there or does not decode (the index then says what is wrong)."""
+        topics = [ch.TRIAL_START.topic, ch.OUTCOME.topic]
+        start, outcome = None, None
+        try:
+            for raw in self.raw_messages(file, topics, start_ns=start_ns, end_ns=end_ns):
+                if raw.sequence != trial:
+                    continue
+                if raw.topic == ch.TRIAL_START.topic:
+                    start = TrialStartRecord.decode(raw.data)
+                else:
+                    outcome = OutcomeRecord.decode(raw.data)
+        except Undecodable:
+            return None
+        return None if start is None else (start, outcome)
 
     def _span(self, file: str | Path, trial: int) -> tuple[int, int | None]:
         """[start, end) of trial ``trial``'s log times (end None: it has no outcome)."""
@@ -598,9 +341,7 @@ class Dataset:
             return start.start_ns, None if outcome is None else outcome.end_ns + 1
         found = recorded.rows.filter(pl.col("trial") == trial).select("start_ns", "end_ns").rows()
         if not found:
-            known = recorded.rows["trial"]
-            span = f"1..{max(known.to_list())}" if len(known) else "none"
-            raise InputError(f"{file}: no trial {trial} (the recording has trials {span})")
+            raise _no_trial(file, trial, recorded.rows["trial"].to_list())
         start_ns, end_ns = found[0]
         return start_ns, None if end_ns is None else end_ns + 1
 
@@ -616,15 +357,20 @@ class Dataset:
         """The raw messages of ``file`` on ``topics`` in ``[start_ns, end_ns)``, undecoded:
         through the indexes (only the chunks holding them), else by the linear scan. A
         damaged chunk is skipped with a warning naming the trials it held."""
-        idx = self.index(file)
-        with open_reader(idx.path, summary=idx.summary) as rec:
+        path = Path(file).resolve()
+        # a file read through its trial summary: its index is not read, its whole summary once
+        summarised = self.recorded(path) is not None
+        summary = self._summaries.get(path) if summarised else self.index(path).summary
+        with open_reader(path, summary=summary) as rec:
+            if summarised:
+                self._summaries[path] = rec.summary
             try:
                 yield from rec.messages(
                     topics, start_ns=start_ns, end_ns=end_ns, log_time_order=log_time_order
                 )
             finally:
-                for damage in rec.damage:
-                    self._warn(idx.damage_warning(damage))
+                for damage in rec.damage:  # what it cost: the index places the trials
+                    self._warn(self.index(path).damage_warning(damage))
 
     def trial_raw_messages(
         self, file: str | Path, trials: Iterable[int], topics: Iterable[str]
@@ -666,9 +412,9 @@ class Dataset:
         outside any trial (the session record, the camera calibration). A damaged chunk or
         an undecodable message is skipped with a warning (:attr:`warnings`)."""
         start_ns, end_ns = (None, None) if trial == 0 else self._span(file, trial)
-        idx = self.index(file)
+        path = Path(file).resolve()
         raws = self.raw_messages(
-            idx.path, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
+            path, topics, start_ns=start_ns, end_ns=end_ns, log_time_order=True
         )
         for raw in raws:
             if raw.sequence != trial:
@@ -678,7 +424,7 @@ class Dataset:
             except Undecodable as exc:
                 what = f"trial {trial}" if trial else "outside any trial"
                 offset = raw.chunk_offset
-                self._warn(UndecodableWarning(idx.path, offset, str(exc), what, "message(s)"))
+                self._warn(UndecodableWarning(path, offset, str(exc), what, "message(s)"))
                 continue
             yield DecodedMessage(raw.topic, raw.schema_name, raw.log_time, raw.sequence, data)
 
