@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from piflog import transforms as tf
+from piflog.closing import Closing
 from piflog.colors import SCENE_COLORS
 from piflog.model import CameraIntrinsics, Pose
 from piflog.scene import SceneConfig
@@ -55,7 +56,7 @@ class ContactSample:
     total_n: float
 
 
-class Scene:
+class Scene(Closing):
     """The simulated Peg-in-Hole cell. Connects its own pybullet client (``DIRECT``)."""
 
     def __init__(self, config: SceneConfig | None = None) -> None:
@@ -368,12 +369,6 @@ class Scene:
         if getattr(self, "cid", None) is not None and p.isConnected(self.cid):
             p.disconnect(self.cid)
         shutil.rmtree(self._tmp, ignore_errors=True)
-
-    def __enter__(self) -> Scene:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ------------------------------------------------------------------ poses
 

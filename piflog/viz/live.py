@@ -36,12 +36,12 @@ import socket
 import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import numpy as np
 import rerun as rr
 
+from piflog.closing import Closing
 from piflog.errors import PiflogError
 from piflog.model import FORCE_LIMIT_N, ActionParams, CameraIntrinsics, Grid, Pose, TrialOutcome
 from piflog.viz import blueprints
@@ -167,7 +167,7 @@ def _blocks(rgb: np.ndarray) -> np.ndarray:
     return np.repeat(np.repeat(rgb, CELL_PX, axis=0), CELL_PX, axis=1)
 
 
-class LiveSweep:
+class LiveSweep(Closing):
     """Success and force maps of a sweep that fill in as trials complete.
 
     Maps are images with one block per grid cell: x to the right, phi downwards (rows), as in
@@ -210,17 +210,6 @@ class LiveSweep:
             rr.SeriesLines(names=["successes"], colors=[(30, 170, 60)]),
             static=True,
         )
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def success_rate(self) -> np.ndarray:
         """Per cell (rows phi, columns x): successes / finished trials; NaN before the first."""
@@ -274,7 +263,7 @@ class LiveSweep:
             self.warnings.extend(close_stream(self.stream))
 
 
-class LiveLearn:
+class LiveLearn(Closing):
     """A learning run round by round (``piflog learn --rerun``): the posterior success map
     filling in (rows phi, columns x, as :class:`LiveSweep`), each round's chosen sets drawn
     over it (the leader in blue), and the leader's estimate and certified lower bound over the
@@ -305,17 +294,6 @@ class LiveLearn:
                 rr.SeriesLines(names=[name.replace("_", " ")], colors=[color]),
                 static=True,
             )
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def _centre(self, cell: Mapping[str, Any]) -> tuple[float, float] | None:
         at = self.grid.cell(ActionParams(float(cell["x_mm"]), float(cell["phi_deg"])))
@@ -368,7 +346,7 @@ class LiveLearn:
         self.warnings.extend(close_stream(self.stream))
 
 
-class LiveCamera:
+class LiveCamera(Closing):
     """The camera at the robot: frames (as recorded, no re-encoding), detections drawn over
     them, detected marker frames, visual-servoing error."""
 
@@ -472,17 +450,6 @@ class LiveCamera:
         """A finished (labelled) trial: fills the maps when the camera was given a grid."""
         if self.sweep is not None:
             self.sweep.trial_done(params, rep, outcome)
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def message(self, text: str, time_ns: int) -> None:
         """A line in the log view (trial started, outcome entered, ...)."""
