@@ -150,7 +150,7 @@ def command(
         run_name,
         write_outputs,
     )
-    from piflog.recording.reader import open_dataset
+    from piflog.recording.dataset import open_dataset
 
     start = time.perf_counter()
     seen: set[str] = set()  # each warning once, however many parts report it

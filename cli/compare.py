@@ -96,7 +96,7 @@ def command(
         default_compare_outdir,
         write_comparison,
     )
-    from piflog.recording.reader import open_dataset
+    from piflog.recording.dataset import open_dataset
 
     start = time.perf_counter()
     seen: set[str] = set()

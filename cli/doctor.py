@@ -9,16 +9,10 @@ from typing import Annotated
 import typer
 
 from piflog.errors import RecordingExistsError
-from piflog.recording.doctor import (
-    DoctorReport,
-    FolderReport,
-    check_folder,
-    check_recording,
-    folder_recordings,
-    recover_folder,
-    recover_recording,
-)
-from piflog.recording.mcapio import check_magic
+from piflog.recording.doctor import DoctorReport, check_recording
+from piflog.recording.folders import FolderReport, check_folder, folder_recordings, recover_folder
+from piflog.recording.mcap.records import check_magic
+from piflog.recording.recover import recover_recording
 
 from .common import console, plural, progress
 

@@ -10,7 +10,7 @@ import typer
 from piflog.errors import InputError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, read_labels_csv
-from piflog.recording.labelling import label_recording
+from piflog.recording.labels import label_recording
 
 from .common import console, warn
 

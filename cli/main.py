@@ -11,11 +11,11 @@ import importlib
 import inspect
 import sys
 from collections.abc import Callable
-from importlib import metadata
 from typing import Annotated, Any
 
 import typer
 
+import piflog
 from piflog.errors import InputError, PiflogError
 
 #: Subcommand -> the module holding its ``command`` (groups map to their subcommands). Only the
@@ -57,10 +57,7 @@ def help_text(command: Callable[..., Any]) -> str:
 
 def version() -> str:
     """piflog's version, from the installed package's metadata."""
-    try:
-        return metadata.version("piflog")
-    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
-        return "unknown (not installed)"
+    return piflog.__version__
 
 
 def _print_version(value: bool) -> None:

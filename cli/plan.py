@@ -151,7 +151,7 @@ def _read_source(sources: list[str]) -> SimResult:
     from piflog.analysis.run import analyze
     from piflog.analysis.session_groups import ScenesDiffer
     from piflog.learn.run import RESULT_FILE
-    from piflog.recording.reader import open_dataset
+    from piflog.recording.dataset import open_dataset
 
     folder = Path(sources[0])
     if len(sources) == 1 and (folder / "summary.json").is_file():

@@ -13,7 +13,8 @@ import typer
 from piflog.errors import InputError
 from piflog.model import ActionParams, Grid
 from piflog.recording import SessionInfo
-from piflog.recording.labels import Label, read_labels_csv
+from piflog.recording.labels import read_labels_csv
+from piflog.recording.sidecar import Label
 from piflog.scene import MarkerConfig
 from piflog.sessions.accounting import RealSessionResult, TrialReport, numbers
 from piflog.sessions.plan import PlannedTrial, read_plan, read_segments

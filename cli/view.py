@@ -16,7 +16,7 @@ import typer
 
 from piflog.errors import InputError
 from piflog.model import ActionParams
-from piflog.recording.reader import open_dataset
+from piflog.recording.dataset import open_dataset
 from piflog.viz.blueprints import TrialLayout
 from piflog.viz.live import has_display
 from piflog.viz.replay import (

@@ -18,7 +18,8 @@ from recording_samples import SECOND, log_trial, session
 from piflog.model import Grid, trial_seed
 from piflog.recording import Recorder
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import open_reader, read_chunk
+from piflog.recording.mcap.chunks import read_chunk
+from piflog.recording.recordfile import open_reader
 from piflog.recording.session import SESSION_METADATA
 from piflog.scene import NoiseModel
 

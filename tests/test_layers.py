@@ -4,7 +4,8 @@ back up (not even lazily inside a function), and the module import graph has no 
 Read from the source (ast), so an import inside a function counts as much as one at the top.
 The layers, bottom up (docs/ARCHITECTURE.md draws them):
 
-    core       model, errors, transforms, scene, forces, colors, csvfiles, files, displacement
+    core       model, errors, transforms, scene, forces, colors, csvfiles, files, displacement,
+               closing
                (no pybullet, mcap, rerun or cv2)
     recording  the MCAP format
     vision     camera sources, calibration, detection, PBVS
@@ -35,6 +36,7 @@ CORE = {
     "csvfiles",
     "files",
     "displacement",
+    "closing",
     "py",
 }
 RANK = {
@@ -152,3 +154,16 @@ def test_the_import_graph_has_no_cycle() -> None:
 
     for module in sorted(GRAPH):
         visit(module)
+
+
+def test_the_mcap_package_is_the_bottom_of_recording() -> None:
+    """piflog.recording.mcap (MCAP at the record level) imports nothing else of the recording
+    layer: what piflog's channels mean sits above it."""
+    for module in sorted(GRAPH):
+        if module.startswith("piflog.recording.mcap"):
+            above = sorted(
+                m
+                for m in GRAPH[module]
+                if m.startswith("piflog.recording") and not m.startswith("piflog.recording.mcap")
+            )
+            assert not above, f"{module} imports {above}"

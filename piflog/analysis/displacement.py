@@ -23,7 +23,7 @@ from piflog.displacement import (
     series_from_poses,
     trial_peaks,
 )
-from piflog.recording.reader import Dataset, open_dataset
+from piflog.recording.dataset import Dataset, open_dataset
 from piflog.recording.trialsummary import POSE_SOURCES, m3_pose
 
 

@@ -70,7 +70,7 @@ from piflog.analysis.session_groups import (
 )
 from piflog.displacement import DisplacementSeries
 from piflog.errors import InputError
-from piflog.recording.reader import Dataset
+from piflog.recording.dataset import Dataset
 
 
 @dataclass

@@ -16,8 +16,8 @@ from typing import Any
 import polars as pl
 
 from piflog.errors import InputError
+from piflog.recording.dataset import Dataset
 from piflog.recording.messages import SessionRecord
-from piflog.recording.reader import Dataset
 
 #: ``extra.format`` of a `piflog learn` session starts with this (``piflog.learn.run``'s
 #: ``LEARN_FORMAT``, ``piflog.learn/1``; not imported: learn sits above analysis).

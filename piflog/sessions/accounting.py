@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from piflog.model import ActionParams, OutcomeLabel
-from piflog.recording.labels import Label
+from piflog.recording.sidecar import Label
 from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.wrench.stream import WrenchStream
 

@@ -29,7 +29,7 @@ from piflog.errors import InputError, PiflogError
 from piflog.model import ActionParams, OutcomeLabel, Pose, TrialOutcome
 from piflog.recording import Recorder, SessionInfo, TrialLog
 from piflog.recording import channels as ch
-from piflog.recording.labels import Label
+from piflog.recording.sidecar import Label
 from piflog.sessions.accounting import (
     RealSessionResult,
     TrialReport,

@@ -26,7 +26,7 @@ from piflog.analysis.sets import at_set, nearest_sets
 from piflog.errors import InputError, RecordingExistsError
 from piflog.files import replacing
 from piflog.model import ActionParams, OutcomeLabel
-from piflog.recording.reader import Dataset
+from piflog.recording.dataset import Dataset
 from piflog.viz.blueprints import MAX_SIDE_BY_SIDE, TrialLayout, TrialView, view_blueprint
 from piflog.viz.stream import new_stream
 from piflog.viz.trial import TrialSummary, log_trial

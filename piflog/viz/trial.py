@@ -45,8 +45,8 @@ from typing import Any
 import polars as pl
 import rerun as rr
 
+from piflog.recording.dataset import Dataset
 from piflog.recording.messages import SessionRecord
-from piflog.recording.reader import Dataset
 from piflog.viz.trial_data import outside_calibration, read_trial, scene_geometry
 from piflog.viz.trial_layout import TrialPaths
 from piflog.viz.trial_outcome import outcome_markdown

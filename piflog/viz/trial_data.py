@@ -1,5 +1,5 @@
 """One recorded trial as the replay draws it: its messages gathered by channel, read through
-the reader (:meth:`piflog.recording.reader.Dataset.messages`: only the trial's chunks, its time
+the reader (:meth:`piflog.recording.dataset.Dataset.messages`: only the trial's chunks, its time
 window and the topics drawn), and the scene geometry of its session record. No Rerun here:
 :mod:`piflog.viz.trial` draws what this gathers.
 """
@@ -12,6 +12,7 @@ from typing import Any
 
 from piflog.model import CameraIntrinsics
 from piflog.recording import channels as ch
+from piflog.recording.dataset import Dataset
 from piflog.recording.messages import (
     ContactForceRecord,
     MarkerDetectionsRecord,
@@ -20,7 +21,6 @@ from piflog.recording.messages import (
     TrialStartRecord,
     WrenchRecord,
 )
-from piflog.recording.reader import Dataset
 from piflog.scene import SceneGeometry
 
 

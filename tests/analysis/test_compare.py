@@ -17,7 +17,7 @@ from piflog.analysis.compare import compare, comparison_summary, run_sets
 from piflog.analysis.run import analyze
 from piflog.errors import InputError
 from piflog.model import Grid
-from piflog.recording.reader import open_dataset
+from piflog.recording.dataset import open_dataset
 from piflog.scene import SceneConfig
 
 GRID = Grid.parse("x=-5:10:5,phi=0:8:4")  # 4 x 3 cells around the best set

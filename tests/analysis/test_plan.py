@@ -28,7 +28,7 @@ from piflog.analysis.run import analyze
 from piflog.analysis.verify import trials_to_certify
 from piflog.errors import InputError
 from piflog.model import Grid
-from piflog.recording.reader import open_dataset
+from piflog.recording.dataset import open_dataset
 from piflog.sessions.plan import PLAN_NOTES
 
 GRID = Grid.parse("x=-20:15:5,phi=-44:24:4")  # 8 x 18 cells, both success regions inside

@@ -27,7 +27,7 @@ from synthetic_sweep import PAPER_REAL_SETS, write_real_session, write_sim_sweep
 import piflog.outputs.analysis as outputs
 from piflog.analysis import run
 from piflog.model import Grid
-from piflog.recording.reader import open_dataset
+from piflog.recording.dataset import open_dataset
 
 
 def main() -> None:

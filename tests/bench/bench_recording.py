@@ -25,9 +25,10 @@ import zstandard
 from mcap.writer import CompressionType
 
 from piflog.model import Grid, OutcomeLabel, TrialOutcome, trial_seed
-from piflog.recording import Recorder, SessionInfo, filewriter, open_dataset
+from piflog.recording import Recorder, SessionInfo, chunkedfile, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import chunk_topics, open_reader, read_chunk
+from piflog.recording.mcap.chunks import chunk_topics, read_chunk
+from piflog.recording.recordfile import open_reader
 from piflog.scene import NoiseModel
 
 SECOND = 1_000_000_000
@@ -94,13 +95,13 @@ def bench_images(folder: Path, frames: list[bytes]) -> dict[str, float]:
             runs[name].append(time.perf_counter() - t)
             cpu[name].append(time.process_time() - c)
     t_plain, t_rec = min(runs["plain"]), min(runs["recorded"])
-    saved = filewriter.CHUNK_COMPRESSION["image"]
-    filewriter.CHUNK_COMPRESSION["image"] = CompressionType.ZSTD
+    saved = chunkedfile.CHUNK_COMPRESSION["image"]
+    chunkedfile.CHUNK_COMPRESSION["image"] = CompressionType.ZSTD
     try:
         t_zstd = best(recorded)
         zstd_size = (folder / "img.mcap").stat().st_size
     finally:
-        filewriter.CHUNK_COMPRESSION["image"] = saved
+        chunkedfile.CHUNK_COMPRESSION["image"] = saved
     recorded()
     none_size = (folder / "img.mcap").stat().st_size
     return {

@@ -33,7 +33,7 @@ from statistics import median
 from typing import Any
 
 from piflog.model import Grid
-from piflog.recording.mcapio import open_reader
+from piflog.recording.recordfile import open_reader
 from piflog.sim.run_config import SweepConfig
 from piflog.sim.sweep import plan_trials, run_sweep
 from piflog.sim.trial import TrialSpec

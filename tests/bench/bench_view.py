@@ -24,8 +24,9 @@ os.environ.setdefault("CI", "1")
 from synthetic_trials import write_recording
 
 from piflog.model import Grid
-from piflog.recording.mcapio import ReadStats, open_reader
-from piflog.recording.reader import open_dataset
+from piflog.recording.dataset import open_dataset
+from piflog.recording.mcap.reader import ReadStats
+from piflog.recording.recordfile import open_reader
 from piflog.viz.replay import select_trials, write_view
 from piflog.viz.trial_data import REPLAY_TOPICS
 

@@ -115,10 +115,10 @@ def thread_cpu_s(native_id: int) -> float:
 
 class WriterClock:
     """Wall time the writer thread spends in the file writer (writing, flushing, fsync):
-    wraps the methods of piflog.recording.filewriter.FileWriter for this benchmark only."""
+    wraps the methods of piflog.recording.chunkedfile.FileWriter for this benchmark only."""
 
     def __init__(self) -> None:
-        from piflog.recording.filewriter import FileWriter
+        from piflog.recording.chunkedfile import FileWriter
 
         self.busy_s = 0.0
         for name in ("message", "image_chunk", "end_trial", "finish"):

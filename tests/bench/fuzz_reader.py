@@ -30,8 +30,9 @@ with atheris.instrument_imports(include=["piflog", "mcap"]):
     from piflog.errors import PiflogError
     from piflog.model import OutcomeLabel
     from piflog.recording import Label, add_labels, open_dataset, sidecar_path
-    from piflog.recording.doctor import check_recording, recover_recording
-    from piflog.recording.labels import read_sidecar
+    from piflog.recording.doctor import check_recording
+    from piflog.recording.recover import recover_recording
+    from piflog.recording.sidecar import read_sidecar
 
 from damage_samples import write_pristine
 from recording_samples import killed_recording

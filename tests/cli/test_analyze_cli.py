@@ -189,7 +189,7 @@ def test_warnings_are_quiet_and_printed_once(
 ) -> None:
     from recording_samples import killed_recording
 
-    from piflog.recording.reader import open_dataset
+    from piflog.recording.dataset import open_dataset
 
     torn = tmp_path / "torn.mcap"
     killed_recording(torn, "torn-session", after=3)

@@ -155,7 +155,7 @@ def bad_inputs(rec: Path, tmp: Path) -> list[tuple[list[str], str]]:
         (["label", r, "--from", str(csv), "--trial", "1"], "not both"),
         (
             ["label", r, "--trial", "x", "--d", "1"],
-            "Invalid value for '--trial': Input should be a valid integer",
+            "Invalid value for '--trial': 'x' is not a valid int",
         ),
         (["info", "--bogus", r], "No such option"),
     ]

@@ -29,7 +29,7 @@ from piflog.outputs.figures import (
     tick_label,
     write_images,
 )
-from piflog.recording.reader import open_dataset
+from piflog.recording.dataset import open_dataset
 
 LIMITS = ((-10.0, 10.0), (-20.0, 20.0))
 

@@ -21,9 +21,11 @@ from piflog.errors import NotARecordingError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, add_labels, label_trials, open_dataset, sidecar_path
 from piflog.recording import channels as ch
-from piflog.recording.doctor import check_recording, recover_recording
-from piflog.recording.labels import read_sidecar
-from piflog.recording.mcapio import MAX_CHUNK_BYTES, chunk_topics, open_reader
+from piflog.recording.doctor import check_recording
+from piflog.recording.mcap.chunks import MAX_CHUNK_BYTES, chunk_topics
+from piflog.recording.recordfile import open_reader
+from piflog.recording.recover import recover_recording
+from piflog.recording.sidecar import read_sidecar
 from piflog.recording.warnings import (
     DamageWarning,
     NotClosedWarning,

@@ -15,16 +15,16 @@ from mcap.records import ChunkIndex
 
 from piflog.cli.common import warn
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import (
+from piflog.recording.mcap.chunks import read_chunk
+from piflog.recording.mcap.damage import (
     DAMAGE_CAUSES,
     BadLength,
     BadOpcode,
     CrcMismatch,
     DamageError,
     DecompressionFailed,
-    open_reader,
-    read_chunk,
 )
+from piflog.recording.recordfile import open_reader
 from piflog.recording.warnings import DamageWarning, NotClosedWarning
 
 
@@ -81,7 +81,7 @@ def test_each_damage_is_raised_as_its_cause(
 
 def test_a_bug_is_not_damage() -> None:
     """What is not a decoding failure is no DamageError: it propagates as what it is."""
-    from piflog.recording.mcapio import parse_chunk_records
+    from piflog.recording.mcap.chunks import parse_chunk_records
 
     with pytest.raises(TypeError):
         parse_chunk_records(None)  # type: ignore[arg-type]
@@ -92,7 +92,7 @@ def test_the_command_line_renders_typed_warnings(
 ) -> None:
     with open_reader(rec) as reader:
         assert reader.damage == []
-    from piflog.recording.mcapio import Damage
+    from piflog.recording.mcap.damage import Damage
 
     damage = Damage(100, 50, "chunk CRC mismatch", "chunk", cause="crc")
     typed = DamageWarning(rec, damage, "trial 2 lost")

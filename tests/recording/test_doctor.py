@@ -19,10 +19,12 @@ from piflog.errors import NotARecordingError, RecordingExistsError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, Recorder, add_labels, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.doctor import Finding, check_recording, recover_recording
-from piflog.recording.labels import sidecar_path
-from piflog.recording.mcapio import chunk_topics, open_reader
+from piflog.recording.doctor import Finding, check_recording
+from piflog.recording.mcap.chunks import chunk_topics
+from piflog.recording.recordfile import open_reader
+from piflog.recording.recover import recover_recording
 from piflog.recording.session import SESSION_METADATA
+from piflog.recording.sidecar import sidecar_path
 
 
 def digest(path: Path) -> str:

@@ -11,7 +11,7 @@ recovered file passes doctor and mcap's own reader reads it.
 
 Damage and bugs are told apart (issue 28): every warning is a typed
 :class:`~piflog.recording.warnings.PiflogWarning`, every damaged byte range a full read reports
-is of a known cause (:data:`~piflog.recording.mcapio.DAMAGE_CAUSES`: a bad CRC, length, opcode,
+is of a known cause (:data:`~piflog.recording.mcap.damage.DAMAGE_CAUSES`: a bad CRC, length, opcode,
 field, a decompression error, ...), and where the test knows what was hit, the cause fits it: a
 chunk read through its index fails its CRC, its decompression or its framing; a truncated file
 is torn, not damaged; a hit on the leading magic says so. Any other exception fails the test.
@@ -31,9 +31,11 @@ from piflog.cli.main import main
 from piflog.errors import PiflogError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, add_labels, open_dataset, sidecar_path
-from piflog.recording.doctor import check_recording, recover_recording
-from piflog.recording.labels import read_sidecar
-from piflog.recording.mcapio import DAMAGE_CAUSES, Damage, open_reader
+from piflog.recording.doctor import check_recording
+from piflog.recording.mcap.damage import DAMAGE_CAUSES, Damage
+from piflog.recording.recordfile import open_reader
+from piflog.recording.recover import recover_recording
+from piflog.recording.sidecar import read_sidecar
 from piflog.recording.warnings import DamageWarning, PiflogWarning
 
 SEED = 12
@@ -180,8 +182,17 @@ def test_damaged_recordings_lose_only_what_is_damaged(pristine, tmp_path, capsys
             with open(out, "rb") as f:
                 list(make_reader(f, validate_crcs=True).iter_messages())
         if table is not None and not ds.warnings and report.findings:
-            # doctor may find damage the reader never reads (indexes, the summary's records)
-            assert all("chunk" not in f.where or "no trial" in f.cost for f in report.findings)
+            # doctor may find damage the reader never reads: indexes, the summary's records, and
+            # (a file read through its trial summary, whose session copy stands in) the chunk of
+            # the session record; never a chunk that cost a trial
+            costly = [
+                f
+                for f in report.findings
+                if "chunk" in f.where
+                and "no trial" not in f.cost
+                and f.cost != "the session record"
+            ]
+            assert not costly, (why, costly)
 
         # the command line: exit codes 0, 1, 2 only; analyze and view on every 20th file
         code, err = run(capsys, "info", str(path))

@@ -30,8 +30,9 @@ from piflog.errors import InputError, RecordingExistsError
 from piflog.model import ActionParams, Grid, OutcomeLabel, TrialOutcome, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import chunk_topics, open_reader
+from piflog.recording.mcap.chunks import chunk_topics
 from piflog.recording.messages import ServoStepRecord
+from piflog.recording.recordfile import open_reader
 from piflog.recording.trialsummary import TRIAL_SCHEMA
 from piflog.scene import NoiseModel
 
@@ -208,7 +209,7 @@ def test_trial_table_reads_only_the_table_chunks(tmp_path):
 
 
 def test_a_dataset_reads_each_file_summary_once(tmp_path, monkeypatch):
-    import piflog.recording.mcapio as mcapio
+    import piflog.recording.mcap.reader as mcap_reader
 
     path = tmp_path / "s.mcap"
     write_recording(path, trials=3, images=1)
@@ -220,7 +221,7 @@ def test_a_dataset_reads_each_file_summary_once(tmp_path, monkeypatch):
     def no_second_read(*args, **kwargs):
         raise AssertionError("the summary was read again")
 
-    monkeypatch.setattr(mcapio, "_read_summary", no_second_read)
+    monkeypatch.setattr(mcap_reader, "read_summary", no_second_read)
     got = [list(ds.messages(path, n)) for n in (1, 2, 3)]
     assert [[(m.topic, m.log_time_ns) for m in t] for t in got] == [
         [(m.topic, m.log_time_ns) for m in t] for t in expected
@@ -410,7 +411,7 @@ def test_fast_summary_and_chunk_parsing_match_the_mcap_package(tmp_path):
     from mcap.records import Chunk
     from mcap.stream_reader import breakup_chunk
 
-    from piflog.recording.mcapio import read_chunk
+    from piflog.recording.mcap.chunks import read_chunk
 
     path = tmp_path / "s.mcap"
     write_recording(path, trials=3, images=2)

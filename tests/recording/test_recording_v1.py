@@ -25,7 +25,7 @@ from typing import Any
 import pytest
 
 from piflog.recording import open_dataset
-from piflog.recording.mcapio import open_reader
+from piflog.recording.recordfile import open_reader
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "recording-v1"
 EXPECTED = DATA / "expected.json"

@@ -17,17 +17,19 @@ from synthetic_scale import write_sweep
 
 from piflog.analysis.displacement import peaks_table, read_series, recorded_peaks
 from piflog.model import ActionParams, TrialOutcome
-from piflog.recording import Recorder, SessionInfo, open_dataset
+from piflog.recording import Recorder, SessionInfo, open_dataset, trialcolumns
 from piflog.recording import trialsummary as ts
-from piflog.recording.doctor import check_recording, recover_recording
-from piflog.recording.mcapio import SchemaDecodeFailed, read_attachment, read_summary_parts
+from piflog.recording.doctor import check_recording
+from piflog.recording.mcap.damage import SchemaDecodeFailed
+from piflog.recording.mcap.summary import read_attachment, read_summary_parts
+from piflog.recording.recover import recover_recording
 from piflog.recording.warnings import NoTrialSummaryWarning
 
 
 def summary_index(path: Path) -> AttachmentIndex:
     parts = read_summary_parts(path)
     assert parts is not None
-    (index,) = [a for a in parts.summary.attachment_indexes if a.name == ts.ATTACHMENT]
+    (index,) = [a for a in parts.summary.attachment_indexes if a.name == trialcolumns.ATTACHMENT]
     return index
 
 
@@ -87,7 +89,7 @@ def test_doctor_finds_a_summary_that_disagrees_with_the_messages(tmp_path: Path)
     (finding,) = report.findings
     assert finding.where == f"trial summary at byte {index.offset}"
     assert finding.problem == "disagrees with the messages: max_contact_force_n of trial(s) 2"
-    rows = ts.decode(read_attachment(path, index))
+    rows = ts.frame(trialcolumns.decode(read_attachment(path, index)))
     assert ts.disagreements(rows.filter(pl.col("trial") != 3), rows.to_dicts()) == [
         "trial(s) 3 missing from it"
     ]
@@ -95,6 +97,6 @@ def test_doctor_finds_a_summary_that_disagrees_with_the_messages(tmp_path: Path)
 
 def test_another_writers_attachment_is_schema_damage() -> None:
     with pytest.raises(SchemaDecodeFailed, match="not piflog's columns"):
-        ts.decode(b"\x28\xb5\x2f\xfd" + bytes(20))
+        trialcolumns.decode(b"\x28\xb5\x2f\xfd" + bytes(20))
     with pytest.raises(SchemaDecodeFailed):
-        ts.decode(zstandard.ZstdCompressor().compress(b'{"format": "x", "rows": 1}\n'))
+        trialcolumns.decode(zstandard.ZstdCompressor().compress(b'{"format": "x", "rows": 1}\n'))

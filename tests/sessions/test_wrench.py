@@ -23,8 +23,8 @@ from piflog.forces import moving_average
 from piflog.model import ActionParams, OutcomeLabel
 from piflog.recording import SessionInfo, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.mcapio import open_reader
 from piflog.recording.messages import WrenchRecord
+from piflog.recording.recordfile import open_reader
 from piflog.scene import MarkerConfig
 from piflog.sessions.plan import PlannedTrial
 from piflog.sessions.real import record_real

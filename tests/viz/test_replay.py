@@ -21,8 +21,8 @@ from synthetic_trials import (
 
 from piflog.cli.main import main
 from piflog.model import Grid, OutcomeLabel
-from piflog.recording.labels import Label, add_labels
-from piflog.recording.reader import open_dataset
+from piflog.recording.dataset import open_dataset
+from piflog.recording.sidecar import Label, add_labels
 from piflog.viz.live import LiveSweep
 from piflog.viz.replay import select_trials, write_view
 
@@ -298,7 +298,8 @@ def test_view_real_session_without_ground_truth_is_the_camera_frame(tmp_path: Pa
 def test_one_trial_of_many_reads_only_its_chunks(tmp_path: Path) -> None:
     """The replay's read of a trial (its time window, REPLAY_TOPICS) fetches a few chunks of a
     file of many (tests/bench/bench_view.py measures it on 2925 trials)."""
-    from piflog.recording.mcapio import ReadStats, open_reader
+    from piflog.recording.mcap.reader import ReadStats
+    from piflog.recording.recordfile import open_reader
     from piflog.viz.trial_data import REPLAY_TOPICS, read_trial
 
     path = write_recording(tmp_path / "many.mcap", Grid.parse("x=-30:30:5,phi=0|4|8"), frames=2)
