@@ -38,12 +38,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar, get_args, get_origin
 
 import numpy as np
-import yaml
 
 from piflog.errors import InputError, RecordingExistsError
 from piflog.model import AXES, BodyPerturbation, Grid, Perturbation
 
 if TYPE_CHECKING:
+    import yaml
     from _typeshed import DataclassInstance
 
 #: _build's base and result: the same dataclass
@@ -790,6 +790,8 @@ def _value_lines(
 ) -> list[str]:
     """``key: value  # source`` for every field of a dataclass instance, in flow style
     (``comments[prefix + key]`` instead of the source, where given)."""
+    import yaml  # here: reading a recording's scene needs no YAML (a tenth of info's start)
+
     lines = []
     for f in fields(value):
         text = yaml.safe_dump(
@@ -836,6 +838,8 @@ def yaml_document(text: str, where: str, expected: str = "YAML settings") -> Any
     one (or only comments: the defaults are never taken from a file that holds nothing) and
     for a YAML error, with the line that is broken and why (:func:`yaml_problem`).
     ``expected``: what the file should hold, for the message."""
+    import yaml
+
     if not text.strip():
         raise InputError(f"{where}: empty; expected {expected}")
     try:

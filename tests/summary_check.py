@@ -1,9 +1,10 @@
 """Every recording the tests read holds the trial summary's promise: wherever a trial table is
 read from trial summaries, the same files are read again from their messages (the path of a
 file without one), and the two tables must be equal column by column, and the M3 peaks the
-recorder summed up equal to those computed from the poses. Installed for the whole run by
-``conftest.py``; a file the message path finds damaged is left out (there the summary keeps
-rows the messages lost, by design: ``tests/recording/test_damage.py``).
+recorder summed up equal to those computed from the poses; and wherever ``info`` sums files
+up from their trial summaries alone, the reader's sums of them must be the same. Installed for
+the whole run by ``conftest.py``; a file the message path finds damaged is left out (there the
+summary keeps rows the messages lost, by design: ``tests/recording/test_damage.py``).
 
 Each file is checked once per run (by path, size and modification time).
 """
@@ -17,13 +18,15 @@ import polars as pl
 
 from piflog.analysis.displacement import peaks_table, read_series, recorded_peaks
 from piflog.errors import PiflogError
-from piflog.recording.reader import Dataset
+from piflog.recording import info
+from piflog.recording.dataset import Dataset, open_dataset
 
 _checked: set[tuple[str, int, int]] = set()
 #: The M3 peaks are compared on recordings of up to this many trials (reading every trial's
 #: poses again costs seconds on the paper sweeps; the trial table is compared on all)
 PEAKS_UP_TO = 1000
 _trials = Dataset.trials  # the reader's own, unwrapped
+_from_summaries = info._from_summaries
 
 
 def _key(path: Path) -> tuple[str, int, int]:
@@ -62,8 +65,19 @@ def _assert_equal(got: pl.DataFrame, expected: pl.DataFrame, what: str) -> None:
         assert same, f"{what}: column {column} differs between the summary and the messages"
 
 
+def check_info(files: list[Path], summed: Any) -> None:
+    """``info``'s sums from the trial summaries alone (``summed``: the files' infos, the
+    sessions and the table's rows) against those it makes through the reader."""
+    dataset = open_dataset(files)
+    infos, sessions, rows = summed
+    assert infos == [info.file_info(dataset, f) for f in dataset.files], "info's files"
+    assert sessions == dataset.sessions(), "info's sessions"
+    assert rows == _trials(dataset).height, "info's trial table rows"
+
+
 def install() -> None:
-    """Check every trial table a test reads from trial summaries (wraps ``Dataset.trials``)."""
+    """Check every trial table a test reads from trial summaries (wraps ``Dataset.trials``),
+    and every ``info`` that needs no reader against the reader's."""
 
     def trials(self: Dataset, *, include_incomplete: bool = False) -> pl.DataFrame:
         table = _trials(self, include_incomplete=include_incomplete)
@@ -73,3 +87,11 @@ def install() -> None:
 
     checked: Any = trials
     Dataset.trials = checked  # type: ignore[method-assign]
+
+    def from_summaries(files: list[Path]) -> Any:
+        summed = _from_summaries(files)
+        if summed is not None:
+            check_info(files, summed)
+        return summed
+
+    info._from_summaries = from_summaries

@@ -1,30 +1,34 @@
 """What recordings hold, at a glance: the data behind ``piflog info``.
 
-A closed file is summed up from its summary (channel counts, time span, chunks) and its table
-chunks (session, trials); no other chunk is read. A file whose writer was killed (or whose
-summary is damaged) is read by a linear scan that counts its messages, and the reader's
-warnings say what was lost. A recording's labels sidecar is summed up with it; a sidecar given
-by itself is shown as the labels of its recording.
+A closed file is summed up from its summary (channel counts, time span, chunks) and its trial
+summary (session, trials): no chunk is read, and when every file has both, neither is the
+reader (nor polars, whose import alone would take half the command's second). A file whose
+writer was killed (or whose summary is damaged) is read by a linear scan that counts its
+messages, and the reader's warnings say what was lost. A recording's labels sidecar is summed
+up with it; a sidecar given by itself is shown as the labels of its recording.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
 
 from piflog.recording.channels import JsonObject
-from piflog.recording.labels import SIDECAR_SUFFIX, Sidecar, read_sidecar
-from piflog.recording.mcapio import open_reader, summary_contents
+from piflog.recording.mcap.summary import SummaryParts, summary_contents
 from piflog.recording.messages import LabelRecord, SessionRecord
-from piflog.recording.reader import (
-    Dataset,
-    RecordedTrials,
-    expand_paths,
-    open_dataset,
-    torn_warning,
-)
+from piflog.recording.paths import expand_paths
+from piflog.recording.recordfile import open_reader
+from piflog.recording.sidecar import SIDECAR_SUFFIX, Sidecar, read_sidecar, sidecar_path
+from piflog.recording.summaryfile import TrialSummaryFile, read_trial_summary
 from piflog.recording.warnings import PiflogWarning, SidecarDamageWarning
+
+if TYPE_CHECKING:
+    from piflog.recording.dataset import Dataset
 
 
 @dataclass(frozen=True)
@@ -175,14 +179,18 @@ def _sidecar_dict(labels: LabelsInfo) -> JsonObject:
 
 def file_info(dataset: Dataset, path: Path) -> FileInfo:
     """The summary of one file of ``dataset``."""
+    from piflog.recording.index import torn_warning
+
     recorded = dataset.recorded(path)
+    sidecar = dataset.sidecar(path)
     if recorded is not None:  # its trial summary and statistics: no chunk read
-        return _recorded_info(dataset, recorded)
+        complete = int(recorded.rows["complete"].sum())
+        trials = (complete, recorded.rows.height - complete)
+        return _summed_up(recorded.path, recorded.session, recorded.parts, trials, sidecar)
     index = dataset.index(path)
     session = index.session
     with open_reader(index.path, summary=index.summary) as rec:
         contents = rec.contents()
-    sidecar = dataset.sidecar(index.path)
     torn = torn_warning(index)
     return FileInfo(
         path=str(path),
@@ -201,26 +209,60 @@ def file_info(dataset: Dataset, path: Path) -> FileInfo:
     )
 
 
-def _recorded_info(dataset: Dataset, recorded: RecordedTrials) -> FileInfo:
-    stats = recorded.parts.summary.statistics
-    contents = summary_contents(recorded.parts.summary, stats.chunk_count if stats else 0)
-    complete = int(recorded.rows["complete"].sum())
-    sidecar = dataset.sidecar(recorded.path)
+def _summed_up(
+    path: Path,
+    session: SessionRecord,
+    parts: SummaryParts,
+    trials: tuple[int, int],
+    sidecar: Sidecar,
+) -> FileInfo:
+    """A closed file's summary from its summary section and the (complete, incomplete) trials
+    of its trial summary."""
+    stats = parts.summary.statistics
+    contents = summary_contents(parts.summary, stats.chunk_count if stats else 0)
     return FileInfo(
-        path=str(recorded.path),
-        bytes=recorded.parts.size,
+        path=str(path),
+        bytes=parts.size,
         indexed=True,
-        session=recorded.session.session_id,
-        source=recorded.session.source,
-        trials_complete=complete,
-        trials_incomplete=recorded.rows.height - complete,
+        session=session.session_id,
+        source=session.source,
+        trials_complete=trials[0],
+        trials_incomplete=trials[1],
         channels=tuple(ChannelInfo(*c) for c in contents.channels),
         start_ns=contents.start_ns,
         end_ns=contents.end_ns,
         chunks=contents.chunks,
         warning=None,
-        labels=LabelsInfo.of(sidecar, recorded.path) if sidecar.path.exists() else None,
+        labels=LabelsInfo.of(sidecar, path) if sidecar.path.exists() else None,
     )
+
+
+#: The trial summary's columns ``info`` reads: what counts the trials and the table's rows.
+_COUNTED = ("key", "complete")
+
+
+def _from_summaries(files: list[Path]) -> tuple[list[FileInfo], list[SessionRecord], int] | None:
+    """Each file's summary, the distinct sessions and the trial table's rows, from the trial
+    summaries alone; None when any file lacks one or has a damaged sidecar (then the reader
+    reads it, and its warnings say what is wrong)."""
+    infos: list[FileInfo] = []
+    sessions: dict[str, SessionRecord] = {}
+    keys: dict[str, set[str]] = {}  # session -> the keys of its complete trials
+    for path in files:
+        found = read_trial_summary(path, _COUNTED)
+        sidecar = read_sidecar(sidecar_path(path))
+        if not isinstance(found, TrialSummaryFile) or sidecar.damage is not None:
+            return None
+        complete = np.asarray(found.columns["complete"].values, dtype=bool)
+        done = int(complete.sum())
+        infos.append(_summed_up(path, found.session, found.parts, (done, len(complete) - done),
+                                sidecar))  # fmt: skip
+        session = sessions.setdefault(found.session.session_id, found.session)
+        # the table holds each complete trial of a session once (a resumed sweep's files
+        # share the session), as Dataset.trials keeps them
+        found_keys = found.columns["key"].values
+        keys.setdefault(session.session_id, set()).update(itertools.compress(found_keys, complete))
+    return infos, list(sessions.values()), sum(map(len, keys.values()))
 
 
 def _is_sidecar(item: str | Path) -> bool:
@@ -246,12 +288,26 @@ def recording_info(paths: Iterable[str | Path] | str | Path) -> Info:
         expand_paths(items)  # the same errors for what does not exist
         return Info(files=(), sessions=(), trials_in_table=0, warnings=warnings,
                     sidecars=tuple(sidecars))  # fmt: skip
-    dataset = open_dataset(rest)
-    files = tuple(file_info(dataset, f) for f in dataset.files)
+    files = expand_paths(rest)
+    summed = _from_summaries(files)
+    if summed is not None:
+        infos, records, rows = summed
+        return Info(
+            files=tuple(infos),
+            sessions=tuple(s.session_id for s in records),
+            session_records=tuple(records),
+            trials_in_table=rows,
+            warnings=warnings,
+            sidecars=tuple(sidecars),
+        )
+    from piflog.recording.dataset import open_dataset  # polars: only for what needs reading
+
+    dataset = open_dataset(files)
+    file_infos = tuple(file_info(dataset, f) for f in dataset.files)
     table = dataset.trials()
     sessions = dataset.sessions()
     return Info(
-        files=files,
+        files=file_infos,
         sessions=tuple(s.session_id for s in sessions),
         session_records=tuple(sessions),
         trials_in_table=table.height,

@@ -1,8 +1,8 @@
 """Analysis at scale: ``info``, ``analyze``, ``compare`` and the trial-table read (what ``learn
 --resume`` and every command begin with) on a 100,000-trial recording in piflog's real format,
-wall time and peak RSS of each command in a process of its own, and the table read and the
-analysis against today's path (the messages, as a file without a trial summary is read) on the
-same file in the same run.
+wall time (the best of three; ``info``: of five) and peak RSS of each command in a process of
+its own, and the table read and the analysis against today's path (the messages, as a file
+without a trial summary is read) on the same file in the same run.
 
     python tests/bench/bench_scale.py                       # 100,000 trials, in a temp folder
     python tests/bench/bench_scale.py --trials 1000000      # the million-trial case
@@ -113,7 +113,11 @@ def main() -> None:
                 ],
             ),
         ):
-            wall, rss, _ = timed(argv)
+            # the best of 5 (info: its second is mostly the interpreter's start, which a noisy
+            # machine stretches) or of 3 (the first run may also read the files from disk)
+            runs = [timed(argv) for _ in range(5 if name == "info" else 3)]
+            wall, rss = min(r[0] for r in runs), max(r[1] for r in runs)
+            print(f"  {name}: {', '.join(f'{r[0]:.2f}' for r in runs)} s")
             rows.append((name, wall, rss))
         new = in_process(folder, True, "analyze")
         old_table = in_process(folder, False, "table")
