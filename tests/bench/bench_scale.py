@@ -18,6 +18,7 @@ path; a million trials analysed within 60 s and 4 GB.
 
 from __future__ import annotations
 
+import argparse
 import os
 import shutil
 import subprocess
@@ -34,10 +35,6 @@ TARGETS = {  # trials -> command -> (seconds, GB)
     100_000: {"info": (1.0, 0.3), "analyze": (10.0, 1.5)},
     1_000_000: {"analyze": (60.0, 4.0)},
 }
-
-
-def _arg(name: str, default: str | None = None) -> str | None:
-    return sys.argv[sys.argv.index(name) + 1] if name in sys.argv else default
 
 
 def timed(argv: list[str]) -> tuple[float, float, str]:
@@ -82,9 +79,14 @@ def in_process(folder: Path, summaries: bool, what: str) -> tuple[float, float, 
 
 
 def main() -> None:
-    trials = int(_arg("--trials", "100000") or 100000)
-    write_only = _arg("--write")
-    keep = _arg("--keep")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--trials", type=int, default=100_000, help="trials to write (100000)")
+    ap.add_argument("--write", type=Path, metavar="DIR", help="only write the recording to DIR")
+    ap.add_argument("--keep", type=Path, metavar="DIR", help="reuse (or write and keep) DIR")
+    args = ap.parse_args()
+    trials, write_only, keep = args.trials, args.write, args.keep
     folder = Path(write_only or keep or tempfile.mkdtemp(prefix="bench-scale-"))
     if not any(folder.glob("*.mcap")):
         t = time.perf_counter()
