@@ -12,6 +12,7 @@ pose volume).
 
 from __future__ import annotations
 
+import argparse
 import os
 import shutil
 import sys
@@ -31,13 +32,19 @@ from piflog.recording.dataset import open_dataset
 
 
 def main() -> None:
-    keep = Path(sys.argv[sys.argv.index("--keep") + 1]) if "--keep" in sys.argv else None
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--keep", type=Path, metavar="DIR", help="reuse (or write and keep) DIR")
+    ap.add_argument("--lean", action="store_true", help="21 poses a trial, the marker alone")
+    args = ap.parse_args()
+    keep = args.keep
     folder = keep or Path(tempfile.mkdtemp(prefix="bench-analyze-"))
     folder.mkdir(parents=True, exist_ok=True)
     sim = folder / "sweep.mcap"
     if not sim.exists():
         t = time.perf_counter()
-        lean = "--lean" in sys.argv
+        lean = args.lean
         n = write_sim_sweep(
             sim, Grid.paper(), reps=5, poses_per_trial=21 if lean else 51, other_frames=not lean
         )

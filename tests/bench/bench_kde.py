@@ -12,9 +12,9 @@ both alike; the medians of wall and CPU time and their ratio are printed per cas
 
 from __future__ import annotations
 
+import argparse
 import os
 import statistics
-import sys
 import time
 from collections.abc import Callable
 from functools import partial
@@ -49,7 +49,11 @@ def interleaved(
 
 
 def main() -> None:
-    repeat = int(sys.argv[sys.argv.index("--repeat") + 1]) if "--repeat" in sys.argv else 40
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--repeat", type=int, default=40, help="runs of each estimator (40)")
+    repeat = ap.parse_args().repeat
     rng = np.random.default_rng(0)
     n = 2925
     mixture = np.r_[

@@ -11,7 +11,7 @@ compare. A 2925-trial recording is written by ``tests/bench/bench_analyze.py --k
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 from pathlib import Path
 
@@ -26,8 +26,13 @@ def cpu_ms(fn) -> float:
 
 
 def main() -> None:
-    path = Path(sys.argv[1])
-    rounds = int(sys.argv[sys.argv.index("--rounds") + 1]) if "--rounds" in sys.argv else 5
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("recording", type=Path, help="a healthy recording (.mcap)")
+    ap.add_argument("--rounds", type=int, default=5, help="best of N (5)")
+    args = ap.parse_args()
+    path, rounds = args.recording, args.rounds
     table = open_dataset(path).trials()
     trials = table["trial"].to_list()
     picked = trials[:: max(1, len(trials) // 50)]

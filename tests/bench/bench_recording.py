@@ -12,8 +12,8 @@ Prints, each measured in this one run against its baseline:
 
 from __future__ import annotations
 
+import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -235,7 +235,11 @@ def bench_per_trial(folder: Path) -> float:
 
 
 def main() -> None:
-    folder = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(tempfile.mkdtemp(prefix="bench-"))
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("folder", type=Path, nargs="?", help="where to write (a temp folder)")
+    folder = ap.parse_args().folder or Path(tempfile.mkdtemp(prefix="bench-"))
     folder.mkdir(parents=True, exist_ok=True)
     frames = jpeg_frames(200)
     print(
