@@ -16,9 +16,10 @@ import functools
 import json
 import os
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 from google.protobuf.message import DecodeError
@@ -84,7 +85,54 @@ def _compiled(document: bytes) -> jsonschema.protocols.Validator:
     schema = json.loads(document)
     cls = jsonschema.validators.validator_for(schema)
     cls.check_schema(schema)
-    return cls(schema)
+    items = cls.VALIDATORS.get("items")
+    if items is None:
+        return cls(schema)
+    return jsonschema.validators.extend(cls, {"items": _series_first(items)})(schema)
+
+
+#: A jsonschema keyword: (validator, the keyword's value, the instance, the schema) -> errors
+_Keyword = Callable[
+    [jsonschema.protocols.Validator, Any, Any, Any], Iterator[jsonschema.ValidationError]
+]
+
+#: What an item schema may say for :func:`_plain_numbers` to check its list in one pass
+_NUMBER_ITEM_KEYWORDS = frozenset({"type", "minimum", "description"})
+
+
+def _series_first(items: _Keyword) -> _Keyword:
+    """The ``items`` keyword with a fast path for lists of plain numbers: jsonschema validates
+    each item through a validator of its own, which cost 94 % of doctor's time on the force
+    and wrench series. Only a list found valid takes the fast path; any other goes the
+    keyword's own way, so the verdicts and the error messages are jsonschema's."""
+
+    def series_items(
+        validator: jsonschema.protocols.Validator, item: Any, instance: Any, schema: Any
+    ) -> Iterator[jsonschema.ValidationError]:
+        if type(instance) is list and _plain_numbers(item, instance):
+            return
+        yield from items(validator, item, instance, schema)
+
+    return series_items
+
+
+def _plain_numbers(item: Any, values: list[Any]) -> bool:
+    """True when every value is valid under ``item``, an item schema of a type ``number`` or
+    ``integer`` and at most a ``minimum``; False when a value is not or the schema says more."""
+    if type(item) is not dict or not item.keys() <= _NUMBER_ITEM_KEYWORDS:
+        return False
+    kind, low = item.get("type"), item.get("minimum")
+    if kind == "number":
+        plain = all(type(v) is float or type(v) is int for v in values)
+    elif kind == "integer":  # 1.0 is an integer to JSON Schema
+        plain = all(type(v) is int or (type(v) is float and v.is_integer()) for v in values)
+    else:
+        return False
+    if not plain:
+        return False
+    if low is None:
+        return True
+    return type(low) in (int, float) and all(v >= low for v in values)
 
 
 class MessageChecker:

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
+import random
 import struct
 import zlib
 from pathlib import Path
 
+import jsonschema
 import pytest
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
@@ -19,7 +22,7 @@ from piflog.errors import NotARecordingError, RecordingExistsError
 from piflog.model import OutcomeLabel
 from piflog.recording import Label, Recorder, add_labels, open_dataset
 from piflog.recording import channels as ch
-from piflog.recording.doctor import Finding, check_recording
+from piflog.recording.doctor import Finding, _compiled, check_recording
 from piflog.recording.mcap.chunks import chunk_topics
 from piflog.recording.recordfile import open_reader
 from piflog.recording.recover import recover_recording
@@ -449,3 +452,79 @@ def test_every_file_piflog_writes_is_clean_with_every_record_checked(tmp_path: P
     for file in files:
         report = check_recording(file)
         assert not report.damaged, (file, [str(f) for f in report.findings])
+
+
+def _errors(validator, instance) -> list[tuple[str, str]]:
+    return sorted(
+        ("/".join(map(str, e.absolute_path)), e.message) for e in validator.iter_errors(instance)
+    )
+
+
+def test_number_series_fast_path_gives_jsonschema_s_verdicts_and_messages() -> None:
+    # doctor checks the force and wrench series in one pass; every verdict and message must
+    # be the one plain jsonschema gives, on lists that pass and lists that fail
+    item_schemas = [
+        {"type": "number"},
+        {"type": "integer"},
+        {"type": "integer", "minimum": 0},
+        {"type": "number", "minimum": 0, "description": "newtons"},
+        {"type": "number", "maximum": 1},  # says more: never takes the fast path
+        {"type": "string"},
+        {"type": ["number", "null"]},
+    ]
+    pool: list[object] = [
+        0,
+        1,
+        -1,
+        2.5,
+        -0.5,
+        1.0,
+        3.0,
+        float("nan"),
+        True,
+        False,
+        None,
+        "x",
+        [1],
+        {},
+    ]
+    rng = random.Random(7)
+    checked = 0
+    for item in item_schemas:
+        schema = {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "type": "object",
+            "properties": {"values": {"type": "array", "items": item}},
+        }
+        fast = _compiled(json.dumps(schema).encode())
+        plain = jsonschema.Draft202012Validator(schema)
+        for _ in range(300):
+            values = [rng.choice(pool) for _ in range(rng.randint(0, 6))]
+            if rng.random() < 0.5:  # many lists that are all numbers: the fast path's case
+                values = [v for v in values if type(v) in (int, float)]
+            instance = {"values": values}
+            assert _errors(fast, instance) == _errors(plain, instance), (item, values)
+            checked += 1
+    assert checked == 2100
+
+
+def test_a_force_series_with_a_bad_sample_is_named_where_it_is(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    series = (
+        '"t_ns": [1, 2, 3], "crate_n": [0.0, 0.1, 0.2], "hole_filtered_n": [0.5, 1.0, 1.5], '
+        '"crate_filtered_n": [0.0, 0.1, 0.1], "filter": "moving_average_20ms"'
+    )
+    with Recorder(path, session()) as rec:
+        good = f'{{"trial": 1, "hole_n": [0.5, 1.5, 2.5], {series}}}'.encode()
+        bad = f'{{"trial": 2, "hole_n": [0.5, "1.5", 2.5], {series}}}'.encode()
+        negative = f'{{"trial": 3, "hole_n": [0.5, 1.5, 2.5], {series}}}'.replace(
+            '"t_ns": [1, 2, 3]', '"t_ns": [1, -2, 3]'
+        ).encode()
+        rec.log(ch.CONTACT_FORCE, good, time_ns=SECOND, trial=1)
+        rec.log(ch.CONTACT_FORCE, bad, time_ns=SECOND, trial=2)
+        rec.log(ch.CONTACT_FORCE, negative, time_ns=SECOND, trial=3)
+    problems = {f.where: f.problem for f in check_recording(path).findings}
+    assert problems == {
+        ch.CONTACT_FORCE.topic + " trial 2": "hole_n/1: '1.5' is not of type 'number'",
+        ch.CONTACT_FORCE.topic + " trial 3": "t_ns/1: -2 is less than the minimum of 0",
+    }
