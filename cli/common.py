@@ -16,6 +16,7 @@ import typer
 from rich.console import Console
 from rich.progress import (
     BarColumn,
+    DownloadColumn,
     MofNCompleteColumn,
     Progress,
     Task,
@@ -23,6 +24,7 @@ from rich.progress import (
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
+    TransferSpeedColumn,
 )
 
 from piflog.errors import InputError, RecordingExistsError
@@ -72,12 +74,13 @@ def progress(transient: bool = False, unit: str = "") -> Progress:
     terminal (output to a file or through ``tee``) no bar is drawn: each task goes out as one
     line every :data:`PROGRESS_LINE_S` seconds, its count, rate and ETA (``unit``: what is
     counted, e.g. ``trials``)."""
+    in_bytes = unit == "bytes"  # counted in MB and MB/s, not in bytes
     columns = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
-        MofNCompleteColumn(),
+        DownloadColumn(binary_units=False) if in_bytes else MofNCompleteColumn(),
         TaskProgressColumn(),
-        TextColumn("{task.fields[rate]}"),
+        TransferSpeedColumn() if in_bytes else TextColumn("{task.fields[rate]}"),
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),
@@ -149,14 +152,21 @@ def progress_line(task: Task, unit: str = "") -> str:
     """One task's progress as a line: ``learn: 120/731 trials (16 %), 3.2 trials/s, elapsed
     0:38, ETA 3:11; <its rate field>`` (a field that is itself a rate, ending in ``/s``, is
     not repeated; without a total yet, no share and no ETA)."""
-    what = f" {unit}" if unit else ""
     done = int(task.completed)
     total = int(task.total) if task.total else None  # 0: not known yet
-    count = f"{done}/{total}{what} ({100 * done / total:.0f} %)" if total else f"{done}{what}"
     elapsed = task.elapsed or 0.0
     speed = task.speed if task.speed is not None else (done / elapsed if elapsed > 0 else None)
+    scale, unit = (1e6, "MB") if unit == "bytes" else (1, unit)
+    what = f" {unit}" if unit else ""
+    digits = 1 if scale > 1 else 0
+    amount = f"{done / scale:.{digits}f}"
+    count = (
+        f"{amount}/{total / scale:.{digits}f}{what} ({100 * done / total:.0f} %)"
+        if total
+        else f"{amount}{what}"
+    )
     parts = [f"{task.description}: {count}"]
-    parts.append("rate not known yet" if not speed else f"{speed:.1f}{what}/s")
+    parts.append("rate not known yet" if not speed else f"{speed / scale:.1f}{what}/s")
     parts.append(f"elapsed {_clock(elapsed)}")
     if total and speed:
         parts.append(f"ETA {_clock(max(0, total - done) / speed)}")

@@ -41,3 +41,16 @@ def test_a_progress_line_without_a_total_yet_and_with_a_field() -> None:
         line = common.progress_line(bar.tasks[0], "trials")
     assert re.match(r"learn: 4/40 trials \(10 %\), [\d.]+ trials/s, elapsed 0:00, ETA \d+:\d\d; "
                     r"leader x=0,phi=8 1/1$", line), line  # fmt: skip
+
+
+def test_a_progress_line_in_bytes_counts_megabytes() -> None:
+    # doctor counts bytes: "12435264/52414902 bytes, 1251190.3 bytes/s" was unreadable
+    with common.progress(unit="bytes") as bar:
+        task = bar.add_task("checking 3 recordings", total=52_414_902, rate="")
+        time.sleep(0.05)
+        bar.update(task, completed=12_435_264)
+        line = common.progress_line(bar.tasks[0], "bytes")
+    assert re.match(
+        r"checking 3 recordings: 12\.4/52\.4 MB \(24 %\), [\d.]+ MB/s, elapsed 0:00, ETA \d+:\d\d$",
+        line,
+    ), line
