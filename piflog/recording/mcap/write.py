@@ -16,10 +16,11 @@ are laid out here, by numpy, because they are the hot path:
 - a simulated trial's ~60 messages: a per-message Python loop was most of its recording time;
   here a chunk's message heads and index entries are laid out by one array fill each.
 
-Each chunk is compressed its own way (piflog's chunk classes, see ``shardfile``). Schema and
-channel records added since the last chunk go into the next chunk, before its messages, so a
-linear scan of a file without summary (its writer killed) knows every channel before any of
-its messages. Nothing of any library's private state is used.
+Each chunk is compressed its own way (piflog's chunk classes, see
+:mod:`piflog.recording.chunkedfile`). Schema and channel records added since the last chunk go
+into the next chunk, before its messages, so a linear scan of a file without summary (its
+writer killed) knows every channel before any of its messages. Nothing of any library's
+private state is used.
 """
 
 from __future__ import annotations
