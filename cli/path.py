@@ -10,7 +10,7 @@ import typer
 
 from piflog.model import ActionParams
 from piflog.scene import SceneConfig
-from piflog.sim.path import plan
+from piflog.sim.path import interference_mm, plan
 
 from .common import console, scene_option, warn
 
@@ -34,7 +34,10 @@ def command(
     ],
     as_json: Annotated[
         bool,
-        typer.Option("--json", help="Print JSON (waypoints, pivot, frames) instead of a table."),
+        typer.Option(
+            "--json",
+            help="Print JSON (waypoints, pivot, frames, interference_mm) instead of a table.",
+        ),
     ] = False,
     scene: Annotated[
         Path | None,
@@ -51,6 +54,9 @@ def command(
     phase: approach (start, 50 mm above the rim), first_linear (touch), circular (upright),
     second_linear (inside). Signs and a drawing: docs/parts/sim.md.
 
+    The last line says whether the nominal path (rigid geometry, no pose noise) ever overlaps
+    the crate deck beyond the hole's edges, and by how much at the deepest.
+
     A set outside what the scene's geometry allows (|x| beyond half the hole pitch, |phi| of
     90 deg or more) is warned about; its path is printed all the same.
     """
@@ -60,6 +66,7 @@ def command(
         warn([f"{outside}: the path is computed all the same"])
     path = plan(ActionParams(x, phi), geom)
     waypoints = path.to_dicts()
+    overlap = interference_mm(path, geom)
     if as_json:
         out = {
             "x_mm": x,
@@ -70,6 +77,7 @@ def command(
             "pivot_m": [path.touch.pivot_x_mm / 1000, 0.0, path.touch.pivot_z_mm / 1000],
             "rotation_axis": [0.0, 1.0, 0.0],
             "waypoints": waypoints,
+            "interference_mm": round(overlap, 3),
             "geometry": {
                 "bottle_radius_mm": geom.bottle_radius_mm,
                 "hole_radius_mm": geom.hole_radius_mm,
@@ -98,4 +106,16 @@ def command(
         f"{path.touch.pivot_z_mm:.3f}) mm, "
         "axis +y",
         markup=False,
+    )
+    console.print(_interference_line(overlap), markup=False, soft_wrap=True)
+
+
+def _interference_line(overlap_mm: float) -> str:
+    """What the rigid geometry says of the nominal path: whether the bottle's outline ever
+    overlaps the crate deck beyond the hole's edges (no pose noise, no compliance)."""
+    if overlap_mm <= 1e-9:
+        return "nominal path (rigid geometry, no pose noise): clear of the crate deck"
+    return (
+        f"nominal path (rigid geometry, no pose noise): overlaps the crate deck by "
+        f"{overlap_mm:.1f} mm at the deepest; the simulator's contact decides whether it goes in"
     )

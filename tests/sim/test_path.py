@@ -114,7 +114,12 @@ def test_path_command_json(run_cli) -> None:
     expected = plan(ActionParams(3.5, 5.0), GEOM).to_dicts()
     assert data["waypoints"] == json.loads(json.dumps(expected))
     assert data["touch"] == "corner_on_rim"
+    overlap = interference_mm(plan(ActionParams(3.5, 5.0), GEOM), GEOM)
+    assert overlap > 0.5 and data["interference_mm"] == round(overlap, 3)
     text = run_cli("path", "--x", "3.5", "--phi", "5")
     assert text.returncode == 0 and "second_linear" in text.stdout
+    assert f"overlaps the crate deck by {overlap:.1f} mm" in text.stdout
+    inside = run_cli("path", "--x", "0", "--phi", "0")
+    assert inside.stdout.rstrip().endswith("clear of the crate deck"), inside.stdout
     bad = run_cli("path", "--x", "abc", "--phi", "5")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
