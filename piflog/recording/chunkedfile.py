@@ -23,7 +23,7 @@ from piflog.recording import trialcolumns
 from piflog.recording.channels import Channel, ChunkClass
 from piflog.recording.mcap.write import ChunkMessage, McapWriter
 from piflog.recording.session import SESSION_METADATA, session_copy
-from piflog.recording.trialsummary import TrialRow
+from piflog.recording.trialcolumns import SummaryColumns
 from piflog.recording.wire import protobuf_class
 
 #: Compression per chunk class (zstd at level 1, see mcap.write._zstd_compressor). A simulated
@@ -127,18 +127,20 @@ class FileWriter:
             os.fsync(self._stream.fileno())
             self._last_fsync = now
 
-    def finish(self, trial_rows: list[TrialRow] | None = None) -> None:
-        """Write what is held, the trial summary of ``trial_rows`` (the recorder's, one per
-        trial; their bulk chunks filled in here), the session copy, the summary and footer."""
+    def finish(self, summary: SummaryColumns | None = None) -> None:
+        """Write what is held, the trial summary (the recorder's, a row a trial; their bulk
+        chunks filled in here), the session copy, the summary and footer."""
         self.end_trial()
-        if trial_rows is not None:
-            for row in trial_rows:
-                row["chunks"] = " ".join(map(str, self._bulk_chunks.get(row["trial"], ())))
+        if summary is not None:
+            summary.columns["chunks"] = [
+                " ".join(map(str, self._bulk_chunks.get(trial, ())))
+                for trial in summary.columns["trial"]
+            ]
             now = time.time_ns()
             self._writer.add_attachment(
                 trialcolumns.ATTACHMENT,
                 trialcolumns.MEDIA_TYPE,
-                trialcolumns.encode(trial_rows),
+                trialcolumns.encode(summary),
                 log_time=now,
                 create_time=now,
             )

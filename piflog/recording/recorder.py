@@ -45,7 +45,8 @@ from piflog.recording.messages import (
     WrenchRecord,
 )
 from piflog.recording.session import SessionInfo
-from piflog.recording.trialsummary import POSE_SOURCES, PoseBatches, TrialRow, summary_row
+from piflog.recording.trialcolumns import SummaryColumns
+from piflog.recording.trialsummary import POSE_SOURCES, PoseBatches, summary_row
 from piflog.recording.wire import (
     camera_calibration,
     compressed_image_parts,
@@ -97,7 +98,7 @@ class Recorder(Closing):
         self._trial_count = 0
         self._open_trial: TrialLog | None = None
         #: one row a trial that ended, for the trial summary written at close
-        self._summary_rows: list[TrialRow] = []
+        self._summary = SummaryColumns()
         self._session_record = session.to_record()
         self._lock = threading.Lock()
         self._closed = False
@@ -150,7 +151,7 @@ class Recorder(Closing):
                         if item.kind == "abort":  # writing failed elsewhere: just stop
                             return
                         if item.kind == "close":
-                            file_writer.finish(self._summary_rows)
+                            file_writer.finish(self._summary)
                             return
                         file_writer.end_trial(force_sync=item.kind == "sync")
                         if item.done is not None:
@@ -314,7 +315,7 @@ class Recorder(Closing):
             self._check()
         if log.start_record is not None:  # its messages are written: it is in the file
             row = summary_row(self._session_record, log.start_record, log._outcome, log._m3)
-            self._summary_rows.append(row)
+            self._summary.append(row)
 
     def _write_now(self, held: list[Item]) -> bool:
         """Write a closing trial's chunks on the calling thread if the writer thread has

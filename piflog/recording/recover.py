@@ -108,7 +108,7 @@ def _add_trial_summary(writer: McapWriter, rows: SummaryBuilder, session: Messag
     except Undecodable:
         return  # its trial table is read from the messages then
     now = time.time_ns()
-    data = trialcolumns.encode(rows.rows(record))
+    data = trialcolumns.encode(trialcolumns.SummaryColumns.of(rows.rows(record)))
     writer.add_attachment(
         trialcolumns.ATTACHMENT, trialcolumns.MEDIA_TYPE, data, log_time=now, create_time=now
     )

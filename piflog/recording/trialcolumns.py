@@ -11,7 +11,7 @@ the text columns. :mod:`piflog.recording.trialsummary` makes polars frames of th
 
 from __future__ import annotations
 
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, TypeAlias
 
@@ -105,14 +105,39 @@ class Column:
     nulls: np.ndarray | None = None
 
 
-def encode(rows: Sequence[Mapping[str, Any]]) -> bytes:
-    """The attachment's bytes: the :data:`SUMMARY_COLUMNS` of ``rows``. Not written by polars:
-    the recorder runs in forked workers, where polars' thread pool (started in the parent by a
-    resume's read) would deadlock; numpy, orjson and zstd start no threads."""
+class SummaryColumns:
+    """A trial summary being built: the :data:`SUMMARY_COLUMNS` of each trial added, one list a
+    column. The recorder holds one until its file closes: a dict a trial cost it about
+    2.5 KB, these lists about a third of that. ``chunks`` may be left out of a row and filled
+    in later (the recorder knows a trial's bulk chunks only at close)."""
+
+    def __init__(self) -> None:
+        self.columns: dict[str, list[Any]] = {name: [] for name in SUMMARY_COLUMNS}
+
+    @classmethod
+    def of(cls, rows: Iterable[Mapping[str, Any]]) -> SummaryColumns:
+        summary = cls()
+        for row in rows:
+            summary.append(row)
+        return summary
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        """Add a trial's row (each of :data:`SUMMARY_COLUMNS`; ``chunks`` may be missing)."""
+        for name, values in self.columns.items():
+            values.append(row[name] if name != "chunks" else row.get(name))
+
+    def __len__(self) -> int:
+        return len(self.columns["trial"])
+
+
+def encode(summary: SummaryColumns) -> bytes:
+    """The attachment's bytes: the columns of ``summary``. Not written by polars: the recorder
+    runs in forked workers, where polars' thread pool (started in the parent by a resume's
+    read) would deadlock; numpy, orjson and zstd start no threads."""
     head: list[dict[str, Any]] = []
     parts: list[bytes] = []
     for name, kind in SUMMARY_COLUMNS.items():
-        values = [row[name] for row in rows]
+        values = summary.columns[name]
         layout = _LAYOUT[kind]
         nulls = any(v is None for v in values)
         if layout == "json":
@@ -123,7 +148,7 @@ def encode(rows: Sequence[Mapping[str, Any]]) -> bytes:
             data = (b"" if mask is None else mask.tobytes()) + np.array(filled, layout).tobytes()
         head.append({"name": name, "layout": layout, "nulls": nulls, "size": len(data)})
         parts.append(data)
-    header = orjson.dumps({"format": _FORMAT, "rows": len(rows), "columns": head})
+    header = orjson.dumps({"format": _FORMAT, "rows": len(summary), "columns": head})
     packed: bytes = zstandard.ZstdCompressor(level=3).compress(b"\n".join([header, *parts]))
     return packed
 

@@ -107,8 +107,13 @@ def m3_peaks(poses: PoseBatches) -> dict[str, Any]:
     return {
         "m3_source": source,
         "m3_samples": len(t_ns),
-        **{f"m3_{name}": value for name, value in peaks.__dict__.items()},
+        **{_PEAK_KEY[name]: value for name, value in peaks.__dict__.items()},
     }
+
+
+#: a peak's column name (made once: a key made per trial is a string per trial, which a
+#: recorder holding its trials' rows until close paid for)
+_PEAK_KEY = {name.removeprefix("m3_"): name for name in PEAK_COLUMNS}
 
 
 def _count(batches: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> int:
@@ -162,11 +167,18 @@ def trial_row(
         row.update(_NO_NOISE)
     else:
         for body, values in (("crate", noise.crate), ("bottle", noise.bottle)):
-            row[f"{body}_noise_pos_axis"] = values.pos_axis
-            row[f"{body}_noise_pos_mm"] = values.pos_mm
-            row[f"{body}_noise_rot_axis"] = values.rot_axis
-            row[f"{body}_noise_rot_deg"] = values.rot_deg
+            pos_axis, pos_mm, rot_axis, rot_deg = _NOISE_KEYS[body]
+            row[pos_axis] = values.pos_axis
+            row[pos_mm] = values.pos_mm
+            row[rot_axis] = values.rot_axis
+            row[rot_deg] = values.rot_deg
     return row
+
+
+#: each body's noise columns, made once (see :data:`_PEAK_KEY`)
+_NOISE_KEYS = {
+    body: tuple(f"{body}_noise_{name}" for name, _ in NOISE_FIELDS) for body in NOISE_BODIES
+}
 
 
 #: the columns of an incomplete trial's row that its outcome would fill

@@ -33,7 +33,7 @@ def summary_rows() -> list[dict[str, Any]]:
 
 def test_columns_round_trip_with_their_nulls() -> None:
     rows = summary_rows()
-    columns = trialcolumns.decode(trialcolumns.encode(rows))
+    columns = trialcolumns.decode(trialcolumns.encode(trialcolumns.SummaryColumns.of(rows)))
     assert list(columns) == list(trialcolumns.SUMMARY_COLUMNS)
     success, d = columns["success"], columns["d"]
     assert success.nulls is not None and success.nulls.tolist() == [False, True, False]
@@ -48,7 +48,7 @@ def test_columns_round_trip_with_their_nulls() -> None:
 
 
 def test_a_few_columns_are_decoded_alone_and_a_foreign_layout_is_damage() -> None:
-    data = trialcolumns.encode(summary_rows())
+    data = trialcolumns.encode(trialcolumns.SummaryColumns.of(summary_rows()))
     few = trialcolumns.decode(data, names=("complete", "key"))
     assert list(few) == ["key", "complete"]  # in the summary's order
     assert few["key"].values == ["key-1", "key-2", "key-3"]

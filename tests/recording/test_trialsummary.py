@@ -83,7 +83,7 @@ def test_doctor_finds_a_summary_that_disagrees_with_the_messages(tmp_path: Path)
                     TrialOutcome(success=True, d=None, max_contact_force_n=10.0 * rep),
                     end_ns=rep * 10**9 + 5,
                 )
-        rec._summary_rows[1]["max_contact_force_n"] = 99.0  # as a bug in the recorder would
+        rec._summary.columns["max_contact_force_n"][1] = 99.0  # as a bug in the recorder would
     index = summary_index(path)
     report = check_recording(path)
     (finding,) = report.findings
