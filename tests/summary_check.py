@@ -53,7 +53,8 @@ def check_files(files: tuple[Path, ...]) -> None:
     complete = expected.filter(pl.col("complete"))
     if complete.height <= PEAKS_UP_TO:
         from_poses = peaks_table(read_series(messages, complete), complete)
-        _assert_equal(recorded_peaks(Dataset(todo), complete), from_poses, "M3 peaks")
+        if not messages.warnings:  # a bulk chunk damaged (the table chunks read clean)
+            _assert_equal(recorded_peaks(Dataset(todo), complete), from_poses, "M3 peaks")
     _checked.update(_key(f) for f in todo)
 
 

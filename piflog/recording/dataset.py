@@ -37,7 +37,7 @@ from piflog.recording.index import (
     read_recorded,
 )
 from piflog.recording.mcap.chunks import chunk_index_at
-from piflog.recording.mcap.damage import UnreadableRecordingError
+from piflog.recording.mcap.damage import Damage, DamageError, UnreadableRecordingError
 from piflog.recording.mcap.reader import RawMessage, ReadStats
 from piflog.recording.messages import (
     RECORD_BY_TOPIC,
@@ -390,8 +390,14 @@ class Dataset:
         offsets = sorted({int(o) for text in rows["chunks"] if text for o in text.split()})
         summary = recorded.parts.summary
         ids = list(summary.channels)
+        indexes = []
         with open(recorded.path, "rb") as stream:
-            indexes = [chunk_index_at(stream, offset, ids) for offset in offsets]
+            for offset in offsets:
+                try:
+                    indexes.append(chunk_index_at(stream, offset, ids))
+                except DamageError as exc:  # its trials' messages are lost, no other
+                    damage = Damage.of(exc, offset, 0, "chunk")
+                    self._warn(DamageWarning(recorded.path, damage, "some messages lost"))
         part = Summary()
         part.schemas, part.channels = summary.schemas, summary.channels
         part.chunk_indexes = indexes

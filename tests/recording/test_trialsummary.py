@@ -23,7 +23,7 @@ from piflog.recording.doctor import check_recording
 from piflog.recording.mcap.damage import SchemaDecodeFailed
 from piflog.recording.mcap.summary import read_attachment, read_summary_parts
 from piflog.recording.recover import recover_recording
-from piflog.recording.warnings import NoTrialSummaryWarning
+from piflog.recording.warnings import DamageWarning, NoTrialSummaryWarning
 
 
 def summary_index(path: Path) -> AttachmentIndex:
@@ -100,3 +100,25 @@ def test_another_writers_attachment_is_schema_damage() -> None:
         trialcolumns.decode(b"\x28\xb5\x2f\xfd" + bytes(20))
     with pytest.raises(SchemaDecodeFailed):
         trialcolumns.decode(zstandard.ZstdCompressor().compress(b'{"format": "x", "rows": 1}\n'))
+
+
+def test_a_damaged_bulk_chunk_found_through_the_summary_costs_only_its_trials(
+    tmp_path: Path,
+) -> None:
+    # the chunk offsets in a summary are followed without the chunk indexes: a chunk damaged
+    # there is damage (a warning, its trials' series lost), not an error that stops analyze
+    folder = tmp_path / "sweep"
+    write_sweep(folder, 6, shards=1, workers=1)
+    path = folder / "shard-000.mcap"
+    recorded = open_dataset(path).recorded(path)
+    assert recorded is not None
+    offset = int(recorded.rows.filter(pl.col("trial") == 2)["chunks"].item().split()[0])
+    data = bytearray(path.read_bytes())
+    data[offset] = 0x07  # the chunk's opcode
+    path.write_bytes(bytes(data))
+    ds = open_dataset(path)
+    series = read_series(ds, ds.trials())
+    assert sorted(s.trial for s in series) == [1, 3, 4, 5, 6]
+    (warning,) = ds.warnings
+    assert isinstance(warning, DamageWarning)
+    assert warning.damage.offset == offset and warning.damage.cause == "opcode"

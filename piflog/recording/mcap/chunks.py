@@ -212,10 +212,16 @@ def chunk_index_at(stream: IO[bytes], offset: int, channel_ids: Iterable[int]) -
     if len(head) < _CHUNK_START_HEAD.size:
         raise BadLength(f"no chunk at byte {offset} (the file ends)", offset)
     opcode, length, start, end, size, _crc, name_length = _CHUNK_START_HEAD.unpack(head)
-    if opcode != Opcode.CHUNK or name_length > 16:
+    if opcode != Opcode.CHUNK:
         raise BadOpcode(f"no chunk at byte {offset} (opcode {opcode:#04x})", offset)
-    name = stream.read(name_length).decode("ascii", errors="replace")
-    (stored,) = U64.unpack(stream.read(U64.size))
+    if name_length > 16:
+        problem = f"chunk at byte {offset}: a compression name of {name_length} bytes"
+        raise BadLength(problem, offset)
+    rest = stream.read(name_length + U64.size)
+    if len(rest) < name_length + U64.size:
+        raise BadLength(f"chunk at byte {offset}: its head is cut off (the file ends)", offset)
+    name = rest[:name_length].decode("ascii", errors="replace")
+    (stored,) = U64.unpack(rest[name_length:])
     return ChunkIndex(
         message_start_time=start,
         message_end_time=end,
