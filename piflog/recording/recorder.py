@@ -223,8 +223,14 @@ class Recorder(Closing):
         """Write the summary and close the file. Safe to call twice."""
         if self._closed or self._thread is None:
             return
-        if self._open_trial is not None:
-            self._open_trial.close()
+        try:
+            if self._open_trial is not None:
+                self._open_trial.close()
+        finally:  # a write that failed there must not leave the thread and the file open
+            self._close_writer()
+
+    def _close_writer(self) -> None:
+        assert self._thread is not None
         if self._error is None:
             self._flush_images()
             self._queue.put(_Marker("close"))
@@ -357,9 +363,12 @@ class TrialLog(Closing):
         #: marker M3's poses as logged, per source: the trial summary's M3 peaks
         self._m3: PoseBatches = {}
         self._closed = False
-        # Table and bulk messages wait here until the trial ends (list.append is atomic, so a
-        # camera thread may log at the same time); frames go to the recorder's batch at once.
+        # Table and bulk messages wait here until the trial ends; frames go to the recorder's
+        # batch at once. A camera thread may log while the main thread does, or closes the
+        # trial: the lock makes "not closed yet, so held" one step, so no message is logged
+        # into a list that close has already taken (and lost).
         self._held: list[Item] = []
+        self._held_lock = threading.Lock()
 
     @property
     def complete(self) -> bool:
@@ -369,19 +378,23 @@ class TrialLog(Closing):
         """End the trial: its messages are written and flushed to the OS before this returns
         (so it survives a SIGKILL; fsync follows within ``fsync_interval_s``). Without an
         outcome the trial stays incomplete (the reader leaves it out unless asked)."""
-        if self._closed:
-            return
-        self._closed = True
-        held, self._held = self._held, []
+        with self._held_lock:
+            if self._closed:
+                return
+            self._closed = True
+            held, self._held = self._held, []
         self._rec._trial_closed(self, held)
 
     def _log(self, channel: Channel, payload: bytes, time_ns: int | None) -> int:
-        if self._closed:
-            raise RecordingError(f"trial {self.number} is closed")
         t = time.time_ns() if time_ns is None else int(time_ns)
         if channel.chunk == "image":
+            if self._closed:
+                raise RecordingError(f"trial {self.number} is closed")
             self._rec.log(channel, payload, time_ns=t, trial=self.number)
-        else:
+            return t
+        with self._held_lock:
+            if self._closed:
+                raise RecordingError(f"trial {self.number} is closed")
             self._held.append((channel, t, payload, self.number))
         return t
 

@@ -3,6 +3,7 @@ and a trial table read from the small chunks only."""
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import shutil
@@ -26,12 +27,13 @@ from recording_samples import (
     write_recording,
 )
 
-from piflog.errors import InputError, RecordingExistsError
+import piflog.recording.mcap.write as mcap_write
+from piflog.errors import InputError, RecordingError, RecordingExistsError
 from piflog.model import ActionParams, Grid, OutcomeLabel, TrialOutcome, trial_seed
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.mcap.chunks import chunk_topics
-from piflog.recording.messages import ServoStepRecord
+from piflog.recording.messages import PhaseRecord, ServoStepRecord
 from piflog.recording.recordfile import open_reader
 from piflog.recording.trialsummary import TRIAL_SCHEMA
 from piflog.scene import NoiseModel
@@ -464,3 +466,52 @@ def test_fsync_runs_at_most_about_once_a_second(tmp_path):
     fsyncs = sum("fsync(" in line for line in trace.read_text().splitlines())
     assert 1 <= fsyncs <= int(seconds) + 2, (fsyncs, seconds)
     assert open_dataset(tmp_path / "s.mcap").trials().height == 300
+
+
+def test_a_write_that_fails_as_a_trial_closes_still_closes_the_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # closing the recorder closes its open trial first; when that trial's write fails (the
+    # disk is full) the writer thread and the file must close all the same
+    rec = Recorder(tmp_path / "full.mcap", session(1))
+    rec.open()
+    trial = rec.trial(ActionParams(0.0, 0.0), time_ns=SECOND)
+    trial.log_phase("approach", index=0, start_ns=SECOND, end_ns=SECOND + 1)
+
+    def disk_full(fd: int, views: Any) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(mcap_write, "_writev_all", disk_full)
+    with pytest.raises(RecordingError, match="No space left on device"):
+        rec.close()
+    assert rec._thread is not None and not rec._thread.is_alive()
+    assert rec._file_writer is not None and rec._file_writer._stream.closed
+
+
+def test_a_message_logged_while_its_trial_closes_is_written_not_lost(tmp_path: Path) -> None:
+    # a camera thread logs into a trial while the main thread closes it: the message is
+    # either in the file or refused with an error, never dropped unseen
+    entered, release = threading.Event(), threading.Event()
+
+    class PausingList(list[Any]):  # the held messages, pausing inside the append
+        def append(self, item: Any) -> None:
+            super().append(item)
+            entered.set()
+            release.wait(10)
+
+    path = tmp_path / "race.mcap"
+    with Recorder(path, session(1)) as rec:
+        trial = rec.trial(ActionParams(0.0, 0.0), time_ns=SECOND)
+        trial._held = PausingList()
+        late = PhaseRecord(trial=1, phase="late", index=9, start_ns=2 * SECOND, end_ns=3 * SECOND)
+        camera = threading.Thread(target=trial._log, args=(ch.PHASE, late.encode(), 2 * SECOND))
+        camera.start()
+        assert entered.wait(10)
+        closer = threading.Thread(target=trial.close)
+        closer.start()
+        closer.join(0.3)
+        assert closer.is_alive()  # close waits for the append in progress
+        release.set()
+        camera.join(10)
+        closer.join(10)
+    assert [r.phase for r in open_dataset(path).records(path, 1, PhaseRecord)] == ["late"]
