@@ -51,8 +51,10 @@ class FileWriter:
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._held: dict[ChunkClass, list[Item]] = {"table": [], "bulk": []}
-        self._held_bytes = 0
-        self._held_limit = chunk_size
+        #: the bulk messages' bytes held: past ``chunk_size`` they go out as a chunk of their
+        #: own (the table messages, a few small ones a trial, wait for the trial's end)
+        self._bulk_bytes = 0
+        self._bulk_limit = chunk_size
         self._fsync_interval_s = fsync_interval_s
         self._last_fsync = time.monotonic()
         # Every channel is registered up front: its schema and channel records then go into
@@ -98,9 +100,10 @@ class FileWriter:
         if channel is ch.SESSION:
             self._session_copy = payload
         self._held[channel.chunk].append((channel, log_time, payload, sequence))
-        self._held_bytes += len(payload)
-        if self._held_bytes > self._held_limit:  # a long trial: bound the memory it holds
-            self._write_held("bulk")
+        if channel.chunk == "bulk":
+            self._bulk_bytes += len(payload)
+            if self._bulk_bytes > self._bulk_limit:  # a long trial: chunks of a bounded size
+                self._write_held("bulk")
 
     def _write_held(self, chunk: ChunkClass) -> None:
         held = self._held[chunk]
@@ -113,7 +116,8 @@ class FileWriter:
         if chunk == "bulk" and offset is not None:
             for trial in dict.fromkeys(seq for _, _, _, seq in held):
                 self._bulk_chunks.setdefault(trial, []).append(offset)
-        self._held_bytes -= sum(len(item[2]) for item in held)
+        if chunk == "bulk":
+            self._bulk_bytes = 0
         held.clear()
 
     def end_trial(self, *, force_sync: bool = False) -> None:

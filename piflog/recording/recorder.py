@@ -74,7 +74,8 @@ class Recorder(Closing):
     """Writes one MCAP recording. Refuses to overwrite: the file must not exist.
 
     Use as a context manager; closing writes the summary and indexes. ``chunk_size`` bounds the
-    image chunks and the bulk data held for a long trial.
+    image chunks, and the bulk chunks a long trial's messages are written in (a trial's
+    messages are held until it ends, then written: it is in the file whole or not at all).
     """
 
     def __init__(

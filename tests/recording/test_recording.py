@@ -33,7 +33,7 @@ from piflog.model import ActionParams, Grid, OutcomeLabel, TrialOutcome, trial_s
 from piflog.recording import Recorder, SessionInfo, open_dataset
 from piflog.recording import channels as ch
 from piflog.recording.mcap.chunks import chunk_topics
-from piflog.recording.messages import PhaseRecord, ServoStepRecord
+from piflog.recording.messages import PathPoint, PhaseRecord, ServoStepRecord
 from piflog.recording.recordfile import open_reader
 from piflog.recording.trialsummary import TRIAL_SCHEMA
 from piflog.scene import NoiseModel
@@ -515,3 +515,27 @@ def test_a_message_logged_while_its_trial_closes_is_written_not_lost(tmp_path: P
         camera.join(10)
         closer.join(10)
     assert [r.phase for r in open_dataset(path).records(path, 1, PhaseRecord)] == ["late"]
+
+
+def test_a_trial_s_table_messages_do_not_split_its_bulk_messages_into_many_chunks(
+    tmp_path: Path,
+) -> None:
+    # chunk_size bounds a trial's bulk chunks; its table messages (here a long planned path)
+    # wait for the trial's end and must not count towards it (they made one chunk a message)
+    path = tmp_path / "s.mcap"
+    waypoints = [
+        PathPoint(phase="approach", position_m=(0.0, 0.0, i / 1000), quaternion_xyzw=(0, 0, 0, 1))
+        for i in range(40)
+    ]
+    with (
+        Recorder(path, session(1), chunk_size=2048) as rec,
+        rec.trial(ActionParams(0.0, 0.0), path=waypoints, time_ns=SECOND) as trial,
+    ):
+        for k in range(20):  # ~3 KB of forces: one split at the 2 KB bound
+            trial.log_contact_forces(
+                [SECOND + k], hole_n=[1.0], crate_n=[1.0], hole_filtered_n=[1.0],
+                crate_filtered_n=[1.0], filter="moving_average_10ms",
+            )  # fmt: skip
+    recorded = open_dataset(path).recorded(path)
+    assert recorded is not None
+    assert len(recorded.rows["chunks"][0].split()) == 2
