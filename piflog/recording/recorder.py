@@ -75,7 +75,7 @@ class Recorder(Closing):
 
     Use as a context manager; closing writes the summary and indexes. ``chunk_size`` bounds the
     image chunks, and the bulk chunks a long trial's messages are written in (a trial's
-    messages are held until it ends, then written: it is in the file whole or not at all).
+    messages are held until it ends and then written, its outcome last).
     """
 
     def __init__(
