@@ -164,6 +164,8 @@ def decode(
         raw = zstandard.ZstdDecompressor().decompress(data)
         line, _, body = raw.partition(b"\n")
         header = orjson.loads(line)
+        if header["format"] != _FORMAT:  # a later layout may keep the column names
+            raise ValueError(f"format {header['format']!r}, not {_FORMAT!r}")
         rows = header["rows"]
         columns: dict[str, Column] = {}
         at = 0

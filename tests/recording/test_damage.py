@@ -15,6 +15,7 @@ from pathlib import Path
 import polars as pl
 import pytest
 from damage_samples import layout, write_pristine
+from recording_samples import write_recording
 
 from piflog.cli.main import main
 from piflog.errors import NotARecordingError
@@ -25,6 +26,7 @@ from piflog.recording.doctor import check_recording
 from piflog.recording.mcap.chunks import MAX_CHUNK_BYTES, chunk_topics
 from piflog.recording.recordfile import open_reader
 from piflog.recording.recover import recover_recording
+from piflog.recording.session import SESSION_METADATA, session_from_copy
 from piflog.recording.sidecar import read_sidecar
 from piflog.recording.warnings import (
     DamageWarning,
@@ -404,8 +406,6 @@ def test_a_shard_just_created_leaves_its_folder_readable(tmp_path, capsys, start
     """A sweep's folder read while a worker has only just created its next shard (empty, or
     the magic half written): the other shards read, one warning names it; alone it is one
     line and exit 2 (seen as a race of test_reading_while_a_sweep_records)."""
-    from recording_samples import write_recording
-
     folder = tmp_path / "live"
     folder.mkdir()
     write_recording(folder / "shard-000.mcap", trials=3, images=0)
@@ -424,7 +424,6 @@ def test_a_shard_just_created_leaves_its_folder_readable(tmp_path, capsys, start
 def test_a_shard_before_its_session_record_leaves_its_folder_readable(tmp_path) -> None:
     """The header written, the session record not yet: left out with a warning, not an error."""
     from mcap.writer import Writer
-    from recording_samples import write_recording
 
     folder = tmp_path / "live"
     folder.mkdir()
@@ -435,3 +434,20 @@ def test_a_shard_before_its_session_record_leaves_its_folder_readable(tmp_path) 
     assert ds.trials().height == 2
     (warning,) = [w.text for w in ds.warnings if "shard-001" in w.text]
     assert "no piflog session record yet (a recording being created" in warning
+
+
+def test_the_session_copy_of_a_file_read_linearly_is_found_before_any_chunk_is_read(
+    tmp_path: Path,
+) -> None:
+    # a summary that does not parse: the file is read by the linear scan, which alone meets
+    # the Metadata records; asking for one before reading any chunk must run it, not say None
+    path = tmp_path / "s.mcap"
+    write_recording(path, trials=3)
+    data = bytearray(path.read_bytes())
+    _, _, summary_start, _, _ = struct.unpack_from("<BQQQI", data, len(data) - 8 - 29)
+    struct.pack_into("<Q", data, summary_start + 1, 10**12)  # the first summary record's length
+    path.write_bytes(bytes(data))
+    with open_reader(path) as rec:
+        assert not rec.indexed and rec.fallback is None
+        copy = rec.metadata(SESSION_METADATA)
+    assert session_from_copy(copy) is not None

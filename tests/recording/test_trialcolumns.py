@@ -52,11 +52,18 @@ def test_a_few_columns_are_decoded_alone_and_a_foreign_layout_is_damage() -> Non
     few = trialcolumns.decode(data, names=("complete", "key"))
     assert list(few) == ["key", "complete"]  # in the summary's order
     assert few["key"].values == ["key-1", "key-2", "key-3"]
-    header = json.loads(zstandard.ZstdDecompressor().decompress(data).split(b"\n")[0])
-    header["columns"][3]["layout"] = "<f4"
-    with pytest.raises(SchemaDecodeFailed, match="not piflog's columns"):
-        trialcolumns.decode(zstandard.ZstdCompressor().compress(
-            json.dumps(header).encode() + b"\n"), names=("key",))  # fmt: skip
+    line, _, body = zstandard.ZstdDecompressor().decompress(data).partition(b"\n")
+
+    def relaid(header: dict[str, Any]) -> bytes:  # the same columns under another header
+        return zstandard.ZstdCompressor().compress(json.dumps(header).encode() + b"\n" + body)
+
+    assert trialcolumns.decode(relaid(json.loads(line)), names=("key",))["key"] == few["key"]
+    wider, later = json.loads(line), json.loads(line)
+    wider["columns"][3]["layout"] = "<f4"
+    later["format"] = "piflog.trial_summary/2"  # a later layout may keep every column's name
+    for foreign in (wider, later):
+        with pytest.raises(SchemaDecodeFailed, match="not piflog's columns"):
+            trialcolumns.decode(relaid(foreign), names=("key",))
 
 
 _INFO = """

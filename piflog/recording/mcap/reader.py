@@ -106,6 +106,7 @@ class RecordingReader(Closing):
         #: linear scan
         self.fallback: Summary | None = None
         self._metadata: dict[str, dict[str, str]] = {}
+        self._scanned = False  # a linear scan ran to the end: every Metadata record is known
         self._stream.seek(0)
         if self._stream.read(len(MAGIC)) != MAGIC:
             self._note(Damage.of(BadMagic("leading magic damaged", 0), 0, len(MAGIC), "magic"))
@@ -262,7 +263,8 @@ class RecordingReader(Closing):
 
     def metadata(self, name: str) -> dict[str, str] | None:
         """The Metadata record called ``name``: through the summary's metadata index, else as
-        found by a linear scan (None: no such record, or it is damaged)."""
+        found by a linear scan, run here if none has been (None: no such record, or it is
+        damaged)."""
         if name in self._metadata:
             return self._metadata[name]
         summaries = [s for s in (self.summary, self.fallback) if s is not None]
@@ -279,6 +281,10 @@ class RecordingReader(Closing):
                             return dict(record.metadata)
                 except DamageError:
                     continue
+        if self.summary is None and not self._scanned:  # only the linear scan meets it
+            for _ in self._scan():
+                pass
+            return self._metadata.get(name)
         return None
 
     def contents(self) -> Contents:
@@ -353,6 +359,7 @@ class RecordingReader(Closing):
                 if isinstance(record, Metadata):
                     self._metadata.setdefault(record.name, dict(record.metadata))
             yield read
+        self._scanned = True
 
 
 def open_mcap(
