@@ -9,7 +9,10 @@ Every error the library raises on purpose derives from :class:`PiflogError`:
 - ``piflog.recording.mcap.damage.DamageError`` and its kinds for bytes of a recording that do
   not decode (a bad CRC, length, opcode, ...): the reader of
   :func:`~piflog.recording.recordfile.open_reader` turns them into reported damage (only the
-  mcap package's own parsers, ``read_chunk`` and ``parse_summary``, raise them to a caller).
+  parsers of piflog's own :mod:`piflog.recording.mcap` package, such as ``read_chunk``,
+  ``chunk_index_at``, ``read_summary_section``, ``parse_summary`` and ``read_attachment``,
+  and the trial summary's ``trialcolumns.decode``, raise them to a caller, which reports
+  them as damage).
 
 The CLI turns an :class:`InputError` into a one-line message and exit code 2; anything else is
 a bug. A ``ValueError`` left in the library guards an internal invariant (a caller inside

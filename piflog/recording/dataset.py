@@ -7,11 +7,13 @@
     for msg in ds.messages(table["file"][0], 1, topics=["/piflog/trial/contact_force"]):
         ...
 
-The trial table is built from the small ``table`` chunks only, through the MCAP indexes: image
-and bulk chunks are never read. A file without a summary (its writer was killed) is read by a
-linear scan; what was lost at its tail is reported in :attr:`Dataset.warnings`. So is damage:
-a damaged chunk (or message) is skipped with one warning naming the file, the byte offset and
-the trials it held; every other trial reads as usual.
+The trial table of a closed file is read from its trial summary (an attachment indexed in the
+summary: no chunk is read); of a file without one (made before piflog wrote it, or damaged
+there), from the small ``table`` chunks only, through the MCAP indexes: image and bulk chunks
+are never read. A file without a summary (its writer was killed) is read by a linear scan;
+what was lost at its tail is reported in :attr:`Dataset.warnings`. So is damage: a damaged
+chunk (or message) is skipped with one warning naming the file, the byte offset and the trials
+it held; every other trial reads as usual.
 """
 
 from __future__ import annotations

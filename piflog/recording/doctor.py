@@ -367,7 +367,7 @@ class Walk:
         session = self.checker.session.data if self.checker.session is not None else None
         summary = rec.summary
         if summary is not None:
-            layout = recordcheck.summary_layout(self.path)
+            layout = recordcheck.summary_section(self.path)
             if layout is not None:
                 problems += recordcheck.check_crc(layout)
                 problems += recordcheck.check_offsets(layout)

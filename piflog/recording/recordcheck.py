@@ -24,10 +24,11 @@ from mcap.opcode import Opcode
 from mcap.records import Metadata, Statistics
 from mcap.writer import MCAP0_MAGIC as MAGIC
 
+from piflog.recording.mcap.damage import DamageError
+from piflog.recording.mcap.records import RECORD
+from piflog.recording.mcap.summary import SummarySection, read_summary_section
 from piflog.recording.session import SESSION_METADATA, session_from_copy
 
-_RECORD = struct.Struct("<BQ")
-_FOOTER = struct.Struct("<BQQQI")  # opcode, length 20, summary start, offsets start, crc
 _SUMMARY_OFFSET = struct.Struct("<BQQ")  # group opcode, group start, group length
 #: the records a summary section may hold (the spec's summary section)
 _SUMMARY_OPCODES = frozenset(
@@ -66,40 +67,17 @@ class Counted:
         self.end_ns = log_time if self.end_ns is None else max(self.end_ns, log_time)
 
 
-@dataclass(frozen=True)
-class SummaryLayout:
-    """Where a closed file's summary lies, from its footer."""
-
-    start: int
-    offsets_start: int
-    footer_at: int
-    crc: int
-    data: bytes  # the summary section, up to the footer
-
-
-def summary_layout(path: Path) -> SummaryLayout | None:
+def summary_section(path: Path) -> SummarySection | None:
     """The summary section of a closed file (None: not closed, a damaged footer, no summary:
     the reader reports those)."""
-    size = path.stat().st_size
-    footer_at = size - len(MAGIC) - _FOOTER.size
-    if footer_at < len(MAGIC):
-        return None
-    with open(path, "rb") as f:
-        f.seek(footer_at)
-        tail = f.read()
-        if tail[-len(MAGIC) :] != MAGIC:
+    with open(path, "rb") as stream:
+        try:
+            return read_summary_section(stream, path.stat().st_size)
+        except DamageError:
             return None
-        opcode, length, start, offsets_start, crc = _FOOTER.unpack(tail[: _FOOTER.size])
-        if opcode != Opcode.FOOTER or length != _FOOTER.size - 9:
-            return None
-        if start == 0 or not len(MAGIC) <= start <= footer_at:
-            return None
-        f.seek(start)
-        data = f.read(footer_at - start)
-    return SummaryLayout(start, offsets_start, footer_at, crc, data)
 
 
-def check_crc(layout: SummaryLayout) -> list[Problem]:
+def check_crc(layout: SummarySection) -> list[Problem]:
     """A footer without a summary CRC: nothing would catch a damaged summary (a mismatch
     is the reader's finding: it reads the file linearly then)."""
     if layout.crc != 0:
@@ -120,19 +98,19 @@ def _walk(data: bytes, base: int, end: int) -> tuple[list[tuple[int, int, int]],
     records: list[tuple[int, int, int]] = []
     pos = 0
     while base + pos < end:
-        if base + pos + _RECORD.size > end:
+        if base + pos + RECORD.size > end:
             break
-        opcode, length = _RECORD.unpack_from(data, pos)
-        if base + pos + _RECORD.size + length > end:
+        opcode, length = RECORD.unpack_from(data, pos)
+        if base + pos + RECORD.size + length > end:
             at = base + pos
             problem = f"record (opcode {opcode:#04x}) at byte {at} runs past the summary"
             return records, Problem(f"summary at byte {at}", problem, NO_TRIAL_LOST, at)
         records.append((base + pos, opcode, length))
-        pos += _RECORD.size + length
+        pos += RECORD.size + length
     return records, None
 
 
-def check_offsets(layout: SummaryLayout) -> list[Problem]:
+def check_offsets(layout: SummarySection) -> list[Problem]:
     """The summary offsets: every record between their start and the footer a Summary Offset,
     each group inside the summary, starting on a record, holding only records of its opcode
     and ending on a record's end."""
@@ -147,7 +125,7 @@ def check_offsets(layout: SummaryLayout) -> list[Problem]:
     if cut is not None:
         out.append(cut)
     starts = {offset for offset, _, _ in records}
-    ends = {offset + _RECORD.size + length for offset, _, length in records}
+    ends = {offset + RECORD.size + length for offset, _, length in records}
     for offset, opcode, _ in records:
         if opcode not in _SUMMARY_OPCODES:
             problem = f"a record of opcode {opcode:#04x} in the summary"
@@ -161,7 +139,7 @@ def check_offsets(layout: SummaryLayout) -> list[Problem]:
             problem = f"not a Summary Offset record (opcode {opcode:#04x}, {length} bytes)"
             out.append(Problem(where, problem, NO_TRIAL_LOST, offset))
             continue
-        body = layout.data[offset - start + _RECORD.size : offset - start + _RECORD.size + length]
+        body = layout.data[offset - start + RECORD.size : offset - start + RECORD.size + length]
         group_opcode, group_start, group_length = _SUMMARY_OFFSET.unpack(body)
         name = _opcode_name(group_opcode)
         group_end = group_start + group_length
@@ -190,7 +168,7 @@ def _opcode_name(opcode: int) -> str:
         return f"{opcode:#04x}"
 
 
-def statistics_offset(layout: SummaryLayout) -> int | None:
+def statistics_offset(layout: SummarySection) -> int | None:
     """The byte offset of the summary's Statistics record."""
     end = layout.offsets_start if layout.start <= layout.offsets_start else layout.footer_at
     records, _ = _walk(layout.data, layout.start, end or layout.footer_at)
@@ -248,16 +226,16 @@ def check_statistics(
 def read_metadata(path: Path, offset: int, length: int) -> Metadata | str:
     """The Metadata record at ``offset`` (from a metadata index), or what is wrong there."""
     size = path.stat().st_size
-    if offset < len(MAGIC) or length < _RECORD.size or offset + length > size:
+    if offset < len(MAGIC) or length < RECORD.size or offset + length > size:
         return f"the metadata index points at bytes {offset}..{offset + length}, outside the file"
     with open(path, "rb") as f:
         f.seek(offset)
         raw = f.read(length)
-    opcode, body = _RECORD.unpack_from(raw, 0)
-    if opcode != Opcode.METADATA or _RECORD.size + body != length:
+    opcode, body = RECORD.unpack_from(raw, 0)
+    if opcode != Opcode.METADATA or RECORD.size + body != length:
         return f"no Metadata record there (opcode {opcode:#04x}, {body} bytes)"
     try:
-        stream = ReadDataStream(io.BytesIO(raw[_RECORD.size :]))
+        stream = ReadDataStream(io.BytesIO(raw[RECORD.size :]))
         record: Metadata = Metadata.read(stream)  # mcap's read() has no return annotation
     except (McapError, struct.error, UnicodeDecodeError) as exc:
         return f"the Metadata record does not parse ({type(exc).__name__})"
@@ -294,12 +272,12 @@ __all__ = [
     "NO_TRIAL_LOST",
     "Counted",
     "Problem",
-    "SummaryLayout",
+    "SummarySection",
     "check_crc",
     "check_offsets",
     "check_session_copy",
     "check_statistics",
     "read_metadata",
     "statistics_offset",
-    "summary_layout",
+    "summary_section",
 ]

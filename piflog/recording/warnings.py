@@ -13,6 +13,7 @@ library's own words never name a command.
     ├── UndecodableWarning         a message whose payload does not decode by its schema
     ├── SessionCopyWarning         the session record damaged, its copy read instead
     ├── NotClosedWarning           no summary (writer killed): read by linear scan
+    ├── NoTrialSummaryWarning      closed, but no usable trial summary: read from its messages
     ├── TrialLeftOutWarning        a trial whose records hold values the table cannot take
     ├── SidecarDamageWarning       a damaged labels sidecar (the labels still read)
     └── UnreadableFileWarning      a file damaged beyond reading, left out of the dataset

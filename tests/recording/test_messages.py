@@ -1,4 +1,4 @@
-"""The typed records of piflog's JSON channels (piflog/recording/messages.py): each round
+"""The typed records of piflog's JSON channels (piflog/recording/messages/): each round
 trips through its bytes, writes exactly the bytes piflog wrote before, matches its schema file
 (field names, required fields, JSON types), and reports a damaged or wrong-typed message as
 damage of the known kind (``schema``), never as a bug."""

@@ -136,6 +136,8 @@ class SummarySection:
     footer_at: int
     #: True when the footer's CRC matches the summary and footer (or it records none)
     intact: bool
+    #: the CRC the footer records (0: none, so nothing can check the summary)
+    crc: int
 
 
 def read_summary_section(stream: IO[bytes], size: int) -> SummarySection | None:
@@ -163,7 +165,7 @@ def read_summary_section(stream: IO[bytes], size: int) -> SummarySection | None:
     stream.seek(summary_start)
     data = stream.read(footer_at - summary_start)
     intact = crc == 0 or crc32(footer[:-4], crc32(data)) == crc
-    return SummarySection(data, summary_start, offsets_start, footer_at, intact)
+    return SummarySection(data, summary_start, offsets_start, footer_at, intact, crc)
 
 
 @dataclass

@@ -2,13 +2,13 @@
 and ``doctor --recover`` (reading is :mod:`piflog.recording.mcap.reader`).
 
 piflog writes every record itself, to the MCAP specification (https://mcap.dev/spec): the
-magic, the header, schemas and channels, its chunks with their message indexes, metadata,
-and at :meth:`McapWriter.finish` the data end, the summary section (schemas, channels,
-statistics, chunk indexes, metadata indexes), the summary offsets, the footer with the
-summary's CRC, and the closing magic. The records outside chunks are serialised by the mcap
-package's public record classes (``mcap.records``, each ``write`` into a
-``mcap.data_stream.RecordBuilder``); a chunk, its message records and its message indexes
-are laid out here, by numpy, because they are the hot path:
+magic, the header, schemas and channels, its chunks with their message indexes, metadata and
+attachments, and at :meth:`McapWriter.finish` the data end, the summary section (schemas,
+channels, statistics, chunk indexes, attachment indexes, metadata indexes), the summary
+offsets, the footer with the summary's CRC, and the closing magic. The records outside
+chunks are serialised by the mcap package's public record classes (``mcap.records``, each
+``write`` into a ``mcap.data_stream.RecordBuilder``); a chunk, its message records and its
+message indexes are laid out here, by numpy, because they are the hot path:
 
 - camera frames: the mcap package's writer copied each payload three times on its way to the
   file, which halved the image write throughput; here an uncompressed chunk goes to the file
