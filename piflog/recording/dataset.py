@@ -35,6 +35,7 @@ from piflog.recording.index import (
     RecordedTrials,
     RecordingIndex,
     file_warnings,
+    no_trial,
     read_index,
     read_recorded,
 )
@@ -132,12 +133,6 @@ def _table_from_summary(recorded: RecordedTrials) -> pl.DataFrame:
         pl.lit(0, pl.Int64).alias("labels"),
         pl.lit("").alias("label_note"),
     ).select(list(TRIAL_SCHEMA))
-
-
-def _no_trial(file: str | Path, trial: int, known: Iterable[int]) -> InputError:
-    numbers = sorted(known)
-    span = f"1..{numbers[-1]}" if numbers else "none"
-    return InputError(f"{file}: no trial {trial} (the recording has trials {span})")
 
 
 class Dataset:
@@ -313,7 +308,7 @@ class Dataset:
                 return found
         idx = self.index(file)
         if trial not in idx.starts:
-            raise _no_trial(file, trial, idx.starts)
+            raise no_trial(file, trial, idx.starts)
         return idx.starts[trial], idx.outcomes.get(trial)
 
     def _trial_records(
@@ -343,7 +338,7 @@ class Dataset:
             return start.start_ns, None if outcome is None else outcome.end_ns + 1
         found = recorded.rows.filter(pl.col("trial") == trial).select("start_ns", "end_ns").rows()
         if not found:
-            raise _no_trial(file, trial, recorded.rows["trial"].to_list())
+            raise no_trial(file, trial, recorded.rows["trial"].to_list())
         start_ns, end_ns = found[0]
         return start_ns, None if end_ns is None else end_ns + 1
 

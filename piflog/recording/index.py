@@ -6,13 +6,14 @@ damaged byte range cost) and the warnings about the read."""
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import polars as pl
 from mcap.summary import Summary
 
-from piflog.errors import NotARecordingError
+from piflog.errors import InputError, NotARecordingError
 from piflog.recording import channels as ch
 from piflog.recording import trialsummary
 from piflog.recording.mcap.damage import Damage, UnreadableRecordingError
@@ -37,6 +38,24 @@ from piflog.recording.warnings import (
     SessionCopyWarning,
     UndecodableWarning,
 )
+
+
+def no_trial(file: str | Path, trial: int, known: Iterable[int]) -> InputError:
+    """The error for a trial a recording does not hold, naming those it does: "trials 1..2,
+    4..9" where damage left a gap (the one wording of the reader and the labels)."""
+    numbers = sorted(set(known))
+    if not numbers:
+        return InputError(f"{file}: no trial {trial} (the recording has no readable trial)")
+    runs: list[tuple[int, int]] = []
+    for number in numbers:
+        if runs and number == runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], number)
+        else:
+            runs.append((number, number))
+    text = ", ".join(f"{a}..{b}" if b > a else f"{a}" for a, b in runs[:6])
+    more = f", ... ({len(runs)} runs)" if len(runs) > 6 else ""
+    what = "trial" if len(numbers) == 1 else "trials"
+    return InputError(f"{file}: no trial {trial} (the recording has {what} {text}{more})")
 
 
 def _trials_text(numbers: list[int]) -> str:

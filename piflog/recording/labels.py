@@ -12,7 +12,7 @@ from pathlib import Path
 from piflog.csvfiles import read_csv_rows
 from piflog.errors import InputError
 from piflog.model import OutcomeLabel
-from piflog.recording.index import RecordingIndex, read_index
+from piflog.recording.index import RecordingIndex, no_trial, read_index
 from piflog.recording.sidecar import Label, LabelsWritten, add_labels
 
 
@@ -56,10 +56,7 @@ def _check_trials(recording: Path, index: RecordingIndex, labels: Sequence[Label
     known = set(index.starts)
     for label in labels:
         if label.trial not in known:
-            span = f"1..{max(known)}" if known else "none readable"
-            raise InputError(
-                f"{recording}: no trial {label.trial} (the recording has trials {span})"
-            )
+            raise no_trial(recording, label.trial, known)
 
 
 def _recorded_d(index: RecordingIndex, trial: int) -> OutcomeLabel | None:
