@@ -11,22 +11,18 @@ record, on its own bytes (the reader's parse gives the records, not where they l
 
 from __future__ import annotations
 
-import io
 import struct
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import Metadata, Statistics
-from mcap.writer import MCAP0_MAGIC as MAGIC
 
 from piflog.recording.mcap.damage import DamageError
 from piflog.recording.mcap.records import RECORD
-from piflog.recording.mcap.summary import SummarySection, read_summary_section
+from piflog.recording.mcap.summary import SummarySection, read_metadata_at, read_summary_section
 from piflog.recording.session import SESSION_METADATA, session_from_copy
 
 _SUMMARY_OFFSET = struct.Struct("<BQQ")  # group opcode, group start, group length
@@ -225,23 +221,11 @@ def check_statistics(
 
 def read_metadata(path: Path, offset: int, length: int) -> Metadata | str:
     """The Metadata record at ``offset`` (from a metadata index), or what is wrong there."""
-    size = path.stat().st_size
-    if offset < len(MAGIC) or length < RECORD.size or offset + length > size:
-        return f"the metadata index points at bytes {offset}..{offset + length}, outside the file"
-    with open(path, "rb") as f:
-        f.seek(offset)
-        raw = f.read(length)
-    opcode, body = RECORD.unpack_from(raw, 0)
-    if opcode != Opcode.METADATA or RECORD.size + body != length:
-        return f"no Metadata record there (opcode {opcode:#04x}, {body} bytes)"
-    try:
-        stream = ReadDataStream(io.BytesIO(raw[RECORD.size :]))
-        record: Metadata = Metadata.read(stream)  # mcap's read() has no return annotation
-    except (McapError, struct.error, UnicodeDecodeError) as exc:
-        return f"the Metadata record does not parse ({type(exc).__name__})"
-    if stream.count != body:
-        return f"the Metadata record's fields fill {stream.count} of its {body} bytes"
-    return record
+    with open(path, "rb") as stream:
+        try:
+            return read_metadata_at(stream, path.stat().st_size, offset, length)
+        except DamageError as exc:
+            return exc.problem
 
 
 def check_session_copy(

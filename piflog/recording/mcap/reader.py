@@ -37,7 +37,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, NamedTuple
 
-from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, McapRecord, Message, Metadata, Schema
 from mcap.summary import Summary
 from mcap.writer import MCAP0_MAGIC as MAGIC
@@ -46,9 +45,15 @@ from piflog.closing import Closing
 from piflog.errors import NotARecordingError
 from piflog.recording.mcap.chunks import ChunkRead, chunk_topics, read_chunk
 from piflog.recording.mcap.damage import DAMAGE_CAUSES, BadMagic, Damage, DamageError, MissingIndex
-from piflog.recording.mcap.records import RECORD, check_magic, mcap_record, record_head
+from piflog.recording.mcap.records import check_magic
 from piflog.recording.mcap.scan import LinearScan, ScanReport
-from piflog.recording.mcap.summary import ChannelCount, Contents, read_summary, summary_contents
+from piflog.recording.mcap.summary import (
+    ChannelCount,
+    Contents,
+    read_metadata_at,
+    read_summary,
+    summary_contents,
+)
 
 
 class RawMessage(NamedTuple):
@@ -270,17 +275,14 @@ class RecordingReader(Closing):
         summaries = [s for s in (self.summary, self.fallback) if s is not None]
         for summary in summaries:
             for index in summary.metadata_indexes:
-                if index.name != name or index.offset + index.length > self.size:
+                if index.name != name:
                     continue
-                raw = self._read_at(index.offset, index.length)
                 try:
-                    opcode, length = record_head(raw, 0, len(raw), "metadata")
-                    if opcode == Opcode.METADATA and RECORD.size + length == len(raw):
-                        record = mcap_record(Metadata, raw, RECORD.size, len(raw))
-                        if record.name == name:
-                            return dict(record.metadata)
+                    record = read_metadata_at(self._stream, self.size, index.offset, index.length)
                 except DamageError:
                     continue
+                if record.name == name:
+                    return dict(record.metadata)
         if self.summary is None and not self._scanned:  # only the linear scan meets it
             for _ in self._scan():
                 pass

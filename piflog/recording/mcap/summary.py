@@ -5,6 +5,7 @@ attachments."""
 
 from __future__ import annotations
 
+import io
 import os
 import struct
 from dataclasses import dataclass
@@ -12,12 +13,14 @@ from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 from isal.isal_zlib import crc32
+from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
     ChunkIndex,
+    Metadata,
     MetadataIndex,
     Schema,
     Statistics,
@@ -32,7 +35,15 @@ from piflog.recording.mcap.damage import (
     CrcMismatch,
     DamageError,
 )
-from piflog.recording.mcap.records import FOOTER, RECORD, U64, mcap_record, record_head, records_in
+from piflog.recording.mcap.records import (
+    FOOTER,
+    RECORD,
+    U64,
+    mcap_record,
+    parsed,
+    record_head,
+    records_in,
+)
 
 
 class ChannelCount(NamedTuple):
@@ -296,3 +307,28 @@ def read_attachment(path: Path, index: AttachmentIndex) -> bytes:
     if record.name != index.name or len(record.data) != index.data_size:
         raise BadField(f"attachment {index.name!r} does not match its index", where)
     return bytes(record.data)
+
+
+def read_metadata_at(stream: IO[bytes], size: int, offset: int, length: int) -> Metadata:
+    """The Metadata record a metadata index points at (``offset``, ``length``) in a file of
+    ``size`` bytes. Raises :class:`DamageError` at ``offset`` when the index points outside
+    the file, at another record, or at one whose fields do not parse or do not fill it."""
+    if offset < len(MAGIC) or length < RECORD.size or offset + length > size:
+        problem = (
+            f"the metadata index points at bytes {offset}..{offset + length}, outside the file"
+        )
+        raise BadLength(problem, offset)
+    stream.seek(offset)
+    raw = stream.read(length)
+    opcode, body = RECORD.unpack_from(raw, 0)
+    if opcode != Opcode.METADATA or RECORD.size + body != length:
+        raise BadOpcode(f"no Metadata record there (opcode {opcode:#04x}, {body} bytes)", offset)
+    fields = ReadDataStream(io.BytesIO(raw[RECORD.size :]))
+    try:
+        record: Metadata = parsed(Metadata, fields)
+    except DamageError as exc:
+        raise type(exc)(f"the Metadata record does not parse ({exc.problem})", offset) from None
+    if fields.count != body:
+        problem = f"the Metadata record's fields fill {fields.count} of its {body} bytes"
+        raise BadLength(problem, offset)
+    return record
