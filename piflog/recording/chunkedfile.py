@@ -140,14 +140,7 @@ class FileWriter:
                 " ".join(map(str, self._bulk_chunks.get(trial, ())))
                 for trial in summary.columns["trial"]
             ]
-            now = time.time_ns()
-            self._writer.add_attachment(
-                trialcolumns.ATTACHMENT,
-                trialcolumns.MEDIA_TYPE,
-                trialcolumns.encode(summary),
-                log_time=now,
-                create_time=now,
-            )
+            trialcolumns.attach(self._writer, summary)
         if self._session_copy is not None:
             # a copy of the session record in a Metadata record, indexed in the summary: the
             # reader finds it there when the first chunk (which holds the record) is damaged

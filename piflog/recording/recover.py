@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,11 +106,7 @@ def _add_trial_summary(writer: McapWriter, rows: SummaryBuilder, session: Messag
         record = SessionRecord.decode(session.data)
     except Undecodable:
         return  # its trial table is read from the messages then
-    now = time.time_ns()
-    data = trialcolumns.encode(trialcolumns.SummaryColumns.of(rows.rows(record)))
-    writer.add_attachment(
-        trialcolumns.ATTACHMENT, trialcolumns.MEDIA_TYPE, data, log_time=now, create_time=now
-    )
+    trialcolumns.attach(writer, trialcolumns.SummaryColumns.of(rows.rows(record)))
 
 
 def _session_record(checker: MessageChecker, copy: dict[str, str] | None) -> Message | None:

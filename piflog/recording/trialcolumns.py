@@ -11,15 +11,19 @@ the text columns. :mod:`piflog.recording.trialsummary` makes polars frames of th
 
 from __future__ import annotations
 
+import time
 from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, TypeAlias
+from typing import TYPE_CHECKING, Any, Literal, TypeAlias
 
 import numpy as np
 import orjson
 import zstandard
 
 from piflog.recording.mcap.damage import SchemaDecodeFailed
+
+if TYPE_CHECKING:
+    from piflog.recording.mcap.write import McapWriter
 
 ATTACHMENT = "piflog.trial_summary"
 MEDIA_TYPE = "application/vnd.piflog.columns+zstd"
@@ -151,6 +155,13 @@ def encode(summary: SummaryColumns) -> bytes:
     header = orjson.dumps({"format": _FORMAT, "rows": len(summary), "columns": head})
     packed: bytes = zstandard.ZstdCompressor(level=3).compress(b"\n".join([header, *parts]))
     return packed
+
+
+def attach(writer: McapWriter, summary: SummaryColumns) -> None:
+    """Write ``summary`` as the trial summary of the file ``writer`` writes (the recorder's at
+    close, ``doctor --recover``'s rebuilt one)."""
+    now = time.time_ns()
+    writer.add_attachment(ATTACHMENT, MEDIA_TYPE, encode(summary), log_time=now, create_time=now)
 
 
 def decode(
