@@ -15,7 +15,6 @@ import time
 from typing import IO
 
 from mcap.writer import CompressionType
-from mcap_protobuf.schema import build_file_descriptor_set
 
 import piflog
 from piflog.recording import channels as ch
@@ -24,7 +23,7 @@ from piflog.recording.channels import Channel, ChunkClass
 from piflog.recording.mcap.write import ChunkMessage, McapWriter
 from piflog.recording.session import SESSION_METADATA, session_copy
 from piflog.recording.trialcolumns import SummaryColumns
-from piflog.recording.wire import protobuf_class
+from piflog.recording.wire import own_schema
 
 #: Compression per chunk class (zstd at level 1, see mcap.write._zstd_compressor). A simulated
 #: trial's bulk chunk (JSON forces, protobuf transforms) shrinks 2.9x (lz4: 2.2x); JPEG frames
@@ -73,17 +72,8 @@ class FileWriter:
             return cid
         sid = self._schema_ids.get(channel.schema)
         if sid is None:
-            if channel.is_json:
-                sid = self._writer.add_schema(
-                    channel.schema, "jsonschema", ch.json_schema_bytes(channel.schema)
-                )
-            else:
-                message_class = protobuf_class(channel.schema)
-                sid = self._writer.add_schema(
-                    message_class.DESCRIPTOR.full_name,
-                    "protobuf",
-                    build_file_descriptor_set(message_class).SerializeToString(),
-                )
+            schema = own_schema(channel)
+            sid = self._writer.add_schema(schema.name, schema.encoding, schema.data)
             self._schema_ids[channel.schema] = sid
         encoding = "json" if channel.is_json else "protobuf"
         cid = self._writer.add_channel(channel.topic, encoding, sid)

@@ -10,9 +10,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Message
 from mcap.writer import CompressionType
-from mcap_protobuf.schema import build_file_descriptor_set
 
 import piflog
 from piflog.errors import InputError, RecordingExistsError
@@ -27,7 +26,7 @@ from piflog.recording.mcap.write import ChunkMessage, McapWriter
 from piflog.recording.messages import SessionRecord, Undecodable
 from piflog.recording.session import SESSION_METADATA, session_copy, session_from_copy
 from piflog.recording.trialsummary import SummaryBuilder
-from piflog.recording.wire import protobuf_class
+from piflog.recording.wire import own_schema
 
 
 @dataclass(frozen=True)
@@ -150,21 +149,6 @@ def _compression(checker: MessageChecker, messages: list[Message]) -> Compressio
     return CHUNK_COMPRESSION[chunk_class]
 
 
-def _own_schema(channel: ch.Channel) -> Schema:
-    """piflog's own schema record for one of its channels."""
-    if channel.is_json:
-        return Schema(
-            id=0,
-            name=channel.schema,
-            encoding="jsonschema",
-            data=ch.json_schema_bytes(channel.schema),
-        )
-    descriptors = build_file_descriptor_set(protobuf_class(channel.schema))
-    return Schema(
-        id=0, name=channel.schema, encoding="protobuf", data=descriptors.SerializeToString()
-    )
-
-
 def _channel_id(
     writer: McapWriter,
     checker: MessageChecker,
@@ -185,7 +169,7 @@ def _channel_id(
         schema = checker.schemas.get(channel.schema_id)
         known = ch.BY_TOPIC.get(channel.topic)
         if channel.schema_id in checker.untrusted and known is not None:
-            schema = _own_schema(known)  # the damaged summary's copy may be damaged too
+            schema = own_schema(known)  # the damaged summary's copy may be damaged too
         if schema is None:
             return None
         key = (schema.name, schema.encoding, bytes(schema.data))

@@ -15,9 +15,12 @@ from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from google.protobuf.message import Message as ProtobufMessage
+from mcap.records import Schema
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from piflog.errors import InputError, NotARecordingError
 from piflog.model import CameraIntrinsics, Pose
+from piflog.recording.channels import Channel, json_schema_bytes
 
 _PROTOBUF_TYPES: dict[str, type[ProtobufMessage]] = {
     "foxglove.CameraCalibration": CameraCalibration,
@@ -32,6 +35,17 @@ def protobuf_class(schema_name: str) -> type[ProtobufMessage]:
         return _PROTOBUF_TYPES[schema_name]
     except KeyError:
         raise NotARecordingError(f"unknown protobuf schema {schema_name!r}") from None
+
+
+def own_schema(channel: Channel) -> Schema:
+    """piflog's own schema record for one of its channels (its id 0: a writer gives it one):
+    the JSON Schema of ``schemas/``, or the protobuf message's file descriptor set. The one
+    way the recorder and ``doctor --recover`` make it."""
+    if channel.is_json:
+        data = json_schema_bytes(channel.schema)
+        return Schema(id=0, name=channel.schema, encoding="jsonschema", data=data)
+    descriptors = build_file_descriptor_set(protobuf_class(channel.schema)).SerializeToString()
+    return Schema(id=0, name=channel.schema, encoding="protobuf", data=descriptors)
 
 
 def _timestamp(msg_field: Any, time_ns: int) -> None:
