@@ -127,7 +127,7 @@ class FileWriter:
         self.end_trial()
         if summary is not None:
             summary.columns["chunks"] = [
-                " ".join(map(str, self._bulk_chunks.get(trial, ())))
+                trialcolumns.chunks_text(self._bulk_chunks.get(trial, ()))
                 for trial in summary.columns["trial"]
             ]
             trialcolumns.attach(self._writer, summary)

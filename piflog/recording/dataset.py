@@ -31,6 +31,7 @@ from mcap.summary import Summary
 from piflog.errors import InputError, NotARecordingError
 from piflog.model import OutcomeLabel
 from piflog.recording import channels as ch
+from piflog.recording import trialcolumns
 from piflog.recording.index import (
     RecordedTrials,
     RecordingIndex,
@@ -384,7 +385,7 @@ class Dataset:
                     yield raw
             return
         rows = recorded.rows.filter(pl.col("trial").is_in(list(wanted)))
-        offsets = sorted({int(o) for text in rows["chunks"] if text for o in text.split()})
+        offsets = trialcolumns.chunk_offsets(rows["chunks"])
         summary = recorded.parts.summary
         ids = list(summary.channels)
         indexes = []

@@ -109,6 +109,16 @@ class Column:
     nulls: np.ndarray | None = None
 
 
+def chunks_text(offsets: Iterable[int]) -> str:
+    """A trial's ``chunks`` value: the byte offsets of its bulk chunks, space-separated."""
+    return " ".join(map(str, offsets))
+
+
+def chunk_offsets(texts: Iterable[str | None]) -> list[int]:
+    """The bulk chunks' byte offsets of trials' ``chunks`` values, each once, in file order."""
+    return sorted({int(o) for text in texts if text for o in text.split()})
+
+
 class SummaryColumns:
     """A trial summary being built: the :data:`SUMMARY_COLUMNS` of each trial added, one list a
     column. The recorder holds one until its file closes: a dict a trial cost it about

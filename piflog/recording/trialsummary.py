@@ -32,6 +32,7 @@ from piflog.recording.trialcolumns import (
     TRIAL_COLUMNS,
     Column,
     Kind,
+    chunks_text,
 )
 from piflog.recording.wire import written_pose
 
@@ -269,7 +270,7 @@ class SummaryBuilder:
                 session, self._starts[number], self._outcomes.get(number),
                 self._poses.get(number, {}),
             )  # fmt: skip
-            row["chunks"] = " ".join(map(str, self._chunks.get(number, ())))
+            row["chunks"] = chunks_text(self._chunks.get(number, ()))
             out.append(row)
         return out
 

@@ -49,6 +49,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
+from piflog.closing import Closing
 from piflog.errors import InputError
 from piflog.files import check_new_out_dir
 from piflog.model import ActionParams
@@ -190,7 +191,7 @@ def run_planner(
     )
 
 
-class _Engine:
+class _Engine(Closing):
     """Asks the planner, gives each trial its slot, answers recorded trials from the folder,
     hands the rest to the workers (:class:`~piflog.sim.shards.ShardScheduler`), tells the
     planner the rows, and records its decisions."""
@@ -239,10 +240,8 @@ class _Engine:
                     decisions += sum(1 for _ in dataset.messages(f, 0, [self.channel.topic]))
         return rows, decisions
 
-    def __enter__(self) -> _Engine:
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
+    def close(self) -> None:
+        """Close this run's rounds file, once it has one."""
         if self.rounds is not None:
             self.rounds.close()
 
